@@ -1,0 +1,14 @@
+//! MOCO Studio: multi-modal controlled coherent motion synthesis.
+//!
+//! Layers, data flowing one way: `body` → `motion` → `encode` → `model` → `moco` →
+//! `project` → `app` / `render` / `export` / `eval` / `cli`. Lower layers never import
+//! higher ones; nothing below `app` knows egui.
+
+// Index loops over joints and feature dims read closer to the maths than iterator chains.
+#![allow(clippy::needless_range_loop)]
+
+pub mod app;
+pub mod body;
+pub mod cli;
+pub mod motion;
+pub mod render;
