@@ -10,5 +10,6 @@
 pub mod app;
 pub mod body;
 pub mod cli;
+pub mod encode;
 pub mod motion;
 pub mod render;

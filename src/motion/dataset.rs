@@ -177,8 +177,8 @@ fn is_val(name: &str, fraction: f32) -> bool {
 }
 
 /// Verb phrases (third person, gerund) for Bandai's content labels.
-fn bandai_action(content: &str) -> (&'static str, &'static str) {
-    match content {
+fn bandai_action(content: &str) -> (String, String) {
+    let (verb, gerund) = match content {
         "walk" => ("walks forward", "walking forward"),
         "run" => ("runs forward", "running forward"),
         "dash" => ("dashes forward at full speed", "sprinting forward"),
@@ -199,15 +199,19 @@ fn bandai_action(content: &str) -> (&'static str, &'static str) {
         "kick" => ("kicks", "kicking"),
         "punch" => ("punches", "punching"),
         "slash" => ("slashes with a sword", "slashing with a sword"),
-        "dance" => ("dances", "dancing"),
+        "dance" | "dance-short" | "dance-long" => ("dances", "dancing"),
         "wave-both-hands" => ("waves both hands", "waving both hands"),
         "wave-left-hand" => ("waves the left hand", "waving the left hand"),
         "wave-right-hand" => ("waves the right hand", "waving the right hand"),
         "raise-up-both-hands" => ("raises both hands", "raising both hands"),
         "raise-up-left-hand" => ("raises the left hand", "raising the left hand"),
         "raise-up-right-hand" => ("raises the right hand", "raising the right hand"),
-        _ => ("moves", "moving"),
-    }
+        other => {
+            let words = other.replace('-', " ");
+            return (format!("performs {words}"), format!("performing {words}"));
+        }
+    };
+    (verb.to_string(), gerund.to_string())
 }
 
 fn bandai_style(style: &str) -> &'static str {

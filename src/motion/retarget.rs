@@ -70,63 +70,27 @@ fn normalize_name(name: &str) -> String {
 }
 
 /// Candidate names per role; `{s}` is `l`/`r`, `{side}` is `left`/`right`.
-const HIP: &[&str] = &[
-    "upperleg{s}",
-    "{s}thigh",
-    "{side}upleg",
-    "thigh{s}",
-    "{side}hip",
-    "{side}thigh",
-    "{s}upleg",
-    "{side}upperleg",
-];
-const KNEE: &[&str] = &[
-    "lowerleg{s}",
-    "{s}shin",
-    "{side}leg",
-    "calf{s}",
-    "{side}knee",
-    "{side}shin",
-    "{s}leg",
-    "{side}lowerleg",
-];
+#[rustfmt::skip]
+const HIP: &[&str] = &["upperleg{s}", "{s}thigh", "{side}upleg", "thigh{s}", "{side}hip", "{side}thigh", "{s}upleg", "{side}upperleg", "{s}femur"];
+#[rustfmt::skip]
+const KNEE: &[&str] = &["lowerleg{s}", "{s}shin", "{side}leg", "calf{s}", "{side}knee", "{side}shin", "{s}leg", "{side}lowerleg", "{s}tibia"];
 const ANKLE: &[&str] = &["foot{s}", "{s}foot", "{side}foot", "{side}ankle", "ankle{s}"];
-const TOE: &[&str] = &[
-    "toes{s}",
-    "{s}toe",
-    "{side}toebase",
-    "ball{s}",
-    "{side}toe",
-    "toebase{s}",
-    "{s}toebase",
-    "{side}toes",
+#[rustfmt::skip]
+const TOE: &[&str] = &["toes{s}", "{s}toe", "{side}toebase", "ball{s}", "{side}toe", "toebase{s}", "{s}toebase", "{side}toes", "{s}toes"];
+#[rustfmt::skip]
+const COLLAR: &[&str] = &["shoulder{s}", "{s}collar", "{side}shoulder", "clavicle{s}", "{side}collar", "{side}clavicle", "{s}clavicle"];
+#[rustfmt::skip]
+const SHOULDER: &[&str] = &["upperarm{s}", "{s}shldr", "{side}arm", "{side}upperarm", "{s}uparm", "{side}uparm", "{s}arm", "{s}humerus"];
+#[rustfmt::skip]
+const ELBOW: &[&str] = &["lowerarm{s}", "{s}forearm", "{side}forearm", "{side}lowerarm", "{side}elbow", "forearm{s}", "{s}radius"];
+const WRIST: &[&str] = &[
+    "{s}wrist",
+    "hand{s}",
+    "{s}hand",
+    "{side}hand",
+    "{side}wrist",
+    "wrist{s}",
 ];
-const COLLAR: &[&str] = &[
-    "shoulder{s}",
-    "{s}collar",
-    "{side}shoulder",
-    "clavicle{s}",
-    "{side}collar",
-    "{side}clavicle",
-];
-const SHOULDER: &[&str] = &[
-    "upperarm{s}",
-    "{s}shldr",
-    "{side}arm",
-    "{side}upperarm",
-    "{s}uparm",
-    "{side}uparm",
-    "{s}arm",
-];
-const ELBOW: &[&str] = &[
-    "lowerarm{s}",
-    "{s}forearm",
-    "{side}forearm",
-    "{side}lowerarm",
-    "{side}elbow",
-    "forearm{s}",
-];
-const WRIST: &[&str] = &["hand{s}", "{s}hand", "{side}hand", "{side}wrist", "wrist{s}"];
 
 impl SourceMap {
     /// Maps a BVH skeleton's joints by name patterns; the error lists what is missing.
@@ -156,7 +120,7 @@ impl SourceMap {
             "spine",
             find(&["spine", "abdomen", "spine01", "lowerback", "spine1"], None),
         );
-        let neck = need("neck", find(&["neck", "neck01", "neck1"], None));
+        let neck = need("neck", find(&["neck", "neck01", "neck1", "lowerneck"], None));
         let head = need("head", find(&["head"], None));
         let side = |s: &str, full: &str, missing: &mut Vec<String>| -> SideMap {
             let sd = Some((s, full));
