@@ -11,5 +11,6 @@ pub mod app;
 pub mod body;
 pub mod cli;
 pub mod encode;
+pub mod model;
 pub mod motion;
 pub mod render;

@@ -26,6 +26,13 @@ pub enum Command {
         #[command(subcommand)]
         command: DatasetCommand,
     },
+    /// Train a denoiser on dataset shards (resumes an existing --out).
+    Train(crate::model::train::TrainArgs),
+    /// Run a condition encoder on an input and print what it made.
+    Encode {
+        #[command(subcommand)]
+        command: EncodeCommand,
+    },
     /// Render a motion file (BVH or BEAT2 .npz) as stick-figure PNGs, retargeted onto the
     /// SMPL-X skeleton, for checking by eye.
     Stick {
@@ -43,6 +50,15 @@ pub enum Command {
         /// Mirror left/right before drawing.
         #[arg(long)]
         mirror: bool,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+pub enum EncodeCommand {
+    /// Embed a prompt with the text encoder and print a summary.
+    Text {
+        /// The prompt.
+        text: String,
     },
 }
 
@@ -76,6 +92,44 @@ pub fn run(cli: Cli) -> Result<()> {
         }) => {
             let summary = crate::motion::dataset::build(&args)?;
             println!("{}", summary.report());
+            Ok(())
+        }
+        Some(Command::Train(args)) => {
+            if let Some(t) = args.threads {
+                // candle's CPU kernels size their pool from this, read on first use.
+                std::env::set_var("RAYON_NUM_THREADS", t.to_string());
+            }
+            let r = crate::model::train::train(&args)?;
+            println!(
+                "trained {} steps: train loss {:.4}, validation loss {}; checkpoint in {}",
+                r.steps,
+                r.train_loss,
+                r.val_loss.map(|v| format!("{v:.4}")).unwrap_or_else(|| "n/a".into()),
+                r.out.display()
+            );
+            Ok(())
+        }
+        Some(Command::Encode {
+            command: EncodeCommand::Text { text },
+        }) => {
+            let t0 = std::time::Instant::now();
+            let enc = crate::encode::text::TextEncoder::load_default()?;
+            let load_secs = t0.elapsed().as_secs_f32();
+            let t1 = std::time::Instant::now();
+            let e = enc.embed(&text)?;
+            let norm: f32 = e.iter().map(|v| v * v).sum::<f32>().sqrt();
+            println!("prompt: {text:?}");
+            println!("tokens: {:?}", enc.token_ids(&text)?);
+            println!(
+                "embedding: {} dims, norm {norm:.6}, first 8 {:?}",
+                e.len(),
+                &e[..8.min(e.len())]
+            );
+            println!(
+                "model load {:.3} s, encode {:.1} ms",
+                load_secs,
+                t1.elapsed().as_secs_f64() * 1e3
+            );
             Ok(())
         }
         Some(Command::Stick {

@@ -690,6 +690,97 @@ fn write_shard(
     Ok((n_windows, per_label))
 }
 
+/// A shard read back for training.
+pub struct Shard {
+    pub path: PathBuf,
+    pub clips: Vec<ClipInfo>,
+    /// `frames × 205`.
+    pub body: Vec<f32>,
+    /// `frames × 3` (x, y, yaw from each clip's start).
+    pub trajectory: Vec<f32>,
+    /// `frames × 286` where the source has details.
+    pub details: Option<Vec<f32>>,
+    /// `frames × 800` samples at 16 kHz where the source has speech.
+    pub audio: Option<Vec<f32>>,
+    /// (first frame, length, clip index).
+    pub windows: Vec<(usize, usize, usize)>,
+}
+
+fn f32_vec(data: &[u8]) -> Vec<f32> {
+    data.chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect()
+}
+
+impl Shard {
+    /// Reads a shard written by `moco dataset build`, checking its layout.
+    pub fn load(path: &Path) -> Result<Shard, MotionError> {
+        let file = path.display().to_string();
+        let bytes = std::fs::read(path).map_err(|e| MotionError::io(path, e))?;
+        let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)
+            .map_err(|e| MotionError::invalid(&file, format!("not a safetensors shard: {e}")))?;
+        let st = safetensors::SafeTensors::deserialize(&bytes)
+            .map_err(|e| MotionError::invalid(&file, format!("not a safetensors shard: {e}")))?;
+        let meta = meta.metadata().clone().unwrap_or_default();
+        let version = meta.get("layout_version").cloned().unwrap_or_default();
+        if version != FEATURE_LAYOUT_VERSION.to_string() {
+            return Err(MotionError::invalid(
+                &file,
+                format!("feature layout version {version:?}, this build reads {FEATURE_LAYOUT_VERSION}: rebuild with `moco dataset build`"),
+            ));
+        }
+        let clips: Vec<ClipInfo> = serde_json::from_str(meta.get("clips").map(String::as_str).unwrap_or("[]"))
+            .map_err(|e| MotionError::invalid(&file, format!("metadata `clips`: {e}")))?;
+        let get = |name: &str, width: usize| -> Result<Option<Vec<f32>>, MotionError> {
+            match st.tensor(name) {
+                Ok(t) => {
+                    if t.dtype() != Dtype::F32 || (width > 0 && t.shape().last() != Some(&width)) {
+                        return Err(MotionError::invalid(
+                            &file,
+                            format!("tensor `{name}` is {:?} {:?}", t.dtype(), t.shape()),
+                        ));
+                    }
+                    Ok(Some(f32_vec(t.data())))
+                }
+                Err(_) => Ok(None),
+            }
+        };
+        let body = get("body", BODY_DIM)?.ok_or_else(|| MotionError::invalid(&file, "no `body` tensor"))?;
+        let trajectory = get("trajectory", 3)?.ok_or_else(|| MotionError::invalid(&file, "no `trajectory` tensor"))?;
+        let details = get("details", DETAIL_DIM)?;
+        let audio = get("audio", 0)?;
+        let w = st
+            .tensor("windows")
+            .map_err(|_| MotionError::invalid(&file, "no `windows` tensor"))?;
+        let raw: Vec<i32> = w
+            .data()
+            .chunks_exact(4)
+            .map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        let frames = body.len() / BODY_DIM;
+        let mut windows = Vec::with_capacity(raw.len() / 3);
+        for c in raw.chunks_exact(3) {
+            let (s, l, k) = (c[0].max(0) as usize, c[1].max(0) as usize, c[2].max(0) as usize);
+            if s + l > frames || k >= clips.len() {
+                return Err(MotionError::invalid(
+                    &file,
+                    format!("window ({s}, {l}, {k}) is outside the shard"),
+                ));
+            }
+            windows.push((s, l, k));
+        }
+        Ok(Shard {
+            path: path.to_path_buf(),
+            clips,
+            body,
+            trajectory,
+            details,
+            audio,
+            windows,
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

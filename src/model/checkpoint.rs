@@ -1,0 +1,80 @@
+//! Checkpoints: a folder with `config.json` (model kind and sizes, feature layout
+//! version, what the condition is, training progress), `model.safetensors` (the EMA
+//! weights used for sampling) and `stats.safetensors` (normalisation of the motion and
+//! of the condition). Loading needs no training code and checks every tensor's shape.
+
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device};
+use candle_nn::VarBuilder;
+use serde::{Deserialize, Serialize};
+
+use super::denoiser::{Config, Denoiser};
+use super::ModelError;
+use crate::motion::features::FEATURE_LAYOUT_VERSION;
+use crate::motion::stats::FeatureStats;
+
+/// What `config.json` holds.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct CheckpointMeta {
+    pub model: Config,
+    pub feature_layout_version: u32,
+    /// What the condition vectors are, e.g. "all-MiniLM-L6-v2 text embedding".
+    pub condition: String,
+    /// Normalisation file, relative to the checkpoint folder.
+    pub stats: String,
+    pub trained_steps: usize,
+    pub trained_minutes: f64,
+    pub train_loss: Option<f64>,
+    pub val_loss: Option<f64>,
+    /// Data the weights were trained on, and its licence.
+    pub data: String,
+}
+
+/// A loaded denoiser with its normalisation.
+pub struct Checkpoint {
+    pub dir: PathBuf,
+    pub meta: CheckpointMeta,
+    pub model: Denoiser,
+    /// Of the motion features the model denoises.
+    pub stats: FeatureStats,
+    /// Of the condition features (identity for text).
+    pub cond_stats: FeatureStats,
+}
+
+impl Checkpoint {
+    /// Loads `dir` (config.json, model.safetensors, stats.safetensors).
+    pub fn load(dir: &Path, device: &Device) -> Result<Checkpoint, ModelError> {
+        let cfg_path = dir.join("config.json");
+        let text = std::fs::read_to_string(&cfg_path).map_err(|e| ModelError::file(&cfg_path, e.to_string()))?;
+        let meta: CheckpointMeta =
+            serde_json::from_str(&text).map_err(|e| ModelError::file(&cfg_path, format!("invalid: {e}")))?;
+        if meta.feature_layout_version != FEATURE_LAYOUT_VERSION {
+            return Err(ModelError::file(
+                &cfg_path,
+                format!(
+                    "feature layout version {} but this build uses {FEATURE_LAYOUT_VERSION}: retrain or use a matching build",
+                    meta.feature_layout_version
+                ),
+            ));
+        }
+        let weights = dir.join("model.safetensors");
+        if !weights.exists() {
+            return Err(ModelError::file(&weights, "missing"));
+        }
+        // SAFETY: read-only memory map of a file we do not modify while it is mapped.
+        let vb = unsafe { VarBuilder::from_mmaped_safetensors(&[&weights], DType::F32, device) }
+            .map_err(|e| ModelError::file(&weights, format!("not a safetensors file: {e}")))?;
+        let model = Denoiser::new(meta.model.clone(), vb).map_err(|e| ModelError::file(&weights, e.to_string()))?;
+        let stats_path = dir.join(&meta.stats);
+        let stats = FeatureStats::load(&stats_path, "", meta.model.input_dim)?;
+        let cond_stats = FeatureStats::load(&stats_path, "cond_", meta.model.cond_dim)?;
+        Ok(Checkpoint {
+            dir: dir.to_path_buf(),
+            meta,
+            model,
+            stats,
+            cond_stats,
+        })
+    }
+}

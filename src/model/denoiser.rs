@@ -1,0 +1,377 @@
+//! The MOCO denoiser: a pre-LN transformer that predicts clean motion x̂0 from noisy
+//! motion x_t, the timestep and a condition (as STMC/MDM, after candle-transformers'
+//! model files: a `Config`, a `VarBuilder`, one struct per part).
+//!
+//! Tokens: [timestep, (text), registers…, frames…]. T2M takes its text embedding as one
+//! token in self-attention; S2G, S2D and T2V attend to per-frame condition sequences
+//! (audio features, trajectory) by cross-attention in every layer. The condition can be
+//! dropped per batch row (`cond_keep` = 0) for classifier-free guidance; a learned null
+//! embedding stands in for it. Padded frames are masked out of every attention.
+
+use candle_core::{DType, Device, Module, Result, Tensor, D};
+use candle_nn::{layer_norm, linear, LayerNorm, LayerNormConfig, Linear, VarBuilder};
+use serde::{Deserialize, Serialize};
+
+/// Which of MOCO's four denoisers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum ModelKind {
+    /// Text → body (205).
+    T2m,
+    /// Speech → body (205).
+    S2g,
+    /// Trajectory → root velocity (3).
+    T2v,
+    /// Speech → details: hands and face (286).
+    S2d,
+}
+
+impl ModelKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            ModelKind::T2m => "t2m",
+            ModelKind::S2g => "s2g",
+            ModelKind::T2v => "t2v",
+            ModelKind::S2d => "s2d",
+        }
+    }
+}
+
+/// How the condition enters the model.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CondKind {
+    /// One vector per sample, as a token in self-attention.
+    Token,
+    /// One vector per frame, through cross-attention.
+    Sequence,
+}
+
+/// Sizes of a denoiser.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Config {
+    pub kind: ModelKind,
+    /// Numbers per frame of the motion it denoises.
+    pub input_dim: usize,
+    /// Numbers of the condition (per sample or per frame).
+    pub cond_dim: usize,
+    pub cond_kind: CondKind,
+    pub latent: usize,
+    pub layers: usize,
+    pub heads: usize,
+    pub ff: usize,
+    pub dropout: f32,
+    pub registers: usize,
+    /// Diffusion steps of its training schedule.
+    pub diffusion_steps: usize,
+    /// Share of training rows whose condition is dropped (for CFG).
+    pub cond_drop: f32,
+}
+
+impl Config {
+    /// Defaults measured for a 2-core CPU (see models/README.md); the paper's sizes
+    /// (latent 512, 8 layers) are one `--latent 512 --layers 8` away.
+    pub fn default_for(kind: ModelKind, cond_dim: usize) -> Config {
+        let (input_dim, cond_kind, latent, layers, heads, ff) = match kind {
+            ModelKind::T2m => (crate::motion::features::BODY_DIM, CondKind::Token, 256, 4, 4, 1024),
+            ModelKind::S2g => (crate::motion::features::BODY_DIM, CondKind::Sequence, 256, 4, 4, 1024),
+            ModelKind::S2d => (crate::motion::features::DETAIL_DIM, CondKind::Sequence, 256, 4, 4, 1024),
+            ModelKind::T2v => (3, CondKind::Sequence, 64, 2, 4, 128),
+        };
+        Config {
+            kind,
+            input_dim,
+            cond_dim,
+            cond_kind,
+            latent,
+            layers,
+            heads,
+            ff,
+            dropout: 0.1,
+            registers: 2,
+            diffusion_steps: 100,
+            cond_drop: 0.1,
+        }
+    }
+}
+
+/// Sinusoidal embedding of positions (frames, timesteps): `len × dim`.
+fn sinusoidal(positions: &[f32], dim: usize, device: &Device) -> Result<Tensor> {
+    let half = dim / 2;
+    let mut v = vec![0.0f32; positions.len() * dim];
+    for (i, &p) in positions.iter().enumerate() {
+        for k in 0..half {
+            let freq = (-(10_000f32.ln()) * k as f32 / half as f32).exp();
+            v[i * dim + 2 * k] = (p * freq).sin();
+            v[i * dim + 2 * k + 1] = (p * freq).cos();
+        }
+    }
+    Tensor::from_vec(v, (positions.len(), dim), device)
+}
+
+fn ln(dim: usize, vb: VarBuilder) -> Result<LayerNorm> {
+    layer_norm(
+        dim,
+        LayerNormConfig {
+            eps: 1e-5,
+            ..Default::default()
+        },
+        vb,
+    )
+}
+
+fn dropout(x: &Tensor, p: f32, train: bool) -> Result<Tensor> {
+    if train && p > 0.0 {
+        candle_nn::ops::dropout(x, p)
+    } else {
+        Ok(x.clone())
+    }
+}
+
+/// Multi-head attention with an additive key mask (0 or −1e9 per key).
+struct Attention {
+    q: Linear,
+    k: Linear,
+    v: Linear,
+    o: Linear,
+    heads: usize,
+}
+
+impl Attention {
+    fn new(dim: usize, heads: usize, vb: VarBuilder) -> Result<Attention> {
+        Ok(Attention {
+            q: linear(dim, dim, vb.pp("q"))?,
+            k: linear(dim, dim, vb.pp("k"))?,
+            v: linear(dim, dim, vb.pp("v"))?,
+            o: linear(dim, dim, vb.pp("o"))?,
+            heads,
+        })
+    }
+
+    fn forward(&self, x: &Tensor, ctx: &Tensor, key_bias: &Tensor) -> Result<Tensor> {
+        let (b, tq, d) = x.dims3()?;
+        let tk = ctx.dim(1)?;
+        let dh = d / self.heads;
+        let split = |t: Tensor, n: usize| t.reshape((b, n, self.heads, dh))?.transpose(1, 2)?.contiguous();
+        let q = split(self.q.forward(x)?, tq)?;
+        let k = split(self.k.forward(ctx)?, tk)?;
+        let v = split(self.v.forward(ctx)?, tk)?;
+        let att = (q.matmul(&k.t()?)? / (dh as f64).sqrt())?;
+        let att = att.broadcast_add(&key_bias.reshape((b, 1, 1, tk))?)?;
+        let att = candle_nn::ops::softmax_last_dim(&att)?;
+        let out = att.matmul(&v)?.transpose(1, 2)?.reshape((b, tq, d))?;
+        self.o.forward(&out)
+    }
+}
+
+/// Pre-LN block: self-attention, optional cross-attention, feed-forward.
+struct Block {
+    ln1: LayerNorm,
+    attn: Attention,
+    cross: Option<(LayerNorm, Attention)>,
+    ln3: LayerNorm,
+    ff1: Linear,
+    ff2: Linear,
+}
+
+impl Block {
+    fn new(cfg: &Config, vb: VarBuilder) -> Result<Block> {
+        let d = cfg.latent;
+        let cross = match cfg.cond_kind {
+            CondKind::Sequence => Some((ln(d, vb.pp("ln2"))?, Attention::new(d, cfg.heads, vb.pp("cross"))?)),
+            CondKind::Token => None,
+        };
+        Ok(Block {
+            ln1: ln(d, vb.pp("ln1"))?,
+            attn: Attention::new(d, cfg.heads, vb.pp("attn"))?,
+            cross,
+            ln3: ln(d, vb.pp("ln3"))?,
+            ff1: linear(d, cfg.ff, vb.pp("ff1"))?,
+            ff2: linear(cfg.ff, d, vb.pp("ff2"))?,
+        })
+    }
+
+    fn forward(
+        &self,
+        x: &Tensor,
+        self_bias: &Tensor,
+        cond: Option<(&Tensor, &Tensor)>,
+        p: f32,
+        train: bool,
+    ) -> Result<Tensor> {
+        let h = self.ln1.forward(x)?;
+        let mut x = (x + dropout(&self.attn.forward(&h, &h, self_bias)?, p, train)?)?;
+        if let (Some((ln2, cross)), Some((ctx, ctx_bias))) = (&self.cross, cond) {
+            let h = ln2.forward(&x)?;
+            x = (&x + dropout(&cross.forward(&h, ctx, ctx_bias)?, p, train)?)?;
+        }
+        let h = self.ln3.forward(&x)?;
+        let h = self
+            .ff2
+            .forward(&dropout(&self.ff1.forward(&h)?.gelu_erf()?, p, train)?)?;
+        &x + dropout(&h, p, train)?
+    }
+}
+
+/// The condition of a batch.
+pub enum Condition<'a> {
+    /// `(B, cond_dim)` (T2M's text embedding).
+    Token(&'a Tensor),
+    /// `(B, T, cond_dim)` aligned with the motion frames (audio features, trajectory).
+    Sequence(&'a Tensor),
+}
+
+/// A denoiser's inputs for one batch.
+pub struct Batch<'a> {
+    /// Noisy motion `(B, T, input_dim)`, normalised.
+    pub x_t: &'a Tensor,
+    /// Training-schedule timestep per row.
+    pub timesteps: &'a [u32],
+    /// `(B, T)`: 1 for real frames, 0 for padding.
+    pub frame_mask: &'a Tensor,
+    pub cond: Condition<'a>,
+    /// `(B,)`: 1 keeps the condition, 0 replaces it by the null embedding.
+    pub cond_keep: &'a Tensor,
+}
+
+/// A MOCO denoiser.
+pub struct Denoiser {
+    pub config: Config,
+    input: Linear,
+    time1: Linear,
+    time2: Linear,
+    cond_proj: Linear,
+    cond_null: Tensor,
+    registers: Option<Tensor>,
+    blocks: Vec<Block>,
+    ln_out: LayerNorm,
+    output: Linear,
+    device: Device,
+}
+
+impl Denoiser {
+    /// Builds the model; with a VarBuilder over a checkpoint, every tensor's name and
+    /// shape is checked (candle's errors name the tensor).
+    pub fn new(config: Config, vb: VarBuilder) -> Result<Denoiser> {
+        let d = config.latent;
+        let blocks = (0..config.layers)
+            .map(|i| Block::new(&config, vb.pp(format!("blocks.{i}"))))
+            .collect::<Result<_>>()?;
+        let registers = if config.registers > 0 {
+            Some(vb.get_with_hints(
+                (config.registers, d),
+                "registers",
+                candle_nn::Init::Randn { mean: 0.0, stdev: 0.02 },
+            )?)
+        } else {
+            None
+        };
+        Ok(Denoiser {
+            input: linear(config.input_dim, d, vb.pp("input"))?,
+            time1: linear(d, d, vb.pp("time1"))?,
+            time2: linear(d, d, vb.pp("time2"))?,
+            cond_proj: linear(config.cond_dim, d, vb.pp("cond_proj"))?,
+            cond_null: vb.get_with_hints(d, "cond_null", candle_nn::Init::Randn { mean: 0.0, stdev: 0.02 })?,
+            registers,
+            blocks,
+            ln_out: ln(d, vb.pp("ln_out"))?,
+            output: linear(d, config.input_dim, vb.pp("output"))?,
+            device: vb.device().clone(),
+            config,
+        })
+    }
+
+    /// Predicts x̂0 `(B, T, input_dim)`.
+    pub fn forward(&self, batch: &Batch, train: bool) -> Result<Tensor> {
+        let cfg = &self.config;
+        let (b, t, _) = batch.x_t.dims3()?;
+        let d = cfg.latent;
+        let dev = &self.device;
+        let frames: Vec<f32> = (0..t).map(|i| i as f32).collect();
+        let pe = sinusoidal(&frames, d, dev)?;
+        let x = self.input.forward(batch.x_t)?.broadcast_add(&pe)?;
+        let ts: Vec<f32> = batch.timesteps.iter().map(|&s| s as f32).collect();
+        let temb = self
+            .time2
+            .forward(&self.time1.forward(&sinusoidal(&ts, d, dev)?)?.silu()?)?
+            .unsqueeze(1)?;
+        let keep = batch.cond_keep.to_dtype(DType::F32)?;
+        let null = self.cond_null.reshape((1, 1, d))?;
+        // Blend by the keep flag: rows with keep = 0 see only the null embedding.
+        let blend = |proj: &Tensor| -> Result<Tensor> {
+            let k = keep.reshape((b, 1, 1))?;
+            proj.broadcast_mul(&k)?
+                .broadcast_add(&null.broadcast_mul(&(1.0 - &k)?)?)
+        };
+        let mut prefix = vec![temb];
+        let mut seq_cond = None;
+        match batch.cond {
+            Condition::Token(c) => prefix.push(blend(&self.cond_proj.forward(c)?.unsqueeze(1)?)?),
+            Condition::Sequence(c) => {
+                let proj = self.cond_proj.forward(c)?.broadcast_add(&pe)?;
+                seq_cond = Some(blend(&proj)?);
+            }
+        }
+        if let Some(r) = &self.registers {
+            prefix.push(r.unsqueeze(0)?.broadcast_as((b, cfg.registers, d))?.contiguous()?);
+        }
+        let n_prefix: usize = prefix.iter().map(|p| p.dim(1)).sum::<Result<usize>>()?;
+        prefix.push(x);
+        let mut h = Tensor::cat(&prefix, 1)?;
+        // Additive key masks: prefix tokens always visible, padded frames never.
+        let frame_bias = ((batch.frame_mask.to_dtype(DType::F32)? - 1.0)? * 1e9)?;
+        let self_bias = Tensor::cat(&[Tensor::zeros((b, n_prefix), DType::F32, dev)?, frame_bias.clone()], 1)?;
+        let cond = seq_cond.as_ref().map(|c| (c, &frame_bias));
+        for block in &self.blocks {
+            h = block.forward(&h, &self_bias, cond, cfg.dropout, train)?;
+        }
+        let h = self.ln_out.forward(&h.narrow(1, n_prefix, t)?)?;
+        self.output.forward(&h)
+    }
+
+    /// Number of parameters.
+    pub fn parameter_count(config: &Config) -> usize {
+        let d = config.latent;
+        let lin = |i: usize, o: usize| i * o + o;
+        let attn = 4 * lin(d, d);
+        let block = 2 * d * 2
+            + attn
+            + lin(d, config.ff)
+            + lin(config.ff, d)
+            + if config.cond_kind == CondKind::Sequence {
+                attn + 2 * d
+            } else {
+                0
+            };
+        lin(config.input_dim, d)
+            + 2 * lin(d, d)
+            + lin(config.cond_dim, d)
+            + d
+            + config.registers * d
+            + config.layers * block
+            + 2 * d
+            + lin(d, config.input_dim)
+    }
+
+    /// Multiply–adds ×2 per frame for a window of `frames` frames (one forward pass).
+    pub fn flops_per_frame(config: &Config, frames: usize) -> f64 {
+        let d = config.latent as f64;
+        let n = (frames + 1 + config.registers + usize::from(config.cond_kind == CondKind::Token)) as f64;
+        let attn_proj = 4.0 * d * d;
+        let mut per_token = 2.0 * (attn_proj + 2.0 * d * config.ff as f64) + 4.0 * n * d;
+        if config.cond_kind == CondKind::Sequence {
+            per_token += 2.0 * attn_proj + 4.0 * frames as f64 * d;
+        }
+        let io = 2.0 * (config.input_dim as f64 * d * 2.0 + config.cond_dim as f64 * d);
+        (config.layers as f64 * per_token * n + io * frames as f64) / frames as f64
+    }
+}
+
+/// Mean over the valid frames of the squared error, `(B, T, D)` with a `(B, T)` mask.
+pub fn masked_mse(pred: &Tensor, target: &Tensor, frame_mask: &Tensor) -> Result<Tensor> {
+    let d = pred.dim(D::Minus1)? as f64;
+    let err = (pred - target)?.sqr()?.sum(D::Minus1)?;
+    let m = frame_mask.to_dtype(DType::F32)?;
+    let total = (err * &m)?.sum_all()?;
+    total / (m.sum_all()?.to_scalar::<f32>()? as f64 * d).max(1.0)
+}

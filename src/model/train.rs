@@ -1,0 +1,681 @@
+//! `moco train`: AdamW with warm-up and cosine decay, gradient clipping, EMA weights,
+//! condition dropout for CFG, validation loss each epoch, loss curves (CSV + PNG) and
+//! resumable checkpoints.
+
+use std::collections::HashMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::{VarBuilder, VarMap};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+use super::checkpoint::CheckpointMeta;
+use super::denoiser::{masked_mse, Batch, Condition, Config, Denoiser, ModelKind};
+use super::diffusion::Schedule;
+use super::optim::AdamW;
+use super::ModelError;
+use crate::encode::text::{TextEncoder, TEXT_DIM};
+use crate::motion::dataset::Shard;
+use crate::motion::features::{BODY_DIM, FEATURE_LAYOUT_VERSION};
+use crate::motion::stats::FeatureStats;
+
+/// Trajectories are divided by this many metres before entering T2V.
+pub const TRAJECTORY_SCALE: f32 = 2.0;
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct TrainArgs {
+    /// Which denoiser.
+    #[arg(long, value_enum)]
+    pub model: ModelKind,
+    /// Folder of shards from `moco dataset build` (default ~/.cache/moco-studio/shards).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Checkpoint folder; an existing one is resumed.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Which shard sources (default: t2m bandai,cmu; t2v bandai,cmu,beat2; s2g/s2d beat2).
+    #[arg(long, value_delimiter = ',')]
+    pub sources: Option<Vec<String>>,
+    #[arg(long, default_value_t = 32)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 2e-4)]
+    pub lr: f64,
+    /// Steps of the whole schedule (warm-up + cosine decay); training may stop earlier.
+    #[arg(long, default_value_t = 20_000)]
+    pub steps: usize,
+    #[arg(long, default_value_t = 200)]
+    pub warmup: usize,
+    /// Stop after this many minutes (a checkpoint is written first).
+    #[arg(long)]
+    pub max_minutes: Option<f64>,
+    /// CPU threads for candle (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Longest training window in frames (windows are cropped at random to it).
+    #[arg(long, default_value_t = 120)]
+    pub max_frames: usize,
+    #[arg(long)]
+    pub latent: Option<usize>,
+    #[arg(long)]
+    pub layers: Option<usize>,
+    #[arg(long)]
+    pub heads: Option<usize>,
+    #[arg(long)]
+    pub ff: Option<usize>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Write a checkpoint every N steps.
+    #[arg(long, default_value_t = 200)]
+    pub checkpoint_every: usize,
+    /// Validate every N steps (default: once per epoch of training windows).
+    #[arg(long)]
+    pub val_every: Option<usize>,
+    #[arg(long, default_value_t = 0.999)]
+    pub ema: f64,
+    /// Hide the progress bar (logs a line per validation instead).
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// One training example: normalised target frames and its condition.
+struct Example {
+    x0: Vec<f32>,
+    cond: Vec<f32>,
+    len: usize,
+}
+
+/// Windows and conditions for one model kind.
+pub struct TrainSet {
+    kind: ModelKind,
+    input_dim: usize,
+    cond_dim: usize,
+    windows: Vec<(usize, usize, usize)>,
+    /// Normalised target features per shard frame (concatenated shards).
+    targets: Vec<f32>,
+    /// Per-frame condition (sequence kinds) or per-clip text embeddings.
+    seq_cond: Vec<f32>,
+    clip_captions: Vec<Vec<usize>>,
+    caption_embs: Vec<Vec<f32>>,
+    traj: Vec<f32>,
+}
+
+impl TrainSet {
+    /// Loads the shards of `split` for `kind`.
+    pub fn load(
+        kind: ModelKind,
+        dir: &Path,
+        sources: &[String],
+        split: &str,
+        stats: &FeatureStats,
+        text: Option<&TextEncoder>,
+    ) -> Result<TrainSet, ModelError> {
+        let (input_dim, cond_dim) = dims_of(kind);
+        let mut set = TrainSet {
+            kind,
+            input_dim,
+            cond_dim,
+            windows: Vec::new(),
+            targets: Vec::new(),
+            seq_cond: Vec::new(),
+            clip_captions: Vec::new(),
+            caption_embs: Vec::new(),
+            traj: Vec::new(),
+        };
+        let mut caption_index: HashMap<String, usize> = HashMap::new();
+        for source in sources {
+            let path = dir.join(format!("{source}-{split}.safetensors"));
+            if !path.exists() {
+                continue;
+            }
+            let shard = Shard::load(&path)?;
+            let frame0 = set.targets.len() / input_dim;
+            let clip0 = set.clip_captions.len();
+            let frames = shard.body.len() / BODY_DIM;
+            match kind {
+                ModelKind::T2m => {
+                    let mut b = shard.body.clone();
+                    stats.normalize(&mut b);
+                    set.targets.extend(b);
+                }
+                ModelKind::T2v => {
+                    let mut v: Vec<f32> = (0..frames)
+                        .flat_map(|f| shard.body[f * BODY_DIM + 1..f * BODY_DIM + 4].to_vec())
+                        .collect();
+                    stats.normalize(&mut v);
+                    set.targets.extend(v);
+                    set.traj.extend_from_slice(&shard.trajectory);
+                }
+                ModelKind::S2g | ModelKind::S2d => {
+                    return Err(ModelError::Invalid(format!(
+                        "{} needs per-frame audio features, which the audio encoder provides; it is not built yet",
+                        kind.name()
+                    )));
+                }
+            }
+            for clip in &shard.clips {
+                let mut ids = Vec::new();
+                for c in &clip.captions {
+                    let next = caption_index.len();
+                    ids.push(*caption_index.entry(c.clone()).or_insert(next));
+                }
+                set.clip_captions.push(ids);
+            }
+            set.windows
+                .extend(shard.windows.iter().map(|&(s, l, c)| (s + frame0, l, c + clip0)));
+        }
+        if set.windows.is_empty() {
+            return Err(ModelError::Invalid(format!(
+                "no {split} windows for {} in {} (sources {sources:?}): run `moco dataset build` first",
+                kind.name(),
+                dir.display()
+            )));
+        }
+        if kind == ModelKind::T2m {
+            let enc = text.ok_or_else(|| ModelError::Invalid("T2M needs the text encoder".into()))?;
+            let mut captions = vec![String::new(); caption_index.len()];
+            for (c, i) in caption_index {
+                captions[i] = c;
+            }
+            let refs: Vec<&str> = captions.iter().map(String::as_str).collect();
+            set.caption_embs = enc.embed_batch(&refs)?;
+        }
+        Ok(set)
+    }
+
+    pub fn len(&self) -> usize {
+        self.windows.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.windows.is_empty()
+    }
+
+    /// Window `idx`, cropped at random to `max_frames`, with a random caption.
+    fn example(&self, idx: usize, max_frames: usize, rng: &mut ChaCha8Rng) -> Example {
+        let (start, len, clip) = self.windows[idx];
+        let crop = len.min(max_frames);
+        let s = start
+            + if len > crop {
+                rng.random_range(0..=len - crop)
+            } else {
+                0
+            };
+        let d = self.input_dim;
+        let x0 = self.targets[s * d..(s + crop) * d].to_vec();
+        let cond = match self.kind {
+            ModelKind::T2m => {
+                let caps = &self.clip_captions[clip];
+                let pick = caps[rng.random_range(0..caps.len())];
+                self.caption_embs[pick].clone()
+            }
+            ModelKind::T2v => {
+                // The path from the window's first frame, in its heading frame.
+                let (x0p, y0p, yaw0) = (self.traj[s * 3], self.traj[s * 3 + 1], self.traj[s * 3 + 2]);
+                let (sn, cs) = (-yaw0).sin_cos();
+                (s..s + crop)
+                    .flat_map(|f| {
+                        let (dx, dy) = (self.traj[f * 3] - x0p, self.traj[f * 3 + 1] - y0p);
+                        [
+                            (cs * dx - sn * dy) / TRAJECTORY_SCALE,
+                            (sn * dx + cs * dy) / TRAJECTORY_SCALE,
+                        ]
+                    })
+                    .collect()
+            }
+            ModelKind::S2g | ModelKind::S2d => self.seq_cond[s * self.cond_dim..(s + crop) * self.cond_dim].to_vec(),
+        };
+        Example { x0, cond, len: crop }
+    }
+}
+
+/// Input and condition widths per kind.
+pub fn dims_of(kind: ModelKind) -> (usize, usize) {
+    match kind {
+        ModelKind::T2m => (BODY_DIM, TEXT_DIM),
+        ModelKind::T2v => (3, 2),
+        ModelKind::S2g => (BODY_DIM, crate::encode::AUDIO_FEATURE_DIM),
+        ModelKind::S2d => (crate::motion::features::DETAIL_DIM, crate::encode::AUDIO_FEATURE_DIM),
+    }
+}
+
+/// A padded batch on the device.
+pub struct TensorBatch {
+    pub x0: Tensor,
+    pub cond: Tensor,
+    pub mask: Tensor,
+    pub keep: Tensor,
+}
+
+fn collate(
+    examples: &[Example],
+    input_dim: usize,
+    cond_dim: usize,
+    token_cond: bool,
+    keep: &[f32],
+    dev: &Device,
+) -> candle_core::Result<TensorBatch> {
+    let b = examples.len();
+    let t = examples.iter().map(|e| e.len).max().unwrap_or(1);
+    let mut x = vec![0.0f32; b * t * input_dim];
+    let mut mask = vec![0.0f32; b * t];
+    let mut cond = vec![0.0f32; if token_cond { b * cond_dim } else { b * t * cond_dim }];
+    for (i, e) in examples.iter().enumerate() {
+        x[i * t * input_dim..i * t * input_dim + e.len * input_dim].copy_from_slice(&e.x0);
+        mask[i * t..i * t + e.len].fill(1.0);
+        if token_cond {
+            cond[i * cond_dim..(i + 1) * cond_dim].copy_from_slice(&e.cond);
+        } else {
+            cond[i * t * cond_dim..i * t * cond_dim + e.len * cond_dim].copy_from_slice(&e.cond);
+        }
+    }
+    let cond = if token_cond {
+        Tensor::from_vec(cond, (b, cond_dim), dev)?
+    } else {
+        Tensor::from_vec(cond, (b, t, cond_dim), dev)?
+    };
+    Ok(TensorBatch {
+        x0: Tensor::from_vec(x, (b, t, input_dim), dev)?,
+        cond,
+        mask: Tensor::from_vec(mask, (b, t), dev)?,
+        keep: Tensor::from_vec(keep.to_vec(), b, dev)?,
+    })
+}
+
+fn randn(shape: &[usize], rng: &mut ChaCha8Rng, dev: &Device) -> candle_core::Result<Tensor> {
+    let n: usize = shape.iter().product();
+    let v: Vec<f32> = (0..n).map(|_| StandardNormal.sample(rng)).collect();
+    Tensor::from_vec(v, shape, dev)
+}
+
+/// One diffusion training loss: noise a batch at random levels and score x̂0.
+fn diffusion_loss(
+    model: &Denoiser,
+    sched: &Schedule,
+    batch: &TensorBatch,
+    ts: &[usize],
+    rng: &mut ChaCha8Rng,
+    train: bool,
+) -> candle_core::Result<Tensor> {
+    let noise = randn(batch.x0.dims(), rng, batch.x0.device())?;
+    let x_t = sched.q_sample(&batch.x0, ts, &noise)?;
+    let timesteps: Vec<u32> = ts.iter().map(|&t| t as u32).collect();
+    let cond = if model.config.cond_kind == super::denoiser::CondKind::Token {
+        Condition::Token(&batch.cond)
+    } else {
+        Condition::Sequence(&batch.cond)
+    };
+    let pred = model.forward(
+        &Batch {
+            x_t: &x_t,
+            timesteps: &timesteps,
+            frame_mask: &batch.mask,
+            cond,
+            cond_keep: &batch.keep,
+        },
+        train,
+    )?;
+    masked_mse(&pred, &batch.x0, &batch.mask)
+}
+
+/// Progress of a run, kept in `train_state.json`.
+#[derive(serde::Serialize, serde::Deserialize, Default, Clone)]
+struct TrainState {
+    step: usize,
+    minutes: f64,
+    best_val: Option<f64>,
+    last_train: Option<f64>,
+    last_val: Option<f64>,
+}
+
+fn learning_rate(args: &TrainArgs, step: usize) -> f64 {
+    if step < args.warmup {
+        return args.lr * (step + 1) as f64 / args.warmup as f64;
+    }
+    let p = ((step - args.warmup) as f64 / (args.steps.saturating_sub(args.warmup).max(1)) as f64).min(1.0);
+    args.lr * (0.1 + 0.9 * 0.5 * (1.0 + (std::f64::consts::PI * p).cos()))
+}
+
+fn save_tensors(map: &HashMap<String, Tensor>, path: &Path) -> Result<(), ModelError> {
+    let tmp = path.with_extension("tmp");
+    candle_core::safetensors::save(map, &tmp).map_err(|e| ModelError::file(path, e.to_string()))?;
+    std::fs::rename(&tmp, path).map_err(|e| ModelError::file(path, e.to_string()))
+}
+
+/// What the run did.
+pub struct TrainReport {
+    pub steps: usize,
+    pub train_loss: f64,
+    pub val_loss: Option<f64>,
+    pub out: PathBuf,
+}
+
+/// Trains (or resumes) a denoiser.
+pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
+    let started = Instant::now();
+    let dev = Device::Cpu;
+    let data = args
+        .data
+        .clone()
+        .unwrap_or_else(|| crate::motion::dataset::default_cache().join("shards"));
+    let sources = args.sources.clone().unwrap_or_else(|| {
+        match args.model {
+            ModelKind::T2m => vec!["bandai", "cmu"],
+            ModelKind::T2v => vec!["bandai", "cmu", "beat2"],
+            ModelKind::S2g | ModelKind::S2d => vec!["beat2"],
+        }
+        .into_iter()
+        .map(String::from)
+        .collect()
+    });
+    std::fs::create_dir_all(&args.out).map_err(|e| ModelError::file(&args.out, e.to_string()))?;
+    let (input_dim, cond_dim) = dims_of(args.model);
+    // Normalisation: dataset stats restricted to what this model denoises.
+    let ds_stats_path = data.join("stats.safetensors");
+    let body = FeatureStats::load(&ds_stats_path, "body_", BODY_DIM)?;
+    let stats = match args.model {
+        ModelKind::T2m | ModelKind::S2g => body,
+        ModelKind::T2v => FeatureStats {
+            mean: body.mean[1..4].to_vec(),
+            std: body.std[1..4].to_vec(),
+        },
+        ModelKind::S2d => FeatureStats::load(&ds_stats_path, "details_", crate::motion::features::DETAIL_DIM)?,
+    };
+    let cond_stats = FeatureStats {
+        mean: vec![0.0; cond_dim],
+        std: vec![1.0; cond_dim],
+    };
+    let text = if args.model == ModelKind::T2m {
+        Some(TextEncoder::load_default()?)
+    } else {
+        None
+    };
+    let train_set = TrainSet::load(args.model, &data, &sources, "train", &stats, text.as_ref())?;
+    let val_set = TrainSet::load(args.model, &data, &sources, "val", &stats, text.as_ref()).ok();
+
+    // Model: resume the config of an existing run, else defaults with overrides.
+    let cfg_path = args.out.join("config.json");
+    let resumed: Option<CheckpointMeta> = std::fs::read_to_string(&cfg_path)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok());
+    let config = match &resumed {
+        Some(m) => m.model.clone(),
+        None => {
+            let mut c = Config::default_for(args.model, cond_dim);
+            c.input_dim = input_dim;
+            c.latent = args.latent.unwrap_or(c.latent);
+            c.layers = args.layers.unwrap_or(c.layers);
+            c.heads = args.heads.unwrap_or(c.heads);
+            c.ff = args.ff.unwrap_or(c.ff);
+            c
+        }
+    };
+    let varmap = VarMap::new();
+    let model = Denoiser::new(config.clone(), VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
+    let named: Vec<(String, Var)> = varmap
+        .data()
+        .lock()
+        .map_err(|_| ModelError::Invalid("var map poisoned".into()))?
+        .iter()
+        .map(|(k, v)| (k.clone(), v.clone()))
+        .collect();
+    let mut opt = AdamW::new(named.clone(), 0.01)?;
+    let mut ema: HashMap<String, Tensor> = named
+        .iter()
+        .map(|(k, v)| {
+            (
+                k.clone(),
+                v.as_tensor().copy().unwrap_or_else(|_| v.as_tensor().clone()),
+            )
+        })
+        .collect();
+    let mut state = TrainState::default();
+    let state_path = args.out.join("train_state.safetensors");
+    if resumed.is_some() && state_path.exists() {
+        let t = candle_core::safetensors::load(&state_path, &dev)
+            .map_err(|e| ModelError::file(&state_path, e.to_string()))?;
+        state = serde_json::from_str(&std::fs::read_to_string(args.out.join("train_state.json")).unwrap_or_default())
+            .unwrap_or_default();
+        for (name, var) in &named {
+            let w = t
+                .get(&format!("w.{name}"))
+                .ok_or_else(|| ModelError::file(&state_path, format!("lacks `w.{name}`")))?;
+            var.set(w)
+                .map_err(|e| ModelError::file(&state_path, format!("`w.{name}`: {e}")))?;
+            if let Some(e) = t.get(&format!("ema.{name}")) {
+                ema.insert(name.clone(), e.clone());
+            }
+        }
+        opt.load_state(&t, state.step)
+            .map_err(|e| ModelError::file(&state_path, e.to_string()))?;
+    } else if let (Some(meta), true) = (&resumed, args.out.join("model.safetensors").exists()) {
+        // Only the shipped (EMA) weights are here, e.g. from a clean clone: continue from
+        // them with a fresh optimiser.
+        let path = args.out.join("model.safetensors");
+        let t = candle_core::safetensors::load(&path, &dev).map_err(|e| ModelError::file(&path, e.to_string()))?;
+        for (name, var) in &named {
+            let w = t
+                .get(name)
+                .ok_or_else(|| ModelError::file(&path, format!("lacks `{name}`")))?;
+            var.set(&w.to_dtype(DType::F32)?)
+                .map_err(|e| ModelError::file(&path, format!("`{name}`: {e}")))?;
+            ema.insert(name.clone(), w.to_dtype(DType::F32)?);
+        }
+        state.step = meta.trained_steps;
+        state.minutes = meta.trained_minutes;
+        opt.step = meta.trained_steps;
+    }
+    let sched = Schedule::cosine(config.diffusion_steps);
+    let mut rng = ChaCha8Rng::seed_from_u64(args.seed.wrapping_add(state.step as u64 * 7919));
+    let val_every = args.val_every.unwrap_or((train_set.len() / args.batch).max(1));
+    let csv_path = args.out.join("loss.csv");
+    let mut csv = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&csv_path)
+        .map_err(|e| ModelError::file(&csv_path, e.to_string()))?;
+    if state.step == 0 {
+        writeln!(csv, "step,minutes,lr,train_loss,val_loss,grad_norm")
+            .map_err(|e| ModelError::file(&csv_path, e.to_string()))?;
+    }
+    let bar = if args.quiet {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::new(args.steps as u64)
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps {msg} [{elapsed_precise} < {eta_precise}]")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar.set_position(state.step as u64);
+    let minutes_before = state.minutes;
+    let mut running = 0.0f64;
+    let mut running_n = 0usize;
+    let meta_for = |state: &TrainState| {
+        CheckpointMeta {
+        model: config.clone(),
+        feature_layout_version: FEATURE_LAYOUT_VERSION,
+        condition: match args.model {
+            ModelKind::T2m => "all-MiniLM-L6-v2 sentence embedding (384)".into(),
+            ModelKind::T2v => format!("root path XY per frame from the window start, heading frame, metres / {TRAJECTORY_SCALE}"),
+            _ => "per-frame audio features".into(),
+        },
+        stats: "stats.safetensors".into(),
+        trained_steps: state.step,
+        trained_minutes: state.minutes,
+        train_loss: state.last_train,
+        val_loss: state.last_val,
+        data: format!("moco dataset build shards from {sources:?} (Bandai Namco CC BY-NC 4.0, BEAT2 non-commercial, CMU free): non-commercial"),
+    }
+    };
+    FeatureStats::save_many(
+        &[("", &stats), ("cond_", &cond_stats)],
+        &args.out.join("stats.safetensors"),
+    )?;
+    let write_checkpoint = |state: &TrainState, opt: &AdamW, ema: &HashMap<String, Tensor>| -> Result<(), ModelError> {
+        let mut all: HashMap<String, Tensor> = HashMap::new();
+        for (name, var) in &named {
+            all.insert(format!("w.{name}"), var.as_tensor().clone());
+            if let Some(e) = ema.get(name) {
+                all.insert(format!("ema.{name}"), e.clone());
+            }
+        }
+        for (k, v) in opt.state() {
+            all.insert(k, v);
+        }
+        save_tensors(&all, &state_path)?;
+        save_tensors(ema, &args.out.join("model.safetensors"))?;
+        let json = serde_json::to_string_pretty(&meta_for(state)).map_err(|e| ModelError::Invalid(e.to_string()))?;
+        std::fs::write(&cfg_path, json).map_err(|e| ModelError::file(&cfg_path, e.to_string()))?;
+        let sj = serde_json::to_string(state).map_err(|e| ModelError::Invalid(e.to_string()))?;
+        std::fs::write(args.out.join("train_state.json"), sj)
+            .map_err(|e| ModelError::file(&args.out, e.to_string()))?;
+        write_plot(&csv_path, &args.out.join("loss.png"));
+        Ok(())
+    };
+    let token = config.cond_kind == super::denoiser::CondKind::Token;
+    let deadline = args.max_minutes.map(|m| m * 60.0);
+    while state.step < args.steps {
+        if deadline.is_some_and(|d| started.elapsed().as_secs_f64() > d) {
+            break;
+        }
+        let idx: Vec<usize> = (0..args.batch).map(|_| rng.random_range(0..train_set.len())).collect();
+        let examples: Vec<Example> = idx
+            .iter()
+            .map(|&i| train_set.example(i, args.max_frames, &mut rng))
+            .collect();
+        let keep: Vec<f32> = (0..args.batch)
+            .map(|_| {
+                if rng.random::<f32>() < config.cond_drop {
+                    0.0
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        let batch = collate(&examples, input_dim, cond_dim, token, &keep, &dev)?;
+        let ts: Vec<usize> = (0..args.batch).map(|_| rng.random_range(0..sched.len())).collect();
+        let loss = diffusion_loss(&model, &sched, &batch, &ts, &mut rng, true)?;
+        let grads = loss.backward()?;
+        let lr = learning_rate(args, state.step);
+        let grad_norm = opt.step(&grads, lr, 1.0)?;
+        let decay = args.ema.min((1.0 + state.step as f64) / (10.0 + state.step as f64));
+        for (name, var) in &named {
+            if let Some(e) = ema.get_mut(name) {
+                *e = ((&*e * decay)? + (var.as_tensor() * (1.0 - decay))?)?;
+            }
+        }
+        let l = loss.to_scalar::<f32>()? as f64;
+        running += l;
+        running_n += 1;
+        state.step += 1;
+        state.minutes = minutes_before + started.elapsed().as_secs_f64() / 60.0;
+        bar.set_position(state.step as u64);
+        bar.set_message(format!("loss {:.4}", running / running_n as f64));
+        let mut val_loss = None;
+        if state.step % val_every == 0 {
+            if let Some(v) = &val_set {
+                val_loss = Some(validate(&model, &sched, v, args, input_dim, cond_dim, token, &dev)?);
+                state.last_val = val_loss;
+                state.best_val = Some(
+                    state
+                        .best_val
+                        .map_or(val_loss.unwrap_or(f64::MAX), |b| b.min(val_loss.unwrap_or(f64::MAX))),
+                );
+            }
+        }
+        if state.step % 10 == 0 || val_loss.is_some() {
+            let train_loss = running / running_n.max(1) as f64;
+            state.last_train = Some(train_loss);
+            writeln!(
+                csv,
+                "{},{:.3},{:.6},{:.6},{},{:.4}",
+                state.step,
+                state.minutes,
+                lr,
+                train_loss,
+                val_loss.map(|v| format!("{v:.6}")).unwrap_or_default(),
+                grad_norm
+            )
+            .map_err(|e| ModelError::file(&csv_path, e.to_string()))?;
+            if args.quiet && val_loss.is_some() {
+                eprintln!(
+                    "step {} train {:.4} val {:.4}",
+                    state.step,
+                    train_loss,
+                    val_loss.unwrap_or(f64::NAN)
+                );
+            }
+            running = 0.0;
+            running_n = 0;
+        }
+        if state.step % args.checkpoint_every == 0 {
+            write_checkpoint(&state, &opt, &ema)?;
+        }
+    }
+    write_checkpoint(&state, &opt, &ema)?;
+    bar.finish();
+    Ok(TrainReport {
+        steps: state.step,
+        train_loss: state.last_train.unwrap_or(f64::NAN),
+        val_loss: state.last_val,
+        out: args.out.clone(),
+    })
+}
+
+/// Loss on up to 256 validation windows at fixed noise levels and noise (seed 1234).
+#[allow(clippy::too_many_arguments)]
+fn validate(
+    model: &Denoiser,
+    sched: &Schedule,
+    set: &TrainSet,
+    args: &TrainArgs,
+    input_dim: usize,
+    cond_dim: usize,
+    token: bool,
+    dev: &Device,
+) -> Result<f64, ModelError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(1234);
+    let n = set.len().min(256);
+    let mut total = 0.0;
+    let mut count = 0;
+    for chunk in (0..n).collect::<Vec<_>>().chunks(args.batch) {
+        let examples: Vec<Example> = chunk
+            .iter()
+            .map(|&i| set.example(i * set.len() / n, args.max_frames, &mut rng))
+            .collect();
+        let keep = vec![1.0f32; chunk.len()];
+        let batch = collate(&examples, input_dim, cond_dim, token, &keep, dev)?;
+        let ts: Vec<usize> = chunk.iter().map(|&i| (i * 37) % sched.len()).collect();
+        let loss = diffusion_loss(model, sched, &batch, &ts, &mut rng, false)?;
+        total += loss.to_scalar::<f32>()? as f64 * chunk.len() as f64;
+        count += chunk.len();
+    }
+    Ok(total / count.max(1) as f64)
+}
+
+/// Redraws loss.png from loss.csv (train in blue, validation in orange).
+fn write_plot(csv: &Path, png: &Path) {
+    let Ok(text) = std::fs::read_to_string(csv) else { return };
+    let mut train = Vec::new();
+    let mut val = Vec::new();
+    for line in text.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        if f.len() < 5 {
+            continue;
+        }
+        let step: f64 = f[0].parse().unwrap_or(0.0);
+        if let Ok(t) = f[3].parse::<f64>() {
+            train.push((step, t));
+        }
+        if let Ok(v) = f[4].parse::<f64>() {
+            val.push((step, v));
+        }
+    }
+    if let Err(e) = super::plot::plot_png(&[(&train, [40, 90, 220]), (&val, [240, 140, 20])], png) {
+        tracing::warn!("cannot write {}: {e}", png.display());
+    }
+}
