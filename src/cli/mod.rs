@@ -60,6 +60,11 @@ pub enum EncodeCommand {
         /// The prompt.
         text: String,
     },
+    /// Load an audio file and print its features, onsets and speech segments.
+    Audio {
+        /// A WAV, MP3, FLAC or OGG file.
+        file: PathBuf,
+    },
 }
 
 #[derive(Subcommand, Debug)]
@@ -130,6 +135,46 @@ pub fn run(cli: Cli) -> Result<()> {
                 load_secs,
                 t1.elapsed().as_secs_f64() * 1e3
             );
+            Ok(())
+        }
+        Some(Command::Encode {
+            command: EncodeCommand::Audio { file },
+        }) => {
+            let t0 = std::time::Instant::now();
+            let clip = crate::encode::audio::load_audio(&file)?;
+            let vad = crate::encode::vad::SileroVad::load(&crate::encode::vad::default_weights());
+            if let Err(e) = &vad {
+                eprintln!("note: {e}; using the energy VAD");
+            }
+            let f = crate::encode::audio::analyze(&clip, vad.as_ref().ok())?;
+            println!(
+                "{}: {:.2} s (source {} Hz, {} channel(s)) → {} frames at 20 fps × {} features",
+                file.display(),
+                clip.duration_secs(),
+                clip.source_rate,
+                clip.source_channels,
+                f.frames,
+                crate::encode::AUDIO_FEATURE_DIM
+            );
+            let secs = clip.duration_secs().max(1e-3);
+            println!(
+                "onsets: {} ({:.1} per second), first {:?}",
+                f.onsets_secs.len(),
+                f.onsets_secs.len() as f32 / secs,
+                &f.onsets_secs[..f.onsets_secs.len().min(8)]
+            );
+            let speech: f32 = f.speech_segments.iter().map(|(a, b)| b - a).sum();
+            println!(
+                "speech ({}): {} segments, {:.1} s of {:.1} s",
+                if f.silero { "Silero VAD" } else { "energy VAD" },
+                f.speech_segments.len(),
+                speech,
+                secs
+            );
+            for (a, b) in f.speech_segments.iter().take(12) {
+                println!("  {a:7.2} – {b:7.2} s");
+            }
+            println!("took {:.2} s", t0.elapsed().as_secs_f32());
             Ok(())
         }
         Some(Command::Stick {

@@ -42,6 +42,29 @@ pub struct Checkpoint {
     pub cond_stats: FeatureStats,
 }
 
+/// Writes a checkpoint folder: `config.json`, `model.safetensors` (`weights`) and
+/// `stats.safetensors`; files are written to temporaries and renamed, so a crash never
+/// leaves a half-written checkpoint.
+pub fn save_checkpoint(
+    dir: &Path,
+    meta: &CheckpointMeta,
+    weights: &std::collections::HashMap<String, candle_core::Tensor>,
+    stats: &FeatureStats,
+    cond_stats: &FeatureStats,
+) -> Result<(), ModelError> {
+    std::fs::create_dir_all(dir).map_err(|e| ModelError::file(dir, e.to_string()))?;
+    let weights_path = dir.join("model.safetensors");
+    let tmp = dir.join("model.safetensors.tmp");
+    candle_core::safetensors::save(weights, &tmp).map_err(|e| ModelError::file(&weights_path, e.to_string()))?;
+    std::fs::rename(&tmp, &weights_path).map_err(|e| ModelError::file(&weights_path, e.to_string()))?;
+    FeatureStats::save_many(&[("", stats), ("cond_", cond_stats)], &dir.join(&meta.stats))?;
+    let cfg_path = dir.join("config.json");
+    let json = serde_json::to_string_pretty(meta).map_err(|e| ModelError::file(&cfg_path, e.to_string()))?;
+    let tmp = dir.join("config.json.tmp");
+    std::fs::write(&tmp, json).map_err(|e| ModelError::file(&cfg_path, e.to_string()))?;
+    std::fs::rename(&tmp, &cfg_path).map_err(|e| ModelError::file(&cfg_path, e.to_string()))
+}
+
 impl Checkpoint {
     /// Loads `dir` (config.json, model.safetensors, stats.safetensors).
     pub fn load(dir: &Path, device: &Device) -> Result<Checkpoint, ModelError> {

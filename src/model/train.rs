@@ -18,7 +18,10 @@ use super::denoiser::{masked_mse, Batch, Condition, Config, Denoiser, ModelKind}
 use super::diffusion::Schedule;
 use super::optim::AdamW;
 use super::ModelError;
+use crate::encode::audio::{analyze, AudioClip};
 use crate::encode::text::{TextEncoder, TEXT_DIM};
+use crate::encode::vad::SileroVad;
+use crate::encode::AUDIO_FEATURE_DIM;
 use crate::motion::dataset::Shard;
 use crate::motion::features::{BODY_DIM, FEATURE_LAYOUT_VERSION};
 use crate::motion::stats::FeatureStats;
@@ -112,6 +115,7 @@ impl TrainSet {
         split: &str,
         stats: &FeatureStats,
         text: Option<&TextEncoder>,
+        vad: Option<&SileroVad>,
     ) -> Result<TrainSet, ModelError> {
         let (input_dim, cond_dim) = dims_of(kind);
         let mut set = TrainSet {
@@ -150,10 +154,24 @@ impl TrainSet {
                     set.traj.extend_from_slice(&shard.trajectory);
                 }
                 ModelKind::S2g | ModelKind::S2d => {
-                    return Err(ModelError::Invalid(format!(
-                        "{} needs per-frame audio features, which the audio encoder provides; it is not built yet",
-                        kind.name()
-                    )));
+                    let audio = shard.audio.as_ref().ok_or_else(|| {
+                        ModelError::Invalid(format!(
+                            "{}: no audio; {} trains on speech shards",
+                            path.display(),
+                            kind.name()
+                        ))
+                    })?;
+                    let mut t = if kind == ModelKind::S2g {
+                        shard.body.clone()
+                    } else {
+                        shard
+                            .details
+                            .clone()
+                            .ok_or_else(|| ModelError::Invalid(format!("{}: no details", path.display())))?
+                    };
+                    stats.normalize(&mut t);
+                    set.targets.extend(t);
+                    set.seq_cond.extend(clip_audio_features(&shard, audio, vad)?);
                 }
             }
             for clip in &shard.clips {
@@ -232,13 +250,33 @@ impl TrainSet {
     }
 }
 
+/// Audio features of every clip of a speech shard, frame-aligned with its motion.
+fn clip_audio_features(shard: &Shard, audio: &[f32], vad: Option<&SileroVad>) -> Result<Vec<f32>, ModelError> {
+    let spf = crate::motion::dataset::SAMPLES_PER_FRAME;
+    let mut out = Vec::new();
+    for clip in &shard.clips {
+        let samples = audio[clip.frame_offset * spf..(clip.frame_offset + clip.frames) * spf].to_vec();
+        let ac = AudioClip {
+            path: shard.path.clone(),
+            samples,
+            source_rate: 16_000,
+            source_channels: 1,
+        };
+        let f = analyze(&ac, vad)?;
+        let mut feats = f.features;
+        feats.resize(clip.frames * AUDIO_FEATURE_DIM, 0.0);
+        out.extend(feats);
+    }
+    Ok(out)
+}
+
 /// Input and condition widths per kind.
 pub fn dims_of(kind: ModelKind) -> (usize, usize) {
     match kind {
         ModelKind::T2m => (BODY_DIM, TEXT_DIM),
         ModelKind::T2v => (3, 2),
-        ModelKind::S2g => (BODY_DIM, crate::encode::AUDIO_FEATURE_DIM),
-        ModelKind::S2d => (crate::motion::features::DETAIL_DIM, crate::encode::AUDIO_FEATURE_DIM),
+        ModelKind::S2g => (BODY_DIM, AUDIO_FEATURE_DIM),
+        ModelKind::S2d => (crate::motion::features::DETAIL_DIM, AUDIO_FEATURE_DIM),
     }
 }
 
@@ -393,8 +431,20 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
     } else {
         None
     };
-    let train_set = TrainSet::load(args.model, &data, &sources, "train", &stats, text.as_ref())?;
-    let val_set = TrainSet::load(args.model, &data, &sources, "val", &stats, text.as_ref()).ok();
+    let vad = match args.model {
+        ModelKind::S2g | ModelKind::S2d => SileroVad::load(&crate::encode::vad::default_weights()).ok(),
+        _ => None,
+    };
+    let train_set = TrainSet::load(
+        args.model,
+        &data,
+        &sources,
+        "train",
+        &stats,
+        text.as_ref(),
+        vad.as_ref(),
+    )?;
+    let val_set = TrainSet::load(args.model, &data, &sources, "val", &stats, text.as_ref(), vad.as_ref()).ok();
 
     // Model: resume the config of an existing run, else defaults with overrides.
     let cfg_path = args.out.join("config.json");
@@ -501,7 +551,9 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         condition: match args.model {
             ModelKind::T2m => "all-MiniLM-L6-v2 sentence embedding (384)".into(),
             ModelKind::T2v => format!("root path XY per frame from the window start, heading frame, metres / {TRAJECTORY_SCALE}"),
-            _ => "per-frame audio features".into(),
+            _ => format!(
+                "per-frame audio features ({AUDIO_FEATURE_DIM}: 40 log-mel, onset, energy, log f0, voicing, speech probability)"
+            ),
         },
         stats: "stats.safetensors".into(),
         trained_steps: state.step,
@@ -527,9 +579,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
             all.insert(k, v);
         }
         save_tensors(&all, &state_path)?;
-        save_tensors(ema, &args.out.join("model.safetensors"))?;
-        let json = serde_json::to_string_pretty(&meta_for(state)).map_err(|e| ModelError::Invalid(e.to_string()))?;
-        std::fs::write(&cfg_path, json).map_err(|e| ModelError::file(&cfg_path, e.to_string()))?;
+        super::checkpoint::save_checkpoint(&args.out, &meta_for(state), ema, &stats, &cond_stats)?;
         let sj = serde_json::to_string(state).map_err(|e| ModelError::Invalid(e.to_string()))?;
         std::fs::write(args.out.join("train_state.json"), sj)
             .map_err(|e| ModelError::file(&args.out, e.to_string()))?;
