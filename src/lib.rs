@@ -11,6 +11,8 @@ pub mod app;
 pub mod body;
 pub mod cli;
 pub mod encode;
+pub mod export;
+pub mod moco;
 pub mod model;
 pub mod motion;
 pub mod render;

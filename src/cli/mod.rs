@@ -33,6 +33,26 @@ pub enum Command {
         #[command(subcommand)]
         command: EncodeCommand,
     },
+    /// Generate a scene's motion with MOCO and write it (.bvh or .npz).
+    Generate {
+        /// A scene file (JSON, schema in README.md).
+        scene: PathBuf,
+        /// Output file: take.bvh or take.npz.
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        seed: Option<u64>,
+        #[arg(long)]
+        steps: Option<usize>,
+        #[arg(long, value_enum)]
+        variant: Option<crate::moco::scene::Variant>,
+        /// Folder with t2m/, s2g/, t2v/, s2d/ checkpoints.
+        #[arg(long, default_value = "models")]
+        models: PathBuf,
+        /// Also draw stick figures of the result into this PNG.
+        #[arg(long)]
+        stick: Option<PathBuf>,
+    },
     /// Render a motion file (BVH or BEAT2 .npz) as stick-figure PNGs, retargeted onto the
     /// SMPL-X skeleton, for checking by eye.
     Stick {
@@ -175,6 +195,71 @@ pub fn run(cli: Cli) -> Result<()> {
                 println!("  {a:7.2} – {b:7.2} s");
             }
             println!("took {:.2} s", t0.elapsed().as_secs_f32());
+            Ok(())
+        }
+        Some(Command::Generate {
+            scene,
+            out,
+            seed,
+            steps,
+            variant,
+            models,
+            stick,
+        }) => {
+            let mut sc = crate::moco::scene::Scene::load(&scene)?;
+            if let Some(s) = seed {
+                sc.seed = s;
+            }
+            if let Some(s) = steps {
+                sc.steps = s;
+            }
+            if let Some(v) = variant {
+                sc.variant = v;
+            }
+            let ext = out
+                .extension()
+                .and_then(|e| e.to_str())
+                .unwrap_or("")
+                .to_ascii_lowercase();
+            if !matches!(ext.as_str(), "bvh" | "npz") {
+                bail!("{}: unknown output type; write .bvh or .npz", out.display());
+            }
+            let t0 = std::time::Instant::now();
+            let m = crate::moco::sampler::Models::load(&models);
+            let bar = indicatif::ProgressBar::new(sc.steps as u64);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{bar:30} step {pos}/{len} [{elapsed_precise} < {eta_precise}]",
+                )
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            let cancel = std::sync::atomic::AtomicBool::new(false);
+            let g = crate::moco::sampler::generate(
+                &sc,
+                &m,
+                &mut |k, n| {
+                    bar.set_length(n as u64);
+                    bar.set_position(k as u64);
+                },
+                &cancel,
+            )?;
+            bar.finish_and_clear();
+            match ext.as_str() {
+                "bvh" => crate::export::bvh::write_bvh(&g.motion, &skeleton, 30.0, &out)?,
+                _ => crate::export::npz::write_npz(&g.motion, &out)?,
+            }
+            if let Some(png) = stick {
+                crate::render::stick::render_stick_png(&g.motion, &skeleton, 8, &png)
+                    .with_context(|| format!("writing {}", png.display()))?;
+            }
+            println!(
+                "{}: {} frames ({:.1} s) in {:.1} s → {}",
+                scene.display(),
+                g.motion.frame_count(),
+                g.motion.duration_secs(),
+                t0.elapsed().as_secs_f32(),
+                out.display()
+            );
             Ok(())
         }
         Some(Command::Stick {

@@ -1,0 +1,825 @@
+//! The decoupled MOCO sampler (eq. 9, 10, 13): at every denoising step each crop's
+//! denoiser predicts x̂0 from the same noisy body b_t; predictions are assembled per body
+//! part with the timeline's masks (cross-fades or DiffCollage at seams), trajectory
+//! crops replace the root velocity with T2V's L-BFGS-guided prediction, and the
+//! assembled x̂0 is stepped to t−1. All crops of one denoiser go through one batched
+//! forward pass, conditional and unconditional rows together (CFG).
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use candle_core::{Device, Tensor};
+use glam::Vec2;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+use super::scene::{ConditionKind, Scene, StepRule, Transition, Variant};
+use super::timeline::{frame_span, resolve, Assignment, Modalities, Owner, BODY_PARTS};
+use super::trajectory::{canonical_path, guide_velocities, integrate, resample_path};
+use super::MocoError;
+use crate::body::rotation::wrap_angle;
+use crate::encode::audio::{analyze, load_audio, AudioClip};
+use crate::encode::text::TextEncoder;
+use crate::encode::vad::SileroVad;
+use crate::encode::AUDIO_FEATURE_DIM;
+use crate::model::checkpoint::Checkpoint;
+use crate::model::denoiser::{Batch, Condition};
+use crate::model::diffusion::{guided, Schedule};
+use crate::model::train::TRAJECTORY_SCALE;
+use crate::motion::features::{
+    apply_details, body_part_dims, decode_body, Placement, BODY_DIM, DETAIL_DIM, FEATURE_FPS,
+};
+use crate::motion::Motion;
+
+/// Longest crop a denoiser sees (its training windows); longer spans are split.
+pub const MAX_CROP_FRAMES: usize = 120;
+/// Overlap of the windows a long span is split into.
+const WINDOW_OVERLAP: usize = 20;
+
+/// The four denoisers and the encoders; any may be missing until a scene needs it.
+pub struct Models {
+    pub t2m: Option<Checkpoint>,
+    pub s2g: Option<Checkpoint>,
+    pub t2v: Option<Checkpoint>,
+    pub s2d: Option<Checkpoint>,
+    pub text: Option<TextEncoder>,
+    pub vad: Option<SileroVad>,
+    pub dir: PathBuf,
+}
+
+impl Models {
+    /// Loads whatever of `dir/{t2m,s2g,t2v,s2d}` is there, and the encoders.
+    pub fn load(dir: &Path) -> Models {
+        let dev = Device::Cpu;
+        let load = |name: &str| {
+            Checkpoint::load(&dir.join(name), &dev)
+                .map_err(|e| tracing::info!("{name}: {e}"))
+                .ok()
+        };
+        Models {
+            t2m: load("t2m"),
+            s2g: load("s2g"),
+            t2v: load("t2v"),
+            s2d: load("s2d"),
+            text: TextEncoder::load_default().ok(),
+            vad: SileroVad::load(&crate::encode::vad::default_weights()).ok(),
+            dir: dir.to_path_buf(),
+        }
+    }
+
+    fn need<'a>(&'a self, m: &'a Option<Checkpoint>, name: &str, why: &str) -> Result<&'a Checkpoint, MocoError> {
+        m.as_ref().ok_or_else(|| {
+            MocoError::Scene(format!(
+                "{why} needs the {name} model, which is not in {}: train it with `moco train --model {} --out {}`",
+                self.dir.display(),
+                name.to_lowercase(),
+                self.dir.join(name.to_lowercase()).display()
+            ))
+        })
+    }
+}
+
+/// The result of sampling.
+pub struct Generated {
+    pub motion: Motion,
+    pub assignment: Assignment,
+    /// Denormalised body features, `frames × 205`.
+    pub body: Vec<f32>,
+    /// Denormalised details, `frames × 286` (empty without S2D).
+    pub details: Vec<f32>,
+}
+
+/// What a crop conditions on.
+#[derive(Clone)]
+enum CropCond {
+    Token(Vec<f32>),
+    /// Frames × dim, aligned with the crop.
+    Sequence(Vec<f32>),
+    None,
+}
+
+/// One window a denoiser sees at every step.
+struct Crop {
+    a: usize,
+    b: usize,
+    cond: CropCond,
+    cfg: f32,
+    /// Per frame of the crop, per part (5 body parts, or 1 for details): the weight of
+    /// its prediction in the assembly (negative for DiffCollage's overlap crops).
+    weights: Vec<Vec<f32>>,
+}
+
+/// Per-condition inputs prepared once.
+struct Prepared {
+    text: HashMap<usize, Vec<f32>>,
+    /// Audio features over each audio condition's span.
+    audio: HashMap<usize, Vec<f32>>,
+    /// Trajectory conditions: frame span and the path resampled over it (world metres).
+    paths: Vec<(usize, usize, Vec<Vec2>)>,
+}
+
+fn prepare(scene: &Scene, models: &Models, frames: usize) -> Result<Prepared, MocoError> {
+    let mut p = Prepared {
+        text: HashMap::new(),
+        audio: HashMap::new(),
+        paths: Vec::new(),
+    };
+    let mut clips: HashMap<PathBuf, AudioClip> = HashMap::new();
+    for (i, c) in scene.conditions.iter().enumerate() {
+        let (a, b) = frame_span(c.start_secs, c.end_secs, frames);
+        match &c.kind {
+            ConditionKind::Text { prompt } => {
+                let enc = models.text.as_ref().ok_or_else(|| {
+                    MocoError::Scene(format!(
+                        "{}: the text encoder is missing (run scripts/setup)",
+                        c.label(i)
+                    ))
+                })?;
+                p.text.insert(i, enc.embed(prompt)?);
+            }
+            ConditionKind::Audio {
+                file,
+                offset_secs,
+                gain,
+            } => {
+                if !clips.contains_key(file) {
+                    let clip = load_audio(file).map_err(|e| MocoError::Scene(format!("{}: {e}", c.label(i))))?;
+                    clips.insert(file.clone(), clip);
+                }
+                let clip = &clips[file];
+                let spf = (16_000.0 / FEATURE_FPS) as usize;
+                let start = (offset_secs * 16_000.0) as usize;
+                let mut samples: Vec<f32> = clip
+                    .samples
+                    .iter()
+                    .skip(start)
+                    .take((b - a) * spf)
+                    .map(|s| s * gain)
+                    .collect();
+                samples.resize((b - a) * spf, 0.0);
+                let seg = AudioClip {
+                    path: clip.path.clone(),
+                    samples,
+                    source_rate: 16_000,
+                    source_channels: 1,
+                };
+                let mut f = analyze(&seg, models.vad.as_ref())?.features;
+                f.resize((b - a) * AUDIO_FEATURE_DIM, 0.0);
+                p.audio.insert(i, f);
+            }
+            ConditionKind::Trajectory { points } => p.paths.push((a, b, resample_path(points, b - a))),
+        }
+    }
+    Ok(p)
+}
+
+/// Windows covering `[a, b)`: one if short enough, else overlapping windows.
+fn windows(a: usize, b: usize) -> Vec<(usize, usize)> {
+    if b - a <= MAX_CROP_FRAMES {
+        return vec![(a, b)];
+    }
+    let step = MAX_CROP_FRAMES - WINDOW_OVERLAP;
+    let mut out = Vec::new();
+    let mut s = a;
+    loop {
+        let e = (s + MAX_CROP_FRAMES).min(b);
+        out.push((e.saturating_sub(MAX_CROP_FRAMES).max(a), e));
+        if e == b {
+            break;
+        }
+        s += step;
+    }
+    out
+}
+
+/// Ramp weights of overlapping windows of one span (sum to 1 in the overlaps).
+fn window_weight(wins: &[(usize, usize)], k: usize, f: usize) -> f32 {
+    let (a, b) = wins[k];
+    let mut w = 1.0f32;
+    if k > 0 && f < wins[k - 1].1 {
+        w = w.min((f + 1 - a) as f32 / (wins[k - 1].1 - a + 1) as f32);
+    }
+    if k + 1 < wins.len() && f >= wins[k + 1].0 {
+        w = w.min((b - f) as f32 / (b - wins[k + 1].0 + 1) as f32);
+    }
+    w
+}
+
+/// Cross-fade weight of `owner` for one part track: 0.5 at a seam, 1 deep inside its
+/// frames, 0 farther than `ext` outside them.
+fn crossfade(track: &[Owner], owner: Owner, ext: usize) -> Vec<f32> {
+    let n = track.len();
+    let big = n + 1;
+    // Distance to the nearest frame owned by `owner` and to the nearest not owned.
+    let mut d_in = vec![big; n];
+    let mut d_out = vec![big; n];
+    let mut last_in = None;
+    let mut last_out = None;
+    for f in 0..n {
+        if track[f] == owner {
+            last_in = Some(f)
+        } else {
+            last_out = Some(f)
+        }
+        if let Some(l) = last_in {
+            d_in[f] = f - l
+        }
+        if let Some(l) = last_out {
+            d_out[f] = f - l
+        }
+    }
+    let (mut next_in, mut next_out) = (None, None);
+    for f in (0..n).rev() {
+        if track[f] == owner {
+            next_in = Some(f)
+        } else {
+            next_out = Some(f)
+        }
+        if let Some(l) = next_in {
+            d_in[f] = d_in[f].min(l - f)
+        }
+        if let Some(l) = next_out {
+            d_out[f] = d_out[f].min(l - f)
+        }
+    }
+    (0..n)
+        .map(|f| {
+            if ext == 0 {
+                return if track[f] == owner { 1.0 } else { 0.0 };
+            }
+            let signed = if track[f] == owner {
+                d_out[f] as f32 - 0.5
+            } else {
+                -(d_in[f] as f32 - 0.5)
+            };
+            (0.5 + signed / (2.0 * ext as f32)).clamp(0.0, 1.0)
+        })
+        .collect()
+}
+
+/// Crops for a set of part tracks (`tracks[p][f]`) with per-frame factors per owner.
+fn build_crops(
+    tracks: &[Vec<Owner>],
+    factor: &dyn Fn(Owner, usize) -> f32,
+    ext: usize,
+    transition: Transition,
+    cond_of: &dyn Fn(Owner, usize, usize) -> (CropCond, f32),
+) -> Vec<Crop> {
+    let n = tracks[0].len();
+    let mut owners: Vec<Owner> = tracks.iter().flat_map(|t| t.iter().copied()).collect();
+    owners.sort();
+    owners.dedup();
+    let mut crops = Vec::new();
+    // weight[owner][part][frame]
+    let mut all_w: Vec<(Owner, Vec<Vec<f32>>)> = Vec::new();
+    for &o in &owners {
+        let w: Vec<Vec<f32>> = tracks.iter().map(|t| crossfade(t, o, ext)).collect();
+        all_w.push((o, w));
+    }
+    if transition == Transition::Diffcollage && ext > 0 {
+        // In an overlap both sides count fully and an unconditional crop of the overlap
+        // is subtracted: x̂ = x̂_A + x̂_B − x̂_∅.
+        let mut overlap = vec![vec![false; n]; tracks.len()];
+        for p in 0..tracks.len() {
+            for f in 0..n {
+                let partial = all_w.iter().filter(|(_, w)| w[p][f] > 0.0 && w[p][f] < 1.0).count();
+                overlap[p][f] = partial >= 2;
+            }
+        }
+        for (_, w) in all_w.iter_mut() {
+            for p in 0..tracks.len() {
+                for f in 0..n {
+                    if overlap[p][f] && w[p][f] > 0.0 {
+                        w[p][f] = 1.0;
+                    }
+                }
+            }
+        }
+        let mut f = 0;
+        while f < n {
+            if (0..tracks.len()).any(|p| overlap[p][f]) {
+                let a = f;
+                while f < n && (0..tracks.len()).any(|p| overlap[p][f]) {
+                    f += 1;
+                }
+                let weights = (a..f)
+                    .map(|g| {
+                        (0..tracks.len())
+                            .map(|p| if overlap[p][g] { -1.0 } else { 0.0 })
+                            .collect()
+                    })
+                    .collect();
+                crops.push(Crop {
+                    a,
+                    b: f,
+                    cond: CropCond::None,
+                    cfg: 1.0,
+                    weights,
+                });
+            } else {
+                f += 1;
+            }
+        }
+    }
+    for (o, w) in all_w {
+        // Spans where the owner has any weight.
+        let mut f = 0;
+        while f < n {
+            if (0..tracks.len()).all(|p| w[p][f] <= 0.0) {
+                f += 1;
+                continue;
+            }
+            let a = f;
+            while f < n && (0..tracks.len()).any(|p| w[p][f] > 0.0) {
+                f += 1;
+            }
+            let wins = windows(a, f);
+            for (k, &(wa, wb)) in wins.iter().enumerate() {
+                let (cond, cfg) = cond_of(o, wa, wb);
+                let weights = (wa..wb)
+                    .map(|g| {
+                        (0..tracks.len())
+                            .map(|p| w[p][g] * window_weight(&wins, k, g) * factor(o, g))
+                            .collect()
+                    })
+                    .collect();
+                crops.push(Crop {
+                    a: wa,
+                    b: wb,
+                    cond,
+                    cfg,
+                    weights,
+                });
+            }
+        }
+    }
+    crops
+}
+
+fn randn(n: usize, rng: &mut ChaCha8Rng) -> Vec<f32> {
+    (0..n).map(|_| StandardNormal.sample(rng)).collect()
+}
+
+/// Predicts x̂0 for every crop of one model in one batched forward pass (conditional and
+/// unconditional rows for CFG). `x` is the full noisy sequence (`frames × dim`).
+fn predict_crops(
+    ck: &Checkpoint,
+    crops: &[Crop],
+    x: &[f32],
+    dim: usize,
+    timestep: u32,
+) -> Result<Vec<Vec<f32>>, MocoError> {
+    if crops.is_empty() {
+        return Ok(Vec::new());
+    }
+    let dev = Device::Cpu;
+    let cfg = &ck.model.config;
+    let token = cfg.cond_kind == crate::model::denoiser::CondKind::Token;
+    let t_max = crops.iter().map(|c| c.b - c.a).max().unwrap_or(1);
+    let mut rows: Vec<(usize, bool)> = Vec::new();
+    for (i, c) in crops.iter().enumerate() {
+        match c.cond {
+            CropCond::None => rows.push((i, false)),
+            _ => {
+                rows.push((i, true));
+                rows.push((i, false));
+            }
+        }
+    }
+    let r = rows.len();
+    let cd = cfg.cond_dim;
+    let mut xs = vec![0.0f32; r * t_max * dim];
+    let mut mask = vec![0.0f32; r * t_max];
+    let mut cond = vec![0.0f32; if token { r * cd } else { r * t_max * cd }];
+    let mut keep = vec![0.0f32; r];
+    for (row, &(ci, k)) in rows.iter().enumerate() {
+        let c = &crops[ci];
+        let len = c.b - c.a;
+        xs[row * t_max * dim..row * t_max * dim + len * dim].copy_from_slice(&x[c.a * dim..c.b * dim]);
+        mask[row * t_max..row * t_max + len].fill(1.0);
+        keep[row] = if k { 1.0 } else { 0.0 };
+        match &c.cond {
+            CropCond::Token(e) if token => cond[row * cd..(row + 1) * cd].copy_from_slice(e),
+            CropCond::Sequence(s) if !token => {
+                let mut s = s.clone();
+                ck.cond_stats.normalize(&mut s);
+                cond[row * t_max * cd..row * t_max * cd + len * cd].copy_from_slice(&s);
+            }
+            _ => {}
+        }
+    }
+    let xs = Tensor::from_vec(xs, (r, t_max, dim), &dev)?;
+    let mask = Tensor::from_vec(mask, (r, t_max), &dev)?;
+    let cond = if token {
+        Tensor::from_vec(cond, (r, cd), &dev)?
+    } else {
+        Tensor::from_vec(cond, (r, t_max, cd), &dev)?
+    };
+    let keep = Tensor::from_vec(keep, r, &dev)?;
+    let ts = vec![timestep; r];
+    let c = if token {
+        Condition::Token(&cond)
+    } else {
+        Condition::Sequence(&cond)
+    };
+    let pred = ck.model.forward(
+        &Batch {
+            x_t: &xs,
+            timesteps: &ts,
+            frame_mask: &mask,
+            cond: c,
+            cond_keep: &keep,
+        },
+        false,
+    )?;
+    let mut out = Vec::with_capacity(crops.len());
+    let mut row = 0;
+    for c in crops {
+        let len = c.b - c.a;
+        let p = match c.cond {
+            CropCond::None => {
+                row += 1;
+                pred.narrow(0, row - 1, 1)?
+            }
+            _ => {
+                row += 2;
+                guided(&pred.narrow(0, row - 2, 2)?, c.cfg as f64)?
+            }
+        };
+        out.push(p.narrow(1, 0, len)?.flatten_all()?.to_vec1::<f32>()?);
+    }
+    Ok(out)
+}
+
+/// Σ w·x̂ / Σ w per frame and part (parts' dims from `part_dims`).
+fn assemble(frames: usize, dim: usize, crops: &[&Crop], preds: &[&Vec<f32>], part_dims: &[Vec<usize>]) -> Vec<f32> {
+    let mut num = vec![0.0f32; frames * dim];
+    let mut den = vec![0.0f32; frames * dim];
+    for (c, p) in crops.iter().zip(preds) {
+        for (k, f) in (c.a..c.b).enumerate() {
+            for (pi, dims) in part_dims.iter().enumerate() {
+                let w = c.weights[k][pi];
+                if w == 0.0 {
+                    continue;
+                }
+                for &d in dims {
+                    num[f * dim + d] += w * p[k * dim + d];
+                    den[f * dim + d] += w;
+                }
+            }
+        }
+    }
+    num.iter()
+        .zip(&den)
+        .map(|(n, d)| if d.abs() > 1e-6 { n / d } else { 0.0 })
+        .collect()
+}
+
+/// Generates the scene's motion. `progress(step, total)` is called after every step;
+/// setting `cancel` stops at the next step with [`MocoError::Cancelled`].
+pub fn generate(
+    scene: &Scene,
+    models: &Models,
+    progress: &mut dyn FnMut(usize, usize),
+    cancel: &AtomicBool,
+) -> Result<Generated, MocoError> {
+    scene.validate().map_err(MocoError::Scene)?;
+    if scene.variant == Variant::CombineLast {
+        return combine_last(scene, models, progress, cancel);
+    }
+    let frames = scene.frames();
+    let t2m = models.need(&models.t2m, "T2M", "every scene (its unconditional branch fills gaps)")?;
+    let has_audio = scene
+        .conditions
+        .iter()
+        .any(|c| matches!(c.kind, ConditionKind::Audio { .. }));
+    let prep = prepare(scene, models, frames)?;
+    let modalities = match scene.variant {
+        Variant::TextOnly => Modalities::TextOnly,
+        Variant::AudioOnly => Modalities::AudioOnly,
+        _ => Modalities::All,
+    };
+    let ext = ((scene.transition_secs * FEATURE_FPS) / 2.0).round() as usize;
+    let cond_of = |o: Owner, a: usize, b: usize| -> (CropCond, f32) {
+        match o {
+            Owner::Unconditional => (CropCond::None, 1.0),
+            Owner::Condition(i) => {
+                let c = &scene.conditions[i];
+                match &c.kind {
+                    ConditionKind::Text { .. } => {
+                        (CropCond::Token(prep.text[&i].clone()), c.cfg.unwrap_or(scene.cfg.text))
+                    }
+                    ConditionKind::Audio { .. } => {
+                        let (ca, _) = frame_span(c.start_secs, c.end_secs, frames);
+                        let f = &prep.audio[&i];
+                        (
+                            CropCond::Sequence(f[(a - ca) * AUDIO_FEATURE_DIM..(b - ca) * AUDIO_FEATURE_DIM].to_vec()),
+                            c.cfg.unwrap_or(scene.cfg.audio),
+                        )
+                    }
+                    ConditionKind::Trajectory { .. } => (CropCond::None, 1.0),
+                }
+            }
+        }
+    };
+    // Body crops; Sequence-conditioned ones are S2G's.
+    let mut body_crops: Vec<(bool, Crop)> = Vec::new();
+    let text_asg = resolve(scene, Modalities::TextOnly);
+    let audio_asg = resolve(scene, Modalities::AudioOnly);
+    let text_active: Vec<bool> = text_asg.body.iter().map(|r| r[0] != Owner::Unconditional).collect();
+    let audio_active: Vec<bool> = audio_asg.body.iter().map(|r| r[0] != Owner::Unconditional).collect();
+    // (assignment, its weight where both modalities are active, the other's activity)
+    let assignments: Vec<(Assignment, f32, &Vec<bool>)> = if scene.variant == Variant::WeightedAverage {
+        vec![
+            (text_asg.clone(), scene.gamma, &audio_active),
+            (audio_asg.clone(), 1.0 - scene.gamma, &text_active),
+        ]
+    } else {
+        vec![(resolve(scene, modalities), 1.0, &text_active)]
+    };
+    let single = assignments.len() == 1;
+    for (asg, gamma, other_active) in &assignments {
+        let tracks: Vec<Vec<Owner>> = (0..5).map(|p| asg.body.iter().map(|row| row[p]).collect()).collect();
+        let factor = |o: Owner, f: usize| -> f32 {
+            if single {
+                1.0
+            } else if text_active[f] && audio_active[f] {
+                *gamma
+            } else if o == Owner::Unconditional && other_active[f] {
+                0.0
+            } else {
+                1.0
+            }
+        };
+        for crop in build_crops(&tracks, &factor, ext, scene.transition, &cond_of) {
+            body_crops.push((matches!(crop.cond, CropCond::Sequence(_)), crop));
+        }
+    }
+    let s2g = if body_crops.iter().any(|(a, _)| *a) {
+        Some(models.need(&models.s2g, "S2G", "speech conditions")?)
+    } else {
+        None
+    };
+    // Details crops (S2D): speech owners conditional, elsewhere unconditional.
+    let resolved = resolve(scene, Modalities::All);
+    let s2d = models.s2d.as_ref();
+    let detail_crops: Vec<Crop> = match s2d {
+        Some(_) => build_crops(
+            std::slice::from_ref(&resolved.details),
+            &|_, _| 1.0,
+            ext,
+            Transition::Average,
+            &|o, a, b| match o {
+                Owner::Condition(i) => {
+                    let (seq, _) = cond_of(o, a, b);
+                    (seq, scene.conditions[i].cfg.unwrap_or(scene.cfg.details))
+                }
+                Owner::Unconditional => (CropCond::None, 1.0),
+            },
+        ),
+        None => Vec::new(),
+    };
+    if has_audio && s2d.is_none() {
+        tracing::warn!("no S2D model: hands and face stay at rest");
+    }
+    // Trajectory crops (T2V), one set per path.
+    let t2v = if prep.paths.is_empty() {
+        None
+    } else {
+        Some(models.need(&models.t2v, "T2V", "trajectory conditions")?)
+    };
+    struct TrajCrop {
+        a: usize,
+        b: usize,
+        target: Vec<[f64; 2]>,
+        cond: Vec<f32>,
+        weight: Vec<f32>,
+        cfg: f32,
+    }
+    let mut traj_crops: Vec<TrajCrop> = Vec::new();
+    for (pa, pb, path) in &prep.paths {
+        let wins = windows(*pa, *pb);
+        for (k, &(a, b)) in wins.iter().enumerate() {
+            let (canon, _, _) = canonical_path(&path[a - pa..b - pa]);
+            traj_crops.push(TrajCrop {
+                a,
+                b,
+                target: canon.iter().map(|p| [p.x as f64, p.y as f64]).collect(),
+                cond: canon
+                    .iter()
+                    .flat_map(|p| [p.x / TRAJECTORY_SCALE, p.y / TRAJECTORY_SCALE])
+                    .collect(),
+                weight: (a..b).map(|f| window_weight(&wins, k, f)).collect(),
+                cfg: scene.cfg.trajectory,
+            });
+        }
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(scene.seed);
+    let sched = Schedule::cosine(t2m.model.config.diffusion_steps).respaced(scene.steps);
+    let n_steps = sched.len();
+    let dev = Device::Cpu;
+    let mut b_t = randn(frames * BODY_DIM, &mut rng);
+    let mut d_t = randn(frames * DETAIL_DIM, &mut rng);
+    let body_dims: Vec<Vec<usize>> = BODY_PARTS.iter().map(|&p| body_part_dims(p)).collect();
+    let all_details: Vec<Vec<usize>> = vec![(0..DETAIL_DIM).collect()];
+    let mut b0 = vec![0.0f32; frames * BODY_DIM];
+    let mut d0 = vec![0.0f32; frames * DETAIL_DIM];
+    for i in (0..n_steps).rev() {
+        if cancel.load(Ordering::Relaxed) {
+            return Err(MocoError::Cancelled);
+        }
+        let ts = sched.model_timesteps[i];
+        let (t2m_crops, s2g_crops): (Vec<&Crop>, Vec<&Crop>) = {
+            let mut a = Vec::new();
+            let mut b = Vec::new();
+            for (is_s2g, c) in &body_crops {
+                if *is_s2g {
+                    b.push(c)
+                } else {
+                    a.push(c)
+                }
+            }
+            (a, b)
+        };
+        let own = |v: &[&Crop]| -> Vec<Crop> {
+            v.iter()
+                .map(|c| Crop {
+                    a: c.a,
+                    b: c.b,
+                    cond: c.cond.clone(),
+                    cfg: c.cfg,
+                    weights: Vec::new(),
+                })
+                .collect()
+        };
+        let p_t2m = predict_crops(t2m, &own(&t2m_crops), &b_t, BODY_DIM, ts)?;
+        let p_s2g = match s2g {
+            Some(m) => predict_crops(m, &own(&s2g_crops), &b_t, BODY_DIM, ts)?,
+            None => Vec::new(),
+        };
+        let crops: Vec<&Crop> = t2m_crops.iter().chain(s2g_crops.iter()).copied().collect();
+        let preds: Vec<&Vec<f32>> = p_t2m.iter().chain(p_s2g.iter()).collect();
+        b0 = assemble(frames, BODY_DIM, &crops, &preds, &body_dims);
+        // Trajectory: T2V's velocities (L-BFGS-guided) replace the root velocity dims.
+        if let Some(t2v) = t2v {
+            let vel_x: Vec<f32> = (0..frames)
+                .flat_map(|f| b_t[f * BODY_DIM + 1..f * BODY_DIM + 4].to_vec())
+                .collect();
+            let tc: Vec<Crop> = traj_crops
+                .iter()
+                .map(|c| Crop {
+                    a: c.a,
+                    b: c.b,
+                    cond: CropCond::Sequence(c.cond.clone()),
+                    cfg: c.cfg,
+                    weights: Vec::new(),
+                })
+                .collect();
+            let preds = predict_crops(t2v, &tc, &vel_x, 3, ts)?;
+            let mut num = vec![0.0f32; frames * 3];
+            let mut den = vec![0.0f32; frames];
+            for (c, p) in traj_crops.iter().zip(preds) {
+                let mut v = p.clone();
+                t2v.stats.denormalize(&mut v);
+                let mut v = if scene.trajectory_guidance {
+                    let prior: Vec<[f64; 3]> = v
+                        .chunks_exact(3)
+                        .map(|x| [x[0] as f64, x[1] as f64, x[2] as f64])
+                        .collect();
+                    guide_velocities(&prior, &c.target, 20)
+                        .iter()
+                        .flat_map(|x| [x[0] as f32, x[1] as f32, x[2] as f32])
+                        .collect()
+                } else {
+                    v
+                };
+                t2v.stats.normalize(&mut v);
+                for (k, f) in (c.a..c.b).enumerate() {
+                    for d in 0..3 {
+                        num[f * 3 + d] += c.weight[k] * v[k * 3 + d];
+                    }
+                    den[f] += c.weight[k];
+                }
+            }
+            for f in 0..frames {
+                if den[f] > 1e-6 {
+                    for d in 0..3 {
+                        b0[f * BODY_DIM + 1 + d] = num[f * 3 + d] / den[f];
+                    }
+                }
+            }
+        }
+        if let Some(s2d) = s2d {
+            let own_d = own(&detail_crops.iter().collect::<Vec<_>>());
+            let p = predict_crops(s2d, &own_d, &d_t, DETAIL_DIM, ts)?;
+            let refs: Vec<&Crop> = detail_crops.iter().collect();
+            let prefs: Vec<&Vec<f32>> = p.iter().collect();
+            d0 = assemble(frames, DETAIL_DIM, &refs, &prefs, &all_details);
+        }
+        let step = |x0: &[f32], xt: &[f32], dim: usize, rng: &mut ChaCha8Rng| -> Result<Vec<f32>, MocoError> {
+            let x0t = Tensor::from_vec(x0.to_vec(), (frames, dim), &dev)?;
+            let noise = Tensor::from_vec(randn(frames * dim, rng), (frames, dim), &dev)?;
+            let next = match scene.step_rule {
+                StepRule::Ddpm => {
+                    sched.ddpm_step(&x0t, &Tensor::from_vec(xt.to_vec(), (frames, dim), &dev)?, i, &noise)?
+                }
+                StepRule::Renoise => sched.renoise_step(&x0t, i, &noise)?,
+            };
+            Ok(next.flatten_all()?.to_vec1::<f32>()?)
+        };
+        b_t = step(&b0, &b_t, BODY_DIM, &mut rng)?;
+        d_t = step(&d0, &d_t, DETAIL_DIM, &mut rng)?;
+        progress(n_steps - i, n_steps);
+    }
+    finish(t2m, s2d, b0, d0, &prep, frames, resolved)
+}
+
+/// Denormalises x̂0 and decodes it into a placed motion.
+#[allow(clippy::too_many_arguments)]
+fn finish(
+    t2m: &Checkpoint,
+    s2d: Option<&Checkpoint>,
+    mut body: Vec<f32>,
+    mut details: Vec<f32>,
+    prep: &Prepared,
+    frames: usize,
+    assignment: Assignment,
+) -> Result<Generated, MocoError> {
+    t2m.stats.denormalize(&mut body);
+    // A path that starts with the scene puts the character at its start, facing along it.
+    let placement = match prep.paths.iter().find(|(a, _, _)| *a == 0) {
+        Some((_, _, path)) => {
+            let (_, start, yaw) = canonical_path(path);
+            Placement {
+                xy: start,
+                yaw: wrap_angle(yaw),
+                ground_z: 0.0,
+            }
+        }
+        None => Placement::default(),
+    };
+    let mut motion = decode_body(&body, FEATURE_FPS, placement);
+    match s2d {
+        Some(s2d) => {
+            s2d.stats.denormalize(&mut details);
+            apply_details(&mut motion, &details);
+        }
+        None => details.clear(),
+    }
+    debug_assert_eq!(motion.frame_count(), frames);
+    Ok(Generated {
+        motion,
+        assignment,
+        body,
+        details,
+    })
+}
+
+/// The combine-only-at-the-last-step baseline: text-only and audio-only sampled apart,
+/// their final x̂0 combined per part by the MOCO masks.
+fn combine_last(
+    scene: &Scene,
+    models: &Models,
+    progress: &mut dyn FnMut(usize, usize),
+    cancel: &AtomicBool,
+) -> Result<Generated, MocoError> {
+    let mut s = scene.clone();
+    let total = 2 * scene.steps;
+    s.variant = Variant::TextOnly;
+    let text = generate(&s, models, &mut |k, _| progress(k, total), cancel)?;
+    s.variant = Variant::AudioOnly;
+    let audio = generate(&s, models, &mut |k, _| progress(scene.steps + k, total), cancel)?;
+    let asg = resolve(scene, Modalities::All);
+    let frames = scene.frames();
+    let mut body = text.body.clone();
+    for f in 0..frames {
+        for (p, part) in BODY_PARTS.iter().enumerate() {
+            let from_audio = matches!(asg.body[f][p], Owner::Condition(i) if matches!(scene.conditions[i].kind, ConditionKind::Audio { .. }));
+            if from_audio {
+                for d in body_part_dims(*part) {
+                    body[f * BODY_DIM + d] = audio.body[f * BODY_DIM + d];
+                }
+            }
+        }
+    }
+    let t2m = models.need(&models.t2m, "T2M", "every scene")?;
+    let mut normed = body.clone();
+    t2m.stats.normalize(&mut normed);
+    let prep = prepare(scene, models, frames)?;
+    let mut details = audio.details.clone();
+    if let Some(s2d) = models.s2d.as_ref() {
+        s2d.stats.normalize(&mut details);
+    }
+    finish(t2m, models.s2d.as_ref(), normed, details, &prep, frames, asg)
+}
+
+/// Root path of a generated motion, for trajectory metrics.
+pub fn root_path(body: &[f32]) -> Vec<[f64; 2]> {
+    let v: Vec<[f64; 3]> = body
+        .chunks_exact(BODY_DIM)
+        .map(|f| [f[1] as f64, f[2] as f64, f[3] as f64])
+        .collect();
+    integrate(&v)
+}

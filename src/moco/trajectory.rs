@@ -1,0 +1,241 @@
+//! Trajectory control: walk paths resampled to the frame rate, the forward kinematics
+//! of root velocities (heading-frame XY velocity + yaw rate, integrated), and L-BFGS
+//! guidance (eq. 12) that pulls T2V's predicted velocities onto the path.
+
+use argmin::core::{CostFunction, Executor, Gradient};
+use argmin::solver::linesearch::MoreThuenteLineSearch;
+use argmin::solver::quasinewton::LBFGS;
+use glam::Vec2;
+
+/// A polyline resampled to `frames` points at constant speed along its length.
+pub fn resample_path(points: &[[f32; 2]], frames: usize) -> Vec<Vec2> {
+    let pts: Vec<Vec2> = points.iter().map(|p| Vec2::new(p[0], p[1])).collect();
+    if pts.is_empty() || frames == 0 {
+        return Vec::new();
+    }
+    let mut cum = vec![0.0f32];
+    for w in pts.windows(2) {
+        let last = cum[cum.len() - 1];
+        cum.push(last + (w[1] - w[0]).length());
+    }
+    let total = cum[cum.len() - 1];
+    if pts.len() == 1 || total <= 0.0 {
+        return vec![pts[0]; frames];
+    }
+    (0..frames)
+        .map(|k| {
+            let s = if frames == 1 {
+                0.0
+            } else {
+                total * k as f32 / (frames - 1) as f32
+            };
+            let i = cum.partition_point(|&c| c < s).clamp(1, pts.len() - 1);
+            let (a, b) = (cum[i - 1], cum[i]);
+            let t = if b > a { (s - a) / (b - a) } else { 0.0 };
+            pts[i - 1].lerp(pts[i], t.clamp(0.0, 1.0))
+        })
+        .collect()
+}
+
+/// Heading (radians, our convention: 0 faces −Y) of a direction on the floor.
+pub fn heading_of(dir: Vec2) -> f32 {
+    // Forward at yaw θ is (sin θ, −cos θ).
+    dir.x.atan2(-dir.y)
+}
+
+/// A path moved to start at the origin and turned so its first direction faces our
+/// canonical forward (−Y): what T2V sees. Returns it with the start point and heading.
+pub fn canonical_path(path: &[Vec2]) -> (Vec<Vec2>, Vec2, f32) {
+    if path.is_empty() {
+        return (Vec::new(), Vec2::ZERO, 0.0);
+    }
+    let start = path[0];
+    // The first direction at least 5 cm away, so a tiny first segment does not decide.
+    let dir = path
+        .iter()
+        .map(|p| *p - start)
+        .find(|d| d.length() > 0.05)
+        .unwrap_or(Vec2::new(0.0, -1.0));
+    let yaw = heading_of(dir);
+    let (s, c) = (-yaw).sin_cos();
+    let out = path.iter().map(|p| {
+        let d = *p - start;
+        Vec2::new(c * d.x - s * d.y, s * d.x + c * d.y)
+    });
+    (out.collect(), start, yaw)
+}
+
+/// Root positions from velocities `(vx, vy, ω)` per frame (heading frame, metres and
+/// radians per frame), starting at the origin with heading 0: the decoder's integration.
+pub fn integrate(v: &[[f64; 3]]) -> Vec<[f64; 2]> {
+    let mut out = Vec::with_capacity(v.len());
+    let (mut x, mut y, mut yaw) = (0.0f64, 0.0f64, 0.0f64);
+    for vt in v {
+        out.push([x, y]);
+        let (s, c) = yaw.sin_cos();
+        x += c * vt[0] - s * vt[1];
+        y += s * vt[0] + c * vt[1];
+        yaw += vt[2];
+    }
+    out
+}
+
+/// ‖FK(v) − path‖² summed over frames, plus `reg`·‖v − v̂0‖² to stay near the prediction.
+struct PathCost<'a> {
+    target: &'a [[f64; 2]],
+    prior: &'a [[f64; 3]],
+    reg: f64,
+}
+
+impl PathCost<'_> {
+    fn unpack(p: &[f64]) -> Vec<[f64; 3]> {
+        p.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
+    }
+}
+
+impl CostFunction for PathCost<'_> {
+    type Param = Vec<f64>;
+    type Output = f64;
+    fn cost(&self, p: &Vec<f64>) -> Result<f64, argmin::core::Error> {
+        let v = Self::unpack(p);
+        let pos = integrate(&v);
+        let mut c = 0.0;
+        for (q, t) in pos.iter().zip(self.target) {
+            c += (q[0] - t[0]).powi(2) + (q[1] - t[1]).powi(2);
+        }
+        for (a, b) in v.iter().zip(self.prior) {
+            c += self.reg * ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2));
+        }
+        Ok(c)
+    }
+}
+
+impl Gradient for PathCost<'_> {
+    type Param = Vec<f64>;
+    type Gradient = Vec<f64>;
+    /// Analytic: with e_t = pos_t − c_t and E_k = Σ_{t>k} e_t, ∂/∂u_k = 2 R(yaw_k)ᵀ E_k and
+    /// ∂/∂ω_j = Σ_{k>j} 2 (R′(yaw_k) u_k)·E_k.
+    fn gradient(&self, p: &Vec<f64>) -> Result<Vec<f64>, argmin::core::Error> {
+        let v = Self::unpack(p);
+        let n = v.len();
+        let pos = integrate(&v);
+        let mut yaw = vec![0.0f64; n];
+        for k in 1..n {
+            yaw[k] = yaw[k - 1] + v[k - 1][2];
+        }
+        let mut g = vec![0.0f64; 3 * n];
+        let mut e_suffix = [0.0f64; 2];
+        let mut w_suffix = 0.0f64;
+        for k in (0..n).rev() {
+            // E_k sums the errors of frames after k (velocity k moves frame k + 1 on).
+            let (s, c) = yaw[k].sin_cos();
+            let u = v[k];
+            g[3 * k] = 2.0 * (c * e_suffix[0] + s * e_suffix[1]);
+            g[3 * k + 1] = 2.0 * (-s * e_suffix[0] + c * e_suffix[1]);
+            g[3 * k + 2] = w_suffix;
+            let ru = [-s * u[0] - c * u[1], c * u[0] - s * u[1]];
+            w_suffix += 2.0 * (ru[0] * e_suffix[0] + ru[1] * e_suffix[1]);
+            let e = [pos[k][0] - self.target[k][0], pos[k][1] - self.target[k][1]];
+            e_suffix[0] += e[0];
+            e_suffix[1] += e[1];
+        }
+        for (k, b) in self.prior.iter().enumerate() {
+            for d in 0..3 {
+                g[3 * k + d] += 2.0 * self.reg * (v[k][d] - b[d]);
+            }
+        }
+        Ok(g)
+    }
+}
+
+/// Refines predicted velocities so their integrated path follows `target` (both from
+/// the origin, heading 0); `iters` L-BFGS iterations. Falls back to the prediction if
+/// the solver fails.
+pub fn guide_velocities(prior: &[[f64; 3]], target: &[[f64; 2]], iters: u64) -> Vec<[f64; 3]> {
+    let problem = PathCost {
+        target,
+        prior,
+        reg: 1e-3,
+    };
+    let init: Vec<f64> = prior.iter().flat_map(|v| v.iter().copied()).collect();
+    let solver = LBFGS::new(MoreThuenteLineSearch::new(), 7);
+    let run = Executor::new(problem, solver)
+        .configure(|s| s.param(init).max_iters(iters))
+        .run();
+    match run {
+        Ok(r) => match argmin::core::State::get_best_param(r.state()) {
+            Some(p) => PathCost::unpack(p),
+            None => prior.to_vec(),
+        },
+        Err(e) => {
+            tracing::warn!("trajectory guidance failed: {e}");
+            prior.to_vec()
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gradient_matches_finite_differences() {
+        let prior: Vec<[f64; 3]> = (0..12)
+            .map(|k| [0.02 * (k as f64).sin(), -0.05, 0.03 * (k as f64 * 0.7).cos()])
+            .collect();
+        let target: Vec<[f64; 2]> = (0..12).map(|k| [0.1 * k as f64, -0.02 * k as f64]).collect();
+        let cost = PathCost {
+            target: &target,
+            prior: &prior,
+            reg: 0.1,
+        };
+        let p: Vec<f64> = prior.iter().flat_map(|v| v.iter().map(|x| x + 0.01)).collect();
+        let g = cost.gradient(&p).unwrap();
+        for i in 0..p.len() {
+            let mut a = p.clone();
+            let mut b = p.clone();
+            a[i] += 1e-6;
+            b[i] -= 1e-6;
+            let fd = (cost.cost(&a).unwrap() - cost.cost(&b).unwrap()) / 2e-6;
+            assert!((fd - g[i]).abs() < 1e-4 * (1.0 + fd.abs()), "dim {i}: {fd} vs {}", g[i]);
+        }
+    }
+
+    #[test]
+    fn guidance_pulls_a_straight_walk_onto_a_curve() {
+        let n = 60;
+        let prior: Vec<[f64; 3]> = (0..n).map(|_| [0.0, -0.06, 0.0]).collect();
+        let target: Vec<[f64; 2]> = (0..n)
+            .map(|k| {
+                let a = k as f64 * 0.02;
+                [1.5 * (1.0 - a.cos()), -1.5 * a.sin()]
+            })
+            .collect();
+        let before: f64 = integrate(&prior)
+            .iter()
+            .zip(&target)
+            .map(|(p, t)| ((p[0] - t[0]).powi(2) + (p[1] - t[1]).powi(2)).sqrt())
+            .sum::<f64>()
+            / n as f64;
+        let v = guide_velocities(&prior, &target, 30);
+        let after: f64 = integrate(&v)
+            .iter()
+            .zip(&target)
+            .map(|(p, t)| ((p[0] - t[0]).powi(2) + (p[1] - t[1]).powi(2)).sqrt())
+            .sum::<f64>()
+            / n as f64;
+        assert!(after < 0.2 * before && after < 0.02, "{before} → {after}");
+    }
+
+    #[test]
+    fn paths_resample_evenly_and_canonicalise() {
+        let p = resample_path(&[[0.0, 0.0], [0.0, -1.0], [1.0, -1.0]], 5);
+        assert_eq!(p.len(), 5);
+        assert!((p[2] - Vec2::new(0.0, -1.0)).length() < 1e-5);
+        assert!((p[4] - Vec2::new(1.0, -1.0)).length() < 1e-5);
+        let (c, start, yaw) = canonical_path(&[Vec2::new(2.0, 3.0), Vec2::new(3.0, 3.0)]);
+        assert_eq!(start, Vec2::new(2.0, 3.0));
+        // Heading toward +X; canonical forward is −Y.
+        assert!((c[1] - Vec2::new(0.0, -1.0)).length() < 1e-5, "{:?} yaw {yaw}", c[1]);
+    }
+}
