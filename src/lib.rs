@@ -11,6 +11,7 @@ pub mod app;
 pub mod body;
 pub mod cli;
 pub mod encode;
+pub mod eval;
 pub mod export;
 pub mod moco;
 pub mod model;

@@ -53,6 +53,11 @@ pub enum Command {
         #[arg(long)]
         stick: Option<PathBuf>,
     },
+    /// Measure speed and memory; prints JSON.
+    Bench {
+        #[command(subcommand)]
+        what: BenchCommand,
+    },
     /// Render a motion file (BVH or BEAT2 .npz) as stick-figure PNGs, retargeted onto the
     /// SMPL-X skeleton, for checking by eye.
     Stick {
@@ -84,6 +89,31 @@ pub enum EncodeCommand {
     Audio {
         /// A WAV, MP3, FLAC or OGG file.
         file: PathBuf,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+pub enum BenchCommand {
+    /// Seconds to encode one minute of audio and one prompt.
+    Encode {
+        #[arg(long, default_value = "../shared/data/beat2/2_scott_0_1_1.wav")]
+        audio: PathBuf,
+    },
+    /// Each denoiser's ms per frame (with CFG) at batch 1 and 32, parameters, FLOPs.
+    Denoiser {
+        #[arg(long, default_value = "models")]
+        models: PathBuf,
+        #[arg(long, default_value_t = 120)]
+        frames: usize,
+    },
+    /// Whole-scene generation of a 54 s, 9-clip scene at 100 and 20 steps.
+    Generate {
+        #[arg(long, default_value = "models")]
+        models: PathBuf,
+        #[arg(long, default_value = "../shared/data/beat2/2_scott_0_1_1.wav")]
+        audio: PathBuf,
+        #[arg(long, value_delimiter = ',', default_values_t = vec![100usize, 20])]
+        steps: Vec<usize>,
     },
 }
 
@@ -260,6 +290,17 @@ pub fn run(cli: Cli) -> Result<()> {
                 t0.elapsed().as_secs_f32(),
                 out.display()
             );
+            Ok(())
+        }
+        Some(Command::Bench { what }) => {
+            let v = match what {
+                BenchCommand::Encode { audio } => crate::eval::bench::bench_encode(&audio)?,
+                BenchCommand::Denoiser { models, frames } => crate::eval::bench::bench_denoiser(&models, frames)?,
+                BenchCommand::Generate { models, audio, steps } => {
+                    crate::eval::bench::bench_generate(&models, &audio, &steps)?
+                }
+            };
+            println!("{}", serde_json::to_string_pretty(&v)?);
             Ok(())
         }
         Some(Command::Stick {

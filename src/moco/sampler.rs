@@ -69,6 +69,34 @@ impl Models {
         }
     }
 
+    /// The body models denoise one shared sequence, so they must share its
+    /// normalisation (T2V: the root-velocity dims of it).
+    pub fn check_shared_stats(&self) -> Result<(), MocoError> {
+        let Some(t2m) = &self.t2m else { return Ok(()) };
+        let close = |a: &[f32], b: &[f32]| {
+            a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-4 * (1.0 + x.abs()))
+        };
+        if let Some(s2g) = &self.s2g {
+            if !close(&s2g.stats.mean, &t2m.stats.mean) || !close(&s2g.stats.std, &t2m.stats.std) {
+                return Err(MocoError::Scene(format!(
+                    "{} and {} were trained on different dataset normalisations: retrain S2G on the same `moco dataset build`",
+                    t2m.dir.display(),
+                    s2g.dir.display()
+                )));
+            }
+        }
+        if let Some(t2v) = &self.t2v {
+            if !close(&t2v.stats.mean, &t2m.stats.mean[1..4]) || !close(&t2v.stats.std, &t2m.stats.std[1..4]) {
+                return Err(MocoError::Scene(format!(
+                    "{} and {} were trained on different dataset normalisations: retrain T2V on the same `moco dataset build`",
+                    t2m.dir.display(),
+                    t2v.dir.display()
+                )));
+            }
+        }
+        Ok(())
+    }
+
     fn need<'a>(&'a self, m: &'a Option<Checkpoint>, name: &str, why: &str) -> Result<&'a Checkpoint, MocoError> {
         m.as_ref().ok_or_else(|| {
             MocoError::Scene(format!(
@@ -83,6 +111,8 @@ impl Models {
 
 /// The result of sampling.
 pub struct Generated {
+    /// Seconds spent in each denoiser's forward passes (and L-BFGS for T2V).
+    pub timings: Vec<(&'static str, f64)>,
     pub motion: Motion,
     pub assignment: Assignment,
     /// Denormalised body features, `frames × 205`.
@@ -512,12 +542,16 @@ pub fn generate(
                         (CropCond::Token(prep.text[&i].clone()), c.cfg.unwrap_or(scene.cfg.text))
                     }
                     ConditionKind::Audio { .. } => {
-                        let (ca, _) = frame_span(c.start_secs, c.end_secs, frames);
+                        // Crops reach past the clip into seams; there the speech is silent
+                        // (zero, the clip's mean features).
+                        let (ca, cb) = frame_span(c.start_secs, c.end_secs, frames);
                         let f = &prep.audio[&i];
-                        (
-                            CropCond::Sequence(f[(a - ca) * AUDIO_FEATURE_DIM..(b - ca) * AUDIO_FEATURE_DIM].to_vec()),
-                            c.cfg.unwrap_or(scene.cfg.audio),
-                        )
+                        let mut seq = vec![0.0f32; (b - a) * AUDIO_FEATURE_DIM];
+                        for g in a.max(ca)..b.min(cb) {
+                            let (src, dst) = ((g - ca) * AUDIO_FEATURE_DIM, (g - a) * AUDIO_FEATURE_DIM);
+                            seq[dst..dst + AUDIO_FEATURE_DIM].copy_from_slice(&f[src..src + AUDIO_FEATURE_DIM]);
+                        }
+                        (CropCond::Sequence(seq), c.cfg.unwrap_or(scene.cfg.audio))
                     }
                     ConditionKind::Trajectory { .. } => (CropCond::None, 1.0),
                 }
@@ -624,6 +658,7 @@ pub fn generate(
     let mut d_t = randn(frames * DETAIL_DIM, &mut rng);
     let body_dims: Vec<Vec<usize>> = BODY_PARTS.iter().map(|&p| body_part_dims(p)).collect();
     let all_details: Vec<Vec<usize>> = vec![(0..DETAIL_DIM).collect()];
+    let mut clock = [0.0f64; 4];
     let mut b0 = vec![0.0f32; frames * BODY_DIM];
     let mut d0 = vec![0.0f32; frames * DETAIL_DIM];
     for i in (0..n_steps).rev() {
@@ -654,15 +689,20 @@ pub fn generate(
                 })
                 .collect()
         };
+        let tick = std::time::Instant::now();
         let p_t2m = predict_crops(t2m, &own(&t2m_crops), &b_t, BODY_DIM, ts)?;
+        clock[0] += tick.elapsed().as_secs_f64();
+        let tick = std::time::Instant::now();
         let p_s2g = match s2g {
             Some(m) => predict_crops(m, &own(&s2g_crops), &b_t, BODY_DIM, ts)?,
             None => Vec::new(),
         };
+        clock[1] += tick.elapsed().as_secs_f64();
         let crops: Vec<&Crop> = t2m_crops.iter().chain(s2g_crops.iter()).copied().collect();
         let preds: Vec<&Vec<f32>> = p_t2m.iter().chain(p_s2g.iter()).collect();
         b0 = assemble(frames, BODY_DIM, &crops, &preds, &body_dims);
         // Trajectory: T2V's velocities (L-BFGS-guided) replace the root velocity dims.
+        let tick = std::time::Instant::now();
         if let Some(t2v) = t2v {
             let vel_x: Vec<f32> = (0..frames)
                 .flat_map(|f| b_t[f * BODY_DIM + 1..f * BODY_DIM + 4].to_vec())
@@ -688,7 +728,7 @@ pub fn generate(
                         .chunks_exact(3)
                         .map(|x| [x[0] as f64, x[1] as f64, x[2] as f64])
                         .collect();
-                    guide_velocities(&prior, &c.target, 20)
+                    guide_velocities(&prior, &c.target, 50)
                         .iter()
                         .flat_map(|x| [x[0] as f32, x[1] as f32, x[2] as f32])
                         .collect()
@@ -711,6 +751,8 @@ pub fn generate(
                 }
             }
         }
+        clock[2] += tick.elapsed().as_secs_f64();
+        let tick = std::time::Instant::now();
         if let Some(s2d) = s2d {
             let own_d = own(&detail_crops.iter().collect::<Vec<_>>());
             let p = predict_crops(s2d, &own_d, &d_t, DETAIL_DIM, ts)?;
@@ -718,6 +760,7 @@ pub fn generate(
             let prefs: Vec<&Vec<f32>> = p.iter().collect();
             d0 = assemble(frames, DETAIL_DIM, &refs, &prefs, &all_details);
         }
+        clock[3] += tick.elapsed().as_secs_f64();
         let step = |x0: &[f32], xt: &[f32], dim: usize, rng: &mut ChaCha8Rng| -> Result<Vec<f32>, MocoError> {
             let x0t = Tensor::from_vec(x0.to_vec(), (frames, dim), &dev)?;
             let noise = Tensor::from_vec(randn(frames * dim, rng), (frames, dim), &dev)?;
@@ -733,7 +776,14 @@ pub fn generate(
         d_t = step(&d0, &d_t, DETAIL_DIM, &mut rng)?;
         progress(n_steps - i, n_steps);
     }
-    finish(t2m, s2d, b0, d0, &prep, frames, resolved)
+    let mut g = finish(t2m, s2d, b0, d0, &prep, frames, resolved)?;
+    g.timings = vec![
+        ("t2m", clock[0]),
+        ("s2g", clock[1]),
+        ("t2v", clock[2]),
+        ("s2d", clock[3]),
+    ];
+    Ok(g)
 }
 
 /// Denormalises x̂0 and decodes it into a placed motion.
@@ -770,6 +820,7 @@ fn finish(
     }
     debug_assert_eq!(motion.frame_count(), frames);
     Ok(Generated {
+        timings: Vec::new(),
         motion,
         assignment,
         body,

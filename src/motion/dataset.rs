@@ -543,15 +543,20 @@ pub fn build(args: &BuildArgs) -> Result<BuildSummary, MotionError> {
     }
 
     // Stats over the training frames; windows; shards.
-    let mut body_acc = StatsAccumulator::new(BODY_DIM);
+    // Body stats weigh each source equally: the speech clip moves joints (spine, hips)
+    // that the retargeted mocap barely does, and all body models share one normalisation.
+    let mut body_accs: BTreeMap<String, StatsAccumulator> = BTreeMap::new();
     let mut detail_acc = StatsAccumulator::new(DETAIL_DIM);
     for c in clips.iter().filter(|c| !c.val) {
-        body_acc.add(&c.body);
+        body_accs
+            .entry(c.info.source.clone())
+            .or_insert_with(|| StatsAccumulator::new(BODY_DIM))
+            .add(&c.body);
         if let Some(d) = &c.details {
             detail_acc.add(d);
         }
     }
-    let body_stats = body_acc.finish();
+    let body_stats = StatsAccumulator::balanced(&body_accs.values().collect::<Vec<_>>());
     let detail_stats = detail_acc.finish();
     FeatureStats::save_many(
         &[("body_", &body_stats), ("details_", &detail_stats)],

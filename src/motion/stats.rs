@@ -7,8 +7,9 @@ use safetensors::tensor::{Dtype, TensorView};
 
 use super::MotionError;
 
-/// Smallest std used for normalising, so constant features do not blow up.
-pub const MIN_STD: f32 = 1e-4;
+/// Smallest std used for normalising, so (nearly) constant features do not blow up
+/// when another source moves them.
+pub const MIN_STD: f32 = 1e-2;
 
 /// Mean and standard deviation of each feature.
 #[derive(Clone, Debug, PartialEq)]
@@ -56,6 +57,30 @@ impl StatsAccumulator {
 
     pub fn count(&self) -> u64 {
         self.count
+    }
+
+    /// Stats that weigh several sources equally (mean of the sources' means; variance
+    /// of the mixture), so a small source (one speech clip) is not drowned by a large one.
+    pub fn balanced(sources: &[&StatsAccumulator]) -> FeatureStats {
+        let sources: Vec<&&StatsAccumulator> = sources.iter().filter(|s| s.count > 0).collect();
+        let dim = sources.first().map(|s| s.sum.len()).unwrap_or(0);
+        let k = sources.len().max(1) as f64;
+        let mut mean = vec![0.0f64; dim];
+        let mut second = vec![0.0f64; dim];
+        for s in &sources {
+            let n = s.count as f64;
+            for d in 0..dim {
+                mean[d] += s.sum[d] / n / k;
+                second[d] += s.sum_sq[d] / n / k;
+            }
+        }
+        let std = (0..dim)
+            .map(|d| ((second[d] - mean[d] * mean[d]).max(0.0).sqrt() as f32).max(MIN_STD))
+            .collect();
+        FeatureStats {
+            mean: mean.into_iter().map(|m| m as f32).collect(),
+            std,
+        }
     }
 
     pub fn finish(&self) -> FeatureStats {
@@ -161,6 +186,12 @@ mod tests {
         let s = acc.finish();
         assert_eq!(s.mean, vec![2.0, 5.0]);
         assert_eq!(s.std, vec![1.0, MIN_STD]);
+        let mut other = StatsAccumulator::new(2);
+        other.add(&[10.0, 5.0]);
+        let b = StatsAccumulator::balanced(&[&acc, &other]);
+        // Means 2 and 10 weigh equally; the mixture's spread includes the gap.
+        assert_eq!(b.mean, vec![6.0, 5.0]);
+        assert!((b.std[0] - (0.5f32 * (1.0 + 4.0 * 4.0) + 0.5 * 16.0).sqrt()).abs() < 1e-5);
         let mut v = vec![3.0, 5.0];
         s.normalize(&mut v);
         assert_eq!(v, vec![1.0, 0.0]);

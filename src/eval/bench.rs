@@ -1,0 +1,317 @@
+//! `moco bench …`: speed and memory, printed as JSON.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use serde_json::{json, Value};
+
+use crate::encode::audio::{analyze, load_audio, AudioClip};
+use crate::encode::text::TextEncoder;
+use crate::encode::vad::{default_weights, SileroVad};
+use crate::moco::sampler::{generate, Models};
+use crate::moco::scene::{ConditionKind, Scene, SceneCondition};
+use crate::model::checkpoint::{save_checkpoint, CheckpointMeta};
+use crate::model::denoiser::{Batch, CondKind, Condition, Config, Denoiser, ModelKind};
+use crate::model::train::dims_of;
+use crate::motion::dataset::peak_memory_mib;
+use crate::motion::features::FEATURE_LAYOUT_VERSION;
+use crate::motion::stats::FeatureStats;
+
+/// Measured f32 matmul throughput of this machine (GFLOP/s), 1024³ products.
+pub fn matmul_gflops() -> Result<f64> {
+    let dev = Device::Cpu;
+    let a = Tensor::randn(0f32, 1.0, (1024, 1024), &dev)?;
+    let b = Tensor::randn(0f32, 1.0, (1024, 1024), &dev)?;
+    let _ = a.matmul(&b)?;
+    let reps = 10;
+    let t = Instant::now();
+    for _ in 0..reps {
+        let _ = a.matmul(&b)?;
+    }
+    Ok(2.0 * 1024f64.powi(3) * reps as f64 / t.elapsed().as_secs_f64() / 1e9)
+}
+
+/// Seconds to encode one minute of audio and one prompt.
+pub fn bench_encode(audio: &Path) -> Result<Value> {
+    let t = Instant::now();
+    let text = TextEncoder::load_default()?;
+    let text_load = t.elapsed().as_secs_f64();
+    let prompts = [
+        "walk forwards",
+        "a person waves the right hand",
+        "run in a circle",
+        "sit down slowly",
+        "jump twice",
+        "bow politely",
+    ];
+    let _ = text.embed("warm up")?;
+    let t = Instant::now();
+    for p in prompts {
+        let _ = text.embed(p)?;
+    }
+    let per_prompt = t.elapsed().as_secs_f64() / prompts.len() as f64;
+    let t = Instant::now();
+    let vad = SileroVad::load(&default_weights())?;
+    let vad_load = t.elapsed().as_secs_f64();
+    let clip = load_audio(audio)?;
+    let minute = AudioClip {
+        samples: clip.samples.iter().copied().cycle().take(60 * 16_000).collect(),
+        ..clip
+    };
+    let t = Instant::now();
+    let feats = analyze(&minute, Some(&vad))?;
+    let audio_secs = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let _ = analyze(&minute, None)?;
+    let audio_energy_secs = t.elapsed().as_secs_f64();
+    Ok(json!({
+        "benchmark": "encode",
+        "text_model_load_secs": text_load,
+        "text_secs_per_prompt": per_prompt,
+        "vad_model_load_secs": vad_load,
+        "audio_minute_secs_with_silero": audio_secs,
+        "audio_minute_secs_energy_vad": audio_energy_secs,
+        "audio_frames": feats.frames,
+        "audio_source": audio.display().to_string(),
+        "threads": candle_core::utils::get_num_threads(),
+    }))
+}
+
+fn config_for(models: &Path, kind: ModelKind) -> (Config, bool) {
+    let p = models.join(kind.name()).join("config.json");
+    match std::fs::read_to_string(&p)
+        .ok()
+        .and_then(|t| serde_json::from_str::<CheckpointMeta>(&t).ok())
+    {
+        Some(m) => (m.model, true),
+        None => {
+            let (input, cond) = dims_of(kind);
+            let mut c = Config::default_for(kind, cond);
+            c.input_dim = input;
+            (c, false)
+        }
+    }
+}
+
+/// Denoiser speed (Table 3 style): ms per frame with CFG at batch 1 and 32.
+pub fn bench_denoiser(models: &Path, frames: usize) -> Result<Value> {
+    let dev = Device::Cpu;
+    let peak = matmul_gflops()?;
+    let mut rows = Vec::new();
+    for kind in [ModelKind::T2m, ModelKind::S2g, ModelKind::T2v, ModelKind::S2d] {
+        let (config, from_checkpoint) = config_for(models, kind);
+        let vm = VarMap::new();
+        let model = Denoiser::new(config.clone(), VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
+        let params = Denoiser::parameter_count(&config);
+        let flops = Denoiser::flops_per_frame(&config, frames);
+        let mut per_batch = Vec::new();
+        for batch in [1usize, 32] {
+            let rows_n = 2 * batch; // conditional + unconditional (CFG)
+            let x = Tensor::randn(0f32, 1.0, (rows_n, frames, config.input_dim), &dev)?;
+            let mask = Tensor::ones((rows_n, frames), DType::F32, &dev)?;
+            let cond = match config.cond_kind {
+                CondKind::Token => Tensor::randn(0f32, 1.0, (rows_n, config.cond_dim), &dev)?,
+                CondKind::Sequence => Tensor::randn(0f32, 1.0, (rows_n, frames, config.cond_dim), &dev)?,
+            };
+            let keep = Tensor::ones(rows_n, DType::F32, &dev)?;
+            let ts = vec![50u32; rows_n];
+            let run = || -> Result<()> {
+                let c = match config.cond_kind {
+                    CondKind::Token => Condition::Token(&cond),
+                    CondKind::Sequence => Condition::Sequence(&cond),
+                };
+                model.forward(
+                    &Batch {
+                        x_t: &x,
+                        timesteps: &ts,
+                        frame_mask: &mask,
+                        cond: c,
+                        cond_keep: &keep,
+                    },
+                    false,
+                )?;
+                Ok(())
+            };
+            run()?;
+            let reps = if batch == 1 { 10 } else { 2 };
+            let t = Instant::now();
+            for _ in 0..reps {
+                run()?;
+            }
+            let secs = t.elapsed().as_secs_f64() / reps as f64;
+            let ms_per_frame = secs * 1e3 / (batch * frames) as f64;
+            let achieved = flops * 2.0 * (batch * frames) as f64 / secs / 1e9;
+            per_batch.push(json!({
+                "batch": batch,
+                "ms_per_frame_with_cfg": ms_per_frame,
+                "forward_secs": secs,
+                "gflops": achieved,
+                "share_of_matmul_peak": achieved / peak,
+            }));
+        }
+        rows.push(json!({
+            "model": kind.name(),
+            "config_from": if from_checkpoint { "checkpoint" } else { "defaults" },
+            "latent": config.latent, "layers": config.layers, "heads": config.heads, "ff": config.ff,
+            "parameters": params,
+            "flops_per_frame_one_pass": flops,
+            "window_frames": frames,
+            "runs": per_batch,
+        }));
+    }
+    Ok(
+        json!({ "benchmark": "denoiser", "matmul_gflops": peak, "threads": candle_core::utils::get_num_threads(), "models": rows }),
+    )
+}
+
+/// The paper's demo size: a 54 s scene with nine clips (text, speech, a walk path).
+pub fn demo_54s_scene(audio: &Path) -> Scene {
+    let mut s = Scene::new(54.0);
+    let text = |p: &str, a: f32, b: f32| SceneCondition {
+        kind: ConditionKind::Text { prompt: p.into() },
+        start_secs: a,
+        end_secs: b,
+        parts: vec![],
+        cfg: None,
+    };
+    let speech = |off: f32, a: f32, b: f32| SceneCondition {
+        kind: ConditionKind::Audio {
+            file: audio.to_path_buf(),
+            offset_secs: off,
+            gain: 1.0,
+        },
+        start_secs: a,
+        end_secs: b,
+        parts: vec![],
+        cfg: None,
+    };
+    s.conditions = vec![
+        text("a person walks forward", 0.0, 8.0),
+        speech(2.0, 3.0, 14.0),
+        text("a person walks while turning left", 8.0, 16.0),
+        text("a person waves the right hand", 16.0, 22.0),
+        speech(20.0, 20.0, 34.0),
+        text("a person runs forward", 24.0, 30.0),
+        SceneCondition {
+            kind: ConditionKind::Trajectory {
+                points: vec![[0.0, 0.0], [0.0, -4.0], [3.0, -6.0], [6.0, -5.0]],
+            },
+            start_secs: 30.0,
+            end_secs: 40.0,
+            parts: vec![],
+            cfg: None,
+        },
+        text("a person bows", 40.0, 46.0),
+        speech(40.0, 44.0, 54.0),
+    ];
+    s
+}
+
+/// Models for benchmarking: the trained ones where present, random weights of the
+/// default sizes elsewhere (speed does not depend on the weights).
+fn bench_models(models: &Path, scratch: &Path) -> Result<(Models, Vec<Value>)> {
+    let dev = Device::Cpu;
+    let mut notes = Vec::new();
+    for kind in [ModelKind::T2m, ModelKind::S2g, ModelKind::T2v, ModelKind::S2d] {
+        let src = models.join(kind.name());
+        let dst = scratch.join(kind.name());
+        if src.join("model.safetensors").exists() {
+            std::fs::create_dir_all(&dst)?;
+            for f in ["config.json", "model.safetensors", "stats.safetensors"] {
+                std::fs::copy(src.join(f), dst.join(f))
+                    .with_context(|| format!("copying {}", src.join(f).display()))?;
+            }
+            notes.push(json!({"model": kind.name(), "weights": "trained"}));
+            continue;
+        }
+        let (config, _) = config_for(models, kind);
+        let vm = VarMap::new();
+        Denoiser::new(config.clone(), VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
+        let weights = vm
+            .data()
+            .lock()
+            .map_err(|_| anyhow::anyhow!("poisoned"))?
+            .iter()
+            .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
+            .collect();
+        let t2m_stats = scratch.join("t2m").join("stats.safetensors");
+        let stats = match kind {
+            ModelKind::T2v => FeatureStats::load(&t2m_stats, "", 205)
+                .map(|s| FeatureStats {
+                    mean: s.mean[1..4].to_vec(),
+                    std: s.std[1..4].to_vec(),
+                })
+                .unwrap_or(FeatureStats {
+                    mean: vec![0.0; 3],
+                    std: vec![1.0; 3],
+                }),
+            _ => FeatureStats::load(&t2m_stats, "", config.input_dim).unwrap_or(FeatureStats {
+                mean: vec![0.0; config.input_dim],
+                std: vec![1.0; config.input_dim],
+            }),
+        };
+        let cond = FeatureStats {
+            mean: vec![0.0; config.cond_dim],
+            std: vec![1.0; config.cond_dim],
+        };
+        let meta = CheckpointMeta {
+            model: config,
+            feature_layout_version: FEATURE_LAYOUT_VERSION,
+            condition: "benchmark".into(),
+            stats: "stats.safetensors".into(),
+            trained_steps: 0,
+            trained_minutes: 0.0,
+            train_loss: None,
+            val_loss: None,
+            data: "random weights for timing".into(),
+        };
+        save_checkpoint(&dst, &meta, &weights, &stats, &cond)?;
+        notes.push(json!({"model": kind.name(), "weights": "random (untrained), default size"}));
+    }
+    Ok((Models::load(scratch), notes))
+}
+
+/// Whole-scene generation time and peak memory for the 54 s, 9-clip scene.
+pub fn bench_generate(models: &Path, audio: &Path, steps: &[usize]) -> Result<Value> {
+    let scratch = tempfile_dir()?;
+    let t = Instant::now();
+    let (m, notes) = bench_models(models, &scratch)?;
+    let load_secs = t.elapsed().as_secs_f64();
+    let mut runs = Vec::new();
+    for &n in steps {
+        let mut scene = demo_54s_scene(audio);
+        scene.steps = n;
+        let cancel = AtomicBool::new(false);
+        let t = Instant::now();
+        let g = generate(&scene, &m, &mut |_, _| {}, &cancel)?;
+        let secs = t.elapsed().as_secs_f64();
+        runs.push(json!({
+            "steps": n,
+            "wall_secs": secs,
+            "motion_secs": g.motion.duration_secs(),
+            "secs_per_motion_second": secs / g.motion.duration_secs() as f64,
+            "per_denoiser_secs": g.timings.iter().map(|(k, v)| (k.to_string(), json!(v))).collect::<serde_json::Map<_, _>>(),
+            "peak_memory_mib_so_far": peak_memory_mib(),
+        }));
+    }
+    let _ = std::fs::remove_dir_all(&scratch);
+    Ok(json!({
+        "benchmark": "generate",
+        "scene": "54 s, 9 clips (5 text, 3 speech, 1 path)",
+        "paper_reference": "3.72 s on an RTX 4090 (MOCO Table 3)",
+        "model_load_secs": load_secs,
+        "models": notes,
+        "threads": candle_core::utils::get_num_threads(),
+        "runs": runs,
+    }))
+}
+
+fn tempfile_dir() -> Result<PathBuf> {
+    let d = std::env::temp_dir().join(format!("moco-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&d)?;
+    Ok(d)
+}

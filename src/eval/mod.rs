@@ -1,0 +1,3 @@
+//! Evaluation: benchmarks (and, later, the paper's metrics).
+
+pub mod bench;

@@ -1,0 +1,256 @@
+//! The MOCO sampler end to end with tiny untrained denoisers (real encoders, real
+//! speech): determinism, every condition kind, cancellation, long timelines, bad scenes,
+//! and the L-BFGS trajectory guidance.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use candle_core::{DType, Device};
+use candle_nn::{VarBuilder, VarMap};
+use moco::moco::sampler::{generate, root_path, Models};
+use moco::moco::scene::{ConditionKind, Scene, SceneCondition, Variant};
+use moco::moco::MocoError;
+use moco::model::checkpoint::{save_checkpoint, CheckpointMeta};
+use moco::model::denoiser::{Config, Denoiser, ModelKind};
+use moco::model::train::dims_of;
+use moco::motion::features::FEATURE_LAYOUT_VERSION;
+use moco::motion::stats::FeatureStats;
+
+fn tiny_models(dir: &Path) -> Models {
+    for kind in [ModelKind::T2m, ModelKind::S2g, ModelKind::T2v, ModelKind::S2d] {
+        let (input, cond) = dims_of(kind);
+        let mut c = Config::default_for(kind, cond);
+        c.input_dim = input;
+        c.latent = 32;
+        c.layers = 1;
+        c.heads = 2;
+        c.ff = 64;
+        let vm = VarMap::new();
+        Denoiser::new(c.clone(), VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).unwrap();
+        let w = vm
+            .data()
+            .lock()
+            .unwrap()
+            .iter()
+            .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
+            .collect();
+        // Shared normalisation with realistic root velocities (5 cm and 0.05 rad per
+        // frame); T2V takes the three root-velocity dims of it.
+        let mut std = vec![1.0; input];
+        match kind {
+            ModelKind::T2v => std = vec![0.05; 3],
+            ModelKind::T2m | ModelKind::S2g => std[1..4].fill(0.05),
+            ModelKind::S2d => {}
+        }
+        let stats = FeatureStats {
+            mean: vec![0.0; input],
+            std,
+        };
+        let cs = FeatureStats {
+            mean: vec![0.0; cond],
+            std: vec![1.0; cond],
+        };
+        let meta = CheckpointMeta {
+            model: c,
+            feature_layout_version: FEATURE_LAYOUT_VERSION,
+            condition: "test".into(),
+            stats: "stats.safetensors".into(),
+            trained_steps: 0,
+            trained_minutes: 0.0,
+            train_loss: None,
+            val_loss: None,
+            data: "none".into(),
+        };
+        save_checkpoint(&dir.join(kind.name()), &meta, &w, &stats, &cs).unwrap();
+    }
+    Models::load(dir)
+}
+
+fn speech() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/beat2_scott_20s.wav")
+}
+
+fn cond(kind: ConditionKind, a: f32, b: f32) -> SceneCondition {
+    SceneCondition {
+        kind,
+        start_secs: a,
+        end_secs: b,
+        parts: vec![],
+        cfg: None,
+    }
+}
+
+fn mixed_scene() -> Scene {
+    let mut s = Scene::new(12.0);
+    s.steps = 4;
+    s.seed = 11;
+    s.conditions = vec![
+        cond(
+            ConditionKind::Text {
+                prompt: "a person walks forward".into(),
+            },
+            0.0,
+            8.0,
+        ),
+        cond(
+            ConditionKind::Audio {
+                file: speech(),
+                offset_secs: 1.0,
+                gain: 1.0,
+            },
+            2.0,
+            10.0,
+        ),
+        cond(
+            ConditionKind::Text {
+                prompt: "a person waves".into(),
+            },
+            8.0,
+            12.0,
+        ),
+        cond(
+            ConditionKind::Trajectory {
+                points: vec![[0.0, 0.0], [0.0, -3.0], [2.0, -4.0]],
+            },
+            0.0,
+            6.0,
+        ),
+    ];
+    s
+}
+
+#[test]
+fn same_scene_and_seed_give_the_same_bytes_for_every_variant() {
+    let dir = tempfile::tempdir().unwrap();
+    let m = tiny_models(dir.path());
+    let never = AtomicBool::new(false);
+    for v in [
+        Variant::Moco,
+        Variant::TextOnly,
+        Variant::AudioOnly,
+        Variant::WeightedAverage,
+        Variant::CombineLast,
+    ] {
+        let mut s = mixed_scene();
+        s.variant = v;
+        let mut calls = 0;
+        let a = generate(&s, &m, &mut |_, _| calls += 1, &never).unwrap();
+        let b = generate(&s, &m, &mut |_, _| {}, &never).unwrap();
+        assert_eq!(a.motion.frame_count(), 240);
+        assert_eq!(a.body, b.body, "{v:?}");
+        assert_eq!(a.motion, b.motion, "{v:?}");
+        assert!(calls >= s.steps, "{v:?}: {calls} progress calls");
+        assert!(a.body.iter().all(|x| x.is_finite()));
+        let out = dir.path().join(format!("{v:?}.npz"));
+        moco::export::npz::write_npz(&a.motion, &out).unwrap();
+        let out2 = dir.path().join(format!("{v:?}-2.npz"));
+        moco::export::npz::write_npz(&b.motion, &out2).unwrap();
+        assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&out2).unwrap());
+    }
+    // A different seed gives a different motion.
+    let mut s = mixed_scene();
+    let a = generate(&s, &m, &mut |_, _| {}, &never).unwrap();
+    s.seed = 12;
+    let b = generate(&s, &m, &mut |_, _| {}, &never).unwrap();
+    assert_ne!(a.body, b.body);
+}
+
+#[test]
+fn cancelling_stops_and_a_three_minute_timeline_works() {
+    let dir = tempfile::tempdir().unwrap();
+    let m = tiny_models(dir.path());
+    let cancel = AtomicBool::new(false);
+    let mut s = mixed_scene();
+    s.steps = 10;
+    let e = generate(
+        &s,
+        &m,
+        &mut |k, _| {
+            if k == 2 {
+                cancel.store(true, Ordering::Relaxed)
+            }
+        },
+        &cancel,
+    )
+    .err()
+    .unwrap();
+    assert!(matches!(e, MocoError::Cancelled));
+    let mut long = Scene::new(180.0);
+    long.steps = 2;
+    long.conditions = (0..9)
+        .map(|i| {
+            cond(
+                ConditionKind::Text {
+                    prompt: format!("step {i}"),
+                },
+                i as f32 * 20.0,
+                i as f32 * 20.0 + 18.0,
+            )
+        })
+        .collect();
+    let never = AtomicBool::new(false);
+    let g = generate(&long, &m, &mut |_, _| {}, &never).unwrap();
+    assert_eq!(g.motion.frame_count(), 3600);
+}
+
+#[test]
+fn bad_scenes_name_the_condition() {
+    let dir = tempfile::tempdir().unwrap();
+    let m = tiny_models(dir.path());
+    let never = AtomicBool::new(false);
+    let mut s = mixed_scene();
+    s.conditions[1].kind = ConditionKind::Audio {
+        file: "/nowhere/speech.wav".into(),
+        offset_secs: 0.0,
+        gain: 1.0,
+    };
+    let e = generate(&s, &m, &mut |_, _| {}, &never).err().unwrap().to_string();
+    assert!(e.contains("condition 1 (audio /nowhere/speech.wav)"), "{e}");
+    let mut s = mixed_scene();
+    s.conditions[0].end_secs = -1.0;
+    let e = generate(&s, &m, &mut |_, _| {}, &never).err().unwrap().to_string();
+    assert!(e.contains("condition 0 (text \"a person walks forward\")"), "{e}");
+    let bad = dir.path().join("bad.json");
+    std::fs::write(&bad, r#"{"version": 1, "duration_secs": 4, "conditions": [{"kind": "text", "prompt": "x", "start_secs": 0, "end_secs": 2, "parts": ["wings"]}]}"#).unwrap();
+    let e = Scene::load(&bad).err().unwrap().to_string();
+    assert!(e.contains("bad.json") && e.contains("wings"), "{e}");
+    std::fs::write(&bad, r#"{"version": 9, "duration_secs": 4, "conditions": []}"#).unwrap();
+    assert!(Scene::load(&bad).err().unwrap().to_string().contains("newer"));
+    // A missing model names itself and says how to make it.
+    let empty = tempfile::tempdir().unwrap();
+    let none = Models::load(empty.path());
+    let e = generate(&mixed_scene(), &none, &mut |_, _| {}, &never)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("T2M") && e.contains("moco train --model t2m"), "{e}");
+}
+
+#[test]
+fn lbfgs_guidance_brings_the_root_onto_the_path() {
+    let dir = tempfile::tempdir().unwrap();
+    let m = tiny_models(dir.path());
+    let never = AtomicBool::new(false);
+    let mut s = Scene::new(6.0);
+    s.steps = 5;
+    let pts = vec![[0.0, 0.0], [0.0, -3.0], [2.0, -5.0]];
+    s.conditions = vec![cond(ConditionKind::Trajectory { points: pts.clone() }, 0.0, 6.0)];
+    let error = |s: &Scene| -> f64 {
+        let g = generate(s, &m, &mut |_, _| {}, &never).unwrap();
+        let path = moco::moco::trajectory::resample_path(&pts, 120);
+        let (canon, _, _) = moco::moco::trajectory::canonical_path(&path);
+        let ours = root_path(&g.body);
+        ours.iter()
+            .zip(&canon)
+            .map(|(a, b)| ((a[0] - b.x as f64).powi(2) + (a[1] - b.y as f64).powi(2)).sqrt())
+            .sum::<f64>()
+            / 120.0
+    };
+    let with = error(&s);
+    s.trajectory_guidance = false;
+    let without = error(&s);
+    assert!(
+        with < 0.1 && with < 0.25 * without,
+        "guided {with} m vs unguided {without} m"
+    );
+}
