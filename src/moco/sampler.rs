@@ -728,7 +728,7 @@ pub fn generate(
                         .chunks_exact(3)
                         .map(|x| [x[0] as f64, x[1] as f64, x[2] as f64])
                         .collect();
-                    guide_velocities(&prior, &c.target, 50)
+                    guide_velocities(&prior, &c.target, 200)
                         .iter()
                         .flat_map(|x| [x[0] as f32, x[1] as f32, x[2] as f32])
                         .collect()

@@ -80,14 +80,31 @@ pub fn integrate(v: &[[f64; 3]]) -> Vec<[f64; 2]> {
     out
 }
 
-/// ‖FK(v) − path‖² summed over frames, plus `reg`·‖v − v̂0‖² to stay near the prediction.
+/// ‖FK(v) − path‖² summed over frames, plus `step`·‖Δpos − Δpath‖² (each frame's
+/// displacement against the path's: it keeps the pace and makes the problem well
+/// conditioned, since a position error alone is a cumulative sum of velocity errors),
+/// plus `reg`·‖v − v̂0‖² to stay near the prediction.
 struct PathCost<'a> {
     target: &'a [[f64; 2]],
     prior: &'a [[f64; 3]],
     reg: f64,
+    step: f64,
 }
 
 impl PathCost<'_> {
+    /// R(yaw_k)·u_k − (c_{k+1} − c_k).
+    fn displacement_error(&self, v: &[[f64; 3]], pos: &[[f64; 2]], k: usize) -> [f64; 2] {
+        let moved = [
+            pos.get(k + 1).map_or(0.0, |p| p[0]) - pos[k][0],
+            pos.get(k + 1).map_or(0.0, |p| p[1]) - pos[k][1],
+        ];
+        let _ = v;
+        [
+            moved[0] - (self.target[k + 1][0] - self.target[k][0]),
+            moved[1] - (self.target[k + 1][1] - self.target[k][1]),
+        ]
+    }
+
     fn unpack(p: &[f64]) -> Vec<[f64; 3]> {
         p.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
     }
@@ -102,6 +119,10 @@ impl CostFunction for PathCost<'_> {
         let mut c = 0.0;
         for (q, t) in pos.iter().zip(self.target) {
             c += (q[0] - t[0]).powi(2) + (q[1] - t[1]).powi(2);
+        }
+        for k in 0..v.len().min(self.target.len()).saturating_sub(1) {
+            let d = self.displacement_error(&v, &pos, k);
+            c += self.step * (d[0] * d[0] + d[1] * d[1]);
         }
         for (a, b) in v.iter().zip(self.prior) {
             c += self.reg * ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2));
@@ -127,14 +148,21 @@ impl Gradient for PathCost<'_> {
         let mut e_suffix = [0.0f64; 2];
         let mut w_suffix = 0.0f64;
         for k in (0..n).rev() {
-            // E_k sums the errors of frames after k (velocity k moves frame k + 1 on).
+            // E_k sums the errors of frames after k (velocity k moves frame k + 1 on);
+            // the displacement term adds its own error for velocity k.
             let (s, c) = yaw[k].sin_cos();
             let u = v[k];
-            g[3 * k] = 2.0 * (c * e_suffix[0] + s * e_suffix[1]);
-            g[3 * k + 1] = 2.0 * (-s * e_suffix[0] + c * e_suffix[1]);
+            let d = if k + 1 < n.min(self.target.len()) {
+                self.displacement_error(&v, &pos, k)
+            } else {
+                [0.0, 0.0]
+            };
+            let gk = [e_suffix[0] + self.step * d[0], e_suffix[1] + self.step * d[1]];
+            g[3 * k] = 2.0 * (c * gk[0] + s * gk[1]);
+            g[3 * k + 1] = 2.0 * (-s * gk[0] + c * gk[1]);
             g[3 * k + 2] = w_suffix;
             let ru = [-s * u[0] - c * u[1], c * u[0] - s * u[1]];
-            w_suffix += 2.0 * (ru[0] * e_suffix[0] + ru[1] * e_suffix[1]);
+            w_suffix += 2.0 * (ru[0] * gk[0] + ru[1] * gk[1]);
             let e = [pos[k][0] - self.target[k][0], pos[k][1] - self.target[k][1]];
             e_suffix[0] += e[0];
             e_suffix[1] += e[1];
@@ -149,15 +177,33 @@ impl Gradient for PathCost<'_> {
 }
 
 /// Refines predicted velocities so their integrated path follows `target` (both from
-/// the origin, heading 0); `iters` L-BFGS iterations. Falls back to the prediction if
-/// the solver fails.
+/// the origin, heading 0); `iters` L-BFGS iterations. The search starts from the
+/// prediction with its yaw rates replaced by the path's turning (heading follows the
+/// path, as the paper has it), which keeps the problem near its convex basin. Falls back
+/// to the prediction if the solver fails.
 pub fn guide_velocities(prior: &[[f64; 3]], target: &[[f64; 2]], iters: u64) -> Vec<[f64; 3]> {
     let problem = PathCost {
         target,
         prior,
         reg: 1e-3,
+        step: 10.0,
     };
-    let init: Vec<f64> = prior.iter().flat_map(|v| v.iter().copied()).collect();
+    let n = prior.len().min(target.len());
+    let mut init: Vec<f64> = prior.iter().flat_map(|v| v.iter().copied()).collect();
+    if n >= 2 {
+        let tangent = |k: usize| -> Option<f64> {
+            let (a, b) = (target[k.min(n - 2)], target[(k + 1).min(n - 1)]);
+            let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+            (dx.hypot(dy) > 1e-4).then(|| dx.atan2(-dy))
+        };
+        let mut last = tangent(0).unwrap_or(0.0);
+        for k in 0..n {
+            let next = tangent(k + 1).unwrap_or(last);
+            init[3 * k + 2] =
+                (next - last + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+            last = next;
+        }
+    }
     let solver = LBFGS::new(MoreThuenteLineSearch::new(), 7);
     let run = Executor::new(problem, solver)
         .configure(|s| s.param(init).max_iters(iters))
@@ -188,6 +234,7 @@ mod tests {
             target: &target,
             prior: &prior,
             reg: 0.1,
+            step: 3.0,
         };
         let p: Vec<f64> = prior.iter().flat_map(|v| v.iter().map(|x| x + 0.01)).collect();
         let g = cost.gradient(&p).unwrap();
