@@ -58,6 +58,11 @@ pub enum Command {
         #[command(subcommand)]
         what: BenchCommand,
     },
+    /// Evaluate the bundled models; prints JSON.
+    Eval {
+        #[command(subcommand)]
+        what: EvalCommand,
+    },
     /// Render a motion file (BVH or BEAT2 .npz) as stick-figure PNGs, retargeted onto the
     /// SMPL-X skeleton, for checking by eye.
     Stick {
@@ -89,6 +94,32 @@ pub enum EncodeCommand {
     Audio {
         /// A WAV, MP3, FLAC or OGG file.
         file: PathBuf,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+pub enum EvalCommand {
+    /// Trajectory errors (the paper's Table 4) over random paths, with and without L-BFGS.
+    Trajectory {
+        #[arg(long, default_value = "models")]
+        models: PathBuf,
+        #[arg(long, default_value_t = 20)]
+        paths: usize,
+        #[arg(long, default_value_t = 20)]
+        steps: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+    /// Text + speech: legs near text-only, arm energy following the speech.
+    Compose {
+        #[arg(long, default_value = "models")]
+        models: PathBuf,
+        #[arg(long, default_value = "../shared/data/beat2/2_scott_0_2_2.wav")]
+        audio: PathBuf,
+        #[arg(long, default_value_t = 20)]
+        steps: usize,
+        #[arg(long, default_value_t = 3)]
+        seeds: u64,
     },
 }
 
@@ -290,6 +321,24 @@ pub fn run(cli: Cli) -> Result<()> {
                 t0.elapsed().as_secs_f32(),
                 out.display()
             );
+            Ok(())
+        }
+        Some(Command::Eval { what }) => {
+            let v = match what {
+                EvalCommand::Trajectory {
+                    models,
+                    paths,
+                    steps,
+                    seed,
+                } => crate::eval::checks::eval_trajectory(&models, paths, steps, seed)?,
+                EvalCommand::Compose {
+                    models,
+                    audio,
+                    steps,
+                    seeds,
+                } => crate::eval::checks::eval_compose(&models, &audio, steps, seeds)?,
+            };
+            println!("{}", serde_json::to_string_pretty(&v)?);
             Ok(())
         }
         Some(Command::Bench { what }) => {

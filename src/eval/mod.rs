@@ -1,3 +1,4 @@
 //! Evaluation: benchmarks (and, later, the paper's metrics).
 
 pub mod bench;
+pub mod checks;

@@ -1,0 +1,220 @@
+//! `moco eval trajectory` (the paper's Table 4 on random paths) and `moco eval compose`
+//! (does each part follow its own condition in a text + speech scene?).
+
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+
+use anyhow::Result;
+use rand::{Rng, SeedableRng};
+use serde_json::{json, Value};
+
+use crate::body::BodyPart;
+use crate::encode::audio::load_audio;
+use crate::moco::sampler::{generate, root_path, Models};
+use crate::moco::scene::{ConditionKind, Scene, SceneCondition, Variant};
+use crate::moco::trajectory::{canonical_path, resample_path};
+use crate::motion::features::{body_part_dims, BODY_DIM};
+
+/// A smooth random walk path of `secs` at 0.8–1.6 m/s with gentle turns.
+fn random_path(rng: &mut rand_chacha::ChaCha8Rng, secs: f32) -> Vec<[f32; 2]> {
+    let speed = rng.random_range(0.8..1.6f32);
+    let mut heading = rng.random_range(-3.1..3.1f32);
+    let mut turn = rng.random_range(-0.4..0.4f32);
+    let (mut x, mut y) = (0.0f32, 0.0f32);
+    let mut pts = vec![[x, y]];
+    let n = (secs * 4.0) as usize;
+    for _ in 0..n {
+        turn = (turn + rng.random_range(-0.15..0.15f32)).clamp(-0.6, 0.6);
+        heading += turn * 0.25;
+        x += heading.sin() * speed * 0.25;
+        y -= heading.cos() * speed * 0.25;
+        pts.push([x, y]);
+    }
+    pts
+}
+
+/// Average and goal errors of location (m) and orientation (rad) against the path.
+fn path_errors(body: &[f32], target: &[[f64; 2]]) -> (f64, f64, f64, f64) {
+    let ours = root_path(body);
+    let n = ours.len().min(target.len());
+    let loc: Vec<f64> = (0..n)
+        .map(|k| ((ours[k][0] - target[k][0]).powi(2) + (ours[k][1] - target[k][1]).powi(2)).sqrt())
+        .collect();
+    // Orientation: the body's heading (integrated yaw) against the path's tangent.
+    let mut yaw = 0.0f64;
+    let mut ori = Vec::with_capacity(n);
+    for k in 0..n.saturating_sub(1) {
+        let (dx, dy) = (target[k + 1][0] - target[k][0], target[k + 1][1] - target[k][1]);
+        let tangent = dx.atan2(-dy);
+        let d = (yaw - tangent + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+        ori.push(d.abs());
+        yaw += body[k * BODY_DIM + 3] as f64;
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    (
+        mean(&loc),
+        *loc.last().unwrap_or(&0.0),
+        mean(&ori),
+        *ori.last().unwrap_or(&0.0),
+    )
+}
+
+/// Table 4: trajectory errors over `paths` random paths, with and without L-BFGS.
+pub fn eval_trajectory(models: &Path, paths: usize, steps: usize, seed: u64) -> Result<Value> {
+    let m = Models::load(models);
+    let cancel = AtomicBool::new(false);
+    let secs = 6.0;
+    let mut rows = Vec::new();
+    for guided in [false, true] {
+        let mut sums = [0.0f64; 4];
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        for i in 0..paths {
+            let pts = random_path(&mut r, secs);
+            let mut s = Scene::new(secs);
+            s.steps = steps;
+            s.seed = seed + i as u64;
+            s.trajectory_guidance = guided;
+            s.conditions = vec![SceneCondition {
+                kind: ConditionKind::Trajectory { points: pts.clone() },
+                start_secs: 0.0,
+                end_secs: secs,
+                parts: vec![],
+                cfg: None,
+            }];
+            let g = generate(&s, &m, &mut |_, _| {}, &cancel)?;
+            let path = resample_path(&pts, s.frames());
+            let (canon, _, _) = canonical_path(&path);
+            let target: Vec<[f64; 2]> = canon.iter().map(|p| [p.x as f64, p.y as f64]).collect();
+            let e = path_errors(&g.body, &target);
+            sums[0] += e.0;
+            sums[1] += e.1;
+            sums[2] += e.2;
+            sums[3] += e.3;
+        }
+        let k = paths.max(1) as f64;
+        rows.push(json!({
+            "lbfgs": guided,
+            "average_location_m": sums[0] / k,
+            "goal_location_m": sums[1] / k,
+            "average_orientation_rad": sums[2] / k,
+            "goal_orientation_rad": sums[3] / k,
+        }));
+    }
+    Ok(
+        json!({ "eval": "trajectory", "paths": paths, "secs": secs, "steps": steps, "paper_table4": {"without": [0.564, 1.207], "with": [0.075, 0.124]}, "rows": rows }),
+    )
+}
+
+/// Pearson correlation.
+fn correlation(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len()) as f64;
+    let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for (x, y) in a.iter().zip(b) {
+        sab += (x - ma) * (y - mb);
+        saa += (x - ma).powi(2);
+        sbb += (y - mb).powi(2);
+    }
+    sab / (saa.sqrt() * sbb.sqrt()).max(1e-12)
+}
+
+/// Text + speech: lower body near text-only, arms following the speech energy.
+pub fn eval_compose(models: &Path, audio: &Path, steps: usize, seeds: u64) -> Result<Value> {
+    let m = Models::load(models);
+    let cancel = AtomicBool::new(false);
+    let secs = 10.0;
+    let clip = load_audio(audio)?;
+    let energy: Vec<f64> = clip
+        .samples
+        .chunks(800)
+        .take((secs * 20.0) as usize)
+        .map(|c| (c.iter().map(|v| (v * v) as f64).sum::<f64>() / c.len() as f64).sqrt())
+        .collect();
+    let legs = body_part_dims(BodyPart::Legs);
+    // Arm joint positions: elbows, wrists and hands in the position block.
+    let arm_pos: Vec<usize> = body_part_dims(BodyPart::LeftArm)
+        .into_iter()
+        .chain(body_part_dims(BodyPart::RightArm))
+        .filter(|&d| d >= 136)
+        .collect();
+    let mut out = Vec::new();
+    let (mut to_text, mut to_audio, mut corr_moco, mut corr_text) = (0.0, 0.0, 0.0, 0.0);
+    for seed in 0..seeds {
+        let mut s = Scene::new(secs);
+        s.steps = steps;
+        s.seed = seed;
+        s.conditions = vec![
+            SceneCondition {
+                kind: ConditionKind::Text {
+                    prompt: "a person walks forward".into(),
+                },
+                start_secs: 0.0,
+                end_secs: secs,
+                parts: vec![],
+                cfg: None,
+            },
+            SceneCondition {
+                kind: ConditionKind::Audio {
+                    file: audio.to_path_buf(),
+                    offset_secs: 0.0,
+                    gain: 1.0,
+                },
+                start_secs: 0.0,
+                end_secs: secs,
+                parts: vec![],
+                cfg: None,
+            },
+        ];
+        let run = |v: Variant| -> Result<Vec<f32>> {
+            let mut sv = s.clone();
+            sv.variant = v;
+            Ok(generate(&sv, &m, &mut |_, _| {}, &cancel)?.body)
+        };
+        let (moco, text, speech) = (run(Variant::Moco)?, run(Variant::TextOnly)?, run(Variant::AudioOnly)?);
+        let dist = |a: &[f32], b: &[f32]| -> f64 {
+            let frames = a.len() / BODY_DIM;
+            let mut d = 0.0;
+            for f in 0..frames {
+                for &k in &legs {
+                    d += (a[f * BODY_DIM + k] - b[f * BODY_DIM + k]).abs() as f64;
+                }
+            }
+            d / (frames * legs.len()) as f64
+        };
+        let arm_energy = |b: &[f32]| -> Vec<f64> {
+            let frames = b.len() / BODY_DIM;
+            (0..frames)
+                .map(|f| {
+                    let g = f.saturating_sub(1);
+                    arm_pos
+                        .iter()
+                        .map(|&k| (b[f * BODY_DIM + k] - b[g * BODY_DIM + k]).powi(2) as f64)
+                        .sum::<f64>()
+                        .sqrt()
+                })
+                .collect()
+        };
+        let (dt, da) = (dist(&moco, &text), dist(&moco, &speech));
+        let (cm, ct) = (
+            correlation(&arm_energy(&moco), &energy),
+            correlation(&arm_energy(&text), &energy),
+        );
+        to_text += dt;
+        to_audio += da;
+        corr_moco += cm;
+        corr_text += ct;
+        out.push(json!({"seed": seed, "legs_l1_to_text_only": dt, "legs_l1_to_audio_only": da, "arm_energy_audio_corr_moco": cm, "arm_energy_audio_corr_text_only": ct}));
+    }
+    let k = seeds.max(1) as f64;
+    Ok(json!({
+        "eval": "compose",
+        "scene": "10 s: text 'a person walks forward' + BEAT2 speech, both over the whole span",
+        "mean": {
+            "legs_l1_to_text_only": to_text / k,
+            "legs_l1_to_audio_only": to_audio / k,
+            "arm_energy_audio_corr_moco": corr_moco / k,
+            "arm_energy_audio_corr_text_only": corr_text / k,
+        },
+        "runs": out,
+    }))
+}
