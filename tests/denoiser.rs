@@ -10,7 +10,7 @@ use moco::model::checkpoint::{save_checkpoint, Checkpoint, CheckpointMeta};
 use moco::model::denoiser::{masked_mse, Batch, Condition, Config, Denoiser, ModelKind};
 use moco::model::diffusion::{guided, Schedule};
 use moco::model::optim::AdamW;
-use moco::motion::features::{encode_body, BODY_DIM, FEATURE_FPS, FEATURE_LAYOUT_VERSION};
+use moco::motion::features::{encode_body, BODY_DIM, FEATURE_FPS};
 use moco::motion::retarget::load_bvh_motion;
 use moco::motion::stats::{FeatureStats, StatsAccumulator};
 use rand::SeedableRng;
@@ -127,17 +127,7 @@ fn a_tiny_model_overfits_one_real_clip() {
 }
 
 fn meta(config: &Config) -> CheckpointMeta {
-    CheckpointMeta {
-        model: config.clone(),
-        feature_layout_version: FEATURE_LAYOUT_VERSION,
-        condition: "test".into(),
-        stats: "stats.safetensors".into(),
-        trained_steps: 0,
-        trained_minutes: 0.0,
-        train_loss: None,
-        val_loss: None,
-        data: "test".into(),
-    }
+    CheckpointMeta::new(config.clone(), "test", "test")
 }
 
 fn weights(vm: &VarMap) -> HashMap<String, Tensor> {

@@ -13,7 +13,6 @@ use moco::moco::MocoError;
 use moco::model::checkpoint::{save_checkpoint, CheckpointMeta};
 use moco::model::denoiser::{Config, Denoiser, ModelKind};
 use moco::model::train::dims_of;
-use moco::motion::features::FEATURE_LAYOUT_VERSION;
 use moco::motion::stats::FeatureStats;
 
 fn tiny_models(dir: &Path) -> Models {
@@ -50,17 +49,7 @@ fn tiny_models(dir: &Path) -> Models {
             mean: vec![0.0; cond],
             std: vec![1.0; cond],
         };
-        let meta = CheckpointMeta {
-            model: c,
-            feature_layout_version: FEATURE_LAYOUT_VERSION,
-            condition: "test".into(),
-            stats: "stats.safetensors".into(),
-            trained_steps: 0,
-            trained_minutes: 0.0,
-            train_loss: None,
-            val_loss: None,
-            data: "none".into(),
-        };
+        let meta = CheckpointMeta::new(c, "test", "none");
         save_checkpoint(&dir.join(kind.name()), &meta, &w, &stats, &cs).unwrap();
     }
     Models::load(dir)

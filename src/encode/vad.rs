@@ -200,21 +200,15 @@ pub fn gated_probabilities(silero: &[f32], samples: &[f32]) -> Vec<f32> {
 }
 
 /// Speech probability per 512-sample chunk from energy alone: a soft threshold 10 dB
-/// above the recording's noise floor (its 10th-percentile chunk level).
+/// above the recording's noise floor (less for quiet recordings: at most halfway to
+/// their 90th-percentile level).
 pub fn energy_probabilities(samples: &[f32]) -> Vec<f32> {
-    let db: Vec<f32> = samples
-        .chunks(CHUNK_SAMPLES)
-        .map(|c| {
-            let rms = (c.iter().map(|v| v * v).sum::<f32>() / c.len().max(1) as f32).sqrt();
-            20.0 * (rms + 1e-8).log10()
-        })
-        .collect();
+    let (db, floor) = chunk_levels(samples);
     if db.is_empty() {
         return db;
     }
     let mut sorted = db.clone();
     sorted.sort_by(f32::total_cmp);
-    let floor = sorted[sorted.len() / 10];
     let loud = sorted[sorted.len() * 9 / 10];
     let threshold = floor + 10.0f32.min(0.5 * (loud - floor)).max(3.0);
     db.iter()

@@ -18,7 +18,6 @@ use crate::model::checkpoint::{save_checkpoint, CheckpointMeta};
 use crate::model::denoiser::{Batch, CondKind, Condition, Config, Denoiser, ModelKind};
 use crate::model::train::dims_of;
 use crate::motion::dataset::peak_memory_mib;
-use crate::motion::features::FEATURE_LAYOUT_VERSION;
 use crate::motion::stats::FeatureStats;
 
 /// Measured f32 matmul throughput of this machine (GFLOP/s), 1024³ products.
@@ -258,17 +257,7 @@ fn bench_models(models: &Path, scratch: &Path) -> Result<(Models, Vec<Value>)> {
             mean: vec![0.0; config.cond_dim],
             std: vec![1.0; config.cond_dim],
         };
-        let meta = CheckpointMeta {
-            model: config,
-            feature_layout_version: FEATURE_LAYOUT_VERSION,
-            condition: "benchmark".into(),
-            stats: "stats.safetensors".into(),
-            trained_steps: 0,
-            trained_minutes: 0.0,
-            train_loss: None,
-            val_loss: None,
-            data: "random weights for timing".into(),
-        };
+        let meta = CheckpointMeta::new(config, "benchmark", "random weights for timing");
         save_checkpoint(&dst, &meta, &weights, &stats, &cond)?;
         notes.push(json!({"model": kind.name(), "weights": "random (untrained), default size"}));
     }

@@ -8,29 +8,8 @@ use std::path::Path;
 use super::ExportError;
 use crate::body::rotation::axis_angle_from_quat;
 use crate::body::JOINT_COUNT;
-use crate::motion::npz::z_up_from_y_up;
+use crate::motion::npz::{write_npy as npy, z_up_from_y_up};
 use crate::motion::{Motion, EXPRESSION_COUNT};
-
-fn npy(descr: &str, shape: &[usize], data: &[u8]) -> Vec<u8> {
-    let shape_text = match shape.len() {
-        0 => "()".to_string(),
-        1 => format!("({},)", shape[0]),
-        _ => format!(
-            "({})",
-            shape.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", ")
-        ),
-    };
-    let mut h = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape_text}, }}");
-    while (10 + h.len() + 1) % 64 != 0 {
-        h.push(' ');
-    }
-    h.push('\n');
-    let mut v = b"\x93NUMPY\x01\x00".to_vec();
-    v.extend((h.len() as u16).to_le_bytes());
-    v.extend(h.as_bytes());
-    v.extend(data);
-    v
-}
 
 /// Writes `motion` as an SMPL-X npz.
 pub fn write_npz(motion: &Motion, path: &Path) -> Result<(), ExportError> {

@@ -31,6 +31,23 @@ pub struct CheckpointMeta {
     pub data: String,
 }
 
+impl CheckpointMeta {
+    /// Metadata of a model not trained yet.
+    pub fn new(model: Config, condition: impl Into<String>, data: impl Into<String>) -> CheckpointMeta {
+        CheckpointMeta {
+            model,
+            feature_layout_version: FEATURE_LAYOUT_VERSION,
+            condition: condition.into(),
+            stats: "stats.safetensors".into(),
+            trained_steps: 0,
+            trained_minutes: 0.0,
+            train_loss: None,
+            val_loss: None,
+            data: data.into(),
+        }
+    }
+}
+
 /// A loaded denoiser with its normalisation.
 pub struct Checkpoint {
     pub dir: PathBuf,

@@ -62,11 +62,12 @@ impl AdamW {
                 continue;
             };
             let g = (g * scale)?;
-            self.m[i] = ((&self.m[i] * b1)? + (&g * (1.0 - b1))?)?;
-            self.v[i] = ((&self.v[i] * b2)? + (g.sqr()? * (1.0 - b2))?)?;
+            // Detached: otherwise each moment keeps the op graph of all earlier steps alive.
+            self.m[i] = ((&self.m[i] * b1)? + (&g * (1.0 - b1))?)?.detach();
+            self.v[i] = ((&self.v[i] * b2)? + (g.sqr()? * (1.0 - b2))?)?.detach();
             let w = self.vars[i].as_tensor();
             let update = ((&self.m[i] / c1)? / ((&self.v[i] / c2)?.sqrt()? + self.eps)?)?;
-            let new_w = (w - ((update + (w * self.weight_decay)?)? * lr)?)?;
+            let new_w = (w - ((update + (w * self.weight_decay)?)? * lr)?)?.detach();
             self.vars[i].set(&new_w)?;
         }
         Ok(norm)

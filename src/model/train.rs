@@ -615,7 +615,8 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         let decay = args.ema.min((1.0 + state.step as f64) / (10.0 + state.step as f64));
         for (name, var) in &named {
             if let Some(e) = ema.get_mut(name) {
-                *e = ((&*e * decay)? + (var.as_tensor() * (1.0 - decay))?)?;
+                // Detached, or every EMA tensor would hold the graph of all earlier ones.
+                *e = ((&*e * decay)? + (var.as_tensor().detach() * (1.0 - decay))?)?.detach();
             }
         }
         let l = loss.to_scalar::<f32>()? as f64;

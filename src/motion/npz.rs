@@ -116,6 +116,29 @@ pub fn read_npz(path: &Path, names: &[&str]) -> Result<Vec<(String, NpyArray)>, 
     Ok(out)
 }
 
+/// An `.npy` blob (format 1.0) of raw little-endian `data` with dtype `descr`.
+pub fn write_npy(descr: &str, shape: &[usize], data: &[u8]) -> Vec<u8> {
+    let shape_text = match shape.len() {
+        0 => "()".to_string(),
+        1 => format!("({},)", shape[0]),
+        _ => format!(
+            "({})",
+            shape.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", ")
+        ),
+    };
+    let mut h = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape_text}, }}");
+    // The header is padded so the data starts on a 64-byte boundary.
+    while (10 + h.len() + 1) % 64 != 0 {
+        h.push(' ');
+    }
+    h.push('\n');
+    let mut v = b"\x93NUMPY\x01\x00".to_vec();
+    v.extend((h.len() as u16).to_le_bytes());
+    v.extend(h.as_bytes());
+    v.extend(data);
+    v
+}
+
 /// SMPL-X's Y-up world to ours (Z up): +90° about X, (x, y, z) → (x, −z, y).
 pub fn z_up_from_y_up() -> Quat {
     Quat::from_rotation_x(std::f32::consts::FRAC_PI_2)
@@ -214,32 +237,23 @@ pub fn load_beat2(path: &Path, skeleton: &Skeleton) -> Result<Motion, MotionErro
 mod tests {
     use super::*;
 
-    fn npy(descr: &str, shape: &str, data: &[u8]) -> Vec<u8> {
-        let mut h = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': ({shape}), }}");
-        while (10 + h.len() + 1) % 64 != 0 {
-            h.push(' ');
-        }
-        h.push('\n');
-        let mut v = b"\x93NUMPY\x01\x00".to_vec();
-        v.extend((h.len() as u16).to_le_bytes());
-        v.extend(h.as_bytes());
-        v.extend(data);
-        v
+    fn npy(descr: &str, shape: &[usize], data: &[u8]) -> Vec<u8> {
+        write_npy(descr, shape, data)
     }
 
     #[test]
     fn reads_npy_and_rejects_bad_ones() {
         let data: Vec<u8> = [1.5f32, -2.0, 3.0, 4.0].iter().flat_map(|v| v.to_le_bytes()).collect();
-        let a = parse_npy(&npy("<f4", "2, 2", &data), "x").unwrap();
+        let a = parse_npy(&npy("<f4", &[2, 2], &data), "x").unwrap();
         assert_eq!(a.shape, vec![2, 2]);
         assert_eq!(a.data, vec![1.5, -2.0, 3.0, 4.0]);
-        let scalar = parse_npy(&npy("<i4", "", &30i32.to_le_bytes()), "x").unwrap();
+        let scalar = parse_npy(&npy("<i4", &[], &30i32.to_le_bytes()), "x").unwrap();
         assert_eq!(scalar.data, vec![30.0]);
-        let e = parse_npy(&npy("<f4", "3, 2", &data), "clip.npz (poses.npy)")
+        let e = parse_npy(&npy("<f4", &[3, 2], &data), "clip.npz (poses.npy)")
             .unwrap_err()
             .to_string();
         assert!(e.contains("clip.npz (poses.npy)") && e.contains("truncated"), "{e}");
-        let e = parse_npy(&npy("<U7", "", b"female\0"), "x").unwrap_err().to_string();
+        let e = parse_npy(&npy("<U7", &[], b"female\0"), "x").unwrap_err().to_string();
         assert!(e.contains("not numeric"), "{e}");
         assert!(parse_npy(b"garbage", "x").is_err());
     }
