@@ -484,7 +484,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         .collect();
     let mut state = TrainState::default();
     let state_path = args.out.join("train_state.safetensors");
-    if resumed.is_some() && state_path.exists() {
+    if state_path.exists() {
         let t = candle_core::safetensors::load(&state_path, &dev)
             .map_err(|e| ModelError::file(&state_path, e.to_string()))?;
         state = serde_json::from_str(&std::fs::read_to_string(args.out.join("train_state.json")).unwrap_or_default())
