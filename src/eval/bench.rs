@@ -15,7 +15,7 @@ use crate::encode::vad::{default_weights, SileroVad};
 use crate::moco::sampler::{generate, Models};
 use crate::moco::scene::{ConditionKind, Scene, SceneCondition};
 use crate::model::checkpoint::{save_checkpoint, CheckpointMeta};
-use crate::model::denoiser::{Batch, CondKind, Condition, Config, Denoiser, ModelKind};
+use crate::model::denoiser::{CondKind, Config, Denoiser, ModelKind};
 use crate::model::train::dims_of;
 use crate::motion::dataset::peak_memory_mib;
 use crate::motion::stats::FeatureStats;
@@ -119,20 +119,7 @@ pub fn bench_denoiser(models: &Path, frames: usize) -> Result<Value> {
             let keep = Tensor::ones(rows_n, DType::F32, &dev)?;
             let ts = vec![50u32; rows_n];
             let run = || -> Result<()> {
-                let c = match config.cond_kind {
-                    CondKind::Token => Condition::Token(&cond),
-                    CondKind::Sequence => Condition::Sequence(&cond),
-                };
-                model.forward(
-                    &Batch {
-                        x_t: &x,
-                        timesteps: &ts,
-                        frame_mask: &mask,
-                        cond: c,
-                        cond_keep: &keep,
-                    },
-                    false,
-                )?;
+                model.predict(&x, &ts, &mask, &cond, &keep, false)?;
                 Ok(())
             };
             run()?;

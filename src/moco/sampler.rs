@@ -25,7 +25,6 @@ use crate::encode::text::TextEncoder;
 use crate::encode::vad::SileroVad;
 use crate::encode::AUDIO_FEATURE_DIM;
 use crate::model::checkpoint::Checkpoint;
-use crate::model::denoiser::{Batch, Condition};
 use crate::model::diffusion::{guided, Schedule};
 use crate::model::train::TRAJECTORY_SCALE;
 use crate::motion::features::{
@@ -449,21 +448,7 @@ fn predict_crops(
     };
     let keep = Tensor::from_vec(keep, r, &dev)?;
     let ts = vec![timestep; r];
-    let c = if token {
-        Condition::Token(&cond)
-    } else {
-        Condition::Sequence(&cond)
-    };
-    let pred = ck.model.forward(
-        &Batch {
-            x_t: &xs,
-            timesteps: &ts,
-            frame_mask: &mask,
-            cond: c,
-            cond_keep: &keep,
-        },
-        false,
-    )?;
+    let pred = ck.model.predict(&xs, &ts, &mask, &cond, &keep, false)?;
     let mut out = Vec::with_capacity(crops.len());
     let mut row = 0;
     for c in crops {

@@ -329,6 +329,33 @@ impl Denoiser {
         self.output.forward(&h)
     }
 
+    /// [`Denoiser::forward`] with the condition tensor read as this model's kind of
+    /// condition (`(B, cond_dim)` for a token, `(B, T, cond_dim)` for a sequence).
+    pub fn predict(
+        &self,
+        x_t: &Tensor,
+        timesteps: &[u32],
+        frame_mask: &Tensor,
+        cond: &Tensor,
+        cond_keep: &Tensor,
+        train: bool,
+    ) -> Result<Tensor> {
+        let cond = match self.config.cond_kind {
+            CondKind::Token => Condition::Token(cond),
+            CondKind::Sequence => Condition::Sequence(cond),
+        };
+        self.forward(
+            &Batch {
+                x_t,
+                timesteps,
+                frame_mask,
+                cond,
+                cond_keep,
+            },
+            train,
+        )
+    }
+
     /// Number of parameters.
     pub fn parameter_count(config: &Config) -> usize {
         let d = config.latent;

@@ -14,7 +14,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
 use super::checkpoint::CheckpointMeta;
-use super::denoiser::{masked_mse, Batch, Condition, Config, Denoiser, ModelKind};
+use super::denoiser::{masked_mse, Config, Denoiser, ModelKind};
 use super::diffusion::Schedule;
 use super::optim::AdamW;
 use super::ModelError;
@@ -341,21 +341,7 @@ fn diffusion_loss(
     let noise = randn(batch.x0.dims(), rng, batch.x0.device())?;
     let x_t = sched.q_sample(&batch.x0, ts, &noise)?;
     let timesteps: Vec<u32> = ts.iter().map(|&t| t as u32).collect();
-    let cond = if model.config.cond_kind == super::denoiser::CondKind::Token {
-        Condition::Token(&batch.cond)
-    } else {
-        Condition::Sequence(&batch.cond)
-    };
-    let pred = model.forward(
-        &Batch {
-            x_t: &x_t,
-            timesteps: &timesteps,
-            frame_mask: &batch.mask,
-            cond,
-            cond_keep: &batch.keep,
-        },
-        train,
-    )?;
+    let pred = model.predict(&x_t, &timesteps, &batch.mask, &batch.cond, &batch.keep, train)?;
     masked_mse(&pred, &batch.x0, &batch.mask)
 }
 
