@@ -7,7 +7,7 @@ use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
 use moco::body::Skeleton;
 use moco::model::checkpoint::{save_checkpoint, Checkpoint, CheckpointMeta};
-use moco::model::denoiser::{masked_mse, Batch, Condition, Config, Denoiser, ModelKind};
+use moco::model::denoiser::{masked_mse, Config, Denoiser, ModelKind};
 use moco::model::diffusion::{guided, Schedule};
 use moco::model::optim::AdamW;
 use moco::motion::features::{encode_body, BODY_DIM, FEATURE_FPS};
@@ -53,22 +53,7 @@ fn build(config: &Config) -> (Denoiser, VarMap) {
 }
 
 fn predict(m: &Denoiser, x: &Tensor, ts: &[u32], mask: &Tensor, cond: &Tensor, keep: &Tensor) -> Tensor {
-    let c = if m.config.kind == ModelKind::T2m {
-        Condition::Token(cond)
-    } else {
-        Condition::Sequence(cond)
-    };
-    m.forward(
-        &Batch {
-            x_t: x,
-            timesteps: ts,
-            frame_mask: mask,
-            cond: c,
-            cond_keep: keep,
-        },
-        false,
-    )
-    .unwrap()
+    m.predict(x, ts, mask, cond, keep, false).unwrap()
 }
 
 #[test]
@@ -106,19 +91,7 @@ fn a_tiny_model_overfits_one_real_clip() {
         let noise = randn(&[b, 40, BODY_DIM], 100 + step as u64);
         let x_t = sched.q_sample(&x0, &ts, &noise).unwrap();
         let ts32: Vec<u32> = ts.iter().map(|&t| t as u32).collect();
-        let c = Condition::Token(&cond);
-        let pred = model
-            .forward(
-                &Batch {
-                    x_t: &x_t,
-                    timesteps: &ts32,
-                    frame_mask: &mask,
-                    cond: c,
-                    cond_keep: &keep,
-                },
-                true,
-            )
-            .unwrap();
+        let pred = model.predict(&x_t, &ts32, &mask, &cond, &keep, true).unwrap();
         let loss = masked_mse(&pred, &x0, &mask).unwrap();
         opt.step(&loss.backward().unwrap(), 2e-3, 1.0).unwrap();
     }

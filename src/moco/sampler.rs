@@ -395,7 +395,7 @@ fn randn(n: usize, rng: &mut ChaCha8Rng) -> Vec<f32> {
 /// unconditional rows for CFG). `x` is the full noisy sequence (`frames × dim`).
 fn predict_crops(
     ck: &Checkpoint,
-    crops: &[Crop],
+    crops: &[&Crop],
     x: &[f32],
     dim: usize,
     timestep: u32,
@@ -646,40 +646,31 @@ pub fn generate(
     let mut clock = [0.0f64; 4];
     let mut b0 = vec![0.0f32; frames * BODY_DIM];
     let mut d0 = vec![0.0f32; frames * DETAIL_DIM];
+    // Which model serves each body crop, and T2V's view of the trajectory crops: fixed
+    // for the whole sampling, so made once.
+    let t2m_crops: Vec<&Crop> = body_crops.iter().filter(|(s2g, _)| !s2g).map(|(_, c)| c).collect();
+    let s2g_crops: Vec<&Crop> = body_crops.iter().filter(|(s2g, _)| *s2g).map(|(_, c)| c).collect();
+    let t2v_crops: Vec<Crop> = traj_crops
+        .iter()
+        .map(|c| Crop {
+            a: c.a,
+            b: c.b,
+            cond: CropCond::Sequence(c.cond.clone()),
+            cfg: c.cfg,
+            weights: Vec::new(),
+        })
+        .collect();
     for i in (0..n_steps).rev() {
         if cancel.load(Ordering::Relaxed) {
             return Err(MocoError::Cancelled);
         }
         let ts = sched.model_timesteps[i];
-        let (t2m_crops, s2g_crops): (Vec<&Crop>, Vec<&Crop>) = {
-            let mut a = Vec::new();
-            let mut b = Vec::new();
-            for (is_s2g, c) in &body_crops {
-                if *is_s2g {
-                    b.push(c)
-                } else {
-                    a.push(c)
-                }
-            }
-            (a, b)
-        };
-        let own = |v: &[&Crop]| -> Vec<Crop> {
-            v.iter()
-                .map(|c| Crop {
-                    a: c.a,
-                    b: c.b,
-                    cond: c.cond.clone(),
-                    cfg: c.cfg,
-                    weights: Vec::new(),
-                })
-                .collect()
-        };
         let tick = std::time::Instant::now();
-        let p_t2m = predict_crops(t2m, &own(&t2m_crops), &b_t, BODY_DIM, ts)?;
+        let p_t2m = predict_crops(t2m, &t2m_crops, &b_t, BODY_DIM, ts)?;
         clock[0] += tick.elapsed().as_secs_f64();
         let tick = std::time::Instant::now();
         let p_s2g = match s2g {
-            Some(m) => predict_crops(m, &own(&s2g_crops), &b_t, BODY_DIM, ts)?,
+            Some(m) => predict_crops(m, &s2g_crops, &b_t, BODY_DIM, ts)?,
             None => Vec::new(),
         };
         clock[1] += tick.elapsed().as_secs_f64();
@@ -692,17 +683,7 @@ pub fn generate(
             let vel_x: Vec<f32> = (0..frames)
                 .flat_map(|f| b_t[f * BODY_DIM + 1..f * BODY_DIM + 4].to_vec())
                 .collect();
-            let tc: Vec<Crop> = traj_crops
-                .iter()
-                .map(|c| Crop {
-                    a: c.a,
-                    b: c.b,
-                    cond: CropCond::Sequence(c.cond.clone()),
-                    cfg: c.cfg,
-                    weights: Vec::new(),
-                })
-                .collect();
-            let preds = predict_crops(t2v, &tc, &vel_x, 3, ts)?;
+            let preds = predict_crops(t2v, &t2v_crops.iter().collect::<Vec<_>>(), &vel_x, 3, ts)?;
             let mut num = vec![0.0f32; frames * 3];
             let mut den = vec![0.0f32; frames];
             for (c, p) in traj_crops.iter().zip(preds) {
@@ -739,9 +720,8 @@ pub fn generate(
         clock[2] += tick.elapsed().as_secs_f64();
         let tick = std::time::Instant::now();
         if let Some(s2d) = s2d {
-            let own_d = own(&detail_crops.iter().collect::<Vec<_>>());
-            let p = predict_crops(s2d, &own_d, &d_t, DETAIL_DIM, ts)?;
             let refs: Vec<&Crop> = detail_crops.iter().collect();
+            let p = predict_crops(s2d, &refs, &d_t, DETAIL_DIM, ts)?;
             let prefs: Vec<&Vec<f32>> = p.iter().collect();
             d0 = assemble(frames, DETAIL_DIM, &refs, &prefs, &all_details);
         }

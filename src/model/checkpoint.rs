@@ -31,6 +31,16 @@ pub struct CheckpointMeta {
     pub data: String,
 }
 
+/// Writes tensors to a temporary file and renames it into place.
+pub(crate) fn save_tensors(
+    tensors: &std::collections::HashMap<String, candle_core::Tensor>,
+    path: &Path,
+) -> Result<(), ModelError> {
+    let tmp = path.with_extension("tmp");
+    candle_core::safetensors::save(tensors, &tmp).map_err(|e| ModelError::file(path, e.to_string()))?;
+    std::fs::rename(&tmp, path).map_err(|e| ModelError::file(path, e.to_string()))
+}
+
 impl CheckpointMeta {
     /// Metadata of a model not trained yet.
     pub fn new(model: Config, condition: impl Into<String>, data: impl Into<String>) -> CheckpointMeta {
@@ -70,10 +80,7 @@ pub fn save_checkpoint(
     cond_stats: &FeatureStats,
 ) -> Result<(), ModelError> {
     std::fs::create_dir_all(dir).map_err(|e| ModelError::file(dir, e.to_string()))?;
-    let weights_path = dir.join("model.safetensors");
-    let tmp = dir.join("model.safetensors.tmp");
-    candle_core::safetensors::save(weights, &tmp).map_err(|e| ModelError::file(&weights_path, e.to_string()))?;
-    std::fs::rename(&tmp, &weights_path).map_err(|e| ModelError::file(&weights_path, e.to_string()))?;
+    save_tensors(weights, &dir.join("model.safetensors"))?;
     FeatureStats::save_many(&[("", stats), ("cond_", cond_stats)], &dir.join(&meta.stats))?;
     let cfg_path = dir.join("config.json");
     let json = serde_json::to_string_pretty(meta).map_err(|e| ModelError::file(&cfg_path, e.to_string()))?;

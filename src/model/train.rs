@@ -363,12 +363,6 @@ fn learning_rate(args: &TrainArgs, step: usize) -> f64 {
     args.lr * (0.1 + 0.9 * 0.5 * (1.0 + (std::f64::consts::PI * p).cos()))
 }
 
-fn save_tensors(map: &HashMap<String, Tensor>, path: &Path) -> Result<(), ModelError> {
-    let tmp = path.with_extension("tmp");
-    candle_core::safetensors::save(map, &tmp).map_err(|e| ModelError::file(path, e.to_string()))?;
-    std::fs::rename(&tmp, path).map_err(|e| ModelError::file(path, e.to_string()))
-}
-
 /// What the run did.
 pub struct TrainReport {
     pub steps: usize,
@@ -564,7 +558,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         for (k, v) in opt.state() {
             all.insert(k, v);
         }
-        save_tensors(&all, &state_path)?;
+        super::checkpoint::save_tensors(&all, &state_path)?;
         super::checkpoint::save_checkpoint(&args.out, &meta_for(state), ema, &stats, &cond_stats)?;
         let sj = serde_json::to_string(state).map_err(|e| ModelError::Invalid(e.to_string()))?;
         std::fs::write(args.out.join("train_state.json"), sj)
