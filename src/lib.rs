@@ -16,4 +16,5 @@ pub mod export;
 pub mod moco;
 pub mod model;
 pub mod motion;
+pub mod project;
 pub mod render;

@@ -21,6 +21,8 @@ pub struct Cli {
 
 #[derive(Subcommand, Debug)]
 pub enum Command {
+    /// Open the editor on a project (.moco) or scene (.json); plain `moco` opens the demo.
+    Edit { file: Option<PathBuf> },
     /// Build training datasets from the shared mocap archives.
     Dataset {
         #[command(subcommand)]
@@ -172,7 +174,8 @@ pub fn load_motion(path: &Path, skeleton: &Skeleton) -> Result<Motion> {
 pub fn run(cli: Cli) -> Result<()> {
     let skeleton = Skeleton::rest();
     match cli.command {
-        None => crate::app::run_editor(),
+        None => crate::app::run_editor(None, None),
+        Some(Command::Edit { file }) => crate::app::run_editor(file, None),
         Some(Command::Dataset {
             command: DatasetCommand::Build(args),
         }) => {

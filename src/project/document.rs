@@ -1,0 +1,479 @@
+//! The editor's document: tracks of clips, scene settings and generated takes.
+//!
+//! It knows nothing of the UI; every change goes through [`super::Command`] so that it
+//! is undoable and testable.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use serde::{Deserialize, Serialize};
+
+use crate::body::BodyPart;
+use crate::moco::scene::{CfgWeights, ConditionKind, Scene, SceneCondition, StepRule, Transition, Variant};
+use crate::motion::Motion;
+
+/// Current project schema version.
+pub const PROJECT_VERSION: u32 = 1;
+/// Shortest clip: one motion frame at 20 fps.
+pub const MIN_CLIP_SECS: f32 = 0.05;
+
+/// Stable identity of a track.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+pub struct TrackId(pub u64);
+
+/// Stable identity of a clip (survives moves between tracks).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+pub struct ClipId(pub u64);
+
+/// Stable identity of a take.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+pub struct TakeId(pub u64);
+
+/// What a track holds; a clip only lives on a track of its own kind.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrackKind {
+    Text,
+    Audio,
+    Trajectory,
+}
+
+impl TrackKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            TrackKind::Text => "Text",
+            TrackKind::Audio => "Speech",
+            TrackKind::Trajectory => "Path",
+        }
+    }
+}
+
+/// What a clip conditions on.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum ClipContent {
+    Text {
+        prompt: String,
+    },
+    /// `in_secs` is where in the file the clip starts; the file path is absolute in
+    /// memory and relative to the project file on disk.
+    Audio {
+        file: PathBuf,
+        #[serde(default)]
+        in_secs: f32,
+        #[serde(default = "one")]
+        gain: f32,
+    },
+    /// A walk path on the floor in metres.
+    Trajectory {
+        points: Vec<[f32; 2]>,
+    },
+}
+
+fn one() -> f32 {
+    1.0
+}
+
+impl ClipContent {
+    pub fn track_kind(&self) -> TrackKind {
+        match self {
+            ClipContent::Text { .. } => TrackKind::Text,
+            ClipContent::Audio { .. } => TrackKind::Audio,
+            ClipContent::Trajectory { .. } => TrackKind::Trajectory,
+        }
+    }
+
+    /// A short label for the timeline.
+    pub fn label(&self) -> String {
+        match self {
+            ClipContent::Text { prompt } => prompt.clone(),
+            ClipContent::Audio { file, .. } => file
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_else(|| file.display().to_string()),
+            ClipContent::Trajectory { points } => {
+                let len: f32 = points
+                    .windows(2)
+                    .map(|w| ((w[1][0] - w[0][0]).powi(2) + (w[1][1] - w[0][1]).powi(2)).sqrt())
+                    .sum();
+                format!("path {len:.1} m")
+            }
+        }
+    }
+}
+
+/// One clip on a track.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Clip {
+    pub id: ClipId,
+    pub start_secs: f32,
+    pub end_secs: f32,
+    /// Parts it drives; empty = the paper's defaults.
+    #[serde(default)]
+    pub parts: Vec<BodyPart>,
+    /// Guidance weight; None = the scene's for its kind.
+    #[serde(default)]
+    pub cfg: Option<f32>,
+    pub content: ClipContent,
+}
+
+impl Clip {
+    pub fn duration_secs(&self) -> f32 {
+        self.end_secs - self.start_secs
+    }
+}
+
+/// A row of the timeline.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Track {
+    pub id: TrackId,
+    pub name: String,
+    pub kind: TrackKind,
+    #[serde(default)]
+    pub muted: bool,
+    pub clips: Vec<Clip>,
+}
+
+/// The sampler settings of the scene.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Settings {
+    pub duration_secs: f32,
+    pub seed: u64,
+    pub steps: usize,
+    pub variant: Variant,
+    pub step_rule: StepRule,
+    pub transition: Transition,
+    pub transition_secs: f32,
+    pub gamma: f32,
+    pub cfg: CfgWeights,
+    pub trajectory_guidance: bool,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Settings::from_scene(&Scene::new(20.0))
+    }
+}
+
+impl Settings {
+    fn from_scene(s: &Scene) -> Settings {
+        Settings {
+            duration_secs: s.duration_secs,
+            seed: s.seed,
+            steps: s.steps,
+            variant: s.variant,
+            step_rule: s.step_rule,
+            transition: s.transition,
+            transition_secs: s.transition_secs,
+            gamma: s.gamma,
+            cfg: s.cfg.clone(),
+            trajectory_guidance: s.trajectory_guidance,
+        }
+    }
+}
+
+/// A generated motion kept in the project.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Take {
+    pub id: TakeId,
+    pub name: String,
+    pub seed: u64,
+    pub steps: usize,
+    pub variant: Variant,
+    /// Whether the user kept it (new takes wait for Keep or Discard).
+    pub kept: bool,
+    /// Shared so that undo snapshots of the document stay cheap.
+    pub motion: Arc<Motion>,
+}
+
+/// The whole document.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Project {
+    pub settings: Settings,
+    pub tracks: Vec<Track>,
+    pub takes: Vec<Take>,
+    pub active_take: Option<TakeId>,
+    /// Loop region of playback, seconds.
+    pub loop_region: Option<(f32, f32)>,
+    /// Next free id for tracks, clips and takes.
+    pub next_id: u64,
+}
+
+impl Default for Project {
+    fn default() -> Self {
+        Project::empty()
+    }
+}
+
+impl Project {
+    /// A new project: one track of each kind, no clips, a 20 s scene.
+    pub fn empty() -> Project {
+        let mut p = Project {
+            settings: Settings::default(),
+            tracks: Vec::new(),
+            takes: Vec::new(),
+            active_take: None,
+            loop_region: None,
+            next_id: 1,
+        };
+        for kind in [TrackKind::Text, TrackKind::Audio, TrackKind::Trajectory] {
+            let id = TrackId(p.fresh_id());
+            p.tracks.push(Track {
+                id,
+                name: kind.name().to_string(),
+                kind,
+                muted: false,
+                clips: Vec::new(),
+            });
+        }
+        p
+    }
+
+    /// Hands out an id never used in this document.
+    pub fn fresh_id(&mut self) -> u64 {
+        let id = self.next_id;
+        self.next_id += 1;
+        id
+    }
+
+    /// A project from a scene file's contents: one track per kind in use (text tracks
+    /// split where prompts overlap, so no track holds overlapping clips).
+    pub fn from_scene(scene: &Scene) -> Project {
+        let mut p = Project {
+            settings: Settings::from_scene(scene),
+            tracks: Vec::new(),
+            takes: Vec::new(),
+            active_take: None,
+            loop_region: None,
+            next_id: 1,
+        };
+        for c in &scene.conditions {
+            let content = match &c.kind {
+                ConditionKind::Text { prompt } => ClipContent::Text { prompt: prompt.clone() },
+                ConditionKind::Audio {
+                    file,
+                    offset_secs,
+                    gain,
+                } => ClipContent::Audio {
+                    file: file.clone(),
+                    in_secs: *offset_secs,
+                    gain: *gain,
+                },
+                ConditionKind::Trajectory { points } => ClipContent::Trajectory { points: points.clone() },
+            };
+            let kind = content.track_kind();
+            let id = ClipId(p.fresh_id());
+            let clip = Clip {
+                id,
+                start_secs: c.start_secs,
+                end_secs: c.end_secs,
+                parts: c.parts.clone(),
+                cfg: c.cfg,
+                content,
+            };
+            let free = p.tracks.iter().position(|t| {
+                t.kind == kind
+                    && t
+                        .clips
+                        .iter()
+                        .all(|o| o.end_secs <= clip.start_secs || o.start_secs >= clip.end_secs)
+            });
+            let index = match free {
+                Some(i) => i,
+                None => {
+                    let tid = TrackId(p.fresh_id());
+                    let n = p.tracks.iter().filter(|t| t.kind == kind).count();
+                    let name = if n == 0 {
+                        kind.name().to_string()
+                    } else {
+                        format!("{} {}", kind.name(), n + 1)
+                    };
+                    p.tracks.push(Track {
+                        id: tid,
+                        name,
+                        kind,
+                        muted: false,
+                        clips: Vec::new(),
+                    });
+                    p.tracks.len() - 1
+                }
+            };
+            p.tracks[index].clips.push(clip);
+        }
+        for kind in [TrackKind::Text, TrackKind::Audio, TrackKind::Trajectory] {
+            if !p.tracks.iter().any(|t| t.kind == kind) {
+                let id = TrackId(p.fresh_id());
+                p.tracks.push(Track {
+                    id,
+                    name: kind.name().to_string(),
+                    kind,
+                    muted: false,
+                    clips: Vec::new(),
+                });
+            }
+        }
+        p.tracks.sort_by_key(|t| match t.kind {
+            TrackKind::Text => 0,
+            TrackKind::Audio => 1,
+            TrackKind::Trajectory => 2,
+        });
+        p
+    }
+
+    /// The scene the sampler runs, with the clip behind each condition (same order).
+    /// Muted tracks are left out.
+    pub fn to_scene(&self) -> (Scene, Vec<ClipId>) {
+        let mut scene = Scene::new(self.settings.duration_secs);
+        let s = &self.settings;
+        scene.seed = s.seed;
+        scene.steps = s.steps;
+        scene.variant = s.variant;
+        scene.step_rule = s.step_rule;
+        scene.transition = s.transition;
+        scene.transition_secs = s.transition_secs;
+        scene.gamma = s.gamma;
+        scene.cfg = s.cfg.clone();
+        scene.trajectory_guidance = s.trajectory_guidance;
+        let mut clips: Vec<&Clip> = self
+            .tracks
+            .iter()
+            .filter(|t| !t.muted)
+            .flat_map(|t| t.clips.iter())
+            .collect();
+        // Earlier start first: the paper's tie rule (equal parts → earlier start wins)
+        // then does not depend on which track a clip sits on.
+        clips.sort_by(|a, b| a.start_secs.total_cmp(&b.start_secs).then(a.id.cmp(&b.id)));
+        let mut ids = Vec::with_capacity(clips.len());
+        for c in clips {
+            let kind = match &c.content {
+                ClipContent::Text { prompt } => ConditionKind::Text { prompt: prompt.clone() },
+                ClipContent::Audio { file, in_secs, gain } => ConditionKind::Audio {
+                    file: file.clone(),
+                    offset_secs: *in_secs,
+                    gain: *gain,
+                },
+                ClipContent::Trajectory { points } => ConditionKind::Trajectory { points: points.clone() },
+            };
+            scene.conditions.push(SceneCondition {
+                kind,
+                start_secs: c.start_secs,
+                end_secs: c.end_secs,
+                parts: c.parts.clone(),
+                cfg: c.cfg,
+            });
+            ids.push(c.id);
+        }
+        (scene, ids)
+    }
+
+    pub fn track(&self, id: TrackId) -> Option<&Track> {
+        self.tracks.iter().find(|t| t.id == id)
+    }
+
+    pub fn track_mut(&mut self, id: TrackId) -> Option<&mut Track> {
+        self.tracks.iter_mut().find(|t| t.id == id)
+    }
+
+    /// The clip and the track it sits on.
+    pub fn clip(&self, id: ClipId) -> Option<(&Track, &Clip)> {
+        self.tracks
+            .iter()
+            .find_map(|t| t.clips.iter().find(|c| c.id == id).map(|c| (t, c)))
+    }
+
+    pub fn clip_mut(&mut self, id: ClipId) -> Option<&mut Clip> {
+        self.tracks
+            .iter_mut()
+            .find_map(|t| t.clips.iter_mut().find(|c| c.id == id))
+    }
+
+    pub fn take(&self, id: TakeId) -> Option<&Take> {
+        self.takes.iter().find(|t| t.id == id)
+    }
+
+    /// The take the viewport shows.
+    pub fn active_take(&self) -> Option<&Take> {
+        self.active_take.and_then(|id| self.take(id))
+    }
+
+    /// Every clip edge, for snapping.
+    pub fn clip_edges(&self) -> Vec<(ClipId, f32)> {
+        self.tracks
+            .iter()
+            .flat_map(|t| t.clips.iter())
+            .flat_map(|c| [(c.id, c.start_secs), (c.id, c.end_secs)])
+            .collect()
+    }
+
+    /// Turns clip audio paths into absolute ones, relative to `base`.
+    pub fn absolutize_paths(&mut self, base: &Path) {
+        for c in self.tracks.iter_mut().flat_map(|t| t.clips.iter_mut()) {
+            if let ClipContent::Audio { file, .. } = &mut c.content {
+                if file.is_relative() {
+                    *file = base.join(&*file);
+                }
+            }
+        }
+    }
+}
+
+/// `path` relative to the folder `base` where it can be (`..` steps allowed), else as
+/// it is: projects then move with their audio.
+pub fn relative_path(path: &Path, base: &Path) -> PathBuf {
+    use std::path::Component;
+    if !path.is_absolute() || !base.is_absolute() {
+        return path.to_path_buf();
+    }
+    let p: Vec<Component> = path.components().collect();
+    let b: Vec<Component> = base.components().collect();
+    let common = p.iter().zip(&b).take_while(|(x, y)| x == y).count();
+    // Only the root in common: an absolute path is clearer.
+    if common <= 1 {
+        return path.to_path_buf();
+    }
+    let mut out = PathBuf::new();
+    for _ in common..b.len() {
+        out.push("..");
+    }
+    for c in &p[common..] {
+        out.push(c.as_os_str());
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn relative_paths_step_up_and_down() {
+        assert_eq!(
+            relative_path(Path::new("/a/b/speech/x.wav"), Path::new("/a/b")),
+            PathBuf::from("speech/x.wav")
+        );
+        assert_eq!(
+            relative_path(Path::new("/a/c/x.wav"), Path::new("/a/b/p")),
+            PathBuf::from("../../c/x.wav")
+        );
+        assert_eq!(
+            relative_path(Path::new("/x/y.wav"), Path::new("/a/b")),
+            PathBuf::from("/x/y.wav")
+        );
+    }
+
+    #[test]
+    fn scene_round_trip_keeps_conditions() {
+        let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/demo.scene.json")).unwrap();
+        let scene: Scene = serde_json::from_str(&text).unwrap();
+        let p = Project::from_scene(&scene);
+        // Two text prompts overlap nowhere, so one text track suffices.
+        assert_eq!(p.tracks.iter().filter(|t| t.kind == TrackKind::Text).count(), 1);
+        let (back, ids) = p.to_scene();
+        assert_eq!(ids.len(), scene.conditions.len());
+        let mut want = scene.conditions.clone();
+        want.sort_by(|a, b| a.start_secs.total_cmp(&b.start_secs));
+        assert_eq!(back.conditions, want);
+        assert_eq!(back.seed, 7);
+        assert_eq!(back.steps, 50);
+    }
+}

@@ -1,0 +1,298 @@
+//! The editor driven through its real UI with egui_kittest: clips added, dragged and
+//! trimmed with the pointer, undo/redo by keyboard, save and reopen, a speech clip from
+//! the fixtures, Generate with tiny models (and Cancel), bad project files, and the
+//! autosave recovery after a kill.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use egui::{Event, Modifiers, PointerButton, Pos2};
+use egui_kittest::kittest::Queryable;
+use egui_kittest::Harness;
+use moco::app::playback::Playback;
+use moco::app::timeline::{RULER_HEIGHT, TRACK_HEIGHT};
+use moco::app::{Editor, EditorOptions};
+use moco::project::{ClipContent, Command, TrackKind};
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(name)
+}
+
+fn options(dir: &Path) -> EditorOptions {
+    EditorOptions {
+        models_dir: dir.join("models"),
+        state_dir: dir.join("state"),
+        open: None,
+        default_scene: None,
+        autosave_every: Duration::from_secs(30),
+    }
+}
+
+fn harness(editor: Editor) -> Harness<'static, Editor> {
+    Harness::builder()
+        .with_size([1400.0, 900.0])
+        .with_step_dt(1.0 / 60.0)
+        .build_ui_state(|ui, ed: &mut Editor| ed.ui(ui), editor)
+}
+
+/// Screen position of `secs` on track `row` of the timeline drawn last frame.
+fn at(h: &Harness<Editor>, row: usize, secs: f32) -> Pos2 {
+    let ed = h.state();
+    let rect = ed.timeline.last_rect.expect("the timeline was drawn");
+    let x = ed.timeline.x_of(rect, secs);
+    Pos2::new(x, rect.top() + RULER_HEIGHT + (row as f32 + 0.5) * TRACK_HEIGHT)
+}
+
+fn press(h: &mut Harness<Editor>, pos: Pos2, pressed: bool) {
+    h.event(Event::PointerMoved(pos));
+    h.event(Event::PointerButton {
+        pos,
+        button: PointerButton::Primary,
+        pressed,
+        modifiers: Modifiers::NONE,
+    });
+}
+
+/// A pointer drag in small moves over several frames, as a hand does.
+fn drag(h: &mut Harness<Editor>, from: Pos2, to: Pos2) {
+    press(h, from, true);
+    h.step();
+    for k in 1..=8 {
+        let p = from + (to - from) * (k as f32 / 8.0);
+        h.event(Event::PointerMoved(p));
+        h.step();
+    }
+    press(h, to, false);
+    h.step();
+    h.step();
+}
+
+fn text_row(ed: &Editor) -> usize {
+    ed.doc.tracks.iter().position(|t| t.kind == TrackKind::Text).unwrap()
+}
+
+#[test]
+fn add_drag_trim_undo_redo_save_and_reopen() {
+    let dir = tempfile::tempdir().unwrap();
+    let ed = Editor::new(options(dir.path()), Playback::silent());
+    let mut h = harness(ed);
+    h.run_steps(3);
+    let row = text_row(h.state());
+
+    // Double-click an empty stretch of the text track: a text clip at 2 s.
+    let p = at(&h, row, 2.0);
+    for _ in 0..2 {
+        press(&mut h, p, true);
+        h.step();
+        press(&mut h, p, false);
+        h.step();
+    }
+    h.step();
+    let clip = {
+        let ed = h.state();
+        let clips = &ed.doc.tracks[row].clips;
+        assert_eq!(clips.len(), 1, "double-click added a clip");
+        clips[0].clone()
+    };
+    assert!((clip.start_secs - 2.0).abs() < 0.051, "{}", clip.start_secs);
+    assert!(matches!(&clip.content, ClipContent::Text { prompt } if prompt == "a person walks forward"));
+    assert!(h.state().selection.contains(&clip.id));
+
+    // Drag its body 3 s to the right: one undo step however many frames it took.
+    let from = at(&h, row, clip.start_secs + 1.0);
+    let to = at(&h, row, clip.start_secs + 4.0);
+    drag(&mut h, from, to);
+    let moved = h.state().doc.clip(clip.id).unwrap().1.clone();
+    assert!((moved.start_secs - (clip.start_secs + 3.0)).abs() < 0.11, "moved to {}", moved.start_secs);
+    assert!((moved.duration_secs() - clip.duration_secs()).abs() < 1e-4);
+
+    // Trim its right edge 1 s shorter.
+    let from = at(&h, row, moved.end_secs - 0.02);
+    let to = at(&h, row, moved.end_secs - 1.0);
+    drag(&mut h, from, to);
+    let trimmed = h.state().doc.clip(clip.id).unwrap().1.clone();
+    assert!((trimmed.start_secs - moved.start_secs).abs() < 1e-5);
+    assert!(
+        (trimmed.end_secs - (moved.end_secs - 1.0)).abs() < 0.11,
+        "end {} → {}",
+        moved.end_secs,
+        trimmed.end_secs
+    );
+
+    // Ctrl+Z twice: trim, then move, undone; Ctrl+Shift+Z redoes both.
+    h.key_press_modifiers(Modifiers::COMMAND, egui::Key::Z);
+    h.step();
+    assert_eq!(h.state().doc.clip(clip.id).unwrap().1, &moved);
+    h.key_press_modifiers(Modifiers::COMMAND, egui::Key::Z);
+    h.step();
+    assert_eq!(h.state().doc.clip(clip.id).unwrap().1, &clip);
+    h.key_press_modifiers(Modifiers::COMMAND | Modifiers::SHIFT, egui::Key::Z);
+    h.key_press_modifiers(Modifiers::COMMAND | Modifiers::SHIFT, egui::Key::Z);
+    h.step();
+    assert_eq!(h.state().doc.clip(clip.id).unwrap().1, &trimmed);
+
+    // Save, reopen in a new editor, and compare.
+    let path = dir.path().join("scene.moco");
+    assert!(h.state_mut().save_as(&path));
+    assert!(!h.state().is_dirty());
+    let saved = h.state().doc.clone();
+    let mut other = Editor::new(options(dir.path()), Playback::silent());
+    other.open_path(&path);
+    assert_eq!(other.doc, saved);
+    assert_eq!(other.path.as_deref(), Some(path.as_path()));
+}
+
+#[test]
+fn a_speech_clip_from_the_fixtures_plays_in_the_mix() {
+    let dir = tempfile::tempdir().unwrap();
+    let ed = Editor::new(options(dir.path()), Playback::silent());
+    let mut h = harness(ed);
+    h.step();
+    let wav = fixture("beat2_scott_20s.wav");
+    h.state_mut().seek(1.5);
+    h.state_mut().add_audio_clip(&wav, None, 1.5);
+    h.run_steps(2);
+    let ed = h.state_mut();
+    let (track, clip) = ed.doc.clip(*ed.selection.iter().next().unwrap()).unwrap();
+    let clip = clip.clone();
+    assert_eq!(track.kind, TrackKind::Audio);
+    assert_eq!(clip.start_secs, 1.5);
+    // The 20 s recording fills the 20 s scene from 1.5 s on.
+    assert!((clip.end_secs - 20.0).abs() < 1e-4, "{}", clip.end_secs);
+    let ClipContent::Audio { file, .. } = &clip.content else { panic!() };
+    let data = ed.audio.get(file).unwrap();
+    assert!(data.features.onsets_secs.len() > 10, "speech has onsets");
+    let mix = moco::app::playback::Mix::of_project(&ed.doc, &mut ed.audio, 16_000);
+    assert_eq!(mix.segments.len(), 1);
+    assert_eq!(mix.segments[0].start, 24_000);
+    // The mix at 2.5 s is the recording at 1.0 s.
+    let mut out = vec![0.0; 160];
+    mix.render(40_000, &mut out);
+    assert_eq!(out[..], data.samples[16_000..16_160]);
+    // A corrupt WAV is a message naming the file; the document is unchanged.
+    let before = h.state().doc.clone();
+    h.state_mut().add_audio_clip(&fixture("bad/truncated.wav"), None, 0.0);
+    assert_eq!(h.state().doc, before);
+    let msg = &h.state().messages.last().unwrap().text;
+    assert!(msg.contains("truncated.wav"), "{msg}");
+}
+
+fn wait_for_worker(h: &mut Harness<Editor>, limit: Duration) {
+    let start = Instant::now();
+    while h.state().worker.is_busy() {
+        assert!(start.elapsed() < limit, "the worker did not finish in {limit:?}");
+        std::thread::sleep(Duration::from_millis(20));
+        h.step();
+    }
+    h.step();
+}
+
+#[test]
+fn generate_with_tiny_models_keep_the_take_and_cancel_a_long_run() {
+    let dir = tempfile::tempdir().unwrap();
+    common::write_tiny_models(&dir.path().join("models"));
+    let mut ed = Editor::new(options(dir.path()), Playback::silent());
+    let text = ed.doc.tracks.iter().find(|t| t.kind == TrackKind::Text).unwrap().id;
+    ed.add_text_clip(text, 0.0, 4.0, "a person walks forward");
+    let mut s = ed.doc.settings.clone();
+    s.duration_secs = 6.0;
+    s.steps = 4;
+    ed.apply(Command::SetSettings(s), None);
+    let mut h = harness(ed);
+    h.step();
+    h.get_by_label("Generate").click();
+    h.step();
+    assert!(h.state().worker.is_busy());
+    wait_for_worker(&mut h, Duration::from_secs(120));
+    let take = h.state().doc.active_take().expect("a take arrived").clone();
+    assert_eq!(take.motion.frame_count(), 120);
+    assert!(!take.kept);
+    h.get_by_label("Keep").click();
+    h.step();
+    assert!(h.state().doc.active_take().unwrap().kept);
+    // The take survives save and reopen bit for bit.
+    let path = dir.path().join("take.moco");
+    assert!(h.state_mut().save_as(&path));
+    let reopened = moco::project::file::load(&path).unwrap();
+    assert_eq!(reopened.takes, h.state().doc.takes);
+
+    // A long run, cancelled mid-way: no take, a message, the UI alive.
+    let mut s = h.state().doc.settings.clone();
+    s.steps = 1000;
+    s.duration_secs = 60.0;
+    h.state_mut().apply(Command::SetSettings(s), None);
+    h.step();
+    h.get_by_label("Generate").click();
+    let start = Instant::now();
+    while h.state().worker.progress().is_none_or(|p| p.step < 2) {
+        assert!(start.elapsed() < Duration::from_secs(60));
+        std::thread::sleep(Duration::from_millis(20));
+        h.step();
+    }
+    h.get_by_label("Cancel").click();
+    wait_for_worker(&mut h, Duration::from_secs(30));
+    assert_eq!(h.state().doc.takes.len(), 1);
+    assert!(h.state().messages.iter().any(|m| m.text.contains("cancelled")));
+}
+
+#[test]
+fn corrupt_and_newer_project_files_are_reported_and_left_untouched() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut ed = Editor::new(options(dir.path()), Playback::silent());
+    let text = ed.doc.tracks[0].id;
+    ed.add_text_clip(text, 0.0, 2.0, "a person jumps");
+    let before = ed.doc.clone();
+    let corrupt = dir.path().join("corrupt.moco");
+    let bytes = b"{\"format\": \"moco-studio-project\", \"version\": 1,\n  \"settings\": {\"duration_secs\": 20,\n   oops";
+    std::fs::write(&corrupt, bytes).unwrap();
+    ed.open_path(&corrupt);
+    let msg = ed.messages.last().unwrap().text.clone();
+    assert!(msg.contains("corrupt.moco:3:"), "{msg}");
+    assert!(msg.contains("untouched"), "{msg}");
+    assert_eq!(std::fs::read(&corrupt).unwrap(), bytes);
+    assert_eq!(ed.doc, before, "the open document stays");
+
+    let newer = dir.path().join("newer.moco");
+    let text = r#"{"format": "moco-studio-project", "version": 99, "future_field": true}"#;
+    std::fs::write(&newer, text).unwrap();
+    ed.open_path(&newer);
+    let msg = ed.messages.last().unwrap().text.clone();
+    assert!(msg.contains("version 99 is newer"), "{msg}");
+    assert_eq!(std::fs::read_to_string(&newer).unwrap(), text);
+    assert_eq!(ed.doc, before);
+}
+
+#[test]
+fn after_a_kill_the_autosave_is_offered_and_restores_the_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut opts = options(dir.path());
+    opts.autosave_every = Duration::from_millis(0);
+    let ed = Editor::new(opts.clone(), Playback::silent());
+    let mut h = harness(ed);
+    h.step();
+    let text = h.state().doc.tracks[0].id;
+    h.state_mut().add_text_clip(text, 1.0, 2.0, "a person dances");
+    // An ordinary frame autosaves (the interval is zero here, 30 s in the app).
+    h.step();
+    let recovery = moco::project::file::recovery_path(&opts.state_dir);
+    assert!(recovery.exists(), "a frame wrote the recovery file");
+    let edited = h.state().doc.clone();
+    // "Kill": drop the editor without a clean quit.
+    drop(h);
+
+    let ed = Editor::new(opts.clone(), Playback::silent());
+    let mut h = harness(ed);
+    h.step();
+    h.get_by_label("Recover").click();
+    h.step();
+    assert_eq!(h.state().doc.tracks, edited.tracks);
+    assert!(h.state().is_dirty(), "recovered work is unsaved until saved");
+    // Saving removes the recovery file; a clean start then offers nothing.
+    let path = dir.path().join("rescued.moco");
+    assert!(h.state_mut().save_as(&path));
+    assert!(!recovery.exists());
+    let ed = Editor::new(opts, Playback::silent());
+    assert!(ed.modal.is_none());
+}
