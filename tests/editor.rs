@@ -218,6 +218,22 @@ fn generate_with_tiny_models_keep_the_take_and_cancel_a_long_run() {
     let reopened = moco::project::file::load(&path).unwrap();
     assert_eq!(reopened.takes, h.state().doc.takes);
 
+    // File → Export with the project's settings: GLB on the default human, then BVH.
+    let glb = dir.path().join("take.glb");
+    assert!(h.state_mut().export_to(&glb), "{:?}", h.state().messages.last());
+    let doc = gltf::Gltf::from_slice(&std::fs::read(&glb).unwrap()).unwrap();
+    assert_eq!(doc.animations().count(), 1);
+    assert_eq!(doc.skins().count(), 1);
+    assert!(doc.meshes().count() >= 1, "the default human's mesh is in the file");
+    let mut e = h.state().doc.export.clone();
+    e.format = moco::project::ExportFormat::Bvh;
+    h.state_mut().apply(Command::SetExport(e), None);
+    let bvh = dir.path().join("take.bvh");
+    assert!(h.state_mut().export_to(&bvh));
+    let text = std::fs::read_to_string(&bvh).unwrap();
+    let frames: usize = text.split("Frames:").nth(1).unwrap().split_whitespace().next().unwrap().parse().unwrap();
+    assert!((179..=180).contains(&frames), "6 s at 30 fps, got {frames}");
+
     // A long run, cancelled mid-way: no take, a message, the UI alive.
     let mut s = h.state().doc.settings.clone();
     s.steps = 1000;
@@ -295,4 +311,27 @@ fn after_a_kill_the_autosave_is_offered_and_restores_the_work() {
     assert!(!recovery.exists());
     let ed = Editor::new(opts, Playback::silent());
     assert!(ed.modal.is_none());
+}
+
+#[test]
+fn playback_on_a_null_alsa_device_follows_the_sample_clock() {
+    // The ALSA null device stands in for a sound card (CI has none).
+    let conf = std::env::temp_dir().join("moco-null-alsa.conf");
+    std::fs::write(&conf, "pcm.!default { type null }\n").unwrap();
+    std::env::set_var("ALSA_CONFIG_PATH", format!("/usr/share/alsa/alsa.conf:{}", conf.display()));
+    let mut p = Playback::new();
+    assert!(p.has_device(), "{:?}", p.notice);
+    p.seek(2.0);
+    p.play();
+    let start = Instant::now();
+    std::thread::sleep(Duration::from_millis(500));
+    let t = p.time_secs();
+    let wall = start.elapsed().as_secs_f64();
+    p.pause();
+    eprintln!("device clock {t:.3} s after {wall:.3} s of wall time");
+    // The null device takes samples as fast as it is given them; a sound card paces
+    // them. Either way the playhead is where the device is, never a wall clock.
+    assert!(t > 2.0, "the device consumed samples");
+    let later = p.time_secs();
+    assert!(later >= t, "paused playback stands still or later: {t} → {later}");
 }

@@ -111,6 +111,9 @@ pub struct Editor {
     /// Which view fills the bottom panel.
     pub bottom_tab: BottomTab,
     pub(crate) inspector_merge: u64,
+    pub export_window: super::export_ui::ExportWindow,
+    /// The default human, loaded on first use.
+    pub character: Option<Result<Arc<crate::body::character::Character>, String>>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -146,6 +149,8 @@ impl Editor {
             frame_secs: Vec::new(),
             bottom_tab: BottomTab::Timeline,
             inspector_merge: 0,
+            export_window: Default::default(),
+            character: None,
         };
         if let Some(n) = ed.playback.notice.clone() {
             ed.info(n);

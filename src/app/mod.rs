@@ -3,11 +3,13 @@
 //! `project`; nothing here edits the document directly.
 
 pub mod editor;
+pub mod export_ui;
 pub mod panels;
 pub mod playback;
 pub mod plots;
 pub mod preview;
 pub mod timeline;
+pub mod viewport;
 pub mod worker;
 
 use std::path::PathBuf;
@@ -39,11 +41,21 @@ impl FrameBench {
     }
 }
 
+/// Screenshots to take once generation is done (`moco edit --shot SECS=PNG`), then quit.
+#[derive(Default)]
+pub struct Shots {
+    pub pending: Vec<(f32, PathBuf)>,
+    /// Frames to let pass at the current shot's playhead before capturing.
+    wait_frames: usize,
+    in_flight: Option<std::sync::mpsc::Receiver<()>>,
+}
+
 /// The eframe application around [`Editor`].
 pub struct EditorApp {
     pub editor: Editor,
     title: String,
     bench: Option<FrameBench>,
+    shots: Shots,
 }
 
 impl EditorApp {
@@ -52,7 +64,51 @@ impl EditorApp {
             editor,
             title: String::new(),
             bench,
+            shots: Shots::default(),
         }
+    }
+
+    fn shots_frame(&mut self, ui: &egui::Ui) {
+        if self.shots.pending.is_empty() && self.shots.in_flight.is_none() {
+            return;
+        }
+        ui.ctx().request_repaint();
+        if self.editor.worker.is_busy() {
+            return;
+        }
+        if let Some(rx) = &self.shots.in_flight {
+            if rx.try_recv().is_err() {
+                return;
+            }
+            self.shots.in_flight = None;
+            self.shots.pending.remove(0);
+            if self.shots.pending.is_empty() {
+                self.editor.quit_confirmed = true;
+                ui.ctx().send_viewport_cmd(egui::ViewportCommand::Close);
+                return;
+            }
+        }
+        let (secs, path) = self.shots.pending[0].clone();
+        if (self.editor.playhead_secs - secs).abs() > 1e-4 {
+            self.editor.seek(secs);
+            self.shots.wait_frames = 3;
+            return;
+        }
+        if self.shots.wait_frames > 0 {
+            self.shots.wait_frames -= 1;
+            return;
+        }
+        let (tx, rx) = std::sync::mpsc::channel();
+        self.shots.in_flight = Some(rx);
+        ui.ctx().request_screenshot(move |img: std::sync::Arc<egui::ColorImage>| {
+            let [w, h] = img.size;
+            let bytes: Vec<u8> = img.pixels.iter().flat_map(|c| c.to_array()).collect();
+            match image::RgbaImage::from_raw(w as u32, h as u32, bytes).map(|i| i.save(&path)) {
+                Some(Ok(())) => eprintln!("wrote {}", path.display()),
+                _ => eprintln!("{}: could not write the screenshot", path.display()),
+            }
+            let _ = tx.send(());
+        });
     }
 
     fn bench_frame(&mut self, ui: &egui::Ui) {
@@ -118,6 +174,7 @@ impl eframe::App for EditorApp {
             self.title = title;
         }
         self.bench_frame(ui);
+        self.shots_frame(ui);
     }
 
     fn on_exit(&mut self) {
@@ -126,7 +183,7 @@ impl eframe::App for EditorApp {
 }
 
 /// Opens the editor window on `open` (a project or scene), else on the demo scene.
-pub fn run_editor(open: Option<PathBuf>, bench: Option<FrameBench>) -> Result<()> {
+pub fn run_editor(open: Option<PathBuf>, generate: bool, shots: Vec<(f32, PathBuf)>, bench: Option<FrameBench>) -> Result<()> {
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_inner_size([1400.0, 900.0])
@@ -141,9 +198,50 @@ pub fn run_editor(open: Option<PathBuf>, bench: Option<FrameBench>) -> Result<()
         options,
         Box::new(move |_cc| {
             let playback = playback::Playback::new();
-            let editor = Editor::new(editor_options, playback);
-            Ok(Box::new(EditorApp::new(editor, bench)))
+            let mut editor = Editor::new(editor_options, playback);
+            if generate {
+                editor.generate();
+            }
+            let mut app = EditorApp::new(editor, bench);
+            app.shots.pending = shots;
+            Ok(Box::new(app))
         }),
     )
     .map_err(|e| anyhow!("cannot open the editor window: {e}"))
+}
+
+/// A 60 s scene of 12 clips (text, speech, a path) for the frame-time benchmark.
+pub fn bench_scene(audio: &std::path::Path) -> crate::moco::scene::Scene {
+    use crate::moco::scene::{ConditionKind, SceneCondition};
+    let mut s = crate::eval::bench::demo_54s_scene(audio);
+    s.duration_secs = 60.0;
+    s.steps = 20;
+    let text = |p: &str, a: f32, b: f32| SceneCondition {
+        kind: ConditionKind::Text { prompt: p.into() },
+        start_secs: a,
+        end_secs: b,
+        parts: vec![],
+        cfg: None,
+    };
+    s.conditions.push(text("a person jumps", 46.0, 50.0));
+    s.conditions.push(text("a person walks backwards", 50.0, 56.0));
+    s.conditions.push(text("a person sits down", 56.0, 60.0));
+    s
+}
+
+/// Opens the editor on [`bench_scene`], measures frames idle and while generating, and
+/// returns the JSON it wrote.
+pub fn bench_editor(audio: &std::path::Path, frames: usize) -> Result<serde_json::Value> {
+    let dir = std::env::temp_dir().join(format!("moco-bench-editor-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let scene_path = dir.join("bench.scene.json");
+    let scene = bench_scene(&std::fs::canonicalize(audio).map_err(|e| anyhow!("{}: {e}", audio.display()))?);
+    std::fs::write(&scene_path, serde_json::to_string_pretty(&scene)?)?;
+    let out = dir.join("frames.json");
+    // A state folder of its own: no recovery offer, no recent files touched.
+    std::env::set_var("MOCO_STUDIO_HOME", dir.join("state"));
+    run_editor(Some(scene_path), false, Vec::new(), Some(FrameBench::new(frames, out.clone())))?;
+    let text = std::fs::read_to_string(&out).map_err(|e| anyhow!("{}: the editor wrote no timings ({e})", out.display()))?;
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(serde_json::from_str(&text)?)
 }

@@ -39,6 +39,8 @@ impl Editor {
                 egui::ScrollArea::vertical().show(ui, |ui| self.inspector_ui(ui));
             });
         egui::CentralPanel::default_margins().show(ui, |ui| self.central_ui(ui));
+        let ctx = ui.ctx().clone();
+        self.export_window_ui(&ctx);
         self.modal_ui(ui);
 
         if self.worker.is_busy() || self.playback.is_playing() || self.timeline.is_dragging() {
@@ -67,6 +69,9 @@ impl Editor {
         }
         if shortcut(ui, Modifiers::COMMAND, Key::S) {
             self.save_or_ask();
+        }
+        if shortcut(ui, Modifiers::COMMAND, Key::E) {
+            self.export_window.open = true;
         }
         if shortcut(ui, Modifiers::COMMAND, Key::O) {
             self.open_dialog();
@@ -216,6 +221,10 @@ impl Editor {
                 }
                 if ui.button("Save as…").clicked() {
                     self.save_as_dialog();
+                }
+                ui.separator();
+                if ui.button("Export take…").clicked() {
+                    self.export_window.open = true;
                 }
                 ui.separator();
                 if ui.button("Quit").clicked() {

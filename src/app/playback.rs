@@ -139,6 +139,9 @@ struct Shared {
     mix: Mutex<Arc<Mix>>,
     /// Loop region in samples.
     loop_region: Mutex<Option<(u64, u64)>>,
+    /// When the device last took a buffer, where that buffer started and its length:
+    /// the playhead moves smoothly through it instead of jumping a buffer at a time.
+    last_fill: Mutex<Option<(Instant, u64, u64)>>,
 }
 
 impl Shared {
@@ -152,6 +155,10 @@ impl Shared {
         let mix = self.mix.lock().map(|m| m.clone()).unwrap_or_default();
         let region = self.loop_region.lock().map(|r| *r).unwrap_or(None);
         scratch.resize(frames, 0.0);
+        let first = self.position.load(Ordering::Acquire);
+        if let Ok(mut l) = self.last_fill.lock() {
+            *l = Some((Instant::now(), first, frames as u64));
+        }
         let mut done = 0;
         while done < frames {
             let mut pos = self.position.load(Ordering::Acquire);
@@ -198,6 +205,7 @@ impl Playback {
             position: AtomicU64::new(0),
             mix: Mutex::new(Arc::new(Mix::default())),
             loop_region: Mutex::new(None),
+            last_fill: Mutex::new(None),
         });
         let mut p = Playback {
             shared,
@@ -225,6 +233,7 @@ impl Playback {
                 position: AtomicU64::new(0),
                 mix: Mutex::new(Arc::new(Mix::default())),
                 loop_region: Mutex::new(None),
+                last_fill: Mutex::new(None),
             }),
             stream: None,
             rate: SAMPLE_RATE,
@@ -288,7 +297,16 @@ impl Playback {
     /// The playhead: device samples played, or the silent clock (looping like the device).
     pub fn time_secs(&self) -> f64 {
         if self.stream.is_some() {
-            return self.shared.position.load(Ordering::Acquire) as f64 / self.rate as f64;
+            let pos = self.shared.position.load(Ordering::Acquire);
+            let heard = match self.shared.last_fill.lock().map(|l| *l) {
+                // Inside the buffer the device is playing: as far as the time since it
+                // took it, never past its end (and not across a loop wrap).
+                Ok(Some((at, start, len))) if self.is_playing() && start + len == pos => {
+                    start + ((at.elapsed().as_secs_f64() * self.rate as f64) as u64).min(len)
+                }
+                _ => pos,
+            };
+            return heard as f64 / self.rate as f64;
         }
         let mut t = match self.silent_from {
             Some((at, from)) => from + at.elapsed().as_secs_f64(),
@@ -351,6 +369,7 @@ mod tests {
             position: AtomicU64::new(0),
             mix: Mutex::new(Arc::new(ramp_mix(rate))),
             loop_region: Mutex::new(None),
+            last_fill: Mutex::new(None),
         };
         let mut scratch = Vec::new();
         let mut played = 0u64;
@@ -383,6 +402,7 @@ mod tests {
             position: AtomicU64::new(0),
             mix: Mutex::new(Arc::new(ramp_mix(rate))),
             loop_region: Mutex::new(Some((16_000, 24_000))),
+            last_fill: Mutex::new(None),
         };
         let mut scratch = Vec::new();
         let mut out = vec![0.0; 10_000];
@@ -401,6 +421,7 @@ mod tests {
             position: AtomicU64::new(5),
             mix: Mutex::new(Arc::new(ramp_mix(16_000))),
             loop_region: Mutex::new(None),
+            last_fill: Mutex::new(None),
         };
         let mut out = vec![1.0; 64];
         shared.fill(&mut out, 2, &mut Vec::new());

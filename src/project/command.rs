@@ -1,7 +1,9 @@
 //! Edits of the document. The UI only ever sends a [`Command`]; [`History::apply`] is
 //! the one place that changes the document, so every edit is undoable and testable.
 
-use super::document::{Clip, ClipContent, ClipId, Project, Settings, Take, TakeId, Track, TrackId, MIN_CLIP_SECS};
+use super::document::{
+    Clip, ClipContent, ClipId, ExportSettings, Project, Settings, Take, TakeId, Track, TrackId, MIN_CLIP_SECS,
+};
 use super::ProjectError;
 
 /// Which edge a trim moves.
@@ -51,6 +53,7 @@ pub enum Command {
     RemoveTake(TakeId),
     KeepTake(TakeId),
     SetActiveTake(Option<TakeId>),
+    SetExport(ExportSettings),
 }
 
 impl Command {
@@ -59,7 +62,11 @@ impl Command {
     pub fn changes_scene(&self) -> bool {
         !matches!(
             self,
-            Command::AddTake(_) | Command::RemoveTake(_) | Command::KeepTake(_) | Command::SetActiveTake(_)
+            Command::AddTake(_)
+                | Command::RemoveTake(_)
+                | Command::KeepTake(_)
+                | Command::SetActiveTake(_)
+                | Command::SetExport(_)
         )
     }
 }
@@ -323,6 +330,12 @@ impl Project {
                         .ok_or_else(|| ProjectError::Edit(format!("take {} is not in the project", id.0)))?;
                 }
                 self.active_take = *id;
+            }
+            Command::SetExport(e) => {
+                if !(e.fps.is_finite() && (1.0..=240.0).contains(&e.fps)) {
+                    return Err(ProjectError::Edit(format!("export fps {} must be between 1 and 240", e.fps)));
+                }
+                self.export = e.clone();
             }
         }
         Ok(())

@@ -172,6 +172,55 @@ impl Settings {
     }
 }
 
+/// File format of an export.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ExportFormat {
+    #[default]
+    Glb,
+    Gltf,
+    Bvh,
+    Npz,
+}
+
+impl ExportFormat {
+    pub fn extension(self) -> &'static str {
+        match self {
+            ExportFormat::Glb => "glb",
+            ExportFormat::Gltf => "gltf",
+            ExportFormat::Bvh => "bvh",
+            ExportFormat::Npz => "npz",
+        }
+    }
+}
+
+/// How the take is exported, kept with the project so the next export repeats it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct ExportSettings {
+    pub format: ExportFormat,
+    pub fps: f32,
+    pub skeleton_only: bool,
+    pub in_place: bool,
+    /// The user's own skinned .glb to animate instead of the default human.
+    pub rig: Option<PathBuf>,
+    /// Our joint name → the rig's bone name (edited in the export window).
+    pub bone_map: std::collections::BTreeMap<String, String>,
+}
+
+impl Default for ExportSettings {
+    fn default() -> Self {
+        ExportSettings {
+            format: ExportFormat::Glb,
+            fps: 30.0,
+            skeleton_only: false,
+            in_place: false,
+            rig: None,
+            bone_map: Default::default(),
+        }
+    }
+}
+
 /// A generated motion kept in the project.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Take {
@@ -197,6 +246,7 @@ pub struct Project {
     pub loop_region: Option<(f32, f32)>,
     /// Next free id for tracks, clips and takes.
     pub next_id: u64,
+    pub export: ExportSettings,
 }
 
 impl Default for Project {
@@ -215,6 +265,7 @@ impl Project {
             active_take: None,
             loop_region: None,
             next_id: 1,
+            export: ExportSettings::default(),
         };
         for kind in [TrackKind::Text, TrackKind::Audio, TrackKind::Trajectory] {
             let id = TrackId(p.fresh_id());
@@ -246,6 +297,7 @@ impl Project {
             active_take: None,
             loop_region: None,
             next_id: 1,
+            export: ExportSettings::default(),
         };
         for c in &scene.conditions {
             let content = match &c.kind {
@@ -405,8 +457,13 @@ impl Project {
             .collect()
     }
 
-    /// Turns clip audio paths into absolute ones, relative to `base`.
+    /// Turns clip audio paths (and the export rig) into absolute ones, relative to `base`.
     pub fn absolutize_paths(&mut self, base: &Path) {
+        if let Some(rig) = &mut self.export.rig {
+            if rig.is_relative() {
+                *rig = base.join(&*rig);
+            }
+        }
         for c in self.tracks.iter_mut().flat_map(|t| t.clips.iter_mut()) {
             if let ClipContent::Audio { file, .. } = &mut c.content {
                 if file.is_relative() {

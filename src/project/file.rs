@@ -9,7 +9,7 @@ use glam::{Quat, Vec3};
 use serde::{Deserialize, Serialize};
 
 use super::document::{
-    relative_path, ClipContent, Project, Settings, Take, TakeId, Track, PROJECT_VERSION,
+    relative_path, ClipContent, ExportSettings, Project, Settings, Take, TakeId, Track, PROJECT_VERSION,
 };
 use super::ProjectError;
 use crate::moco::scene::Variant;
@@ -54,6 +54,8 @@ struct FileProject {
     #[serde(default)]
     loop_region: Option<(f32, f32)>,
     next_id: u64,
+    #[serde(default)]
+    export: ExportSettings,
     /// Only in recovery files: the project they autosaved.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     recovery_of: Option<PathBuf>,
@@ -73,6 +75,10 @@ pub fn to_json(project: &Project, path: &Path, recovery_of: Option<&Path>) -> Re
                 *file = relative_path(file, &base);
             }
         }
+    }
+    let mut export = project.export.clone();
+    if let (Some(rig), None) = (&mut export.rig, recovery_of) {
+        *rig = relative_path(rig, &base);
     }
     let takes = project
         .takes
@@ -110,6 +116,7 @@ pub fn to_json(project: &Project, path: &Path, recovery_of: Option<&Path>) -> Re
         active_take: project.active_take,
         loop_region: project.loop_region,
         next_id: project.next_id,
+        export,
         recovery_of: recovery_of.map(Path::to_path_buf),
     };
     serde_json::to_string_pretty(&file).map_err(|e| ProjectError::Format {
@@ -252,6 +259,7 @@ pub fn parse(text: &str, path: &Path) -> Result<(Project, Option<PathBuf>), Proj
         active_take: file.active_take,
         loop_region: file.loop_region,
         next_id: file.next_id,
+        export: file.export,
     };
     // Ids must stay unique even if someone edited the file by hand.
     let max_id = project

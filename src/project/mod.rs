@@ -6,7 +6,9 @@ pub mod document;
 pub mod file;
 
 pub use command::{Command, Edge, History};
-pub use document::{Clip, ClipContent, ClipId, Project, Settings, Take, TakeId, Track, TrackId, TrackKind};
+pub use document::{
+    Clip, ClipContent, ClipId, ExportFormat, ExportSettings, Project, Settings, Take, TakeId, Track, TrackId, TrackKind,
+};
 
 /// Errors of editing and of project files; file errors name the file (and line).
 #[derive(Debug, thiserror::Error)]

@@ -1,0 +1,261 @@
+//! File → Export: the take as GLB / glTF (default human, skeleton only, or the user's
+//! own rig with an editable bone map), BVH or SMPL-X npz.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use super::editor::Editor;
+use crate::body::character::Character;
+use crate::body::{Skeleton, JOINT_NAMES};
+use crate::export::gltf::{write_glb, write_gltf, BufferPlacement, GltfOptions};
+use crate::export::rig::{write_retargeted_glb, BoneMap, Rig};
+use crate::motion::Motion;
+use crate::project::{Command, ExportFormat, ExportSettings};
+
+/// The export window's own state (a loaded rig is not part of the document).
+#[derive(Default)]
+pub struct ExportWindow {
+    pub open: bool,
+    rig: Option<(PathBuf, Arc<Rig>)>,
+}
+
+/// The default human of this checkout, loaded once.
+pub fn default_character(cache: &mut Option<Result<Arc<Character>, String>>) -> Result<Arc<Character>, String> {
+    cache
+        .get_or_insert_with(|| {
+            let assets = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets");
+            Character::default_human(&assets).map(Arc::new).map_err(|e| e.to_string())
+        })
+        .clone()
+}
+
+/// Writes `motion` to `path` as the settings say; the message names the file.
+pub fn export_take(
+    motion: &Motion,
+    settings: &ExportSettings,
+    character: Option<&Character>,
+    rig: Option<&Rig>,
+    path: &Path,
+) -> Result<(), String> {
+    let options = GltfOptions {
+        fps: settings.fps,
+        skeleton_only: settings.skeleton_only,
+        in_place: settings.in_place,
+        animation_name: path
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "take".into()),
+    };
+    let character = if settings.skeleton_only { None } else { character };
+    match (settings.format, rig) {
+        (ExportFormat::Glb, Some(rig)) => {
+            let map = BoneMap {
+                version: 1,
+                bones: settings.bone_map.clone(),
+            };
+            write_retargeted_glb(path, rig, &map, motion, &options)
+        }
+        (ExportFormat::Glb, None) => write_glb(path, motion, character, &options),
+        (ExportFormat::Gltf, _) => write_gltf(path, motion, character, &options, BufferPlacement::Sidecar),
+        (ExportFormat::Bvh, _) => crate::export::bvh::write_bvh(motion, &Skeleton::rest(), settings.fps, path),
+        (ExportFormat::Npz, _) => crate::export::npz::write_npz(motion, path),
+    }
+    .map_err(|e| e.to_string())
+}
+
+impl Editor {
+    pub fn export_window_ui(&mut self, ctx: &egui::Context) {
+        if !self.export_window.open {
+            return;
+        }
+        let mut open = true;
+        let mut s = self.doc.export.clone();
+        let before = s.clone();
+        let mut do_export = false;
+        let mut pick_rig = false;
+        let mut clear_rig = false;
+        let mut auto_map = false;
+        let rig = self.export_window.rig.clone();
+        egui::Window::new("Export take").open(&mut open).resizable(true).show(ctx, |ui| {
+            let Some(take) = self.doc.active_take() else {
+                ui.label("Generate a take first: there is nothing to export yet.");
+                return;
+            };
+            ui.label(format!("{} · {:.1} s", take.name, take.motion.duration_secs()));
+            ui.horizontal(|ui| {
+                for f in [ExportFormat::Glb, ExportFormat::Gltf, ExportFormat::Bvh, ExportFormat::Npz] {
+                    ui.selectable_value(&mut s.format, f, f.extension().to_uppercase());
+                }
+            });
+            if s.format != ExportFormat::Npz {
+                ui.horizontal(|ui| {
+                    let l = ui.label("Frame rate");
+                    ui.add(egui::DragValue::new(&mut s.fps).range(1.0..=240.0).suffix(" fps"))
+                        .labelled_by(l.id);
+                });
+            }
+            if matches!(s.format, ExportFormat::Glb | ExportFormat::Gltf) {
+                ui.checkbox(&mut s.in_place, "In place (root motion removed)");
+                if s.rig.is_none() {
+                    ui.checkbox(&mut s.skeleton_only, "Skeleton only (no mesh)");
+                }
+            }
+            if s.format == ExportFormat::Glb {
+                ui.separator();
+                ui.horizontal(|ui| {
+                    match &s.rig {
+                        Some(p) => {
+                            ui.label(format!("Character: own rig {}", p.display()));
+                            if ui.button("Default human").clicked() {
+                                clear_rig = true;
+                            }
+                        }
+                        None => {
+                            ui.label("Character: the default human");
+                        }
+                    }
+                    if ui.button("Own rig (.glb)…").clicked() {
+                        pick_rig = true;
+                    }
+                });
+                if let (Some(_), Some((_, rig))) = (&s.rig, &rig) {
+                    if ui.button("Map bones by name again").clicked() {
+                        auto_map = true;
+                    }
+                    let names = rig.bone_names();
+                    egui::ScrollArea::vertical().max_height(260.0).show(ui, |ui| {
+                        egui::Grid::new("bone_map").num_columns(2).striped(true).show(ui, |ui| {
+                            // Body and the first finger joints; the rest follow the same rule.
+                            for joint in JOINT_NAMES.iter().take(25) {
+                                let l = ui.label(*joint);
+                                let current = s.bone_map.get(*joint).cloned().unwrap_or_default();
+                                let mut chosen = current.clone();
+                                egui::ComboBox::from_id_salt(("bone", *joint))
+                                    .selected_text(if current.is_empty() { "(none)" } else { current.as_str() })
+                                    .show_ui(ui, |ui| {
+                                        ui.selectable_value(&mut chosen, String::new(), "(none)");
+                                        for n in &names {
+                                            ui.selectable_value(&mut chosen, n.to_string(), *n);
+                                        }
+                                    })
+                                    .response
+                                    .labelled_by(l.id);
+                                if chosen != current {
+                                    if chosen.is_empty() {
+                                        s.bone_map.remove(*joint);
+                                    } else {
+                                        s.bone_map.insert(joint.to_string(), chosen);
+                                    }
+                                }
+                                ui.end_row();
+                            }
+                        });
+                    });
+                }
+            }
+            ui.separator();
+            if ui.button("Export…").clicked() {
+                do_export = true;
+            }
+        });
+        if !open {
+            self.export_window.open = false;
+        }
+        if pick_rig {
+            if let Some(p) = rfd::FileDialog::new().add_filter("Skinned glTF", &["glb"]).pick_file() {
+                self.set_export_rig(&mut s, &p);
+            }
+        }
+        if clear_rig {
+            s.rig = None;
+            s.bone_map.clear();
+            self.export_window.rig = None;
+        }
+        if auto_map {
+            if let Some((_, rig)) = &self.export_window.rig {
+                match BoneMap::auto(rig) {
+                    Ok(m) => s.bone_map = m.bones,
+                    Err(e) => self.error(e.to_string()),
+                }
+            }
+        }
+        if s != before {
+            self.apply(Command::SetExport(s.clone()), Some(0xe4_0000_0000 ^ self.inspector_merge));
+        }
+        if do_export {
+            let ext = s.format.extension();
+            if let Some(mut path) = rfd::FileDialog::new()
+                .add_filter(ext.to_uppercase(), &[ext])
+                .set_file_name(format!("take.{ext}"))
+                .save_file()
+            {
+                if path.extension().is_none() {
+                    path.set_extension(ext);
+                }
+                self.export_to(&path);
+            }
+        }
+    }
+
+    /// Loads the user's rig for export and maps its bones by name (keeping a map the
+    /// project already has for that rig).
+    pub fn set_export_rig(&mut self, s: &mut ExportSettings, path: &Path) {
+        match Rig::load(path) {
+            Ok(rig) => {
+                if s.rig.as_deref() != Some(path) || s.bone_map.is_empty() {
+                    match BoneMap::auto(&rig) {
+                        Ok(m) => s.bone_map = m.bones,
+                        Err(e) => return self.error(e.to_string()),
+                    }
+                }
+                s.rig = Some(path.to_path_buf());
+                self.export_window.rig = Some((path.to_path_buf(), Arc::new(rig)));
+            }
+            Err(e) => self.error(e.to_string()),
+        }
+    }
+
+    /// Exports the active take with the project's export settings.
+    pub fn export_to(&mut self, path: &Path) -> bool {
+        let Some(take) = self.doc.active_take() else {
+            self.error("nothing to export: generate a take first");
+            return false;
+        };
+        let motion = take.motion.clone();
+        let s = self.doc.export.clone();
+        let rig = match &s.rig {
+            Some(p) if s.format == ExportFormat::Glb => {
+                let loaded = self.export_window.rig.as_ref().filter(|(q, _)| q == p).map(|(_, r)| r.clone());
+                match loaded.map(Ok).unwrap_or_else(|| Rig::load(p).map(Arc::new).map_err(|e| e.to_string())) {
+                    Ok(r) => Some(r),
+                    Err(e) => {
+                        self.error(e);
+                        return false;
+                    }
+                }
+            }
+            _ => None,
+        };
+        let character = if matches!(s.format, ExportFormat::Glb | ExportFormat::Gltf) && !s.skeleton_only && rig.is_none() {
+            match default_character(&mut self.character) {
+                Ok(c) => Some(c),
+                Err(e) => {
+                    self.error(format!("{e} — exporting the skeleton only"));
+                    None
+                }
+            }
+        } else {
+            None
+        };
+        match export_take(&motion, &s, character.as_deref(), rig.as_deref(), path) {
+            Ok(()) => {
+                self.info(format!("exported {}", path.display()));
+                true
+            }
+            Err(e) => {
+                self.error(format!("export failed: {e}"));
+                false
+            }
+        }
+    }
+}
