@@ -114,6 +114,8 @@ pub struct Editor {
     pub export_window: super::export_ui::ExportWindow,
     /// The default human, loaded on first use.
     pub character: Option<Result<Arc<crate::body::character::Character>, String>>,
+    /// The 3D viewport, when the window has a wgpu renderer (else the 2D preview shows).
+    pub viewport: Option<super::viewport::ViewportPanel>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -151,6 +153,7 @@ impl Editor {
             inspector_merge: 0,
             export_window: Default::default(),
             character: None,
+            viewport: None,
         };
         if let Some(n) = ed.playback.notice.clone() {
             ed.info(n);
@@ -753,5 +756,20 @@ fn absolute(path: &Path) -> PathBuf {
         path.to_path_buf()
     } else {
         std::env::current_dir().map(|d| d.join(path)).unwrap_or_else(|_| path.to_path_buf())
+    }
+}
+
+impl Editor {
+    /// Sets up the 3D viewport on the window's wgpu renderer with the default human; on
+    /// failure the 2D preview stays and the user is told why.
+    pub fn attach_viewport(&mut self, render_state: &eframe::egui_wgpu::RenderState) {
+        let character = match super::export_ui::default_character(&mut self.character) {
+            Ok(c) => c,
+            Err(e) => return self.error(format!("3D view unavailable: {e}")),
+        };
+        match super::viewport::ViewportPanel::new(render_state, (*character).clone()) {
+            Ok(v) => self.viewport = Some(v),
+            Err(e) => self.error(format!("3D view unavailable: {e}")),
+        }
     }
 }

@@ -196,9 +196,12 @@ pub fn run_editor(open: Option<PathBuf>, generate: bool, shots: Vec<(f32, PathBu
     eframe::run_native(
         "MOCO Studio",
         options,
-        Box::new(move |_cc| {
+        Box::new(move |cc| {
             let playback = playback::Playback::new();
             let mut editor = Editor::new(editor_options, playback);
+            if let Some(rs) = &cc.wgpu_render_state {
+                editor.attach_viewport(rs);
+            }
             if generate {
                 editor.generate();
             }

@@ -7,6 +7,7 @@ use egui::{Key, KeyboardShortcut, Modifiers, RichText};
 
 use super::editor::{AfterUnsaved, BottomTab, Editor, Modal};
 use super::timeline::{timeline_ui, Action, TimelineInput};
+use super::viewport::{ViewportEvent, ViewportInput, ViewportPath};
 use crate::body::BodyPart;
 use crate::moco::scene::{StepRule, Transition, Variant};
 use crate::project::{ClipContent, Command, TrackKind};
@@ -653,7 +654,52 @@ impl Editor {
     }
 
     fn central_ui(&mut self, ui: &mut egui::Ui) {
-        super::preview::preview_ui(ui, self);
+        let Some(mut viewport) = self.viewport.take() else {
+            return super::preview::preview_ui(ui, self);
+        };
+        let paths: Vec<ViewportPath> = self
+            .doc
+            .tracks
+            .iter()
+            .filter(|t| !t.muted)
+            .flat_map(|t| t.clips.iter())
+            .filter_map(|c| match &c.content {
+                ClipContent::Trajectory { points } => Some(ViewportPath {
+                    clip: c.id,
+                    points: points.clone(),
+                    selected: self.selection.contains(&c.id),
+                }),
+                _ => None,
+            })
+            .collect();
+        let take = self.doc.active_take().map(|t| t.motion.clone());
+        let input = ViewportInput {
+            take: take.as_deref(),
+            time_secs: self.playhead_secs,
+            paths: &paths,
+        };
+        let events = viewport.ui(ui, &input);
+        self.viewport = Some(viewport);
+        for e in events {
+            match e {
+                ViewportEvent::PathDrawn {
+                    points,
+                    start_secs,
+                    end_secs,
+                } => {
+                    let end = end_secs.min(self.doc.settings.duration_secs).max(start_secs + 0.5);
+                    self.add_trajectory_clip(None, points, start_secs, end);
+                }
+                ViewportEvent::PathEdited { clip, points } => {
+                    if let Some((_, c)) = self.doc.clip(clip) {
+                        let mut c = c.clone();
+                        c.content = ClipContent::Trajectory { points };
+                        self.apply(Command::SetClip(c), None);
+                    }
+                }
+                ViewportEvent::CharacterChanged { name } => self.info(format!("character: {name}")),
+            }
+        }
     }
 
     fn modal_ui(&mut self, ui: &mut egui::Ui) {

@@ -258,26 +258,7 @@ impl Default for Project {
 impl Project {
     /// A new project: one track of each kind, no clips, a 20 s scene.
     pub fn empty() -> Project {
-        let mut p = Project {
-            settings: Settings::default(),
-            tracks: Vec::new(),
-            takes: Vec::new(),
-            active_take: None,
-            loop_region: None,
-            next_id: 1,
-            export: ExportSettings::default(),
-        };
-        for kind in [TrackKind::Text, TrackKind::Audio, TrackKind::Trajectory] {
-            let id = TrackId(p.fresh_id());
-            p.tracks.push(Track {
-                id,
-                name: kind.name().to_string(),
-                kind,
-                muted: false,
-                clips: Vec::new(),
-            });
-        }
-        p
+        Project::from_scene(&Scene::new(20.0))
     }
 
     /// Hands out an id never used in this document.

@@ -1,0 +1,651 @@
+//! The 3D viewport panel: the take on a skinned character, the floor, the take's root
+//! path, trajectory clips' paths (drawable and editable), onion-skin ghosts.
+//!
+//! # API (the editor calls it once per frame)
+//!
+//! ```text
+//! // once, with eframe's CreationContext::wgpu_render_state:
+//! let character = Character::default_human(Path::new("assets"))?;
+//! let mut viewport = ViewportPanel::new(render_state, character)?;
+//!
+//! // every frame, inside the panel's area:
+//! let paths: Vec<ViewportPath> = …;               // the trajectory clips' paths
+//! let events = viewport.ui(ui, &ViewportInput { take, time_secs, paths: &paths });
+//! for e in events {
+//!     match e {
+//!         ViewportEvent::PathDrawn { points, start_secs, end_secs } => …, // a new trajectory clip
+//!         ViewportEvent::PathEdited { clip, points } => …,               // replace that clip's points
+//!         ViewportEvent::CharacterChanged { name } => …,                  // status line
+//!     }
+//! }
+//! ```
+//!
+//! `take` is the motion to show (None: the character stands at rest), posed at
+//! `time_secs` (rotations slerped, root lerped between frames). Points are metres on the
+//! floor (x, y), the scene file's trajectory format.
+//!
+//! # Controls
+//!
+//! Orbit: left-drag (right-drag in draw mode) · pan: middle-drag or shift+left-drag ·
+//! zoom: scroll · F: frame all · L: follow the character · D: draw mode. In draw mode a
+//! left-drag on the floor draws a path (smoothed, resampled every 25 cm) that becomes a
+//! trajectory clip starting at the playhead and lasting its length at the chosen walk
+//! speed; path handles can be dragged to edit a path.
+//!
+//! # How it draws
+//!
+//! egui's custom 3D pattern: the [`SceneRenderer`] lives in the egui renderer's
+//! `callback_resources`; a paint callback's `prepare` renders the frame offscreen (own
+//! colour + depth + MSAA targets, so it does not depend on the window's depth or MSAA
+//! settings) into a texture that egui draws as an image in the same frame.
+
+use std::path::Path;
+
+use eframe::egui_wgpu;
+use eframe::wgpu;
+use egui::{Color32, PointerButton, Rect, Sense};
+use glam::{Mat4, Vec2, Vec3};
+
+use crate::body::character::{world_from_joint, Character};
+use crate::body::{Skeleton, JOINT_COUNT};
+use crate::motion::{Motion, EXPRESSION_COUNT};
+use crate::project::ClipId;
+use crate::render::camera::Camera;
+use crate::render::scene::{FloorPath, Ghost, SceneFrame, SceneRenderer, MAX_GHOSTS};
+use crate::render::stroke::{floor_path_from_stroke, path_length, PATH_SPACING_M};
+
+/// A trajectory clip's path, as the viewport shows it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ViewportPath {
+    pub clip: ClipId,
+    /// Metres on the floor.
+    pub points: Vec<[f32; 2]>,
+    /// Drawn brighter and with handles.
+    pub selected: bool,
+}
+
+/// What the viewport shows this frame.
+#[derive(Clone, Copy, Debug)]
+pub struct ViewportInput<'a> {
+    pub take: Option<&'a Motion>,
+    /// The playhead, seconds from the take's first frame.
+    pub time_secs: f32,
+    pub paths: &'a [ViewportPath],
+}
+
+/// What the user did in the viewport.
+#[derive(Clone, Debug, PartialEq)]
+pub enum ViewportEvent {
+    /// A new path was drawn: make it a trajectory clip over `start_secs..end_secs`.
+    PathDrawn {
+        points: Vec<[f32; 2]>,
+        start_secs: f32,
+        end_secs: f32,
+    },
+    /// The user moved a point of `clip`'s path (sent when the drag ends).
+    PathEdited { clip: ClipId, points: Vec<[f32; 2]> },
+    /// The shown character changed (default human or an SMPL-X file).
+    CharacterChanged { name: String },
+}
+
+/// Errors creating the viewport.
+#[derive(Debug, thiserror::Error)]
+pub enum ViewportError {
+    #[error("the GPU's uniform buffers are too small for 55 joint matrices ({0} bytes)")]
+    Unsupported(u32),
+}
+
+/// Onion-skin settings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GhostSettings {
+    pub enabled: bool,
+    /// Frames between ghosts.
+    pub every_frames: usize,
+    /// Ghosts on each side of the playhead.
+    pub count_each_side: usize,
+}
+
+impl Default for GhostSettings {
+    fn default() -> Self {
+        GhostSettings {
+            enabled: false,
+            every_frames: 10,
+            count_each_side: 3,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Mode {
+    View,
+    Draw,
+}
+
+/// A path handle being dragged.
+struct HandleDrag {
+    clip: ClipId,
+    index: usize,
+    points: Vec<Vec2>,
+}
+
+/// The renderer, kept in egui_wgpu's callback resources.
+struct ViewportResources {
+    renderer: SceneRenderer,
+}
+
+/// The per-frame paint callback: renders `frame` into the viewport texture in `prepare`.
+struct ViewportCallback {
+    frame: SceneFrame,
+}
+
+impl egui_wgpu::CallbackTrait for ViewportCallback {
+    fn prepare(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        _screen: &egui_wgpu::ScreenDescriptor,
+        encoder: &mut wgpu::CommandEncoder,
+        resources: &mut egui_wgpu::CallbackResources,
+    ) -> Vec<wgpu::CommandBuffer> {
+        if let Some(r) = resources.get_mut::<ViewportResources>() {
+            r.renderer.render(device, queue, encoder, &self.frame);
+        }
+        Vec::new()
+    }
+
+    fn paint(
+        &self,
+        _info: egui::PaintCallbackInfo,
+        _pass: &mut wgpu::RenderPass<'static>,
+        _resources: &egui_wgpu::CallbackResources,
+    ) {
+        // The image shape shows the texture `prepare` rendered.
+    }
+}
+
+/// Default walking speed that turns a drawn path's length into a clip duration.
+const DEFAULT_WALK_SPEED_MPS: f32 = 1.2;
+/// Pointer distance (points) within which a handle is grabbed.
+const HANDLE_GRAB_PX: f32 = 10.0;
+
+/// The viewport panel's state (camera, modes, the path being drawn or edited).
+pub struct ViewportPanel {
+    render_state: egui_wgpu::RenderState,
+    texture: Option<egui::TextureId>,
+    default_character: Character,
+    character_name: String,
+    /// The shown character's skeleton and its standing pelvis height relative to ours
+    /// (takes are grounded for our skeleton; an SMPL-X body's legs differ a little).
+    skeleton: Skeleton,
+    pelvis_lift_m: f32,
+    has_expressions: bool,
+    camera: Camera,
+    follow: bool,
+    mode: Mode,
+    ghosts: GhostSettings,
+    show_root_path: bool,
+    walk_speed_mps: f32,
+    stroke_px: Vec<Vec2>,
+    handle_drag: Option<HandleDrag>,
+    message: Option<String>,
+    framed_once: bool,
+    last_rect: Option<Rect>,
+}
+
+impl ViewportPanel {
+    /// Creates the panel and its GPU resources (4× MSAA).
+    pub fn new(render_state: &egui_wgpu::RenderState, character: Character) -> Result<ViewportPanel, ViewportError> {
+        let limit = render_state.device.limits().max_uniform_buffer_binding_size;
+        if (limit as u64) < (JOINT_COUNT as u64 * 64 + 16) {
+            return Err(ViewportError::Unsupported(limit as u32));
+        }
+        let renderer = SceneRenderer::new(&render_state.device, &character, 4);
+        render_state
+            .renderer
+            .write()
+            .callback_resources
+            .insert(ViewportResources { renderer });
+        let mut panel = ViewportPanel {
+            render_state: render_state.clone(),
+            texture: None,
+            character_name: character.name.clone(),
+            skeleton: character.skeleton.clone(),
+            pelvis_lift_m: 0.0,
+            has_expressions: character.expressions.is_some(),
+            default_character: character,
+            camera: Camera::default(),
+            follow: false,
+            mode: Mode::View,
+            ghosts: GhostSettings::default(),
+            show_root_path: true,
+            walk_speed_mps: DEFAULT_WALK_SPEED_MPS,
+            stroke_px: Vec::new(),
+            handle_drag: None,
+            message: None,
+            framed_once: false,
+            last_rect: None,
+        };
+        panel.pelvis_lift_m = panel.skeleton.rest_pelvis_height() - Skeleton::rest().rest_pelvis_height();
+        Ok(panel)
+    }
+
+    /// The shown character's name.
+    pub fn character_name(&self) -> &str {
+        &self.character_name
+    }
+
+    /// The last error shown to the user (a broken SMPL-X file), if any.
+    pub fn message(&self) -> Option<&str> {
+        self.message.as_deref()
+    }
+
+    /// The camera (for saving views or tests).
+    pub fn camera_mut(&mut self) -> &mut Camera {
+        &mut self.camera
+    }
+
+    /// The camera as last drawn.
+    pub fn camera(&self) -> &Camera {
+        &self.camera
+    }
+
+    /// Where the 3D view was last drawn (screen points); camera pixels are relative to
+    /// its top-left corner.
+    pub fn view_rect(&self) -> Option<Rect> {
+        self.last_rect
+    }
+
+    /// Whether draw mode is on.
+    pub fn drawing(&self) -> bool {
+        self.mode == Mode::Draw
+    }
+
+    /// Onion-skin settings.
+    pub fn ghosts_mut(&mut self) -> &mut GhostSettings {
+        &mut self.ghosts
+    }
+
+    /// Shows `character` from now on.
+    pub fn set_character(&mut self, character: &Character) {
+        if let Some(r) = self
+            .render_state
+            .renderer
+            .write()
+            .callback_resources
+            .get_mut::<ViewportResources>()
+        {
+            r.renderer.set_character(&self.render_state.device, character);
+        }
+        self.character_name = character.name.clone();
+        self.skeleton = character.skeleton.clone();
+        self.pelvis_lift_m = self.skeleton.rest_pelvis_height() - Skeleton::rest().rest_pelvis_height();
+        self.has_expressions = character.expressions.is_some();
+    }
+
+    /// Loads a user's SMPL-X model and shows it; on failure the current character stays
+    /// and the error is shown in the panel (and returned).
+    pub fn load_smplx(&mut self, path: &Path) -> Result<String, String> {
+        match Character::from_smplx_npz(path) {
+            Ok(c) => {
+                self.set_character(&c);
+                self.message = None;
+                Ok(c.name)
+            }
+            Err(e) => {
+                let m = format!("{e} — keeping {}", self.character_name);
+                self.message = Some(m.clone());
+                Err(m)
+            }
+        }
+    }
+
+    /// Draws the toolbar and the 3D view; returns what the user did.
+    pub fn ui(&mut self, ui: &mut egui::Ui, input: &ViewportInput) -> Vec<ViewportEvent> {
+        let mut events = Vec::new();
+        self.toolbar_ui(ui, input, &mut events);
+        let size = ui.available_size().max(egui::vec2(64.0, 64.0));
+        let (rect, response) = ui.allocate_exact_size(size, Sense::click_and_drag());
+        self.last_rect = Some(rect);
+        let view_size = Vec2::new(rect.width(), rect.height());
+        let to_view = |p: egui::Pos2| Vec2::new(p.x - rect.min.x, p.y - rect.min.y);
+
+        // The pose at the playhead, and the pelvis the camera may follow.
+        let world = input.take.filter(|m| m.frame_count() > 0).map(|m| self.world_at(m, input.time_secs));
+        let pelvis = world.as_ref().map(|w| w[0].w_axis.truncate());
+        if !self.framed_once {
+            self.frame_all(input, view_size);
+            self.framed_once = true;
+        }
+        if self.follow {
+            if let Some(p) = pelvis {
+                self.camera.target.x = p.x;
+                self.camera.target.y = p.y;
+            }
+        }
+
+        // Keys, when the pointer is over the view and no text field has focus.
+        let keys_free = response.hovered() && ui.ctx().memory(|m| m.focused().is_none());
+        if keys_free {
+            let (f, l, d) = ui.input(|i| (i.key_pressed(egui::Key::F), i.key_pressed(egui::Key::L), i.key_pressed(egui::Key::D)));
+            if f {
+                self.frame_all(input, view_size);
+            }
+            if l {
+                self.follow = !self.follow;
+            }
+            if d {
+                self.mode = if self.mode == Mode::Draw { Mode::View } else { Mode::Draw };
+            }
+        }
+        if response.hovered() {
+            let scroll = ui.input(|i| i.smooth_scroll_delta.y);
+            if scroll != 0.0 {
+                self.camera.zoom(scroll / 50.0);
+            }
+        }
+
+        // Pointer: handles first, then drawing, orbit and pan.
+        let shift = ui.input(|i| i.modifiers.shift);
+        let pointer = response.interact_pointer_pos().or(response.hover_pos()).map(to_view);
+        let handles_shown = |p: &ViewportPath| self.mode == Mode::Draw || p.selected;
+        if response.drag_started_by(PointerButton::Primary) && !shift {
+            if let Some(at) = pointer {
+                if let Some((clip, index, points)) = self.handle_under(input.paths, at, view_size, &handles_shown) {
+                    self.handle_drag = Some(HandleDrag { clip, index, points });
+                } else if self.mode == Mode::Draw {
+                    self.stroke_px = vec![at];
+                }
+            }
+        }
+        if let Some(drag) = &mut self.handle_drag {
+            if let Some(q) = pointer.and_then(|p| self.camera.pick_floor(p, view_size)) {
+                drag.points[drag.index] = q;
+            }
+            if response.drag_stopped() || !response.dragged() {
+                if let Some(d) = self.handle_drag.take() {
+                    events.push(ViewportEvent::PathEdited {
+                        clip: d.clip,
+                        points: d.points.iter().map(|p| p.to_array()).collect(),
+                    });
+                }
+            }
+        } else if !self.stroke_px.is_empty() {
+            if let Some(p) = pointer {
+                if self.stroke_px.last().is_none_or(|l| l.distance(p) >= 2.0) {
+                    self.stroke_px.push(p);
+                }
+            }
+            if response.drag_stopped() || !response.dragged() {
+                let path = floor_path_from_stroke(&self.camera, &self.stroke_px, view_size, PATH_SPACING_M);
+                self.stroke_px.clear();
+                if path.len() >= 2 {
+                    let start = input.time_secs.max(0.0);
+                    let secs = (path_length(&path) / self.walk_speed_mps.max(0.1)).max(0.5);
+                    events.push(ViewportEvent::PathDrawn {
+                        points: path.iter().map(|p| p.to_array()).collect(),
+                        start_secs: start,
+                        end_secs: start + secs,
+                    });
+                }
+            }
+        } else {
+            let delta = Vec2::new(response.drag_delta().x, response.drag_delta().y);
+            let orbit_button = if self.mode == Mode::Draw { PointerButton::Secondary } else { PointerButton::Primary };
+            if response.dragged_by(PointerButton::Middle) || (response.dragged_by(PointerButton::Primary) && shift) {
+                self.camera.pan(delta, view_size.y);
+            } else if response.dragged_by(orbit_button) || response.dragged_by(PointerButton::Secondary) {
+                self.camera.orbit(delta);
+            }
+        }
+
+        // Size the offscreen target to the view in physical pixels, (re)register it.
+        let ppp = ui.ctx().pixels_per_point();
+        let px = [(rect.width() * ppp).round().max(1.0) as u32, (rect.height() * ppp).round().max(1.0) as u32];
+        self.ensure_texture(px);
+        let frame = self.scene_frame(input, world, pointer, view_size);
+        let painter = ui.painter_at(rect);
+        painter.add(egui_wgpu::Callback::new_paint_callback(rect, ViewportCallback { frame }));
+        if let Some(tex) = self.texture {
+            painter.image(tex, rect, Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0)), Color32::WHITE);
+        }
+        self.overlay_ui(&painter, rect, input);
+        events
+    }
+
+    fn toolbar_ui(&mut self, ui: &mut egui::Ui, input: &ViewportInput, events: &mut Vec<ViewportEvent>) {
+        ui.horizontal_wrapped(|ui| {
+            ui.selectable_value(&mut self.mode, Mode::View, "View").on_hover_text("Orbit with the left button (D)");
+            ui.selectable_value(&mut self.mode, Mode::Draw, "Draw path")
+                .on_hover_text("Drag on the floor to draw a walk path (D)");
+            if self.mode == Mode::Draw {
+                let l = ui.label("at");
+                ui.add(
+                    egui::DragValue::new(&mut self.walk_speed_mps)
+                        .range(0.2..=4.0)
+                        .speed(0.01)
+                        .suffix(" m/s"),
+                )
+                .labelled_by(l.id)
+                .on_hover_text("A drawn path lasts its length at this speed, from the playhead");
+            }
+            ui.separator();
+            ui.toggle_value(&mut self.follow, "Follow").on_hover_text("Keep the character in view (L)");
+            if ui.button("Frame").on_hover_text("Frame the take and paths (F)").clicked() {
+                let size = ui.available_size();
+                self.frame_all(input, Vec2::new(size.x.max(1.0), size.y.max(1.0)));
+            }
+            ui.toggle_value(&mut self.show_root_path, "Root path");
+            ui.separator();
+            ui.checkbox(&mut self.ghosts.enabled, "Ghosts");
+            if self.ghosts.enabled {
+                let l = ui.label("every");
+                ui.add(egui::DragValue::new(&mut self.ghosts.every_frames).range(1..=120).suffix(" fr"))
+                    .labelled_by(l.id);
+                let l = ui.label("count");
+                ui.add(egui::DragValue::new(&mut self.ghosts.count_each_side).range(1..=MAX_GHOSTS / 2))
+                    .labelled_by(l.id);
+            }
+            ui.separator();
+            let mut pick_default = false;
+            let mut pick_file = false;
+            egui::ComboBox::from_label("Character")
+                .selected_text(self.character_name.clone())
+                .show_ui(ui, |ui| {
+                    pick_default |= ui.selectable_label(false, self.default_character.name.clone()).clicked();
+                    pick_file |= ui.selectable_label(false, "SMPL-X model (.npz)…").clicked();
+                });
+            if pick_default {
+                let c = self.default_character.clone();
+                self.set_character(&c);
+                self.message = None;
+                events.push(ViewportEvent::CharacterChanged { name: c.name });
+            }
+            if pick_file {
+                if let Some(path) = rfd::FileDialog::new()
+                    .set_title("SMPL-X model (SMPLX_NEUTRAL.npz, _MALE, _FEMALE)")
+                    .add_filter("SMPL-X model", &["npz"])
+                    .pick_file()
+                {
+                    if let Ok(name) = self.load_smplx(&path) {
+                        events.push(ViewportEvent::CharacterChanged { name });
+                    }
+                }
+            }
+        });
+        if let Some(m) = &self.message {
+            let mut dismiss = false;
+            ui.horizontal(|ui| {
+                ui.colored_label(ui.visuals().error_fg_color, m);
+                dismiss = ui.small_button("Dismiss").clicked();
+            });
+            if dismiss {
+                self.message = None;
+            }
+        }
+    }
+
+    /// `world_from_joint` of the take at `secs` on the shown character's skeleton.
+    fn world_at(&self, motion: &Motion, secs: f32) -> [Mat4; JOINT_COUNT] {
+        let mut pose = super::preview::pose_at(motion, &self.skeleton, secs);
+        for p in pose.positions.iter_mut() {
+            p.z += self.pelvis_lift_m;
+        }
+        world_from_joint(&pose)
+    }
+
+    fn frame_index(motion: &Motion, secs: f32) -> usize {
+        ((secs * motion.fps).round().max(0.0) as usize).min(motion.frame_count().saturating_sub(1))
+    }
+
+    fn frame_all(&mut self, input: &ViewportInput, view_size: Vec2) {
+        let mut lo = Vec3::new(-0.9, -0.4, 0.0);
+        let mut hi = Vec3::new(0.9, 0.4, 1.8);
+        if let Some(m) = input.take {
+            if let Some(first) = m.root_translation.first() {
+                lo = Vec3::new(first.x - 0.5, first.y - 0.5, 0.0);
+                hi = Vec3::new(first.x + 0.5, first.y + 0.5, 1.8);
+            }
+            for t in &m.root_translation {
+                lo = lo.min(Vec3::new(t.x - 0.5, t.y - 0.5, 0.0));
+                hi = hi.max(Vec3::new(t.x + 0.5, t.y + 0.5, 1.8));
+            }
+        }
+        for p in input.paths.iter().flat_map(|p| &p.points) {
+            lo = lo.min(Vec3::new(p[0], p[1], 0.0));
+            hi = hi.max(Vec3::new(p[0], p[1], 0.0));
+        }
+        self.camera.frame_bounds(lo, hi, view_size.x / view_size.y.max(1.0));
+    }
+
+    /// The handle (clip, point index, the path's points) nearest the pointer, if close.
+    fn handle_under(
+        &self,
+        paths: &[ViewportPath],
+        at: Vec2,
+        view_size: Vec2,
+        shown: &dyn Fn(&ViewportPath) -> bool,
+    ) -> Option<(ClipId, usize, Vec<Vec2>)> {
+        let mut best: Option<(f32, ClipId, usize, Vec<Vec2>)> = None;
+        for p in paths.iter().filter(|p| shown(p)) {
+            for (k, q) in p.points.iter().enumerate() {
+                let Some(s) = self.camera.project(Vec3::new(q[0], q[1], 0.0), view_size) else { continue };
+                let d = s.distance(at);
+                if d <= HANDLE_GRAB_PX && best.as_ref().is_none_or(|b| d < b.0) {
+                    best = Some((d, p.clip, k, p.points.iter().map(|q| Vec2::from(*q)).collect()));
+                }
+            }
+        }
+        best.map(|(_, c, k, pts)| (c, k, pts))
+    }
+
+    fn ensure_texture(&mut self, px: [u32; 2]) {
+        let device = &self.render_state.device;
+        let mut egui_renderer = self.render_state.renderer.write();
+        let Some(res) = egui_renderer.callback_resources.get_mut::<ViewportResources>() else { return };
+        let changed = res.renderer.ensure_size(device, px);
+        let Some(view) = res.renderer.output_view().cloned() else { return };
+        match self.texture {
+            Some(id) if changed => {
+                egui_renderer.update_egui_texture_from_wgpu_texture(device, &view, wgpu::FilterMode::Linear, id)
+            }
+            Some(_) => {}
+            None => {
+                self.texture = Some(egui_renderer.register_native_texture(device, &view, wgpu::FilterMode::Linear));
+            }
+        }
+    }
+
+    fn scene_frame(
+        &self,
+        input: &ViewportInput,
+        world: Option<[Mat4; JOINT_COUNT]>,
+        pointer: Option<Vec2>,
+        view_size: Vec2,
+    ) -> SceneFrame {
+        let mut frame = SceneFrame::new(self.camera);
+        frame.pose = world;
+        if let Some(m) = input.take.filter(|m| m.frame_count() > 0) {
+            let f = Self::frame_index(m, input.time_secs);
+            if self.has_expressions && m.expressions.len() >= (f + 1) * EXPRESSION_COUNT {
+                frame.expressions = m.expressions[f * EXPRESSION_COUNT..(f + 1) * EXPRESSION_COUNT].to_vec();
+            }
+            if self.ghosts.enabled {
+                let step = self.ghosts.every_frames.max(1);
+                for k in 1..=self.ghosts.count_each_side.min(MAX_GHOSTS / 2) {
+                    let opacity = 0.32 * (1.0 - k as f32 / (self.ghosts.count_each_side + 1) as f32) + 0.06;
+                    for g in [f.checked_sub(k * step), Some(f + k * step)].into_iter().flatten() {
+                        if g < m.frame_count() {
+                            frame.ghosts.push(Ghost {
+                                world_from_joint: self.world_at(m, g as f32 / m.fps),
+                                opacity,
+                            });
+                        }
+                    }
+                }
+            }
+            if self.show_root_path {
+                let step = (m.frame_count() / 2000).max(1);
+                frame.paths.push(FloorPath {
+                    points: m.root_translation.iter().step_by(step).map(|t| t.truncate()).collect(),
+                    color: [0.95, 0.72, 0.2, 0.85],
+                    width_m: 0.025,
+                    handles: false,
+                    highlighted_handle: None,
+                });
+            }
+        }
+        let hover_handle = pointer.and_then(|at| {
+            self.handle_under(input.paths, at, view_size, &|p| self.mode == Mode::Draw || p.selected)
+                .map(|(c, k, _)| (c, k))
+        });
+        for p in input.paths {
+            let (points, highlighted) = match &self.handle_drag {
+                Some(d) if d.clip == p.clip => (d.points.clone(), Some(d.index)),
+                _ => (
+                    p.points.iter().map(|q| Vec2::from(*q)).collect(),
+                    hover_handle.filter(|(c, _)| *c == p.clip).map(|(_, k)| k),
+                ),
+            };
+            frame.paths.push(FloorPath {
+                points,
+                color: if p.selected { [0.35, 0.75, 1.0, 0.95] } else { [0.25, 0.5, 0.8, 0.75] },
+                width_m: if p.selected { 0.05 } else { 0.035 },
+                handles: self.mode == Mode::Draw || p.selected,
+                highlighted_handle: highlighted,
+            });
+        }
+        if self.stroke_px.len() >= 2 {
+            let preview: Vec<Vec2> = self
+                .stroke_px
+                .iter()
+                .filter_map(|p| self.camera.pick_floor(*p, view_size))
+                .collect();
+            frame.paths.push(FloorPath {
+                points: preview,
+                color: [1.0, 1.0, 1.0, 0.9],
+                width_m: 0.03,
+                handles: false,
+                highlighted_handle: None,
+            });
+        }
+        frame
+    }
+
+    /// Text over the view: the mode hint.
+    fn overlay_ui(&self, painter: &egui::Painter, rect: Rect, input: &ViewportInput) {
+        let hint = match (self.mode, input.take.is_some()) {
+            (Mode::Draw, _) => "Draw: drag on the floor · right-drag orbits · drag a handle to edit",
+            (Mode::View, false) => "No take yet: generate one, or draw a path (D)",
+            (Mode::View, true) => "",
+        };
+        if !hint.is_empty() {
+            painter.text(
+                rect.left_bottom() + egui::vec2(8.0, -8.0),
+                egui::Align2::LEFT_BOTTOM,
+                hint,
+                egui::FontId::proportional(13.0),
+                Color32::from_gray(220),
+            );
+        }
+    }
+}
