@@ -105,7 +105,11 @@ fn add_drag_trim_undo_redo_save_and_reopen() {
     let to = at(&h, row, clip.start_secs + 4.0);
     drag(&mut h, from, to);
     let moved = h.state().doc.clip(clip.id).unwrap().1.clone();
-    assert!((moved.start_secs - (clip.start_secs + 3.0)).abs() < 0.11, "moved to {}", moved.start_secs);
+    assert!(
+        (moved.start_secs - (clip.start_secs + 3.0)).abs() < 0.11,
+        "moved to {}",
+        moved.start_secs
+    );
     assert!((moved.duration_secs() - clip.duration_secs()).abs() < 1e-4);
 
     // Trim its right edge 1 s shorter.
@@ -161,7 +165,9 @@ fn a_speech_clip_from_the_fixtures_plays_in_the_mix() {
     assert_eq!(clip.start_secs, 1.5);
     // The 20 s recording fills the 20 s scene from 1.5 s on.
     assert!((clip.end_secs - 20.0).abs() < 1e-4, "{}", clip.end_secs);
-    let ClipContent::Audio { file, .. } = &clip.content else { panic!() };
+    let ClipContent::Audio { file, .. } = &clip.content else {
+        panic!()
+    };
     let data = ed.audio.get(file).unwrap();
     assert!(data.features.onsets_secs.len() > 10, "speech has onsets");
     let mix = moco::app::playback::Mix::of_project(&ed.doc, &mut ed.audio, 16_000);
@@ -231,7 +237,15 @@ fn generate_with_tiny_models_keep_the_take_and_cancel_a_long_run() {
     let bvh = dir.path().join("take.bvh");
     assert!(h.state_mut().export_to(&bvh));
     let text = std::fs::read_to_string(&bvh).unwrap();
-    let frames: usize = text.split("Frames:").nth(1).unwrap().split_whitespace().next().unwrap().parse().unwrap();
+    let frames: usize = text
+        .split("Frames:")
+        .nth(1)
+        .unwrap()
+        .split_whitespace()
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
     assert!((179..=180).contains(&frames), "6 s at 30 fps, got {frames}");
 
     // A long run, cancelled mid-way: no take, a message, the UI alive.
@@ -261,7 +275,8 @@ fn corrupt_and_newer_project_files_are_reported_and_left_untouched() {
     ed.add_text_clip(text, 0.0, 2.0, "a person jumps");
     let before = ed.doc.clone();
     let corrupt = dir.path().join("corrupt.moco");
-    let bytes = b"{\"format\": \"moco-studio-project\", \"version\": 1,\n  \"settings\": {\"duration_secs\": 20,\n   oops";
+    let bytes =
+        b"{\"format\": \"moco-studio-project\", \"version\": 1,\n  \"settings\": {\"duration_secs\": 20,\n   oops";
     std::fs::write(&corrupt, bytes).unwrap();
     ed.open_path(&corrupt);
     let msg = ed.messages.last().unwrap().text.clone();
@@ -318,7 +333,10 @@ fn playback_on_a_null_alsa_device_follows_the_sample_clock() {
     // The ALSA null device stands in for a sound card (CI has none).
     let conf = std::env::temp_dir().join("moco-null-alsa.conf");
     std::fs::write(&conf, "pcm.!default { type null }\n").unwrap();
-    std::env::set_var("ALSA_CONFIG_PATH", format!("/usr/share/alsa/alsa.conf:{}", conf.display()));
+    std::env::set_var(
+        "ALSA_CONFIG_PATH",
+        format!("/usr/share/alsa/alsa.conf:{}", conf.display()),
+    );
     let mut p = Playback::new();
     assert!(p.has_device(), "{:?}", p.notice);
     p.seek(2.0);

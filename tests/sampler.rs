@@ -7,15 +7,9 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use candle_core::{DType, Device};
-use candle_nn::{VarBuilder, VarMap};
 use moco::moco::sampler::{generate, root_path, Models};
 use moco::moco::scene::{ConditionKind, Scene, SceneCondition, Variant};
 use moco::moco::MocoError;
-use moco::model::checkpoint::{save_checkpoint, CheckpointMeta};
-use moco::model::denoiser::{Config, Denoiser, ModelKind};
-use moco::model::train::dims_of;
-use moco::motion::stats::FeatureStats;
 
 fn tiny_models(dir: &Path) -> Models {
     common::write_tiny_models(dir);

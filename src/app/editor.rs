@@ -11,8 +11,8 @@ use super::playback::{AudioCache, Mix, Playback};
 use super::timeline::{Action, SelectMode, TimelineState};
 use super::worker::{Worker, WorkerEvent};
 use crate::moco::scene::Scene;
-use crate::moco::timeline::{resolve, Assignment, Modalities};
 use crate::moco::scene::Variant;
+use crate::moco::timeline::{resolve, Assignment, Modalities};
 use crate::motion::features::FEATURE_FPS;
 use crate::project::file::{self, Recovery};
 use crate::project::{Clip, ClipContent, ClipId, Command, History, Project, Take, TakeId, TrackId, TrackKind};
@@ -367,7 +367,9 @@ impl Editor {
             Ok(d) => d,
             Err(e) => return self.error(format!("cannot add the audio clip: {e}")),
         };
-        let Some(track) = track.or_else(|| self.first_track(TrackKind::Audio)) else { return };
+        let Some(track) = track.or_else(|| self.first_track(TrackKind::Audio)) else {
+            return;
+        };
         let id = ClipId(self.doc.fresh_id());
         let clip = Clip {
             id,
@@ -388,7 +390,9 @@ impl Editor {
 
     /// Adds a trajectory clip (from a drawn path).
     pub fn add_trajectory_clip(&mut self, track: Option<TrackId>, points: Vec<[f32; 2]>, start: f32, end: f32) {
-        let Some(track) = track.or_else(|| self.first_track(TrackKind::Trajectory)) else { return };
+        let Some(track) = track.or_else(|| self.first_track(TrackKind::Trajectory)) else {
+            return;
+        };
         let id = ClipId(self.doc.fresh_id());
         let clip = Clip {
             id,
@@ -437,7 +441,12 @@ impl Editor {
     }
 
     pub fn select_all(&mut self) {
-        self.selection = self.doc.tracks.iter().flat_map(|t| t.clips.iter().map(|c| c.id)).collect();
+        self.selection = self
+            .doc
+            .tracks
+            .iter()
+            .flat_map(|t| t.clips.iter().map(|c| c.id))
+            .collect();
     }
 
     pub fn copy_selection(&mut self) {
@@ -522,14 +531,7 @@ impl Editor {
         let merge = self.history.revision + 1_000_000_007;
         for id in under {
             let new_id = ClipId(self.doc.fresh_id());
-            self.apply(
-                Command::SplitClip {
-                    id,
-                    at_secs: t,
-                    new_id,
-                },
-                Some(merge),
-            );
+            self.apply(Command::SplitClip { id, at_secs: t, new_id }, Some(merge));
         }
         self.history.seal();
     }
@@ -755,7 +757,9 @@ fn absolute(path: &Path) -> PathBuf {
     if path.is_absolute() {
         path.to_path_buf()
     } else {
-        std::env::current_dir().map(|d| d.join(path)).unwrap_or_else(|_| path.to_path_buf())
+        std::env::current_dir()
+            .map(|d| d.join(path))
+            .unwrap_or_else(|_| path.to_path_buf())
     }
 }
 

@@ -24,7 +24,9 @@ pub fn default_character(cache: &mut Option<Result<Arc<Character>, String>>) -> 
     cache
         .get_or_insert_with(|| {
             let assets = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets");
-            Character::default_human(&assets).map(Arc::new).map_err(|e| e.to_string())
+            Character::default_human(&assets)
+                .map(Arc::new)
+                .map_err(|e| e.to_string())
         })
         .clone()
 }
@@ -76,88 +78,96 @@ impl Editor {
         let mut clear_rig = false;
         let mut auto_map = false;
         let rig = self.export_window.rig.clone();
-        egui::Window::new("Export take").open(&mut open).resizable(true).show(ctx, |ui| {
-            let Some(take) = self.doc.active_take() else {
-                ui.label("Generate a take first: there is nothing to export yet.");
-                return;
-            };
-            ui.label(format!("{} · {:.1} s", take.name, take.motion.duration_secs()));
-            ui.horizontal(|ui| {
-                for f in [ExportFormat::Glb, ExportFormat::Gltf, ExportFormat::Bvh, ExportFormat::Npz] {
-                    ui.selectable_value(&mut s.format, f, f.extension().to_uppercase());
-                }
-            });
-            if s.format != ExportFormat::Npz {
+        egui::Window::new("Export take")
+            .open(&mut open)
+            .resizable(true)
+            .show(ctx, |ui| {
+                let Some(take) = self.doc.active_take() else {
+                    ui.label("Generate a take first: there is nothing to export yet.");
+                    return;
+                };
+                ui.label(format!("{} · {:.1} s", take.name, take.motion.duration_secs()));
                 ui.horizontal(|ui| {
-                    let l = ui.label("Frame rate");
-                    ui.add(egui::DragValue::new(&mut s.fps).range(1.0..=240.0).suffix(" fps"))
-                        .labelled_by(l.id);
-                });
-            }
-            if matches!(s.format, ExportFormat::Glb | ExportFormat::Gltf) {
-                ui.checkbox(&mut s.in_place, "In place (root motion removed)");
-                if s.rig.is_none() {
-                    ui.checkbox(&mut s.skeleton_only, "Skeleton only (no mesh)");
-                }
-            }
-            if s.format == ExportFormat::Glb {
-                ui.separator();
-                ui.horizontal(|ui| {
-                    match &s.rig {
-                        Some(p) => {
-                            ui.label(format!("Character: own rig {}", p.display()));
-                            if ui.button("Default human").clicked() {
-                                clear_rig = true;
-                            }
-                        }
-                        None => {
-                            ui.label("Character: the default human");
-                        }
-                    }
-                    if ui.button("Own rig (.glb)…").clicked() {
-                        pick_rig = true;
+                    for f in [
+                        ExportFormat::Glb,
+                        ExportFormat::Gltf,
+                        ExportFormat::Bvh,
+                        ExportFormat::Npz,
+                    ] {
+                        ui.selectable_value(&mut s.format, f, f.extension().to_uppercase());
                     }
                 });
-                if let (Some(_), Some((_, rig))) = (&s.rig, &rig) {
-                    if ui.button("Map bones by name again").clicked() {
-                        auto_map = true;
-                    }
-                    let names = rig.bone_names();
-                    egui::ScrollArea::vertical().max_height(260.0).show(ui, |ui| {
-                        egui::Grid::new("bone_map").num_columns(2).striped(true).show(ui, |ui| {
-                            // Body and the first finger joints; the rest follow the same rule.
-                            for joint in JOINT_NAMES.iter().take(25) {
-                                let l = ui.label(*joint);
-                                let current = s.bone_map.get(*joint).cloned().unwrap_or_default();
-                                let mut chosen = current.clone();
-                                egui::ComboBox::from_id_salt(("bone", *joint))
-                                    .selected_text(if current.is_empty() { "(none)" } else { current.as_str() })
-                                    .show_ui(ui, |ui| {
-                                        ui.selectable_value(&mut chosen, String::new(), "(none)");
-                                        for n in &names {
-                                            ui.selectable_value(&mut chosen, n.to_string(), *n);
-                                        }
-                                    })
-                                    .response
-                                    .labelled_by(l.id);
-                                if chosen != current {
-                                    if chosen.is_empty() {
-                                        s.bone_map.remove(*joint);
-                                    } else {
-                                        s.bone_map.insert(joint.to_string(), chosen);
-                                    }
-                                }
-                                ui.end_row();
-                            }
-                        });
+                if s.format != ExportFormat::Npz {
+                    ui.horizontal(|ui| {
+                        let l = ui.label("Frame rate");
+                        ui.add(egui::DragValue::new(&mut s.fps).range(1.0..=240.0).suffix(" fps"))
+                            .labelled_by(l.id);
                     });
                 }
-            }
-            ui.separator();
-            if ui.button("Export…").clicked() {
-                do_export = true;
-            }
-        });
+                if matches!(s.format, ExportFormat::Glb | ExportFormat::Gltf) {
+                    ui.checkbox(&mut s.in_place, "In place (root motion removed)");
+                    if s.rig.is_none() {
+                        ui.checkbox(&mut s.skeleton_only, "Skeleton only (no mesh)");
+                    }
+                }
+                if s.format == ExportFormat::Glb {
+                    ui.separator();
+                    ui.horizontal(|ui| {
+                        match &s.rig {
+                            Some(p) => {
+                                ui.label(format!("Character: own rig {}", p.display()));
+                                if ui.button("Default human").clicked() {
+                                    clear_rig = true;
+                                }
+                            }
+                            None => {
+                                ui.label("Character: the default human");
+                            }
+                        }
+                        if ui.button("Own rig (.glb)…").clicked() {
+                            pick_rig = true;
+                        }
+                    });
+                    if let (Some(_), Some((_, rig))) = (&s.rig, &rig) {
+                        if ui.button("Map bones by name again").clicked() {
+                            auto_map = true;
+                        }
+                        let names = rig.bone_names();
+                        egui::ScrollArea::vertical().max_height(260.0).show(ui, |ui| {
+                            egui::Grid::new("bone_map").num_columns(2).striped(true).show(ui, |ui| {
+                                // Body and the first finger joints; the rest follow the same rule.
+                                for joint in JOINT_NAMES.iter().take(25) {
+                                    let l = ui.label(*joint);
+                                    let current = s.bone_map.get(*joint).cloned().unwrap_or_default();
+                                    let mut chosen = current.clone();
+                                    egui::ComboBox::from_id_salt(("bone", *joint))
+                                        .selected_text(if current.is_empty() { "(none)" } else { current.as_str() })
+                                        .show_ui(ui, |ui| {
+                                            ui.selectable_value(&mut chosen, String::new(), "(none)");
+                                            for n in &names {
+                                                ui.selectable_value(&mut chosen, n.to_string(), *n);
+                                            }
+                                        })
+                                        .response
+                                        .labelled_by(l.id);
+                                    if chosen != current {
+                                        if chosen.is_empty() {
+                                            s.bone_map.remove(*joint);
+                                        } else {
+                                            s.bone_map.insert(joint.to_string(), chosen);
+                                        }
+                                    }
+                                    ui.end_row();
+                                }
+                            });
+                        });
+                    }
+                }
+                ui.separator();
+                if ui.button("Export…").clicked() {
+                    do_export = true;
+                }
+            });
         if !open {
             self.export_window.open = false;
         }
@@ -180,7 +190,10 @@ impl Editor {
             }
         }
         if s != before {
-            self.apply(Command::SetExport(s.clone()), Some(0xe4_0000_0000 ^ self.inspector_merge));
+            self.apply(
+                Command::SetExport(s.clone()),
+                Some(0xe4_0000_0000 ^ self.inspector_merge),
+            );
         }
         if do_export {
             let ext = s.format.extension();
@@ -225,8 +238,16 @@ impl Editor {
         let s = self.doc.export.clone();
         let rig = match &s.rig {
             Some(p) if s.format == ExportFormat::Glb => {
-                let loaded = self.export_window.rig.as_ref().filter(|(q, _)| q == p).map(|(_, r)| r.clone());
-                match loaded.map(Ok).unwrap_or_else(|| Rig::load(p).map(Arc::new).map_err(|e| e.to_string())) {
+                let loaded = self
+                    .export_window
+                    .rig
+                    .as_ref()
+                    .filter(|(q, _)| q == p)
+                    .map(|(_, r)| r.clone());
+                match loaded
+                    .map(Ok)
+                    .unwrap_or_else(|| Rig::load(p).map(Arc::new).map_err(|e| e.to_string()))
+                {
                     Ok(r) => Some(r),
                     Err(e) => {
                         self.error(e);
@@ -236,17 +257,18 @@ impl Editor {
             }
             _ => None,
         };
-        let character = if matches!(s.format, ExportFormat::Glb | ExportFormat::Gltf) && !s.skeleton_only && rig.is_none() {
-            match default_character(&mut self.character) {
-                Ok(c) => Some(c),
-                Err(e) => {
-                    self.error(format!("{e} — exporting the skeleton only"));
-                    None
+        let character =
+            if matches!(s.format, ExportFormat::Glb | ExportFormat::Gltf) && !s.skeleton_only && rig.is_none() {
+                match default_character(&mut self.character) {
+                    Ok(c) => Some(c),
+                    Err(e) => {
+                        self.error(format!("{e} — exporting the skeleton only"));
+                        None
+                    }
                 }
-            }
-        } else {
-            None
-        };
+            } else {
+                None
+            };
         match export_take(&motion, &s, character.as_deref(), rig.as_deref(), path) {
             Ok(()) => {
                 self.info(format!("exported {}", path.display()));

@@ -100,15 +100,16 @@ impl EditorApp {
         }
         let (tx, rx) = std::sync::mpsc::channel();
         self.shots.in_flight = Some(rx);
-        ui.ctx().request_screenshot(move |img: std::sync::Arc<egui::ColorImage>| {
-            let [w, h] = img.size;
-            let bytes: Vec<u8> = img.pixels.iter().flat_map(|c| c.to_array()).collect();
-            match image::RgbaImage::from_raw(w as u32, h as u32, bytes).map(|i| i.save(&path)) {
-                Some(Ok(())) => eprintln!("wrote {}", path.display()),
-                _ => eprintln!("{}: could not write the screenshot", path.display()),
-            }
-            let _ = tx.send(());
-        });
+        ui.ctx()
+            .request_screenshot(move |img: std::sync::Arc<egui::ColorImage>| {
+                let [w, h] = img.size;
+                let bytes: Vec<u8> = img.pixels.iter().flat_map(|c| c.to_array()).collect();
+                match image::RgbaImage::from_raw(w as u32, h as u32, bytes).map(|i| i.save(&path)) {
+                    Some(Ok(())) => eprintln!("wrote {}", path.display()),
+                    _ => eprintln!("{}: could not write the screenshot", path.display()),
+                }
+                let _ = tx.send(());
+            });
     }
 
     fn bench_frame(&mut self, ui: &egui::Ui) {
@@ -183,7 +184,12 @@ impl eframe::App for EditorApp {
 }
 
 /// Opens the editor window on `open` (a project or scene), else on the demo scene.
-pub fn run_editor(open: Option<PathBuf>, generate: bool, shots: Vec<(f32, PathBuf)>, bench: Option<FrameBench>) -> Result<()> {
+pub fn run_editor(
+    open: Option<PathBuf>,
+    generate: bool,
+    shots: Vec<(f32, PathBuf)>,
+    bench: Option<FrameBench>,
+) -> Result<()> {
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_inner_size([1400.0, 900.0])
@@ -243,8 +249,14 @@ pub fn bench_editor(audio: &std::path::Path, frames: usize) -> Result<serde_json
     let out = dir.join("frames.json");
     // A state folder of its own: no recovery offer, no recent files touched.
     std::env::set_var("MOCO_STUDIO_HOME", dir.join("state"));
-    run_editor(Some(scene_path), false, Vec::new(), Some(FrameBench::new(frames, out.clone())))?;
-    let text = std::fs::read_to_string(&out).map_err(|e| anyhow!("{}: the editor wrote no timings ({e})", out.display()))?;
+    run_editor(
+        Some(scene_path),
+        false,
+        Vec::new(),
+        Some(FrameBench::new(frames, out.clone())),
+    )?;
+    let text =
+        std::fs::read_to_string(&out).map_err(|e| anyhow!("{}: the editor wrote no timings ({e})", out.display()))?;
     let _ = std::fs::remove_dir_all(&dir);
     Ok(serde_json::from_str(&text)?)
 }

@@ -57,7 +57,9 @@ impl Editor {
         if ui.ctx().egui_wants_keyboard_input() || self.modal.is_some() {
             return;
         }
-        let shortcut = |ui: &mut egui::Ui, m: Modifiers, k: Key| ui.input_mut(|i| i.consume_shortcut(&KeyboardShortcut::new(m, k)));
+        let shortcut = |ui: &mut egui::Ui, m: Modifiers, k: Key| {
+            ui.input_mut(|i| i.consume_shortcut(&KeyboardShortcut::new(m, k)))
+        };
         let cmd_shift = Modifiers::COMMAND | Modifiers::SHIFT;
         if shortcut(ui, cmd_shift, Key::Z) || shortcut(ui, Modifiers::COMMAND, Key::Y) {
             self.redo();
@@ -159,7 +161,10 @@ impl Editor {
         let dropped: Vec<std::path::PathBuf> =
             ui.input(|i| i.raw.dropped_files.iter().map(|f| f.path().to_path_buf()).collect());
         for path in dropped {
-            let ext = path.extension().map(|e| e.to_string_lossy().to_lowercase()).unwrap_or_default();
+            let ext = path
+                .extension()
+                .map(|e| e.to_string_lossy().to_lowercase())
+                .unwrap_or_default();
             match ext.as_str() {
                 "wav" | "mp3" | "flac" | "ogg" => self.add_audio_clip(&path, None, self.playhead_secs),
                 "moco" | "json" => self.guard_unsaved(AfterUnsaved::Open(path)),
@@ -233,10 +238,16 @@ impl Editor {
                 }
             });
             ui.menu_button("Edit", |ui| {
-                if ui.add_enabled(self.history.can_undo(), egui::Button::new("Undo")).clicked() {
+                if ui
+                    .add_enabled(self.history.can_undo(), egui::Button::new("Undo"))
+                    .clicked()
+                {
                     self.undo();
                 }
-                if ui.add_enabled(self.history.can_redo(), egui::Button::new("Redo")).clicked() {
+                if ui
+                    .add_enabled(self.history.can_redo(), egui::Button::new("Redo"))
+                    .clicked()
+                {
                     self.redo();
                 }
                 ui.separator();
@@ -321,7 +332,11 @@ impl Editor {
                 .on_hover_text("Loop the selection (or Shift+drag on the ruler)")
                 .changed()
             {
-                let region = if looping { self.selection_span().or(Some((0.0, self.doc.settings.duration_secs))) } else { None };
+                let region = if looping {
+                    self.selection_span().or(Some((0.0, self.doc.settings.duration_secs)))
+                } else {
+                    None
+                };
                 self.apply(Command::SetLoop(region), None);
             }
             if ui.button("Fit").on_hover_text("Show the whole scene").clicked() {
@@ -330,7 +345,11 @@ impl Editor {
             }
             ui.separator();
             if let Some(p) = self.worker.progress() {
-                let frac = if p.total > 0 { p.step as f32 / p.total as f32 } else { 0.0 };
+                let frac = if p.total > 0 {
+                    p.step as f32 / p.total as f32
+                } else {
+                    0.0
+                };
                 let text = if p.loading {
                     "loading models…".to_string()
                 } else {
@@ -351,7 +370,11 @@ impl Editor {
                 {
                     self.generate();
                 }
-                if ui.button("New seed").on_hover_text("Regenerate with the next seed").clicked() {
+                if ui
+                    .button("New seed")
+                    .on_hover_text("Regenerate with the next seed")
+                    .clicked()
+                {
                     self.regenerate_new_seed();
                 }
             }
@@ -361,7 +384,12 @@ impl Editor {
     }
 
     fn selection_span(&self) -> Option<(f32, f32)> {
-        let clips: Vec<_> = self.selection.iter().filter_map(|id| self.doc.clip(*id)).map(|(_, c)| c).collect();
+        let clips: Vec<_> = self
+            .selection
+            .iter()
+            .filter_map(|id| self.doc.clip(*id))
+            .map(|(_, c)| c)
+            .collect();
         if clips.is_empty() {
             return None;
         }
@@ -375,13 +403,24 @@ impl Editor {
             ui.weak("no take yet");
             return;
         }
-        let current = self.doc.active_take().map(|t| t.name.clone()).unwrap_or_else(|| "none".into());
+        let current = self
+            .doc
+            .active_take()
+            .map(|t| t.name.clone())
+            .unwrap_or_else(|| "none".into());
         let mut chosen = None;
         egui::ComboBox::from_id_salt("take")
             .selected_text(current)
             .show_ui(ui, |ui| {
                 for t in &self.doc.takes {
-                    let label = format!("{}  (seed {}, {} steps, {:?}){}", t.name, t.seed, t.steps, t.variant, if t.kept { "" } else { " — new" });
+                    let label = format!(
+                        "{}  (seed {}, {} steps, {:?}){}",
+                        t.name,
+                        t.seed,
+                        t.steps,
+                        t.variant,
+                        if t.kept { "" } else { " — new" }
+                    );
                     if ui.selectable_label(self.doc.active_take == Some(t.id), label).clicked() {
                         chosen = Some(t.id);
                     }
@@ -471,7 +510,9 @@ impl Editor {
                 let mut field = |ui: &mut egui::Ui, label: &str, v: &mut f32, max: f32| {
                     ui.horizontal(|ui| {
                         let l = ui.label(label);
-                        let r = ui.add(egui::DragValue::new(v).speed(0.01).range(0.0..=max).suffix(" s")).labelled_by(l.id);
+                        let r = ui
+                            .add(egui::DragValue::new(v).speed(0.01).range(0.0..=max).suffix(" s"))
+                            .labelled_by(l.id);
                         finished |= r.drag_stopped() || r.lost_focus();
                     });
                 };
@@ -497,7 +538,14 @@ impl Editor {
                         ui.label(format!("File: {}", file.display()));
                         ui.horizontal(|ui| {
                             let l = ui.label("In point");
-                            let r = ui.add(egui::DragValue::new(in_secs).speed(0.01).range(0.0..=3600.0).suffix(" s")).labelled_by(l.id);
+                            let r = ui
+                                .add(
+                                    egui::DragValue::new(in_secs)
+                                        .speed(0.01)
+                                        .range(0.0..=3600.0)
+                                        .suffix(" s"),
+                                )
+                                .labelled_by(l.id);
                             finished |= r.drag_stopped() || r.lost_focus();
                         });
                         ui.horizontal(|ui| {
@@ -565,7 +613,14 @@ impl Editor {
         let mut finished = false;
         egui::Grid::new("settings").num_columns(2).show(ui, |ui| {
             let l = ui.label("Length");
-            let r = ui.add(egui::DragValue::new(&mut s.duration_secs).speed(0.1).range(1.0..=3600.0).suffix(" s")).labelled_by(l.id);
+            let r = ui
+                .add(
+                    egui::DragValue::new(&mut s.duration_secs)
+                        .speed(0.1)
+                        .range(1.0..=3600.0)
+                        .suffix(" s"),
+                )
+                .labelled_by(l.id);
             finished |= r.drag_stopped() || r.lost_focus();
             ui.end_row();
             let l = ui.label("Seed");
@@ -573,7 +628,9 @@ impl Editor {
             finished |= r.drag_stopped() || r.lost_focus();
             ui.end_row();
             let l = ui.label("Steps");
-            let r = ui.add(egui::DragValue::new(&mut s.steps).range(1..=1000)).labelled_by(l.id);
+            let r = ui
+                .add(egui::DragValue::new(&mut s.steps).range(1..=1000))
+                .labelled_by(l.id);
             finished |= r.drag_stopped() || r.lost_focus();
             ui.end_row();
             let l = ui.label("Method");
@@ -620,7 +677,14 @@ impl Editor {
                 .labelled_by(l.id);
             ui.end_row();
             let l = ui.label("Seam overlap");
-            let r = ui.add(egui::DragValue::new(&mut s.transition_secs).speed(0.01).range(0.0..=2.0).suffix(" s")).labelled_by(l.id);
+            let r = ui
+                .add(
+                    egui::DragValue::new(&mut s.transition_secs)
+                        .speed(0.01)
+                        .range(0.0..=2.0)
+                        .suffix(" s"),
+                )
+                .labelled_by(l.id);
             finished |= r.drag_stopped() || r.lost_focus();
             ui.end_row();
             if s.variant == Variant::WeightedAverage {
@@ -720,15 +784,16 @@ impl Editor {
                     .elapsed()
                     .map(|d| format!("{} min ago", d.as_secs() / 60))
                     .unwrap_or_default();
-                let of = r
-                    .of
-                    .as_ref()
-                    .map(|p| p.display().to_string())
-                    .unwrap_or_else(|| "an untitled project".into());
+                let of =
+                    r.of.as_ref()
+                        .map(|p| p.display().to_string())
+                        .unwrap_or_else(|| "an untitled project".into());
                 let mut choice = None;
                 egui::Modal::new(egui::Id::unique("recover")).show(&ctx, |ui| {
                     ui.heading("Recover unsaved work?");
-                    ui.label(format!("MOCO Studio did not quit cleanly. Autosaved changes to {of} ({when}) can be restored."));
+                    ui.label(format!(
+                        "MOCO Studio did not quit cleanly. Autosaved changes to {of} ({when}) can be restored."
+                    ));
                     ui.horizontal(|ui| {
                         if ui.button("Recover").clicked() {
                             choice = Some(true);

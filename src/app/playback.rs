@@ -86,7 +86,9 @@ impl Mix {
         let mut segments = Vec::new();
         for track in project.tracks.iter().filter(|t| !t.muted) {
             for clip in &track.clips {
-                let ClipContent::Audio { file, in_secs, gain } = &clip.content else { continue };
+                let ClipContent::Audio { file, in_secs, gain } = &clip.content else {
+                    continue;
+                };
                 let Ok(data) = cache.get(file) else { continue };
                 let full = resampled
                     .entry(file.clone())
@@ -182,6 +184,12 @@ impl Shared {
         for (f, frame) in out.chunks_mut(channels.max(1)).enumerate() {
             frame.fill(scratch[f]);
         }
+    }
+}
+
+impl Default for Playback {
+    fn default() -> Self {
+        Playback::new()
     }
 }
 
@@ -383,7 +391,11 @@ mod tests {
             // What sounds at the playhead is what the clip holds at that time.
             for (f, frame) in out.chunks(2).enumerate() {
                 let t = before + f as u64;
-                let want = if t >= rate as u64 { (t - rate as u64) as f32 / 1e7 } else { 0.0 };
+                let want = if t >= rate as u64 {
+                    (t - rate as u64) as f32 / 1e7
+                } else {
+                    0.0
+                };
                 assert_eq!(frame[0], want.clamp(-1.0, 1.0));
                 assert_eq!(frame[0], frame[1]);
             }

@@ -31,7 +31,9 @@ pub fn plots_ui(ui: &mut egui::Ui, editor: &mut Editor) {
     let mut onsets = Vec::new();
     for track in editor.doc.tracks.iter().filter(|t| !t.muted) {
         for clip in &track.clips {
-            let ClipContent::Audio { file, in_secs, .. } = &clip.content else { continue };
+            let ClipContent::Audio { file, in_secs, .. } = &clip.content else {
+                continue;
+            };
             let Ok(data) = editor.audio.get(file) else { continue };
             let fps = crate::motion::features::FEATURE_FPS;
             let pts: Vec<[f64; 2]> = data
@@ -54,15 +56,22 @@ pub fn plots_ui(ui: &mut egui::Ui, editor: &mut Editor) {
         }
     }
     ui.label("Speech energy (dB) and onsets");
-    Plot::new("energy").height(height).link_axis(link, [true, false]).show(ui, |p| {
-        for (name, pts) in energy_lines {
-            p.line(Line::new(name, PlotPoints::from(pts)));
-        }
-        for t in onsets {
-            p.vline(VLine::new("onset", t as f64).color(egui::Color32::from_rgb(230, 200, 80)).width(0.5));
-        }
-        p.vline(VLine::new("playhead", playhead).color(egui::Color32::RED));
-    });
+    Plot::new("energy")
+        .height(height)
+        .link_axis(link, [true, false])
+        .show(ui, |p| {
+            for (name, pts) in energy_lines {
+                p.line(Line::new(name, PlotPoints::from(pts)));
+            }
+            for t in onsets {
+                p.vline(
+                    VLine::new("onset", t as f64)
+                        .color(egui::Color32::from_rgb(230, 200, 80))
+                        .width(0.5),
+                );
+            }
+            p.vline(VLine::new("playhead", playhead).color(egui::Color32::RED));
+        });
 
     let Some(take) = editor.doc.active_take() else {
         ui.weak("Generate a take to see its root speed and per-part motion energy.");
@@ -79,10 +88,13 @@ pub fn plots_ui(ui: &mut egui::Ui, editor: &mut Editor) {
         })
         .collect();
     ui.label("Root speed on the floor (m/s)");
-    Plot::new("speed").height(height).link_axis(link, [true, false]).show(ui, |p| {
-        p.line(Line::new("root speed", PlotPoints::from(speed)));
-        p.vline(VLine::new("playhead", playhead).color(egui::Color32::RED));
-    });
+    Plot::new("speed")
+        .height(height)
+        .link_axis(link, [true, false])
+        .show(ui, |p| {
+            p.line(Line::new("root speed", PlotPoints::from(speed)));
+            p.vline(VLine::new("playhead", playhead).color(egui::Color32::RED));
+        });
     ui.label("Motion energy per part (mean joint angular speed, rad/s)");
     Plot::new("parts")
         .height(height)
@@ -97,8 +109,11 @@ pub fn plots_ui(ui: &mut egui::Ui, editor: &mut Editor) {
                 BodyPart::RightArm,
             ] {
                 let e = part_energy(&m, part);
-                let pts: Vec<[f64; 2]> =
-                    e.iter().enumerate().map(|(f, v)| [(f + 1) as f64 / m.fps as f64, *v as f64]).collect();
+                let pts: Vec<[f64; 2]> = e
+                    .iter()
+                    .enumerate()
+                    .map(|(f, v)| [(f + 1) as f64 / m.fps as f64, *v as f64])
+                    .collect();
                 p.line(Line::new(part.name().replace('_', " "), PlotPoints::from(pts)));
             }
             p.vline(VLine::new("playhead", playhead).color(egui::Color32::RED));

@@ -64,11 +64,17 @@ pub fn preview_ui(ui: &mut egui::Ui, editor: &mut Editor) {
     for k in -4..=4 {
         let k = k as f32;
         painter.line_segment(
-            [project(Vec3::new(cx + k, cy - 4.0, 0.0)), project(Vec3::new(cx + k, cy + 4.0, 0.0))],
+            [
+                project(Vec3::new(cx + k, cy - 4.0, 0.0)),
+                project(Vec3::new(cx + k, cy + 4.0, 0.0)),
+            ],
             Stroke::new(1.0, grid),
         );
         painter.line_segment(
-            [project(Vec3::new(cx - 4.0, cy + k, 0.0)), project(Vec3::new(cx + 4.0, cy + k, 0.0))],
+            [
+                project(Vec3::new(cx - 4.0, cy + k, 0.0)),
+                project(Vec3::new(cx + 4.0, cy + k, 0.0)),
+            ],
             Stroke::new(1.0, grid),
         );
     }
@@ -77,7 +83,10 @@ pub fn preview_ui(ui: &mut egui::Ui, editor: &mut Editor) {
         for clip in &track.clips {
             if let ClipContent::Trajectory { points } = &clip.content {
                 let line: Vec<Pos2> = points.iter().map(|p| project(Vec3::new(p[0], p[1], 0.0))).collect();
-                painter.add(egui::Shape::line(line, Stroke::new(2.0, Color32::from_rgb(230, 150, 50))));
+                painter.add(egui::Shape::line(
+                    line,
+                    Stroke::new(2.0, Color32::from_rgb(230, 150, 50)),
+                ));
             }
         }
     }
@@ -96,7 +105,10 @@ pub fn preview_ui(ui: &mut egui::Ui, editor: &mut Editor) {
         .iter()
         .map(|p| project(Vec3::new(p.x, p.y, 0.0)))
         .collect();
-    painter.add(egui::Shape::line(root, Stroke::new(1.5, Color32::from_rgb(120, 200, 255))));
+    painter.add(egui::Shape::line(
+        root,
+        Stroke::new(1.5, Color32::from_rgb(120, 200, 255)),
+    ));
     if let Some(pose) = pose {
         for j in 1..JOINT_COUNT {
             // Fingers and eyes are too small to read here; the hands show as the wrists.

@@ -309,10 +309,9 @@ pub fn timeline_ui(
         if ruler_resp.drag_started() && ui.input(|i| i.modifiers.shift) {
             let merge = state.merge_key();
             state.drag = Some(Drag::Loop { from_secs: secs, merge });
-        } else if ruler_resp.drag_started() || ruler_resp.clicked() {
-            if !matches!(state.drag, Some(Drag::Loop { .. })) {
-                state.drag = Some(Drag::Scrub);
-            }
+        } else if (ruler_resp.drag_started() || ruler_resp.clicked()) && !matches!(state.drag, Some(Drag::Loop { .. }))
+        {
+            state.drag = Some(Drag::Scrub);
         }
         match state.drag {
             Some(Drag::Loop { from_secs, merge }) => {
@@ -340,7 +339,11 @@ pub fn timeline_ui(
             Align2::LEFT_CENTER,
             &track.name,
             FontId::proportional(13.0),
-            if track.muted { visuals.weak_text_color() } else { text_color },
+            if track.muted {
+                visuals.weak_text_color()
+            } else {
+                text_color
+            },
         );
         painter.text(
             header.left_center() + Vec2::new(6.0, 9.0),
@@ -382,7 +385,9 @@ pub fn timeline_ui(
         } else if lane_resp.clicked() {
             actions.push(Action::ClearSelection);
             if let Some(p) = lane_resp.interact_pointer_pos() {
-                actions.push(Action::SetPlayhead(state.secs_of(rect, p.x).clamp(0.0, project.settings.duration_secs)));
+                actions.push(Action::SetPlayhead(
+                    state.secs_of(rect, p.x).clamp(0.0, project.settings.duration_secs),
+                ));
             }
         }
 
@@ -391,13 +396,26 @@ pub fn timeline_ui(
             if x1 < clip_left || x0 > rect.right() {
                 continue;
             }
-            let body = Rect::from_min_max(Pos2::new(x0.max(clip_left), tr.top() + 3.0), Pos2::new(x1, tr.bottom() - 3.0));
+            let body = Rect::from_min_max(
+                Pos2::new(x0.max(clip_left), tr.top() + 3.0),
+                Pos2::new(x1, tr.bottom() - 3.0),
+            );
             let selected = input.selection.contains(&clip.id);
             let color = clip_color(clip.id, track.kind);
             let fill = if track.muted { color.gamma_multiply(0.4) } else { color };
             painter.rect_filled(body, CornerRadius::same(4), fill.gamma_multiply(0.85));
             if let ClipContent::Audio { file, in_secs, .. } = &clip.content {
-                draw_waveform(&painter, state, rect, body, clip.start_secs, clip.end_secs, *in_secs, file, audio);
+                draw_waveform(
+                    &painter,
+                    state,
+                    rect,
+                    body,
+                    clip.start_secs,
+                    clip.end_secs,
+                    *in_secs,
+                    file,
+                    audio,
+                );
             }
             if let ClipContent::Trajectory { points } = &clip.content {
                 draw_path_thumbnail(&painter, body, points);
@@ -455,13 +473,19 @@ pub fn timeline_ui(
                 let toggle = ui.input(|i| i.modifiers.shift || i.modifiers.command);
                 actions.push(Action::Select(
                     clip.id,
-                    if toggle { SelectMode::Toggle } else { SelectMode::Replace },
+                    if toggle {
+                        SelectMode::Toggle
+                    } else {
+                        SelectMode::Replace
+                    },
                 ));
             }
             if body_resp.drag_started() {
                 // Where the button went down: the drag only starts after the pointer has
                 // moved a few pixels, and the clip must not lag the pointer by that much.
-                let origin = ui.input(|i| i.pointer.press_origin()).or(body_resp.interact_pointer_pos());
+                let origin = ui
+                    .input(|i| i.pointer.press_origin())
+                    .or(body_resp.interact_pointer_pos());
                 if let Some(p) = origin {
                     let ids: Vec<ClipId> = if selected {
                         input.selection.iter().copied().collect()
@@ -543,7 +567,10 @@ pub fn timeline_ui(
                         Edge::End => clip.end_secs,
                     };
                     if (target - current).abs() > 1e-6 {
-                        actions.push(Action::Command(Command::TrimClip { id, edge, secs: target }, Some(merge)));
+                        actions.push(Action::Command(
+                            Command::TrimClip { id, edge, secs: target },
+                            Some(merge),
+                        ));
                     }
                 }
             }
@@ -664,7 +691,10 @@ fn draw_waveform(
             (t0 / super::playback::AudioData::ENVELOPE_SECS).max(0.0) as usize,
             ((t1 / super::playback::AudioData::ENVELOPE_SECS).ceil() as usize).max(1),
         );
-        let peak = env.get(a..b.min(env.len())).map(|s| s.iter().fold(0.0f32, |m, v| m.max(*v))).unwrap_or(0.0);
+        let peak = env
+            .get(a..b.min(env.len()))
+            .map(|s| s.iter().fold(0.0f32, |m, v| m.max(*v)))
+            .unwrap_or(0.0);
         let h = (peak.sqrt() * half).max(0.5);
         shapes.push(egui::Shape::line_segment(
             [Pos2::new(x as f32, mid - h), Pos2::new(x as f32, mid + h)],

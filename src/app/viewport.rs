@@ -92,7 +92,7 @@ pub enum ViewportEvent {
 #[derive(Debug, thiserror::Error)]
 pub enum ViewportError {
     #[error("the GPU's uniform buffers are too small for 55 joint matrices ({0} bytes)")]
-    Unsupported(u32),
+    Unsupported(u64),
 }
 
 /// Onion-skin settings.
@@ -193,13 +193,16 @@ pub struct ViewportPanel {
 }
 
 impl ViewportPanel {
-    /// Creates the panel and its GPU resources (4× MSAA).
+    /// Creates the panel and its GPU resources.
     pub fn new(render_state: &egui_wgpu::RenderState, character: Character) -> Result<ViewportPanel, ViewportError> {
         let limit = render_state.device.limits().max_uniform_buffer_binding_size;
-        if (limit as u64) < (JOINT_COUNT as u64 * 64 + 16) {
-            return Err(ViewportError::Unsupported(limit as u32));
+        if limit < JOINT_COUNT as u64 * 64 + 16 {
+            return Err(ViewportError::Unsupported(limit));
         }
-        let renderer = SceneRenderer::new(&render_state.device, &character, 4);
+        // 4× MSAA on GPUs; software rasterisers (lavapipe, llvmpipe) would spend ~25 ms a
+        // frame more at 1280×800 on it (`moco bench viewport`).
+        let cpu = render_state.adapter.get_info().device_type == wgpu::DeviceType::Cpu;
+        let renderer = SceneRenderer::new(&render_state.device, &character, if cpu { 1 } else { 4 });
         render_state
             .renderer
             .write()
@@ -310,7 +313,10 @@ impl ViewportPanel {
         let to_view = |p: egui::Pos2| Vec2::new(p.x - rect.min.x, p.y - rect.min.y);
 
         // The pose at the playhead, and the pelvis the camera may follow.
-        let world = input.take.filter(|m| m.frame_count() > 0).map(|m| self.world_at(m, input.time_secs));
+        let world = input
+            .take
+            .filter(|m| m.frame_count() > 0)
+            .map(|m| self.world_at(m, input.time_secs));
         let pelvis = world.as_ref().map(|w| w[0].w_axis.truncate());
         if !self.framed_once {
             self.frame_all(input, view_size);
@@ -326,7 +332,13 @@ impl ViewportPanel {
         // Keys, when the pointer is over the view and no text field has focus.
         let keys_free = response.hovered() && ui.ctx().memory(|m| m.focused().is_none());
         if keys_free {
-            let (f, l, d) = ui.input(|i| (i.key_pressed(egui::Key::F), i.key_pressed(egui::Key::L), i.key_pressed(egui::Key::D)));
+            let (f, l, d) = ui.input(|i| {
+                (
+                    i.key_pressed(egui::Key::F),
+                    i.key_pressed(egui::Key::L),
+                    i.key_pressed(egui::Key::D),
+                )
+            });
             if f {
                 self.frame_all(input, view_size);
             }
@@ -334,7 +346,11 @@ impl ViewportPanel {
                 self.follow = !self.follow;
             }
             if d {
-                self.mode = if self.mode == Mode::Draw { Mode::View } else { Mode::Draw };
+                self.mode = if self.mode == Mode::Draw {
+                    Mode::View
+                } else {
+                    Mode::Draw
+                };
             }
         }
         if response.hovered() {
@@ -390,7 +406,11 @@ impl ViewportPanel {
             }
         } else {
             let delta = Vec2::new(response.drag_delta().x, response.drag_delta().y);
-            let orbit_button = if self.mode == Mode::Draw { PointerButton::Secondary } else { PointerButton::Primary };
+            let orbit_button = if self.mode == Mode::Draw {
+                PointerButton::Secondary
+            } else {
+                PointerButton::Primary
+            };
             if response.dragged_by(PointerButton::Middle) || (response.dragged_by(PointerButton::Primary) && shift) {
                 self.camera.pan(delta, view_size.y);
             } else if response.dragged_by(orbit_button) || response.dragged_by(PointerButton::Secondary) {
@@ -400,13 +420,24 @@ impl ViewportPanel {
 
         // Size the offscreen target to the view in physical pixels, (re)register it.
         let ppp = ui.ctx().pixels_per_point();
-        let px = [(rect.width() * ppp).round().max(1.0) as u32, (rect.height() * ppp).round().max(1.0) as u32];
+        let px = [
+            (rect.width() * ppp).round().max(1.0) as u32,
+            (rect.height() * ppp).round().max(1.0) as u32,
+        ];
         self.ensure_texture(px);
         let frame = self.scene_frame(input, world, pointer, view_size);
         let painter = ui.painter_at(rect);
-        painter.add(egui_wgpu::Callback::new_paint_callback(rect, ViewportCallback { frame }));
+        painter.add(egui_wgpu::Callback::new_paint_callback(
+            rect,
+            ViewportCallback { frame },
+        ));
         if let Some(tex) = self.texture {
-            painter.image(tex, rect, Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0)), Color32::WHITE);
+            painter.image(
+                tex,
+                rect,
+                Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0)),
+                Color32::WHITE,
+            );
         }
         self.overlay_ui(&painter, rect, input);
         events
@@ -414,7 +445,8 @@ impl ViewportPanel {
 
     fn toolbar_ui(&mut self, ui: &mut egui::Ui, input: &ViewportInput, events: &mut Vec<ViewportEvent>) {
         ui.horizontal_wrapped(|ui| {
-            ui.selectable_value(&mut self.mode, Mode::View, "View").on_hover_text("Orbit with the left button (D)");
+            ui.selectable_value(&mut self.mode, Mode::View, "View")
+                .on_hover_text("Orbit with the left button (D)");
             ui.selectable_value(&mut self.mode, Mode::Draw, "Draw path")
                 .on_hover_text("Drag on the floor to draw a walk path (D)");
             if self.mode == Mode::Draw {
@@ -429,8 +461,13 @@ impl ViewportPanel {
                 .on_hover_text("A drawn path lasts its length at this speed, from the playhead");
             }
             ui.separator();
-            ui.toggle_value(&mut self.follow, "Follow").on_hover_text("Keep the character in view (L)");
-            if ui.button("Frame").on_hover_text("Frame the take and paths (F)").clicked() {
+            ui.toggle_value(&mut self.follow, "Follow")
+                .on_hover_text("Keep the character in view (L)");
+            if ui
+                .button("Frame")
+                .on_hover_text("Frame the take and paths (F)")
+                .clicked()
+            {
                 let size = ui.available_size();
                 self.frame_all(input, Vec2::new(size.x.max(1.0), size.y.max(1.0)));
             }
@@ -439,8 +476,12 @@ impl ViewportPanel {
             ui.checkbox(&mut self.ghosts.enabled, "Ghosts");
             if self.ghosts.enabled {
                 let l = ui.label("every");
-                ui.add(egui::DragValue::new(&mut self.ghosts.every_frames).range(1..=120).suffix(" fr"))
-                    .labelled_by(l.id);
+                ui.add(
+                    egui::DragValue::new(&mut self.ghosts.every_frames)
+                        .range(1..=120)
+                        .suffix(" fr"),
+                )
+                .labelled_by(l.id);
                 let l = ui.label("count");
                 ui.add(egui::DragValue::new(&mut self.ghosts.count_each_side).range(1..=MAX_GHOSTS / 2))
                     .labelled_by(l.id);
@@ -451,7 +492,9 @@ impl ViewportPanel {
             egui::ComboBox::from_label("Character")
                 .selected_text(self.character_name.clone())
                 .show_ui(ui, |ui| {
-                    pick_default |= ui.selectable_label(false, self.default_character.name.clone()).clicked();
+                    pick_default |= ui
+                        .selectable_label(false, self.default_character.name.clone())
+                        .clicked();
                     pick_file |= ui.selectable_label(false, "SMPL-X model (.npz)…").clicked();
                 });
             if pick_default {
@@ -528,7 +571,9 @@ impl ViewportPanel {
         let mut best: Option<(f32, ClipId, usize, Vec<Vec2>)> = None;
         for p in paths.iter().filter(|p| shown(p)) {
             for (k, q) in p.points.iter().enumerate() {
-                let Some(s) = self.camera.project(Vec3::new(q[0], q[1], 0.0), view_size) else { continue };
+                let Some(s) = self.camera.project(Vec3::new(q[0], q[1], 0.0), view_size) else {
+                    continue;
+                };
                 let d = s.distance(at);
                 if d <= HANDLE_GRAB_PX && best.as_ref().is_none_or(|b| d < b.0) {
                     best = Some((d, p.clip, k, p.points.iter().map(|q| Vec2::from(*q)).collect()));
@@ -541,9 +586,13 @@ impl ViewportPanel {
     fn ensure_texture(&mut self, px: [u32; 2]) {
         let device = &self.render_state.device;
         let mut egui_renderer = self.render_state.renderer.write();
-        let Some(res) = egui_renderer.callback_resources.get_mut::<ViewportResources>() else { return };
+        let Some(res) = egui_renderer.callback_resources.get_mut::<ViewportResources>() else {
+            return;
+        };
         let changed = res.renderer.ensure_size(device, px);
-        let Some(view) = res.renderer.output_view().cloned() else { return };
+        let Some(view) = res.renderer.output_view().cloned() else {
+            return;
+        };
         match self.texture {
             Some(id) if changed => {
                 egui_renderer.update_egui_texture_from_wgpu_texture(device, &view, wgpu::FilterMode::Linear, id)
@@ -608,7 +657,11 @@ impl ViewportPanel {
             };
             frame.paths.push(FloorPath {
                 points,
-                color: if p.selected { [0.35, 0.75, 1.0, 0.95] } else { [0.25, 0.5, 0.8, 0.75] },
+                color: if p.selected {
+                    [0.35, 0.75, 1.0, 0.95]
+                } else {
+                    [0.25, 0.5, 0.8, 0.75]
+                },
                 width_m: if p.selected { 0.05 } else { 0.035 },
                 handles: self.mode == Mode::Draw || p.selected,
                 highlighted_handle: highlighted,

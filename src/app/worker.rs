@@ -20,11 +20,7 @@ enum Msg {
 
 /// What a finished job reports.
 pub enum WorkerEvent {
-    Finished {
-        motion: Motion,
-        scene: Scene,
-        secs: f64,
-    },
+    Finished { motion: Motion, scene: Scene, secs: f64 },
     Failed(String),
     Cancelled,
 }
@@ -86,7 +82,9 @@ impl Worker {
         std::thread::spawn(move || {
             let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                 let loaded = {
-                    let mut slot = models.lock().map_err(|_| "the model cache was poisoned by an earlier crash")?;
+                    let mut slot = models
+                        .lock()
+                        .map_err(|_| "the model cache was poisoned by an earlier crash")?;
                     slot.get_or_insert_with(|| Arc::new(Models::load(&dir))).clone()
                 };
                 let _ = tx.send(Msg::Loaded);

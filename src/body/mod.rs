@@ -1,9 +1,11 @@
 //! The SMPL-X body: the 55-joint tree, its rest skeleton, rotations and forward kinematics.
 
+pub mod character;
 pub mod fk;
 mod rest_data;
 pub mod rotation;
 pub mod skeleton;
+pub mod smplx;
 
 pub use fk::{forward_kinematics, Pose};
 pub use skeleton::{BodyPart, Skeleton, JOINT_COUNT, JOINT_NAMES, PARENTS};

@@ -22,7 +22,16 @@ pub struct Cli {
 #[derive(Subcommand, Debug)]
 pub enum Command {
     /// Open the editor on a project (.moco) or scene (.json); plain `moco` opens the demo.
-    Edit { file: Option<PathBuf> },
+    Edit {
+        file: Option<PathBuf>,
+        /// Start generating as soon as the window opens.
+        #[arg(long)]
+        generate: bool,
+        /// After generating, screenshot the window at SECS into PNG, then quit
+        /// (repeatable: `--shot 3=a.png --shot 9=b.png`).
+        #[arg(long, value_parser = parse_shot)]
+        shot: Vec<(f32, PathBuf)>,
+    },
     /// Build training datasets from the shared mocap archives.
     Dataset {
         #[command(subcommand)]
@@ -35,11 +44,12 @@ pub enum Command {
         #[command(subcommand)]
         command: EncodeCommand,
     },
-    /// Generate a scene's motion with MOCO and write it (.bvh or .npz).
+    /// Generate a scene's motion with MOCO and write it (.glb, .gltf, .bvh or .npz).
     Generate {
         /// A scene file (JSON, schema in README.md).
         scene: PathBuf,
-        /// Output file: take.bvh or take.npz.
+        /// Output file: take.glb / take.gltf (skinned default human, 30 fps), take.bvh
+        /// (30 fps) or take.npz (SMPL-X).
         #[arg(long)]
         out: PathBuf,
         #[arg(long)]
@@ -55,15 +65,46 @@ pub enum Command {
         #[arg(long)]
         stick: Option<PathBuf>,
     },
+    /// Export a take file as glTF with the skinned character, BVH or SMPL-X npz, or
+    /// retargeted onto your own skinned rig (--rig).
+    Export {
+        /// A take: .npz (SMPL-X, as `moco generate` writes) or .bvh.
+        input: PathBuf,
+        /// Output: .glb, .gltf (+ .bin beside it), .bvh or .npz; .glb with --rig.
+        #[arg(long)]
+        out: PathBuf,
+        /// Frame rate of the written keys (the take is resampled).
+        #[arg(long, default_value_t = 30.0)]
+        fps: f32,
+        /// glTF of the skeleton and its animation, without the character's mesh.
+        #[arg(long)]
+        skeleton_only: bool,
+        /// Remove the root's horizontal motion (the take plays on the spot).
+        #[arg(long)]
+        in_place: bool,
+        /// Retarget onto this skinned humanoid (.glb) and write it animated.
+        #[arg(long)]
+        rig: Option<PathBuf>,
+        /// Bone map (JSON) for --rig; default: bones matched by name.
+        #[arg(long, requires = "rig")]
+        bone_map: Option<PathBuf>,
+        /// Also write the bone map used for --rig here, to edit and pass to --bone-map.
+        #[arg(long, requires = "rig")]
+        save_bone_map: Option<PathBuf>,
+    },
     /// Measure speed and memory; prints JSON.
     Bench {
         #[command(subcommand)]
         what: BenchCommand,
     },
-    /// Evaluate the bundled models; prints JSON.
+    /// Evaluate the bundled models; prints JSON. `moco eval --benchmark DIR` scores MOCO
+    /// and the baselines on a benchmark from `moco eval build-benchmark` (Table 1).
+    #[command(args_conflicts_with_subcommands = true)]
     Eval {
         #[command(subcommand)]
-        what: EvalCommand,
+        what: Option<EvalCommand>,
+        #[command(flatten)]
+        benchmark: crate::eval::benchmark::RunBenchmarkArgs,
     },
     /// Render a motion file (BVH or BEAT2 .npz) as stick-figure PNGs, retargeted onto the
     /// SMPL-X skeleton, for checking by eye.
@@ -101,6 +142,17 @@ pub enum EncodeCommand {
 
 #[derive(Subcommand, Debug)]
 pub enum EvalCommand {
+    /// Build the multi-modal benchmark (paper appendix F) from the held-out split:
+    /// scene files, speech cuts and benchmark.json.
+    BuildBenchmark(crate::eval::benchmark::BuildBenchmarkArgs),
+    /// Validation loss of each bundled denoiser vs. a freshly initialised one.
+    ValLoss {
+        #[arg(long, default_value = "models")]
+        models: PathBuf,
+        /// Shards from `moco dataset build` (default ~/.cache/moco-studio/shards).
+        #[arg(long)]
+        data: Option<PathBuf>,
+    },
     /// Trajectory errors (the paper's Table 4) over random paths, with and without L-BFGS.
     Trajectory {
         #[arg(long, default_value = "models")]
@@ -139,6 +191,38 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 120)]
         frames: usize,
     },
+    /// Seconds to load the bundled models (`Models::load`) and the evaluator.
+    Load {
+        #[arg(long, default_value = "models")]
+        models: PathBuf,
+        /// Timed loads (the first warms the file cache).
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
+    },
+    /// Editor frame time (p50/p95) on a 60 s, 12-clip scene, idle and while generating;
+    /// opens a window (run under `xvfb-run` on a headless machine).
+    Editor {
+        #[arg(long, default_value = "../shared/data/beat2/2_scott_0_1_1.wav")]
+        audio: PathBuf,
+        /// Frames measured idle, then while generating.
+        #[arg(long, default_value_t = 300)]
+        frames: usize,
+    },
+    /// 3D viewport frame time (p50/p95) offscreen with the default human on a walk, and
+    /// the character's load time (wgpu; lavapipe on a machine without a GPU).
+    Viewport {
+        #[arg(long, default_value = "assets")]
+        assets: PathBuf,
+        #[arg(long, default_value = "tests/fixtures/bandai_walk_normal.bvh")]
+        motion: PathBuf,
+        #[arg(long, default_value_t = 1280)]
+        width: u32,
+        #[arg(long, default_value_t = 800)]
+        height: u32,
+        /// Timed frames per configuration.
+        #[arg(long, default_value_t = 120)]
+        frames: usize,
+    },
     /// Whole-scene generation of a 54 s, 9-clip scene at 100 and 20 steps.
     Generate {
         #[arg(long, default_value = "models")]
@@ -170,12 +254,20 @@ pub fn load_motion(path: &Path, skeleton: &Skeleton) -> Result<Motion> {
     })
 }
 
+fn parse_shot(s: &str) -> Result<(f32, PathBuf), String> {
+    let (secs, path) = s.split_once('=').ok_or("expected SECS=FILE.png, e.g. 3.5=shot.png")?;
+    let secs: f32 = secs
+        .parse()
+        .map_err(|_| format!("{secs:?} is not a number of seconds"))?;
+    Ok((secs, PathBuf::from(path)))
+}
+
 /// Runs the command line; no subcommand opens the editor.
 pub fn run(cli: Cli) -> Result<()> {
     let skeleton = Skeleton::rest();
     match cli.command {
-        None => crate::app::run_editor(None, None),
-        Some(Command::Edit { file }) => crate::app::run_editor(file, None),
+        None => crate::app::run_editor(None, false, Vec::new(), None),
+        Some(Command::Edit { file, generate, shot }) => crate::app::run_editor(file, generate, shot, None),
         Some(Command::Dataset {
             command: DatasetCommand::Build(args),
         }) => {
@@ -280,14 +372,7 @@ pub fn run(cli: Cli) -> Result<()> {
             if let Some(v) = variant {
                 sc.variant = v;
             }
-            let ext = out
-                .extension()
-                .and_then(|e| e.to_str())
-                .unwrap_or("")
-                .to_ascii_lowercase();
-            if !matches!(ext.as_str(), "bvh" | "npz") {
-                bail!("{}: unknown output type; write .bvh or .npz", out.display());
-            }
+            crate::export::take::TakeFormat::from_path(&out)?;
             let t0 = std::time::Instant::now();
             let m = crate::moco::sampler::Models::load(&models);
             let bar = indicatif::ProgressBar::new(sc.steps as u64);
@@ -308,10 +393,8 @@ pub fn run(cli: Cli) -> Result<()> {
                 &cancel,
             )?;
             bar.finish_and_clear();
-            match ext.as_str() {
-                "bvh" => crate::export::bvh::write_bvh(&g.motion, &skeleton, 30.0, &out)?,
-                _ => crate::export::npz::write_npz(&g.motion, &out)?,
-            }
+            let opts = crate::export::gltf::GltfOptions::default();
+            crate::export::take::write_take_default_character(&out, &g.motion, &opts, Path::new("assets"))?;
             if let Some(png) = stick {
                 crate::render::stick::render_stick_png(&g.motion, &skeleton, 8, &png)
                     .with_context(|| format!("writing {}", png.display()))?;
@@ -326,8 +409,30 @@ pub fn run(cli: Cli) -> Result<()> {
             );
             Ok(())
         }
-        Some(Command::Eval { what }) => {
+        Some(Command::Eval { what, benchmark }) => {
+            if let Some(t) = benchmark.threads {
+                // candle's CPU kernels size their pool from this, read on first use.
+                std::env::set_var("RAYON_NUM_THREADS", t.to_string());
+            }
+            let Some(what) = what else {
+                let Some(dir) = benchmark.benchmark.clone() else {
+                    bail!("moco eval: give --benchmark DIR (from `moco eval build-benchmark --out DIR`) or a subcommand (see --help)");
+                };
+                let v = crate::eval::benchmark::run_benchmark(&benchmark, &dir)?;
+                println!("{}", serde_json::to_string_pretty(&v)?);
+                return Ok(());
+            };
             let v = match what {
+                EvalCommand::BuildBenchmark(args) => {
+                    let m = crate::eval::benchmark::build_benchmark(&args)?;
+                    serde_json::json!({
+                        "built": args.out.display().to_string(),
+                        "items": m.items.len(),
+                        "vad": m.vad,
+                        "secs": m.items.iter().map(|i| i.duration_secs).sum::<f32>(),
+                    })
+                }
+                EvalCommand::ValLoss { models, data } => crate::eval::checks::eval_val_loss(&models, data)?,
                 EvalCommand::Trajectory {
                     models,
                     paths,
@@ -346,13 +451,75 @@ pub fn run(cli: Cli) -> Result<()> {
         }
         Some(Command::Bench { what }) => {
             let v = match what {
+                BenchCommand::Editor { audio, frames } => crate::app::bench_editor(&audio, frames)?,
                 BenchCommand::Encode { audio } => crate::eval::bench::bench_encode(&audio)?,
+                BenchCommand::Load { models, repeats } => crate::eval::bench::bench_load(&models, repeats)?,
                 BenchCommand::Denoiser { models, frames } => crate::eval::bench::bench_denoiser(&models, frames)?,
+                BenchCommand::Viewport {
+                    assets,
+                    motion,
+                    width,
+                    height,
+                    frames,
+                } => crate::render::bench::bench_viewport(&assets, &motion, [width, height], frames)?,
                 BenchCommand::Generate { models, audio, steps } => {
                     crate::eval::bench::bench_generate(&models, &audio, &steps)?
                 }
             };
             println!("{}", serde_json::to_string_pretty(&v)?);
+            Ok(())
+        }
+        Some(Command::Export {
+            input,
+            out,
+            fps,
+            skeleton_only,
+            in_place,
+            rig,
+            bone_map,
+            save_bone_map,
+        }) => {
+            let m = load_motion(&input, &skeleton)?;
+            let opts = crate::export::gltf::GltfOptions {
+                fps,
+                skeleton_only,
+                in_place,
+                ..Default::default()
+            };
+            match rig {
+                Some(rig_path) => {
+                    use crate::export::rig::{BoneMap, Rig};
+                    if !out.extension().is_some_and(|e| e.eq_ignore_ascii_case("glb")) {
+                        bail!("{}: a retargeted rig is written as .glb", out.display());
+                    }
+                    let r = Rig::load(&rig_path)?;
+                    let map = match &bone_map {
+                        Some(p) => BoneMap::load(p)?,
+                        None => BoneMap::auto(&r)?,
+                    };
+                    if let Some(p) = &save_bone_map {
+                        map.save(p)?;
+                    }
+                    crate::export::rig::write_retargeted_glb(&out, &r, &map, &m, &opts)?;
+                    println!(
+                        "{}: {} of 55 joints drive bones of {} (unmapped: {})",
+                        input.display(),
+                        map.bones.len(),
+                        rig_path.display(),
+                        map.unmapped().join(", ")
+                    );
+                }
+                None => {
+                    crate::export::take::write_take_default_character(&out, &m, &opts, Path::new("assets"))?;
+                }
+            }
+            println!(
+                "{}: {} frames at {} fps → {} at {fps} fps",
+                input.display(),
+                m.frame_count(),
+                m.fps,
+                out.display()
+            );
             Ok(())
         }
         Some(Command::Stick {

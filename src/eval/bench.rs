@@ -291,3 +291,49 @@ fn tempfile_dir() -> Result<PathBuf> {
     std::fs::create_dir_all(&d)?;
     Ok(d)
 }
+
+/// Seconds to load the bundled models: `Models::load` as a whole (the editor's and
+/// `moco generate`'s start-up) and each part, median of `repeats` timed loads after a
+/// first that warms the file cache (reported apart).
+pub fn bench_load(models: &Path, repeats: usize) -> Result<Value> {
+    let dev = Device::Cpu;
+    let time = |f: &mut dyn FnMut() -> bool| -> (f64, f64, bool) {
+        let t = Instant::now();
+        let ok = f();
+        let first = t.elapsed().as_secs_f64();
+        let mut v: Vec<f64> = (0..repeats.max(1))
+            .map(|_| {
+                let t = Instant::now();
+                f();
+                t.elapsed().as_secs_f64()
+            })
+            .collect();
+        v.sort_by(f64::total_cmp);
+        (first, v[v.len() / 2], ok)
+    };
+    let mut parts = Vec::new();
+    let (first, median, _) = time(&mut || {
+        let m = Models::load(models);
+        m.t2m.is_some()
+    });
+    parts.push(json!({"what": "Models::load (t2m, s2g, t2v, s2d, MiniLM, Silero)", "first_secs": first, "median_secs": median}));
+    for name in ["t2m", "s2g", "t2v", "s2d"] {
+        let dir = models.join(name);
+        let (first, median, ok) = time(&mut || crate::model::checkpoint::Checkpoint::load(&dir, &dev).is_ok());
+        parts.push(json!({"what": name, "loaded": ok, "first_secs": first, "median_secs": median}));
+    }
+    let (first, median, ok) = time(&mut || TextEncoder::load_default().is_ok());
+    parts.push(json!({"what": "MiniLM text encoder", "loaded": ok, "first_secs": first, "median_secs": median}));
+    let (first, median, ok) = time(&mut || SileroVad::load(&default_weights()).is_ok());
+    parts.push(json!({"what": "Silero VAD", "loaded": ok, "first_secs": first, "median_secs": median}));
+    let ev = models.join("evaluator");
+    let (first, median, ok) = time(&mut || crate::model::evaluator::Evaluator::load(&ev).is_ok());
+    parts.push(json!({"what": "evaluator", "loaded": ok, "first_secs": first, "median_secs": median}));
+    Ok(json!({
+        "benchmark": "load",
+        "models": models.display().to_string(),
+        "repeats": repeats,
+        "parts": parts,
+        "peak_memory_mib": peak_memory_mib(),
+    }))
+}

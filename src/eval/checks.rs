@@ -8,9 +8,10 @@ use anyhow::Result;
 use rand::{Rng, SeedableRng};
 use serde_json::{json, Value};
 
+use super::metrics::trajectory_errors;
 use crate::body::BodyPart;
 use crate::encode::audio::load_audio;
-use crate::moco::sampler::{generate, root_path, Models};
+use crate::moco::sampler::{generate, Models};
 use crate::moco::scene::{ConditionKind, Scene, SceneCondition, Variant};
 use crate::moco::trajectory::{canonical_path, resample_path};
 use crate::motion::features::{body_part_dims, BODY_DIM};
@@ -31,32 +32,6 @@ fn random_path(rng: &mut rand_chacha::ChaCha8Rng, secs: f32) -> Vec<[f32; 2]> {
         pts.push([x, y]);
     }
     pts
-}
-
-/// Average and goal errors of location (m) and orientation (rad) against the path.
-fn path_errors(body: &[f32], target: &[[f64; 2]]) -> (f64, f64, f64, f64) {
-    let ours = root_path(body);
-    let n = ours.len().min(target.len());
-    let loc: Vec<f64> = (0..n)
-        .map(|k| ((ours[k][0] - target[k][0]).powi(2) + (ours[k][1] - target[k][1]).powi(2)).sqrt())
-        .collect();
-    // Orientation: the body's heading (integrated yaw) against the path's tangent.
-    let mut yaw = 0.0f64;
-    let mut ori = Vec::with_capacity(n);
-    for k in 0..n.saturating_sub(1) {
-        let (dx, dy) = (target[k + 1][0] - target[k][0], target[k + 1][1] - target[k][1]);
-        let tangent = dx.atan2(-dy);
-        let d = (yaw - tangent + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
-        ori.push(d.abs());
-        yaw += body[k * BODY_DIM + 3] as f64;
-    }
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
-    (
-        mean(&loc),
-        *loc.last().unwrap_or(&0.0),
-        mean(&ori),
-        *ori.last().unwrap_or(&0.0),
-    )
 }
 
 /// Table 4: trajectory errors over `paths` random paths, with and without L-BFGS.
@@ -85,11 +60,11 @@ pub fn eval_trajectory(models: &Path, paths: usize, steps: usize, seed: u64) -> 
             let path = resample_path(&pts, s.frames());
             let (canon, _, _) = canonical_path(&path);
             let target: Vec<[f64; 2]> = canon.iter().map(|p| [p.x as f64, p.y as f64]).collect();
-            let e = path_errors(&g.body, &target);
-            sums[0] += e.0;
-            sums[1] += e.1;
-            sums[2] += e.2;
-            sums[3] += e.3;
+            let e = trajectory_errors(&g.body, &target);
+            sums[0] += e.average_location_m;
+            sums[1] += e.goal_location_m;
+            sums[2] += e.average_orientation_rad;
+            sums[3] += e.goal_orientation_rad;
         }
         let k = paths.max(1) as f64;
         rows.push(json!({
@@ -216,5 +191,45 @@ pub fn eval_compose(models: &Path, audio: &Path, steps: usize, seeds: u64) -> Re
             "arm_energy_audio_corr_text_only": corr_text / k,
         },
         "runs": out,
+    }))
+}
+
+/// For issue #6: each bundled denoiser's validation loss (the training run's measure,
+/// recomputed on the same held-out windows) next to that of a freshly initialised model
+/// of the same size (candle's default initialisation, so it varies a little per run).
+pub fn eval_val_loss(models: &Path, data: Option<std::path::PathBuf>) -> Result<Value> {
+    use candle_core::{DType, Device};
+    use candle_nn::{VarBuilder, VarMap};
+    let data = data.unwrap_or_else(|| crate::motion::dataset::default_cache().join("shards"));
+    let mut rows = Vec::new();
+    for name in ["t2m", "s2g", "t2v", "s2d"] {
+        let dir = models.join(name);
+        let ck = match crate::model::checkpoint::Checkpoint::load(&dir, &Device::Cpu) {
+            Ok(c) => c,
+            Err(e) => {
+                rows.push(json!({"model": name, "error": e.to_string()}));
+                continue;
+            }
+        };
+        let trained = crate::model::train::validation_loss(&ck.model, &ck.stats, &data)?;
+        let vm = VarMap::new();
+        let fresh = crate::model::denoiser::Denoiser::new(
+            ck.meta.model.clone(),
+            VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu),
+        )?;
+        let untrained = crate::model::train::validation_loss(&fresh, &ck.stats, &data)?;
+        rows.push(json!({
+            "model": name,
+            "trained_steps": ck.meta.trained_steps,
+            "val_loss_trained": trained,
+            "val_loss_untrained": untrained,
+            "val_loss_reported_in_training": ck.meta.val_loss,
+        }));
+    }
+    Ok(json!({
+        "eval": "val-loss",
+        "data": data.display().to_string(),
+        "note": "x0-prediction MSE on normalised features over up to 256 held-out windows (fixed noise levels and noise, seed 1234)",
+        "rows": rows,
     }))
 }

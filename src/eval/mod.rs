@@ -1,4 +1,7 @@
-//! Evaluation: benchmarks (and, later, the paper's metrics).
+//! Evaluation: speed benchmarks, the paper's metrics, its multi-modal benchmark and table.
 
 pub mod bench;
+pub mod benchmark;
 pub mod checks;
+pub mod metrics;
+pub mod table;

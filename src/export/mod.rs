@@ -1,13 +1,24 @@
-//! Export of takes: BVH on the project's skeleton and SMPL-X-style `.npz`.
+//! Export of takes: glTF 2.0 (GLB / .gltf) with the skinned character, BVH on the
+//! project's skeleton, SMPL-X-style `.npz`, and retargeting onto a user's own rig.
 
 pub mod bvh;
+pub mod gltf;
 pub mod npz;
+pub mod rig;
+pub mod take;
 
-/// Errors of export; they name the output file.
+/// Errors of export; each names the file at fault and what is wrong with it.
 #[derive(Debug, thiserror::Error)]
 pub enum ExportError {
+    /// The output could not be written.
     #[error("{path}: {message}")]
     Write { path: String, message: String },
+    /// The take, options or character cannot be exported as they are.
+    #[error("{path}: {message}")]
+    Invalid { path: String, message: String },
+    /// A user's rig could not be read or mapped.
+    #[error("{path}: {message}")]
+    Rig { path: String, message: String },
 }
 
 impl ExportError {

@@ -3,6 +3,7 @@
 pub mod checkpoint;
 pub mod denoiser;
 pub mod diffusion;
+pub mod evaluator;
 pub mod optim;
 pub mod plot;
 pub mod train;

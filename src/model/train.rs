@@ -31,9 +31,9 @@ pub const TRAJECTORY_SCALE: f32 = 2.0;
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct TrainArgs {
-    /// Which denoiser.
+    /// Which model: a denoiser, or the text–motion evaluator used by `moco eval`.
     #[arg(long, value_enum)]
-    pub model: ModelKind,
+    pub model: TrainTarget,
     /// Folder of shards from `moco dataset build` (default ~/.cache/moco-studio/shards).
     #[arg(long)]
     pub data: Option<PathBuf>,
@@ -371,30 +371,90 @@ pub struct TrainReport {
     pub out: PathBuf,
 }
 
-/// Trains (or resumes) a denoiser.
+/// The shard sources a denoiser trains on by default.
+pub fn default_sources(kind: ModelKind) -> Vec<String> {
+    match kind {
+        ModelKind::T2m => vec!["bandai", "cmu"],
+        ModelKind::T2v => vec!["bandai", "cmu", "beat2"],
+        ModelKind::S2g | ModelKind::S2d => vec!["beat2"],
+    }
+    .into_iter()
+    .map(String::from)
+    .collect()
+}
+
+/// The validation loss a training run reports (up to 256 held-out windows of the
+/// default sources, fixed noise levels and noise, batches of 32, windows ≤ 120 frames),
+/// for any model of `kind` with its normalisation `stats`: lets `moco eval val-loss`
+/// compare trained weights with a fresh initialisation on the same windows.
+pub fn validation_loss(model: &Denoiser, stats: &FeatureStats, data: &Path) -> Result<f64, ModelError> {
+    let kind = model.config.kind;
+    let (input_dim, cond_dim) = dims_of(kind);
+    let text = if kind == ModelKind::T2m {
+        Some(TextEncoder::load_default()?)
+    } else {
+        None
+    };
+    let vad = match kind {
+        ModelKind::S2g | ModelKind::S2d => SileroVad::load(&crate::encode::vad::default_weights()).ok(),
+        _ => None,
+    };
+    let set = TrainSet::load(
+        kind,
+        data,
+        &default_sources(kind),
+        "val",
+        stats,
+        text.as_ref(),
+        vad.as_ref(),
+    )?;
+    let sched = Schedule::cosine(model.config.diffusion_steps);
+    let token = model.config.cond_kind == super::denoiser::CondKind::Token;
+    validate(model, &sched, &set, 32, 120, input_dim, cond_dim, token, &Device::Cpu)
+}
+
+/// What `moco train --model` trains.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum TrainTarget {
+    T2m,
+    S2g,
+    T2v,
+    S2d,
+    /// The contrastive text–motion evaluator (src/model/evaluator.rs).
+    Evaluator,
+}
+
+impl TrainTarget {
+    /// The denoiser it names, if it names one.
+    pub fn denoiser(self) -> Option<ModelKind> {
+        match self {
+            TrainTarget::T2m => Some(ModelKind::T2m),
+            TrainTarget::S2g => Some(ModelKind::S2g),
+            TrainTarget::T2v => Some(ModelKind::T2v),
+            TrainTarget::S2d => Some(ModelKind::S2d),
+            TrainTarget::Evaluator => None,
+        }
+    }
+}
+
+/// Trains (or resumes) a denoiser, or the evaluator.
 pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
+    let Some(model_kind) = args.model.denoiser() else {
+        return super::evaluator::train(args);
+    };
     let started = Instant::now();
     let dev = Device::Cpu;
     let data = args
         .data
         .clone()
         .unwrap_or_else(|| crate::motion::dataset::default_cache().join("shards"));
-    let sources = args.sources.clone().unwrap_or_else(|| {
-        match args.model {
-            ModelKind::T2m => vec!["bandai", "cmu"],
-            ModelKind::T2v => vec!["bandai", "cmu", "beat2"],
-            ModelKind::S2g | ModelKind::S2d => vec!["beat2"],
-        }
-        .into_iter()
-        .map(String::from)
-        .collect()
-    });
+    let sources = args.sources.clone().unwrap_or_else(|| default_sources(model_kind));
     std::fs::create_dir_all(&args.out).map_err(|e| ModelError::file(&args.out, e.to_string()))?;
-    let (input_dim, cond_dim) = dims_of(args.model);
+    let (input_dim, cond_dim) = dims_of(model_kind);
     // Normalisation: dataset stats restricted to what this model denoises.
     let ds_stats_path = data.join("stats.safetensors");
     let body = FeatureStats::load(&ds_stats_path, "body_", BODY_DIM)?;
-    let stats = match args.model {
+    let stats = match model_kind {
         ModelKind::T2m | ModelKind::S2g => body,
         ModelKind::T2v => FeatureStats {
             mean: body.mean[1..4].to_vec(),
@@ -406,17 +466,17 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         mean: vec![0.0; cond_dim],
         std: vec![1.0; cond_dim],
     };
-    let text = if args.model == ModelKind::T2m {
+    let text = if model_kind == ModelKind::T2m {
         Some(TextEncoder::load_default()?)
     } else {
         None
     };
-    let vad = match args.model {
+    let vad = match model_kind {
         ModelKind::S2g | ModelKind::S2d => SileroVad::load(&crate::encode::vad::default_weights()).ok(),
         _ => None,
     };
     let train_set = TrainSet::load(
-        args.model,
+        model_kind,
         &data,
         &sources,
         "train",
@@ -424,7 +484,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         text.as_ref(),
         vad.as_ref(),
     )?;
-    let val_set = TrainSet::load(args.model, &data, &sources, "val", &stats, text.as_ref(), vad.as_ref()).ok();
+    let val_set = TrainSet::load(model_kind, &data, &sources, "val", &stats, text.as_ref(), vad.as_ref()).ok();
 
     // Model: resume the config of an existing run, else defaults with overrides.
     let cfg_path = args.out.join("config.json");
@@ -434,7 +494,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
     let config = match &resumed {
         Some(m) => m.model.clone(),
         None => {
-            let mut c = Config::default_for(args.model, cond_dim);
+            let mut c = Config::default_for(model_kind, cond_dim);
             c.input_dim = input_dim;
             c.latent = args.latent.unwrap_or(c.latent);
             c.layers = args.layers.unwrap_or(c.layers);
@@ -528,7 +588,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         CheckpointMeta {
         model: config.clone(),
         feature_layout_version: FEATURE_LAYOUT_VERSION,
-        condition: match args.model {
+        condition: match model_kind {
             ModelKind::T2m => "all-MiniLM-L6-v2 sentence embedding (384)".into(),
             ModelKind::T2v => format!("root path XY per frame from the window start, heading frame, metres / {TRAJECTORY_SCALE}"),
             _ => format!(
@@ -609,7 +669,17 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         let mut val_loss = None;
         if state.step % val_every == 0 {
             if let Some(v) = &val_set {
-                val_loss = Some(validate(&model, &sched, v, args, input_dim, cond_dim, token, &dev)?);
+                val_loss = Some(validate(
+                    &model,
+                    &sched,
+                    v,
+                    args.batch,
+                    args.max_frames,
+                    input_dim,
+                    cond_dim,
+                    token,
+                    &dev,
+                )?);
                 state.last_val = val_loss;
                 state.best_val = Some(
                     state
@@ -663,7 +733,8 @@ fn validate(
     model: &Denoiser,
     sched: &Schedule,
     set: &TrainSet,
-    args: &TrainArgs,
+    batch: usize,
+    max_frames: usize,
     input_dim: usize,
     cond_dim: usize,
     token: bool,
@@ -673,10 +744,10 @@ fn validate(
     let n = set.len().min(256);
     let mut total = 0.0;
     let mut count = 0;
-    for chunk in (0..n).collect::<Vec<_>>().chunks(args.batch) {
+    for chunk in (0..n).collect::<Vec<_>>().chunks(batch) {
         let examples: Vec<Example> = chunk
             .iter()
-            .map(|&i| set.example(i * set.len() / n, args.max_frames, &mut rng))
+            .map(|&i| set.example(i * set.len() / n, max_frames, &mut rng))
             .collect();
         let keep = vec![1.0f32; chunk.len()];
         let batch = collate(&examples, input_dim, cond_dim, token, &keep, dev)?;

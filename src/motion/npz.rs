@@ -73,9 +73,14 @@ pub fn parse_npy(bytes: &[u8], what: &str) -> Result<NpyArray, MotionError> {
         "<i8" => (8, |b| {
             i64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]) as f64
         }),
+        // SMPL-X model files store faces and the kinematic tree unsigned.
+        "<u4" => (4, |b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64),
+        "<u8" => (8, |b| {
+            u64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]) as f64
+        }),
         other => {
             return Err(bad(&format!(
-                "dtype `{other}` is not numeric (expected <f4, <f8, <i4 or <i8)"
+                "dtype `{other}` is not numeric (expected <f4, <f8, <i4, <i8, <u4 or <u8)"
             )))
         }
     };

@@ -84,7 +84,10 @@ fn check_clip(clip: &Clip) -> Result<(), ProjectError> {
         return Err(ProjectError::Edit("a clip's start and end must be numbers".into()));
     }
     if clip.start_secs < 0.0 {
-        return Err(ProjectError::Edit(format!("a clip cannot start before 0 s ({})", clip.start_secs)));
+        return Err(ProjectError::Edit(format!(
+            "a clip cannot start before 0 s ({})",
+            clip.start_secs
+        )));
     }
     if clip.duration_secs() < MIN_CLIP_SECS - 1e-6 {
         return Err(ProjectError::Edit(format!(
@@ -93,7 +96,9 @@ fn check_clip(clip: &Clip) -> Result<(), ProjectError> {
     }
     if let ClipContent::Audio { in_secs, gain, .. } = &clip.content {
         if !(in_secs.is_finite() && *in_secs >= 0.0 && gain.is_finite() && *gain >= 0.0) {
-            return Err(ProjectError::Edit("audio offset and gain must be non-negative numbers".into()));
+            return Err(ProjectError::Edit(
+                "audio offset and gain must be non-negative numbers".into(),
+            ));
         }
     }
     if let ClipContent::Trajectory { points } = &clip.content {
@@ -286,7 +291,10 @@ impl Project {
                     )));
                 }
                 if s.steps == 0 || s.steps > 1000 {
-                    return Err(ProjectError::Edit(format!("steps {} must be between 1 and 1000", s.steps)));
+                    return Err(ProjectError::Edit(format!(
+                        "steps {} must be between 1 and 1000",
+                        s.steps
+                    )));
                 }
                 self.settings = s.clone();
             }
@@ -333,7 +341,10 @@ impl Project {
             }
             Command::SetExport(e) => {
                 if !(e.fps.is_finite() && (1.0..=240.0).contains(&e.fps)) {
-                    return Err(ProjectError::Edit(format!("export fps {} must be between 1 and 240", e.fps)));
+                    return Err(ProjectError::Edit(format!(
+                        "export fps {} must be between 1 and 240",
+                        e.fps
+                    )));
                 }
                 self.export = e.clone();
             }
@@ -563,7 +574,10 @@ mod tests {
         let mut p = Project::empty();
         let (_, clip) = text_clip(&mut p, 0.0, 1.0);
         let audio = p.tracks.iter().find(|t| t.kind == TrackKind::Audio).unwrap().id;
-        let e = p.apply(&Command::AddClips(vec![(audio, clip)])).unwrap_err().to_string();
+        let e = p
+            .apply(&Command::AddClips(vec![(audio, clip)]))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("cannot go on the Speech track"), "{e}");
     }
 

@@ -306,8 +306,7 @@ impl Project {
             };
             let free = p.tracks.iter().position(|t| {
                 t.kind == kind
-                    && t
-                        .clips
+                    && t.clips
                         .iter()
                         .all(|o| o.end_secs <= clip.start_secs || o.start_secs >= clip.end_secs)
             });

@@ -12,9 +12,9 @@ use super::document::{
     relative_path, ClipContent, ExportSettings, Project, Settings, Take, TakeId, Track, PROJECT_VERSION,
 };
 use super::ProjectError;
+use crate::body::JOINT_COUNT;
 use crate::moco::scene::Variant;
 use crate::motion::{Motion, EXPRESSION_COUNT};
-use crate::body::JOINT_COUNT;
 
 /// What the first field of every project file says.
 pub const FORMAT: &str = "moco-studio-project";
@@ -63,10 +63,7 @@ struct FileProject {
 
 /// Serialises the project as written to `path` (audio paths made relative to its folder).
 pub fn to_json(project: &Project, path: &Path, recovery_of: Option<&Path>) -> Result<String, ProjectError> {
-    let base = absolute(path)
-        .parent()
-        .map(Path::to_path_buf)
-        .unwrap_or_default();
+    let base = absolute(path).parent().map(Path::to_path_buf).unwrap_or_default();
     let mut tracks = project.tracks.clone();
     for c in tracks.iter_mut().flat_map(|t| t.clips.iter_mut()) {
         if let ClipContent::Audio { file, .. } = &mut c.content {
@@ -137,9 +134,15 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ProjectError
         path: path.display().to_string(),
         message: e.to_string(),
     };
-    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
     std::fs::create_dir_all(dir).map_err(io)?;
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
     let result = (|| {
         let mut f = std::fs::File::create(&tmp)?;
@@ -177,7 +180,9 @@ pub fn parse(text: &str, path: &Path) -> Result<(Project, Option<PathBuf>), Proj
     if value.get("format").and_then(|f| f.as_str()) != Some(FORMAT) {
         return Err(ProjectError::Format {
             path: p,
-            message: format!("not a MOCO Studio project (no \"format\": \"{FORMAT}\"); scenes open with File → Import scene"),
+            message: format!(
+                "not a MOCO Studio project (no \"format\": \"{FORMAT}\"); scenes open with File → Import scene"
+            ),
         });
     }
     let version = value.get("version").and_then(|v| v.as_u64()).unwrap_or(0);
@@ -237,7 +242,10 @@ pub fn parse(text: &str, path: &Path) -> Result<(Project, Option<PathBuf>), Proj
         }
         let motion = Motion {
             fps: t.fps,
-            local_rotations: rot.chunks_exact(4).map(|q| Quat::from_xyzw(q[0], q[1], q[2], q[3])).collect(),
+            local_rotations: rot
+                .chunks_exact(4)
+                .map(|q| Quat::from_xyzw(q[0], q[1], q[2], q[3]))
+                .collect(),
             root_translation: root.chunks_exact(3).map(|v| Vec3::new(v[0], v[1], v[2])).collect(),
             expressions,
             has_details: t.has_details,
@@ -283,7 +291,9 @@ fn absolute(path: &Path) -> PathBuf {
     if path.is_absolute() {
         path.to_path_buf()
     } else {
-        std::env::current_dir().map(|d| d.join(path)).unwrap_or_else(|_| path.to_path_buf())
+        std::env::current_dir()
+            .map(|d| d.join(path))
+            .unwrap_or_else(|_| path.to_path_buf())
     }
 }
 
@@ -292,7 +302,7 @@ fn f32_bytes(v: &[f32]) -> Vec<u8> {
 }
 
 fn bytes_f32(b: &[u8]) -> Option<Vec<f32>> {
-    if b.len() % 4 != 0 {
+    if !b.len().is_multiple_of(4) {
         return None;
     }
     Some(
@@ -346,7 +356,9 @@ pub fn state_dir() -> PathBuf {
     if let Some(d) = std::env::var_os("XDG_STATE_HOME") {
         return PathBuf::from(d).join("moco-studio");
     }
-    let home = std::env::var_os("HOME").map(PathBuf::from).unwrap_or_else(std::env::temp_dir);
+    let home = std::env::var_os("HOME")
+        .map(PathBuf::from)
+        .unwrap_or_else(std::env::temp_dir);
     home.join(".local/state/moco-studio")
 }
 
@@ -374,7 +386,9 @@ pub struct Recovery {
 /// Reads the recovery file if there is one (a corrupt one is reported, not deleted).
 pub fn read_recovery(state_dir: &Path) -> Result<Option<Recovery>, ProjectError> {
     let path = recovery_path(state_dir);
-    let Ok(text) = std::fs::read_to_string(&path) else { return Ok(None) };
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return Ok(None);
+    };
     let (project, of) = parse(&text, &path)?;
     let modified = std::fs::metadata(&path)
         .and_then(|m| m.modified())
@@ -393,7 +407,9 @@ pub fn clear_recovery(state_dir: &Path) {
 
 /// Most recent files first, at most ten, only those that still exist.
 pub fn recent_files(state_dir: &Path) -> Vec<PathBuf> {
-    let Ok(text) = std::fs::read_to_string(state_dir.join("recent.json")) else { return Vec::new() };
+    let Ok(text) = std::fs::read_to_string(state_dir.join("recent.json")) else {
+        return Vec::new();
+    };
     let list: Vec<PathBuf> = serde_json::from_str(&text).unwrap_or_default();
     list.into_iter().filter(|p| p.exists()).take(10).collect()
 }

@@ -1,3 +1,8 @@
-//! Rendering: the wgpu viewport (later) and CPU stick figures for checking motion by eye.
+//! Rendering: the wgpu 3D viewport (camera, skinned character, floor and paths) and CPU
+//! stick figures for checking motion by eye.
 
+pub mod bench;
+pub mod camera;
+pub mod scene;
 pub mod stick;
+pub mod stroke;

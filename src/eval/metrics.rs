@@ -1,0 +1,466 @@
+//! The paper's yardsticks (§4.2, Table 1, Table 4) and two motion-quality checks, on
+//! joint positions decoded from body features (24 SMPL joints, world metres, Z up, at
+//! [`FEATURE_FPS`]). Every function states its definition and units.
+//!
+//! | metric | definition | units |
+//! |---|---|---|
+//! | [`beat_consistency`] | EMAGE's BC: per upper-body joint, mean over audio onsets of exp(−d²/2σ²), d = distance to the nearest motion beat (local minimum of that joint's speed); mean over joints | 0–1 |
+//! | [`l1_diversity`] | EMAGE's L1div: per clip, Σ over joints and axes of the mean absolute deviation of positions from the clip's mean pose | metres |
+//! | [`max_transition_distance`] | largest mean-over-joints jump between consecutive local poses within ±`window` of interval seams, ×100 | cm per frame |
+//! | [`trajectory_errors`] | Table 4: mean and final root distance to the target path; mean and final heading error against its tangent | m, rad |
+//! | [`foot_skating_ratio`] | share of frames in which a foot near the ground (< 5 cm) slides faster than 0.5 m/s horizontally | 0–1 |
+//! | [`jitter`] | mean magnitude of the third finite difference of joint positions (jerk) | m/s³ |
+//! | [`frechet_distance`] | Fréchet distance of two Gaussians fitted to embedding sets | squared embedding units |
+
+use glam::Vec3;
+
+use crate::motion::features::{decode_body_positions, Placement, BODY_DIM, FEATURE_FPS};
+
+/// Positions of the 24 SMPL joints per frame (pelvis first).
+pub type Joints = [Vec3; 24];
+
+/// World joint positions of raw (denormalised) body features, `frames × 205`, starting
+/// at the origin facing −Y (the features' own integration of the root velocities).
+pub fn joints_of(body: &[f32]) -> Vec<Joints> {
+    decode_body_positions(body, Placement::default())
+}
+
+/// Local poses of raw body features: the 24 joints relative to the pelvis's floor point
+/// in the heading frame (the position features plus the pelvis height), without the
+/// global translation and heading. What transitions and gestures are measured on.
+pub fn local_joints_of(body: &[f32]) -> Vec<Joints> {
+    body.chunks_exact(BODY_DIM)
+        .map(|f| {
+            let mut j = [Vec3::ZERO; 24];
+            j[0] = Vec3::new(0.0, 0.0, f[0]);
+            for k in 0..23 {
+                let o = 136 + 3 * k;
+                j[k + 1] = Vec3::new(f[o], f[o + 1], f[o + 2]);
+            }
+            j
+        })
+        .collect()
+}
+
+/// SMPL joints EMAGE's BC uses: spine1–3, neck, collars, head, shoulders, elbows, wrists.
+pub const BC_UPPER_BODY: [usize; 13] = [3, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21];
+
+/// Settings of [`beat_consistency`] (EMAGE's `alignment(0.3, 7, …)` at 30 fps).
+#[derive(Clone, Copy, Debug)]
+pub struct BcSettings {
+    /// σ of the Gaussian kernel, seconds (EMAGE: 0.3).
+    pub sigma_secs: f32,
+    /// A motion beat is a frame whose speed is below that of every frame within this
+    /// many seconds on either side (EMAGE: order 7 frames at 30 fps ≈ 0.23 s).
+    pub order_secs: f32,
+    /// …and whose speed is above this share of the joint's mean speed (EMAGE: 0.3 of
+    /// the dataset's mean velocity), so standing still is not a beat.
+    pub min_speed_share: f32,
+}
+
+impl Default for BcSettings {
+    fn default() -> Self {
+        BcSettings {
+            sigma_secs: 0.3,
+            order_secs: 7.0 / 30.0,
+            min_speed_share: 0.3,
+        }
+    }
+}
+
+/// Speed of every joint per frame (m/s): central differences, one-sided at the ends.
+pub fn joint_speeds(joints: &[Joints], fps: f32) -> Vec<[f32; 24]> {
+    let n = joints.len();
+    (0..n)
+        .map(|t| {
+            let (a, b) = (t.saturating_sub(1), (t + 1).min(n.saturating_sub(1)));
+            let dt = (b - a).max(1) as f32 / fps;
+            let mut s = [0.0f32; 24];
+            for (j, v) in s.iter_mut().enumerate() {
+                *v = (joints[b][j] - joints[a][j]).length() / dt;
+            }
+            s
+        })
+        .collect()
+}
+
+/// Motion beats of one joint (seconds): strict local minima of its speed within
+/// ±`order_secs`, faster than `min_speed` (m/s).
+pub fn motion_beats(speed: &[f32], fps: f32, order_secs: f32, min_speed: f32) -> Vec<f32> {
+    let order = (order_secs * fps).round().max(1.0) as usize;
+    let n = speed.len();
+    (0..n)
+        .filter(|&t| {
+            // A minimum needs neighbours on both sides.
+            t >= 1
+                && t + 1 < n
+                && speed[t] > min_speed
+                && (t.saturating_sub(order)..(t + order + 1).min(n))
+                    .filter(|&u| u != t)
+                    .all(|u| speed[u] > speed[t])
+        })
+        .map(|t| t as f32 / fps)
+        .collect()
+}
+
+/// Beat consistency (EMAGE's BC, 0–1, higher is better): for each upper-body joint
+/// ([`BC_UPPER_BODY`]), the mean over audio onsets of exp(−d²/(2σ²)) with d the time to
+/// that joint's nearest motion beat ([`motion_beats`]); then the mean over joints. A
+/// joint without beats scores 0. `None` without onsets. `mean_speed[j]` is the
+/// reference speed of joint j (m/s) that [`BcSettings::min_speed_share`] scales.
+pub fn beat_consistency(
+    joints: &[Joints],
+    fps: f32,
+    onsets_secs: &[f32],
+    mean_speed: &[f32; 24],
+    settings: BcSettings,
+) -> Option<f64> {
+    if onsets_secs.is_empty() || joints.len() < 3 {
+        return None;
+    }
+    let speeds = joint_speeds(joints, fps);
+    let two_s2 = 2.0 * (settings.sigma_secs as f64).powi(2);
+    let mut total = 0.0;
+    for &j in &BC_UPPER_BODY {
+        let sp: Vec<f32> = speeds.iter().map(|s| s[j]).collect();
+        let beats = motion_beats(&sp, fps, settings.order_secs, settings.min_speed_share * mean_speed[j]);
+        if beats.is_empty() {
+            continue;
+        }
+        let score: f64 = onsets_secs
+            .iter()
+            .map(|&o| {
+                let d = beats.iter().map(|&b| (b - o).abs()).fold(f32::INFINITY, f32::min) as f64;
+                (-(d * d) / two_s2).exp()
+            })
+            .sum();
+        total += score / onsets_secs.len() as f64;
+    }
+    Some(total / BC_UPPER_BODY.len() as f64)
+}
+
+/// Mean speed of every joint over some motions (m/s), the reference for BC's threshold.
+pub fn mean_joint_speed(motions: &[Vec<Joints>], fps: f32) -> [f32; 24] {
+    let mut sum = [0.0f64; 24];
+    let mut n = 0usize;
+    for m in motions {
+        for s in joint_speeds(m, fps) {
+            for j in 0..24 {
+                sum[j] += s[j] as f64;
+            }
+            n += 1;
+        }
+    }
+    let mut out = [0.0f32; 24];
+    for j in 0..24 {
+        out[j] = (sum[j] / n.max(1) as f64) as f32;
+    }
+    out
+}
+
+/// L1 diversity (EMAGE's L1div, metres, higher = more varied): the sum over joints and
+/// axes of the mean absolute deviation of each coordinate from its mean over the clip's
+/// frames. Of local poses ([`local_joints_of`]), so walking away does not count as
+/// gesturing. Several clips are pooled as EMAGE does: frames weigh equally.
+pub fn l1_diversity(clips: &[Vec<Joints>]) -> Option<f64> {
+    let (mut total, mut frames) = (0.0f64, 0usize);
+    for clip in clips.iter().filter(|c| !c.is_empty()) {
+        let n = clip.len() as f64;
+        let mut mean = [[0.0f64; 3]; 24];
+        for f in clip {
+            for j in 0..24 {
+                for (c, m) in mean[j].iter_mut().enumerate() {
+                    *m += f[j][c] as f64 / n;
+                }
+            }
+        }
+        for f in clip {
+            for j in 0..24 {
+                total += (0..3).map(|c| (f[j][c] as f64 - mean[j][c]).abs()).sum::<f64>();
+            }
+        }
+        frames += clip.len();
+    }
+    (frames > 0).then(|| total / frames as f64)
+}
+
+/// Mean over joints of the distance each joint moves from frame t−1 to t (metres).
+fn mean_jump(a: &Joints, b: &Joints) -> f64 {
+    a.iter().zip(b).map(|(p, q)| (*q - *p).length() as f64).sum::<f64>() / 24.0
+}
+
+/// Max transition distance (TEACH/STMC's MTD, ×100 so in cm per frame, lower is
+/// smoother): over the frame pairs (t−1, t) with t within `window_frames` of a seam
+/// frame, the largest mean-over-joints distance between consecutive local poses
+/// ([`local_joints_of`]). `None` without seams inside the motion.
+pub fn max_transition_distance(local: &[Joints], seams: &[usize], window_frames: usize) -> Option<f64> {
+    let n = local.len();
+    let mut best: Option<f64> = None;
+    for &s in seams {
+        if s == 0 || s >= n {
+            continue;
+        }
+        let lo = s.saturating_sub(window_frames).max(1);
+        let hi = (s + window_frames).min(n - 1);
+        for t in lo..=hi {
+            let d = 100.0 * mean_jump(&local[t - 1], &local[t]);
+            best = Some(best.map_or(d, |b: f64| b.max(d)));
+        }
+    }
+    best
+}
+
+/// Trajectory errors (the paper's Table 4).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct TrajectoryErrors {
+    /// Mean over frames of the root's floor distance to the target path point (m).
+    pub average_location_m: f64,
+    /// The same at the last frame (m).
+    pub goal_location_m: f64,
+    /// Mean over frames of |heading − path tangent direction| (rad, wrapped to [0, π]).
+    pub average_orientation_rad: f64,
+    /// The same at the last frame with a tangent (rad).
+    pub goal_orientation_rad: f64,
+}
+
+/// Table 4's errors of body features (`frames × 205`, their root velocities integrated
+/// from the origin facing −Y) against a target path per frame in that same frame (as
+/// [`crate::moco::trajectory::canonical_path`] gives it). The heading is the integrated
+/// yaw; the tangent at frame k is the direction from target k to k+1.
+pub fn trajectory_errors(body: &[f32], target: &[[f64; 2]]) -> TrajectoryErrors {
+    let ours = crate::moco::sampler::root_path(body);
+    let n = ours.len().min(target.len());
+    let loc: Vec<f64> = (0..n)
+        .map(|k| ((ours[k][0] - target[k][0]).powi(2) + (ours[k][1] - target[k][1]).powi(2)).sqrt())
+        .collect();
+    let mut yaw = 0.0f64;
+    let mut ori = Vec::with_capacity(n);
+    for k in 0..n.saturating_sub(1) {
+        let (dx, dy) = (target[k + 1][0] - target[k][0], target[k + 1][1] - target[k][1]);
+        let tangent = dx.atan2(-dy);
+        let d = (yaw - tangent + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+        ori.push(d.abs());
+        yaw += body[k * BODY_DIM + 3] as f64;
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    TrajectoryErrors {
+        average_location_m: mean(&loc),
+        goal_location_m: loc.last().copied().unwrap_or(0.0),
+        average_orientation_rad: mean(&ori),
+        goal_orientation_rad: ori.last().copied().unwrap_or(0.0),
+    }
+}
+
+/// SMPL joints that touch the ground: ankles and feet (toe bases).
+pub const FOOT_JOINTS: [usize; 4] = [7, 8, 10, 11];
+/// A foot joint lower than this above the ground is in contact (m).
+pub const CONTACT_HEIGHT_M: f32 = 0.05;
+/// A foot in contact moving faster than this over the floor is skating (m/s; 2.5 cm
+/// per frame at 20 fps, the GMD convention).
+pub const SKATE_SPEED_MPS: f32 = 0.5;
+
+/// Foot-skating ratio (0–1, lower is better; the GMD convention): the share of frame
+/// pairs (t−1, t) in which some foot joint ([`FOOT_JOINTS`]) is in contact at both
+/// frames (height above the ground z = 0 below [`CONTACT_HEIGHT_M`]) and moves
+/// horizontally faster than [`SKATE_SPEED_MPS`]. World positions ([`joints_of`]). A
+/// swing foot that passes within 5 cm of the floor counts too, so real walks score
+/// above 0 (the Bandai walk fixture: 0.20); compare against the ground-truth row.
+pub fn foot_skating_ratio(joints: &[Joints], fps: f32) -> Option<f64> {
+    if joints.len() < 2 {
+        return None;
+    }
+    let skating = joints
+        .windows(2)
+        .filter(|w| {
+            FOOT_JOINTS.iter().any(|&j| {
+                let (a, b) = (w[0][j], w[1][j]);
+                a.z < CONTACT_HEIGHT_M && b.z < CONTACT_HEIGHT_M && (b - a).truncate().length() * fps > SKATE_SPEED_MPS
+            })
+        })
+        .count();
+    Some(skating as f64 / (joints.len() - 1) as f64)
+}
+
+/// Jitter (m/s³, lower is smoother): the mean over frames and joints of the magnitude of
+/// the third finite difference of world joint positions, times fps³.
+pub fn jitter(joints: &[Joints], fps: f32) -> Option<f64> {
+    if joints.len() < 4 {
+        return None;
+    }
+    let f3 = (fps as f64).powi(3);
+    let mut total = 0.0;
+    for w in joints.windows(4) {
+        for j in 0..24 {
+            let jerk = w[3][j] - 3.0 * w[2][j] + 3.0 * w[1][j] - w[0][j];
+            total += jerk.length() as f64 * f3;
+        }
+    }
+    Some(total / ((joints.len() - 3) * 24) as f64)
+}
+
+/// Eigen-decomposition of a symmetric matrix (cyclic Jacobi): eigenvalues and the
+/// eigenvectors as columns of a row-major `n × n` matrix.
+fn symmetric_eigen(a: &[f64], n: usize) -> (Vec<f64>, Vec<f64>) {
+    let mut a = a.to_vec();
+    let mut v = vec![0.0f64; n * n];
+    for i in 0..n {
+        v[i * n + i] = 1.0;
+    }
+    for _sweep in 0..100 {
+        let off: f64 = (0..n)
+            .flat_map(|i| (0..n).filter(move |&j| j != i).map(move |j| (i, j)))
+            .map(|(i, j)| a[i * n + j].powi(2))
+            .sum();
+        let scale: f64 = (0..n).map(|i| a[i * n + i].powi(2)).sum::<f64>().max(1e-300);
+        if off <= 1e-22 * scale {
+            break;
+        }
+        for p in 0..n {
+            for q in p + 1..n {
+                let apq = a[p * n + q];
+                if apq.abs() < 1e-300 {
+                    continue;
+                }
+                let theta = (a[q * n + q] - a[p * n + p]) / (2.0 * apq);
+                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+                let t = if theta == 0.0 { 1.0 } else { t };
+                let c = 1.0 / (t * t + 1.0).sqrt();
+                let s = t * c;
+                for k in 0..n {
+                    let (akp, akq) = (a[k * n + p], a[k * n + q]);
+                    a[k * n + p] = c * akp - s * akq;
+                    a[k * n + q] = s * akp + c * akq;
+                }
+                for k in 0..n {
+                    let (apk, aqk) = (a[p * n + k], a[q * n + k]);
+                    a[p * n + k] = c * apk - s * aqk;
+                    a[q * n + k] = s * apk + c * aqk;
+                }
+                for k in 0..n {
+                    let (vkp, vkq) = (v[k * n + p], v[k * n + q]);
+                    v[k * n + p] = c * vkp - s * vkq;
+                    v[k * n + q] = s * vkp + c * vkq;
+                }
+            }
+        }
+    }
+    ((0..n).map(|i| a[i * n + i]).collect(), v)
+}
+
+/// Mean and covariance (divided by N − 1) of row vectors.
+fn mean_cov(x: &[Vec<f32>]) -> (Vec<f64>, Vec<f64>) {
+    let n = x.len();
+    let d = x.first().map_or(0, |r| r.len());
+    let mut mean = vec![0.0f64; d];
+    for r in x {
+        for (m, v) in mean.iter_mut().zip(r) {
+            *m += *v as f64 / n as f64;
+        }
+    }
+    let mut cov = vec![0.0f64; d * d];
+    for r in x {
+        for i in 0..d {
+            let di = r[i] as f64 - mean[i];
+            for j in i..d {
+                cov[i * d + j] += di * (r[j] as f64 - mean[j]);
+            }
+        }
+    }
+    let k = (n.max(2) - 1) as f64;
+    for i in 0..d {
+        for j in i..d {
+            cov[i * d + j] /= k;
+            cov[j * d + i] = cov[i * d + j];
+        }
+    }
+    (mean, cov)
+}
+
+/// Fréchet distance between Gaussians fitted to two sets of embeddings (FID's formula,
+/// ‖μ₁ − μ₂‖² + Tr(Σ₁ + Σ₂ − 2(Σ₁^½ Σ₂ Σ₁^½)^½), in squared embedding units; 0 for
+/// identical sets). `None` with fewer than two rows on a side or mismatched widths.
+pub fn frechet_distance(a: &[Vec<f32>], b: &[Vec<f32>]) -> Option<f64> {
+    let d = a.first()?.len();
+    if a.len() < 2 || b.len() < 2 || b[0].len() != d || a.iter().chain(b).any(|r| r.len() != d) {
+        return None;
+    }
+    let (m1, c1) = mean_cov(a);
+    let (m2, c2) = mean_cov(b);
+    // Σ₁^½ from its eigen-decomposition (negative round-off clamped).
+    let (w, v) = symmetric_eigen(&c1, d);
+    let mut s1 = vec![0.0f64; d * d];
+    for i in 0..d {
+        for j in 0..d {
+            s1[i * d + j] = (0..d).map(|k| v[i * d + k] * w[k].max(0.0).sqrt() * v[j * d + k]).sum();
+        }
+    }
+    let mul = |x: &[f64], y: &[f64]| -> Vec<f64> {
+        let mut out = vec![0.0f64; d * d];
+        for i in 0..d {
+            for k in 0..d {
+                let xik = x[i * d + k];
+                if xik == 0.0 {
+                    continue;
+                }
+                for j in 0..d {
+                    out[i * d + j] += xik * y[k * d + j];
+                }
+            }
+        }
+        out
+    };
+    let mut m = mul(&mul(&s1, &c2), &s1);
+    // Symmetrise against round-off before the second decomposition.
+    for i in 0..d {
+        for j in i + 1..d {
+            let avg = 0.5 * (m[i * d + j] + m[j * d + i]);
+            m[i * d + j] = avg;
+            m[j * d + i] = avg;
+        }
+    }
+    let (mw, _) = symmetric_eigen(&m, d);
+    let tr_sqrt: f64 = mw.iter().map(|x| x.max(0.0).sqrt()).sum();
+    let diff: f64 = m1.iter().zip(&m2).map(|(x, y)| (x - y).powi(2)).sum();
+    let tr: f64 = (0..d).map(|i| c1[i * d + i] + c2[i * d + i]).sum();
+    Some((diff + tr - 2.0 * tr_sqrt).max(0.0))
+}
+
+/// Frames per second every metric here assumes for body features.
+pub const FPS: f32 = FEATURE_FPS;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frechet_of_shifted_and_scaled_gaussians_matches_the_formula() {
+        // Same spread, means 3 apart in one axis: distance 9.
+        let a: Vec<Vec<f32>> = (0..50)
+            .map(|i| vec![(i as f32 * 0.37).sin(), (i as f32 * 0.71).cos()])
+            .collect();
+        let b: Vec<Vec<f32>> = a.iter().map(|r| vec![r[0] + 3.0, r[1]]).collect();
+        let d = frechet_distance(&a, &b).unwrap();
+        assert!((d - 9.0).abs() < 1e-6, "{d}");
+        assert!(frechet_distance(&a, &a).unwrap() < 1e-9);
+        // Scaling one set by 2 in 1-D: (μ − 2μ)² + (σ − 2σ)² = μ² + σ².
+        let c: Vec<Vec<f32>> = a.iter().map(|r| vec![r[0]]).collect();
+        let e: Vec<Vec<f32>> = a.iter().map(|r| vec![2.0 * r[0]]).collect();
+        let (m, cov) = mean_cov(&c);
+        let d = frechet_distance(&c, &e).unwrap();
+        assert!((d - (m[0] * m[0] + cov[0])).abs() < 1e-9, "{d} {} {}", m[0], cov[0]);
+        assert!(frechet_distance(&a[..1], &b).is_none());
+    }
+
+    #[test]
+    fn jacobi_diagonalises() {
+        let m = vec![4.0, 1.0, 2.0, 1.0, 3.0, 0.5, 2.0, 0.5, 5.0];
+        let (w, v) = symmetric_eigen(&m, 3);
+        for k in 0..3 {
+            for i in 0..3 {
+                let mv: f64 = (0..3).map(|j| m[i * 3 + j] * v[j * 3 + k]).sum();
+                assert!((mv - w[k] * v[i * 3 + k]).abs() < 1e-9);
+            }
+        }
+        assert!((w.iter().sum::<f64>() - 12.0).abs() < 1e-9);
+    }
+}
