@@ -6,8 +6,8 @@ use std::sync::Arc;
 
 use super::editor::Editor;
 use crate::body::character::Character;
-use crate::body::{Skeleton, JOINT_NAMES};
-use crate::export::gltf::{write_glb, write_gltf, BufferPlacement, GltfOptions};
+use crate::body::JOINT_NAMES;
+use crate::export::gltf::GltfOptions;
 use crate::export::rig::{write_retargeted_glb, BoneMap, Rig};
 use crate::motion::Motion;
 use crate::project::{Command, ExportFormat, ExportSettings};
@@ -57,10 +57,8 @@ pub fn export_take(
             };
             write_retargeted_glb(path, rig, &map, motion, &options)
         }
-        (ExportFormat::Glb, None) => write_glb(path, motion, character, &options),
-        (ExportFormat::Gltf, _) => write_gltf(path, motion, character, &options, BufferPlacement::Sidecar),
-        (ExportFormat::Bvh, _) => crate::export::bvh::write_bvh(motion, &Skeleton::rest(), settings.fps, path),
-        (ExportFormat::Npz, _) => crate::export::npz::write_npz(motion, path),
+        // By the file's extension, so fps and in-place apply to every format alike.
+        _ => crate::export::take::write_take(path, motion, character, &options).map(|_| ()),
     }
     .map_err(|e| e.to_string())
 }

@@ -494,7 +494,11 @@ pub fn run(cli: Cli) -> Result<()> {
                     }
                     let r = Rig::load(&rig_path)?;
                     let map = match &bone_map {
-                        Some(p) => BoneMap::load(p)?,
+                        Some(p) => {
+                            let map = BoneMap::load(p)?;
+                            map.check(&r, &p.display().to_string())?;
+                            map
+                        }
                         None => BoneMap::auto(&r)?,
                     };
                     if let Some(p) = &save_bone_map {

@@ -376,6 +376,12 @@ impl BoneMap {
             .collect()
     }
 
+    /// Checks the map against `rig`: known joint names, existing and unique bones, each
+    /// bone used once, the hips mapped. `what` names the map's source in errors.
+    pub fn check(&self, rig: &Rig, what: &str) -> Result<(), ExportError> {
+        self.resolve(rig, what).map(|_| ())
+    }
+
     /// Our joint index → rig node, checked against the rig.
     fn resolve(&self, rig: &Rig, what: &str) -> Result<BTreeMap<usize, usize>, ExportError> {
         let mut out = BTreeMap::new();

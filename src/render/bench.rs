@@ -43,7 +43,12 @@ pub fn bench_viewport(
     let (device, queue, adapter) = headless_device()?;
     let root: Vec<glam::Vec2> = poses.iter().map(|p| p.positions[0].truncate()).collect();
     let mut results = serde_json::Map::new();
-    for (name, msaa, ghosts) in [("msaa1", 1, 0usize), ("msaa1_ghosts6", 1, 6), ("msaa4", 4, 0), ("msaa4_ghosts6", 4, 6)] {
+    for (name, msaa, ghosts) in [
+        ("msaa1", 1, 0usize),
+        ("msaa1_ghosts6", 1, 6),
+        ("msaa4", 4, 0),
+        ("msaa4_ghosts6", 4, 6),
+    ] {
         let mut renderer = SceneRenderer::new(&device, &character, msaa);
         renderer.ensure_size(&device, size);
         let mut times = Vec::with_capacity(frames);
