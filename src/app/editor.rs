@@ -14,7 +14,7 @@ use crate::moco::scene::Scene;
 use crate::moco::scene::Variant;
 use crate::moco::timeline::{resolve, Assignment, Modalities};
 use crate::motion::features::FEATURE_FPS;
-use crate::project::file::{self, Recovery};
+use crate::project::file::{self, absolute, Recovery};
 use crate::project::{Clip, ClipContent, ClipId, Command, History, Project, Take, TakeId, TrackId, TrackKind};
 
 /// How often unsaved work goes to the recovery file.
@@ -750,16 +750,6 @@ impl Editor {
             self.frame_secs.drain(..2048);
         }
         self.frame_secs.push(secs);
-    }
-}
-
-fn absolute(path: &Path) -> PathBuf {
-    if path.is_absolute() {
-        path.to_path_buf()
-    } else {
-        std::env::current_dir()
-            .map(|d| d.join(path))
-            .unwrap_or_else(|_| path.to_path_buf())
     }
 }
 

@@ -287,7 +287,8 @@ pub fn parse(text: &str, path: &Path) -> Result<(Project, Option<PathBuf>), Proj
     Ok((project, file.recovery_of))
 }
 
-fn absolute(path: &Path) -> PathBuf {
+/// `path` made absolute against the current folder (not canonicalised: links stay).
+pub fn absolute(path: &Path) -> PathBuf {
     if path.is_absolute() {
         path.to_path_buf()
     } else {
