@@ -267,3 +267,110 @@ fn a_padded_batch_gives_the_unpadded_outputs() {
         assert!(d0 < 1e-4 && d1 < 1e-4, "{kind:?}: {d0} {d1}");
     }
 }
+
+/// Two seconds of a clip fixture, normalised by `stats`.
+fn clip_normalised(name: &str, stats: &FeatureStats) -> Vec<f32> {
+    let s = Skeleton::rest();
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(name);
+    let m = load_bvh_motion(&p, &s).unwrap().resampled(FEATURE_FPS).slice(0..40);
+    let (mut f, _) = encode_body(&m, &s);
+    stats.normalize(&mut f);
+    f
+}
+
+#[test]
+fn the_direct_condition_path_starts_as_a_no_op_and_then_tells_two_prompts_apart() {
+    let dev = Device::Cpu;
+    // Switching `cond_film` on over trained weights changes nothing (zero-initialised),
+    // for the text modulation and for the per-frame speech path alike.
+    for (kind, cond_dim, cond_shape) in [(ModelKind::T2m, 8, vec![2, 8]), (ModelKind::S2g, 45, vec![2, 40, 45])] {
+        let mut off = tiny(kind, cond_dim);
+        off.cond_film = false;
+        let (old, old_vm) = build(&off);
+        let mut on = off.clone();
+        on.cond_film = true;
+        let (new, new_vm) = build(&on);
+        let old_w = weights(&old_vm);
+        let mut added = 0;
+        for (name, var) in new_vm.data().lock().unwrap().iter() {
+            match old_w.get(name) {
+                Some(w) => var.set(w).unwrap(),
+                None => {
+                    assert!(name.starts_with("film."), "{name}");
+                    added += 1;
+                }
+            }
+        }
+        assert!(added > 0, "{kind:?} has no direct path");
+        let x = randn(&[2, 40, BODY_DIM], 3);
+        let mask = Tensor::ones((2, 40), DType::F32, &dev).unwrap();
+        let cond = randn(&cond_shape, 4);
+        let keep = Tensor::new(&[1.0f32, 0.0], &dev).unwrap();
+        let a = predict(&old, &x, &[90, 10], &mask, &cond, &keep)
+            .to_vec3::<f32>()
+            .unwrap();
+        let b = predict(&new, &x, &[90, 10], &mask, &cond, &keep)
+            .to_vec3::<f32>()
+            .unwrap();
+        assert_eq!(a, b, "{kind:?}");
+    }
+
+    // Trained on a real walk under prompt A and a real wave under prompt B, it predicts
+    // from pure noise the clip its prompt names: the condition is used.
+    let (_, stats) = walk_clip();
+    let walk = clip_normalised("bandai_walk_normal.bvh", &stats);
+    let bye = clip_normalised("bandai_bye_normal.bvh", &stats);
+    let config = tiny(ModelKind::T2m, 8);
+    let (model, vm) = build(&config);
+    let named: Vec<(String, Var)> = vm
+        .data()
+        .lock()
+        .unwrap()
+        .iter()
+        .map(|(k, v)| (k.clone(), v.clone()))
+        .collect();
+    let mut opt = AdamW::new(named, 0.0).unwrap();
+    let sched = Schedule::cosine(100);
+    let b = 8;
+    let x0: Vec<f32> = (0..b)
+        .flat_map(|i: usize| if i.is_multiple_of(2) { walk.clone() } else { bye.clone() })
+        .collect();
+    let x0 = Tensor::from_vec(x0, (b, 40, BODY_DIM), &dev).unwrap();
+    let prompt = |i: usize| -> [f32; 8] {
+        let mut p = [0.0f32; 8];
+        p[if i.is_multiple_of(2) { 0 } else { 5 }] = 1.0;
+        p
+    };
+    let cond: Vec<f32> = (0..b).flat_map(prompt).collect();
+    let cond = Tensor::from_vec(cond, (b, 8), &dev).unwrap();
+    let mask = Tensor::ones((b, 40), DType::F32, &dev).unwrap();
+    let keep = Tensor::ones(b, DType::F32, &dev).unwrap();
+    for step in 0..150 {
+        let ts: Vec<usize> = (0..b).map(|i| 50 + (step * 7 + i * 13) % 50).collect();
+        let noise = randn(&[b, 40, BODY_DIM], 500 + step as u64);
+        let x_t = sched.q_sample(&x0, &ts, &noise).unwrap();
+        let ts32: Vec<u32> = ts.iter().map(|&t| t as u32).collect();
+        let pred = model.predict(&x_t, &ts32, &mask, &cond, &keep, true).unwrap();
+        let loss = masked_mse(&pred, &x0, &mask).unwrap();
+        opt.step(&loss.backward().unwrap(), 2e-3, 1.0).unwrap();
+    }
+    // The same noise for both prompts, at the last step of the schedule.
+    let noise = randn(&[1, 40, BODY_DIM], 9).repeat((2, 1, 1)).unwrap();
+    let cond2 = Tensor::from_vec([prompt(0), prompt(1)].concat(), (2, 8), &dev).unwrap();
+    let pred = predict(
+        &model,
+        &noise,
+        &[99, 99],
+        &Tensor::ones((2, 40), DType::F32, &dev).unwrap(),
+        &cond2,
+        &Tensor::ones(2, DType::F32, &dev).unwrap(),
+    )
+    .to_vec3::<f32>()
+    .unwrap();
+    let dist =
+        |p: &[Vec<f32>], c: &[f32]| -> f32 { p.iter().flatten().zip(c).map(|(a, b)| (a - b).powi(2)).sum::<f32>() };
+    let (a_walk, a_bye) = (dist(&pred[0], &walk), dist(&pred[0], &bye));
+    let (b_walk, b_bye) = (dist(&pred[1], &walk), dist(&pred[1], &bye));
+    assert!(a_walk * 2.0 < a_bye, "prompt A: walk {a_walk} vs bye {a_bye}");
+    assert!(b_bye * 2.0 < b_walk, "prompt B: bye {b_bye} vs walk {b_walk}");
+}

@@ -1,9 +1,21 @@
 //! The 3D viewport rendered offscreen with wgpu (lavapipe on a machine without a GPU;
 //! no window or Xvfb needed): the default human at rest and at three frames of a real
 //! walk, ghosts and floor paths, and pointer strokes picked onto the floor.
-//! The images are written to docs/images/viewport_*.png.
+//! The images go to `target/tmp/test-images/` (look at them there); with
+//! `MOCO_UPDATE_DOCS=1` they refresh `docs/images/viewport_*.png` instead.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+/// Where an image of this test goes (see the file's comment).
+fn image_path(name: &str) -> String {
+    let dir = if std::env::var_os("MOCO_UPDATE_DOCS").is_some() {
+        PathBuf::from("docs/images")
+    } else {
+        Path::new(env!("CARGO_TARGET_TMPDIR")).join("test-images")
+    };
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name).display().to_string()
+}
 
 use glam::{Mat4, Vec2, Vec3};
 use moco::body::character::{world_from_joint, Character};
@@ -113,14 +125,13 @@ fn default_human_at_rest_and_walking() {
     eprintln!("adapter: {adapter}");
     let c = Character::default_human(Path::new("assets")).unwrap();
     let mut renderer = SceneRenderer::new(&device, &c, 4);
-    std::fs::create_dir_all("docs/images").unwrap();
     let rest = check_pose(
         &mut renderer,
         &device,
         &queue,
         &c,
         rest_world(&c),
-        "docs/images/viewport_rest.png",
+        &image_path("viewport_rest.png"),
     );
 
     // Bandai Namco walk, retargeted: three frames half a second apart.
@@ -128,7 +139,7 @@ fn default_human_at_rest_and_walking() {
     let poses = walk.poses(&c.skeleton);
     let mut masks = vec![rest];
     for f in [20, 35, 50] {
-        let out = format!("docs/images/viewport_walk_{f:02}.png");
+        let out = image_path(&format!("viewport_walk_{f:02}.png"));
         masks.push(check_pose(
             &mut renderer,
             &device,
@@ -197,7 +208,7 @@ fn ghosts_and_paths_are_drawn() {
         });
     }
     let with_ghosts = renderer.render_to_image(&device, &queue, &frame, SIZE).unwrap();
-    with_ghosts.save("docs/images/viewport_ghosts_paths.png").unwrap();
+    with_ghosts.save(image_path("viewport_ghosts_paths.png")).unwrap();
     let ghost_pixels = diff_mask(&plain, &with_ghosts).iter().filter(|m| **m).count();
     assert!(ghost_pixels > 10_000, "ghosts changed only {ghost_pixels} pixels");
     // Each path shows in its colour where its points project.
@@ -360,7 +371,7 @@ mod panel {
         let centre = img.get_pixel(rect.center().x as u32, (rect.top() + rect.height() * 0.45) as u32);
         let corner = img.get_pixel((rect.left() + 5.0) as u32, (rect.top() + 5.0) as u32);
         assert_ne!(centre, corner, "the 3D view looks empty");
-        img.save("docs/images/viewport_panel.png").unwrap();
+        img.save(crate::image_path("viewport_panel.png")).unwrap();
 
         // D (over the view) enters draw mode; a drag along the floor draws a path.
         h.event(Event::PointerMoved(rect.center()));

@@ -221,17 +221,11 @@ pub fn run_editor(
 
 /// A 60 s scene of 12 clips (text, speech, a path) for the frame-time benchmark.
 pub fn bench_scene(audio: &std::path::Path) -> crate::moco::scene::Scene {
-    use crate::moco::scene::{ConditionKind, SceneCondition};
+    use crate::moco::scene::SceneCondition;
     let mut s = crate::eval::bench::demo_54s_scene(audio);
     s.duration_secs = 60.0;
     s.steps = 20;
-    let text = |p: &str, a: f32, b: f32| SceneCondition {
-        kind: ConditionKind::Text { prompt: p.into() },
-        start_secs: a,
-        end_secs: b,
-        parts: vec![],
-        cfg: None,
-    };
+    let text = SceneCondition::text;
     s.conditions.push(text("a person jumps", 46.0, 50.0));
     s.conditions.push(text("a person walks backwards", 50.0, 56.0));
     s.conditions.push(text("a person sits down", 56.0, 60.0));

@@ -2,6 +2,7 @@
 
 pub mod character;
 pub mod fk;
+pub mod npy;
 mod rest_data;
 pub mod rotation;
 pub mod skeleton;

@@ -15,8 +15,8 @@ use std::path::Path;
 use glam::Vec3;
 
 use super::character::{top_influences, vertex_normals, BlendShapes, Character, CharacterError, Submesh, Surface};
+use super::npy::{read_npz, z_up_from_y_up, NpyArray};
 use super::skeleton::{Skeleton, JOINT_COUNT, PARENTS};
-use crate::motion::npz::{read_npz, z_up_from_y_up, NpyArray};
 
 /// The expression coefficients S2D drives (FLAME/SMPL-X: 100, older files 10).
 const MAX_EXPRESSIONS: usize = 100;

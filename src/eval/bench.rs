@@ -157,24 +157,8 @@ pub fn bench_denoiser(models: &Path, frames: usize) -> Result<Value> {
 /// The paper's demo size: a 54 s scene with nine clips (text, speech, a walk path).
 pub fn demo_54s_scene(audio: &Path) -> Scene {
     let mut s = Scene::new(54.0);
-    let text = |p: &str, a: f32, b: f32| SceneCondition {
-        kind: ConditionKind::Text { prompt: p.into() },
-        start_secs: a,
-        end_secs: b,
-        parts: vec![],
-        cfg: None,
-    };
-    let speech = |off: f32, a: f32, b: f32| SceneCondition {
-        kind: ConditionKind::Audio {
-            file: audio.to_path_buf(),
-            offset_secs: off,
-            gain: 1.0,
-        },
-        start_secs: a,
-        end_secs: b,
-        parts: vec![],
-        cfg: None,
-    };
+    let text = SceneCondition::text;
+    let speech = |off: f32, a: f32, b: f32| SceneCondition::speech(audio, off, a, b);
     s.conditions = vec![
         text("a person walks forward", 0.0, 8.0),
         speech(2.0, 3.0, 14.0),

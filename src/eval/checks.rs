@@ -119,26 +119,8 @@ pub fn eval_compose(models: &Path, audio: &Path, steps: usize, seeds: u64) -> Re
         s.steps = steps;
         s.seed = seed;
         s.conditions = vec![
-            SceneCondition {
-                kind: ConditionKind::Text {
-                    prompt: "a person walks forward".into(),
-                },
-                start_secs: 0.0,
-                end_secs: secs,
-                parts: vec![],
-                cfg: None,
-            },
-            SceneCondition {
-                kind: ConditionKind::Audio {
-                    file: audio.to_path_buf(),
-                    offset_secs: 0.0,
-                    gain: 1.0,
-                },
-                start_secs: 0.0,
-                end_secs: secs,
-                parts: vec![],
-                cfg: None,
-            },
+            SceneCondition::text("a person walks forward", 0.0, secs),
+            SceneCondition::speech(audio, 0.0, 0.0, secs),
         ];
         let run = |v: Variant| -> Result<Vec<f32>> {
             let mut sv = s.clone();
@@ -211,18 +193,19 @@ pub fn eval_val_loss(models: &Path, data: Option<std::path::PathBuf>) -> Result<
                 continue;
             }
         };
-        let trained = crate::model::train::validation_loss(&ck.model, &ck.stats, &data)?;
+        let (trained, trained_null) = crate::model::train::validation_loss(&ck.model, &ck.stats, &data)?;
         let vm = VarMap::new();
         let fresh = crate::model::denoiser::Denoiser::new(
             ck.meta.model.clone(),
             VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu),
         )?;
-        let untrained = crate::model::train::validation_loss(&fresh, &ck.stats, &data)?;
+        let (untrained, _) = crate::model::train::validation_loss(&fresh, &ck.stats, &data)?;
         rows.push(json!({
             "model": name,
             "trained_steps": ck.meta.trained_steps,
             "val_loss_trained": trained,
             "val_loss_untrained": untrained,
+            "val_loss_trained_null_condition": trained_null,
             "val_loss_reported_in_training": ck.meta.val_loss,
         }));
     }

@@ -51,6 +51,32 @@ pub struct SceneCondition {
 }
 
 impl SceneCondition {
+    /// A text prompt from `start_secs` to `end_secs`, default parts and guidance.
+    pub fn text(prompt: &str, start_secs: f32, end_secs: f32) -> SceneCondition {
+        SceneCondition {
+            kind: ConditionKind::Text { prompt: prompt.into() },
+            start_secs,
+            end_secs,
+            parts: vec![],
+            cfg: None,
+        }
+    }
+
+    /// Speech from `file` (starting `offset_secs` into it) over `start_secs..end_secs`.
+    pub fn speech(file: &std::path::Path, offset_secs: f32, start_secs: f32, end_secs: f32) -> SceneCondition {
+        SceneCondition {
+            kind: ConditionKind::Audio {
+                file: file.to_path_buf(),
+                offset_secs,
+                gain: 1.0,
+            },
+            start_secs,
+            end_secs,
+            parts: vec![],
+            cfg: None,
+        }
+    }
+
     pub fn label(&self, index: usize) -> String {
         match &self.kind {
             ConditionKind::Text { prompt } => format!("condition {index} (text \"{prompt}\")"),

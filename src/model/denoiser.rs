@@ -66,6 +66,15 @@ pub struct Config {
     pub diffusion_steps: usize,
     /// Share of training rows whose condition is dropped (for CFG).
     pub cond_drop: f32,
+    /// A direct condition path besides attention. Token conditions modulate every
+    /// block's layer norms (DiT's adaLN-zero): a lone text token among ~120 frame
+    /// tokens gets ~1/120 of the attention and trained too slowly to matter here,
+    /// while a modulation reaches every frame at once. Sequence conditions are added
+    /// to their own frame's token, so frame f sees the speech at f without having to
+    /// find it by attention. Zero-initialised, so switching it on leaves a trained
+    /// model's output as it was. Absent in older configs (off).
+    #[serde(default)]
+    pub cond_film: bool,
 }
 
 impl Config {
@@ -91,6 +100,7 @@ impl Config {
             registers: 2,
             diffusion_steps: 100,
             cond_drop: 0.1,
+            cond_film: true,
         }
     }
 }
@@ -191,21 +201,30 @@ impl Block {
         })
     }
 
+    /// `film`: per-row `(scale1, shift1, scale2, shift2)`, each `(B, 1, d)`, applied
+    /// as `ln(x)·(1 + scale) + shift` before the self-attention and the feed-forward.
     fn forward(
         &self,
         x: &Tensor,
         self_bias: &Tensor,
         cond: Option<(&Tensor, &Tensor)>,
+        film: Option<&[Tensor; 4]>,
         p: f32,
         train: bool,
     ) -> Result<Tensor> {
-        let h = self.ln1.forward(x)?;
+        let modulate = |h: Tensor, scale: usize| -> Result<Tensor> {
+            match film {
+                Some(f) => h.broadcast_mul(&(&f[scale] + 1.0)?)?.broadcast_add(&f[scale + 1]),
+                None => Ok(h),
+            }
+        };
+        let h = modulate(self.ln1.forward(x)?, 0)?;
         let mut x = (x + dropout(&self.attn.forward(&h, &h, self_bias)?, p, train)?)?;
         if let (Some((ln2, cross)), Some((ctx, ctx_bias))) = (&self.cross, cond) {
             let h = ln2.forward(&x)?;
             x = (&x + dropout(&cross.forward(&h, ctx, ctx_bias)?, p, train)?)?;
         }
-        let h = self.ln3.forward(&x)?;
+        let h = modulate(self.ln3.forward(&x)?, 2)?;
         let h = self
             .ff2
             .forward(&dropout(&self.ff1.forward(&h)?.gelu_erf()?, p, train)?)?;
@@ -234,6 +253,63 @@ pub struct Batch<'a> {
     pub cond_keep: &'a Tensor,
 }
 
+/// The modulation path of [`Config::cond_film`] for token conditions.
+struct Film {
+    cond_in: Linear,
+    null: Tensor,
+    per_block: Vec<Linear>,
+}
+
+/// A zero-initialised `Linear`.
+fn zero_linear(i: usize, o: usize, vb: VarBuilder) -> Result<Linear> {
+    let zero = candle_nn::Init::Const(0.0);
+    Ok(Linear::new(
+        vb.get_with_hints((o, i), "weight", zero)?,
+        Some(vb.get_with_hints(o, "bias", zero)?),
+    ))
+}
+
+impl Film {
+    fn new(cfg: &Config, vb: VarBuilder) -> Result<Film> {
+        let d = cfg.latent;
+        let per_block = (0..cfg.layers)
+            .map(|i| zero_linear(d, 4 * d, vb.pp(format!("block.{i}"))))
+            .collect::<Result<_>>()?;
+        Ok(Film {
+            cond_in: linear(cfg.cond_dim, d, vb.pp("cond_in"))?,
+            null: vb.get_with_hints(d, "null", candle_nn::Init::Randn { mean: 0.0, stdev: 0.02 })?,
+            per_block,
+        })
+    }
+
+    /// Per block, the four `(B, 1, d)` modulations for condition `c` `(B, cond_dim)`,
+    /// kept per row by `keep` `(B, 1, 1)`, at timestep embedding `temb` `(B, 1, d)`.
+    fn modulations(&self, c: &Tensor, keep: &Tensor, temb: &Tensor) -> Result<Vec<[Tensor; 4]>> {
+        let d = self.null.dim(0)?;
+        // Sentence embeddings are unit vectors (entries ~1/√dim): scale them to unit
+        // entries so the fresh projection sees differences between prompts.
+        let scale = (c.dim(D::Minus1)? as f64).sqrt();
+        let proj = self.cond_in.forward(&(c * scale)?)?.unsqueeze(1)?;
+        let null = self.null.reshape((1, 1, d))?;
+        let blended = proj
+            .broadcast_mul(keep)?
+            .broadcast_add(&null.broadcast_mul(&(1.0 - keep)?)?)?;
+        let m = (blended + temb)?.silu()?;
+        self.per_block
+            .iter()
+            .map(|l| {
+                let out = l.forward(&m)?;
+                Ok([
+                    out.narrow(D::Minus1, 0, d)?,
+                    out.narrow(D::Minus1, d, d)?,
+                    out.narrow(D::Minus1, 2 * d, d)?,
+                    out.narrow(D::Minus1, 3 * d, d)?,
+                ])
+            })
+            .collect()
+    }
+}
+
 /// A MOCO denoiser.
 pub struct Denoiser {
     pub config: Config,
@@ -243,6 +319,11 @@ pub struct Denoiser {
     cond_proj: Linear,
     cond_null: Tensor,
     registers: Option<Tensor>,
+    /// adaLN-zero conditioning (`Config::cond_film`): its own projection of the raw
+    /// condition, its own null embedding, and one zero-initialised modulation per block.
+    film: Option<Film>,
+    /// `Config::cond_film` for sequence conditions: condition frame → frame token.
+    frame_add: Option<Linear>,
     blocks: Vec<Block>,
     ln_out: LayerNorm,
     output: Linear,
@@ -266,7 +347,14 @@ impl Denoiser {
         } else {
             None
         };
+        let (film, frame_add) = match (config.cond_film, config.cond_kind) {
+            (true, CondKind::Token) => (Some(Film::new(&config, vb.pp("film"))?), None),
+            (true, CondKind::Sequence) => (None, Some(zero_linear(config.cond_dim, d, vb.pp("film.frame"))?)),
+            (false, _) => (None, None),
+        };
         Ok(Denoiser {
+            film,
+            frame_add,
             input: linear(config.input_dim, d, vb.pp("input"))?,
             time1: linear(d, d, vb.pp("time1"))?,
             time2: linear(d, d, vb.pp("time2"))?,
@@ -289,7 +377,7 @@ impl Denoiser {
         let dev = &self.device;
         let frames: Vec<f32> = (0..t).map(|i| i as f32).collect();
         let pe = sinusoidal(&frames, d, dev)?;
-        let x = self.input.forward(batch.x_t)?.broadcast_add(&pe)?;
+        let mut x = self.input.forward(batch.x_t)?.broadcast_add(&pe)?;
         let ts: Vec<f32> = batch.timesteps.iter().map(|&s| s as f32).collect();
         let temb = self
             .time2
@@ -303,6 +391,10 @@ impl Denoiser {
             proj.broadcast_mul(&k)?
                 .broadcast_add(&null.broadcast_mul(&(1.0 - &k)?)?)
         };
+        let film = match (&self.film, &batch.cond) {
+            (Some(f), Condition::Token(c)) => Some(f.modulations(c, &keep.reshape((b, 1, 1))?, &temb)?),
+            _ => None,
+        };
         let mut prefix = vec![temb];
         let mut seq_cond = None;
         match batch.cond {
@@ -310,6 +402,10 @@ impl Denoiser {
             Condition::Sequence(c) => {
                 let proj = self.cond_proj.forward(c)?.broadcast_add(&pe)?;
                 seq_cond = Some(blend(&proj)?);
+                if let Some(add) = &self.frame_add {
+                    // Dropped rows get nothing added: zero is this path's null.
+                    x = (x + add.forward(c)?.broadcast_mul(&keep.reshape((b, 1, 1))?)?)?;
+                }
             }
         }
         if let Some(r) = &self.registers {
@@ -322,8 +418,9 @@ impl Denoiser {
         let frame_bias = ((batch.frame_mask.to_dtype(DType::F32)? - 1.0)? * 1e9)?;
         let self_bias = Tensor::cat(&[Tensor::zeros((b, n_prefix), DType::F32, dev)?, frame_bias.clone()], 1)?;
         let cond = seq_cond.as_ref().map(|c| (c, &frame_bias));
-        for block in &self.blocks {
-            h = block.forward(&h, &self_bias, cond, cfg.dropout, train)?;
+        for (i, block) in self.blocks.iter().enumerate() {
+            let f = film.as_ref().map(|f| &f[i]);
+            h = block.forward(&h, &self_bias, cond, f, cfg.dropout, train)?;
         }
         let h = self.ln_out.forward(&h.narrow(1, n_prefix, t)?)?;
         self.output.forward(&h)
@@ -370,7 +467,12 @@ impl Denoiser {
             } else {
                 0
             };
-        lin(config.input_dim, d)
+        let film = match (config.cond_film, config.cond_kind) {
+            (true, CondKind::Token) => lin(config.cond_dim, d) + d + config.layers * lin(d, 4 * d),
+            (true, CondKind::Sequence) => lin(config.cond_dim, d),
+            (false, _) => 0,
+        };
+        film + lin(config.input_dim, d)
             + 2 * lin(d, d)
             + lin(config.cond_dim, d)
             + d

@@ -734,7 +734,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
             var.set(w)
                 .map_err(|e| ModelError::file(&state_path, format!("`w.{name}`: {e}")))?;
         }
-        opt.load_state(&t, state.step)
+        opt.load_state(&t, state.step, &|_| false)
             .map_err(|e| ModelError::file(&state_path, e.to_string()))?;
     } else if let (Some(meta), true) = (&resumed, weights_path.exists()) {
         // Only the shipped weights (a clean clone): continue with a fresh optimiser.

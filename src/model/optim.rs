@@ -84,13 +84,23 @@ impl AdamW {
     }
 
     /// Restores moments saved by [`AdamW::state`]; missing or mis-shaped ones are errors.
-    pub fn load_state(&mut self, tensors: &std::collections::HashMap<String, Tensor>, step: usize) -> Result<()> {
+    /// Parameters for which `fresh` is true may be absent (added since the state was
+    /// saved); they keep zero moments.
+    pub fn load_state(
+        &mut self,
+        tensors: &std::collections::HashMap<String, Tensor>,
+        step: usize,
+        fresh: &dyn Fn(&str) -> bool,
+    ) -> Result<()> {
         for (i, n) in self.names.iter().enumerate() {
             for (prefix, slot) in [("m", &mut self.m[i]), ("v", &mut self.v[i])] {
                 let key = format!("{prefix}.{n}");
-                let t = tensors
-                    .get(&key)
-                    .ok_or_else(|| candle_core::Error::Msg(format!("optimizer state lacks `{key}`")))?;
+                let Some(t) = tensors.get(&key) else {
+                    if fresh(n) {
+                        continue;
+                    }
+                    return Err(candle_core::Error::Msg(format!("optimizer state lacks `{key}`")));
+                };
                 if t.dims() != slot.dims() {
                     return Err(candle_core::Error::Msg(format!(
                         "optimizer state `{key}` has shape {:?}, expected {:?}",

@@ -82,6 +82,12 @@ pub struct TrainArgs {
     /// Hide the progress bar (logs a line per validation instead).
     #[arg(long)]
     pub quiet: bool,
+    /// Switch on the direct condition path (`cond_film`: adaLN-zero modulation by the
+    /// text, or speech/trajectory added to each frame) when resuming a checkpoint that
+    /// lacks it: the new tensors start at zero, so the model starts out exactly as it
+    /// was, and everything else resumes with its optimiser state.
+    #[arg(long)]
+    pub film: bool,
 }
 
 /// One training example: normalised target frames and its condition.
@@ -387,7 +393,10 @@ pub fn default_sources(kind: ModelKind) -> Vec<String> {
 /// default sources, fixed noise levels and noise, batches of 32, windows ≤ 120 frames),
 /// for any model of `kind` with its normalisation `stats`: lets `moco eval val-loss`
 /// compare trained weights with a fresh initialisation on the same windows.
-pub fn validation_loss(model: &Denoiser, stats: &FeatureStats, data: &Path) -> Result<f64, ModelError> {
+///
+/// Returns the loss with each window's own condition and with the null condition: the
+/// gap is how much the model uses its condition (none at all when they are equal).
+pub fn validation_loss(model: &Denoiser, stats: &FeatureStats, data: &Path) -> Result<(f64, f64), ModelError> {
     let kind = model.config.kind;
     let (input_dim, cond_dim) = dims_of(kind);
     let text = if kind == ModelKind::T2m {
@@ -410,7 +419,25 @@ pub fn validation_loss(model: &Denoiser, stats: &FeatureStats, data: &Path) -> R
     )?;
     let sched = Schedule::cosine(model.config.diffusion_steps);
     let token = model.config.cond_kind == super::denoiser::CondKind::Token;
-    validate(model, &sched, &set, 32, 120, input_dim, cond_dim, token, &Device::Cpu)
+    let shape = ValShape {
+        batch: 32,
+        max_frames: 120,
+        input_dim,
+        cond_dim,
+        token,
+    };
+    let with = validate(model, &sched, &set, &shape, 1.0, &Device::Cpu)?;
+    let without = validate(model, &sched, &set, &shape, 0.0, &Device::Cpu)?;
+    Ok((with, without))
+}
+
+/// Batch layout of a validation pass.
+struct ValShape {
+    batch: usize,
+    max_frames: usize,
+    input_dim: usize,
+    cond_dim: usize,
+    token: bool,
 }
 
 /// What `moco train --model` trains.
@@ -492,7 +519,11 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok());
     let config = match &resumed {
-        Some(m) => m.model.clone(),
+        Some(m) => {
+            let mut c = m.model.clone();
+            c.cond_film |= args.film;
+            c
+        }
         None => {
             let mut c = Config::default_for(model_kind, cond_dim);
             c.input_dim = input_dim;
@@ -523,6 +554,8 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         })
         .collect();
     let mut state = TrainState::default();
+    // Tensors a resumed run may lack: the modulation path `--film` has just added.
+    let newly_added = |name: &str| args.film && name.starts_with("film.");
     let state_path = args.out.join("train_state.safetensors");
     if state_path.exists() {
         let t = candle_core::safetensors::load(&state_path, &dev)
@@ -530,16 +563,19 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         state = serde_json::from_str(&std::fs::read_to_string(args.out.join("train_state.json")).unwrap_or_default())
             .unwrap_or_default();
         for (name, var) in &named {
-            let w = t
-                .get(&format!("w.{name}"))
-                .ok_or_else(|| ModelError::file(&state_path, format!("lacks `w.{name}`")))?;
+            let Some(w) = t.get(&format!("w.{name}")) else {
+                if newly_added(name) {
+                    continue;
+                }
+                return Err(ModelError::file(&state_path, format!("lacks `w.{name}`")));
+            };
             var.set(w)
                 .map_err(|e| ModelError::file(&state_path, format!("`w.{name}`: {e}")))?;
             if let Some(e) = t.get(&format!("ema.{name}")) {
                 ema.insert(name.clone(), e.clone());
             }
         }
-        opt.load_state(&t, state.step)
+        opt.load_state(&t, state.step, &newly_added)
             .map_err(|e| ModelError::file(&state_path, e.to_string()))?;
     } else if let (Some(meta), true) = (&resumed, args.out.join("model.safetensors").exists()) {
         // Only the shipped (EMA) weights are here, e.g. from a clean clone: continue from
@@ -547,9 +583,12 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         let path = args.out.join("model.safetensors");
         let t = candle_core::safetensors::load(&path, &dev).map_err(|e| ModelError::file(&path, e.to_string()))?;
         for (name, var) in &named {
-            let w = t
-                .get(name)
-                .ok_or_else(|| ModelError::file(&path, format!("lacks `{name}`")))?;
+            let Some(w) = t.get(name) else {
+                if newly_added(name) {
+                    continue;
+                }
+                return Err(ModelError::file(&path, format!("lacks `{name}`")));
+            };
             var.set(&w.to_dtype(DType::F32)?)
                 .map_err(|e| ModelError::file(&path, format!("`{name}`: {e}")))?;
             ema.insert(name.clone(), w.to_dtype(DType::F32)?);
@@ -568,8 +607,11 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         .open(&csv_path)
         .map_err(|e| ModelError::file(&csv_path, e.to_string()))?;
     if state.step == 0 {
-        writeln!(csv, "step,minutes,lr,train_loss,val_loss,grad_norm")
-            .map_err(|e| ModelError::file(&csv_path, e.to_string()))?;
+        writeln!(
+            csv,
+            "step,minutes,lr,train_loss,val_loss,grad_norm,val_loss_null_condition"
+        )
+        .map_err(|e| ModelError::file(&csv_path, e.to_string()))?;
     }
     let bar = if args.quiet {
         indicatif::ProgressBar::hidden()
@@ -667,19 +709,18 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         bar.set_position(state.step as u64);
         bar.set_message(format!("loss {:.4}", running / running_n as f64));
         let mut val_loss = None;
+        let mut val_null = None;
         if state.step % val_every == 0 {
             if let Some(v) = &val_set {
-                val_loss = Some(validate(
-                    &model,
-                    &sched,
-                    v,
-                    args.batch,
-                    args.max_frames,
+                let shape = ValShape {
+                    batch: args.batch,
+                    max_frames: args.max_frames,
                     input_dim,
                     cond_dim,
                     token,
-                    &dev,
-                )?);
+                };
+                val_loss = Some(validate(&model, &sched, v, &shape, 1.0, &dev)?);
+                val_null = Some(validate(&model, &sched, v, &shape, 0.0, &dev)?);
                 state.last_val = val_loss;
                 state.best_val = Some(
                     state
@@ -693,21 +734,23 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
             state.last_train = Some(train_loss);
             writeln!(
                 csv,
-                "{},{:.3},{:.6},{:.6},{},{:.4}",
+                "{},{:.3},{:.6},{:.6},{},{:.4},{}",
                 state.step,
                 state.minutes,
                 lr,
                 train_loss,
                 val_loss.map(|v| format!("{v:.6}")).unwrap_or_default(),
-                grad_norm
+                grad_norm,
+                val_null.map(|v| format!("{v:.6}")).unwrap_or_default(),
             )
             .map_err(|e| ModelError::file(&csv_path, e.to_string()))?;
             if args.quiet && val_loss.is_some() {
                 eprintln!(
-                    "step {} train {:.4} val {:.4}",
+                    "step {} train {:.4} val {:.4} (null condition {:.4})",
                     state.step,
                     train_loss,
-                    val_loss.unwrap_or(f64::NAN)
+                    val_loss.unwrap_or(f64::NAN),
+                    val_null.unwrap_or(f64::NAN)
                 );
             }
             running = 0.0;
@@ -727,19 +770,23 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
     })
 }
 
-/// Loss on up to 256 validation windows at fixed noise levels and noise (seed 1234).
-#[allow(clippy::too_many_arguments)]
+/// Loss on up to 256 validation windows at fixed noise levels and noise (seed 1234),
+/// with the condition kept (`keep` 1) or replaced by the null embedding (0).
 fn validate(
     model: &Denoiser,
     sched: &Schedule,
     set: &TrainSet,
-    batch: usize,
-    max_frames: usize,
-    input_dim: usize,
-    cond_dim: usize,
-    token: bool,
+    shape: &ValShape,
+    keep: f32,
     dev: &Device,
 ) -> Result<f64, ModelError> {
+    let ValShape {
+        batch,
+        max_frames,
+        input_dim,
+        cond_dim,
+        token,
+    } = *shape;
     let mut rng = ChaCha8Rng::seed_from_u64(1234);
     let n = set.len().min(256);
     let mut total = 0.0;
@@ -749,7 +796,7 @@ fn validate(
             .iter()
             .map(|&i| set.example(i * set.len() / n, max_frames, &mut rng))
             .collect();
-        let keep = vec![1.0f32; chunk.len()];
+        let keep = vec![keep; chunk.len()];
         let batch = collate(&examples, input_dim, cond_dim, token, &keep, dev)?;
         let ts: Vec<usize> = chunk.iter().map(|&i| (i * 37) % sched.len()).collect();
         let loss = diffusion_loss(model, sched, &batch, &ts, &mut rng, false)?;
