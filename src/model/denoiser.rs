@@ -106,7 +106,7 @@ impl Config {
 }
 
 /// Sinusoidal embedding of positions (frames, timesteps): `len × dim`.
-fn sinusoidal(positions: &[f32], dim: usize, device: &Device) -> Result<Tensor> {
+pub(crate) fn sinusoidal(positions: &[f32], dim: usize, device: &Device) -> Result<Tensor> {
     let half = dim / 2;
     let mut v = vec![0.0f32; positions.len() * dim];
     for (i, &p) in positions.iter().enumerate() {
@@ -119,7 +119,8 @@ fn sinusoidal(positions: &[f32], dim: usize, device: &Device) -> Result<Tensor> 
     Tensor::from_vec(v, (positions.len(), dim), device)
 }
 
-fn ln(dim: usize, vb: VarBuilder) -> Result<LayerNorm> {
+/// The layer norm of every pre-LN block here (ε 1e-5).
+pub(crate) fn ln(dim: usize, vb: VarBuilder) -> Result<LayerNorm> {
     layer_norm(
         dim,
         LayerNormConfig {
@@ -130,7 +131,8 @@ fn ln(dim: usize, vb: VarBuilder) -> Result<LayerNorm> {
     )
 }
 
-fn dropout(x: &Tensor, p: f32, train: bool) -> Result<Tensor> {
+/// Dropout in training only.
+pub(crate) fn dropout(x: &Tensor, p: f32, train: bool) -> Result<Tensor> {
     if train && p > 0.0 {
         candle_nn::ops::dropout(x, p)
     } else {

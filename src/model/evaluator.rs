@@ -15,13 +15,14 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use candle_core::{DType, Device, Module, Result as CResult, Tensor, Var, D};
-use candle_nn::{layer_norm, linear, LayerNorm, LayerNormConfig, Linear, VarBuilder, VarMap};
+use candle_core::{DType, Device, Module, Result as CResult, Tensor, D};
+use candle_nn::{linear, LayerNorm, Linear, VarBuilder, VarMap};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use super::denoiser::{dropout, ln, sinusoidal};
 use super::optim::AdamW;
 use super::train::{TrainArgs, TrainReport};
 use super::ModelError;
@@ -96,39 +97,6 @@ pub struct EvaluatorMeta {
     pub val_r3: Option<f64>,
     pub val_queries: usize,
     pub data: String,
-}
-
-fn ln(dim: usize, vb: VarBuilder) -> CResult<LayerNorm> {
-    layer_norm(
-        dim,
-        LayerNormConfig {
-            eps: 1e-5,
-            ..Default::default()
-        },
-        vb,
-    )
-}
-
-fn dropout(x: &Tensor, p: f32, train: bool) -> CResult<Tensor> {
-    if train && p > 0.0 {
-        candle_nn::ops::dropout(x, p)
-    } else {
-        Ok(x.clone())
-    }
-}
-
-/// Sinusoidal positions `len × dim`.
-fn sinusoidal(len: usize, dim: usize, dev: &Device) -> CResult<Tensor> {
-    let half = dim / 2;
-    let mut v = vec![0.0f32; len * dim];
-    for p in 0..len {
-        for k in 0..half {
-            let freq = (-(10_000f32.ln()) * k as f32 / half as f32).exp();
-            v[p * dim + 2 * k] = (p as f32 * freq).sin();
-            v[p * dim + 2 * k + 1] = (p as f32 * freq).cos();
-        }
-    }
-    Tensor::from_vec(v, (len, dim), dev)
 }
 
 /// Pre-LN self-attention block with an additive key mask.
@@ -225,10 +193,11 @@ impl EvaluatorNet {
         let tokens = x.reshape((b, n, k * f))?;
         // A token is real if any of its frames is.
         let tok_mask = mask.reshape((b, n, k))?.max(D::Minus1)?;
-        let h = self
-            .input
-            .forward(&tokens)?
-            .broadcast_add(&sinusoidal(n, cfg.latent, &self.device)?)?;
+        let h = self.input.forward(&tokens)?.broadcast_add(&sinusoidal(
+            &(0..n).map(|p| p as f32).collect::<Vec<_>>(),
+            cfg.latent,
+            &self.device,
+        )?)?;
         let s = self.summary.broadcast_as((b, 1, cfg.latent))?.contiguous()?;
         let mut h = Tensor::cat(&[s, h], 1)?;
         let bias = Tensor::cat(
@@ -711,13 +680,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
 
     let varmap = VarMap::new();
     let net = EvaluatorNet::new(config.clone(), VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
-    let named: Vec<(String, Var)> = varmap
-        .data()
-        .lock()
-        .map_err(|_| ModelError::Invalid("var map poisoned".into()))?
-        .iter()
-        .map(|(k, v)| (k.clone(), v.clone()))
-        .collect();
+    let named = super::train::named_vars(&varmap)?;
     let mut opt = AdamW::new(named.clone(), 0.01)?;
     let mut state = EvalTrainState::default();
     let state_path = args.out.join("train_state.safetensors");
@@ -727,26 +690,14 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
             .map_err(|e| ModelError::file(&state_path, e.to_string()))?;
         state = serde_json::from_str(&std::fs::read_to_string(args.out.join("train_state.json")).unwrap_or_default())
             .unwrap_or_default();
-        for (name, var) in &named {
-            let w = t
-                .get(&format!("w.{name}"))
-                .ok_or_else(|| ModelError::file(&state_path, format!("lacks `w.{name}`")))?;
-            var.set(w)
-                .map_err(|e| ModelError::file(&state_path, format!("`w.{name}`: {e}")))?;
-        }
+        super::train::set_vars(&named, &t, &state_path, "w.", &|_| false)?;
         opt.load_state(&t, state.step, &|_| false)
             .map_err(|e| ModelError::file(&state_path, e.to_string()))?;
     } else if let (Some(meta), true) = (&resumed, weights_path.exists()) {
         // Only the shipped weights (a clean clone): continue with a fresh optimiser.
         let t = candle_core::safetensors::load(&weights_path, &dev)
             .map_err(|e| ModelError::file(&weights_path, e.to_string()))?;
-        for (name, var) in &named {
-            let w = t
-                .get(name)
-                .ok_or_else(|| ModelError::file(&weights_path, format!("lacks `{name}`")))?;
-            var.set(&w.to_dtype(DType::F32)?)
-                .map_err(|e| ModelError::file(&weights_path, format!("`{name}`: {e}")))?;
-        }
+        super::train::set_vars(&named, &t, &weights_path, "", &|_| false)?;
         state.step = meta.trained_steps;
         state.minutes = meta.trained_minutes;
         opt.step = meta.trained_steps;

@@ -464,6 +464,40 @@ impl TrainTarget {
     }
 }
 
+/// The variables of a var map with their names.
+pub(crate) fn named_vars(varmap: &VarMap) -> Result<Vec<(String, Var)>, ModelError> {
+    Ok(varmap
+        .data()
+        .lock()
+        .map_err(|_| ModelError::Invalid("var map poisoned".into()))?
+        .iter()
+        .map(|(k, v)| (k.clone(), v.clone()))
+        .collect())
+}
+
+/// Sets each variable from tensor `{prefix}{name}` of `tensors` (read from `file`, a
+/// training state or shipped weights); only names for which `fresh` holds may be absent.
+pub(crate) fn set_vars(
+    named: &[(String, Var)],
+    tensors: &HashMap<String, Tensor>,
+    file: &Path,
+    prefix: &str,
+    fresh: &dyn Fn(&str) -> bool,
+) -> Result<(), ModelError> {
+    for (name, var) in named {
+        let key = format!("{prefix}{name}");
+        let Some(w) = tensors.get(&key) else {
+            if fresh(name) {
+                continue;
+            }
+            return Err(ModelError::file(file, format!("lacks `{key}`")));
+        };
+        var.set(&w.to_dtype(DType::F32)?)
+            .map_err(|e| ModelError::file(file, format!("`{key}`: {e}")))?;
+    }
+    Ok(())
+}
+
 /// Trains (or resumes) a denoiser, or the evaluator.
 pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
     let Some(model_kind) = args.model.denoiser() else {
@@ -536,13 +570,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
     };
     let varmap = VarMap::new();
     let model = Denoiser::new(config.clone(), VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
-    let named: Vec<(String, Var)> = varmap
-        .data()
-        .lock()
-        .map_err(|_| ModelError::Invalid("var map poisoned".into()))?
-        .iter()
-        .map(|(k, v)| (k.clone(), v.clone()))
-        .collect();
+    let named = named_vars(&varmap)?;
     let mut opt = AdamW::new(named.clone(), 0.01)?;
     let mut ema: HashMap<String, Tensor> = named
         .iter()
@@ -562,15 +590,8 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
             .map_err(|e| ModelError::file(&state_path, e.to_string()))?;
         state = serde_json::from_str(&std::fs::read_to_string(args.out.join("train_state.json")).unwrap_or_default())
             .unwrap_or_default();
-        for (name, var) in &named {
-            let Some(w) = t.get(&format!("w.{name}")) else {
-                if newly_added(name) {
-                    continue;
-                }
-                return Err(ModelError::file(&state_path, format!("lacks `w.{name}`")));
-            };
-            var.set(w)
-                .map_err(|e| ModelError::file(&state_path, format!("`w.{name}`: {e}")))?;
+        set_vars(&named, &t, &state_path, "w.", &newly_added)?;
+        for (name, _) in &named {
             if let Some(e) = t.get(&format!("ema.{name}")) {
                 ema.insert(name.clone(), e.clone());
             }
@@ -582,16 +603,11 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         // them with a fresh optimiser.
         let path = args.out.join("model.safetensors");
         let t = candle_core::safetensors::load(&path, &dev).map_err(|e| ModelError::file(&path, e.to_string()))?;
+        set_vars(&named, &t, &path, "", &newly_added)?;
         for (name, var) in &named {
-            let Some(w) = t.get(name) else {
-                if newly_added(name) {
-                    continue;
-                }
-                return Err(ModelError::file(&path, format!("lacks `{name}`")));
-            };
-            var.set(&w.to_dtype(DType::F32)?)
-                .map_err(|e| ModelError::file(&path, format!("`{name}`: {e}")))?;
-            ema.insert(name.clone(), w.to_dtype(DType::F32)?);
+            if t.contains_key(name) {
+                ema.insert(name.clone(), var.as_tensor().copy()?);
+            }
         }
         state.step = meta.trained_steps;
         state.minutes = meta.trained_minutes;

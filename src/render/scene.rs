@@ -304,26 +304,29 @@ impl SceneRenderer {
             mask: !0,
             alpha_to_coverage_enabled: false,
         };
-        let mesh_pipeline_with = |label: &str, blend: Option<wgpu::BlendState>, write_depth: bool| {
+        // Every pipeline here: one shader module with `vs_main`/`fs_main`, one colour
+        // target, our depth and multisample states.
+        let pipeline = |label: &str,
+                        layout: &wgpu::PipelineLayout,
+                        shader: &wgpu::ShaderModule,
+                        buffers: &[Option<wgpu::VertexBufferLayout>],
+                        primitive: wgpu::PrimitiveState,
+                        depth_stencil: wgpu::DepthStencilState,
+                        blend: Option<wgpu::BlendState>| {
             device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
                 label: Some(label),
-                layout: Some(&mesh_layout),
+                layout: Some(layout),
                 vertex: wgpu::VertexState {
-                    module: &mesh_shader,
+                    module: shader,
                     entry_point: Some("vs_main"),
                     compilation_options: Default::default(),
-                    buffers: &[Some(position_layout.clone()), Some(attribute_layout.clone())],
+                    buffers,
                 },
-                primitive: wgpu::PrimitiveState {
-                    topology: wgpu::PrimitiveTopology::TriangleList,
-                    front_face: wgpu::FrontFace::Ccw,
-                    cull_mode: Some(wgpu::Face::Back),
-                    ..Default::default()
-                },
-                depth_stencil: Some(depth(write_depth, wgpu::CompareFunction::Less)),
+                primitive,
+                depth_stencil: Some(depth_stencil),
                 multisample,
                 fragment: Some(wgpu::FragmentState {
-                    module: &mesh_shader,
+                    module: shader,
                     entry_point: Some("fs_main"),
                     compilation_options: Default::default(),
                     targets: &[Some(wgpu::ColorTargetState {
@@ -336,62 +339,53 @@ impl SceneRenderer {
                 cache: None,
             })
         };
-        let mesh_pipeline = mesh_pipeline_with("moco mesh", None, true);
-        let ghost_pipeline = mesh_pipeline_with("moco ghost", Some(alpha_blend), false);
-        let floor_pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-            label: Some("moco floor"),
-            layout: Some(&globals_only),
-            vertex: wgpu::VertexState {
-                module: &floor_shader,
-                entry_point: Some("vs_main"),
-                compilation_options: Default::default(),
-                buffers: &[],
-            },
-            primitive: wgpu::PrimitiveState::default(),
-            depth_stencil: Some(depth(true, wgpu::CompareFunction::Less)),
-            multisample,
-            fragment: Some(wgpu::FragmentState {
-                module: &floor_shader,
-                entry_point: Some("fs_main"),
-                compilation_options: Default::default(),
-                targets: &[Some(wgpu::ColorTargetState {
-                    format: COLOR_FORMAT,
-                    blend: Some(alpha_blend),
-                    write_mask: wgpu::ColorWrites::ALL,
-                })],
-            }),
-            multiview_mask: None,
-            cache: None,
-        });
-        let overlay_pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-            label: Some("moco overlay"),
-            layout: Some(&globals_only),
-            vertex: wgpu::VertexState {
-                module: &overlay_shader,
-                entry_point: Some("vs_main"),
-                compilation_options: Default::default(),
-                buffers: &[Some(wgpu::VertexBufferLayout {
-                    array_stride: std::mem::size_of::<OverlayVertex>() as u64,
-                    step_mode: wgpu::VertexStepMode::Vertex,
-                    attributes: &wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x4],
-                })],
-            },
-            primitive: wgpu::PrimitiveState::default(),
-            depth_stencil: Some(depth(false, wgpu::CompareFunction::LessEqual)),
-            multisample,
-            fragment: Some(wgpu::FragmentState {
-                module: &overlay_shader,
-                entry_point: Some("fs_main"),
-                compilation_options: Default::default(),
-                targets: &[Some(wgpu::ColorTargetState {
-                    format: COLOR_FORMAT,
-                    blend: Some(alpha_blend),
-                    write_mask: wgpu::ColorWrites::ALL,
-                })],
-            }),
-            multiview_mask: None,
-            cache: None,
-        });
+        let mesh_buffers = [Some(position_layout.clone()), Some(attribute_layout.clone())];
+        let mesh_primitive = wgpu::PrimitiveState {
+            topology: wgpu::PrimitiveTopology::TriangleList,
+            front_face: wgpu::FrontFace::Ccw,
+            cull_mode: Some(wgpu::Face::Back),
+            ..Default::default()
+        };
+        let mesh_pipeline = pipeline(
+            "moco mesh",
+            &mesh_layout,
+            &mesh_shader,
+            &mesh_buffers,
+            mesh_primitive,
+            depth(true, wgpu::CompareFunction::Less),
+            None,
+        );
+        let ghost_pipeline = pipeline(
+            "moco ghost",
+            &mesh_layout,
+            &mesh_shader,
+            &mesh_buffers,
+            mesh_primitive,
+            depth(false, wgpu::CompareFunction::Less),
+            Some(alpha_blend),
+        );
+        let floor_pipeline = pipeline(
+            "moco floor",
+            &globals_only,
+            &floor_shader,
+            &[],
+            wgpu::PrimitiveState::default(),
+            depth(true, wgpu::CompareFunction::Less),
+            Some(alpha_blend),
+        );
+        let overlay_pipeline = pipeline(
+            "moco overlay",
+            &globals_only,
+            &overlay_shader,
+            &[Some(wgpu::VertexBufferLayout {
+                array_stride: std::mem::size_of::<OverlayVertex>() as u64,
+                step_mode: wgpu::VertexStepMode::Vertex,
+                attributes: &wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x4],
+            })],
+            wgpu::PrimitiveState::default(),
+            depth(false, wgpu::CompareFunction::LessEqual),
+            Some(alpha_blend),
+        );
         let overlay_capacity = 4096 * std::mem::size_of::<OverlayVertex>() as u64;
         let overlay = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("moco overlay"),
