@@ -93,18 +93,75 @@ fn correlation(a: &[f64], b: &[f64]) -> f64 {
     sab / (saa.sqrt() * sbb.sqrt()).max(1e-12)
 }
 
+/// RMS energy per 50 ms frame of 16 kHz samples.
+fn audio_energy(samples: &[f32]) -> Vec<f64> {
+    samples
+        .chunks(800)
+        .map(|c| (c.iter().map(|v| (v * v) as f64).sum::<f64>() / c.len() as f64).sqrt())
+        .collect()
+}
+
+/// Speed of the arm joints (elbows, wrists, hands) per frame of body features.
+fn arm_energy(body: &[f32], arm_pos: &[usize]) -> Vec<f64> {
+    let frames = body.len() / BODY_DIM;
+    (0..frames)
+        .map(|f| {
+            let g = f.saturating_sub(1);
+            arm_pos
+                .iter()
+                .map(|&k| (body[f * BODY_DIM + k] - body[g * BODY_DIM + k]).powi(2) as f64)
+                .sum::<f64>()
+                .sqrt()
+        })
+        .collect()
+}
+
+/// Centred moving average over `w` frames: the energy envelope, since gestures follow
+/// speech phrase by phrase rather than 50 ms frame by frame.
+fn envelope(x: &[f64], w: usize) -> Vec<f64> {
+    let h = w / 2;
+    (0..x.len())
+        .map(|i| {
+            let (a, b) = (i.saturating_sub(h), (i + h + 1).min(x.len()));
+            x[a..b].iter().sum::<f64>() / (b - a) as f64
+        })
+        .collect()
+}
+
+/// Frames of the 0.5 s energy envelope.
+const ENVELOPE_FRAMES: usize = 11;
+
+/// The real speaker's arm energy against his voice over the held-out last 10 s of the
+/// BEAT2 recording we have (the reference for `eval_compose`), raw and as envelopes.
+fn real_speaker_reference(arm_pos: &[usize]) -> Option<Value> {
+    use crate::motion::features::{encode_body, FEATURE_FPS};
+    let npz = Path::new("../shared/data/beat2/2_scott_0_1_1.npz");
+    let skeleton = crate::body::Skeleton::rest();
+    let motion = crate::motion::npz::load_beat2(npz, &skeleton)
+        .ok()?
+        .resampled(FEATURE_FPS);
+    let clip = load_audio(&npz.with_extension("wav")).ok()?;
+    let n = motion.frame_count().min(clip.samples.len() / 800);
+    let range = n.checked_sub(200)?..n;
+    let (body, _) = encode_body(&motion.slice(range.clone()), &skeleton);
+    let energy = audio_energy(&clip.samples[range.start * 800..range.end * 800]);
+    let arms = arm_energy(&body, arm_pos);
+    Some(json!({
+        "recording": "2_scott_0_1_1, last 10 s (held out from training)",
+        "arm_energy_audio_corr": correlation(&arms, &energy),
+        "arm_envelope_audio_corr": correlation(&envelope(&arms, ENVELOPE_FRAMES), &envelope(&energy, ENVELOPE_FRAMES)),
+    }))
+}
+
 /// Text + speech: lower body near text-only, arms following the speech energy.
 pub fn eval_compose(models: &Path, audio: &Path, steps: usize, seeds: u64) -> Result<Value> {
     let m = Models::load(models);
     let cancel = AtomicBool::new(false);
     let secs = 10.0;
     let clip = load_audio(audio)?;
-    let energy: Vec<f64> = clip
-        .samples
-        .chunks(800)
-        .take((secs * 20.0) as usize)
-        .map(|c| (c.iter().map(|v| (v * v) as f64).sum::<f64>() / c.len() as f64).sqrt())
-        .collect();
+    let frames = (secs * 20.0) as usize;
+    let energy = audio_energy(&clip.samples[..(frames * 800).min(clip.samples.len())]);
+    let energy_env = envelope(&energy, ENVELOPE_FRAMES);
     let legs = body_part_dims(BodyPart::Legs);
     // Arm joint positions: elbows, wrists and hands in the position block.
     let arm_pos: Vec<usize> = body_part_dims(BodyPart::LeftArm)
@@ -114,6 +171,7 @@ pub fn eval_compose(models: &Path, audio: &Path, steps: usize, seeds: u64) -> Re
         .collect();
     let mut out = Vec::new();
     let (mut to_text, mut to_audio, mut corr_moco, mut corr_text) = (0.0, 0.0, 0.0, 0.0);
+    let (mut env_moco, mut env_text) = (0.0, 0.0);
     for seed in 0..seeds {
         let mut s = Scene::new(secs);
         s.steps = steps;
@@ -138,29 +196,20 @@ pub fn eval_compose(models: &Path, audio: &Path, steps: usize, seeds: u64) -> Re
             }
             d / (frames * legs.len()) as f64
         };
-        let arm_energy = |b: &[f32]| -> Vec<f64> {
-            let frames = b.len() / BODY_DIM;
-            (0..frames)
-                .map(|f| {
-                    let g = f.saturating_sub(1);
-                    arm_pos
-                        .iter()
-                        .map(|&k| (b[f * BODY_DIM + k] - b[g * BODY_DIM + k]).powi(2) as f64)
-                        .sum::<f64>()
-                        .sqrt()
-                })
-                .collect()
-        };
         let (dt, da) = (dist(&moco, &text), dist(&moco, &speech));
-        let (cm, ct) = (
-            correlation(&arm_energy(&moco), &energy),
-            correlation(&arm_energy(&text), &energy),
+        let (arms_moco, arms_text) = (arm_energy(&moco, &arm_pos), arm_energy(&text, &arm_pos));
+        let (cm, ct) = (correlation(&arms_moco, &energy), correlation(&arms_text, &energy));
+        let (em, et) = (
+            correlation(&envelope(&arms_moco, ENVELOPE_FRAMES), &energy_env),
+            correlation(&envelope(&arms_text, ENVELOPE_FRAMES), &energy_env),
         );
         to_text += dt;
         to_audio += da;
         corr_moco += cm;
         corr_text += ct;
-        out.push(json!({"seed": seed, "legs_l1_to_text_only": dt, "legs_l1_to_audio_only": da, "arm_energy_audio_corr_moco": cm, "arm_energy_audio_corr_text_only": ct}));
+        env_moco += em;
+        env_text += et;
+        out.push(json!({"seed": seed, "legs_l1_to_text_only": dt, "legs_l1_to_audio_only": da, "arm_energy_audio_corr_moco": cm, "arm_energy_audio_corr_text_only": ct, "arm_envelope_audio_corr_moco": em, "arm_envelope_audio_corr_text_only": et}));
     }
     let k = seeds.max(1) as f64;
     Ok(json!({
@@ -171,7 +220,11 @@ pub fn eval_compose(models: &Path, audio: &Path, steps: usize, seeds: u64) -> Re
             "legs_l1_to_audio_only": to_audio / k,
             "arm_energy_audio_corr_moco": corr_moco / k,
             "arm_energy_audio_corr_text_only": corr_text / k,
+            "arm_envelope_audio_corr_moco": env_moco / k,
+            "arm_envelope_audio_corr_text_only": env_text / k,
         },
+        "note": "arm energy: speed of elbows, wrists and hands per frame; audio energy: RMS per 50 ms; envelope: both averaged over 0.5 s (centred)",
+        "reference_real_speaker": real_speaker_reference(&arm_pos),
         "runs": out,
     }))
 }

@@ -822,11 +822,13 @@ fn validate(
     Ok(total / count.max(1) as f64)
 }
 
-/// Redraws loss.png from loss.csv (train in blue, validation in orange).
+/// Redraws loss.png from loss.csv (train in blue, validation in orange, validation with
+/// the null condition in grey).
 fn write_plot(csv: &Path, png: &Path) {
     let Ok(text) = std::fs::read_to_string(csv) else { return };
     let mut train = Vec::new();
     let mut val = Vec::new();
+    let mut val_null = Vec::new();
     for line in text.lines().skip(1) {
         let f: Vec<&str> = line.split(',').collect();
         if f.len() < 5 {
@@ -839,8 +841,16 @@ fn write_plot(csv: &Path, png: &Path) {
         if let Ok(v) = f[4].parse::<f64>() {
             val.push((step, v));
         }
+        if let Some(Ok(v)) = f.get(6).map(|v| v.parse::<f64>()) {
+            val_null.push((step, v));
+        }
     }
-    if let Err(e) = super::plot::plot_png(&[(&train, [40, 90, 220]), (&val, [240, 140, 20])], png) {
+    let series = [
+        (&train[..], [40, 90, 220]),
+        (&val[..], [240, 140, 20]),
+        (&val_null[..], [150, 150, 150]),
+    ];
+    if let Err(e) = super::plot::plot_png(&series, png) {
         tracing::warn!("cannot write {}: {e}", png.display());
     }
 }
