@@ -170,6 +170,9 @@ pub enum EvalCommand {
         models: PathBuf,
         #[arg(long, default_value = "../shared/data/beat2/2_scott_0_2_2.wav")]
         audio: PathBuf,
+        /// Length of the scene (from the start of the audio).
+        #[arg(long, default_value_t = 10.0)]
+        secs: f32,
         #[arg(long, default_value_t = 20)]
         steps: usize,
         #[arg(long, default_value_t = 3)]
@@ -442,9 +445,10 @@ pub fn run(cli: Cli) -> Result<()> {
                 EvalCommand::Compose {
                     models,
                     audio,
+                    secs,
                     steps,
                     seeds,
-                } => crate::eval::checks::eval_compose(&models, &audio, steps, seeds)?,
+                } => crate::eval::checks::eval_compose(&models, &audio, secs, steps, seeds)?,
             };
             println!("{}", serde_json::to_string_pretty(&v)?);
             Ok(())

@@ -131,8 +131,9 @@ fn envelope(x: &[f64], w: usize) -> Vec<f64> {
 /// Frames of the 0.5 s energy envelope.
 const ENVELOPE_FRAMES: usize = 11;
 
-/// The real speaker's arm energy against his voice over the held-out last 10 s of the
-/// BEAT2 recording we have (the reference for `eval_compose`), raw and as envelopes.
+/// The real speaker's arm energy against his voice in the BEAT2 recording we have (the
+/// reference for `eval_compose`), raw and as envelopes: over the whole recording and
+/// over its held-out last 10 s.
 fn real_speaker_reference(arm_pos: &[usize]) -> Option<Value> {
     use crate::motion::features::{encode_body, FEATURE_FPS};
     let npz = Path::new("../shared/data/beat2/2_scott_0_1_1.npz");
@@ -142,22 +143,26 @@ fn real_speaker_reference(arm_pos: &[usize]) -> Option<Value> {
         .resampled(FEATURE_FPS);
     let clip = load_audio(&npz.with_extension("wav")).ok()?;
     let n = motion.frame_count().min(clip.samples.len() / 800);
-    let range = n.checked_sub(200)?..n;
-    let (body, _) = encode_body(&motion.slice(range.clone()), &skeleton);
-    let energy = audio_energy(&clip.samples[range.start * 800..range.end * 800]);
-    let arms = arm_energy(&body, arm_pos);
+    let row = |range: std::ops::Range<usize>, what: &str| {
+        let (body, _) = encode_body(&motion.slice(range.clone()), &skeleton);
+        let energy = audio_energy(&clip.samples[range.start * 800..range.end * 800]);
+        let arms = arm_energy(&body, arm_pos);
+        json!({
+            "span": what,
+            "arm_energy_audio_corr": correlation(&arms, &energy),
+            "arm_envelope_audio_corr": correlation(&envelope(&arms, ENVELOPE_FRAMES), &envelope(&energy, ENVELOPE_FRAMES)),
+        })
+    };
     Some(json!({
-        "recording": "2_scott_0_1_1, last 10 s (held out from training)",
-        "arm_energy_audio_corr": correlation(&arms, &energy),
-        "arm_envelope_audio_corr": correlation(&envelope(&arms, ENVELOPE_FRAMES), &envelope(&energy, ENVELOPE_FRAMES)),
+        "recording": "2_scott_0_1_1",
+        "rows": [row(0..n, "whole recording"), row(n.checked_sub(200)?..n, "last 10 s (held out from training)")],
     }))
 }
 
 /// Text + speech: lower body near text-only, arms following the speech energy.
-pub fn eval_compose(models: &Path, audio: &Path, steps: usize, seeds: u64) -> Result<Value> {
+pub fn eval_compose(models: &Path, audio: &Path, secs: f32, steps: usize, seeds: u64) -> Result<Value> {
     let m = Models::load(models);
     let cancel = AtomicBool::new(false);
-    let secs = 10.0;
     let clip = load_audio(audio)?;
     let frames = (secs * 20.0) as usize;
     let energy = audio_energy(&clip.samples[..(frames * 800).min(clip.samples.len())]);
@@ -214,7 +219,8 @@ pub fn eval_compose(models: &Path, audio: &Path, steps: usize, seeds: u64) -> Re
     let k = seeds.max(1) as f64;
     Ok(json!({
         "eval": "compose",
-        "scene": "10 s: text 'a person walks forward' + BEAT2 speech, both over the whole span",
+        "scene": format!("{secs} s: text 'a person walks forward' + {} from its start, both over the whole span", audio.display()),
+        "steps": steps,
         "mean": {
             "legs_l1_to_text_only": to_text / k,
             "legs_l1_to_audio_only": to_audio / k,
