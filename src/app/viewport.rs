@@ -189,6 +189,9 @@ pub struct ViewportPanel {
     handle_drag: Option<HandleDrag>,
     message: Option<String>,
     framed_once: bool,
+    /// The take the camera last framed (its address): a new take is framed once, so
+    /// a generated walk that leaves the view is seen without pressing F.
+    framed_take: Option<usize>,
     last_rect: Option<Rect>,
 }
 
@@ -226,6 +229,7 @@ impl ViewportPanel {
             handle_drag: None,
             message: None,
             framed_once: false,
+            framed_take: None,
             last_rect: None,
         };
         panel.pelvis_lift_m = panel.skeleton.rest_pelvis_height() - Skeleton::rest().rest_pelvis_height();
@@ -318,9 +322,11 @@ impl ViewportPanel {
             .filter(|m| m.frame_count() > 0)
             .map(|m| self.world_at(m, input.time_secs));
         let pelvis = world.as_ref().map(|w| w[0].w_axis.truncate());
-        if !self.framed_once {
+        let take_id = input.take.map(|m| m as *const Motion as usize);
+        if !self.framed_once || (take_id.is_some() && take_id != self.framed_take) {
             self.frame_all(input, view_size);
             self.framed_once = true;
+            self.framed_take = take_id;
         }
         if self.follow {
             if let Some(p) = pelvis {
