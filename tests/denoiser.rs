@@ -56,12 +56,8 @@ fn predict(m: &Denoiser, x: &Tensor, ts: &[u32], mask: &Tensor, cond: &Tensor, k
     m.predict(x, ts, mask, cond, keep, false).unwrap()
 }
 
-#[test]
-fn a_tiny_model_overfits_one_real_clip() {
-    let dev = Device::Cpu;
-    let (clip, _) = walk_clip();
-    let config = tiny(ModelKind::T2m, 8);
-    let (model, vm) = build(&config);
+/// AdamW (no weight decay) over every variable of a var map.
+fn optimiser(vm: &VarMap) -> AdamW {
     let named: Vec<(String, Var)> = vm
         .data()
         .lock()
@@ -69,7 +65,32 @@ fn a_tiny_model_overfits_one_real_clip() {
         .iter()
         .map(|(k, v)| (k.clone(), v.clone()))
         .collect();
-    let mut opt = AdamW::new(named, 0.0).unwrap();
+    AdamW::new(named, 0.0).unwrap()
+}
+
+/// One training step at levels `ts` with `noise` on `(x0, mask, cond, keep)`, lr 2e-3.
+fn train_step(
+    model: &Denoiser,
+    opt: &mut AdamW,
+    sched: &Schedule,
+    (x0, mask, cond, keep): (&Tensor, &Tensor, &Tensor, &Tensor),
+    ts: &[usize],
+    noise: &Tensor,
+) {
+    let x_t = sched.q_sample(x0, ts, noise).unwrap();
+    let ts32: Vec<u32> = ts.iter().map(|&t| t as u32).collect();
+    let pred = model.predict(&x_t, &ts32, mask, cond, keep, true).unwrap();
+    let loss = masked_mse(&pred, x0, mask).unwrap();
+    opt.step(&loss.backward().unwrap(), 2e-3, 1.0).unwrap();
+}
+
+#[test]
+fn a_tiny_model_overfits_one_real_clip() {
+    let dev = Device::Cpu;
+    let (clip, _) = walk_clip();
+    let config = tiny(ModelKind::T2m, 8);
+    let (model, vm) = build(&config);
+    let mut opt = optimiser(&vm);
     let sched = Schedule::cosine(100);
     let b = 8;
     let x0 = Tensor::from_vec(clip.repeat(b), (b, 40, BODY_DIM), &dev).unwrap();
@@ -89,11 +110,7 @@ fn a_tiny_model_overfits_one_real_clip() {
     for step in 0..300 {
         let ts: Vec<usize> = (0..b).map(|i| (step * 7 + i * 13) % 100).collect();
         let noise = randn(&[b, 40, BODY_DIM], 100 + step as u64);
-        let x_t = sched.q_sample(&x0, &ts, &noise).unwrap();
-        let ts32: Vec<u32> = ts.iter().map(|&t| t as u32).collect();
-        let pred = model.predict(&x_t, &ts32, &mask, &cond, &keep, true).unwrap();
-        let loss = masked_mse(&pred, &x0, &mask).unwrap();
-        opt.step(&loss.backward().unwrap(), 2e-3, 1.0).unwrap();
+        train_step(&model, &mut opt, &sched, (&x0, &mask, &cond, &keep), &ts, &noise);
     }
     let after = eval(&model);
     assert!(after * 10.0 < before, "loss {before} → {after}");
@@ -322,14 +339,7 @@ fn the_direct_condition_path_starts_as_a_no_op_and_then_tells_two_prompts_apart(
     let bye = clip_normalised("bandai_bye_normal.bvh", &stats);
     let config = tiny(ModelKind::T2m, 8);
     let (model, vm) = build(&config);
-    let named: Vec<(String, Var)> = vm
-        .data()
-        .lock()
-        .unwrap()
-        .iter()
-        .map(|(k, v)| (k.clone(), v.clone()))
-        .collect();
-    let mut opt = AdamW::new(named, 0.0).unwrap();
+    let mut opt = optimiser(&vm);
     let sched = Schedule::cosine(100);
     let b = 8;
     let x0: Vec<f32> = (0..b)
@@ -348,11 +358,7 @@ fn the_direct_condition_path_starts_as_a_no_op_and_then_tells_two_prompts_apart(
     for step in 0..150 {
         let ts: Vec<usize> = (0..b).map(|i| 50 + (step * 7 + i * 13) % 50).collect();
         let noise = randn(&[b, 40, BODY_DIM], 500 + step as u64);
-        let x_t = sched.q_sample(&x0, &ts, &noise).unwrap();
-        let ts32: Vec<u32> = ts.iter().map(|&t| t as u32).collect();
-        let pred = model.predict(&x_t, &ts32, &mask, &cond, &keep, true).unwrap();
-        let loss = masked_mse(&pred, &x0, &mask).unwrap();
-        opt.step(&loss.backward().unwrap(), 2e-3, 1.0).unwrap();
+        train_step(&model, &mut opt, &sched, (&x0, &mask, &cond, &keep), &ts, &noise);
     }
     // The same noise for both prompts, at the last step of the schedule.
     let noise = randn(&[1, 40, BODY_DIM], 9).repeat((2, 1, 1)).unwrap();
