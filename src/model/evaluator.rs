@@ -27,7 +27,7 @@ use super::optim::AdamW;
 use super::train::{TrainArgs, TrainReport};
 use super::ModelError;
 use crate::encode::text::{cosine, TextEncoder, TEXT_DIM};
-use crate::motion::dataset::Shard;
+use crate::motion::dataset::{split_shards, CaptionIndex};
 use crate::motion::features::{BODY_DIM, FEATURE_LAYOUT_VERSION};
 use crate::motion::stats::FeatureStats;
 
@@ -446,40 +446,20 @@ struct EvalSet {
     clip_span: Vec<(usize, usize)>,
 }
 
-fn load_set(
-    dir: &Path,
-    sources: &[String],
-    split: &str,
-    captions: &mut Vec<String>,
-    index: &mut HashMap<String, usize>,
-) -> Result<EvalSet, ModelError> {
+fn load_set(dir: &Path, sources: &[String], split: &str, captions: &mut CaptionIndex) -> Result<EvalSet, ModelError> {
     let mut set = EvalSet {
         body: Vec::new(),
         windows: Vec::new(),
         clip_captions: Vec::new(),
         clip_span: Vec::new(),
     };
-    for source in sources {
-        let path = dir.join(format!("{source}-{split}.safetensors"));
-        if !path.exists() {
-            continue;
-        }
-        let shard = Shard::load(&path)?;
+    for shard in split_shards(dir, sources, split) {
+        let shard = shard?;
         let frame0 = set.body.len() / BODY_DIM;
         let clip0 = set.clip_captions.len();
         set.body.extend_from_slice(&shard.body);
         for clip in &shard.clips {
-            let ids = clip
-                .captions
-                .iter()
-                .map(|c| {
-                    let next = captions.len();
-                    *index.entry(c.clone()).or_insert_with(|| {
-                        captions.push(c.clone());
-                        next
-                    })
-                })
-                .collect();
+            let ids = clip.captions.iter().map(|c| captions.id(c)).collect();
             set.clip_captions.push(ids);
             set.clip_span.push((frame0 + clip.frame_offset, clip.frames));
         }
@@ -636,11 +616,10 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
     std::fs::create_dir_all(&args.out).map_err(|e| ModelError::file(&args.out, e.to_string()))?;
     let stats = FeatureStats::load(&data.join("stats.safetensors"), "body_", BODY_DIM)?;
     let text = TextEncoder::load_default()?;
-    let mut captions = Vec::new();
-    let mut index = HashMap::new();
-    let train_set = load_set(&data, &sources, "train", &mut captions, &mut index)?;
-    let val_set = load_set(&data, &sources, "val", &mut captions, &mut index).ok();
-    let refs: Vec<&str> = captions.iter().map(String::as_str).collect();
+    let mut captions = CaptionIndex::default();
+    let train_set = load_set(&data, &sources, "train", &mut captions)?;
+    let val_set = load_set(&data, &sources, "val", &mut captions).ok();
+    let refs: Vec<&str> = captions.captions.iter().map(String::as_str).collect();
     let caption_embs = text.embed_batch(&refs)?;
 
     let cfg_path = args.out.join("config.json");
@@ -665,7 +644,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         .chain(val_set.iter().flat_map(|v| v.clip_captions.iter()))
         .cloned()
         .collect();
-    let caption_set = CaptionSet::new(captions, caption_embs, &all_clips, config.duplicate_threshold);
+    let caption_set = CaptionSet::new(captions.captions, caption_embs, &all_clips, config.duplicate_threshold);
     let caption_embs = &caption_set.embeddings;
     let dup_cache: std::cell::RefCell<HashMap<(usize, usize), bool>> = Default::default();
     let dup = |a: usize, b: usize| -> bool {

@@ -22,7 +22,7 @@ use crate::encode::audio::{analyze, AudioClip};
 use crate::encode::text::{TextEncoder, TEXT_DIM};
 use crate::encode::vad::SileroVad;
 use crate::encode::AUDIO_FEATURE_DIM;
-use crate::motion::dataset::Shard;
+use crate::motion::dataset::{split_shards, CaptionIndex, Shard};
 use crate::motion::features::{BODY_DIM, FEATURE_LAYOUT_VERSION};
 use crate::motion::stats::FeatureStats;
 
@@ -135,13 +135,10 @@ impl TrainSet {
             caption_embs: Vec::new(),
             traj: Vec::new(),
         };
-        let mut caption_index: HashMap<String, usize> = HashMap::new();
-        for source in sources {
-            let path = dir.join(format!("{source}-{split}.safetensors"));
-            if !path.exists() {
-                continue;
-            }
-            let shard = Shard::load(&path)?;
+        let mut caption_index = CaptionIndex::default();
+        for shard in split_shards(dir, sources, split) {
+            let shard = shard?;
+            let path = &shard.path;
             let frame0 = set.targets.len() / input_dim;
             let clip0 = set.clip_captions.len();
             let frames = shard.body.len() / BODY_DIM;
@@ -181,12 +178,8 @@ impl TrainSet {
                 }
             }
             for clip in &shard.clips {
-                let mut ids = Vec::new();
-                for c in &clip.captions {
-                    let next = caption_index.len();
-                    ids.push(*caption_index.entry(c.clone()).or_insert(next));
-                }
-                set.clip_captions.push(ids);
+                set.clip_captions
+                    .push(clip.captions.iter().map(|c| caption_index.id(c)).collect());
             }
             set.windows
                 .extend(shard.windows.iter().map(|&(s, l, c)| (s + frame0, l, c + clip0)));
@@ -200,11 +193,7 @@ impl TrainSet {
         }
         if kind == ModelKind::T2m {
             let enc = text.ok_or_else(|| ModelError::Invalid("T2M needs the text encoder".into()))?;
-            let mut captions = vec![String::new(); caption_index.len()];
-            for (c, i) in caption_index {
-                captions[i] = c;
-            }
-            let refs: Vec<&str> = captions.iter().map(String::as_str).collect();
+            let refs: Vec<&str> = caption_index.captions.iter().map(String::as_str).collect();
             set.caption_embs = enc.embed_batch(&refs)?;
         }
         Ok(set)

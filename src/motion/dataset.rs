@@ -717,6 +717,39 @@ fn f32_vec(data: &[u8]) -> Vec<f32> {
         .collect()
 }
 
+/// The shards `{source}-{split}.safetensors` of `sources` that exist in `dir`, in
+/// order, read one at a time.
+pub fn split_shards<'a>(
+    dir: &'a Path,
+    sources: &'a [String],
+    split: &'a str,
+) -> impl Iterator<Item = Result<Shard, MotionError>> + 'a {
+    sources
+        .iter()
+        .map(move |source| dir.join(format!("{source}-{split}.safetensors")))
+        .filter(|path| path.exists())
+        .map(|path| Shard::load(&path))
+}
+
+/// Captions numbered in the order they are first seen.
+#[derive(Default)]
+pub struct CaptionIndex {
+    pub captions: Vec<String>,
+    ids: HashMap<String, usize>,
+}
+
+impl CaptionIndex {
+    /// The number of `caption`, new ones getting the next.
+    pub fn id(&mut self, caption: &str) -> usize {
+        if let Some(&i) = self.ids.get(caption) {
+            return i;
+        }
+        self.captions.push(caption.to_string());
+        self.ids.insert(caption.to_string(), self.captions.len() - 1);
+        self.captions.len() - 1
+    }
+}
+
 impl Shard {
     /// Reads a shard written by `moco dataset build`, checking its layout.
     pub fn load(path: &Path) -> Result<Shard, MotionError> {
