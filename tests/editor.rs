@@ -267,6 +267,44 @@ fn generate_with_tiny_models_keep_the_take_and_cancel_a_long_run() {
     assert!(h.state().messages.iter().any(|m| m.text.contains("cancelled")));
 }
 
+/// The Smoothing switch in the scene inspector: clicking it turns the low-pass off in
+/// the scene the worker gets, Ctrl+Z turns it back on at 6 Hz, and a project saved
+/// before the setting existed opens with it on.
+#[test]
+fn the_smoothing_switch_reaches_the_scene_and_undoes() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = harness(Editor::new(options(dir.path()), Playback::silent()));
+    h.run_steps(3);
+    assert_eq!(h.state().doc.to_scene().0.smoothing_hz, 6.0);
+    h.get_by_label("Smoothing").click();
+    h.run_steps(2);
+    assert_eq!(h.state().doc.settings.smoothing_hz, 0.0);
+    assert_eq!(h.state().doc.to_scene().0.smoothing_hz, 0.0);
+    h.key_press_modifiers(Modifiers::COMMAND, egui::Key::Z);
+    h.run_steps(2);
+    assert_eq!(h.state().doc.to_scene().0.smoothing_hz, 6.0);
+
+    // The same project written without the field, as an older build did.
+    let path = dir.path().join("old.moco");
+    assert!(h.state_mut().save_as(&path));
+    let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    json["settings"]
+        .as_object_mut()
+        .unwrap()
+        .remove("smoothing_hz")
+        .unwrap();
+    std::fs::write(&path, serde_json::to_string(&json).unwrap()).unwrap();
+    let mut other = Editor::new(options(dir.path()), Playback::silent());
+    other.open_path(&path);
+    assert_eq!(
+        other.path.as_deref(),
+        Some(path.as_path()),
+        "{:?}",
+        other.messages.last()
+    );
+    assert_eq!(other.doc.settings.smoothing_hz, 6.0);
+}
+
 #[test]
 fn corrupt_and_newer_project_files_are_reported_and_left_untouched() {
     let dir = tempfile::tempdir().unwrap();

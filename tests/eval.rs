@@ -173,6 +173,52 @@ fn jitter_rises_with_noise_on_a_real_clip() {
     }
 }
 
+/// The sampler's 6 Hz zero-lag low-pass (moco::motion::filter) on real clips: it takes
+/// 1 cm of frame noise back off and leaves the clean motion where it was.
+#[test]
+fn smoothing_takes_frame_noise_off_a_real_clip_and_keeps_the_clip() {
+    use moco::motion::filter::lowpass_zero_lag;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    let noise = Normal::new(0.0f32, 0.01).unwrap();
+    for clip in ["bandai_walk_normal.bvh", "bandai_bye_normal.bvh", "cmu_07_01_walk.bvh"] {
+        let clean = fixture_body(clip);
+        let real = jitter(&joints_of(&clean), FPS).unwrap();
+        let mut smoothed = clean.clone();
+        lowpass_zero_lag(&mut smoothed, BODY_DIM, 0..BODY_DIM, 6.0, FEATURE_FPS);
+        let (a, b) = (joints_of(&clean), joints_of(&smoothed));
+        let moved = a
+            .iter()
+            .zip(&b)
+            .flat_map(|(x, y)| x.iter().zip(y).map(|(p, q)| (*p - *q).length()))
+            .sum::<f32>()
+            / (24 * a.len()) as f32;
+        let mut noisy = clean.clone();
+        for f in noisy.chunks_exact_mut(BODY_DIM) {
+            for v in &mut f[136..205] {
+                *v += noise.sample(&mut rng);
+            }
+        }
+        let noisy_jitter = jitter(&joints_of(&noisy), FPS).unwrap();
+        lowpass_zero_lag(&mut noisy, BODY_DIM, 0..BODY_DIM, 6.0, FEATURE_FPS);
+        let cleaned = jitter(&joints_of(&noisy), FPS).unwrap();
+        eprintln!(
+            "{clip}: jitter real {real:.1}, noisy {noisy_jitter:.1}, noisy smoothed {cleaned:.1} m/s³; \
+             smoothing moved the clean clip {:.2} cm",
+            100.0 * moved
+        );
+        assert!(
+            noisy_jitter > 3.0 * real,
+            "{clip}: the noise must matter: {real} → {noisy_jitter}"
+        );
+        // White noise keeps its share below 6 Hz: ≈ 0.4 of its jerk with an ideal cut.
+        assert!(
+            cleaned < 0.4 * noisy_jitter,
+            "{clip}: smoothed noisy jitter {cleaned} vs noisy {noisy_jitter}"
+        );
+        assert!(moved < 0.01, "{clip}: the clean clip moved {moved} m");
+    }
+}
+
 #[test]
 fn l1div_is_zero_for_a_still_pose_and_grows_with_gesturing() {
     let bye = local_joints_of(&fixture_body("bandai_bye_normal.bvh"));

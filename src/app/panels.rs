@@ -707,6 +707,30 @@ impl Editor {
             ui.label("Path guidance");
             ui.checkbox(&mut s.trajectory_guidance, "L-BFGS");
             ui.end_row();
+            let l = ui.label("Smoothing");
+            ui.horizontal(|ui| {
+                let mut on = s.smoothing_hz > 0.0;
+                if ui.checkbox(&mut on, "").labelled_by(l.id).changed() {
+                    s.smoothing_hz = if on {
+                        crate::moco::scene::default_smoothing_hz()
+                    } else {
+                        0.0
+                    };
+                    finished = true;
+                }
+                if on {
+                    let r = ui
+                        .add(
+                            egui::DragValue::new(&mut s.smoothing_hz)
+                                .speed(0.05)
+                                .range(1.0..=9.5)
+                                .suffix(" Hz"),
+                        )
+                        .on_hover_text("Low-pass cut-off for the sampled body and fingers (zero-lag)");
+                    finished |= r.drag_stopped() || r.lost_focus();
+                }
+            });
+            ui.end_row();
         });
         if s != before {
             self.apply(Command::SetSettings(s), Some(0x5e7 ^ self.inspector_merge));

@@ -58,6 +58,10 @@ pub enum Command {
         steps: Option<usize>,
         #[arg(long, value_enum)]
         variant: Option<crate::moco::scene::Variant>,
+        /// Low-pass cut-off for the sampled body and fingers, in Hz (0: off; default: the
+        /// scene's, 6 unless it says otherwise).
+        #[arg(long)]
+        smoothing_hz: Option<f32>,
         /// Folder with t2m/, s2g/, t2v/, s2d/ checkpoints.
         #[arg(long, default_value = "models")]
         models: PathBuf,
@@ -362,6 +366,7 @@ pub fn run(cli: Cli) -> Result<()> {
             seed,
             steps,
             variant,
+            smoothing_hz,
             models,
             stick,
         }) => {
@@ -374,6 +379,10 @@ pub fn run(cli: Cli) -> Result<()> {
             }
             if let Some(v) = variant {
                 sc.variant = v;
+            }
+            if let Some(hz) = smoothing_hz {
+                sc.smoothing_hz = hz;
+                sc.validate().map_err(|e| anyhow::anyhow!("--smoothing-hz: {e}"))?;
             }
             crate::export::take::TakeFormat::from_path(&out)?;
             let t0 = std::time::Instant::now();

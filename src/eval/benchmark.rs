@@ -386,6 +386,9 @@ pub struct RunBenchmarkArgs {
     /// CPU threads for candle (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Override the scenes' low-pass cut-off (0: score the raw samples).
+    #[arg(long)]
+    pub smoothing_hz: Option<f32>,
 }
 
 /// Frames `[a, b)` of body features (`frames × 205`).
@@ -702,6 +705,9 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
             let mut scene = Scene::load(&dir.join(&it.scene)).map_err(|e| anyhow::anyhow!("{e}"))?;
             scene.steps = args.steps;
             scene.variant = variant;
+            if let Some(hz) = args.smoothing_hz {
+                scene.smoothing_hz = hz;
+            }
             let t0 = Instant::now();
             let g = generate(&scene, &models, &mut |_, _| {}, &cancel)
                 .map_err(|e| anyhow::anyhow!("{}: {e}", it.scene.display()))?;
@@ -749,6 +755,7 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
         "speech_secs": speech_secs,
         "motion_secs_per_variant": items.iter().map(|i| i.duration_secs as f64).sum::<f64>(),
         "steps": args.steps,
+        "smoothing_hz": args.smoothing_hz.map_or_else(|| "each scene's (default 6)".to_string(), |hz| hz.to_string()),
         "vad": manifest.vad,
         "model_trained_steps": model_steps,
         "evaluator": {

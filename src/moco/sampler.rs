@@ -28,8 +28,9 @@ use crate::model::checkpoint::Checkpoint;
 use crate::model::diffusion::{guided, Schedule};
 use crate::model::train::TRAJECTORY_SCALE;
 use crate::motion::features::{
-    apply_details, body_part_dims, decode_body, Placement, BODY_DIM, DETAIL_DIM, FEATURE_FPS,
+    apply_details, body_part_dims, decode_body, detail_layout, Placement, BODY_DIM, DETAIL_DIM, FEATURE_FPS,
 };
+use crate::motion::filter::lowpass_zero_lag;
 use crate::motion::Motion;
 
 /// Longest crop a denoiser sees (its training windows); longer spans are split.
@@ -741,7 +742,7 @@ pub fn generate(
         d_t = step(&d0, &d_t, DETAIL_DIM, &mut rng)?;
         progress(n_steps - i, n_steps);
     }
-    let mut g = finish(t2m, s2d, b0, d0, &prep, frames, resolved)?;
+    let mut g = finish(t2m, s2d, b0, d0, &prep, frames, resolved, scene.smoothing_hz)?;
     g.timings = vec![
         ("t2m", clock[0]),
         ("s2g", clock[1]),
@@ -751,7 +752,8 @@ pub fn generate(
     Ok(g)
 }
 
-/// Denormalises x̂0 and decodes it into a placed motion.
+/// Denormalises x̂0, low-passes body and fingers at `smoothing_hz` (0: off) and
+/// decodes it into a placed motion.
 #[allow(clippy::too_many_arguments)]
 fn finish(
     t2m: &Checkpoint,
@@ -761,8 +763,10 @@ fn finish(
     prep: &Prepared,
     frames: usize,
     assignment: Assignment,
+    smoothing_hz: f32,
 ) -> Result<Generated, MocoError> {
     t2m.stats.denormalize(&mut body);
+    lowpass_zero_lag(&mut body, BODY_DIM, 0..BODY_DIM, smoothing_hz, FEATURE_FPS);
     // A path that starts with the scene puts the character at its start, facing along it.
     let placement = match prep.paths.iter().find(|(a, _, _)| *a == 0) {
         Some((_, _, path)) => {
@@ -779,6 +783,14 @@ fn finish(
     match s2d {
         Some(s2d) => {
             s2d.stats.denormalize(&mut details);
+            // The face is left as sampled: lip motion is faster than body motion.
+            lowpass_zero_lag(
+                &mut details,
+                DETAIL_DIM,
+                detail_layout::FINGERS,
+                smoothing_hz,
+                FEATURE_FPS,
+            );
             apply_details(&mut motion, &details);
         }
         None => details.clear(),
@@ -802,6 +814,8 @@ fn combine_last(
     cancel: &AtomicBool,
 ) -> Result<Generated, MocoError> {
     let mut s = scene.clone();
+    // Smoothed once, after combining.
+    s.smoothing_hz = 0.0;
     let total = 2 * scene.steps;
     s.variant = Variant::TextOnly;
     let text = generate(&s, models, &mut |k, _| progress(k, total), cancel)?;
@@ -828,7 +842,16 @@ fn combine_last(
     if let Some(s2d) = models.s2d.as_ref() {
         s2d.stats.normalize(&mut details);
     }
-    finish(t2m, models.s2d.as_ref(), normed, details, &prep, frames, asg)
+    finish(
+        t2m,
+        models.s2d.as_ref(),
+        normed,
+        details,
+        &prep,
+        frames,
+        asg,
+        scene.smoothing_hz,
+    )
 }
 
 /// Root path of a generated motion, for trajectory metrics.

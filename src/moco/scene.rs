@@ -173,6 +173,11 @@ pub struct Scene {
     /// L-BFGS trajectory guidance (eq. 12).
     #[serde(default = "yes")]
     pub trajectory_guidance: bool,
+    /// Cut-off of the zero-lag low-pass (Butterworth, forwards and backwards) run over
+    /// the sampled body and finger features; 0 leaves the sample as the denoisers made
+    /// it. 6 Hz is the usual cut-off for cleaning captured body motion.
+    #[serde(default = "default_smoothing_hz")]
+    pub smoothing_hz: f32,
     pub conditions: Vec<SceneCondition>,
 }
 
@@ -184,6 +189,9 @@ fn default_overlap() -> f32 {
 }
 fn default_gamma() -> f32 {
     0.5
+}
+pub(crate) fn default_smoothing_hz() -> f32 {
+    6.0
 }
 fn yes() -> bool {
     true
@@ -204,6 +212,7 @@ impl Scene {
             gamma: default_gamma(),
             cfg: CfgWeights::default(),
             trajectory_guidance: true,
+            smoothing_hz: default_smoothing_hz(),
             conditions: Vec::new(),
         }
     }
@@ -243,6 +252,15 @@ impl Scene {
         }
         if self.steps == 0 || self.steps > 1000 {
             return Err(format!("steps {} must be between 1 and 1000", self.steps));
+        }
+        let nyquist = 0.5 * crate::motion::features::FEATURE_FPS;
+        if !(self.smoothing_hz.is_finite() && (self.smoothing_hz == 0.0 || (1.0..nyquist).contains(&self.smoothing_hz)))
+        {
+            return Err(format!(
+                "smoothing_hz {} must be 0 (off) or between 1 and {nyquist} (half the {} fps feature rate)",
+                self.smoothing_hz,
+                crate::motion::features::FEATURE_FPS
+            ));
         }
         if !(0.0..=1.0).contains(&self.gamma) {
             return Err(format!("gamma {} must be in [0, 1]", self.gamma));

@@ -88,6 +88,12 @@ pub struct TrainArgs {
     /// was, and everything else resumes with its optimiser state.
     #[arg(long)]
     pub film: bool,
+    /// Weight of the velocity term (MDM's L_vel): the squared error of x̂0's
+    /// frame-to-frame differences, on top of the plain x̂0 error. It penalises
+    /// frame-to-frame noise twice as hard as the plain loss does, which is what makes
+    /// a briefly trained model jittery. 0 trains on the plain loss alone.
+    #[arg(long, default_value_t = 1.0)]
+    pub velocity_loss: f64,
 }
 
 /// One training example: normalised target frames and its condition.
@@ -325,6 +331,8 @@ fn randn(shape: &[usize], rng: &mut ChaCha8Rng, dev: &Device) -> candle_core::Re
 }
 
 /// One diffusion training loss: noise a batch at random levels and score x̂0.
+/// The plain x̂0 loss and, when `velocity_weight > 0`, the velocity loss (both
+/// masked means per feature): what is optimised is `plain + velocity_weight · velocity`.
 fn diffusion_loss(
     model: &Denoiser,
     sched: &Schedule,
@@ -332,12 +340,44 @@ fn diffusion_loss(
     ts: &[usize],
     rng: &mut ChaCha8Rng,
     train: bool,
-) -> candle_core::Result<Tensor> {
+    velocity_weight: f64,
+) -> candle_core::Result<(Tensor, Option<Tensor>)> {
     let noise = randn(batch.x0.dims(), rng, batch.x0.device())?;
     let x_t = sched.q_sample(&batch.x0, ts, &noise)?;
     let timesteps: Vec<u32> = ts.iter().map(|&t| t as u32).collect();
     let pred = model.predict(&x_t, &timesteps, &batch.mask, &batch.cond, &batch.keep, train)?;
-    masked_mse(&pred, &batch.x0, &batch.mask)
+    let plain = masked_mse(&pred, &batch.x0, &batch.mask)?;
+    if velocity_weight <= 0.0 {
+        return Ok((plain, None));
+    }
+    Ok((plain, Some(velocity_mse(&pred, &batch.x0, &batch.mask)?)))
+}
+
+/// Squared error of the frame-to-frame differences of `pred` and `target`
+/// (`batch × frames × dim`), over pairs of frames that are both real.
+fn velocity_mse(pred: &Tensor, target: &Tensor, frame_mask: &Tensor) -> candle_core::Result<Tensor> {
+    let n = pred.dim(1)?;
+    if n < 2 {
+        return pred.zeros_like()?.sum_all();
+    }
+    let diff = |x: &Tensor| -> candle_core::Result<Tensor> { x.narrow(1, 1, n - 1)? - x.narrow(1, 0, n - 1)? };
+    let m = frame_mask.to_dtype(candle_core::DType::F32)?;
+    let pair_mask = (m.narrow(1, 1, n - 1)? * m.narrow(1, 0, n - 1)?)?;
+    masked_mse(&diff(pred)?, &diff(target)?, &pair_mask)
+}
+
+const CSV_HEADER: &str = "step,minutes,lr,train_loss,val_loss,grad_norm,val_loss_null_condition,train_velocity_loss";
+
+/// Names the columns a resumed run appends that an older `loss.csv` lacks.
+fn upgrade_csv_header(csv_path: &Path) -> Result<(), ModelError> {
+    let text = std::fs::read_to_string(csv_path).map_err(|e| ModelError::file(csv_path, e.to_string()))?;
+    let Some((first, rest)) = text.split_once('\n') else {
+        return Ok(());
+    };
+    if first.trim() == CSV_HEADER || !first.starts_with("step,") {
+        return Ok(());
+    }
+    std::fs::write(csv_path, format!("{CSV_HEADER}\n{rest}")).map_err(|e| ModelError::file(csv_path, e.to_string()))
 }
 
 /// Progress of a run, kept in `train_state.json`.
@@ -611,12 +651,11 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         .append(true)
         .open(&csv_path)
         .map_err(|e| ModelError::file(&csv_path, e.to_string()))?;
+    if state.step > 0 {
+        upgrade_csv_header(&csv_path)?;
+    }
     if state.step == 0 {
-        writeln!(
-            csv,
-            "step,minutes,lr,train_loss,val_loss,grad_norm,val_loss_null_condition"
-        )
-        .map_err(|e| ModelError::file(&csv_path, e.to_string()))?;
+        writeln!(csv, "{CSV_HEADER}").map_err(|e| ModelError::file(&csv_path, e.to_string()))?;
     }
     let bar = if args.quiet {
         indicatif::ProgressBar::hidden()
@@ -630,6 +669,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
     bar.set_position(state.step as u64);
     let minutes_before = state.minutes;
     let mut running = 0.0f64;
+    let mut running_vel = 0.0f64;
     let mut running_n = 0usize;
     let meta_for = |state: &TrainState| {
         CheckpointMeta {
@@ -695,7 +735,11 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
             .collect();
         let batch = collate(&examples, input_dim, cond_dim, token, &keep, &dev)?;
         let ts: Vec<usize> = (0..args.batch).map(|_| rng.random_range(0..sched.len())).collect();
-        let loss = diffusion_loss(&model, &sched, &batch, &ts, &mut rng, true)?;
+        let (plain, velocity) = diffusion_loss(&model, &sched, &batch, &ts, &mut rng, true, args.velocity_loss)?;
+        let loss = match &velocity {
+            Some(v) => (&plain + (v * args.velocity_loss)?)?,
+            None => plain.clone(),
+        };
         let grads = loss.backward()?;
         let lr = learning_rate(args, state.step);
         let grad_norm = opt.step(&grads, lr, 1.0)?;
@@ -706,8 +750,10 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
                 *e = ((&*e * decay)? + (var.as_tensor().detach() * (1.0 - decay))?)?.detach();
             }
         }
-        let l = loss.to_scalar::<f32>()? as f64;
-        running += l;
+        // The logged training loss stays the plain x̂0 loss, comparable across runs
+        // with and without the velocity term (which gets its own column).
+        running += plain.to_scalar::<f32>()? as f64;
+        running_vel += velocity.map(|v| v.to_scalar::<f32>()).transpose()?.unwrap_or(0.0) as f64;
         running_n += 1;
         state.step += 1;
         state.minutes = minutes_before + started.elapsed().as_secs_f64() / 60.0;
@@ -739,7 +785,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
             state.last_train = Some(train_loss);
             writeln!(
                 csv,
-                "{},{:.3},{:.6},{:.6},{},{:.4},{}",
+                "{},{:.3},{:.6},{:.6},{},{:.4},{},{:.6}",
                 state.step,
                 state.minutes,
                 lr,
@@ -747,18 +793,21 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
                 val_loss.map(|v| format!("{v:.6}")).unwrap_or_default(),
                 grad_norm,
                 val_null.map(|v| format!("{v:.6}")).unwrap_or_default(),
+                running_vel / running_n.max(1) as f64,
             )
             .map_err(|e| ModelError::file(&csv_path, e.to_string()))?;
             if args.quiet && val_loss.is_some() {
                 eprintln!(
-                    "step {} train {:.4} val {:.4} (null condition {:.4})",
+                    "step {} train {:.4} (velocity {:.4}) val {:.4} (null condition {:.4})",
                     state.step,
                     train_loss,
+                    running_vel / running_n.max(1) as f64,
                     val_loss.unwrap_or(f64::NAN),
                     val_null.unwrap_or(f64::NAN)
                 );
             }
             running = 0.0;
+            running_vel = 0.0;
             running_n = 0;
         }
         if state.step % args.checkpoint_every == 0 {
@@ -804,7 +853,7 @@ fn validate(
         let keep = vec![keep; chunk.len()];
         let batch = collate(&examples, input_dim, cond_dim, token, &keep, dev)?;
         let ts: Vec<usize> = chunk.iter().map(|&i| (i * 37) % sched.len()).collect();
-        let loss = diffusion_loss(model, sched, &batch, &ts, &mut rng, false)?;
+        let (loss, _) = diffusion_loss(model, sched, &batch, &ts, &mut rng, false, 0.0)?;
         total += loss.to_scalar::<f32>()? as f64 * chunk.len() as f64;
         count += chunk.len();
     }
@@ -841,5 +890,48 @@ fn write_plot(csv: &Path, png: &Path) {
     ];
     if let Err(e) = super::plot::plot_png(&series, png) {
         tracing::warn!("cannot write {}: {e}", png.display());
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A smooth target, and two predictions with the same plain error: an offset and
+    /// alternating frame noise. Only the noise costs velocity loss, and the last
+    /// (padding) frame does not count.
+    #[test]
+    fn velocity_loss_sees_frame_noise_but_not_an_offset() {
+        let dev = Device::Cpu;
+        let frames = 6;
+        let target: Vec<f32> = (0..frames).map(|f| (f as f32 * 0.3).sin()).collect();
+        let offset: Vec<f32> = target.iter().map(|v| v + 0.1).collect();
+        let noisy: Vec<f32> = target
+            .iter()
+            .enumerate()
+            .map(|(f, v)| if f % 2 == 0 { v + 0.1 } else { v - 0.1 })
+            .collect();
+        let t = |v: &[f32]| Tensor::from_vec(v.to_vec(), (1, frames, 1), &dev).unwrap();
+        let mut mask = vec![1.0f32; frames];
+        mask[frames - 1] = 0.0;
+        let mask = Tensor::from_vec(mask, (1, frames), &dev).unwrap();
+        let loss = |p: &[f32]| {
+            (
+                masked_mse(&t(p), &t(&target), &mask)
+                    .unwrap()
+                    .to_scalar::<f32>()
+                    .unwrap(),
+                velocity_mse(&t(p), &t(&target), &mask)
+                    .unwrap()
+                    .to_scalar::<f32>()
+                    .unwrap(),
+            )
+        };
+        let (plain_offset, vel_offset) = loss(&offset);
+        let (plain_noisy, vel_noisy) = loss(&noisy);
+        assert!((plain_offset - plain_noisy).abs() < 1e-6 && (plain_offset - 0.01).abs() < 1e-6);
+        assert!(vel_offset.abs() < 1e-9, "{vel_offset}");
+        // Each real pair of frames differs by 0.2 from the target's step: 0.04.
+        assert!((vel_noisy - 0.04).abs() < 1e-6, "{vel_noisy}");
     }
 }

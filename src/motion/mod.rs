@@ -4,6 +4,7 @@
 pub mod bvh;
 pub mod dataset;
 pub mod features;
+pub mod filter;
 pub mod npz;
 pub mod retarget;
 pub mod stats;

@@ -147,6 +147,9 @@ pub struct Settings {
     pub gamma: f32,
     pub cfg: CfgWeights,
     pub trajectory_guidance: bool,
+    /// Projects saved before smoothing existed get the scene default.
+    #[serde(default = "crate::moco::scene::default_smoothing_hz")]
+    pub smoothing_hz: f32,
 }
 
 impl Default for Settings {
@@ -168,6 +171,7 @@ impl Settings {
             gamma: s.gamma,
             cfg: s.cfg.clone(),
             trajectory_guidance: s.trajectory_guidance,
+            smoothing_hz: s.smoothing_hz,
         }
     }
 }
@@ -366,6 +370,7 @@ impl Project {
         scene.gamma = s.gamma;
         scene.cfg = s.cfg.clone();
         scene.trajectory_guidance = s.trajectory_guidance;
+        scene.smoothing_hz = s.smoothing_hz;
         let mut clips: Vec<&Clip> = self
             .tracks
             .iter()
