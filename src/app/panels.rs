@@ -726,7 +726,7 @@ impl Editor {
                                 .range(1.0..=9.5)
                                 .suffix(" Hz"),
                         )
-                        .on_hover_text("Low-pass cut-off for the sampled body and fingers (zero-lag)");
+                        .on_hover_text("Zero-lag low-pass of the body and fingers at every denoising step");
                     finished |= r.drag_stopped() || r.lost_focus();
                 }
             });

@@ -58,7 +58,7 @@ pub enum Command {
         steps: Option<usize>,
         #[arg(long, value_enum)]
         variant: Option<crate::moco::scene::Variant>,
-        /// Low-pass cut-off for the sampled body and fingers, in Hz (0: off; default: the
+        /// Cut-off of the low-pass run over x̂0 (body and fingers) at every step, in Hz (0: off; default: the
         /// scene's, 6 unless it says otherwise).
         #[arg(long)]
         smoothing_hz: Option<f32>,

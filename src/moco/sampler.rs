@@ -738,11 +738,25 @@ pub fn generate(
             };
             Ok(next.flatten_all()?.to_vec1::<f32>()?)
         };
+        // x̂0 is an estimate of clean motion, so it has no business jerking from frame to
+        // frame; taking that off at every step keeps the next steps from treating a
+        // mid-noise estimate's wobble as signal and building on it. Per-dimension
+        // normalisation is affine, so filtering normalised features is the same.
+        lowpass_zero_lag(&mut b0, BODY_DIM, 0..BODY_DIM, scene.smoothing_hz, FEATURE_FPS);
+        if s2d.is_some() {
+            lowpass_zero_lag(
+                &mut d0,
+                DETAIL_DIM,
+                detail_layout::FINGERS,
+                scene.smoothing_hz,
+                FEATURE_FPS,
+            );
+        }
         b_t = step(&b0, &b_t, BODY_DIM, &mut rng)?;
         d_t = step(&d0, &d_t, DETAIL_DIM, &mut rng)?;
         progress(n_steps - i, n_steps);
     }
-    let mut g = finish(t2m, s2d, b0, d0, &prep, frames, resolved, scene.smoothing_hz)?;
+    let mut g = finish(t2m, s2d, b0, d0, &prep, frames, resolved)?;
     g.timings = vec![
         ("t2m", clock[0]),
         ("s2g", clock[1]),
@@ -752,8 +766,7 @@ pub fn generate(
     Ok(g)
 }
 
-/// Denormalises x̂0, low-passes body and fingers at `smoothing_hz` (0: off) and
-/// decodes it into a placed motion.
+/// Denormalises x̂0 and decodes it into a placed motion.
 #[allow(clippy::too_many_arguments)]
 fn finish(
     t2m: &Checkpoint,
@@ -763,10 +776,8 @@ fn finish(
     prep: &Prepared,
     frames: usize,
     assignment: Assignment,
-    smoothing_hz: f32,
 ) -> Result<Generated, MocoError> {
     t2m.stats.denormalize(&mut body);
-    lowpass_zero_lag(&mut body, BODY_DIM, 0..BODY_DIM, smoothing_hz, FEATURE_FPS);
     // A path that starts with the scene puts the character at its start, facing along it.
     let placement = match prep.paths.iter().find(|(a, _, _)| *a == 0) {
         Some((_, _, path)) => {
@@ -783,14 +794,6 @@ fn finish(
     match s2d {
         Some(s2d) => {
             s2d.stats.denormalize(&mut details);
-            // The face is left as sampled: lip motion is faster than body motion.
-            lowpass_zero_lag(
-                &mut details,
-                DETAIL_DIM,
-                detail_layout::FINGERS,
-                smoothing_hz,
-                FEATURE_FPS,
-            );
             apply_details(&mut motion, &details);
         }
         None => details.clear(),
@@ -814,8 +817,6 @@ fn combine_last(
     cancel: &AtomicBool,
 ) -> Result<Generated, MocoError> {
     let mut s = scene.clone();
-    // Smoothed once, after combining.
-    s.smoothing_hz = 0.0;
     let total = 2 * scene.steps;
     s.variant = Variant::TextOnly;
     let text = generate(&s, models, &mut |k, _| progress(k, total), cancel)?;
@@ -842,16 +843,7 @@ fn combine_last(
     if let Some(s2d) = models.s2d.as_ref() {
         s2d.stats.normalize(&mut details);
     }
-    finish(
-        t2m,
-        models.s2d.as_ref(),
-        normed,
-        details,
-        &prep,
-        frames,
-        asg,
-        scene.smoothing_hz,
-    )
+    finish(t2m, models.s2d.as_ref(), normed, details, &prep, frames, asg)
 }
 
 /// Root path of a generated motion, for trajectory metrics.

@@ -174,8 +174,9 @@ pub struct Scene {
     #[serde(default = "yes")]
     pub trajectory_guidance: bool,
     /// Cut-off of the zero-lag low-pass (Butterworth, forwards and backwards) run over
-    /// the sampled body and finger features; 0 leaves the sample as the denoisers made
-    /// it. 6 Hz is the usual cut-off for cleaning captured body motion.
+    /// the body and finger features of x̂0 at every denoising step (the face is left as
+    /// sampled: lips move faster); 0 leaves x̂0 as the denoisers made it. 6 Hz is the
+    /// usual cut-off for cleaning captured body motion.
     #[serde(default = "default_smoothing_hz")]
     pub smoothing_hz: f32,
     pub conditions: Vec<SceneCondition>,
