@@ -204,3 +204,30 @@ fn lbfgs_guidance_brings_the_root_onto_the_path() {
         "guided {with} m vs unguided {without} m"
     );
 }
+
+/// `smoothing_hz` low-passes x̂0 at every step: on the same scene and seed, the tiny
+/// untrained models' noise-like motion loses most of its jerk (white noise keeps ≈ 0.4
+/// of it below 6 Hz at 20 fps), and the sample still covers the whole timeline.
+#[test]
+fn smoothing_takes_the_jerk_out_of_every_step() {
+    use moco::eval::metrics::{jitter, joints_of, FPS};
+    let dir = tempfile::tempdir().unwrap();
+    let m = tiny_models(dir.path());
+    let never = AtomicBool::new(false);
+    let mut s = mixed_scene();
+    s.smoothing_hz = 0.0;
+    let raw = generate(&s, &m, &mut |_, _| {}, &never).unwrap();
+    s.smoothing_hz = 6.0;
+    let smooth = generate(&s, &m, &mut |_, _| {}, &never).unwrap();
+    assert_eq!(raw.body.len(), smooth.body.len());
+    assert_eq!(smooth.motion.frame_count(), s.frames());
+    let (a, b) = (
+        jitter(&joints_of(&raw.body), FPS).unwrap(),
+        jitter(&joints_of(&smooth.body), FPS).unwrap(),
+    );
+    eprintln!("jitter raw {a:.0} m/s³, smoothed {b:.0}");
+    assert!(b < 0.5 * a, "raw {a} smoothed {b}");
+    s.smoothing_hz = 12.0;
+    let e = s.validate().unwrap_err();
+    assert!(e.contains("smoothing_hz 12"), "{e}");
+}
