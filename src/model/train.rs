@@ -94,6 +94,12 @@ pub struct TrainArgs {
     /// a briefly trained model jittery. 0 trains on the plain loss alone.
     #[arg(long, default_value_t = 1.0)]
     pub velocity_loss: f64,
+    /// S2G only: share of each batch drawn from sources without speech (e.g.
+    /// `--sources beat2,bandai`): their standing windows (mean root speed under 0.25 m/s,
+    /// the upper-body actions) are trained with the null condition, widening the
+    /// unconditional prior that speech guidance works from. Validation stays on speech.
+    #[arg(long, default_value_t = 0.25)]
+    pub silent_share: f64,
 }
 
 /// One training example: normalised target frames and its condition.
@@ -102,6 +108,20 @@ struct Example {
     cond: Vec<f32>,
     len: usize,
 }
+
+/// Mean planar speed of the root over raw body features (`frames × 205`), in m/s.
+fn mean_root_speed(body: &[f32]) -> f32 {
+    let frames = body.len() / BODY_DIM;
+    let total: f32 = body
+        .chunks_exact(BODY_DIM)
+        .map(|f| f[1].hypot(f[2]) * crate::motion::features::FEATURE_FPS)
+        .sum();
+    total / frames.max(1) as f32
+}
+
+/// Mean planar root speed below which an S2G window of a speechless source counts as
+/// standing (an upper-body action), in m/s.
+pub const STANDING_SPEED: f32 = 0.25;
 
 /// Windows and conditions for one model kind.
 pub struct TrainSet {
@@ -116,6 +136,12 @@ pub struct TrainSet {
     clip_captions: Vec<Vec<usize>>,
     caption_embs: Vec<Vec<f32>>,
     traj: Vec<f32>,
+    /// Indices into `windows` of speechless S2G windows (standing upper-body actions of
+    /// mocap without audio): trained with the null condition only, so they widen the
+    /// unconditional gesture prior that guidance starts from.
+    silent: Vec<usize>,
+    /// The other windows.
+    voiced: Vec<usize>,
 }
 
 impl TrainSet {
@@ -140,6 +166,8 @@ impl TrainSet {
             clip_captions: Vec::new(),
             caption_embs: Vec::new(),
             traj: Vec::new(),
+            silent: Vec::new(),
+            voiced: Vec::new(),
         };
         let mut caption_index = CaptionIndex::default();
         for shard in split_shards(dir, sources, split) {
@@ -148,6 +176,8 @@ impl TrainSet {
             let frame0 = set.targets.len() / input_dim;
             let clip0 = set.clip_captions.len();
             let frames = shard.body.len() / BODY_DIM;
+            let mut windows = shard.windows.clone();
+            let mut silent = false;
             match kind {
                 ModelKind::T2m => {
                     let mut b = shard.body.clone();
@@ -161,6 +191,20 @@ impl TrainSet {
                     stats.normalize(&mut v);
                     set.targets.extend(v);
                     set.traj.extend_from_slice(&shard.trajectory);
+                }
+                ModelKind::S2g if shard.audio.is_none() => {
+                    // Only as extra training data: validation stays on speech.
+                    if split != "train" {
+                        continue;
+                    }
+                    silent = true;
+                    windows.retain(|&(s, l, _)| {
+                        mean_root_speed(&shard.body[s * BODY_DIM..(s + l) * BODY_DIM]) < STANDING_SPEED
+                    });
+                    let mut t = shard.body.clone();
+                    stats.normalize(&mut t);
+                    set.targets.extend(t);
+                    set.seq_cond.extend(std::iter::repeat_n(0.0, frames * cond_dim));
                 }
                 ModelKind::S2g | ModelKind::S2d => {
                     let audio = shard.audio.as_ref().ok_or_else(|| {
@@ -187,8 +231,15 @@ impl TrainSet {
                 set.clip_captions
                     .push(clip.captions.iter().map(|c| caption_index.id(c)).collect());
             }
+            let first = set.windows.len();
             set.windows
-                .extend(shard.windows.iter().map(|&(s, l, c)| (s + frame0, l, c + clip0)));
+                .extend(windows.iter().map(|&(s, l, c)| (s + frame0, l, c + clip0)));
+            let added = first..set.windows.len();
+            if silent {
+                set.silent.extend(added);
+            } else {
+                set.voiced.extend(added);
+            }
         }
         if set.windows.is_empty() {
             return Err(ModelError::Invalid(format!(
@@ -211,6 +262,21 @@ impl TrainSet {
 
     pub fn is_empty(&self) -> bool {
         self.windows.is_empty()
+    }
+
+    /// Number of speechless (null-condition only) windows.
+    pub fn silent_len(&self) -> usize {
+        self.silent.len()
+    }
+
+    /// A random window: a speechless one with probability `silent_share` (when there
+    /// are any), otherwise one with its condition. Returns the index and whether it is
+    /// speechless.
+    fn pick(&self, silent_share: f64, rng: &mut ChaCha8Rng) -> (usize, bool) {
+        if !self.silent.is_empty() && (self.voiced.is_empty() || rng.random::<f64>() < silent_share) {
+            return (self.silent[rng.random_range(0..self.silent.len())], true);
+        }
+        (self.voiced[rng.random_range(0..self.voiced.len())], false)
     }
 
     /// Window `idx`, cropped at random to `max_frames`, with a random caption.
@@ -575,6 +641,14 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         vad.as_ref(),
     )?;
     let val_set = TrainSet::load(model_kind, &data, &sources, "val", &stats, text.as_ref(), vad.as_ref()).ok();
+    if train_set.silent_len() > 0 {
+        eprintln!(
+            "{} of {} training windows have no speech (standing, from {sources:?}): {:.0} % of each batch, null condition",
+            train_set.silent_len(),
+            train_set.len(),
+            100.0 * args.silent_share
+        );
+    }
 
     // Model: resume the config of an existing run, else defaults with overrides.
     let cfg_path = args.out.join("config.json");
@@ -719,14 +793,19 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         if deadline.is_some_and(|d| started.elapsed().as_secs_f64() > d) {
             break;
         }
-        let idx: Vec<usize> = (0..args.batch).map(|_| rng.random_range(0..train_set.len())).collect();
-        let examples: Vec<Example> = idx
-            .iter()
-            .map(|&i| train_set.example(i, args.max_frames, &mut rng))
+        let picks: Vec<(usize, bool)> = (0..args.batch)
+            .map(|_| train_set.pick(args.silent_share, &mut rng))
             .collect();
-        let keep: Vec<f32> = (0..args.batch)
-            .map(|_| {
-                if rng.random::<f32>() < config.cond_drop {
+        let examples: Vec<Example> = picks
+            .iter()
+            .map(|&(i, _)| train_set.example(i, args.max_frames, &mut rng))
+            .collect();
+        let keep: Vec<f32> = picks
+            .iter()
+            .map(|&(_, silent)| {
+                // Drawn for every example, so runs without speechless data draw as before.
+                let dropped = rng.random::<f32>() < config.cond_drop;
+                if dropped || silent {
                     0.0
                 } else {
                     1.0
@@ -896,6 +975,59 @@ fn write_plot(csv: &Path, png: &Path) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn fixture_body(name: &str) -> Vec<f32> {
+        let s = crate::body::Skeleton::rest();
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fixtures")
+            .join(name);
+        let m = crate::motion::retarget::load_bvh_motion(&path, &s)
+            .unwrap()
+            .resampled(crate::motion::features::FEATURE_FPS);
+        crate::motion::features::encode_body(&m, &s).0
+    }
+
+    /// Real Bandai clips: the wave goodbye stands (an S2G null-condition window), the
+    /// walk does not.
+    #[test]
+    fn standing_windows_are_told_from_walking_ones() {
+        let bye = mean_root_speed(&fixture_body("bandai_bye_normal.bvh"));
+        let walk = mean_root_speed(&fixture_body("bandai_walk_normal.bvh"));
+        assert!(
+            bye < STANDING_SPEED && walk > 2.0 * STANDING_SPEED,
+            "bye {bye} m/s, walk {walk} m/s"
+        );
+    }
+
+    /// Batches draw speechless windows at the asked share, and a set without any
+    /// draws exactly as before (window `i` for `random_range(0..len)`).
+    #[test]
+    fn picks_mix_speechless_windows_at_their_share() {
+        let mut set = TrainSet {
+            kind: ModelKind::S2g,
+            input_dim: BODY_DIM,
+            cond_dim: AUDIO_FEATURE_DIM,
+            windows: vec![(0, 1, 0); 10],
+            targets: Vec::new(),
+            seq_cond: Vec::new(),
+            clip_captions: Vec::new(),
+            caption_embs: Vec::new(),
+            traj: Vec::new(),
+            silent: Vec::new(),
+            voiced: (0..10).collect(),
+        };
+        let (mut a, mut b) = (ChaCha8Rng::seed_from_u64(4), ChaCha8Rng::seed_from_u64(4));
+        for _ in 0..50 {
+            assert_eq!(set.pick(0.25, &mut a), (b.random_range(0..10), false));
+        }
+        set.silent = (6..10).collect();
+        set.voiced = (0..6).collect();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let draws: Vec<(usize, bool)> = (0..4000).map(|_| set.pick(0.25, &mut rng)).collect();
+        let silent = draws.iter().filter(|d| d.1).count() as f64 / draws.len() as f64;
+        assert!((silent - 0.25).abs() < 0.03, "{silent}");
+        assert!(draws.iter().all(|&(i, s)| s == (i >= 6)));
+    }
 
     /// A smooth target, and two predictions with the same plain error: an offset and
     /// alternating frame noise. Only the noise costs velocity loss, and the last
