@@ -145,18 +145,9 @@ pub struct TrainSet {
 }
 
 impl TrainSet {
-    /// Loads the shards of `split` for `kind`.
-    pub fn load(
-        kind: ModelKind,
-        dir: &Path,
-        sources: &[String],
-        split: &str,
-        stats: &FeatureStats,
-        text: Option<&TextEncoder>,
-        vad: Option<&SileroVad>,
-    ) -> Result<TrainSet, ModelError> {
+    fn empty(kind: ModelKind) -> TrainSet {
         let (input_dim, cond_dim) = dims_of(kind);
-        let mut set = TrainSet {
+        TrainSet {
             kind,
             input_dim,
             cond_dim,
@@ -168,7 +159,21 @@ impl TrainSet {
             traj: Vec::new(),
             silent: Vec::new(),
             voiced: Vec::new(),
-        };
+        }
+    }
+
+    /// Loads the shards of `split` for `kind`.
+    pub fn load(
+        kind: ModelKind,
+        dir: &Path,
+        sources: &[String],
+        split: &str,
+        stats: &FeatureStats,
+        text: Option<&TextEncoder>,
+        vad: Option<&SileroVad>,
+    ) -> Result<TrainSet, ModelError> {
+        let (input_dim, cond_dim) = dims_of(kind);
+        let mut set = TrainSet::empty(kind);
         let mut caption_index = CaptionIndex::default();
         for shard in split_shards(dir, sources, split) {
             let shard = shard?;
@@ -1003,19 +1008,9 @@ mod tests {
     /// draws exactly as before (window `i` for `random_range(0..len)`).
     #[test]
     fn picks_mix_speechless_windows_at_their_share() {
-        let mut set = TrainSet {
-            kind: ModelKind::S2g,
-            input_dim: BODY_DIM,
-            cond_dim: AUDIO_FEATURE_DIM,
-            windows: vec![(0, 1, 0); 10],
-            targets: Vec::new(),
-            seq_cond: Vec::new(),
-            clip_captions: Vec::new(),
-            caption_embs: Vec::new(),
-            traj: Vec::new(),
-            silent: Vec::new(),
-            voiced: (0..10).collect(),
-        };
+        let mut set = TrainSet::empty(ModelKind::S2g);
+        set.windows = vec![(0, 1, 0); 10];
+        set.voiced = (0..10).collect();
         let (mut a, mut b) = (ChaCha8Rng::seed_from_u64(4), ChaCha8Rng::seed_from_u64(4));
         for _ in 0..50 {
             assert_eq!(set.pick(0.25, &mut a), (b.random_range(0..10), false));
