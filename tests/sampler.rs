@@ -199,6 +199,7 @@ fn lbfgs_guidance_brings_the_root_onto_the_path() {
     let with = error(&s);
     s.trajectory_guidance = false;
     let without = error(&s);
+    eprintln!("mean distance to the path: guided {with:.2e} m, unguided {without:.2} m");
     assert!(
         with < 0.1 && with < 0.25 * without,
         "guided {with} m vs unguided {without} m"

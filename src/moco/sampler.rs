@@ -678,6 +678,13 @@ pub fn generate(
         let crops: Vec<&Crop> = t2m_crops.iter().chain(s2g_crops.iter()).copied().collect();
         let preds: Vec<&Vec<f32>> = p_t2m.iter().chain(p_s2g.iter()).collect();
         b0 = assemble(frames, BODY_DIM, &crops, &preds, &body_dims);
+        // x̂0 is an estimate of clean motion, so it has no business jerking from frame to
+        // frame; taking that off at every step keeps the next steps from treating a
+        // mid-noise estimate's wobble as signal and building on it. Per-dimension
+        // normalisation is affine, so filtering normalised features is the same. The
+        // path's root velocities are smoothed before L-BFGS, which must have the last word
+        // on them for the root to stay on the path.
+        lowpass_zero_lag(&mut b0, BODY_DIM, 0..BODY_DIM, scene.smoothing_hz, FEATURE_FPS);
         // Trajectory: T2V's velocities (L-BFGS-guided) replace the root velocity dims.
         let tick = std::time::Instant::now();
         if let Some(t2v) = t2v {
@@ -690,6 +697,7 @@ pub fn generate(
             for (c, p) in traj_crops.iter().zip(preds) {
                 let mut v = p.clone();
                 t2v.stats.denormalize(&mut v);
+                lowpass_zero_lag(&mut v, 3, 0..3, scene.smoothing_hz, FEATURE_FPS);
                 let mut v = if scene.trajectory_guidance {
                     let prior: Vec<[f64; 3]> = v
                         .chunks_exact(3)
@@ -738,11 +746,6 @@ pub fn generate(
             };
             Ok(next.flatten_all()?.to_vec1::<f32>()?)
         };
-        // x̂0 is an estimate of clean motion, so it has no business jerking from frame to
-        // frame; taking that off at every step keeps the next steps from treating a
-        // mid-noise estimate's wobble as signal and building on it. Per-dimension
-        // normalisation is affine, so filtering normalised features is the same.
-        lowpass_zero_lag(&mut b0, BODY_DIM, 0..BODY_DIM, scene.smoothing_hz, FEATURE_FPS);
         if s2d.is_some() {
             lowpass_zero_lag(
                 &mut d0,
