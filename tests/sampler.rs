@@ -216,6 +216,10 @@ fn smoothing_takes_the_jerk_out_of_every_step() {
     let m = tiny_models(dir.path());
     let never = AtomicBool::new(false);
     let mut s = mixed_scene();
+    // Without the path: L-BFGS has the last word on the root velocities under a path
+    // (see the guidance test), and this is about what the denoisers make.
+    s.conditions
+        .retain(|c| !matches!(c.kind, ConditionKind::Trajectory { .. }));
     s.smoothing_hz = 0.0;
     let raw = generate(&s, &m, &mut |_, _| {}, &never).unwrap();
     s.smoothing_hz = 6.0;
