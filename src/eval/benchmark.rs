@@ -707,6 +707,7 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
             scene.variant = variant;
             if let Some(hz) = args.smoothing_hz {
                 scene.smoothing_hz = hz;
+                scene.validate().map_err(|e| anyhow::anyhow!("--smoothing-hz: {e}"))?;
             }
             let t0 = Instant::now();
             let g = generate(&scene, &models, &mut |_, _| {}, &cancel)

@@ -172,8 +172,8 @@ impl TrainSet {
         text: Option<&TextEncoder>,
         vad: Option<&SileroVad>,
     ) -> Result<TrainSet, ModelError> {
-        let (input_dim, cond_dim) = dims_of(kind);
         let mut set = TrainSet::empty(kind);
+        let (input_dim, cond_dim) = (set.input_dim, set.cond_dim);
         let mut caption_index = CaptionIndex::default();
         for shard in split_shards(dir, sources, split) {
             let shard = shard?;
@@ -401,9 +401,9 @@ fn randn(shape: &[usize], rng: &mut ChaCha8Rng, dev: &Device) -> candle_core::Re
     Tensor::from_vec(v, shape, dev)
 }
 
-/// One diffusion training loss: noise a batch at random levels and score x̂0.
-/// The plain x̂0 loss and, when `velocity_weight > 0`, the velocity loss (both
-/// masked means per feature): what is optimised is `plain + velocity_weight · velocity`.
+/// One diffusion training loss: noise a batch at random levels and score x̂0. Returns
+/// the plain x̂0 loss and, when `velocity_weight > 0`, the velocity loss (both masked
+/// means per feature); the caller optimises `plain + velocity_weight · velocity`.
 fn diffusion_loss(
     model: &Denoiser,
     sched: &Schedule,
@@ -866,6 +866,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         }
         if state.step % 10 == 0 || val_loss.is_some() {
             let train_loss = running / running_n.max(1) as f64;
+            let train_velocity = running_vel / running_n.max(1) as f64;
             state.last_train = Some(train_loss);
             writeln!(
                 csv,
@@ -877,7 +878,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
                 val_loss.map(|v| format!("{v:.6}")).unwrap_or_default(),
                 grad_norm,
                 val_null.map(|v| format!("{v:.6}")).unwrap_or_default(),
-                running_vel / running_n.max(1) as f64,
+                train_velocity,
             )
             .map_err(|e| ModelError::file(&csv_path, e.to_string()))?;
             if args.quiet && val_loss.is_some() {
@@ -885,7 +886,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
                     "step {} train {:.4} (velocity {:.4}) val {:.4} (null condition {:.4})",
                     state.step,
                     train_loss,
-                    running_vel / running_n.max(1) as f64,
+                    train_velocity,
                     val_loss.unwrap_or(f64::NAN),
                     val_null.unwrap_or(f64::NAN)
                 );
