@@ -329,6 +329,91 @@ impl Editor {
                 let points = vec![[0.0, 0.0], [0.0, 1.5], [0.0, 3.0]];
                 self.add_trajectory_clip(Some(track), points, secs, secs + 3.0);
             }
+            TrackKind::Waypoint => {
+                // Where the take's root is then (the origin without a take); edit it in
+                // the inspector.
+                let root = self.take_root_at(secs).unwrap_or([0.0, 0.0, 0.0]);
+                let content = ClipContent::Waypoint {
+                    position: [root[0], root[1]],
+                    heading_deg: None,
+                };
+                self.add_constraint_clip(Some(track), content, secs, vec![]);
+            }
+            TrackKind::Keyframe => self.pin_pose_at(secs, Some(track)),
+            TrackKind::Effector => {
+                let joint = crate::moco::scene::Effector::RightWrist;
+                let position = self.take_joint_at(secs, joint.joint()).unwrap_or([0.3, -0.3, 1.2]);
+                self.add_constraint_clip(Some(track), ClipContent::Effector { joint, position }, secs, vec![]);
+            }
+        }
+    }
+
+    /// The active take's frame at `secs` (clamped to it).
+    fn take_frame_at(&self, secs: f32) -> Option<(std::sync::Arc<crate::motion::Motion>, usize)> {
+        let take = self.doc.active_take()?;
+        let n = take.motion.frame_count();
+        if n == 0 {
+            return None;
+        }
+        let f = ((secs * take.motion.fps).round().max(0.0) as usize).min(n - 1);
+        Some((take.motion.clone(), f))
+    }
+
+    fn take_root_at(&self, secs: f32) -> Option<[f32; 3]> {
+        let (m, f) = self.take_frame_at(secs)?;
+        Some(m.root_translation[f].to_array())
+    }
+
+    fn take_joint_at(&self, secs: f32, joint: usize) -> Option<[f32; 3]> {
+        let (m, f) = self.take_frame_at(secs)?;
+        let pose = crate::motion::ik::frame_pose(&m, &crate::body::Skeleton::rest(), f);
+        Some(pose.positions[joint].to_array())
+    }
+
+    /// "Pin pose at playhead": the active take's pose at `secs` as a key (all parts; tick
+    /// parts in the inspector to key fewer).
+    pub fn pin_pose_at(&mut self, secs: f32, track: Option<TrackId>) {
+        let Some((m, f)) = self.take_frame_at(secs) else {
+            return self.error("Pin pose needs a take: generate one first, then pin a frame of it.".to_string());
+        };
+        let (rotations, root) = crate::moco::keys::pose_of_frame(&m, f);
+        let at = f as f32 / m.fps;
+        self.add_constraint_clip(
+            track,
+            ClipContent::Pose {
+                rotations,
+                root: Some(root),
+            },
+            at,
+            vec![],
+        );
+    }
+
+    /// Adds a waypoint, key or target at `secs` (one frame long) and selects it.
+    pub fn add_constraint_clip(&mut self, track: Option<TrackId>, content: ClipContent, secs: f32, parts: Vec<crate::body::BodyPart>) {
+        let kind = content.track_kind();
+        let track = match track.or_else(|| self.first_track(kind)) {
+            Some(t) => t,
+            None => {
+                self.add_track(kind);
+                match self.first_track(kind) {
+                    Some(t) => t,
+                    None => return,
+                }
+            }
+        };
+        let id = ClipId(self.doc.fresh_id());
+        let start = secs.clamp(0.0, self.doc.settings.duration_secs);
+        let clip = Clip {
+            id,
+            start_secs: start,
+            end_secs: start,
+            parts,
+            cfg: None,
+            content,
+        };
+        if self.apply(Command::AddClips(vec![(track, clip)]), None) {
+            self.selection = [id].into();
         }
     }
 

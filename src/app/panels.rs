@@ -558,8 +558,43 @@ impl Editor {
                         ui.label(format!("{} points, {}", points.len(), c.content.label()));
                         ui.weak("Draw or edit the path in the viewport.");
                     }
+                    ClipContent::Waypoint { position, heading_deg } => {
+                        finished |= metres_ui(ui, "x", &mut position[0]);
+                        finished |= metres_ui(ui, "y", &mut position[1]);
+                        ui.horizontal(|ui| {
+                            let mut on = heading_deg.is_some();
+                            if ui.checkbox(&mut on, "Facing").changed() {
+                                *heading_deg = on.then_some(0.0);
+                                finished = true;
+                            }
+                            if let Some(h) = heading_deg {
+                                let r = ui.add(egui::DragValue::new(h).speed(1.0).range(-360.0..=360.0).suffix("°"));
+                                finished |= r.drag_stopped() || r.lost_focus();
+                            }
+                        });
+                        ui.weak("The character's pelvis passes over this floor point from Start to End.");
+                    }
+                    ClipContent::Pose { root, .. } => {
+                        ui.label(match root {
+                            Some(r) => format!("Pinned pose, pelvis at ({:.2}, {:.2}, {:.2}) m", r[0], r[1], r[2]),
+                            None => "Pinned pose (keeps the take's placement)".into(),
+                        });
+                        ui.weak("Tick the parts to keep below (none = the whole body); the root is pinned with the legs.");
+                    }
+                    ClipContent::Effector { joint, position } => {
+                        egui::ComboBox::from_label("Joint")
+                            .selected_text(joint.name().replace('_', " "))
+                            .show_ui(ui, |ui| {
+                                for j in crate::moco::scene::Effector::ALL {
+                                    finished |= ui.selectable_value(joint, j, j.name().replace('_', " ")).changed();
+                                }
+                            });
+                        finished |= metres_ui(ui, "x", &mut position[0]);
+                        finished |= metres_ui(ui, "y", &mut position[1]);
+                        finished |= metres_ui(ui, "z", &mut position[2]);
+                    }
                 }
-                if kind != TrackKind::Trajectory {
+                if kind == TrackKind::Keyframe || !(kind == TrackKind::Trajectory || kind.is_constraint()) {
                     ui.separator();
                     ui.label("Drives (none ticked = the paper's defaults)");
                     ui.horizontal_wrapped(|ui| {
@@ -885,4 +920,16 @@ pub fn apply_actions(editor: &mut Editor, actions: Vec<Action>) {
     for a in actions {
         editor.handle(a);
     }
+}
+
+/// A metres field; true when an edit finished.
+fn metres_ui(ui: &mut egui::Ui, label: &str, v: &mut f32) -> bool {
+    ui.horizontal(|ui| {
+        let l = ui.label(label);
+        let r = ui
+            .add(egui::DragValue::new(v).speed(0.01).range(-100.0..=100.0).suffix(" m"))
+            .labelled_by(l.id);
+        r.drag_stopped() || r.lost_focus()
+    })
+    .inner
 }

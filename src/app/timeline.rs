@@ -102,6 +102,9 @@ pub fn clip_color(id: ClipId, kind: TrackKind) -> Color32 {
         TrackKind::Text => [0.30, 0.48, 0.85],
         TrackKind::Audio => [0.25, 0.68, 0.42],
         TrackKind::Trajectory => [0.88, 0.58, 0.20],
+        TrackKind::Waypoint => [0.80, 0.35, 0.55],
+        TrackKind::Keyframe => [0.62, 0.45, 0.90],
+        TrackKind::Effector => [0.85, 0.30, 0.30],
     };
     // A small lightness change per clip keeps neighbouring clips apart.
     let k = ((id.0.wrapping_mul(2654435761) >> 8) % 5) as f32 / 4.0 - 0.5;

@@ -9,4 +9,4 @@ pub mod skeleton;
 pub mod smplx;
 
 pub use fk::{forward_kinematics, Pose};
-pub use skeleton::{BodyPart, Skeleton, JOINT_COUNT, JOINT_NAMES, PARENTS};
+pub use skeleton::{joint, BodyPart, Skeleton, BODY_JOINT_COUNT, JOINT_COUNT, JOINT_NAMES, PARENTS};

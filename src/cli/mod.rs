@@ -157,7 +157,9 @@ pub enum EvalCommand {
         #[arg(long)]
         data: Option<PathBuf>,
     },
-    /// Trajectory errors (the paper's Table 4) over random paths, with and without L-BFGS.
+    /// Trajectory errors (the paper's Table 4) over random paths, with and without the
+    /// root solve; with `--suites`, world-space control: long and late paths, a loop and
+    /// a figure-8, waypoints, pose keys and targets, speech alone, feet before/after.
     Trajectory {
         #[arg(long, default_value = "models")]
         models: PathBuf,
@@ -167,6 +169,13 @@ pub enum EvalCommand {
         steps: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Comma-separated: table4, paths6, paths12, paths30, late, loop, figure8,
+        /// waypoints, keys, speech (or `all`).
+        #[arg(long, default_value = "table4", value_delimiter = ',')]
+        suites: Vec<String>,
+        /// Speech for the `speech` suite.
+        #[arg(long, default_value = "tests/fixtures/beat2_scott_20s.wav")]
+        audio: PathBuf,
     },
     /// Text + speech: legs near text-only, arm energy following the speech.
     Compose {
@@ -450,7 +459,35 @@ pub fn run(cli: Cli) -> Result<()> {
                     paths,
                     steps,
                     seed,
-                } => crate::eval::checks::eval_trajectory(&models, paths, steps, seed)?,
+                    suites,
+                    audio,
+                } => {
+                    let mut suites = suites;
+                    if suites.iter().any(|s| s == "all") {
+                        suites = std::iter::once("table4")
+                            .chain(crate::eval::control::SUITES)
+                            .map(String::from)
+                            .collect();
+                    }
+                    let mut out = serde_json::Map::new();
+                    if suites.iter().any(|s| s == "table4") {
+                        out.insert(
+                            "table4".into(),
+                            crate::eval::checks::eval_trajectory(&models, paths, steps, seed)?,
+                        );
+                    }
+                    let rest: Vec<String> = suites.into_iter().filter(|s| s != "table4").collect();
+                    if !rest.is_empty() {
+                        out.insert(
+                            "control".into(),
+                            crate::eval::control::eval_control(&models, &rest, paths, steps, seed, &audio)?,
+                        );
+                    }
+                    match out.len() {
+                        1 => out.into_iter().next().map(|(_, v)| v).unwrap_or_default(),
+                        _ => serde_json::Value::Object(out),
+                    }
+                }
                 EvalCommand::Compose {
                     models,
                     audio,

@@ -3,5 +3,6 @@
 pub mod bench;
 pub mod benchmark;
 pub mod checks;
+pub mod control;
 pub mod metrics;
 pub mod table;

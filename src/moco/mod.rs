@@ -1,6 +1,9 @@
 //! MOCO: one coherent motion for a whole timeline of text, speech and trajectory
 //! conditions (paper §3.3–3.4, appendix B).
 
+pub mod control;
+pub mod keys;
+pub mod root_solve;
 pub mod sampler;
 pub mod scene;
 pub mod timeline;

@@ -17,9 +17,10 @@ use rand_distr::{Distribution, StandardNormal};
 
 use super::scene::{ConditionKind, Scene, StepRule, Transition, Variant};
 use super::timeline::{frame_span, resolve, Assignment, Modalities, Owner, BODY_PARTS};
-use super::trajectory::{canonical_path, guide_velocities, integrate, resample_path};
+use super::control::Control;
+use super::trajectory::{canonical_path, integrate, resample_path};
 use super::MocoError;
-use crate::body::rotation::wrap_angle;
+use crate::body::Skeleton;
 use crate::encode::audio::{analyze, load_audio, AudioClip};
 use crate::encode::text::TextEncoder;
 use crate::encode::vad::SileroVad;
@@ -28,7 +29,7 @@ use crate::model::checkpoint::Checkpoint;
 use crate::model::diffusion::{guided, Schedule};
 use crate::model::train::TRAJECTORY_SCALE;
 use crate::motion::features::{
-    apply_details, body_part_dims, decode_body, detail_layout, Placement, BODY_DIM, DETAIL_DIM, FEATURE_FPS,
+    apply_details, body_part_dims, decode_body, detail_layout, encode_body_on_ground, BODY_DIM, DETAIL_DIM, FEATURE_FPS,
 };
 use crate::motion::filter::lowpass_zero_lag;
 use crate::motion::Motion;
@@ -200,6 +201,8 @@ fn prepare(scene: &Scene, models: &Models, frames: usize) -> Result<Prepared, Mo
                 p.audio.insert(i, f);
             }
             ConditionKind::Trajectory { points } => p.paths.push((a, b, resample_path(points, b - a))),
+            // Constraints act on x̂0 and the result (`control`), not through a denoiser.
+            ConditionKind::Waypoint { .. } | ConditionKind::Pose { .. } | ConditionKind::Effector { .. } => {}
         }
     }
     Ok(p)
@@ -539,7 +542,10 @@ pub fn generate(
                         }
                         (CropCond::Sequence(seq), c.cfg.unwrap_or(scene.cfg.audio))
                     }
-                    ConditionKind::Trajectory { .. } => (CropCond::None, 1.0),
+                    ConditionKind::Trajectory { .. }
+                    | ConditionKind::Waypoint { .. }
+                    | ConditionKind::Pose { .. }
+                    | ConditionKind::Effector { .. } => (CropCond::None, 1.0),
                 }
             }
         }
@@ -613,7 +619,6 @@ pub fn generate(
     struct TrajCrop {
         a: usize,
         b: usize,
-        target: Vec<[f64; 2]>,
         cond: Vec<f32>,
         weight: Vec<f32>,
         cfg: f32,
@@ -626,7 +631,6 @@ pub fn generate(
             traj_crops.push(TrajCrop {
                 a,
                 b,
-                target: canon.iter().map(|p| [p.x as f64, p.y as f64]).collect(),
                 cond: canon
                     .iter()
                     .flat_map(|p| [p.x / TRAJECTORY_SCALE, p.y / TRAJECTORY_SCALE])
@@ -636,6 +640,8 @@ pub fn generate(
             });
         }
     }
+    let skeleton = Skeleton::rest();
+    let control = Control::new(scene, &prep.paths, &resolve(scene, modalities));
     let mut rng = ChaCha8Rng::seed_from_u64(scene.seed);
     let sched = Schedule::cosine(t2m.model.config.diffusion_steps).respaced(scene.steps);
     let n_steps = sched.len();
@@ -698,18 +704,6 @@ pub fn generate(
                 let mut v = p.clone();
                 t2v.stats.denormalize(&mut v);
                 lowpass_zero_lag(&mut v, 3, 0..3, scene.smoothing_hz, FEATURE_FPS);
-                let mut v = if scene.trajectory_guidance {
-                    let prior: Vec<[f64; 3]> = v
-                        .chunks_exact(3)
-                        .map(|x| [x[0] as f64, x[1] as f64, x[2] as f64])
-                        .collect();
-                    guide_velocities(&prior, &c.target, 200)
-                        .iter()
-                        .flat_map(|x| [x[0] as f32, x[1] as f32, x[2] as f32])
-                        .collect()
-                } else {
-                    v
-                };
                 t2v.stats.normalize(&mut v);
                 for (k, f) in (c.a..c.b).enumerate() {
                     for d in 0..3 {
@@ -726,6 +720,9 @@ pub fn generate(
                 }
             }
         }
+        // The whole take's root in the world (paths where drawn, waypoints, standing
+        // still where nothing says move) and the pose keys, on this step's x̂0.
+        control.apply_step(&mut b0, &t2m.stats, &skeleton);
         clock[2] += tick.elapsed().as_secs_f64();
         let tick = std::time::Instant::now();
         if let Some(s2d) = s2d {
@@ -759,7 +756,7 @@ pub fn generate(
         d_t = step(&d0, &d_t, DETAIL_DIM, &mut rng)?;
         progress(n_steps - i, n_steps);
     }
-    let mut g = finish(t2m, s2d, b0, d0, &prep, frames, resolved)?;
+    let mut g = finish(scene, t2m, s2d, b0, d0, &control, frames, resolved)?;
     g.timings = vec![
         ("t2m", clock[0]),
         ("s2g", clock[1]),
@@ -772,28 +769,27 @@ pub fn generate(
 /// Denormalises x̂0 and decodes it into a placed motion.
 #[allow(clippy::too_many_arguments)]
 fn finish(
+    scene: &Scene,
     t2m: &Checkpoint,
     s2d: Option<&Checkpoint>,
     mut body: Vec<f32>,
     mut details: Vec<f32>,
-    prep: &Prepared,
+    control: &Control,
     frames: usize,
     assignment: Assignment,
 ) -> Result<Generated, MocoError> {
     t2m.stats.denormalize(&mut body);
-    // A path that starts with the scene puts the character at its start, facing along it.
-    let placement = match prep.paths.iter().find(|(a, _, _)| *a == 0) {
-        Some((_, _, path)) => {
-            let (_, start, yaw) = canonical_path(path);
-            Placement {
-                xy: start,
-                yaw: wrap_angle(yaw),
-                ground_z: 0.0,
-            }
+    let mut motion = decode_body(&body, FEATURE_FPS, control.placement);
+    if control.edits_result() {
+        // Planted feet, keys and targets act on the skeleton's rotations; the features
+        // are re-read from the result so metrics see what is exported.
+        let skeleton = Skeleton::rest();
+        let cleanup = control.finish(&mut motion, &skeleton, &|i| scene.conditions[i].label(i))?;
+        if let Some(r) = cleanup {
+            tracing::debug!("feet planted on {:?} frames, pelvis lowered ≤ {:.3} m", r.planted_frames, r.max_pelvis_drop_m);
         }
-        None => Placement::default(),
-    };
-    let mut motion = decode_body(&body, FEATURE_FPS, placement);
+        body = encode_body_on_ground(&motion, &skeleton, Some(0.0)).0;
+    }
     match s2d {
         Some(s2d) => {
             s2d.stats.denormalize(&mut details);
@@ -846,7 +842,9 @@ fn combine_last(
     if let Some(s2d) = models.s2d.as_ref() {
         s2d.stats.normalize(&mut details);
     }
-    finish(t2m, models.s2d.as_ref(), normed, details, &prep, frames, asg)
+    // The parts sampled apart were each finished already; only the placement is needed.
+    let control = Control::new(scene, &prep.paths, &asg).placement_only();
+    finish(scene, t2m, models.s2d.as_ref(), normed, details, &control, frames, asg)
 }
 
 /// Root path of a generated motion, for trajectory metrics.

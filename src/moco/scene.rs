@@ -1,5 +1,5 @@
 //! A scene: conditions on a timeline and the sampler's settings, as JSON (schema
-//! version 1, documented in README.md).
+//! version 2, documented in README.md; version 1 files read unchanged).
 
 use std::path::{Path, PathBuf};
 
@@ -8,8 +8,50 @@ use serde::{Deserialize, Serialize};
 use super::MocoError;
 use crate::body::BodyPart;
 
-/// Current scene schema version.
-pub const SCENE_VERSION: u32 = 1;
+/// Current scene schema version (2 added waypoints, pose keys, effector targets and the
+/// foot clean-up switch; version 1 files mean the same as before).
+pub const SCENE_VERSION: u32 = 2;
+
+/// Largest floor coordinate a path, waypoint or target may have (metres): a scene is a
+/// stage, not a map, and the solve's arithmetic stays exact well inside it.
+pub const MAX_COORDINATE_M: f32 = 10_000.0;
+
+/// Joints an effector target can pull: wrists and feet.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Effector {
+    LeftWrist,
+    RightWrist,
+    LeftAnkle,
+    RightAnkle,
+}
+
+impl Effector {
+    pub const ALL: [Effector; 4] = [
+        Effector::LeftWrist,
+        Effector::RightWrist,
+        Effector::LeftAnkle,
+        Effector::RightAnkle,
+    ];
+    /// The SMPL-X joint it names.
+    pub fn joint(self) -> usize {
+        use crate::body::joint;
+        match self {
+            Effector::LeftWrist => joint::LEFT_WRIST,
+            Effector::RightWrist => joint::RIGHT_WRIST,
+            Effector::LeftAnkle => joint::LEFT_ANKLE,
+            Effector::RightAnkle => joint::RIGHT_ANKLE,
+        }
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            Effector::LeftWrist => "left_wrist",
+            Effector::RightWrist => "right_wrist",
+            Effector::LeftAnkle => "left_ankle",
+            Effector::RightAnkle => "right_ankle",
+        }
+    }
+}
 
 /// What a condition is.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -28,6 +70,41 @@ pub enum ConditionKind {
     },
     /// A walk path on the floor, metres (T2V); resampled over the condition's span.
     Trajectory { points: Vec<[f32; 2]> },
+    /// Be at a floor point (pelvis, world metres) from `start_secs` to `end_secs` (equal
+    /// for one frame), facing `heading_deg` when given (0 faces −Y, counter-clockwise).
+    Waypoint {
+        position: [f32; 2],
+        #[serde(default)]
+        heading_deg: Option<f32>,
+    },
+    /// A pose keyframe at `start_secs`: the parent-relative rotations (quaternions
+    /// x, y, z, w) of the 22 body joints, of which the condition's `parts` (all when
+    /// empty) are kept; `root` (pelvis world position, metres) places the body when the
+    /// legs are keyed. Either inline, or read from frame `frame_idx` of a BVH/npz `file`
+    /// (relative to the scene) when the scene is loaded.
+    Pose {
+        #[serde(default, skip_serializing_if = "Vec::is_empty")]
+        rotations: Vec<[f32; 4]>,
+        #[serde(default)]
+        root: Option<[f32; 3]>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        file: Option<PathBuf>,
+        #[serde(default)]
+        frame_idx: usize,
+    },
+    /// A wrist or ankle at a world position (metres, Z up) from `start_secs` to
+    /// `end_secs` (equal for one frame).
+    Effector { joint: Effector, position: [f32; 3] },
+}
+
+impl ConditionKind {
+    /// Constraints hold at instants or spans and may be a single frame long.
+    pub fn is_constraint(&self) -> bool {
+        matches!(
+            self,
+            ConditionKind::Waypoint { .. } | ConditionKind::Pose { .. } | ConditionKind::Effector { .. }
+        )
+    }
 }
 
 fn one() -> f32 {
@@ -84,6 +161,11 @@ impl SceneCondition {
             ConditionKind::Trajectory { points } => {
                 format!("condition {index} (trajectory of {} points)", points.len())
             }
+            ConditionKind::Waypoint { position, .. } => {
+                format!("condition {index} (waypoint at {:?})", position)
+            }
+            ConditionKind::Pose { .. } => format!("condition {index} (pose key at {} s)", self.start_secs),
+            ConditionKind::Effector { joint, .. } => format!("condition {index} ({} target)", joint.name()),
         }
     }
 }
@@ -179,6 +261,10 @@ pub struct Scene {
     /// usual cut-off for cleaning captured body motion.
     #[serde(default = "default_smoothing_hz")]
     pub smoothing_hz: f32,
+    /// Plant the feet after sampling: contacts detected, each planted foot locked where
+    /// it landed and the legs solved with two-bone IK (on unless switched off).
+    #[serde(default = "yes")]
+    pub foot_cleanup: bool,
     pub conditions: Vec<SceneCondition>,
 }
 
@@ -194,8 +280,12 @@ fn default_gamma() -> f32 {
 pub(crate) fn default_smoothing_hz() -> f32 {
     6.0
 }
-fn yes() -> bool {
+pub(crate) fn yes() -> bool {
     true
+}
+
+fn within_stage(p: &[f32; 2]) -> bool {
+    p[0].abs() <= MAX_COORDINATE_M && p[1].abs() <= MAX_COORDINATE_M
 }
 
 impl Scene {
@@ -214,6 +304,7 @@ impl Scene {
             cfg: CfgWeights::default(),
             trajectory_guidance: true,
             smoothing_hz: default_smoothing_hz(),
+            foot_cleanup: true,
             conditions: Vec::new(),
         }
     }
@@ -225,9 +316,30 @@ impl Scene {
             serde_json::from_str(&text).map_err(|e| MocoError::Scene(format!("{}: {e}", path.display())))?;
         let base = path.parent().unwrap_or(Path::new("."));
         for c in &mut scene.conditions {
-            if let ConditionKind::Audio { file, .. } = &mut c.kind {
-                if file.is_relative() {
-                    *file = base.join(&*file);
+            match &mut c.kind {
+                ConditionKind::Audio { file, .. } | ConditionKind::Pose { file: Some(file), .. } => {
+                    if file.is_relative() {
+                        *file = base.join(&*file);
+                    }
+                }
+                _ => {}
+            }
+        }
+        for (i, c) in scene.conditions.iter_mut().enumerate() {
+            let label = c.label(i);
+            if let ConditionKind::Pose {
+                rotations,
+                root,
+                file: file @ Some(_),
+                frame_idx,
+            } = &mut c.kind
+            {
+                let Some(src) = file.take() else { continue };
+                let (r, t) = super::keys::pose_from_file(&src, *frame_idx)
+                    .map_err(|e| MocoError::Scene(format!("{}: {label}: {e}", path.display())))?;
+                *rotations = r;
+                if root.is_none() {
+                    *root = Some(t);
                 }
             }
         }
@@ -271,7 +383,8 @@ impl Scene {
             if !(c.start_secs.is_finite() && c.end_secs.is_finite()) {
                 return Err(format!("{label}: start/end must be numbers"));
             }
-            if c.end_secs <= c.start_secs {
+            let point = c.kind.is_constraint();
+            if c.end_secs < c.start_secs || (!point && c.end_secs == c.start_secs) {
                 return Err(format!(
                     "{label}: ends at {} s, not after its start {} s",
                     c.end_secs, c.start_secs
@@ -283,7 +396,7 @@ impl Scene {
                     c.start_secs, c.end_secs, self.duration_secs
                 ));
             }
-            if c.end_secs - c.start_secs < 0.05 {
+            if !point && c.end_secs - c.start_secs < 0.05 {
                 return Err(format!("{label}: shorter than one frame (50 ms)"));
             }
             if let Some(w) = c.cfg {
@@ -314,8 +427,71 @@ impl Scene {
                     if points.iter().any(|p| !(p[0].is_finite() && p[1].is_finite())) {
                         return Err(format!("{label}: the path has a NaN or infinite point"));
                     }
+                    if let Some(k) = points.iter().position(|p| !within_stage(p)) {
+                        return Err(format!(
+                            "{label}: point {k} {:?} is farther than {MAX_COORDINATE_M} m from the origin: draw the path on the stage",
+                            points[k]
+                        ));
+                    }
+                    if points.len() > 100_000 {
+                        return Err(format!("{label}: {} points; at most 100000", points.len()));
+                    }
                     if !c.parts.is_empty() {
                         return Err(format!("{label}: a trajectory drives the root; it takes no parts"));
+                    }
+                }
+                ConditionKind::Waypoint { position, heading_deg } => {
+                    if !(position[0].is_finite() && position[1].is_finite()) {
+                        return Err(format!("{label}: the position is NaN or infinite"));
+                    }
+                    if !within_stage(position) {
+                        return Err(format!(
+                            "{label}: {:?} is farther than {MAX_COORDINATE_M} m from the origin",
+                            position
+                        ));
+                    }
+                    if heading_deg.is_some_and(|h| !(h.is_finite() && h.abs() <= 3600.0)) {
+                        return Err(format!("{label}: heading_deg must be a number of degrees (|h| ≤ 3600)"));
+                    }
+                    if !c.parts.is_empty() {
+                        return Err(format!("{label}: a waypoint places the root; it takes no parts"));
+                    }
+                }
+                ConditionKind::Pose { rotations, root, .. } => {
+                    if rotations.len() != crate::body::BODY_JOINT_COUNT {
+                        return Err(format!(
+                            "{label}: {} rotations; a pose key has one per body joint ({})",
+                            rotations.len(),
+                            crate::body::BODY_JOINT_COUNT
+                        ));
+                    }
+                    if let Some(j) = rotations.iter().position(|q| {
+                        let n2: f32 = q.iter().map(|x| x * x).sum();
+                        !(q.iter().all(|x| x.is_finite()) && (n2 - 1.0).abs() < 0.05)
+                    }) {
+                        return Err(format!("{label}: rotation {j} is not a unit quaternion (x, y, z, w)"));
+                    }
+                    if let Some(r) = root {
+                        if !(r.iter().all(|x| x.is_finite()) && within_stage(&[r[0], r[1]]) && (-10.0..=10.0).contains(&r[2])) {
+                            return Err(format!(
+                                "{label}: root {:?} must be finite, within {MAX_COORDINATE_M} m and at most 10 m high",
+                                r
+                            ));
+                        }
+                    }
+                }
+                ConditionKind::Effector { position, .. } => {
+                    if !(position.iter().all(|x| x.is_finite())
+                        && within_stage(&[position[0], position[1]])
+                        && (-10.0..=10.0).contains(&position[2]))
+                    {
+                        return Err(format!(
+                            "{label}: position {:?} must be finite, within {MAX_COORDINATE_M} m of the origin and at most 10 m high",
+                            position
+                        ));
+                    }
+                    if !c.parts.is_empty() {
+                        return Err(format!("{label}: an effector target takes no parts"));
                     }
                 }
                 _ => {}

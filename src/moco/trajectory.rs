@@ -68,8 +68,13 @@ pub fn canonical_path(path: &[Vec2]) -> (Vec<Vec2>, Vec2, f32) {
 /// Root positions from velocities `(vx, vy, ω)` per frame (heading frame, metres and
 /// radians per frame), starting at the origin with heading 0: the decoder's integration.
 pub fn integrate(v: &[[f64; 3]]) -> Vec<[f64; 2]> {
+    integrate_from(v, [0.0, 0.0], 0.0)
+}
+
+/// [`integrate`] from frame 0 at `start_xy`, facing `start_yaw`.
+pub fn integrate_from(v: &[[f64; 3]], start_xy: [f64; 2], start_yaw: f64) -> Vec<[f64; 2]> {
     let mut out = Vec::with_capacity(v.len());
-    let (mut x, mut y, mut yaw) = (0.0f64, 0.0f64, 0.0f64);
+    let ([mut x, mut y], mut yaw) = (start_xy, start_yaw);
     for vt in v {
         out.push([x, y]);
         let (s, c) = yaw.sin_cos();

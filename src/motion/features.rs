@@ -57,16 +57,24 @@ pub struct Placement {
 /// Body features of a motion (which must be at [`FEATURE_FPS`] for the model; any rate
 /// encodes). Returns `frames × 205` numbers and frame 0's placement.
 pub fn encode_body(motion: &Motion, skeleton: &Skeleton) -> (Vec<f32>, Placement) {
+    encode_body_on_ground(motion, skeleton, None)
+}
+
+/// [`encode_body`] against a known ground height (`None`: the lowest joint of the take,
+/// as for captured data whose floor is unknown).
+pub fn encode_body_on_ground(motion: &Motion, skeleton: &Skeleton, ground_z: Option<f32>) -> (Vec<f32>, Placement) {
     let poses = motion.poses(skeleton);
     let n = poses.len();
     let mut out = vec![0.0f32; n * BODY_DIM];
     if n == 0 {
         return (out, Placement::default());
     }
-    let ground_z = poses
-        .iter()
-        .flat_map(|p| SMPL24_JOINTS.iter().map(move |&j| p.positions[j].z))
-        .fold(f32::INFINITY, f32::min);
+    let ground_z = ground_z.unwrap_or_else(|| {
+        poses
+            .iter()
+            .flat_map(|p| SMPL24_JOINTS.iter().map(move |&j| p.positions[j].z))
+            .fold(f32::INFINITY, f32::min)
+    });
     let yaw: Vec<f32> = poses.iter().map(|p| yaw_of(p.rotations[0])).collect();
     let traj: Vec<Vec2> = poses.iter().map(|p| p.positions[0].truncate()).collect();
     let mut vel: Vec<Vec2> = traj.windows(2).map(|w| w[1] - w[0]).collect();

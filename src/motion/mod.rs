@@ -2,9 +2,11 @@
 //! retargeting onto the SMPL-X skeleton, resampling, mirroring and the dataset builder.
 
 pub mod bvh;
+pub mod contact;
 pub mod dataset;
 pub mod features;
 pub mod filter;
+pub mod ik;
 pub mod npz;
 pub mod retarget;
 pub mod stats;

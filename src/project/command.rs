@@ -259,7 +259,10 @@ impl Project {
                             *points = left_pts;
                         }
                     }
-                    ClipContent::Text { .. } => {}
+                    ClipContent::Text { .. }
+                    | ClipContent::Waypoint { .. }
+                    | ClipContent::Pose { .. }
+                    | ClipContent::Effector { .. } => {}
                 }
                 self.next_id = self.next_id.max(new_id.0 + 1);
                 if let Some(left) = self.clip_mut(*id) {

@@ -36,15 +36,44 @@ pub enum TrackKind {
     Text,
     Audio,
     Trajectory,
+    /// Floor positions the character passes at given times.
+    Waypoint,
+    /// Pinned poses.
+    Keyframe,
+    /// Hand and foot targets.
+    Effector,
 }
 
 impl TrackKind {
+    /// Every kind, in the timeline's order.
+    pub const ALL: [TrackKind; 6] = [
+        TrackKind::Text,
+        TrackKind::Audio,
+        TrackKind::Trajectory,
+        TrackKind::Waypoint,
+        TrackKind::Keyframe,
+        TrackKind::Effector,
+    ];
+
     pub fn name(self) -> &'static str {
         match self {
             TrackKind::Text => "Text",
             TrackKind::Audio => "Speech",
             TrackKind::Trajectory => "Path",
+            TrackKind::Waypoint => "Waypoints",
+            TrackKind::Keyframe => "Keys",
+            TrackKind::Effector => "Targets",
         }
+    }
+
+    /// Position in the timeline (tracks are kept sorted by it).
+    pub fn order(self) -> usize {
+        TrackKind::ALL.iter().position(|k| *k == self).unwrap_or(0)
+    }
+
+    /// Constraints hold at an instant (or a short span) and are drawn as markers.
+    pub fn is_constraint(self) -> bool {
+        matches!(self, TrackKind::Waypoint | TrackKind::Keyframe | TrackKind::Effector)
     }
 }
 
@@ -68,6 +97,23 @@ pub enum ClipContent {
     Trajectory {
         points: Vec<[f32; 2]>,
     },
+    /// Be at a floor point (metres), optionally facing a heading (degrees, 0 faces −Y).
+    Waypoint {
+        position: [f32; 2],
+        #[serde(default)]
+        heading_deg: Option<f32>,
+    },
+    /// A pinned pose: the 22 body joints' rotations (x, y, z, w) and the pelvis position.
+    Pose {
+        rotations: Vec<[f32; 4]>,
+        #[serde(default)]
+        root: Option<[f32; 3]>,
+    },
+    /// A wrist or ankle at a world position (metres, Z up).
+    Effector {
+        joint: crate::moco::scene::Effector,
+        position: [f32; 3],
+    },
 }
 
 fn one() -> f32 {
@@ -80,6 +126,65 @@ impl ClipContent {
             ClipContent::Text { .. } => TrackKind::Text,
             ClipContent::Audio { .. } => TrackKind::Audio,
             ClipContent::Trajectory { .. } => TrackKind::Trajectory,
+            ClipContent::Waypoint { .. } => TrackKind::Waypoint,
+            ClipContent::Pose { .. } => TrackKind::Keyframe,
+            ClipContent::Effector { .. } => TrackKind::Effector,
+        }
+    }
+
+    /// The scene condition this clip is.
+    pub fn to_condition_kind(&self) -> ConditionKind {
+        match self {
+            ClipContent::Text { prompt } => ConditionKind::Text { prompt: prompt.clone() },
+            ClipContent::Audio { file, in_secs, gain } => ConditionKind::Audio {
+                file: file.clone(),
+                offset_secs: *in_secs,
+                gain: *gain,
+            },
+            ClipContent::Trajectory { points } => ConditionKind::Trajectory { points: points.clone() },
+            ClipContent::Waypoint { position, heading_deg } => ConditionKind::Waypoint {
+                position: *position,
+                heading_deg: *heading_deg,
+            },
+            ClipContent::Pose { rotations, root } => ConditionKind::Pose {
+                rotations: rotations.clone(),
+                root: *root,
+                file: None,
+                frame_idx: 0,
+            },
+            ClipContent::Effector { joint, position } => ConditionKind::Effector {
+                joint: *joint,
+                position: *position,
+            },
+        }
+    }
+
+    /// The clip of a scene condition (a pose key read from a file is loaded already).
+    pub fn from_condition_kind(kind: &ConditionKind) -> ClipContent {
+        match kind {
+            ConditionKind::Text { prompt } => ClipContent::Text { prompt: prompt.clone() },
+            ConditionKind::Audio {
+                file,
+                offset_secs,
+                gain,
+            } => ClipContent::Audio {
+                file: file.clone(),
+                in_secs: *offset_secs,
+                gain: *gain,
+            },
+            ConditionKind::Trajectory { points } => ClipContent::Trajectory { points: points.clone() },
+            ConditionKind::Waypoint { position, heading_deg } => ClipContent::Waypoint {
+                position: *position,
+                heading_deg: *heading_deg,
+            },
+            ConditionKind::Pose { rotations, root, .. } => ClipContent::Pose {
+                rotations: rotations.clone(),
+                root: *root,
+            },
+            ConditionKind::Effector { joint, position } => ClipContent::Effector {
+                joint: *joint,
+                position: *position,
+            },
         }
     }
 
@@ -98,6 +203,9 @@ impl ClipContent {
                     .sum();
                 format!("path {len:.1} m")
             }
+            ClipContent::Waypoint { position, .. } => format!("({:.1}, {:.1})", position[0], position[1]),
+            ClipContent::Pose { .. } => "pose".into(),
+            ClipContent::Effector { joint, .. } => joint.name().replace('_', " "),
         }
     }
 }
@@ -150,6 +258,9 @@ pub struct Settings {
     /// Projects saved before smoothing existed get the scene default.
     #[serde(default = "crate::moco::scene::default_smoothing_hz")]
     pub smoothing_hz: f32,
+    /// Planted feet after sampling; projects saved before it existed get it on.
+    #[serde(default = "crate::moco::scene::yes")]
+    pub foot_cleanup: bool,
 }
 
 impl Default for Settings {
@@ -172,6 +283,7 @@ impl Settings {
             cfg: s.cfg.clone(),
             trajectory_guidance: s.trajectory_guidance,
             smoothing_hz: s.smoothing_hz,
+            foot_cleanup: s.foot_cleanup,
         }
     }
 }
@@ -285,19 +397,7 @@ impl Project {
             export: ExportSettings::default(),
         };
         for c in &scene.conditions {
-            let content = match &c.kind {
-                ConditionKind::Text { prompt } => ClipContent::Text { prompt: prompt.clone() },
-                ConditionKind::Audio {
-                    file,
-                    offset_secs,
-                    gain,
-                } => ClipContent::Audio {
-                    file: file.clone(),
-                    in_secs: *offset_secs,
-                    gain: *gain,
-                },
-                ConditionKind::Trajectory { points } => ClipContent::Trajectory { points: points.clone() },
-            };
+            let content = ClipContent::from_condition_kind(&c.kind);
             let kind = content.track_kind();
             let id = ClipId(p.fresh_id());
             let clip = Clip {
@@ -348,11 +448,7 @@ impl Project {
                 });
             }
         }
-        p.tracks.sort_by_key(|t| match t.kind {
-            TrackKind::Text => 0,
-            TrackKind::Audio => 1,
-            TrackKind::Trajectory => 2,
-        });
+        p.tracks.sort_by_key(|t| t.kind.order());
         p
     }
 
@@ -371,6 +467,7 @@ impl Project {
         scene.cfg = s.cfg.clone();
         scene.trajectory_guidance = s.trajectory_guidance;
         scene.smoothing_hz = s.smoothing_hz;
+        scene.foot_cleanup = s.foot_cleanup;
         let mut clips: Vec<&Clip> = self
             .tracks
             .iter()
@@ -382,15 +479,7 @@ impl Project {
         clips.sort_by(|a, b| a.start_secs.total_cmp(&b.start_secs).then(a.id.cmp(&b.id)));
         let mut ids = Vec::with_capacity(clips.len());
         for c in clips {
-            let kind = match &c.content {
-                ClipContent::Text { prompt } => ConditionKind::Text { prompt: prompt.clone() },
-                ClipContent::Audio { file, in_secs, gain } => ConditionKind::Audio {
-                    file: file.clone(),
-                    offset_secs: *in_secs,
-                    gain: *gain,
-                },
-                ClipContent::Trajectory { points } => ConditionKind::Trajectory { points: points.clone() },
-            };
+            let kind = c.content.to_condition_kind();
             scene.conditions.push(SceneCondition {
                 kind,
                 start_secs: c.start_secs,

@@ -1,0 +1,320 @@
+//! Control that holds where the animator put it: the world root solve (late and long
+//! paths, waypoints, standing still), pose keys and effector targets through the whole
+//! sampler (tiny untrained denoisers: what is tested is that the constraints hold no
+//! matter what the models make), the contact detector and the foot clean-up on real
+//! Bandai walks, and bad constraints.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+
+use glam::Vec2;
+use moco::body::{joint, Skeleton, JOINT_COUNT};
+use moco::eval::metrics::{foot_skating_ratio, joints_of, FPS};
+use moco::moco::sampler::{generate, Models};
+use moco::moco::scene::{ConditionKind, Effector, Scene, SceneCondition};
+use moco::moco::trajectory::resample_path;
+use moco::motion::contact::{detect_contacts, plant_feet, ContactSettings};
+use moco::motion::features::{encode_body_on_ground, FEATURE_FPS};
+use moco::motion::ik::frame_pose;
+use moco::motion::retarget::load_bvh_motion;
+use moco::motion::Motion;
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(name)
+}
+
+fn tiny_models(dir: &Path) -> Models {
+    common::write_tiny_models(dir);
+    Models::load(dir)
+}
+
+fn cond(kind: ConditionKind, a: f32, b: f32) -> SceneCondition {
+    SceneCondition {
+        kind,
+        start_secs: a,
+        end_secs: b,
+        parts: vec![],
+        cfg: None,
+    }
+}
+
+fn walk(a: f32, b: f32) -> SceneCondition {
+    cond(
+        ConditionKind::Text {
+            prompt: "a person walks forward".into(),
+        },
+        a,
+        b,
+    )
+}
+
+fn run(s: &Scene, m: &Models) -> Result<moco::moco::sampler::Generated, moco::moco::MocoError> {
+    generate(s, m, &mut |_, _| {}, &AtomicBool::new(false))
+}
+
+/// A real walk at 20 fps on our skeleton.
+fn real_walk() -> Motion {
+    load_bvh_motion(&fixture("bandai_walk_normal.bvh"), &Skeleton::rest())
+        .unwrap()
+        .resampled(FEATURE_FPS)
+}
+
+#[test]
+fn a_late_path_is_walked_where_it_was_drawn_and_a_long_one_to_its_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let m = tiny_models(dir.path());
+    // The issue's scene: "walk forward" 0–10 s, a path 5–9 s from (3, 0) to (5, −3).
+    let mut s = Scene::new(10.0);
+    s.steps = 4;
+    let pts = vec![[3.0, 0.0], [5.0, -3.0]];
+    s.conditions = vec![
+        walk(0.0, 10.0),
+        cond(ConditionKind::Trajectory { points: pts.clone() }, 5.0, 9.0),
+    ];
+    let g = run(&s, &m).unwrap();
+    let path = resample_path(&pts, 80);
+    let dist: Vec<f32> = (0..80)
+        .map(|k| (g.motion.root_translation[100 + k].truncate() - path[k]).length())
+        .collect();
+    let mean = dist.iter().sum::<f32>() / 80.0;
+    eprintln!("late path: mean {mean:.4} m, goal {:.4} m", dist[79]);
+    assert!(mean < 0.05 && dist[79] < 0.10, "mean {mean} goal {}", dist[79]);
+
+    // A 12 s figure-8 from 0 s: as exact at its end as at its start.
+    let mut s = Scene::new(12.0);
+    s.steps = 4;
+    let eight: Vec<[f32; 2]> = (0..=96)
+        .map(|k| {
+            let t = std::f32::consts::TAU * k as f32 / 96.0;
+            [2.2 * t.sin(), 1.4 * (2.0 * t).sin()]
+        })
+        .collect();
+    s.conditions = vec![cond(ConditionKind::Trajectory { points: eight.clone() }, 0.0, 12.0)];
+    let g = run(&s, &m).unwrap();
+    let path = resample_path(&eight, 240);
+    let late: f32 = (180..240)
+        .map(|f| (g.motion.root_translation[f].truncate() - path[f]).length())
+        .fold(0.0, f32::max);
+    eprintln!("figure-8: worst distance over seconds 9–12: {late:.4} m");
+    assert!(late < 0.05, "{late}");
+}
+
+#[test]
+fn waypoints_are_hit_and_speech_alone_stands_still() {
+    let dir = tempfile::tempdir().unwrap();
+    let m = tiny_models(dir.path());
+    let mut s = Scene::new(8.0);
+    s.steps = 4;
+    s.conditions = vec![
+        walk(0.0, 8.0),
+        cond(
+            ConditionKind::Waypoint {
+                position: [2.0, 1.0],
+                heading_deg: Some(90.0),
+            },
+            4.0,
+            4.0,
+        ),
+    ];
+    let g = run(&s, &m).unwrap();
+    let f = 80;
+    let at = g.motion.root_translation[f].truncate();
+    let yaw = moco::body::rotation::yaw_of(g.motion.local_rotations[f * JOINT_COUNT]);
+    eprintln!("waypoint: {:.4} m off, heading {:.1}°", (at - Vec2::new(2.0, 1.0)).length(), yaw.to_degrees());
+    assert!((at - Vec2::new(2.0, 1.0)).length() < 0.02, "{at}");
+    assert!((yaw.to_degrees() - 90.0).abs() < 5.0, "{}", yaw.to_degrees());
+
+    let mut s = Scene::new(12.0);
+    s.steps = 4;
+    s.conditions = vec![SceneCondition::speech(&fixture("beat2_scott_20s.wav"), 0.0, 0.0, 12.0)];
+    let g = run(&s, &m).unwrap();
+    let start = g.motion.root_translation[0].truncate();
+    let travel = g
+        .motion
+        .root_translation
+        .iter()
+        .map(|p| (p.truncate() - start).length())
+        .fold(0.0, f32::max);
+    eprintln!("speech alone: root travel {travel:.4} m");
+    assert!(travel < 0.3, "{travel}");
+}
+
+#[test]
+fn a_pose_key_from_a_real_frame_and_a_wrist_target_are_hit() {
+    let dir = tempfile::tempdir().unwrap();
+    let m = tiny_models(dir.path());
+    let sk = Skeleton::rest();
+    let scene_dir = tempfile::tempdir().unwrap();
+    let bvh = scene_dir.path().join("bye.bvh");
+    std::fs::copy(fixture("bandai_bye_normal.bvh"), &bvh).unwrap();
+    // A scene file whose key is frame 30 of a real Bandai clip, read when loaded.
+    let json = r#"{"version": 2, "duration_secs": 6, "steps": 4, "conditions": [
+        {"kind": "text", "prompt": "a person walks forward", "start_secs": 0, "end_secs": 6},
+        {"kind": "pose", "file": "bye.bvh", "frame_idx": 30, "start_secs": 2.5, "end_secs": 2.5},
+        {"kind": "effector", "joint": "left_wrist", "position": [0.4, -0.3, 1.1], "start_secs": 4.5, "end_secs": 4.5}
+    ]}"#;
+    let path = scene_dir.path().join("key.scene.json");
+    std::fs::write(&path, json).unwrap();
+    let s = Scene::load(&path).unwrap();
+    let g = run(&s, &m).unwrap();
+    let source = load_bvh_motion(&bvh, &sk).unwrap();
+    let want = frame_pose(&source, &sk, 30);
+    let got = frame_pose(&g.motion, &sk, 50);
+    let worst = (0..22)
+        .map(|j| (got.positions[j] - want.positions[j]).length())
+        .fold(0.0, f32::max);
+    let worst_deg = (0..22)
+        .map(|j| {
+            g.motion.local_rotations[50 * JOINT_COUNT + j]
+                .angle_between(source.local_rotations[30 * JOINT_COUNT + j])
+                .to_degrees()
+        })
+        .fold(0.0, f32::max);
+    eprintln!("pose key: worst joint {worst:.4} m, worst rotation {worst_deg:.2}°");
+    assert!(worst < 0.02 && worst_deg < 5.0, "{worst} m {worst_deg}°");
+    let wrist = frame_pose(&g.motion, &sk, 90).positions[joint::LEFT_WRIST];
+    let miss = (wrist - glam::Vec3::new(0.4, -0.3, 1.1)).length();
+    eprintln!("wrist target: {miss:.4} m");
+    assert!(miss < 0.02, "{wrist}");
+}
+
+#[test]
+fn bad_constraints_name_the_condition() {
+    let dir = tempfile::tempdir().unwrap();
+    let m = tiny_models(dir.path());
+    let mut s = Scene::new(6.0);
+    s.steps = 2;
+    let with = |kind: ConditionKind, a: f32, b: f32| {
+        let mut s = s.clone();
+        s.conditions = vec![walk(0.0, 6.0), cond(kind, a, b)];
+        s
+    };
+    let cases = [
+        (
+            with(
+                ConditionKind::Waypoint {
+                    position: [f32::NAN, 0.0],
+                    heading_deg: None,
+                },
+                1.0,
+                1.0,
+            ),
+            "condition 1 (waypoint at [NaN, 0.0]): the position is NaN",
+        ),
+        (
+            with(
+                ConditionKind::Waypoint {
+                    position: [1e19, 0.0],
+                    heading_deg: None,
+                },
+                1.0,
+                1.0,
+            ),
+            "farther than 10000 m",
+        ),
+        (
+            with(
+                ConditionKind::Trajectory {
+                    points: vec![[0.0, 0.0], [1e19, 3.0]],
+                },
+                0.0,
+                3.0,
+            ),
+            "point 1 [1e19, 3.0] is farther than 10000 m",
+        ),
+        (
+            with(
+                ConditionKind::Effector {
+                    joint: Effector::RightWrist,
+                    position: [0.0, 0.0, 1.0],
+                },
+                7.0,
+                7.0,
+            ),
+            "lies outside the scene's 0–6 s",
+        ),
+        (
+            with(
+                ConditionKind::Pose {
+                    rotations: vec![[0.0, 0.0, 0.0, 1.0]; 5],
+                    root: None,
+                    file: None,
+                    frame_idx: 0,
+                },
+                1.0,
+                1.0,
+            ),
+            "5 rotations; a pose key has one per body joint (22)",
+        ),
+    ];
+    for (scene, want) in cases {
+        let e = match run(&scene, &m) {
+            Err(e) => e.to_string(),
+            Ok(_) => panic!("{want}: generated"),
+        };
+        assert!(e.contains(want), "{e} (wanted {want})");
+    }
+    // Unreachable: a wrist target 1.5 m above the head.
+    let s = with(
+        ConditionKind::Effector {
+            joint: Effector::RightWrist,
+            position: [0.0, 0.0, 3.2],
+        },
+        2.0,
+        2.0,
+    );
+    let e = run(&s, &m).err().map(|e| e.to_string()).unwrap_or_default();
+    assert!(e.contains("condition 1 (right_wrist target): unreachable"), "{e}");
+}
+
+#[test]
+fn contacts_are_found_where_real_feet_are_planted() {
+    let sk = Skeleton::rest();
+    let walk = real_walk();
+    let c = detect_contacts(&walk, &sk, &ContactSettings::default());
+    let poses = walk.poses(&sk);
+    let n = walk.frame_count();
+    for (side, toe) in [(0, joint::LEFT_FOOT), (1, joint::RIGHT_FOOT)] {
+        let planted: Vec<usize> = (1..n - 1).filter(|&f| c.toe[side][f] || c.heel[side][f]).collect();
+        let share = planted.len() as f32 / n as f32;
+        // The toe of a planted foot barely moves; a walk plants each foot about half the time.
+        let speed = |f: usize| (poses[f + 1].positions[toe] - poses[f - 1].positions[toe]).truncate().length() * FEATURE_FPS / 2.0;
+        let slow = planted.iter().filter(|&&f| speed(f) < 0.3).count() as f32 / planted.len().max(1) as f32;
+        let steps = (1..n).filter(|&f| (c.toe[side][f] || c.heel[side][f]) && !(c.toe[side][f - 1] || c.heel[side][f - 1])).count();
+        eprintln!("foot {side}: planted {:.0} % of frames, {steps} plants, {:.0} % of them with the toe under 0.3 m/s", 100.0 * share, 100.0 * slow);
+        assert!((0.25..0.8).contains(&share), "{share}");
+        assert!(slow > 0.9, "{slow}");
+        assert!(steps >= 2, "{steps}");
+    }
+}
+
+#[test]
+fn planting_the_feet_removes_the_skate_of_a_sliding_walk() {
+    let sk = Skeleton::rest();
+    let real = real_walk();
+    // The same walk with its travel stretched by 40 %: the feet now slide at every step.
+    let mut sliding = real.clone();
+    let start = sliding.root_translation[0];
+    for t in sliding.root_translation.iter_mut() {
+        let d = *t - start;
+        *t = start + glam::Vec3::new(1.4 * d.x, 1.4 * d.y, d.z);
+    }
+    let skate = |m: &Motion| foot_skating_ratio(&joints_of(&encode_body_on_ground(m, &sk, Some(0.0)).0), FPS).unwrap();
+    let mut cleaned = sliding.clone();
+    let report = plant_feet(&mut cleaned, &sk, &ContactSettings::default());
+    let (a, b, r) = (skate(&sliding), skate(&cleaned), skate(&real));
+    eprintln!("foot skating: real {r:.3}, stretched {a:.3}, planted {b:.3}; {report:?}");
+    assert!(b < 0.5 * a && b <= 1.2 * r.max(0.05), "real {r} stretched {a} planted {b}");
+    // The root still travels where it did, and toes stay above the floor.
+    for (x, y) in cleaned.root_translation.iter().zip(&sliding.root_translation) {
+        assert!((x.truncate() - y.truncate()).length() < 1e-5);
+    }
+    let lowest = cleaned
+        .poses(&sk)
+        .iter()
+        .map(|p| p.positions[joint::LEFT_FOOT].z.min(p.positions[joint::RIGHT_FOOT].z))
+        .fold(f32::MAX, f32::min);
+    assert!(lowest > -0.01, "{lowest}");
+}
