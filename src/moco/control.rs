@@ -19,6 +19,65 @@ use crate::motion::features::{body_layout as layout, Placement, BODY_DIM};
 use crate::motion::stats::FeatureStats;
 use crate::motion::Motion;
 
+/// Prompt of the walk a path implies where no text drives the legs, and of the run for
+/// paths faster than [`RUN_SPEED_MPS`].
+pub const IMPLIED_WALK: &str = "a person walks forward";
+pub const IMPLIED_RUN: &str = "a person runs forward";
+pub const RUN_SPEED_MPS: f32 = 2.5;
+
+/// The scene with a walk (or run) prompt under every stretch of path that no text
+/// clip covers: a drawn path means "walk there", and the legs should step along it
+/// rather than stand while the root slides. The prompts go after the user's conditions,
+/// so their indices are unchanged. Audio-only takes are left as they are.
+pub fn with_implied_walks(scene: &Scene) -> Scene {
+    let mut out = scene.clone();
+    if scene.variant == super::scene::Variant::AudioOnly {
+        return out;
+    }
+    let texts: Vec<(f32, f32)> = scene
+        .conditions
+        .iter()
+        .filter(|c| matches!(c.kind, ConditionKind::Text { .. }))
+        .map(|c| (c.start_secs, c.end_secs))
+        .collect();
+    for c in &scene.conditions {
+        let ConditionKind::Trajectory { points } = &c.kind else { continue };
+        let length: f32 = points
+            .windows(2)
+            .map(|w| Vec2::from(w[1]).distance(Vec2::from(w[0])))
+            .sum();
+        let speed = length / (c.end_secs - c.start_secs).max(1e-3);
+        let prompt = if speed > RUN_SPEED_MPS { IMPLIED_RUN } else { IMPLIED_WALK };
+        // The path's span minus the text clips.
+        let mut free = vec![(c.start_secs, c.end_secs)];
+        for &(a, b) in &texts {
+            free = free
+                .into_iter()
+                .flat_map(|(x, y)| {
+                    let mut parts = Vec::new();
+                    if a > x {
+                        parts.push((x, a.min(y)));
+                    }
+                    if b < y {
+                        parts.push((b.max(x), y));
+                    }
+                    if b <= x || a >= y {
+                        parts = vec![(x, y)];
+                    }
+                    parts
+                })
+                .filter(|(x, y)| y - x > 1e-3)
+                .collect();
+        }
+        for (a, b) in free {
+            if b - a >= 0.5 {
+                out.conditions.push(super::scene::SceneCondition::text(prompt, a, b));
+            }
+        }
+    }
+    out
+}
+
 /// The scene's constraints, in frames and world metres.
 pub struct Control {
     frames: usize,

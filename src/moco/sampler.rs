@@ -508,6 +508,8 @@ pub fn generate(
     if scene.variant == Variant::CombineLast {
         return combine_last(scene, models, progress, cancel);
     }
+    let implied = super::control::with_implied_walks(scene);
+    let scene = &implied;
     let frames = scene.frames();
     let t2m = models.need(&models.t2m, "T2M", "every scene (its unconditional branch fills gaps)")?;
     let has_audio = scene

@@ -20,8 +20,25 @@ pub struct ContactSettings {
     /// …and lifts off once higher than `off_height_m` above it or faster than `off_speed`.
     pub off_height_m: f32,
     pub off_speed_mps: f32,
+    /// While the body travels, a foot that skates is still the planted one: it moves
+    /// slower than the pelvis, the swing foot two to three times faster. So the speed
+    /// thresholds rise to these shares of the pelvis's ground speed.
+    pub on_share_of_root: f32,
+    pub off_share_of_root: f32,
+    /// Height the toe of a swing foot clears at mid-swing (m above its standing
+    /// height): generated swing feet drag a few centimetres over the floor where real
+    /// walks lift them 5–10 cm.
+    pub swing_clearance_m: f32,
+    /// Cut-off of the zero-lag low-pass over the feet's corrections (Hz; 0 = off).
+    pub target_smoothing_hz: f32,
+    /// The pelvis is lowered at most this much for a leg to reach its lock; beyond it
+    /// the foot stops short (a crouch reads worse than a centimetre of slide).
+    pub max_pelvis_drop_m: f32,
     /// Contacts shorter than this many frames are dropped (a swing foot brushing the floor).
     pub min_frames: usize,
+    /// Gaps of at most this many frames between two contacts, with the joint low
+    /// throughout, are joined.
+    pub max_gap_frames: usize,
     /// Frames over which a correction fades in before a contact and out after it.
     pub blend_frames: usize,
 }
@@ -33,7 +50,13 @@ impl Default for ContactSettings {
             on_speed_mps: 0.3,
             off_height_m: 0.05,
             off_speed_mps: 0.6,
-            min_frames: 2,
+            on_share_of_root: 0.75,
+            off_share_of_root: 1.1,
+            swing_clearance_m: 0.07,
+            target_smoothing_hz: 6.0,
+            max_pelvis_drop_m: 0.03,
+            min_frames: 3,
+            max_gap_frames: 2,
             blend_frames: 4,
         }
     }
@@ -56,21 +79,39 @@ fn standing_heights(skeleton: &Skeleton) -> (f32, f32) {
     (p[joint::LEFT_ANKLE].z - floor, p[joint::LEFT_FOOT].z - floor)
 }
 
-/// Contact flags of one joint's track (`z` heights above its standing height).
-fn detect_track(height: &[f32], speed: &[f32], s: &ContactSettings) -> Vec<bool> {
+/// Contact flags of one joint's track (`z` heights above its standing height, speeds,
+/// and the pelvis's ground speed per frame).
+fn detect_track(height: &[f32], speed: &[f32], root_speed: &[f32], s: &ContactSettings) -> Vec<bool> {
     let mut on = false;
     let mut out: Vec<bool> = height
         .iter()
         .zip(speed)
-        .map(|(&h, &v)| {
+        .zip(root_speed)
+        .map(|((&h, &v), &r)| {
             on = if on {
-                h <= s.off_height_m && v <= s.off_speed_mps
+                h <= s.off_height_m && v <= s.off_speed_mps.max(s.off_share_of_root * r)
             } else {
-                h <= s.on_height_m && v <= s.on_speed_mps
+                h <= s.on_height_m && v <= s.on_speed_mps.max(s.on_share_of_root * r)
             };
             on
         })
         .collect();
+    // A foot that stays low but slides for a frame or two between two plants is one
+    // plant that skated: join them, so the lock holds it through.
+    let mut f = 0;
+    while f < out.len() {
+        if !out[f] && f > 0 && out[f - 1] {
+            let a = f;
+            while f < out.len() && !out[f] {
+                f += 1;
+            }
+            if f < out.len() && f - a <= s.max_gap_frames && height[a..f].iter().all(|&h| h <= s.off_height_m) {
+                out[a..f].iter_mut().for_each(|x| *x = true);
+            }
+        } else {
+            f += 1;
+        }
+    }
     // Drop contacts too short to be plants.
     let mut f = 0;
     while f < out.len() {
@@ -93,24 +134,62 @@ fn detect_track(height: &[f32], speed: &[f32], s: &ContactSettings) -> Vec<bool>
 pub fn detect_contacts(motion: &Motion, skeleton: &Skeleton, s: &ContactSettings) -> FootContacts {
     let poses = motion.poses(skeleton);
     let (heel_h, toe_h) = standing_heights(skeleton);
-    let track = |j: usize, rest: f32| -> Vec<bool> {
-        let n = poses.len();
-        let height: Vec<f32> = poses.iter().map(|p| p.positions[j].z - rest).collect();
-        let speed: Vec<f32> = (0..n)
+    let n = poses.len();
+    // Central differences where there are neighbours.
+    let speed_of = |at: &dyn Fn(usize) -> Vec3| -> Vec<f32> {
+        (0..n)
             .map(|f| {
-                // Central difference where there are neighbours.
-                let (a, b) = (f.saturating_sub(1), (f + 1).min(n - 1));
+                let (a, b) = (f.saturating_sub(1), (f + 1).min(n.saturating_sub(1)));
                 if a == b {
                     return 0.0;
                 }
-                (poses[b].positions[j] - poses[a].positions[j]).truncate().length() * motion.fps / (b - a) as f32
+                (at(b) - at(a)).truncate().length() * motion.fps / (b - a) as f32
+            })
+            .collect()
+    };
+    // The pelvis's ground speed over about a step (±0.2 s), so one stride's sway does
+    // not decide.
+    let raw_root = speed_of(&|f| motion.root_translation[f]);
+    let half = (0.2 * motion.fps).round().max(1.0) as usize;
+    let root_speed: Vec<f32> = (0..n)
+        .map(|f| {
+            let (a, b) = (f.saturating_sub(half), (f + half + 1).min(n));
+            raw_root[a..b].iter().sum::<f32>() / (b - a).max(1) as f32
+        })
+        .collect();
+    let speeds: Vec<Vec<f32>> = [HEELS[0], HEELS[1], TOES[0], TOES[1]]
+        .iter()
+        .map(|&j| speed_of(&|f| poses[f].positions[j]))
+        .collect();
+    // A foot's speed: the slower of its heel and toe (one of them rests while it rolls).
+    let foot_speed: Vec<Vec<f32>> = (0..2)
+        .map(|side| (0..n).map(|f| speeds[side][f].min(speeds[2 + side][f])).collect())
+        .collect();
+    let track = |side: usize, j: usize, rest: f32, own: &[f32]| -> Vec<bool> {
+        let height: Vec<f32> = poses.iter().map(|p| p.positions[j].z - rest).collect();
+        // While travelling, the foot that carries the body is the slower one even when it
+        // skates: a joint counts as slow when it is no faster than the other foot.
+        let other = &foot_speed[1 - side];
+        let speed: Vec<f32> = (0..n)
+            .map(|f| {
+                if own[f] <= other[f] && root_speed[f] > s.on_speed_mps {
+                    own[f].min(s.on_share_of_root * root_speed[f])
+                } else {
+                    own[f]
+                }
             })
             .collect();
-        detect_track(&height, &speed, s)
+        detect_track(&height, &speed, &root_speed, s)
     };
     FootContacts {
-        heel: [track(HEELS[0], heel_h), track(HEELS[1], heel_h)],
-        toe: [track(TOES[0], toe_h), track(TOES[1], toe_h)],
+        heel: [
+            track(0, HEELS[0], heel_h, &speeds[0]),
+            track(1, HEELS[1], heel_h, &speeds[1]),
+        ],
+        toe: [
+            track(0, TOES[0], toe_h, &speeds[2]),
+            track(1, TOES[1], toe_h, &speeds[3]),
+        ],
     }
 }
 
@@ -182,80 +261,98 @@ pub fn plant_feet(motion: &mut Motion, skeleton: &Skeleton, s: &ContactSettings)
     }
     let contacts = detect_contacts(motion, skeleton, s);
     let poses = forward_kinematics(skeleton, &motion.local_rotations, &motion.root_translation);
-    let (heel_h, toe_h) = standing_heights(skeleton);
-    let mut heel_target = [vec![None; n], vec![None; n]];
-    let mut toe_target = [vec![None; n], vec![None; n]];
+    let (_, toe_h) = standing_heights(skeleton);
+    // Per foot and frame, how far the whole foot moves (it moves rigidly: the ankle is
+    // placed by IK and keeps its world orientation, so the toe moves with it).
+    let mut correction = [vec![Vec3::ZERO; n], vec![Vec3::ZERO; n]];
     for side in 0..2 {
-        report.planted_frames[side] = (0..n)
-            .filter(|&f| contacts.heel[side][f] || contacts.toe[side][f])
-            .count();
-        let heel: Vec<Vec3> = poses.iter().map(|p| p.positions[HEELS[side]]).collect();
+        let planted: Vec<bool> = (0..n).map(|f| contacts.heel[side][f] || contacts.toe[side][f]).collect();
+        report.planted_frames[side] = planted.iter().filter(|&&p| p).count();
         let toe: Vec<Vec3> = poses.iter().map(|p| p.positions[TOES[side]]).collect();
-        let heel_off = lock_offsets(&heel, &contacts.heel[side], heel_h * 0.9, s.blend_frames);
-        let toe_off = lock_offsets(&toe, &contacts.toe[side], toe_h, s.blend_frames);
+        // One lock per plant, on the ball of the foot (the toe joint): it is what stays
+        // put from heel strike to push-off, and switching between a heel and a toe lock
+        // within one plant would jump. Vertically the foot is only kept out of the floor.
+        let toe_off = lock_offsets(&toe, &planted, f32::MIN, s.blend_frames);
         for f in 0..n {
-            let (h, t) = (heel_off[f], toe_off[f]);
-            match (h != Vec3::ZERO, t != Vec3::ZERO) {
-                (true, true) => {
-                    heel_target[side][f] = Some(heel[f] + h);
-                    toe_target[side][f] = Some(toe[f] + t);
+            let lift = if planted[f] { (toe_h - toe[f].z).max(0.0) } else { 0.0 };
+            correction[side][f] = Vec3::new(toe_off[f].x, toe_off[f].y, lift);
+        }
+        // Swing clearance: between two plants, lift the foot so its toe clears
+        // `swing_clearance_m` through the swing (nothing where it does already).
+        if s.swing_clearance_m > 0.0 {
+            let plants = segments(&planted);
+            for w in plants.windows(2) {
+                let (a, b) = (w[0].1, w[1].0);
+                if b <= a + 2 {
+                    continue;
                 }
-                (true, false) => heel_target[side][f] = Some(heel[f] + h),
-                // Toe planted, heel up (push-off): the whole foot moves with the toe.
-                (false, true) => {
-                    heel_target[side][f] = Some(heel[f] + t);
-                    toe_target[side][f] = Some(toe[f] + t);
+                let len = (b - a) as f32;
+                // A plateau with smooth ramps over the swing's first and last quarter: real
+                // toes leave the floor within a frame or two of push-off.
+                let shape = |f: usize| {
+                    let u = ((f - a) as f32 + 0.5) / len;
+                    let x = (u.min(1.0 - u) / 0.25).clamp(0.0, 1.0);
+                    x * x * (3.0 - 2.0 * x)
+                };
+                let need = (a..b)
+                    .map(|f| (toe_h + s.swing_clearance_m) * shape(f) - (toe[f].z + correction[side][f].z))
+                    .fold(0.0f32, f32::max);
+                if need > 0.0 {
+                    for f in a..b {
+                        correction[side][f].z += need * shape(f);
+                    }
                 }
-                (false, false) => {}
+            }
+        }
+        // Round the correction's kinks: a foot eases into its lock instead of stopping
+        // dead in a frame (which reads as a jerk, and is one).
+        if s.target_smoothing_hz > 0.0 {
+            let mut rows: Vec<f32> = correction[side].iter().flat_map(|v| v.to_array()).collect();
+            crate::motion::filter::lowpass_zero_lag(&mut rows, 3, 0..3, s.target_smoothing_hz, motion.fps);
+            for (f, c) in correction[side].iter_mut().enumerate() {
+                *c = Vec3::from_slice(&rows[f * 3..f * 3 + 3]);
             }
         }
     }
-    // Lower the pelvis where a leg cannot reach its target, smoothly.
+    // Lower the pelvis where a leg cannot reach its target (at most `max_pelvis_drop_m`),
+    // smoothly.
     let mut drop = vec![0.0f32; n];
     for f in 0..n {
         for side in 0..2 {
-            if let Some(t) = heel_target[side][f] {
-                let limb = Limb::ending_at(HEELS[side]);
-                let hip = poses[f].positions[limb.root];
-                let reach = 0.995 * (skeleton.offsets[limb.mid].length() + skeleton.offsets[limb.end].length());
-                let r = (t - hip).truncate().length();
-                if r < reach {
-                    let need = (hip.z - t.z) - (reach * reach - r * r).sqrt();
-                    drop[f] = drop[f].max(need);
-                }
+            if correction[side][f] == Vec3::ZERO {
+                continue;
+            }
+            let t = poses[f].positions[HEELS[side]] + correction[side][f];
+            let limb = Limb::ending_at(HEELS[side]);
+            let hip = poses[f].positions[limb.root];
+            let reach = 0.995 * (skeleton.offsets[limb.mid].length() + skeleton.offsets[limb.end].length());
+            let r = (t - hip).truncate().length();
+            if r < reach {
+                let need = (hip.z - t.z) - (reach * reach - r * r).sqrt();
+                drop[f] = drop[f].max(need.min(s.max_pelvis_drop_m));
             }
         }
     }
     let radius = s.blend_frames as f32 + 1.0;
-    let smooth: Vec<f32> = (0..n)
-        .map(|f| {
-            let lo = f.saturating_sub(s.blend_frames);
-            let hi = (f + s.blend_frames + 1).min(n);
-            (lo..hi)
-                .map(|g| drop[g] * falloff((g as f32 - f as f32).abs(), radius))
-                .fold(0.0f32, f32::max)
-        })
-        .collect();
     for f in 0..n {
-        if smooth[f] > 0.0 {
-            motion.root_translation[f].z -= smooth[f];
-            report.max_pelvis_drop_m = report.max_pelvis_drop_m.max(smooth[f]);
+        let lo = f.saturating_sub(s.blend_frames);
+        let hi = (f + s.blend_frames + 1).min(n);
+        let d = (lo..hi)
+            .map(|g| drop[g] * falloff((g as f32 - f as f32).abs(), radius))
+            .fold(0.0f32, f32::max);
+        if d > 0.0 {
+            motion.root_translation[f].z -= d;
+            report.max_pelvis_drop_m = report.max_pelvis_drop_m.max(d);
         }
     }
     for f in 0..n {
         for side in 0..2 {
-            let Some(heel) = heel_target[side][f] else { continue };
-            let pose = frame_pose(motion, skeleton, f);
-            solve_two_bone(motion, skeleton, &pose, f, Limb::ending_at(HEELS[side]), heel);
-            if let Some(toe) = toe_target[side][f] {
-                // Turn the foot about the heel so the toe lands on its lock.
-                let pose = frame_pose(motion, skeleton, f);
-                let (a, t) = (pose.positions[HEELS[side]], pose.positions[TOES[side]]);
-                let world = crate::body::rotation::swing(t - a, toe - a) * pose.rotations[HEELS[side]];
-                let parent = pose.rotations[crate::body::PARENTS[HEELS[side]] as usize];
-                motion.local_rotations[f * crate::body::JOINT_COUNT + HEELS[side]] =
-                    (parent.inverse() * world).normalize();
+            if correction[side][f].length() <= 1e-5 {
+                continue;
             }
+            let pose = frame_pose(motion, skeleton, f);
+            let target = poses[f].positions[HEELS[side]] + correction[side][f];
+            solve_two_bone(motion, skeleton, &pose, f, Limb::ending_at(HEELS[side]), target);
         }
     }
     report
@@ -271,7 +368,7 @@ mod tests {
         let h = [0.10, 0.02, 0.04, 0.02, 0.01, 0.08, 0.02, 0.10];
         let v = [0.0; 8];
         // Frame 2 (0.04) is above the landing height but below the lift-off height.
-        let c = detect_track(&h, &v, &s);
+        let c = detect_track(&h, &v, &v, &s);
         assert_eq!(c, vec![false, true, true, true, true, false, false, false]);
     }
 
