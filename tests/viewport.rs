@@ -301,6 +301,7 @@ mod panel {
                     take: Some(&self.take),
                     time_secs: self.time_secs,
                     paths: &self.paths,
+                    markers: &[],
                 };
                 let events = self.panel.ui(ui, &input);
                 self.events.extend(events);

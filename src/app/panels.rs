@@ -796,10 +796,12 @@ impl Editor {
             })
             .collect();
         let take = self.doc.active_take().map(|t| t.motion.clone());
+        let markers = self.constraint_markers(take.as_deref());
         let input = ViewportInput {
             take: take.as_deref(),
             time_secs: self.playhead_secs,
             paths: &paths,
+            markers: &markers,
         };
         let events = viewport.ui(ui, &input);
         self.viewport = Some(viewport);
@@ -821,8 +823,83 @@ impl Editor {
                     }
                 }
                 ViewportEvent::CharacterChanged { name } => self.info(format!("character: {name}")),
+                ViewportEvent::MarkerMoved { clip, xy } => {
+                    if let Some((_, c)) = self.doc.clip(clip) {
+                        let mut c = c.clone();
+                        match &mut c.content {
+                            ClipContent::Waypoint { position, .. } => *position = xy,
+                            ClipContent::Effector { position, .. } => {
+                                position[0] = xy[0];
+                                position[1] = xy[1];
+                            }
+                            ClipContent::Pose { root: Some(r), .. } => {
+                                r[0] = xy[0];
+                                r[1] = xy[1];
+                            }
+                            _ => {}
+                        }
+                        self.apply(Command::SetClip(c), None);
+                    }
+                }
             }
         }
+    }
+
+    /// Markers for the unmuted waypoints, keys and targets, with the take's error at each.
+    fn constraint_markers(&self, take: Option<&crate::motion::Motion>) -> Vec<super::viewport::ViewportMarker> {
+        let skeleton = crate::body::Skeleton::rest();
+        let mut out = Vec::new();
+        for t in self.doc.tracks.iter().filter(|t| !t.muted && t.kind.is_constraint()) {
+            for c in &t.clips {
+                let frame = take.map(|m| {
+                    let f = (c.start_secs * m.fps).round().max(0.0) as usize;
+                    (m, f.min(m.frame_count().saturating_sub(1)))
+                });
+                let pose = frame
+                    .filter(|(m, _)| m.frame_count() > 0)
+                    .map(|(m, f)| crate::motion::ik::frame_pose(m, &skeleton, f));
+                let (position, label, error_m) = match &c.content {
+                    ClipContent::Waypoint { position, .. } => {
+                        let p = [position[0], position[1], 0.0];
+                        let e = pose
+                            .as_ref()
+                            .map(|q| q.positions[0].truncate().distance(glam::Vec2::from(*position)));
+                        (p, "waypoint".to_string(), e)
+                    }
+                    ClipContent::Effector { joint, position } => {
+                        let e = pose
+                            .as_ref()
+                            .map(|q| q.positions[joint.joint()].distance(glam::Vec3::from(*position)));
+                        (*position, joint.name().replace('_', " "), e)
+                    }
+                    ClipContent::Pose { rotations, root } => {
+                        let Some(r) = root else { continue };
+                        // The key's own pose, against the take's at its frame.
+                        let mut local = [glam::Quat::IDENTITY; crate::body::JOINT_COUNT];
+                        for (j, q) in rotations.iter().enumerate().take(crate::body::BODY_JOINT_COUNT) {
+                            local[j] = glam::Quat::from_array(*q).normalize();
+                        }
+                        let key = crate::body::fk::fk_frame(&skeleton, &local, glam::Vec3::from(*r));
+                        let e = pose.as_ref().map(|q| {
+                            (0..crate::body::BODY_JOINT_COUNT)
+                                .map(|j| q.positions[j].distance(key.positions[j]))
+                                .fold(0.0f32, f32::max)
+                        });
+                        (*r, "pose key".to_string(), e)
+                    }
+                    _ => continue,
+                };
+                out.push(super::viewport::ViewportMarker {
+                    clip: c.id,
+                    position,
+                    label,
+                    error_m,
+                    current: (self.playhead_secs - c.start_secs).abs() < 0.5 / 20.0 + 1e-3,
+                    color: super::timeline::clip_color(c.id, t.kind),
+                });
+            }
+        }
+        out
     }
 
     fn modal_ui(&mut self, ui: &mut egui::Ui) {

@@ -10,7 +10,7 @@
 //!
 //! // every frame, inside the panel's area:
 //! let paths: Vec<ViewportPath> = …;               // the trajectory clips' paths
-//! let events = viewport.ui(ui, &ViewportInput { take, time_secs, paths: &paths });
+//! let events = viewport.ui(ui, &ViewportInput { take, time_secs, paths: &paths, markers: &markers });
 //! for e in events {
 //!     match e {
 //!         ViewportEvent::PathDrawn { points, start_secs, end_secs } => …, // a new trajectory clip
@@ -64,6 +64,20 @@ pub struct ViewportPath {
     pub selected: bool,
 }
 
+/// A waypoint, key or target drawn in the view, with how far the take is from it.
+#[derive(Clone, Debug)]
+pub struct ViewportMarker {
+    pub clip: ClipId,
+    /// World position (metres, Z up).
+    pub position: [f32; 3],
+    pub label: String,
+    /// The take's distance from it at its time (metres), when there is a take.
+    pub error_m: Option<f32>,
+    /// The playhead is on it.
+    pub current: bool,
+    pub color: Color32,
+}
+
 /// What the viewport shows this frame.
 #[derive(Clone, Copy, Debug)]
 pub struct ViewportInput<'a> {
@@ -71,6 +85,7 @@ pub struct ViewportInput<'a> {
     /// The playhead, seconds from the take's first frame.
     pub time_secs: f32,
     pub paths: &'a [ViewportPath],
+    pub markers: &'a [ViewportMarker],
 }
 
 /// What the user did in the viewport.
@@ -86,6 +101,8 @@ pub enum ViewportEvent {
     PathEdited { clip: ClipId, points: Vec<[f32; 2]> },
     /// The shown character changed (default human or an SMPL-X file).
     CharacterChanged { name: String },
+    /// A waypoint or target was dragged across the floor to `xy` (sent when it ends).
+    MarkerMoved { clip: ClipId, xy: [f32; 2] },
 }
 
 /// Errors creating the viewport.
@@ -187,6 +204,8 @@ pub struct ViewportPanel {
     walk_speed_mps: f32,
     stroke_px: Vec<Vec2>,
     handle_drag: Option<HandleDrag>,
+    /// A marker being dragged over the floor: its clip and where it is now.
+    marker_drag: Option<(ClipId, Vec2)>,
     message: Option<String>,
     framed_once: bool,
     /// The take the camera last framed (its address): a new take is framed once, so
@@ -227,6 +246,7 @@ impl ViewportPanel {
             walk_speed_mps: DEFAULT_WALK_SPEED_MPS,
             stroke_px: Vec::new(),
             handle_drag: None,
+            marker_drag: None,
             message: None,
             framed_once: false,
             framed_take: None,
@@ -372,14 +392,27 @@ impl ViewportPanel {
         let handles_shown = |p: &ViewportPath| self.mode == Mode::Draw || p.selected;
         if response.drag_started_by(PointerButton::Primary) && !shift {
             if let Some(at) = pointer {
-                if let Some((clip, index, points)) = self.handle_under(input.paths, at, view_size, &handles_shown) {
+                if let Some(m) = self.marker_under(input.markers, at, view_size) {
+                    self.marker_drag = Some((m.clip, Vec2::new(m.position[0], m.position[1])));
+                } else if let Some((clip, index, points)) = self.handle_under(input.paths, at, view_size, &handles_shown) {
                     self.handle_drag = Some(HandleDrag { clip, index, points });
                 } else if self.mode == Mode::Draw {
                     self.stroke_px = vec![at];
                 }
             }
         }
-        if let Some(drag) = &mut self.handle_drag {
+        if let Some((clip, xy)) = &mut self.marker_drag {
+            if let Some(q) = pointer.and_then(|p| self.camera.pick_floor(p, view_size)) {
+                *xy = q;
+            }
+            if response.drag_stopped() || !response.dragged() {
+                events.push(ViewportEvent::MarkerMoved {
+                    clip: *clip,
+                    xy: xy.to_array(),
+                });
+                self.marker_drag = None;
+            }
+        } else if let Some(drag) = &mut self.handle_drag {
             if let Some(q) = pointer.and_then(|p| self.camera.pick_floor(p, view_size)) {
                 drag.points[drag.index] = q;
             }
@@ -566,6 +599,19 @@ impl ViewportPanel {
         self.camera.frame_bounds(lo, hi, view_size.x / view_size.y.max(1.0));
     }
 
+    /// The marker nearest the pointer, if close.
+    fn marker_under<'m>(&self, markers: &'m [ViewportMarker], at: Vec2, view_size: Vec2) -> Option<&'m ViewportMarker> {
+        markers
+            .iter()
+            .filter_map(|m| {
+                let s = self.camera.project(Vec3::from(m.position), view_size)?;
+                let d = s.distance(at);
+                (d <= HANDLE_GRAB_PX).then_some((d, m))
+            })
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .map(|(_, m)| m)
+    }
+
     /// The handle (clip, point index, the path's points) nearest the pointer, if close.
     fn handle_under(
         &self,
@@ -692,6 +738,40 @@ impl ViewportPanel {
 
     /// Text over the view: the mode hint.
     fn overlay_ui(&self, painter: &egui::Painter, rect: Rect, input: &ViewportInput) {
+        // Constraints: a ring on the spot, a line down to the floor, the name and the
+        // take's error there.
+        let size = Vec2::new(rect.width(), rect.height());
+        for m in input.markers {
+            let mut at = Vec3::from(m.position);
+            if let Some((clip, xy)) = self.marker_drag {
+                if clip == m.clip {
+                    at = Vec3::new(xy.x, xy.y, at.z);
+                }
+            }
+            let (Some(p), Some(floor)) = (
+                self.camera.project(at, size),
+                self.camera.project(Vec3::new(at.x, at.y, 0.0), size),
+            ) else {
+                continue;
+            };
+            let (p, floor) = (rect.min + egui::vec2(p.x, p.y), rect.min + egui::vec2(floor.x, floor.y));
+            let stroke = egui::Stroke::new(if m.current { 2.5 } else { 1.5 }, m.color);
+            if (p - floor).length() > 2.0 {
+                painter.line_segment([floor, p], egui::Stroke::new(1.0, m.color.gamma_multiply(0.6)));
+            }
+            painter.circle_stroke(p, if m.current { 8.0 } else { 6.0 }, stroke);
+            let text = match m.error_m {
+                Some(e) => format!("{} · {:.1} cm", m.label, e * 100.0),
+                None => m.label.clone(),
+            };
+            painter.text(
+                p + egui::vec2(10.0, -10.0),
+                egui::Align2::LEFT_BOTTOM,
+                text,
+                egui::FontId::proportional(12.0),
+                if m.current { Color32::WHITE } else { Color32::from_gray(200) },
+            );
+        }
         let hint = match (self.mode, input.take.is_some()) {
             (Mode::Draw, _) => "Draw: drag on the floor · right-drag orbits · drag a handle to edit",
             (Mode::View, false) => "No take yet: generate one, or draw a path (D)",

@@ -40,8 +40,8 @@ const PATH_STEP_WEIGHT: f64 = 10.0;
 pub const PATH_HEADING_WEIGHT: f64 = 0.01;
 /// Weight of a waypoint's (or key's) position: effectively exact.
 pub const WAYPOINT_WEIGHT: f64 = 100.0;
-/// Weight of a waypoint's (or key's) heading.
-pub const WAYPOINT_HEADING_WEIGHT: f64 = 1.0;
+/// Weight of a waypoint's (or key's) heading: effectively exact too.
+pub const WAYPOINT_HEADING_WEIGHT: f64 = 100.0;
 
 /// What the solve pulls toward, per frame (`frames` entries each).
 #[derive(Clone, Debug)]

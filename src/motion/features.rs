@@ -135,7 +135,14 @@ pub fn decode_body(features: &[f32], fps: f32, placement: Placement) -> Motion {
         for j in 0..BODY_JOINT_COUNT {
             let o = 4 + 6 * j;
             let q = quat_from_rot6d(&f[o..o + 6]);
-            local_rotations[t * JOINT_COUNT + j] = if j == 0 { (heading * q).normalize() } else { q };
+            // The pelvis feature carries no yaw by construction (the heading is the
+            // integrated yaw rate); a model's stray yaw there is dropped so the body faces
+            // where the root solve turned it.
+            local_rotations[t * JOINT_COUNT + j] = if j == 0 {
+                (heading * remove_yaw(q)).normalize()
+            } else {
+                q
+            };
         }
         // Integrate: the velocity of frame t moves the root to frame t + 1.
         let v = heading * Vec3::new(f[1], f[2], 0.0);
