@@ -1,6 +1,7 @@
 //! MOCO Studio: multi-modal controlled coherent motion synthesis.
 //!
-//! Layers, data flowing one way: `body` → `motion` → `encode` → `model` → `moco` →
+//! Layers, data flowing one way: `fsio` / `limits` (file I/O and input bounds, used by
+//! all) → `body` → `motion` → `encode` → `model` → `moco` →
 //! `project` → `app` / `render` / `export` / `eval` / `cli`. Lower layers never import
 //! higher ones; nothing below `app` knows egui.
 
@@ -13,6 +14,8 @@ pub mod cli;
 pub mod encode;
 pub mod eval;
 pub mod export;
+pub mod fsio;
+pub mod limits;
 pub mod moco;
 pub mod model;
 pub mod motion;

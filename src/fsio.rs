@@ -1,0 +1,243 @@
+//! File input and output every layer shares: one atomic writer (temporary file in the
+//! same folder, fsync, rename, fsync of the folder) and a reader for user files that
+//! refuses pipes, devices and folders before reading and caps how much it reads. The
+//! lowest layer: it imports nothing of the crate.
+
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// An I/O failure naming the file.
+#[derive(Debug, thiserror::Error)]
+#[error("{}: {message}", path.display())]
+pub struct FsError {
+    pub path: PathBuf,
+    pub message: String,
+}
+
+impl FsError {
+    pub fn new(path: &Path, message: impl std::fmt::Display) -> FsError {
+        FsError {
+            path: path.to_path_buf(),
+            message: message.to_string(),
+        }
+    }
+}
+
+/// Distinguishes the temporary files of several writers in one process.
+static TMP_COUNTER: AtomicU64 = AtomicU64::new(0);
+
+/// Writes `bytes` to `path` atomically: a reader sees the old file or the new one, never
+/// a part; a failed write (disk full, killed) leaves the old file as it was.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), FsError> {
+    write_atomic_with(path, |f| f.write_all(bytes))
+}
+
+/// [`write_atomic`] with the content streamed by `write`; an error from it (or from
+/// the disk) removes the temporary file and leaves `path` untouched.
+pub fn write_atomic_with(
+    path: &Path,
+    write: impl FnOnce(&mut std::fs::File) -> std::io::Result<()>,
+) -> Result<(), FsError> {
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .ok_or_else(|| FsError::new(path, "not a file name"))?;
+    if path.is_dir() {
+        return Err(FsError::new(path, "is a folder; give a file name"));
+    }
+    std::fs::create_dir_all(dir).map_err(|e| FsError::new(path, format!("cannot create its folder: {e}")))?;
+    let n = TMP_COUNTER.fetch_add(1, Ordering::Relaxed);
+    // Hidden and unique per process and call, so concurrent writers never share one.
+    let tmp = dir.join(format!(".{name}.{}-{n}.tmp", std::process::id()));
+    let result = (|| {
+        let mut f = std::fs::OpenOptions::new().write(true).create_new(true).open(&tmp)?;
+        write(&mut f)?;
+        f.flush()?;
+        f.sync_all()?;
+        drop(f);
+        std::fs::rename(&tmp, path)
+    })();
+    if let Err(e) = result {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(FsError::new(
+            path,
+            format!("cannot write the file ({e}); any previous file there is unchanged"),
+        ));
+    }
+    // The rename is durable only once the folder's entry is on disk.
+    if let Ok(d) = std::fs::File::open(dir) {
+        let _ = d.sync_all();
+    }
+    Ok(())
+}
+
+/// [`write_atomic`] for writers that take a path (safetensors, PNG encoders): `write`
+/// fills a temporary path in the same folder, which is then synced and renamed over
+/// `path`; its error (a message) is reported with `path`.
+pub fn write_atomic_via(path: &Path, write: impl FnOnce(&Path) -> Result<(), String>) -> Result<(), FsError> {
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .ok_or_else(|| FsError::new(path, "not a file name"))?;
+    std::fs::create_dir_all(dir).map_err(|e| FsError::new(path, format!("cannot create its folder: {e}")))?;
+    let n = TMP_COUNTER.fetch_add(1, Ordering::Relaxed);
+    // Keeps the extension last: some writers pick the format by it.
+    let tmp = dir.join(format!(".{}-{n}.tmp.{name}", std::process::id()));
+    let result = write(&tmp).and_then(|()| {
+        let f = std::fs::OpenOptions::new().write(true).open(&tmp).map_err(|e| e.to_string())?;
+        f.sync_all().map_err(|e| e.to_string())?;
+        std::fs::rename(&tmp, path).map_err(|e| e.to_string())
+    });
+    if let Err(e) = result {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(FsError::new(
+            path,
+            format!("cannot write the file ({e}); any previous file there is unchanged"),
+        ));
+    }
+    if let Ok(d) = std::fs::File::open(dir) {
+        let _ = d.sync_all();
+    }
+    Ok(())
+}
+
+/// Writes an RGB image as PNG through [`write_atomic`] (plots, stick figures).
+pub fn save_png_atomic(img: &image::RgbImage, path: &Path) -> Result<(), image::ImageError> {
+    let mut bytes = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut bytes, image::ImageFormat::Png)?;
+    write_atomic(path, bytes.get_ref()).map_err(|e| image::ImageError::IoError(std::io::Error::other(e.to_string())))
+}
+
+/// Opens a user's file for reading after checking it is a regular file: a named pipe
+/// would block forever, a device could read without end.
+pub fn open_regular(path: &Path) -> Result<std::fs::File, FsError> {
+    let meta = std::fs::metadata(path).map_err(|e| FsError::new(path, format!("cannot read: {e}")))?;
+    if !meta.is_file() {
+        return Err(FsError::new(path, format!("is {}, not a regular file", kind_of(&meta))));
+    }
+    let f = std::fs::File::open(path).map_err(|e| FsError::new(path, format!("cannot read: {e}")))?;
+    // Checked again on the open file, in case the name was swapped in between.
+    match f.metadata() {
+        Ok(m) if m.is_file() => Ok(f),
+        Ok(m) => Err(FsError::new(path, format!("is {}, not a regular file", kind_of(&m)))),
+        Err(e) => Err(FsError::new(path, format!("cannot read: {e}"))),
+    }
+}
+
+/// Reads a whole user file of at most `max_bytes` (regular files only).
+pub fn read_limited(path: &Path, max_bytes: u64) -> Result<Vec<u8>, FsError> {
+    let f = open_regular(path)?;
+    let len = f.metadata().map(|m| m.len()).unwrap_or(0);
+    if len > max_bytes {
+        return Err(FsError::new(
+            path,
+            format!("is {len} bytes, over the {} limit for this kind of file", human_bytes(max_bytes)),
+        ));
+    }
+    let mut bytes = Vec::with_capacity(len as usize);
+    f.take(max_bytes + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| FsError::new(path, format!("cannot read: {e}")))?;
+    if bytes.len() as u64 > max_bytes {
+        return Err(FsError::new(
+            path,
+            format!("grew past the {} limit while being read", human_bytes(max_bytes)),
+        ));
+    }
+    Ok(bytes)
+}
+
+/// [`read_limited`] as UTF-8 text.
+pub fn read_text_limited(path: &Path, max_bytes: u64) -> Result<String, FsError> {
+    let bytes = read_limited(path, max_bytes)?;
+    String::from_utf8(bytes).map_err(|e| FsError::new(path, format!("is not UTF-8 text (byte {})", e.utf8_error().valid_up_to())))
+}
+
+fn kind_of(meta: &std::fs::Metadata) -> &'static str {
+    use std::os::unix::fs::FileTypeExt;
+    let t = meta.file_type();
+    if t.is_dir() {
+        "a folder"
+    } else if t.is_fifo() {
+        "a named pipe"
+    } else if t.is_char_device() || t.is_block_device() {
+        "a device"
+    } else if t.is_socket() {
+        "a socket"
+    } else {
+        "a special file"
+    }
+}
+
+/// "512 MiB" and the like, for limits in messages.
+pub fn human_bytes(n: u64) -> String {
+    if n >= 1 << 30 && n % (1 << 30) == 0 {
+        format!("{} GiB", n >> 30)
+    } else if n >= 1 << 20 {
+        format!("{} MiB", n >> 20)
+    } else {
+        format!("{n} bytes")
+    }
+}
+
+/// FNV-1a 64 of `bytes`: a content stamp for file names (not a cryptographic hash).
+pub fn content_hash(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in bytes {
+        h ^= *b as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_failed_write_leaves_the_old_file_and_no_temporary() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("take.glb");
+        write_atomic(&path, b"the good take").unwrap();
+        let e = write_atomic_with(&path, |f| {
+            f.write_all(b"half a ta")?;
+            Err(std::io::Error::other("No space left on device"))
+        })
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("take.glb") && e.contains("No space left") && e.contains("unchanged"), "{e}");
+        assert_eq!(std::fs::read(&path).unwrap(), b"the good take");
+        let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(names, vec![std::ffi::OsString::from("take.glb")], "no temporary left behind");
+        write_atomic(&path, b"a new take").unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"a new take");
+    }
+
+    #[test]
+    fn special_files_are_refused_before_reading() {
+        let dir = tempfile::tempdir().unwrap();
+        let e = read_limited(dir.path(), 100).unwrap_err().to_string();
+        assert!(e.contains("a folder"), "{e}");
+        let fifo = dir.path().join("speech.wav");
+        let ok = std::process::Command::new("mkfifo").arg(&fifo).status().unwrap().success();
+        assert!(ok, "mkfifo");
+        // Would block forever if it were opened.
+        let e = read_limited(&fifo, 100).unwrap_err().to_string();
+        assert!(e.contains("speech.wav") && e.contains("named pipe"), "{e}");
+        let e = read_limited(Path::new("/dev/zero"), 100).unwrap_err().to_string();
+        assert!(e.contains("a device"), "{e}");
+        let big = dir.path().join("big.bvh");
+        std::fs::write(&big, vec![b'x'; 101]).unwrap();
+        let e = read_limited(&big, 100).unwrap_err().to_string();
+        assert!(e.contains("101 bytes") && e.contains("limit"), "{e}");
+    }
+}
