@@ -35,8 +35,9 @@ pub const MAX_CFG: f32 = 20.0;
 pub const MAX_GAIN: f32 = 16.0;
 /// Seam cross-fade of the sampler.
 pub const MAX_TRANSITION_SECS: f32 = 10.0;
-/// Walk-path points: how many, and how far from the origin in metres.
-pub const MAX_PATH_POINTS: usize = 10_000;
+/// Walk-path points: how many, and how far from the origin in metres (as the scene
+/// check, `moco::scene::MAX_COORDINATE_M`).
+pub const MAX_PATH_POINTS: usize = 100_000;
 pub const MAX_COORD_M: f32 = 10_000.0;
 /// The smoothing low-pass: 0 (off) or from 1 Hz to below half the 20 fps feature rate.
 pub const MIN_SMOOTHING_HZ: f32 = 1.0;

@@ -391,3 +391,162 @@ fn playback_on_a_null_alsa_device_follows_the_sample_clock() {
     let later = p.time_secs();
     assert!(later >= t, "paused playback stands still or later: {t} → {later}");
 }
+
+/// A recovery file as a killed editor leaves it; returns its path and bytes.
+fn killed_session_recovery(opts: &EditorOptions) -> (PathBuf, Vec<u8>) {
+    let mut opts = opts.clone();
+    opts.autosave_every = Duration::from_millis(0);
+    let ed = Editor::new(opts.clone(), Playback::silent());
+    let mut h = harness(ed);
+    h.step();
+    let text = h.state().doc.tracks[0].id;
+    h.state_mut().add_text_clip(text, 1.0, 2.0, "a person dances");
+    h.step();
+    let recovery = moco::project::file::recovery_path(&opts.state_dir);
+    let bytes = std::fs::read(&recovery).expect("a frame wrote the recovery file");
+    drop(h);
+    (recovery, bytes)
+}
+
+/// The window's close button, as the window system reports it.
+fn close_window(h: &mut Harness<Editor>) {
+    h.input_mut()
+        .viewports
+        .entry(egui::ViewportId::ROOT)
+        .or_default()
+        .events
+        .push(egui::ViewportEvent::Close);
+    h.step();
+}
+
+#[test]
+fn closing_at_the_recovery_prompt_keeps_the_autosave_and_offers_it_again() {
+    let dir = tempfile::tempdir().unwrap();
+    let opts = options(dir.path());
+    let (recovery, bytes) = killed_session_recovery(&opts);
+    for round in 0..2 {
+        let ed = Editor::new(opts.clone(), Playback::silent());
+        let mut h = harness(ed);
+        h.step();
+        assert!(
+            matches!(h.state().modal, Some(moco::app::editor::Modal::Recover(_))),
+            "round {round}: the autosave is offered"
+        );
+        let _ = h.get_by_label("Recover");
+        // An ordinary frame at the prompt must not overwrite the old session's file.
+        h.state_mut().autosave(true);
+        close_window(&mut h);
+        assert!(h.state().quit_confirmed, "a clean document closes at once");
+        // What eframe runs when the window goes.
+        h.state_mut().on_quit();
+        drop(h);
+        assert_eq!(
+            std::fs::read(&recovery).unwrap(),
+            bytes,
+            "round {round}: closing without a choice keeps the autosave byte for byte"
+        );
+    }
+    // Recover, then a crash before saving: still there.
+    let ed = Editor::new(opts.clone(), Playback::silent());
+    let mut h = harness(ed);
+    h.step();
+    h.get_by_label("Recover").click();
+    h.step();
+    assert!(h.state().is_dirty());
+    drop(h);
+    assert!(recovery.exists(), "recovered but unsaved work keeps its autosave");
+    // Discard is the user's choice: then it goes.
+    let ed = Editor::new(opts.clone(), Playback::silent());
+    let mut h = harness(ed);
+    h.step();
+    h.get_by_label("Discard").click();
+    h.step();
+    assert!(h.state().modal.is_none());
+    assert!(!recovery.exists(), "Discard removes the autosave");
+}
+
+#[test]
+fn a_damaged_autosave_is_moved_aside_with_a_timestamp_never_deleted() {
+    let dir = tempfile::tempdir().unwrap();
+    let opts = options(dir.path());
+    let recovery = moco::project::file::recovery_path(&opts.state_dir);
+    std::fs::create_dir_all(&opts.state_dir).unwrap();
+    let damaged = b"{\"format\": \"moco-studio-project\", \"version\": 1, \"settings\": {\"dur";
+    std::fs::write(&recovery, damaged).unwrap();
+    let mut ed = Editor::new(opts.clone(), Playback::silent());
+    let msg = ed.messages.iter().map(|m| m.text.clone()).collect::<Vec<_>>().join("\n");
+    assert!(msg.contains("recovery.moco") && msg.contains("moved aside"), "{msg}");
+    assert!(ed.modal.is_none());
+    ed.on_quit();
+    let aside: Vec<PathBuf> = std::fs::read_dir(&opts.state_dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.file_name().unwrap().to_string_lossy().starts_with("recovery.corrupt-"))
+        .collect();
+    assert_eq!(aside.len(), 1, "{aside:?}");
+    let name = aside[0].file_name().unwrap().to_string_lossy().into_owned();
+    // recovery.corrupt-YYYYmmdd-HHMMSS.moco
+    assert_eq!(name.len(), "recovery.corrupt-20260101-000000.moco".len(), "{name}");
+    assert!(msg.contains(&name), "the message says where it went: {msg}");
+    assert_eq!(std::fs::read(&aside[0]).unwrap(), damaged, "kept byte for byte");
+}
+
+#[test]
+fn project_settings_out_of_range_are_reported_and_seek_never_panics() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut ed = Editor::new(options(dir.path()), Playback::silent());
+    let good = dir.path().join("good.moco");
+    assert!(ed.save_as(&good));
+    let value: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&good).unwrap()).unwrap();
+    let before = ed.doc.clone();
+    let cases: [(&str, serde_json::Value, &str); 9] = [
+        ("duration_secs", serde_json::json!(1e30), "settings.duration_secs is 1e30; allowed: 0.05 to 3600 s"),
+        ("duration_secs", serde_json::json!(-5.0), "settings.duration_secs is -5; allowed: 0.05 to 3600 s"),
+        ("duration_secs", serde_json::json!(1e7), "settings.duration_secs is 1e7; allowed: 0.05 to 3600 s"),
+        // JSON has no NaN; 1e39 overflows f32 to infinity.
+        ("duration_secs", serde_json::json!(1e39), "settings.duration_secs is not a finite number"),
+        ("steps", serde_json::json!(1_000_000), "settings.steps is 1000000; allowed: 1 to 1000"),
+        ("gamma", serde_json::json!(-1.0), "settings.gamma is -1; allowed: 0 to 1"),
+        ("transition_secs", serde_json::json!(1e9), "settings.transition_secs is 1e9"),
+        ("smoothing_hz", serde_json::json!(12.0), "settings.smoothing_hz is 12"),
+        ("cfg", serde_json::json!({"text": -1e30, "audio": 2.5, "trajectory": 2.5, "details": 2.0}), "settings.cfg.text is -1e30; allowed: 0 to 20"),
+    ];
+    for (i, (field, v, want)) in cases.iter().enumerate() {
+        let mut bad = value.clone();
+        bad["settings"][*field] = v.clone();
+        let path = dir.path().join(format!("bad {i}.moco"));
+        let text = serde_json::to_string_pretty(&bad).unwrap();
+        std::fs::write(&path, &text).unwrap();
+        ed.open_path(&path);
+        let msg = ed.messages.last().unwrap().text.clone();
+        assert!(msg.contains(&format!("bad {i}.moco")) && msg.contains(want) && msg.contains("untouched"), "{msg}");
+        assert_eq!(ed.doc, before, "the open document stays");
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), text);
+        // Opened at start as well: a message, no panic.
+        let mut opts = options(dir.path());
+        opts.open = Some(path.clone());
+        let mut other = Editor::new(opts, Playback::silent());
+        assert!(other.messages.iter().any(|m| m.text.contains(want)));
+        other.assignment();
+    }
+    // A clip path near 1e19 m, as a hand-edited file might hold.
+    let mut bad = value.clone();
+    let path_track = bad["tracks"].as_array().unwrap().iter().position(|t| t["kind"] == "trajectory").unwrap();
+    bad["tracks"][path_track]["clips"] = serde_json::json!([{
+        "id": 999, "start_secs": 0.0, "end_secs": 2.0,
+        "content": {"kind": "trajectory", "points": [[0.0, 0.0], [1e19, 0.0]]}
+    }]);
+    let path = dir.path().join("far path.moco");
+    std::fs::write(&path, serde_json::to_string(&bad).unwrap()).unwrap();
+    ed.open_path(&path);
+    let msg = ed.messages.last().unwrap().text.clone();
+    assert!(msg.contains("far path.moco") && msg.contains("points[1] is 1e19; allowed: -10000 to 10000 m"), "{msg}");
+
+    for d in [f32::NAN, -5.0, 0.0, 1e30, f32::INFINITY] {
+        ed.doc.settings.duration_secs = d;
+        for secs in [f32::NAN, -1.0, 0.0, 5.0, 1e30, f32::NEG_INFINITY] {
+            ed.seek(secs);
+            assert!(ed.playhead_secs.is_finite() && ed.playhead_secs >= 0.0);
+        }
+    }
+}

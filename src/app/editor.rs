@@ -104,6 +104,9 @@ pub struct Editor {
     pub modal: Option<Modal>,
     /// Set once the user agreed to quit.
     pub quit_confirmed: bool,
+    /// A previous session's recovery file waits for Recover or Discard: until then it
+    /// is neither overwritten by autosaves nor removed at quit.
+    pub recovery_pending: bool,
     clipboard: Vec<Copied>,
     assignment: Option<(u64, Assignment, Vec<ClipId>)>,
     /// Seconds each frame's UI took (the last few hundred), for `moco bench editor`.
@@ -146,6 +149,7 @@ impl Editor {
             autosave_revision: 0,
             modal: None,
             quit_confirmed: false,
+            recovery_pending: false,
             clipboard: Vec::new(),
             assignment: None,
             frame_secs: Vec::new(),
@@ -159,9 +163,12 @@ impl Editor {
             ed.info(n);
         }
         match file::read_recovery(&options.state_dir) {
-            Ok(Some(r)) => ed.modal = Some(Modal::Recover(Box::new(r))),
+            Ok(Some(r)) => {
+                ed.modal = Some(Modal::Recover(Box::new(r)));
+                ed.recovery_pending = true;
+            }
             Ok(None) => {}
-            Err(e) => ed.error(format!("the autosave could not be read: {e}")),
+            Err(e) => ed.error(e.to_string()),
         }
         if let Some(p) = &options.open {
             ed.open_path(p);
@@ -271,7 +278,11 @@ impl Editor {
 
     pub fn seek(&mut self, secs: f32) {
         let secs = if secs.is_finite() { secs } else { 0.0 };
-        self.playhead_secs = secs.clamp(0.0, self.doc.settings.duration_secs);
+        // `clamp` panics on a NaN or negative bound; a project's length is validated
+        // on load, but the playhead must never be what takes the editor down.
+        let end = self.doc.settings.duration_secs;
+        let end = if end.is_finite() && end > 0.0 { end } else { 0.0 };
+        self.playhead_secs = secs.clamp(0.0, end);
         self.playback.seek(self.playhead_secs);
     }
 
@@ -748,7 +759,12 @@ impl Editor {
     pub fn import_scene(&mut self, path: &Path) {
         match Scene::load(path) {
             Ok(scene) => {
-                self.replace_document(Project::from_scene(&scene), None);
+                let doc = Project::from_scene(&scene);
+                // The scene's own check leaves some settings open (cfg, seams, gains).
+                if let Err(e) = doc.validate() {
+                    return self.error(format!("{}: {e}", path.display()));
+                }
+                self.replace_document(doc, None);
             }
             Err(e) => self.error(e.to_string()),
         }
@@ -789,6 +805,9 @@ impl Editor {
             return;
         }
         self.last_autosave = Instant::now();
+        if self.recovery_pending {
+            return;
+        }
         if self.autosave_revision == self.history.revision || !self.is_dirty() {
             return;
         }
@@ -799,17 +818,31 @@ impl Editor {
     }
 
     /// Takes the autosaved work in (unsaved, so the user saves it where they want).
+    /// The recovery file stays until that work is saved (or the user quits with
+    /// "Don't save"), so a crash now still leaves it.
     pub fn recover(&mut self, r: Recovery) {
         let path = r.of.clone();
         self.replace_document(r.project, path);
         self.saved_revision = u64::MAX;
+        self.recovery_pending = false;
         self.info("recovered the autosaved work; save it to keep it");
     }
 
-    /// A clean quit: the autosave is no longer needed.
+    /// The user chose Discard at the recovery prompt.
+    pub fn discard_recovery(&mut self) {
+        self.recovery_pending = false;
+        file::clear_recovery(&self.options.state_dir);
+        self.info("discarded the autosaved work");
+    }
+
+    /// A quit: this session's autosave is no longer needed (the user saved or chose
+    /// "Don't save"). A previous session's recovery file nobody decided about is kept,
+    /// to be offered again at the next start.
     pub fn on_quit(&mut self) {
         self.worker.cancel();
-        file::clear_recovery(&self.options.state_dir);
+        if !self.recovery_pending {
+            file::clear_recovery(&self.options.state_dir);
+        }
     }
 
     /// Asks before throwing unsaved changes away; runs `then` at once if there are none.

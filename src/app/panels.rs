@@ -828,10 +828,17 @@ impl Editor {
     fn modal_ui(&mut self, ui: &mut egui::Ui) {
         let ctx = ui.ctx().clone();
         if ctx.input(|i| i.viewport().close_requested()) && !self.quit_confirmed {
-            if self.is_dirty() {
+            let recover_prompt = matches!(self.modal, Some(Modal::Recover(_)));
+            if recover_prompt && self.is_dirty() {
+                // Both questions at once would lose one; the autosave's comes first.
+                ctx.send_viewport_cmd(egui::ViewportCommand::CancelClose);
+                self.info("choose Recover or Discard for the autosaved work first");
+            } else if self.is_dirty() {
                 ctx.send_viewport_cmd(egui::ViewportCommand::CancelClose);
                 self.modal = Some(Modal::Unsaved(AfterUnsaved::Quit));
             } else {
+                // At the recovery prompt this keeps the file: `on_quit` leaves a
+                // pending recovery alone, and the next start offers it again.
                 self.quit_confirmed = true;
             }
         }
@@ -864,7 +871,7 @@ impl Editor {
                 });
                 match choice {
                     Some(true) => self.recover(*r),
-                    Some(false) => crate::project::file::clear_recovery(&self.options.state_dir),
+                    Some(false) => self.discard_recovery(),
                     None => self.modal = Some(Modal::Recover(r)),
                 }
             }

@@ -299,6 +299,7 @@ impl Project {
                         s.steps
                     )));
                 }
+                s.validate().map_err(ProjectError::Edit)?;
                 self.settings = s.clone();
             }
             Command::SetLoop(region) => {

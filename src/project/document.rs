@@ -270,6 +270,34 @@ impl Default for Settings {
 }
 
 impl Settings {
+    /// Every number against the bounds of [`crate::limits`] (the scene's own, see
+    /// `Scene::validate`); the message names the field (`settings.…`) and the range.
+    pub fn validate(&self) -> Result<(), String> {
+        use crate::limits::*;
+        let d = self.duration_secs;
+        check_range("settings.duration_secs", d, MIN_DURATION_SECS, MAX_DURATION_SECS, "s")?;
+        if !(MIN_STEPS..=MAX_STEPS).contains(&self.steps) {
+            return Err(format!(
+                "settings.steps is {}; allowed: {MIN_STEPS} to {MAX_STEPS}",
+                self.steps
+            ));
+        }
+        check_range("settings.transition_secs", self.transition_secs, 0.0, MAX_TRANSITION_SECS, "s")?;
+        check_range("settings.gamma", self.gamma, 0.0, 1.0, "")?;
+        let c = &self.cfg;
+        for (name, w) in [("text", c.text), ("audio", c.audio), ("trajectory", c.trajectory), ("details", c.details)] {
+            check_range(&format!("settings.cfg.{name}"), w, 0.0, MAX_CFG, "")?;
+        }
+        let hz = self.smoothing_hz;
+        if !(hz == 0.0 || (hz.is_finite() && (MIN_SMOOTHING_HZ..MAX_SMOOTHING_HZ_EXCLUSIVE).contains(&hz))) {
+            return Err(format!(
+                "settings.smoothing_hz is {}; allowed: 0 (off) or {MIN_SMOOTHING_HZ} to below {MAX_SMOOTHING_HZ_EXCLUSIVE} Hz",
+                number(hz)
+            ));
+        }
+        Ok(())
+    }
+
     fn from_scene(s: &Scene) -> Settings {
         Settings {
             duration_secs: s.duration_secs,
@@ -324,6 +352,12 @@ pub struct ExportSettings {
     pub bone_map: std::collections::BTreeMap<String, String>,
 }
 
+impl ExportSettings {
+    pub fn validate(&self) -> Result<(), String> {
+        crate::limits::check_range("export.fps", self.fps, crate::limits::MIN_FPS, crate::limits::MAX_FPS, "fps")
+    }
+}
+
 impl Default for ExportSettings {
     fn default() -> Self {
         ExportSettings {
@@ -375,6 +409,89 @@ impl Project {
     /// A new project: one track of each kind, no clips, a 20 s scene.
     pub fn empty() -> Project {
         Project::from_scene(&Scene::new(20.0))
+    }
+
+    /// Settings, clips, loop region and export settings against [`crate::limits`]: what
+    /// a project file (or an imported scene) must satisfy before the editor uses it.
+    /// Takes are checked where they are decoded.
+    pub fn validate(&self) -> Result<(), String> {
+        use crate::limits::*;
+        self.settings.validate()?;
+        self.export.validate()?;
+        if let Some((a, b)) = self.loop_region {
+            check_range("loop_region start", a, 0.0, MAX_DURATION_SECS, "s")?;
+            check_range("loop_region end", b, 0.0, MAX_DURATION_SECS, "s")?;
+        }
+        for t in &self.tracks {
+            for c in &t.clips {
+                let at = |field: &str| format!("track \"{}\", clip {}: {field}", t.name, c.id.0);
+                check_range(&at("start_secs"), c.start_secs, 0.0, MAX_DURATION_SECS, "s")?;
+                check_range(&at("end_secs"), c.end_secs, 0.0, MAX_DURATION_SECS, "s")?;
+                if c.end_secs <= c.start_secs {
+                    return Err(format!("{} must be after start_secs {}", at("end_secs"), c.start_secs));
+                }
+                if let Some(w) = c.cfg {
+                    check_range(&at("cfg"), w, 0.0, MAX_CFG, "")?;
+                }
+                if c.content.track_kind() != t.kind {
+                    return Err(format!("{}: a {:?} clip on a {:?} track", at("content"), c.content.track_kind(), t.kind));
+                }
+                match &c.content {
+                    ClipContent::Text { .. } => {}
+                    ClipContent::Audio { in_secs, gain, .. } => {
+                        check_range(&at("in_secs"), *in_secs, 0.0, MAX_DURATION_SECS, "s")?;
+                        check_range(&at("gain"), *gain, 0.0, MAX_GAIN, "")?;
+                    }
+                    ClipContent::Trajectory { points } => {
+                        if points.len() > MAX_PATH_POINTS {
+                            return Err(format!(
+                                "{} has {} points; allowed: at most {MAX_PATH_POINTS}",
+                                at("points"),
+                                points.len()
+                            ));
+                        }
+                        for (i, p) in points.iter().enumerate() {
+                            for v in p {
+                                check_range(&at(&format!("points[{i}]")), *v, -MAX_COORD_M, MAX_COORD_M, "m")?;
+                            }
+                        }
+                    }
+                    ClipContent::Waypoint { position, heading_deg } => {
+                        for v in position {
+                            check_range(&at("position"), *v, -MAX_COORD_M, MAX_COORD_M, "m")?;
+                        }
+                        if let Some(h) = heading_deg {
+                            check_range(&at("heading_deg"), *h, -3600.0, 3600.0, "°")?;
+                        }
+                    }
+                    ClipContent::Pose { rotations, root } => {
+                        if rotations.len() > crate::body::JOINT_COUNT {
+                            return Err(format!(
+                                "{} has {} joints; allowed: at most {}",
+                                at("rotations"),
+                                rotations.len(),
+                                crate::body::JOINT_COUNT
+                            ));
+                        }
+                        for (i, q) in rotations.iter().enumerate() {
+                            for v in q {
+                                // Unit quaternions; a little slack for rounding in hand edits.
+                                check_range(&at(&format!("rotations[{i}]")), *v, -1.01, 1.01, "")?;
+                            }
+                        }
+                        for v in root.iter().flatten() {
+                            check_range(&at("root"), *v, -MAX_COORD_M, MAX_COORD_M, "m")?;
+                        }
+                    }
+                    ClipContent::Effector { position, .. } => {
+                        for v in position {
+                            check_range(&at("position"), *v, -MAX_COORD_M, MAX_COORD_M, "m")?;
+                        }
+                    }
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Hands out an id never used in this document.

@@ -1,7 +1,6 @@
 //! Project files: one JSON file with a schema version (audio paths relative to it, takes
 //! embedded), saved atomically; the autosave recovery file; the recent-files list.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -130,39 +129,13 @@ pub fn save(project: &Project, path: &Path) -> Result<(), ProjectError> {
 }
 
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ProjectError> {
-    let io = |e: std::io::Error| ProjectError::Io {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    };
-    let dir = path
-        .parent()
-        .filter(|d| !d.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir).map_err(io)?;
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result.map_err(io)
+    Ok(crate::fsio::write_atomic(path, bytes)?)
 }
 
 /// Reads a project file; a corrupt or newer file is an error that says so and is never
 /// written to.
 pub fn load(path: &Path) -> Result<Project, ProjectError> {
-    let text = std::fs::read_to_string(path).map_err(|e| ProjectError::Io {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    })?;
+    let text = crate::fsio::read_text_limited(path, crate::limits::MAX_PROJECT_BYTES)?;
     let (project, _) = parse(&text, path)?;
     Ok(project)
 }
@@ -199,6 +172,30 @@ pub fn parse(text: &str, path: &Path) -> Result<(Project, Option<PathBuf>), Proj
         column: e.column(),
         message: e.to_string(),
     })?;
+    // Numbers first: the editor sizes timelines, plots and buffers by them.
+    let out_of_range = |message: String| ProjectError::OutOfRange {
+        path: p.clone(),
+        message,
+    };
+    file.settings.validate().map_err(out_of_range)?;
+    for t in &file.takes {
+        if t.frames > crate::limits::MAX_FRAMES {
+            return Err(out_of_range(format!(
+                "take \"{}\": frames is {}; allowed: at most {}",
+                t.name,
+                t.frames,
+                crate::limits::MAX_FRAMES
+            )));
+        }
+        crate::limits::check_range(
+            &format!("take \"{}\": fps", t.name),
+            t.fps,
+            crate::limits::MIN_FPS,
+            crate::limits::MAX_FPS,
+            "fps",
+        )
+        .map_err(out_of_range)?;
+    }
     let mut takes = Vec::with_capacity(file.takes.len());
     for t in &file.takes {
         let field = |name: &str, s: &str, want: usize| -> Result<Vec<f32>, ProjectError> {
@@ -282,6 +279,7 @@ pub fn parse(text: &str, path: &Path) -> Result<(Project, Option<PathBuf>), Proj
     if project.active_take.is_some_and(|id| project.take(id).is_none()) {
         project.active_take = None;
     }
+    project.validate().map_err(out_of_range)?;
     let base = absolute(path).parent().map(Path::to_path_buf).unwrap_or_default();
     project.absolutize_paths(&base);
     Ok((project, file.recovery_of))
@@ -384,13 +382,28 @@ pub struct Recovery {
     pub modified: std::time::SystemTime,
 }
 
-/// Reads the recovery file if there is one (a corrupt one is reported, not deleted).
+/// Reads the recovery file if there is one. A damaged one is moved aside (see
+/// [`set_aside_recovery`]), never deleted, and reported.
 pub fn read_recovery(state_dir: &Path) -> Result<Option<Recovery>, ProjectError> {
     let path = recovery_path(state_dir);
-    let Ok(text) = std::fs::read_to_string(&path) else {
-        return Ok(None);
+    match std::fs::symlink_metadata(&path) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        _ => {}
+    }
+    let parsed = crate::fsio::read_text_limited(&path, crate::limits::MAX_PROJECT_BYTES)
+        .map_err(|e| e.message)
+        .and_then(|text| parse(&text, &path).map_err(|e| e.to_string()));
+    let (project, of) = match parsed {
+        Ok(p) => p,
+        Err(reason) => {
+            let moved_to = set_aside_recovery(state_dir)?;
+            return Err(ProjectError::CorruptRecovery {
+                path: path.display().to_string(),
+                moved_to: moved_to.display().to_string(),
+                reason,
+            });
+        }
     };
-    let (project, of) = parse(&text, &path)?;
     let modified = std::fs::metadata(&path)
         .and_then(|m| m.modified())
         .unwrap_or(std::time::SystemTime::UNIX_EPOCH);
@@ -401,7 +414,48 @@ pub fn read_recovery(state_dir: &Path) -> Result<Option<Recovery>, ProjectError>
     }))
 }
 
-/// Removes the recovery file (after a save or a clean quit).
+/// Renames a damaged recovery file to `recovery.corrupt-YYYYmmdd-HHMMSS.moco` (UTC, with
+/// `-2`, `-3`, … if that exists) beside it, so the next autosave cannot overwrite what
+/// may still be rescued by hand. Returns the new path.
+pub fn set_aside_recovery(state_dir: &Path) -> Result<PathBuf, ProjectError> {
+    let path = recovery_path(state_dir);
+    let stamp = utc_stamp(std::time::SystemTime::now());
+    let mut target = state_dir.join(format!("recovery.corrupt-{stamp}.{EXTENSION}"));
+    let mut n = 2;
+    while target.exists() {
+        target = state_dir.join(format!("recovery.corrupt-{stamp}-{n}.{EXTENSION}"));
+        n += 1;
+    }
+    std::fs::rename(&path, &target).map_err(|e| ProjectError::Io {
+        path: path.display().to_string(),
+        message: format!("the damaged autosave cannot be moved aside to {}: {e}", target.display()),
+    })?;
+    Ok(target)
+}
+
+/// `YYYYmmdd-HHMMSS` in UTC (civil date from days since 1970, H. Hinnant's algorithm).
+pub fn utc_stamp(t: std::time::SystemTime) -> String {
+    let secs = t.duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0) as i64;
+    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!(
+        "{year:04}{month:02}{day:02}-{:02}{:02}{:02}",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    )
+}
+
+/// Removes the recovery file: after the user chose Discard, after the work it holds
+/// was saved, or at a quit where the user decided about this session's changes.
 pub fn clear_recovery(state_dir: &Path) {
     let _ = std::fs::remove_file(recovery_path(state_dir));
 }
@@ -441,5 +495,13 @@ mod tests {
         assert_eq!(base64_encode(b"Man"), "TWFu");
         assert_eq!(base64_encode(b"Ma"), "TWE=");
         assert!(base64_decode("a*b").is_none());
+    }
+
+    #[test]
+    fn utc_stamps_are_calendar_dates() {
+        let at = |s: u64| utc_stamp(std::time::UNIX_EPOCH + std::time::Duration::from_secs(s));
+        assert_eq!(at(0), "19700101-000000");
+        assert_eq!(at(951_782_400 + 3_723), "20000229-010203");
+        assert_eq!(at(1_798_761_599), "20261231-235959");
     }
 }

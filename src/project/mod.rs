@@ -28,4 +28,22 @@ pub enum ProjectError {
     Version { path: String, found: u64, supported: u32 },
     #[error("{path}: {message}")]
     Format { path: String, message: String },
+    /// A number out of its documented range (see [`crate::limits`]).
+    #[error("{path}: {message}; the file was left untouched — correct the value in a text editor or open a backup")]
+    OutOfRange { path: String, message: String },
+    #[error("the autosave {path} is damaged ({reason}); it was moved aside to {moved_to}, not deleted")]
+    CorruptRecovery {
+        path: String,
+        moved_to: String,
+        reason: String,
+    },
+}
+
+impl From<crate::fsio::FsError> for ProjectError {
+    fn from(e: crate::fsio::FsError) -> ProjectError {
+        ProjectError::Io {
+            path: e.path.display().to_string(),
+            message: e.message,
+        }
+    }
 }
