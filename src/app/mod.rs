@@ -133,7 +133,10 @@ impl EditorApp {
                     "scene_secs": self.editor.doc.settings.duration_secs,
                     "clips": self.editor.doc.tracks.iter().map(|t| t.clips.len()).sum::<usize>(),
                 });
-                let _ = std::fs::write(&b.out, serde_json::to_string_pretty(&json).unwrap_or_default());
+                let text = serde_json::to_string_pretty(&json).unwrap_or_default();
+                if let Err(e) = crate::fsio::write_atomic(&b.out, text.as_bytes()) {
+                    eprintln!("{e}");
+                }
                 self.editor.cancel_generation();
                 self.editor.quit_confirmed = true;
                 ui.ctx().send_viewport_cmd(egui::ViewportCommand::Close);
@@ -239,7 +242,7 @@ pub fn bench_editor(audio: &std::path::Path, frames: usize) -> Result<serde_json
     std::fs::create_dir_all(&dir)?;
     let scene_path = dir.join("bench.scene.json");
     let scene = bench_scene(&std::fs::canonicalize(audio).map_err(|e| anyhow!("{}: {e}", audio.display()))?);
-    std::fs::write(&scene_path, serde_json::to_string_pretty(&scene)?)?;
+    crate::fsio::write_atomic(&scene_path, serde_json::to_string_pretty(&scene)?.as_bytes())?;
     let out = dir.join("frames.json");
     // A state folder of its own: no recovery offer, no recent files touched.
     std::env::set_var("MOCO_STUDIO_HOME", dir.join("state"));

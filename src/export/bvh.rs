@@ -136,7 +136,7 @@ pub fn bvh_string(motion: &Motion, skeleton: &Skeleton, fps: f32) -> Result<Stri
 /// Writes a BVH file of `motion` at `fps`.
 pub fn write_bvh(motion: &Motion, skeleton: &Skeleton, fps: f32, path: &Path) -> Result<(), ExportError> {
     let text = bvh_string(motion, skeleton, fps).map_err(|e| with_path(e, path))?;
-    std::fs::write(path, text).map_err(|e| ExportError::write(path, format!("cannot write the file: {e}")))
+    super::gltf::write_file(path, text.as_bytes())
 }
 
 /// Puts the real output path into an error raised before the file was named.

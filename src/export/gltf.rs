@@ -59,8 +59,14 @@ impl Default for GltfOptions {
 pub enum BufferPlacement {
     /// Inside the JSON as a base64 `data:` URI (one self-contained file).
     Embedded,
-    /// In a `.bin` file of the same name beside the `.gltf`.
+    /// In a `.bin` file of the same name beside the `.gltf`. Two exports to one path
+    /// at once can leave a `.gltf` of one with the `.bin` of the other; the program's
+    /// own exports use [`BufferPlacement::Paired`].
     Sidecar,
+    /// In `NAME.<content hash>.bin` beside `NAME.gltf`: the `.bin` is written first and
+    /// the `.gltf`, renamed into place last, names its own buffer, so a reader never
+    /// sees a mismatched pair; older `NAME.*.bin` files are removed afterwards.
+    Paired,
 }
 
 /// Checks that a character can be written: sizes, indices and values agree. `what`
@@ -198,11 +204,58 @@ pub fn write_gltf(
             write_file(&bin_path, &bin)?;
             write_file(path, text.as_bytes())
         }
+        BufferPlacement::Paired => {
+            let started = std::time::SystemTime::now();
+            let stem = path
+                .file_stem()
+                .and_then(|n| n.to_str())
+                .ok_or_else(|| ExportError::write(path, "the file name is not valid UTF-8"))?
+                .to_string();
+            let what = path.display().to_string();
+            let (mut root, bin) = build(motion, character, options, &what)?;
+            let bin_name = format!("{stem}.{:016x}.bin", crate::fsio::content_hash(&bin));
+            root.buffers[0].uri = Some(uri_escape(&bin_name));
+            let text = root
+                .to_string_pretty()
+                .map_err(|e| ExportError::write(path, format!("cannot serialise the glTF JSON: {e}")))?;
+            let bin_path = path.with_file_name(&bin_name);
+            crate::fsio::write_atomic(&bin_path, &bin)
+                .map_err(|e| ExportError::write(path, format!("its buffer {bin_name}: {}", e.message)))?;
+            write_file(path, text.as_bytes())?;
+            remove_stale_buffers(path, &stem, &bin_name, started);
+            Ok(())
+        }
     }
 }
 
+/// Removes `STEM.<16 hex>.bin` beside `path` other than `keep`, written before this
+/// export began (a newer one belongs to an export still running, whose `.gltf` will
+/// name it).
+fn remove_stale_buffers(path: &Path, stem: &str, keep: &str, started: std::time::SystemTime) {
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(hash) = name
+            .strip_prefix(stem)
+            .and_then(|r| r.strip_prefix('.'))
+            .and_then(|r| r.strip_suffix(".bin"))
+        else {
+            continue;
+        };
+        if name == keep || hash.len() != 16 || !hash.bytes().all(|b| b.is_ascii_hexdigit()) {
+            continue;
+        }
+        let older = e.metadata().and_then(|m| m.modified()).is_ok_and(|t| t < started);
+        if older {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
+}
+
+/// Every file an export writes goes through the one atomic writer.
 pub(crate) fn write_file(path: &Path, bytes: &[u8]) -> Result<(), ExportError> {
-    std::fs::write(path, bytes).map_err(|e| ExportError::write(path, format!("cannot write the file: {e}")))
+    crate::fsio::write_atomic(path, bytes).map_err(|e| ExportError::write(path, e.message))
 }
 
 pub(crate) fn glb_from_parts(root: &json::Root, bin: Vec<u8>, what: &str) -> Result<Vec<u8>, ExportError> {
@@ -452,6 +505,20 @@ pub fn prepared_take(motion: &Motion, fps: f32, in_place: bool, what: &str) -> R
         return Err(ExportError::Invalid {
             path: what.to_string(),
             message: format!("frame rate {fps} is not between 0 and 1000 frames per second"),
+        });
+    }
+    // Before resampling allocates: a few frames at a tiny source rate are hours of take.
+    use crate::limits::{MAX_DURATION_SECS, MAX_FRAMES};
+    let secs = motion.frame_count().saturating_sub(1) as f64 / motion.fps as f64;
+    let out_frames = secs * fps as f64 + 1.0;
+    if secs > MAX_DURATION_SECS as f64 || out_frames > MAX_FRAMES as f64 {
+        return Err(ExportError::Invalid {
+            path: what.to_string(),
+            message: format!(
+                "the take is {secs:.0} s ({} frames at {} fps), {out_frames:.0} frames at {fps} fps; allowed: at most {MAX_DURATION_SECS} s and {MAX_FRAMES} frames — trim it or lower --fps",
+                motion.frame_count(),
+                motion.fps
+            ),
         });
     }
     // A BVH's frame time (0.033333 s) is 30.00003 fps; resampling that to 30 would drop the

@@ -34,8 +34,8 @@ pub fn write_npz(motion: &Motion, path: &Path) -> Result<(), ExportError> {
         .flat_map(|v| (*v as f64).to_le_bytes())
         .collect();
     let fps = (motion.fps.round() as i32).to_le_bytes();
-    let file = std::fs::File::create(path).map_err(|e| ExportError::write(path, e))?;
-    let mut zip = zip::ZipWriter::new(file);
+    // Built in memory, then written by the one atomic writer.
+    let mut zip = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
     let opts = zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Stored);
     let entries: [(&str, Vec<u8>); 4] = [
         ("poses.npy", npy("<f4", &[n, JOINT_COUNT * 3], &poses)),
@@ -47,6 +47,6 @@ pub fn write_npz(motion: &Motion, path: &Path) -> Result<(), ExportError> {
         zip.start_file(name, opts).map_err(|e| ExportError::write(path, e))?;
         zip.write_all(&bytes).map_err(|e| ExportError::write(path, e))?;
     }
-    zip.finish().map_err(|e| ExportError::write(path, e))?;
-    Ok(())
+    let bytes = zip.finish().map_err(|e| ExportError::write(path, e))?.into_inner();
+    super::gltf::write_file(path, &bytes)
 }

@@ -14,7 +14,7 @@ use crate::motion::Motion;
 pub enum TakeFormat {
     /// Binary glTF: skeleton, skinned character, animation in one file.
     Glb,
-    /// glTF JSON with its buffer in a `.bin` beside it.
+    /// glTF JSON with its buffer in a `.bin` beside it (named by its content hash).
     Gltf,
     /// BVH on our skeleton (Y up, centimetres).
     Bvh,
@@ -81,7 +81,7 @@ pub fn write_take(
     let format = TakeFormat::from_path(path)?;
     match format {
         TakeFormat::Glb => super::gltf::write_glb(path, motion, character, options)?,
-        TakeFormat::Gltf => super::gltf::write_gltf(path, motion, character, options, BufferPlacement::Sidecar)?,
+        TakeFormat::Gltf => super::gltf::write_gltf(path, motion, character, options, BufferPlacement::Paired)?,
         TakeFormat::Bvh | TakeFormat::Npz => {
             let take = super::gltf::prepared_take(motion, options.fps, options.in_place, &path.display().to_string())?;
             if format == TakeFormat::Bvh {

@@ -36,9 +36,10 @@ pub(crate) fn save_tensors(
     tensors: &std::collections::HashMap<String, candle_core::Tensor>,
     path: &Path,
 ) -> Result<(), ModelError> {
-    let tmp = path.with_extension("tmp");
-    candle_core::safetensors::save(tensors, &tmp).map_err(|e| ModelError::file(path, e.to_string()))?;
-    std::fs::rename(&tmp, path).map_err(|e| ModelError::file(path, e.to_string()))
+    crate::fsio::write_atomic_via(path, |tmp| {
+        candle_core::safetensors::save(tensors, tmp).map_err(|e| e.to_string())
+    })
+    .map_err(|e| ModelError::file(path, e.message))
 }
 
 impl CheckpointMeta {
@@ -84,9 +85,7 @@ pub fn save_checkpoint(
     FeatureStats::save_many(&[("", stats), ("cond_", cond_stats)], &dir.join(&meta.stats))?;
     let cfg_path = dir.join("config.json");
     let json = serde_json::to_string_pretty(meta).map_err(|e| ModelError::file(&cfg_path, e.to_string()))?;
-    let tmp = dir.join("config.json.tmp");
-    std::fs::write(&tmp, json).map_err(|e| ModelError::file(&cfg_path, e.to_string()))?;
-    std::fs::rename(&tmp, &cfg_path).map_err(|e| ModelError::file(&cfg_path, e.to_string()))
+    crate::fsio::write_atomic(&cfg_path, json.as_bytes()).map_err(|e| ModelError::file(&cfg_path, e.message))
 }
 
 impl Checkpoint {

@@ -723,11 +723,10 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
             data: data_note.clone(),
         };
         let json = serde_json::to_string_pretty(&meta).map_err(|e| ModelError::file(&cfg_path, e.to_string()))?;
-        let tmp = args.out.join("config.json.tmp");
-        std::fs::write(&tmp, json).map_err(|e| ModelError::file(&cfg_path, e.to_string()))?;
-        std::fs::rename(&tmp, &cfg_path).map_err(|e| ModelError::file(&cfg_path, e.to_string()))?;
+        crate::fsio::write_atomic(&cfg_path, json.as_bytes()).map_err(|e| ModelError::file(&cfg_path, e.message))?;
         let sj = serde_json::to_string(state).map_err(|e| ModelError::Invalid(e.to_string()))?;
-        std::fs::write(args.out.join("train_state.json"), sj).map_err(|e| ModelError::file(&args.out, e.to_string()))
+        let state_json = args.out.join("train_state.json");
+        crate::fsio::write_atomic(&state_json, sj.as_bytes()).map_err(|e| ModelError::file(&state_json, e.message))
     };
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed.wrapping_add(state.step as u64 * 7919));
     let val_every = args.val_every.unwrap_or(200).max(1);

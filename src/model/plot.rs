@@ -18,7 +18,7 @@ pub fn plot_png(series: &[Series], path: &Path) -> Result<(), image::ImageError>
         .filter(|p| p.1 > 0.0 && p.1.is_finite())
         .collect();
     if pts.is_empty() {
-        return img.save(path);
+        return crate::fsio::save_png_atomic(&img, path);
     }
     let (x0, x1) = pts
         .iter()
@@ -74,5 +74,5 @@ pub fn plot_png(series: &[Series], path: &Path) -> Result<(), image::ImageError>
             }
         }
     }
-    img.save(path)
+    crate::fsio::save_png_atomic(&img, path)
 }

@@ -448,7 +448,8 @@ fn upgrade_csv_header(csv_path: &Path) -> Result<(), ModelError> {
     if first.trim() == CSV_HEADER || !first.starts_with("step,") {
         return Ok(());
     }
-    std::fs::write(csv_path, format!("{CSV_HEADER}\n{rest}")).map_err(|e| ModelError::file(csv_path, e.to_string()))
+    crate::fsio::write_atomic(csv_path, format!("{CSV_HEADER}\n{rest}").as_bytes())
+        .map_err(|e| ModelError::file(csv_path, e.message))
 }
 
 /// Progress of a run, kept in `train_state.json`.
@@ -787,8 +788,8 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         super::checkpoint::save_tensors(&all, &state_path)?;
         super::checkpoint::save_checkpoint(&args.out, &meta_for(state), ema, &stats, &cond_stats)?;
         let sj = serde_json::to_string(state).map_err(|e| ModelError::Invalid(e.to_string()))?;
-        std::fs::write(args.out.join("train_state.json"), sj)
-            .map_err(|e| ModelError::file(&args.out, e.to_string()))?;
+        let state_json = args.out.join("train_state.json");
+        crate::fsio::write_atomic(&state_json, sj.as_bytes()).map_err(|e| ModelError::file(&state_json, e.message))?;
         write_plot(&csv_path, &args.out.join("loss.png"));
         Ok(())
     };

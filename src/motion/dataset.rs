@@ -148,7 +148,7 @@ pub fn unpack_once(archive: &Path, dest: &Path) -> Result<(), MotionError> {
     let mut tar = tar::Archive::new(xz2::read::XzDecoder::new(std::io::BufReader::new(f)));
     tar.unpack(dest)
         .map_err(|e| MotionError::invalid(&archive.display().to_string(), format!("cannot unpack: {e}")))?;
-    std::fs::write(&marker, stamp).map_err(|e| MotionError::io(&marker, e))
+    crate::fsio::write_atomic(&marker, stamp.as_bytes()).map_err(|e| MotionError::invalid(&marker.display().to_string(), e.message))
 }
 
 fn collect_files(dir: &Path, ext: &str, out: &mut Vec<PathBuf>) {
@@ -592,7 +592,8 @@ pub fn build(args: &BuildArgs) -> Result<BuildSummary, MotionError> {
     let index = out_dir.join("index.json");
     let json = serde_json::to_string_pretty(&summary)
         .map_err(|e| MotionError::invalid(&index.display().to_string(), e.to_string()))?;
-    std::fs::write(&index, json).map_err(|e| MotionError::io(&index, e))?;
+    crate::fsio::write_atomic(&index, json.as_bytes())
+        .map_err(|e| MotionError::invalid(&index.display().to_string(), e.message))?;
     Ok(summary)
 }
 
@@ -691,7 +692,7 @@ fn write_shard(
         serde_json::to_string(&infos).map_err(|e| MotionError::invalid(&file, e.to_string()))?,
     );
     let data = safetensors::serialize(views, Some(meta)).map_err(bad)?;
-    std::fs::write(path, data).map_err(|e| MotionError::io(path, e))?;
+    crate::fsio::write_atomic(path, &data).map_err(|e| MotionError::invalid(&path.display().to_string(), e.message))?;
     Ok((n_windows, per_label))
 }
 

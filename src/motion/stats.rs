@@ -135,7 +135,7 @@ impl FeatureStats {
         }
         let data = safetensors::serialize(views, None)
             .map_err(|e| MotionError::invalid(&path.display().to_string(), e.to_string()))?;
-        std::fs::write(path, data).map_err(|e| MotionError::io(path, e))
+        crate::fsio::write_atomic(path, &data).map_err(|e| MotionError::invalid(&path.display().to_string(), e.message))
     }
 
     /// Reads the stats saved under `prefix` by [`FeatureStats::save_many`], checking

@@ -79,7 +79,7 @@ pub fn render_stick_png(
     let top_h = CELL * 2;
     let mut img = RgbImage::from_pixel(width, CELL * 2 + top_h, BG);
     if poses.is_empty() {
-        return img.save(path);
+        return crate::fsio::save_png_atomic(&img, path);
     }
     // Frame 0's forward: our rest faces -Y, turned by the pelvis's heading.
     let yaw0 = yaw_of(poses[0].rotations[0]);
@@ -141,5 +141,5 @@ pub fn render_stick_png(
     for &f in &picks {
         bones(&mut img, &poses[f], &top, 1);
     }
-    img.save(path)
+    crate::fsio::save_png_atomic(&img, path)
 }
