@@ -37,8 +37,7 @@ pub struct NpyArray {
     pub data: Vec<f64>,
 }
 
-/// Largest entry we agree to read (BEAT2 clips are a few MB; this bounds memory).
-const MAX_ENTRY_BYTES: u64 = 1 << 30;
+use crate::limits::{MAX_NPZ_ENTRY_BYTES, MAX_NPZ_TOTAL_BYTES};
 
 /// Parses one `.npy` blob; `what` names it in errors.
 pub fn parse_npy(bytes: &[u8], what: &str) -> Result<NpyArray, NpyError> {
@@ -79,7 +78,10 @@ pub fn parse_npy(bytes: &[u8], what: &str) -> Result<NpyArray, NpyError> {
                 .map_err(|_| bad(&format!("bad shape `{shape_text}`")))?,
         );
     }
-    let count: usize = shape.iter().product();
+    let count = shape
+        .iter()
+        .try_fold(1usize, |a, d| a.checked_mul(*d))
+        .ok_or_else(|| bad(&format!("shape `{shape_text}` is too large")))?;
     let body = &bytes[start + header_len..];
     let (size, conv): (usize, fn(&[u8]) -> f64) = match descr.as_str() {
         "<f4" => (4, |b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64),
@@ -112,30 +114,59 @@ pub fn parse_npy(bytes: &[u8], what: &str) -> Result<NpyArray, NpyError> {
 /// Reads the named numeric entries of an `.npz` archive (missing names are skipped).
 pub fn read_npz(path: &Path, names: &[&str]) -> Result<Vec<(String, NpyArray)>, NpyError> {
     let file = path.display().to_string();
-    let f = std::fs::File::open(path).map_err(|e| NpyError::Io {
-        file: path.display().to_string(),
-        source: e,
-    })?;
+    let f = crate::fsio::open_regular(path).map_err(|e| NpyError::invalid(&file, e.message))?;
     let mut zip =
         zip::ZipArchive::new(f).map_err(|e| NpyError::invalid(&file, format!("not an .npz (zip) archive: {e}")))?;
-    let mut out = Vec::new();
+    // Every declared (uncompressed) size is checked before anything is inflated; a
+    // zip bomb either declares its true size or is caught lying when read below.
+    let mut total = 0u64;
+    let mut present = Vec::new();
     for name in names {
         let entry_name = format!("{name}.npy");
-        let mut entry = match zip.by_name(&entry_name) {
-            Ok(e) => e,
+        let declared = match zip.by_name(&entry_name) {
+            Ok(e) => e.size(),
             Err(zip::result::ZipError::FileNotFound) => continue,
             Err(e) => return Err(NpyError::invalid(&file, format!("entry `{entry_name}`: {e}"))),
         };
-        if entry.size() > MAX_ENTRY_BYTES {
+        if declared > MAX_NPZ_ENTRY_BYTES {
             return Err(NpyError::invalid(
                 &file,
-                format!("entry `{entry_name}` is {} bytes, over the 1 GiB limit", entry.size()),
+                format!(
+                    "entry `{entry_name}` is {declared} bytes uncompressed; allowed: at most {}",
+                    crate::fsio::human_bytes(MAX_NPZ_ENTRY_BYTES)
+                ),
             ));
         }
-        let mut bytes = Vec::with_capacity(entry.size() as usize);
-        entry
+        total = total.saturating_add(declared);
+        present.push((name, entry_name, declared));
+    }
+    if total > MAX_NPZ_TOTAL_BYTES {
+        return Err(NpyError::invalid(
+            &file,
+            format!(
+                "its entries come to {total} bytes uncompressed; allowed: at most {} in all",
+                crate::fsio::human_bytes(MAX_NPZ_TOTAL_BYTES)
+            ),
+        ));
+    }
+    let mut out = Vec::new();
+    for (name, entry_name, declared) in present {
+        let mut entry = zip
+            .by_name(&entry_name)
+            .map_err(|e| NpyError::invalid(&file, format!("entry `{entry_name}`: {e}")))?;
+        let mut bytes = Vec::with_capacity(declared as usize);
+        (&mut entry)
+            .take(declared + 1)
             .read_to_end(&mut bytes)
             .map_err(|e| NpyError::invalid(&file, format!("entry `{entry_name}` cannot be read: {e}")))?;
+        if bytes.len() as u64 != declared {
+            return Err(NpyError::invalid(
+                &file,
+                format!(
+                    "entry `{entry_name}` inflates to more than the {declared} bytes its header declares: damaged or forged"
+                ),
+            ));
+        }
         out.push((name.to_string(), parse_npy(&bytes, &format!("{file} ({entry_name})"))?));
     }
     Ok(out)

@@ -51,6 +51,19 @@ fn err(path: &Path, message: impl Into<String>) -> EncodeError {
 
 /// Loads an audio file: WAV through hound, anything else through symphonia.
 pub fn load_audio(path: &Path) -> Result<AudioClip, EncodeError> {
+    // A named pipe would block the decoder forever, a device would never end.
+    let f = crate::fsio::open_regular(path).map_err(|e| err(path, e.message))?;
+    let len = f.metadata().map(|m| m.len()).unwrap_or(0);
+    if len > crate::limits::MAX_AUDIO_BYTES {
+        return Err(err(
+            path,
+            format!(
+                "is {len} bytes; allowed: at most {} of audio — cut it first",
+                crate::fsio::human_bytes(crate::limits::MAX_AUDIO_BYTES)
+            ),
+        ));
+    }
+    drop(f);
     let is_wav = path
         .extension()
         .and_then(|e| e.to_str())

@@ -55,8 +55,8 @@ pub struct Rig {
 impl Rig {
     /// Reads a skinned `.glb`.
     pub fn load(path: &Path) -> Result<Rig, ExportError> {
-        let bytes =
-            std::fs::read(path).map_err(|e| rig_err(&path.display().to_string(), format!("cannot read: {e}")))?;
+        let bytes = crate::fsio::read_limited(path, crate::limits::MAX_RIG_BYTES)
+            .map_err(|e| rig_err(&path.display().to_string(), e.message))?;
         Rig::from_glb_bytes(&bytes, &path.display().to_string())
     }
 
@@ -353,7 +353,8 @@ impl BoneMap {
     /// Reads a bone map file.
     pub fn load(path: &Path) -> Result<BoneMap, ExportError> {
         let what = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| rig_err(&what, format!("cannot read: {e}")))?;
+        let text = crate::fsio::read_text_limited(path, crate::limits::MAX_BONE_MAP_BYTES)
+            .map_err(|e| rig_err(&what, e.message))?;
         BoneMap::from_json(&text, &what)
     }
 

@@ -114,7 +114,8 @@ fn parse_number(t: &str) -> Option<f32> {
 impl Bvh {
     /// Reads and parses a BVH file.
     pub fn load(path: &Path) -> Result<Bvh, MotionError> {
-        let bytes = std::fs::read(path).map_err(|e| MotionError::io(path, e))?;
+        let bytes = crate::fsio::read_limited(path, crate::limits::MAX_BVH_BYTES)
+            .map_err(|e| MotionError::invalid(&path.display().to_string(), e.message))?;
         let text = String::from_utf8_lossy(&bytes);
         Bvh::parse(&text, &path.display().to_string())
     }
@@ -147,9 +148,12 @@ impl Bvh {
         // Stack of open joints; `None` marks an End Site block.
         let (_, name) = tok.next("the root's name")?;
         let mut stack: Vec<Option<usize>> = Vec::new();
+        // Names seen so far: a set, so a file of many joints parses in linear time.
+        let mut names = std::collections::HashSet::new();
         open_joint(
             &mut tok,
             &mut joints,
+            &mut names,
             &mut stack,
             name.to_string(),
             None,
@@ -164,9 +168,20 @@ impl Bvh {
                         _ => return Err(tok.err(line, "JOINT inside an End Site")),
                     };
                     let (_, name) = tok.next("a joint name")?;
+                    if joints.len() >= crate::limits::MAX_BVH_JOINTS {
+                        return Err(tok.err(
+                            line,
+                            format!(
+                                "more than {} joints; allowed: at most {} (is this a motion capture skeleton?)",
+                                crate::limits::MAX_BVH_JOINTS,
+                                crate::limits::MAX_BVH_JOINTS
+                            ),
+                        ));
+                    }
                     open_joint(
                         &mut tok,
                         &mut joints,
+                        &mut names,
                         &mut stack,
                         name.to_string(),
                         Some(parent),
@@ -287,6 +302,7 @@ impl Bvh {
 fn open_joint(
     tok: &mut Tokens,
     joints: &mut Vec<BvhJoint>,
+    names: &mut std::collections::HashSet<String>,
     stack: &mut Vec<Option<usize>>,
     name: String,
     parent: Option<usize>,
@@ -322,7 +338,7 @@ fn open_joint(
         }
         channels.push(ch);
     }
-    if joints.iter().any(|j| j.name == name) {
+    if !names.insert(name.clone()) {
         return Err(tok.err(line, format!("joint name `{name}` is used twice")));
     }
     joints.push(BvhJoint {
@@ -368,10 +384,39 @@ fn parse_motion(
     let frames: usize = frames
         .parse()
         .map_err(|_| err(ln, format!("frame count `{frames}` is not a whole number")))?;
+    use crate::limits::{MAX_DURATION_SECS, MAX_FPS, MAX_FRAMES, MIN_FPS};
+    if frames > MAX_FRAMES {
+        return Err(err(
+            ln,
+            format!("Frames: {frames}; allowed: at most {MAX_FRAMES} (an hour at 120 fps)"),
+        ));
+    }
     let (ln, dt) = header("Frame Time:")?;
+    let (min_dt, max_dt) = (1.0 / MAX_FPS, 1.0 / MIN_FPS);
     let frame_time = parse_number(&dt)
         .filter(|d| *d > 0.0)
-        .ok_or_else(|| err(ln, format!("frame time `{dt}` is not a positive number")))?;
+        .ok_or_else(|| {
+            err(
+                ln,
+                format!("Frame Time `{dt}` is not a positive number; allowed: {min_dt} to {max_dt} s"),
+            )
+        })?;
+    if !(min_dt..=max_dt).contains(&frame_time) {
+        return Err(err(
+            ln,
+            format!(
+                "Frame Time {} s; allowed: {min_dt} to {max_dt} s ({MIN_FPS} to {MAX_FPS} fps)",
+                crate::limits::number(frame_time)
+            ),
+        ));
+    }
+    let secs = frames as f64 * frame_time as f64;
+    if secs > MAX_DURATION_SECS as f64 {
+        return Err(err(
+            ln,
+            format!("{frames} frames of {frame_time} s make {secs:.0} s; allowed: at most {MAX_DURATION_SECS} s"),
+        ));
+    }
     let mut values = Vec::with_capacity(frames.min(1 << 20) * channel_count);
     let mut read = 0usize;
     let mut last_line = ln;

@@ -56,11 +56,31 @@ pub fn load_beat2(path: &Path, skeleton: &Skeleton) -> Result<Motion, MotionErro
         Some(a) => {
             return Err(MotionError::invalid(
                 &file,
-                format!("`mocap_frame_rate` {:?} is not a positive number", a.data),
+                format!(
+                    "`mocap_frame_rate` {:?} is not a positive number; allowed: {} to {} fps",
+                    a.data,
+                    crate::limits::MIN_FPS,
+                    crate::limits::MAX_FPS
+                ),
             ))
         }
         None => 30.0,
     };
+    use crate::limits::{check_range, MAX_DURATION_SECS, MAX_FPS, MAX_FRAMES, MIN_FPS};
+    check_range("`mocap_frame_rate`", fps, MIN_FPS, MAX_FPS, "fps").map_err(|e| MotionError::invalid(&file, e))?;
+    if frames > MAX_FRAMES {
+        return Err(MotionError::invalid(
+            &file,
+            format!("`poses` has {frames} frames; allowed: at most {MAX_FRAMES}"),
+        ));
+    }
+    let secs = frames as f32 / fps;
+    if secs > MAX_DURATION_SECS {
+        return Err(MotionError::invalid(
+            &file,
+            format!("{frames} frames at {fps} fps make {secs:.0} s; allowed: at most {MAX_DURATION_SECS} s"),
+        ));
+    }
     let mut expressions = vec![0.0f32; frames * EXPRESSION_COUNT];
     let mut has_details = true;
     match get("expressions") {

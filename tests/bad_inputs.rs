@@ -1,0 +1,245 @@
+//! The malformed-input corpus (tests/fixtures/bad/, expected errors in its
+//! expected.json): every file gives its error naming the file and what is wrong, with
+//! no panic, hang or oversized allocation; special files (pipes, folders) are refused
+//! before reading by every reader of user files; a failed re-export leaves the previous
+//! file byte-identical; a glTF and its buffer always match.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use moco::body::Skeleton;
+
+fn bad_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/bad")
+}
+
+/// The reader a user file of this name goes to.
+fn load(path: &Path) -> Result<(), String> {
+    let name = path.file_name().unwrap().to_string_lossy().into_owned();
+    let ext = path.extension().map(|e| e.to_string_lossy().into_owned()).unwrap_or_default();
+    let s = Skeleton::rest();
+    match ext.as_str() {
+        "bvh" => moco::motion::retarget::load_bvh_motion(path, &s).map(|_| ()).map_err(|e| e.to_string()),
+        "npz" => moco::motion::npz::load_beat2(path, &s).map(|_| ()).map_err(|e| e.to_string()),
+        "wav" | "mp3" | "flac" | "ogg" => moco::encode::audio::load_audio(path).map(|_| ()).map_err(|e| e.to_string()),
+        "moco" => moco::project::file::load(path).map(|_| ()).map_err(|e| e.to_string()),
+        "json" if name.contains("bone_map") => moco::export::rig::BoneMap::load(path).map(|_| ()).map_err(|e| e.to_string()),
+        "glb" => moco::export::rig::Rig::load(path).map(|_| ()).map_err(|e| e.to_string()),
+        _ => panic!("{name}: no reader for this kind of file"),
+    }
+}
+
+/// `load` on a thread, so a reader that hangs fails the test instead of blocking it.
+fn load_within(path: &Path, limit: Duration) -> Result<(), String> {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let p = path.to_path_buf();
+    std::thread::spawn(move || {
+        let _ = tx.send(load(&p));
+    });
+    rx.recv_timeout(limit)
+        .unwrap_or_else(|_| panic!("{}: the reader did not return within {limit:?}", path.display()))
+}
+
+fn expected() -> Vec<(String, Vec<String>)> {
+    let text = std::fs::read_to_string(bad_dir().join("expected.json")).unwrap();
+    let v: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&text).unwrap();
+    v.into_iter()
+        .map(|(k, w)| (k, w.as_array().unwrap().iter().map(|s| s.as_str().unwrap().to_string()).collect()))
+        .collect()
+}
+
+fn family(ext: &[&str]) {
+    let mut seen = 0;
+    for (name, want) in expected() {
+        if !ext.iter().any(|e| name.ends_with(e)) {
+            continue;
+        }
+        let e = load_within(&bad_dir().join(&name), Duration::from_secs(20))
+            .err()
+            .unwrap_or_else(|| panic!("{name}: read without an error"));
+        assert!(e.contains(&name), "{name}: the error does not name the file: {e}");
+        for w in &want {
+            assert!(e.contains(w.as_str()), "{name}: `{e}` lacks `{w}`");
+        }
+        seen += 1;
+    }
+    assert!(seen > 0, "no fixtures for {ext:?}");
+}
+
+#[test]
+fn every_bad_fixture_has_an_expected_error() {
+    let listed: Vec<String> = expected().into_iter().map(|(k, _)| k).collect();
+    for e in std::fs::read_dir(bad_dir()).unwrap() {
+        let name = e.unwrap().file_name().to_string_lossy().into_owned();
+        if name == "expected.json" {
+            continue;
+        }
+        assert!(listed.contains(&name), "{name} is not in bad/expected.json");
+    }
+    assert!(listed.len() >= 60, "{} files in the corpus", listed.len());
+}
+
+#[test]
+fn bad_bvh_files_give_their_errors() {
+    family(&[".bvh"]);
+}
+
+#[test]
+fn bad_npz_files_give_their_errors() {
+    family(&[".npz"]);
+}
+
+#[test]
+fn bad_audio_files_give_their_errors() {
+    family(&[".wav", ".mp3"]);
+}
+
+#[test]
+fn bad_project_files_give_their_errors() {
+    family(&[".moco"]);
+}
+
+#[test]
+fn bad_rigs_and_bone_maps_give_their_errors() {
+    family(&[".glb", ".json"]);
+}
+
+#[test]
+fn pipes_and_folders_are_refused_before_reading() {
+    let dir = tempfile::tempdir().unwrap();
+    for name in ["take.bvh", "take.npz", "speech.wav", "speech.mp3", "project.moco", "bone_map.json", "rig.glb"] {
+        let fifo = dir.path().join(format!("pipe {name}"));
+        assert!(std::process::Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+        let e = load_within(&fifo, Duration::from_secs(10)).unwrap_err();
+        assert!(e.contains(&format!("pipe {name}")) && e.contains("named pipe"), "{name}: {e}");
+        let folder = dir.path().join(format!("folder {name}"));
+        std::fs::create_dir(&folder).unwrap();
+        let e = load_within(&folder, Duration::from_secs(10)).unwrap_err();
+        assert!(e.contains(&format!("folder {name}")) && e.contains("a folder"), "{name}: {e}");
+    }
+}
+
+
+#[test]
+fn bvh_joints_are_parsed_in_linear_time_and_capped() {
+    let many = |n: usize| {
+        let joints: String = (0..n)
+            .map(|i| format!(" JOINT j{i}\n {{\n  OFFSET 1 0 0\n  CHANNELS 0\n }}\n"))
+            .collect();
+        format!("HIERARCHY\nROOT hips\n{{\n OFFSET 0 0 0\n CHANNELS 3 Xposition Yposition Zposition\n{joints}}}\nMOTION\nFrames: 1\nFrame Time: 0.1\n0 0 0\n")
+    };
+    let t = std::time::Instant::now();
+    let b = moco::motion::bvh::Bvh::parse(&many(1023), "wide.bvh").unwrap();
+    assert_eq!(b.joints.len(), 1024);
+    let e = moco::motion::bvh::Bvh::parse(&many(100_000), "huge.bvh").unwrap_err().to_string();
+    assert!(e.contains("huge.bvh:") && e.contains("at most 1024"), "{e}");
+    // 10⁵ joints took 18.6 s when every name was compared with every other.
+    assert!(t.elapsed() < Duration::from_secs(2), "{:?}", t.elapsed());
+}
+
+fn rest_take(frames: usize, fps: f32) -> moco::motion::Motion {
+    moco::motion::Motion {
+        fps,
+        local_rotations: vec![glam::Quat::IDENTITY; frames * 55],
+        root_translation: vec![glam::Vec3::ZERO; frames],
+        expressions: vec![0.0; frames * 100],
+        has_details: false,
+    }
+}
+
+#[test]
+fn exports_that_would_grow_past_the_limits_are_refused_before_resampling() {
+    let dir = tempfile::tempdir().unwrap();
+    let skeleton_only = moco::export::gltf::GltfOptions {
+        skeleton_only: true,
+        ..Default::default()
+    };
+    // Two frames 10⁴ s apart: 300,001 frames at 30 fps from a take of a few bytes.
+    for (take, fps, out) in [
+        (rest_take(2, 1e-4), 30.0, "slow.glb"),
+        (rest_take(2, 1e-4), 30.0, "slow.npz"),
+        (rest_take(2, 1e-4), 30.0, "slow.bvh"),
+        (rest_take(3000 * 20, 20.0), 1000.0, "fast.glb"),
+    ] {
+        let path = dir.path().join(out);
+        let opts = moco::export::gltf::GltfOptions { fps, ..skeleton_only.clone() };
+        let e = moco::export::take::write_take(&path, &take, None, &opts).unwrap_err().to_string();
+        assert!(e.contains(out) && e.contains("allowed: at most 3600 s and 432000 frames"), "{e}");
+        assert!(!path.exists());
+    }
+}
+
+#[test]
+fn a_gltf_always_names_its_own_buffer() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("walk take.gltf");
+    let bins = || -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| n.ends_with(".bin"))
+            .collect();
+        v.sort();
+        v
+    };
+    for (frames, fps) in [(40, 20.0), (60, 30.0), (40, 20.0)] {
+        let opts = moco::export::gltf::GltfOptions {
+            fps,
+            skeleton_only: true,
+            ..Default::default()
+        };
+        moco::export::take::write_take(&path, &rest_take(frames, 20.0), None, &opts).unwrap();
+        let json: serde_json::Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+        let uri = json["buffers"][0]["uri"].as_str().unwrap().replace("%20", " ");
+        let len = json["buffers"][0]["byteLength"].as_u64().unwrap();
+        assert_eq!(bins(), vec![uri.clone()], "one buffer, the one the .gltf names");
+        assert!(uri.starts_with("walk take.") && uri.len() == "walk take.".len() + 16 + 4, "{uri}");
+        assert_eq!(std::fs::metadata(dir.path().join(&uri)).unwrap().len(), len);
+    }
+}
+
+/// Runs `moco ARGS` with writes capped at `limit_blocks` × 512 bytes (`ulimit -f`), the
+/// file-size signal ignored so the write fails with EFBIG as on a full disk.
+fn moco_with_write_limit(args: &[&str], limit_blocks: Option<u32>) -> std::process::Output {
+    let exe = env!("CARGO_BIN_EXE_moco");
+    let limit = limit_blocks.map(|b| format!("ulimit -f {b}; ")).unwrap_or_default();
+    std::process::Command::new("sh")
+        .arg("-c")
+        .arg(format!("trap '' XFSZ; {limit}exec \"$0\" \"$@\""))
+        .arg(exe)
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn a_re_export_onto_a_full_disk_leaves_the_previous_file_byte_identical() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/beat2_scott_3s.npz");
+    let input = input.to_str().unwrap();
+    for name in ["take.glb", "take.gltf", "take.bvh", "take.npz"] {
+        let out = dir.path().join(name);
+        let out_s = out.to_str().unwrap();
+        let ok = moco_with_write_limit(&["export", input, "--out", out_s, "--skeleton-only"], None);
+        assert!(ok.status.success(), "{}", String::from_utf8_lossy(&ok.stderr));
+        let snapshot = |d: &Path| -> Vec<(String, Vec<u8>)> {
+            let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(d)
+                .unwrap()
+                .map(|e| e.unwrap().path())
+                .map(|p| (p.file_name().unwrap().to_string_lossy().into_owned(), std::fs::read(&p).unwrap()))
+                .collect();
+            v.sort();
+            v
+        };
+        let before = snapshot(dir.path());
+        let good_len = std::fs::metadata(&out).unwrap().len();
+        assert!(good_len > 16 * 1024, "{name}: {good_len} bytes, more than the limit below");
+        // The same take at 60 fps onto a "disk" with 8 kB free.
+        let full = moco_with_write_limit(&["export", input, "--out", out_s, "--skeleton-only", "--fps", "60"], Some(16));
+        let stderr = String::from_utf8_lossy(&full.stderr);
+        assert!(!full.status.success(), "{name}: the re-export must fail");
+        assert!(stderr.contains(name) && stderr.contains("unchanged"), "{name}: {stderr}");
+        assert_eq!(snapshot(dir.path()), before, "{name}: every file as it was, no temporary left");
+    }
+}
