@@ -117,6 +117,43 @@ pub fn save_png_atomic(img: &image::RgbImage, path: &Path) -> Result<(), image::
     write_atomic(path, bytes.get_ref()).map_err(|e| image::ImageError::IoError(std::io::Error::other(e.to_string())))
 }
 
+/// Checks, before any long work, that `path` can be written: not a folder, its folder
+/// exists and takes a new file (tried with a probe file, so read-only mounts and
+/// permissions both show).
+pub fn check_output_path(path: &Path) -> Result<(), FsError> {
+    if path.is_dir() {
+        return Err(FsError::new(path, "is a folder; give a file name"));
+    }
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    match std::fs::metadata(dir) {
+        Err(_) => {
+            return Err(FsError::new(
+                path,
+                format!("its folder {} does not exist; create it first", dir.display()),
+            ))
+        }
+        Ok(m) if !m.is_dir() => {
+            return Err(FsError::new(path, format!("{} is not a folder", dir.display())));
+        }
+        Ok(_) => {}
+    }
+    let n = TMP_COUNTER.fetch_add(1, Ordering::Relaxed);
+    let probe = dir.join(format!(".moco-write-probe-{}-{n}.tmp", std::process::id()));
+    match std::fs::OpenOptions::new().write(true).create_new(true).open(&probe) {
+        Ok(_) => {
+            let _ = std::fs::remove_file(&probe);
+            Ok(())
+        }
+        Err(e) => Err(FsError::new(
+            path,
+            format!("its folder {} is not writable ({e})", dir.display()),
+        )),
+    }
+}
+
 /// Opens a user's file for reading after checking it is a regular file: a named pipe
 /// would block forever, a device could read without end.
 pub fn open_regular(path: &Path) -> Result<std::fs::File, FsError> {

@@ -243,3 +243,60 @@ fn a_re_export_onto_a_full_disk_leaves_the_previous_file_byte_identical() {
         assert_eq!(snapshot(dir.path()), before, "{name}: every file as it was, no temporary left");
     }
 }
+
+#[test]
+fn cli_flags_and_output_folders_are_checked_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let fifo = d.join("scene pipe.json");
+    assert!(std::process::Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let take = s(&d.join("take.glb"));
+    let npz = "tests/fixtures/beat2_scott_3s.npz";
+    let cases: Vec<(Vec<String>, Vec<&str>)> = vec![
+        (
+            vec!["generate".into(), "assets/demo.scene.json".into(), "--out".into(), s(&d.join("no such folder/take.glb"))],
+            vec!["--out", "no such folder", "does not exist"],
+        ),
+        (
+            vec!["generate".into(), "assets/demo.scene.json".into(), "--out".into(), s(d)],
+            vec!["--out", "is a folder"],
+        ),
+        (
+            vec!["generate".into(), "assets/demo.scene.json".into(), "--out".into(), take.clone(), "--steps".into(), "0".into()],
+            vec!["--steps 0: allowed: 1 to 1000"],
+        ),
+        (
+            vec!["generate".into(), "assets/demo.scene.json".into(), "--out".into(), take.clone(), "--steps".into(), "5000".into()],
+            vec!["--steps 5000: allowed: 1 to 1000"],
+        ),
+        (
+            vec!["generate".into(), s(&fifo), "--out".into(), take.clone()],
+            vec!["scene pipe.json", "named pipe"],
+        ),
+        (
+            vec!["export".into(), npz.into(), "--out".into(), take.clone(), "--fps".into(), "1e9".into()],
+            vec!["--fps is 1e9; allowed: 1 to 1000 fps"],
+        ),
+        (
+            vec!["export".into(), npz.into(), "--out".into(), s(&d.join("gone/take.bvh"))],
+            vec!["--out", "gone", "does not exist"],
+        ),
+        (
+            vec!["stick".into(), npz.into(), "--out".into(), s(&d.join("s.png")), "--frames".into(), "1000000000".into()],
+            vec!["--frames 1000000000: allowed: 1 to 64"],
+        ),
+    ];
+    for (args, want) in cases {
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let t = std::time::Instant::now();
+        let out = moco_with_write_limit(&args, None);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} succeeded");
+        for w in want {
+            assert!(stderr.contains(w), "{args:?}: `{stderr}` lacks `{w}`");
+        }
+        assert!(t.elapsed() < Duration::from_secs(10), "{args:?} took {:?}", t.elapsed());
+    }
+    assert!(!d.join("take.glb").exists());
+}

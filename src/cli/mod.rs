@@ -278,6 +278,25 @@ fn parse_shot(s: &str) -> Result<(f32, PathBuf), String> {
     Ok((secs, PathBuf::from(path)))
 }
 
+/// `--steps` (and the like) within the sampler's bounds, the flag named.
+fn check_steps(flag: &str, steps: usize) -> Result<()> {
+    use crate::limits::{MAX_STEPS, MIN_STEPS};
+    if !(MIN_STEPS..=MAX_STEPS).contains(&steps) {
+        bail!("{flag} {steps}: allowed: {MIN_STEPS} to {MAX_STEPS} diffusion steps");
+    }
+    Ok(())
+}
+
+/// An output path checked before the work that fills it, the flag named.
+fn check_out(flag: &str, path: &Path) -> Result<()> {
+    crate::fsio::check_output_path(path).map_err(|e| anyhow::anyhow!("{flag} {e}"))
+}
+
+/// Refuses a scene path that is no regular file (a pipe would block the reader).
+fn check_input(path: &Path) -> Result<()> {
+    crate::fsio::open_regular(path).map(drop).map_err(|e| anyhow::anyhow!("{e}"))
+}
+
 /// Runs the command line; no subcommand opens the editor.
 pub fn run(cli: Cli) -> Result<()> {
     let skeleton = Skeleton::rest();
@@ -379,6 +398,16 @@ pub fn run(cli: Cli) -> Result<()> {
             models,
             stick,
         }) => {
+            if let Some(s) = steps {
+                check_steps("--steps", s)?;
+            }
+            // Before the generation, not after it: a bad folder would waste the run.
+            check_out("--out", &out)?;
+            crate::export::take::TakeFormat::from_path(&out)?;
+            if let Some(png) = &stick {
+                check_out("--stick", png)?;
+            }
+            check_input(&scene)?;
             let mut sc = crate::moco::scene::Scene::load(&scene)?;
             if let Some(s) = seed {
                 sc.seed = s;
@@ -393,7 +422,6 @@ pub fn run(cli: Cli) -> Result<()> {
                 sc.smoothing_hz = hz;
                 sc.validate().map_err(|e| anyhow::anyhow!("--smoothing-hz: {e}"))?;
             }
-            crate::export::take::TakeFormat::from_path(&out)?;
             let t0 = std::time::Instant::now();
             let m = crate::moco::sampler::Models::load(&models);
             let bar = indicatif::ProgressBar::new(sc.steps as u64);
@@ -462,6 +490,7 @@ pub fn run(cli: Cli) -> Result<()> {
                     suites,
                     audio,
                 } => {
+                    check_steps("--steps", steps)?;
                     let mut suites = suites;
                     if suites.iter().any(|s| s == "all") {
                         suites = std::iter::once("table4")
@@ -494,7 +523,10 @@ pub fn run(cli: Cli) -> Result<()> {
                     secs,
                     steps,
                     seeds,
-                } => crate::eval::checks::eval_compose(&models, &audio, secs, steps, seeds)?,
+                } => {
+                    check_steps("--steps", steps)?;
+                    crate::eval::checks::eval_compose(&models, &audio, secs, steps, seeds)?
+                }
             };
             println!("{}", serde_json::to_string_pretty(&v)?);
             Ok(())
@@ -529,6 +561,12 @@ pub fn run(cli: Cli) -> Result<()> {
             bone_map,
             save_bone_map,
         }) => {
+            crate::limits::check_range("--fps", fps, crate::limits::MIN_FPS, crate::limits::MAX_FPS, "fps")
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            check_out("--out", &out)?;
+            if let Some(p) = &save_bone_map {
+                check_out("--save-bone-map", p)?;
+            }
             let m = load_motion(&input, &skeleton)?;
             let opts = crate::export::gltf::GltfOptions {
                 fps,
@@ -583,6 +621,10 @@ pub fn run(cli: Cli) -> Result<()> {
             span,
             mirror,
         }) => {
+            if !(1..=64).contains(&frames) {
+                bail!("--frames {frames}: allowed: 1 to 64 stick figures");
+            }
+            check_out("--out", &out)?;
             let mut m = load_motion(&input, &skeleton)?;
             if let Some(span) = span {
                 let a = ((span[0] * m.fps) as usize).min(m.frame_count().saturating_sub(1));
