@@ -28,7 +28,8 @@ impl FsError {
 static TMP_COUNTER: AtomicU64 = AtomicU64::new(0);
 
 /// Writes `bytes` to `path` atomically: a reader sees the old file or the new one, never
-/// a part; a failed write (disk full, killed) leaves the old file as it was.
+/// a part; a failed write (disk full, killed) leaves the old file as it was. The folder
+/// must exist (an export into a mistyped folder is an error, not a new folder).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), FsError> {
     write_atomic_with(path, |f| f.write_all(bytes))
 }
@@ -39,6 +40,8 @@ pub fn write_atomic_with(
     path: &Path,
     write: impl FnOnce(&mut std::fs::File) -> std::io::Result<()>,
 ) -> Result<(), FsError> {
+    let target = through_link(path);
+    let path = target.as_path();
     let dir = path
         .parent()
         .filter(|d| !d.as_os_str().is_empty())
@@ -50,7 +53,6 @@ pub fn write_atomic_with(
     if path.is_dir() {
         return Err(FsError::new(path, "is a folder; give a file name"));
     }
-    std::fs::create_dir_all(dir).map_err(|e| FsError::new(path, format!("cannot create its folder: {e}")))?;
     let n = TMP_COUNTER.fetch_add(1, Ordering::Relaxed);
     // Hidden and unique per process and call, so concurrent writers never share one.
     let tmp = dir.join(format!(".{name}.{}-{n}.tmp", std::process::id()));
@@ -80,6 +82,8 @@ pub fn write_atomic_with(
 /// fills a temporary path in the same folder, which is then synced and renamed over
 /// `path`; its error (a message) is reported with `path`.
 pub fn write_atomic_via(path: &Path, write: impl FnOnce(&Path) -> Result<(), String>) -> Result<(), FsError> {
+    let target = through_link(path);
+    let path = target.as_path();
     let dir = path
         .parent()
         .filter(|d| !d.as_os_str().is_empty())
@@ -88,7 +92,6 @@ pub fn write_atomic_via(path: &Path, write: impl FnOnce(&Path) -> Result<(), Str
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .ok_or_else(|| FsError::new(path, "not a file name"))?;
-    std::fs::create_dir_all(dir).map_err(|e| FsError::new(path, format!("cannot create its folder: {e}")))?;
     let n = TMP_COUNTER.fetch_add(1, Ordering::Relaxed);
     // Keeps the extension last: some writers pick the format by it.
     let tmp = dir.join(format!(".{}-{n}.tmp.{name}", std::process::id()));
@@ -108,6 +111,15 @@ pub fn write_atomic_via(path: &Path, write: impl FnOnce(&Path) -> Result<(), Str
         let _ = d.sync_all();
     }
     Ok(())
+}
+
+/// A symbolic link is written through (the file it points to is replaced), not
+/// replaced by a plain file.
+fn through_link(path: &Path) -> PathBuf {
+    match std::fs::symlink_metadata(path) {
+        Ok(m) if m.file_type().is_symlink() => std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf()),
+        _ => path.to_path_buf(),
+    }
 }
 
 /// Writes an RGB image as PNG through [`write_atomic`] (plots, stick figures).
@@ -257,6 +269,29 @@ mod tests {
         assert_eq!(names, vec![std::ffi::OsString::from("take.glb")], "no temporary left behind");
         write_atomic(&path, b"a new take").unwrap();
         assert_eq!(std::fs::read(&path).unwrap(), b"a new take");
+    }
+
+    #[test]
+    fn a_link_is_written_through_and_stays_a_link() {
+        let dir = tempfile::tempdir().unwrap();
+        let real = dir.path().join("real.bvh");
+        let link = dir.path().join("link.bvh");
+        std::fs::write(&real, b"old").unwrap();
+        std::os::unix::fs::symlink(&real, &link).unwrap();
+        write_atomic(&link, b"new").unwrap();
+        assert!(std::fs::symlink_metadata(&link).unwrap().file_type().is_symlink());
+        assert_eq!(std::fs::read(&real).unwrap(), b"new");
+    }
+
+    #[test]
+    fn output_paths_are_checked_before_the_work() {
+        let dir = tempfile::tempdir().unwrap();
+        assert!(check_output_path(&dir.path().join("take.glb")).is_ok());
+        let e = check_output_path(&dir.path().join("missing/take.glb")).unwrap_err().to_string();
+        assert!(e.contains("take.glb") && e.contains("does not exist"), "{e}");
+        let e = check_output_path(dir.path()).unwrap_err().to_string();
+        assert!(e.contains("is a folder"), "{e}");
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "the probe file is gone");
     }
 
     #[test]

@@ -757,6 +757,10 @@ impl Editor {
 
     /// Imports a scene file as a new untitled project.
     pub fn import_scene(&mut self, path: &Path) {
+        // A pipe picked in the file dialog would block the window for good.
+        if let Err(e) = crate::fsio::open_regular(path) {
+            return self.error(e.to_string());
+        }
         match Scene::load(path) {
             Ok(scene) => {
                 let doc = Project::from_scene(&scene);

@@ -128,7 +128,15 @@ pub fn save(project: &Project, path: &Path) -> Result<(), ProjectError> {
     write_atomic(path, json.as_bytes())
 }
 
+/// [`crate::fsio::write_atomic`], creating the folder first (the state folder may not
+/// exist yet at the first autosave).
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ProjectError> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| ProjectError::Io {
+            path: path.display().to_string(),
+            message: format!("cannot create its folder {}: {e}", dir.display()),
+        })?;
+    }
     Ok(crate::fsio::write_atomic(path, bytes)?)
 }
 
