@@ -96,7 +96,10 @@ pub fn write_atomic_via(path: &Path, write: impl FnOnce(&Path) -> Result<(), Str
     // Keeps the extension last: some writers pick the format by it.
     let tmp = dir.join(format!(".{}-{n}.tmp.{name}", std::process::id()));
     let result = write(&tmp).and_then(|()| {
-        let f = std::fs::OpenOptions::new().write(true).open(&tmp).map_err(|e| e.to_string())?;
+        let f = std::fs::OpenOptions::new()
+            .write(true)
+            .open(&tmp)
+            .map_err(|e| e.to_string())?;
         f.sync_all().map_err(|e| e.to_string())?;
         std::fs::rename(&tmp, path).map_err(|e| e.to_string())
     });
@@ -189,7 +192,10 @@ pub fn read_limited(path: &Path, max_bytes: u64) -> Result<Vec<u8>, FsError> {
     if len > max_bytes {
         return Err(FsError::new(
             path,
-            format!("is {len} bytes, over the {} limit for this kind of file", human_bytes(max_bytes)),
+            format!(
+                "is {len} bytes, over the {} limit for this kind of file",
+                human_bytes(max_bytes)
+            ),
         ));
     }
     let mut bytes = Vec::with_capacity(len as usize);
@@ -208,7 +214,12 @@ pub fn read_limited(path: &Path, max_bytes: u64) -> Result<Vec<u8>, FsError> {
 /// [`read_limited`] as UTF-8 text.
 pub fn read_text_limited(path: &Path, max_bytes: u64) -> Result<String, FsError> {
     let bytes = read_limited(path, max_bytes)?;
-    String::from_utf8(bytes).map_err(|e| FsError::new(path, format!("is not UTF-8 text (byte {})", e.utf8_error().valid_up_to())))
+    String::from_utf8(bytes).map_err(|e| {
+        FsError::new(
+            path,
+            format!("is not UTF-8 text (byte {})", e.utf8_error().valid_up_to()),
+        )
+    })
 }
 
 fn kind_of(meta: &std::fs::Metadata) -> &'static str {
@@ -229,7 +240,7 @@ fn kind_of(meta: &std::fs::Metadata) -> &'static str {
 
 /// "512 MiB" and the like, for limits in messages.
 pub fn human_bytes(n: u64) -> String {
-    if n >= 1 << 30 && n % (1 << 30) == 0 {
+    if n >= 1 << 30 && n.is_multiple_of(1 << 30) {
         format!("{} GiB", n >> 30)
     } else if n >= 1 << 20 {
         format!("{} MiB", n >> 20)
@@ -263,10 +274,20 @@ mod tests {
         })
         .unwrap_err()
         .to_string();
-        assert!(e.contains("take.glb") && e.contains("No space left") && e.contains("unchanged"), "{e}");
+        assert!(
+            e.contains("take.glb") && e.contains("No space left") && e.contains("unchanged"),
+            "{e}"
+        );
         assert_eq!(std::fs::read(&path).unwrap(), b"the good take");
-        let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
-        assert_eq!(names, vec![std::ffi::OsString::from("take.glb")], "no temporary left behind");
+        let names: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(
+            names,
+            vec![std::ffi::OsString::from("take.glb")],
+            "no temporary left behind"
+        );
         write_atomic(&path, b"a new take").unwrap();
         assert_eq!(std::fs::read(&path).unwrap(), b"a new take");
     }
@@ -287,11 +308,17 @@ mod tests {
     fn output_paths_are_checked_before_the_work() {
         let dir = tempfile::tempdir().unwrap();
         assert!(check_output_path(&dir.path().join("take.glb")).is_ok());
-        let e = check_output_path(&dir.path().join("missing/take.glb")).unwrap_err().to_string();
+        let e = check_output_path(&dir.path().join("missing/take.glb"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("take.glb") && e.contains("does not exist"), "{e}");
         let e = check_output_path(dir.path()).unwrap_err().to_string();
         assert!(e.contains("is a folder"), "{e}");
-        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "the probe file is gone");
+        assert_eq!(
+            std::fs::read_dir(dir.path()).unwrap().count(),
+            0,
+            "the probe file is gone"
+        );
     }
 
     #[test]
@@ -300,7 +327,11 @@ mod tests {
         let e = read_limited(dir.path(), 100).unwrap_err().to_string();
         assert!(e.contains("a folder"), "{e}");
         let fifo = dir.path().join("speech.wav");
-        let ok = std::process::Command::new("mkfifo").arg(&fifo).status().unwrap().success();
+        let ok = std::process::Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap()
+            .success();
         assert!(ok, "mkfifo");
         // Would block forever if it were opened.
         let e = read_limited(&fifo, 100).unwrap_err().to_string();

@@ -49,7 +49,11 @@ pub fn check_range(field: &str, value: f32, lo: f32, hi: f32, unit: &str) -> Res
     if value.is_finite() && value >= lo && value <= hi {
         return Ok(());
     }
-    let unit = if unit.is_empty() { String::new() } else { format!(" {unit}") };
+    let unit = if unit.is_empty() {
+        String::new()
+    } else {
+        format!(" {unit}")
+    };
     Err(format!("{field} is {}; allowed: {lo} to {hi}{unit}", number(value)))
 }
 
@@ -72,7 +76,10 @@ mod tests {
     fn ranges_name_field_value_and_bounds() {
         assert!(check_range("fps", 30.0, 1.0, 1000.0, "fps").is_ok());
         let e = check_range("settings.duration_secs", 1e30, 0.05, 3600.0, "s").unwrap_err();
-        assert!(e.contains("settings.duration_secs") && e.contains("1e30") && e.contains("0.05 to 3600 s"), "{e}");
+        assert!(
+            e.contains("settings.duration_secs") && e.contains("1e30") && e.contains("0.05 to 3600 s"),
+            "{e}"
+        );
         let e = check_range("gain", f32::NAN, 0.0, 16.0, "").unwrap_err();
         assert!(e.contains("not a finite number") && e.contains("0 to 16"), "{e}");
     }

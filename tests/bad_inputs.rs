@@ -16,15 +16,28 @@ fn bad_dir() -> PathBuf {
 /// The reader a user file of this name goes to.
 fn load(path: &Path) -> Result<(), String> {
     let name = path.file_name().unwrap().to_string_lossy().into_owned();
-    let ext = path.extension().map(|e| e.to_string_lossy().into_owned()).unwrap_or_default();
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let s = Skeleton::rest();
     match ext.as_str() {
-        "bvh" => moco::motion::retarget::load_bvh_motion(path, &s).map(|_| ()).map_err(|e| e.to_string()),
-        "npz" => moco::motion::npz::load_beat2(path, &s).map(|_| ()).map_err(|e| e.to_string()),
-        "wav" | "mp3" | "flac" | "ogg" => moco::encode::audio::load_audio(path).map(|_| ()).map_err(|e| e.to_string()),
+        "bvh" => moco::motion::retarget::load_bvh_motion(path, &s)
+            .map(|_| ())
+            .map_err(|e| e.to_string()),
+        "npz" => moco::motion::npz::load_beat2(path, &s)
+            .map(|_| ())
+            .map_err(|e| e.to_string()),
+        "wav" | "mp3" | "flac" | "ogg" => moco::encode::audio::load_audio(path)
+            .map(|_| ())
+            .map_err(|e| e.to_string()),
         "moco" => moco::project::file::load(path).map(|_| ()).map_err(|e| e.to_string()),
-        "json" if name.contains("bone_map") => moco::export::rig::BoneMap::load(path).map(|_| ()).map_err(|e| e.to_string()),
-        "glb" => moco::export::rig::Rig::load(path).map(|_| ()).map_err(|e| e.to_string()),
+        "json" if name.contains("bone_map") => moco::export::rig::BoneMap::load(path)
+            .map(|_| ())
+            .map_err(|e| e.to_string()),
+        "glb" => moco::export::rig::Rig::load(path)
+            .map(|_| ())
+            .map_err(|e| e.to_string()),
         _ => panic!("{name}: no reader for this kind of file"),
     }
 }
@@ -44,7 +57,16 @@ fn expected() -> Vec<(String, Vec<String>)> {
     let text = std::fs::read_to_string(bad_dir().join("expected.json")).unwrap();
     let v: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&text).unwrap();
     v.into_iter()
-        .map(|(k, w)| (k, w.as_array().unwrap().iter().map(|s| s.as_str().unwrap().to_string()).collect()))
+        .map(|(k, w)| {
+            (
+                k,
+                w.as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|s| s.as_str().unwrap().to_string())
+                    .collect(),
+            )
+        })
         .collect()
 }
 
@@ -107,18 +129,35 @@ fn bad_rigs_and_bone_maps_give_their_errors() {
 #[test]
 fn pipes_and_folders_are_refused_before_reading() {
     let dir = tempfile::tempdir().unwrap();
-    for name in ["take.bvh", "take.npz", "speech.wav", "speech.mp3", "project.moco", "bone_map.json", "rig.glb"] {
+    for name in [
+        "take.bvh",
+        "take.npz",
+        "speech.wav",
+        "speech.mp3",
+        "project.moco",
+        "bone_map.json",
+        "rig.glb",
+    ] {
         let fifo = dir.path().join(format!("pipe {name}"));
-        assert!(std::process::Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+        assert!(std::process::Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap()
+            .success());
         let e = load_within(&fifo, Duration::from_secs(10)).unwrap_err();
-        assert!(e.contains(&format!("pipe {name}")) && e.contains("named pipe"), "{name}: {e}");
+        assert!(
+            e.contains(&format!("pipe {name}")) && e.contains("named pipe"),
+            "{name}: {e}"
+        );
         let folder = dir.path().join(format!("folder {name}"));
         std::fs::create_dir(&folder).unwrap();
         let e = load_within(&folder, Duration::from_secs(10)).unwrap_err();
-        assert!(e.contains(&format!("folder {name}")) && e.contains("a folder"), "{name}: {e}");
+        assert!(
+            e.contains(&format!("folder {name}")) && e.contains("a folder"),
+            "{name}: {e}"
+        );
     }
 }
-
 
 #[test]
 fn bvh_joints_are_parsed_in_linear_time_and_capped() {
@@ -131,7 +170,9 @@ fn bvh_joints_are_parsed_in_linear_time_and_capped() {
     let t = std::time::Instant::now();
     let b = moco::motion::bvh::Bvh::parse(&many(1023), "wide.bvh").unwrap();
     assert_eq!(b.joints.len(), 1024);
-    let e = moco::motion::bvh::Bvh::parse(&many(100_000), "huge.bvh").unwrap_err().to_string();
+    let e = moco::motion::bvh::Bvh::parse(&many(100_000), "huge.bvh")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("huge.bvh:") && e.contains("at most 1024"), "{e}");
     // 10⁵ joints took 18.6 s when every name was compared with every other.
     assert!(t.elapsed() < Duration::from_secs(2), "{:?}", t.elapsed());
@@ -162,9 +203,17 @@ fn exports_that_would_grow_past_the_limits_are_refused_before_resampling() {
         (rest_take(3000 * 20, 20.0), 1000.0, "fast.glb"),
     ] {
         let path = dir.path().join(out);
-        let opts = moco::export::gltf::GltfOptions { fps, ..skeleton_only.clone() };
-        let e = moco::export::take::write_take(&path, &take, None, &opts).unwrap_err().to_string();
-        assert!(e.contains(out) && e.contains("allowed: at most 3600 s and 432000 frames"), "{e}");
+        let opts = moco::export::gltf::GltfOptions {
+            fps,
+            ..skeleton_only.clone()
+        };
+        let e = moco::export::take::write_take(&path, &take, None, &opts)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(out) && e.contains("allowed: at most 3600 s and 432000 frames"),
+            "{e}"
+        );
         assert!(!path.exists());
     }
 }
@@ -193,7 +242,10 @@ fn a_gltf_always_names_its_own_buffer() {
         let uri = json["buffers"][0]["uri"].as_str().unwrap().replace("%20", " ");
         let len = json["buffers"][0]["byteLength"].as_u64().unwrap();
         assert_eq!(bins(), vec![uri.clone()], "one buffer, the one the .gltf names");
-        assert!(uri.starts_with("walk take.") && uri.len() == "walk take.".len() + 16 + 4, "{uri}");
+        assert!(
+            uri.starts_with("walk take.") && uri.len() == "walk take.".len() + 16 + 4,
+            "{uri}"
+        );
         assert_eq!(std::fs::metadata(dir.path().join(&uri)).unwrap().len(), len);
     }
 }
@@ -227,20 +279,38 @@ fn a_re_export_onto_a_full_disk_leaves_the_previous_file_byte_identical() {
             let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(d)
                 .unwrap()
                 .map(|e| e.unwrap().path())
-                .map(|p| (p.file_name().unwrap().to_string_lossy().into_owned(), std::fs::read(&p).unwrap()))
+                .map(|p| {
+                    (
+                        p.file_name().unwrap().to_string_lossy().into_owned(),
+                        std::fs::read(&p).unwrap(),
+                    )
+                })
                 .collect();
             v.sort();
             v
         };
         let before = snapshot(dir.path());
         let good_len = std::fs::metadata(&out).unwrap().len();
-        assert!(good_len > 16 * 1024, "{name}: {good_len} bytes, more than the limit below");
+        assert!(
+            good_len > 16 * 1024,
+            "{name}: {good_len} bytes, more than the limit below"
+        );
         // The same take at 60 fps onto a "disk" with 8 kB free.
-        let full = moco_with_write_limit(&["export", input, "--out", out_s, "--skeleton-only", "--fps", "60"], Some(16));
+        let full = moco_with_write_limit(
+            &["export", input, "--out", out_s, "--skeleton-only", "--fps", "60"],
+            Some(16),
+        );
         let stderr = String::from_utf8_lossy(&full.stderr);
         assert!(!full.status.success(), "{name}: the re-export must fail");
-        assert!(stderr.contains(name) && stderr.contains("unchanged"), "{name}: {stderr}");
-        assert_eq!(snapshot(dir.path()), before, "{name}: every file as it was, no temporary left");
+        assert!(
+            stderr.contains(name) && stderr.contains("unchanged"),
+            "{name}: {stderr}"
+        );
+        assert_eq!(
+            snapshot(dir.path()),
+            before,
+            "{name}: every file as it was, no temporary left"
+        );
     }
 }
 
@@ -249,13 +319,22 @@ fn cli_flags_and_output_folders_are_checked_before_any_work() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let fifo = d.join("scene pipe.json");
-    assert!(std::process::Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+    assert!(std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap()
+        .success());
     let s = |p: &Path| p.to_str().unwrap().to_string();
     let take = s(&d.join("take.glb"));
     let npz = "tests/fixtures/beat2_scott_3s.npz";
     let cases: Vec<(Vec<String>, Vec<&str>)> = vec![
         (
-            vec!["generate".into(), "assets/demo.scene.json".into(), "--out".into(), s(&d.join("no such folder/take.glb"))],
+            vec![
+                "generate".into(),
+                "assets/demo.scene.json".into(),
+                "--out".into(),
+                s(&d.join("no such folder/take.glb")),
+            ],
             vec!["--out", "no such folder", "does not exist"],
         ),
         (
@@ -263,11 +342,25 @@ fn cli_flags_and_output_folders_are_checked_before_any_work() {
             vec!["--out", "is a folder"],
         ),
         (
-            vec!["generate".into(), "assets/demo.scene.json".into(), "--out".into(), take.clone(), "--steps".into(), "0".into()],
+            vec![
+                "generate".into(),
+                "assets/demo.scene.json".into(),
+                "--out".into(),
+                take.clone(),
+                "--steps".into(),
+                "0".into(),
+            ],
             vec!["--steps 0: allowed: 1 to 1000"],
         ),
         (
-            vec!["generate".into(), "assets/demo.scene.json".into(), "--out".into(), take.clone(), "--steps".into(), "5000".into()],
+            vec![
+                "generate".into(),
+                "assets/demo.scene.json".into(),
+                "--out".into(),
+                take.clone(),
+                "--steps".into(),
+                "5000".into(),
+            ],
             vec!["--steps 5000: allowed: 1 to 1000"],
         ),
         (
@@ -275,7 +368,14 @@ fn cli_flags_and_output_folders_are_checked_before_any_work() {
             vec!["scene pipe.json", "named pipe"],
         ),
         (
-            vec!["export".into(), npz.into(), "--out".into(), take.clone(), "--fps".into(), "1e9".into()],
+            vec![
+                "export".into(),
+                npz.into(),
+                "--out".into(),
+                take.clone(),
+                "--fps".into(),
+                "1e9".into(),
+            ],
             vec!["--fps is 1e9; allowed: 1 to 1000 fps"],
         ),
         (
@@ -283,7 +383,14 @@ fn cli_flags_and_output_folders_are_checked_before_any_work() {
             vec!["--out", "gone", "does not exist"],
         ),
         (
-            vec!["stick".into(), npz.into(), "--out".into(), s(&d.join("s.png")), "--frames".into(), "1000000000".into()],
+            vec![
+                "stick".into(),
+                npz.into(),
+                "--out".into(),
+                s(&d.join("s.png")),
+                "--frames".into(),
+                "1000000000".into(),
+            ],
             vec!["--frames 1000000000: allowed: 1 to 64"],
         ),
     ];

@@ -474,14 +474,24 @@ fn a_damaged_autosave_is_moved_aside_with_a_timestamp_never_deleted() {
     let damaged = b"{\"format\": \"moco-studio-project\", \"version\": 1, \"settings\": {\"dur";
     std::fs::write(&recovery, damaged).unwrap();
     let mut ed = Editor::new(opts.clone(), Playback::silent());
-    let msg = ed.messages.iter().map(|m| m.text.clone()).collect::<Vec<_>>().join("\n");
+    let msg = ed
+        .messages
+        .iter()
+        .map(|m| m.text.clone())
+        .collect::<Vec<_>>()
+        .join("\n");
     assert!(msg.contains("recovery.moco") && msg.contains("moved aside"), "{msg}");
     assert!(ed.modal.is_none());
     ed.on_quit();
     let aside: Vec<PathBuf> = std::fs::read_dir(&opts.state_dir)
         .unwrap()
         .map(|e| e.unwrap().path())
-        .filter(|p| p.file_name().unwrap().to_string_lossy().starts_with("recovery.corrupt-"))
+        .filter(|p| {
+            p.file_name()
+                .unwrap()
+                .to_string_lossy()
+                .starts_with("recovery.corrupt-")
+        })
         .collect();
     assert_eq!(aside.len(), 1, "{aside:?}");
     let name = aside[0].file_name().unwrap().to_string_lossy().into_owned();
@@ -500,16 +510,48 @@ fn project_settings_out_of_range_are_reported_and_seek_never_panics() {
     let value: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&good).unwrap()).unwrap();
     let before = ed.doc.clone();
     let cases: [(&str, serde_json::Value, &str); 9] = [
-        ("duration_secs", serde_json::json!(1e30), "settings.duration_secs is 1e30; allowed: 0.05 to 3600 s"),
-        ("duration_secs", serde_json::json!(-5.0), "settings.duration_secs is -5; allowed: 0.05 to 3600 s"),
-        ("duration_secs", serde_json::json!(1e7), "settings.duration_secs is 1e7; allowed: 0.05 to 3600 s"),
+        (
+            "duration_secs",
+            serde_json::json!(1e30),
+            "settings.duration_secs is 1e30; allowed: 0.05 to 3600 s",
+        ),
+        (
+            "duration_secs",
+            serde_json::json!(-5.0),
+            "settings.duration_secs is -5; allowed: 0.05 to 3600 s",
+        ),
+        (
+            "duration_secs",
+            serde_json::json!(1e7),
+            "settings.duration_secs is 1e7; allowed: 0.05 to 3600 s",
+        ),
         // JSON has no NaN; 1e39 overflows f32 to infinity.
-        ("duration_secs", serde_json::json!(1e39), "settings.duration_secs is not a finite number"),
-        ("steps", serde_json::json!(1_000_000), "settings.steps is 1000000; allowed: 1 to 1000"),
-        ("gamma", serde_json::json!(-1.0), "settings.gamma is -1; allowed: 0 to 1"),
-        ("transition_secs", serde_json::json!(1e9), "settings.transition_secs is 1e9"),
+        (
+            "duration_secs",
+            serde_json::json!(1e39),
+            "settings.duration_secs is not a finite number",
+        ),
+        (
+            "steps",
+            serde_json::json!(1_000_000),
+            "settings.steps is 1000000; allowed: 1 to 1000",
+        ),
+        (
+            "gamma",
+            serde_json::json!(-1.0),
+            "settings.gamma is -1; allowed: 0 to 1",
+        ),
+        (
+            "transition_secs",
+            serde_json::json!(1e9),
+            "settings.transition_secs is 1e9",
+        ),
         ("smoothing_hz", serde_json::json!(12.0), "settings.smoothing_hz is 12"),
-        ("cfg", serde_json::json!({"text": -1e30, "audio": 2.5, "trajectory": 2.5, "details": 2.0}), "settings.cfg.text is -1e30; allowed: 0 to 20"),
+        (
+            "cfg",
+            serde_json::json!({"text": -1e30, "audio": 2.5, "trajectory": 2.5, "details": 2.0}),
+            "settings.cfg.text is -1e30; allowed: 0 to 20",
+        ),
     ];
     for (i, (field, v, want)) in cases.iter().enumerate() {
         let mut bad = value.clone();
@@ -519,7 +561,10 @@ fn project_settings_out_of_range_are_reported_and_seek_never_panics() {
         std::fs::write(&path, &text).unwrap();
         ed.open_path(&path);
         let msg = ed.messages.last().unwrap().text.clone();
-        assert!(msg.contains(&format!("bad {i}.moco")) && msg.contains(want) && msg.contains("untouched"), "{msg}");
+        assert!(
+            msg.contains(&format!("bad {i}.moco")) && msg.contains(want) && msg.contains("untouched"),
+            "{msg}"
+        );
         assert_eq!(ed.doc, before, "the open document stays");
         assert_eq!(std::fs::read_to_string(&path).unwrap(), text);
         // Opened at start as well: a message, no panic.
@@ -531,7 +576,12 @@ fn project_settings_out_of_range_are_reported_and_seek_never_panics() {
     }
     // A clip path near 1e19 m, as a hand-edited file might hold.
     let mut bad = value.clone();
-    let path_track = bad["tracks"].as_array().unwrap().iter().position(|t| t["kind"] == "trajectory").unwrap();
+    let path_track = bad["tracks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .position(|t| t["kind"] == "trajectory")
+        .unwrap();
     bad["tracks"][path_track]["clips"] = serde_json::json!([{
         "id": 999, "start_secs": 0.0, "end_secs": 2.0,
         "content": {"kind": "trajectory", "points": [[0.0, 0.0], [1e19, 0.0]]}
@@ -540,7 +590,10 @@ fn project_settings_out_of_range_are_reported_and_seek_never_panics() {
     std::fs::write(&path, serde_json::to_string(&bad).unwrap()).unwrap();
     ed.open_path(&path);
     let msg = ed.messages.last().unwrap().text.clone();
-    assert!(msg.contains("far path.moco") && msg.contains("points[1] is 1e19; allowed: -10000 to 10000 m"), "{msg}");
+    assert!(
+        msg.contains("far path.moco") && msg.contains("points[1] is 1e19; allowed: -10000 to 10000 m"),
+        "{msg}"
+    );
 
     for d in [f32::NAN, -5.0, 0.0, 1e30, f32::INFINITY] {
         ed.doc.settings.duration_secs = d;

@@ -294,7 +294,9 @@ fn check_out(flag: &str, path: &Path) -> Result<()> {
 
 /// Refuses a scene path that is no regular file (a pipe would block the reader).
 fn check_input(path: &Path) -> Result<()> {
-    crate::fsio::open_regular(path).map(drop).map_err(|e| anyhow::anyhow!("{e}"))
+    crate::fsio::open_regular(path)
+        .map(drop)
+        .map_err(|e| anyhow::anyhow!("{e}"))
 }
 
 /// Runs the command line; no subcommand opens the editor.

@@ -232,7 +232,10 @@ pub fn write_gltf(
 /// export began (a newer one belongs to an export still running, whose `.gltf` will
 /// name it).
 fn remove_stale_buffers(path: &Path, stem: &str, keep: &str, started: std::time::SystemTime) {
-    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
     let Ok(entries) = std::fs::read_dir(dir) else { return };
     for e in entries.flatten() {
         let name = e.file_name().to_string_lossy().into_owned();

@@ -393,14 +393,12 @@ fn parse_motion(
     }
     let (ln, dt) = header("Frame Time:")?;
     let (min_dt, max_dt) = (1.0 / MAX_FPS, 1.0 / MIN_FPS);
-    let frame_time = parse_number(&dt)
-        .filter(|d| *d > 0.0)
-        .ok_or_else(|| {
-            err(
-                ln,
-                format!("Frame Time `{dt}` is not a positive number; allowed: {min_dt} to {max_dt} s"),
-            )
-        })?;
+    let frame_time = parse_number(&dt).filter(|d| *d > 0.0).ok_or_else(|| {
+        err(
+            ln,
+            format!("Frame Time `{dt}` is not a positive number; allowed: {min_dt} to {max_dt} s"),
+        )
+    })?;
     if !(min_dt..=max_dt).contains(&frame_time) {
         return Err(err(
             ln,

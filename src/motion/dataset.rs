@@ -148,7 +148,8 @@ pub fn unpack_once(archive: &Path, dest: &Path) -> Result<(), MotionError> {
     let mut tar = tar::Archive::new(xz2::read::XzDecoder::new(std::io::BufReader::new(f)));
     tar.unpack(dest)
         .map_err(|e| MotionError::invalid(&archive.display().to_string(), format!("cannot unpack: {e}")))?;
-    crate::fsio::write_atomic(&marker, stamp.as_bytes()).map_err(|e| MotionError::invalid(&marker.display().to_string(), e.message))
+    crate::fsio::write_atomic(&marker, stamp.as_bytes())
+        .map_err(|e| MotionError::invalid(&marker.display().to_string(), e.message))
 }
 
 fn collect_files(dir: &Path, ext: &str, out: &mut Vec<PathBuf>) {

@@ -282,10 +282,21 @@ impl Settings {
                 self.steps
             ));
         }
-        check_range("settings.transition_secs", self.transition_secs, 0.0, MAX_TRANSITION_SECS, "s")?;
+        check_range(
+            "settings.transition_secs",
+            self.transition_secs,
+            0.0,
+            MAX_TRANSITION_SECS,
+            "s",
+        )?;
         check_range("settings.gamma", self.gamma, 0.0, 1.0, "")?;
         let c = &self.cfg;
-        for (name, w) in [("text", c.text), ("audio", c.audio), ("trajectory", c.trajectory), ("details", c.details)] {
+        for (name, w) in [
+            ("text", c.text),
+            ("audio", c.audio),
+            ("trajectory", c.trajectory),
+            ("details", c.details),
+        ] {
             check_range(&format!("settings.cfg.{name}"), w, 0.0, MAX_CFG, "")?;
         }
         let hz = self.smoothing_hz;
@@ -354,7 +365,13 @@ pub struct ExportSettings {
 
 impl ExportSettings {
     pub fn validate(&self) -> Result<(), String> {
-        crate::limits::check_range("export.fps", self.fps, crate::limits::MIN_FPS, crate::limits::MAX_FPS, "fps")
+        crate::limits::check_range(
+            "export.fps",
+            self.fps,
+            crate::limits::MIN_FPS,
+            crate::limits::MAX_FPS,
+            "fps",
+        )
     }
 }
 
@@ -434,7 +451,12 @@ impl Project {
                     check_range(&at("cfg"), w, 0.0, MAX_CFG, "")?;
                 }
                 if c.content.track_kind() != t.kind {
-                    return Err(format!("{}: a {:?} clip on a {:?} track", at("content"), c.content.track_kind(), t.kind));
+                    return Err(format!(
+                        "{}: a {:?} clip on a {:?} track",
+                        at("content"),
+                        c.content.track_kind(),
+                        t.kind
+                    ));
                 }
                 match &c.content {
                     ClipContent::Text { .. } => {}

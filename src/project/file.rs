@@ -436,14 +436,20 @@ pub fn set_aside_recovery(state_dir: &Path) -> Result<PathBuf, ProjectError> {
     }
     std::fs::rename(&path, &target).map_err(|e| ProjectError::Io {
         path: path.display().to_string(),
-        message: format!("the damaged autosave cannot be moved aside to {}: {e}", target.display()),
+        message: format!(
+            "the damaged autosave cannot be moved aside to {}: {e}",
+            target.display()
+        ),
     })?;
     Ok(target)
 }
 
 /// `YYYYmmdd-HHMMSS` in UTC (civil date from days since 1970, H. Hinnant's algorithm).
 pub fn utc_stamp(t: std::time::SystemTime) -> String {
-    let secs = t.duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0) as i64;
+    let secs = t
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0) as i64;
     let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
     let z = days + 719_468;
     let era = z.div_euclid(146_097);
