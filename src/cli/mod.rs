@@ -74,7 +74,7 @@ pub enum Command {
     Export {
         /// A take: .npz (SMPL-X, as `moco generate` writes) or .bvh.
         input: PathBuf,
-        /// Output: .glb, .gltf (+ .bin beside it), .bvh or .npz; .glb with --rig.
+        /// Output: .glb, .gltf (+ NAME.<content hash>.bin beside it), .bvh or .npz; .glb with --rig.
         #[arg(long)]
         out: PathBuf,
         /// Frame rate of the written keys (the take is resampled).

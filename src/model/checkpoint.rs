@@ -92,7 +92,8 @@ impl Checkpoint {
     /// Loads `dir` (config.json, model.safetensors, stats.safetensors).
     pub fn load(dir: &Path, device: &Device) -> Result<Checkpoint, ModelError> {
         let cfg_path = dir.join("config.json");
-        let text = std::fs::read_to_string(&cfg_path).map_err(|e| ModelError::file(&cfg_path, e.to_string()))?;
+        let text =
+            crate::fsio::read_text_limited(&cfg_path, 16 << 20).map_err(|e| ModelError::file(&cfg_path, e.message))?;
         let meta: CheckpointMeta =
             serde_json::from_str(&text).map_err(|e| ModelError::file(&cfg_path, format!("invalid: {e}")))?;
         if meta.feature_layout_version != FEATURE_LAYOUT_VERSION {
@@ -107,6 +108,10 @@ impl Checkpoint {
         let weights = dir.join("model.safetensors");
         if !weights.exists() {
             return Err(ModelError::file(&weights, "missing"));
+        }
+        // Memory-mapping a pipe or a device fails late and obscurely; say what it is.
+        if let Err(e) = crate::fsio::open_regular(&weights) {
+            return Err(ModelError::file(&weights, e.message));
         }
         // SAFETY: read-only memory map of a file we do not modify while it is mapped.
         let vb = unsafe { VarBuilder::from_mmaped_safetensors(&[&weights], DType::F32, device) }

@@ -142,7 +142,8 @@ impl FeatureStats {
     /// that they have `dim` entries.
     pub fn load(path: &Path, prefix: &str, dim: usize) -> Result<FeatureStats, MotionError> {
         let file = path.display().to_string();
-        let data = std::fs::read(path).map_err(|e| MotionError::io(path, e))?;
+        // Two tensors of a few hundred floats; a pipe or a huge file is not stats.
+        let data = crate::fsio::read_limited(path, 64 << 20).map_err(|e| MotionError::invalid(&file, e.message))?;
         let st = safetensors::SafeTensors::deserialize(&data)
             .map_err(|e| MotionError::invalid(&file, format!("not a safetensors file: {e}")))?;
         let get = |name: String| -> Result<Vec<f32>, MotionError> {
