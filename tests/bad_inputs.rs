@@ -407,3 +407,104 @@ fn cli_flags_and_output_folders_are_checked_before_any_work() {
     }
     assert!(!d.join("take.glb").exists());
 }
+
+/// Byte-level mutations of a valid input: flips, cuts, repeats and digit swaps (what
+/// breaks numbers and lengths), deterministic per seed.
+fn mutate(valid: &[u8], rng: &mut rand_chacha::ChaCha8Rng) -> Vec<u8> {
+    use rand::Rng;
+    let mut b = valid.to_vec();
+    for _ in 0..rng.random_range(1..6) {
+        if b.is_empty() {
+            break;
+        }
+        let i = rng.random_range(0..b.len());
+        match rng.random_range(0..6) {
+            0 => b[i] ^= 1 << rng.random_range(0..8),
+            1 => b.truncate(i),
+            2 => {
+                let j = (i + rng.random_range(1..64)).min(b.len());
+                let chunk = b[i..j].to_vec();
+                b.splice(i..i, chunk);
+            }
+            3 => b[i] = b"0123456789-.eE"[rng.random_range(0..14)],
+            4 => {
+                let big: &[u8] = [&b"1e30"[..], b"-1", b"99999999999", b"nan", b"0"][rng.random_range(0..5)];
+                b.splice(i..i, big.iter().copied());
+            }
+            _ => {
+                b.remove(i);
+            }
+        }
+    }
+    b
+}
+
+/// Runs `f` on mutations of `valid`; a panic fails with the seed that made it.
+/// `MOCO_SMOKE_SCALE=100` runs a hundred times as many (a longer hunt by hand).
+fn smoke(what: &str, valid: &[u8], runs: u64, f: impl Fn(&[u8])) {
+    use rand::SeedableRng;
+    let scale: u64 = std::env::var("MOCO_SMOKE_SCALE")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1);
+    for seed in 0..runs * scale {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let input = mutate(valid, &mut rng);
+        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| f(&input)));
+        assert!(r.is_ok(), "{what}: mutation seed {seed} panicked");
+    }
+}
+
+#[test]
+fn mutated_inputs_never_panic_the_readers() {
+    let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
+    // A BVH head and a few frames keep each run short.
+    let bvh = std::fs::read_to_string(fixtures.join("bandai_walk_normal.bvh")).unwrap();
+    let short: String = bvh.lines().take(140).map(|l| format!("{l}\n")).collect();
+    let short = short.replace("Frames:\t90", "Frames: 6");
+    smoke("bvh", short.as_bytes(), 3000, |b| {
+        let text = String::from_utf8_lossy(b);
+        if let Ok(bvh) = moco::motion::bvh::Bvh::parse(&text, "fuzz.bvh") {
+            if bvh.frame_count() > 0 {
+                let _ = bvh.pose(0);
+            }
+            if let Ok(map) = moco::motion::retarget::SourceMap::from_names(&bvh) {
+                let _ = moco::motion::retarget::retarget_bvh(
+                    &bvh,
+                    &map,
+                    &Skeleton::rest(),
+                    moco::motion::retarget::UpAxis::Auto,
+                );
+            }
+        }
+    });
+    let project = std::fs::read(bad_dir().join("gain_1e38.moco")).unwrap();
+    let project = String::from_utf8(project).unwrap().replace("1e+38", "1.0");
+    assert!(moco::project::file::parse(&project, Path::new("ok.moco")).is_ok());
+    let take_project = std::fs::read_to_string(bad_dir().join("take_fps_1e-9.moco"))
+        .unwrap()
+        .replace("1e-09", "20.0");
+    assert!(
+        moco::project::file::parse(&take_project, Path::new("ok.moco")).is_ok(),
+        "{take_project}"
+    );
+    for valid in [project, take_project] {
+        smoke("project", valid.as_bytes(), 3000, |b| {
+            let _ = moco::project::file::parse(&String::from_utf8_lossy(b), Path::new("fuzz.moco"));
+        });
+    }
+    let dir = tempfile::tempdir().unwrap();
+    for (name, runs) in [("beat2_scott_3s.npz", 400), ("beat2_scott_4s_44k_stereo.wav", 150)] {
+        let valid = std::fs::read(fixtures.join(name)).unwrap();
+        let valid = if name.ends_with(".wav") {
+            valid[..8192].to_vec()
+        } else {
+            valid
+        };
+        let path = dir.path().join(name);
+        smoke(name, &valid, runs, |b| {
+            std::fs::write(&path, b).unwrap();
+            let _ = load(&path);
+        });
+    }
+}
