@@ -27,6 +27,17 @@ impl FsError {
 /// Distinguishes the temporary files of several writers in one process.
 static TMP_COUNTER: AtomicU64 = AtomicU64::new(0);
 
+/// Process id, call counter and clock: a crashed process's leftover temporary cannot
+/// collide with a later one that got the same process id.
+fn unique() -> String {
+    let n = TMP_COUNTER.fetch_add(1, Ordering::Relaxed);
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    format!("{}-{n}-{nanos:08x}", std::process::id())
+}
+
 /// Writes `bytes` to `path` atomically: a reader sees the old file or the new one, never
 /// a part; a failed write (disk full, killed) leaves the old file as it was. The folder
 /// must exist (an export into a mistyped folder is an error, not a new folder).
@@ -53,9 +64,8 @@ pub fn write_atomic_with(
     if path.is_dir() {
         return Err(FsError::new(path, "is a folder; give a file name"));
     }
-    let n = TMP_COUNTER.fetch_add(1, Ordering::Relaxed);
     // Hidden and unique per process and call, so concurrent writers never share one.
-    let tmp = dir.join(format!(".{name}.{}-{n}.tmp", std::process::id()));
+    let tmp = dir.join(format!(".{name}.{}.tmp", unique()));
     let result = (|| {
         let mut f = std::fs::OpenOptions::new().write(true).create_new(true).open(&tmp)?;
         write(&mut f)?;
@@ -92,9 +102,8 @@ pub fn write_atomic_via(path: &Path, write: impl FnOnce(&Path) -> Result<(), Str
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .ok_or_else(|| FsError::new(path, "not a file name"))?;
-    let n = TMP_COUNTER.fetch_add(1, Ordering::Relaxed);
     // Keeps the extension last: some writers pick the format by it.
-    let tmp = dir.join(format!(".{}-{n}.tmp.{name}", std::process::id()));
+    let tmp = dir.join(format!(".{}.tmp.{name}", unique()));
     let result = write(&tmp).and_then(|()| {
         let f = std::fs::OpenOptions::new()
             .write(true)
@@ -155,8 +164,7 @@ pub fn check_output_path(path: &Path) -> Result<(), FsError> {
         }
         Ok(_) => {}
     }
-    let n = TMP_COUNTER.fetch_add(1, Ordering::Relaxed);
-    let probe = dir.join(format!(".moco-write-probe-{}-{n}.tmp", std::process::id()));
+    let probe = dir.join(format!(".moco-write-probe-{}.tmp", unique()));
     match std::fs::OpenOptions::new().write(true).create_new(true).open(&probe) {
         Ok(_) => {
             let _ = std::fs::remove_file(&probe);
