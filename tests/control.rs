@@ -126,7 +126,11 @@ fn waypoints_are_hit_and_speech_alone_stands_still() {
     let f = 80;
     let at = g.motion.root_translation[f].truncate();
     let yaw = moco::body::rotation::yaw_of(g.motion.local_rotations[f * JOINT_COUNT]);
-    eprintln!("waypoint: {:.4} m off, heading {:.1}°", (at - Vec2::new(2.0, 1.0)).length(), yaw.to_degrees());
+    eprintln!(
+        "waypoint: {:.4} m off, heading {:.1}°",
+        (at - Vec2::new(2.0, 1.0)).length(),
+        yaw.to_degrees()
+    );
     assert!((at - Vec2::new(2.0, 1.0)).length() < 0.02, "{at}");
     assert!((yaw.to_degrees() - 90.0).abs() < 5.0, "{}", yaw.to_degrees());
 
@@ -286,15 +290,25 @@ fn contacts_are_found_where_real_feet_are_planted() {
         // A planted foot rests on its heel or its ball (slower than the skating metric's
         // 0.5 m/s); a walk plants each foot about half the time.
         let speed = |j: usize, f: usize| {
-            (poses[f + 1].positions[j] - poses[f - 1].positions[j]).truncate().length() * FEATURE_FPS / 2.0
+            (poses[f + 1].positions[j] - poses[f - 1].positions[j])
+                .truncate()
+                .length()
+                * FEATURE_FPS
+                / 2.0
         };
-        let heel = if side == 0 { joint::LEFT_ANKLE } else { joint::RIGHT_ANKLE };
+        let heel = if side == 0 {
+            joint::LEFT_ANKLE
+        } else {
+            joint::RIGHT_ANKLE
+        };
         let slow = planted
             .iter()
             .filter(|&&f| speed(toe, f).min(speed(heel, f)) < moco::eval::metrics::SKATE_SPEED_MPS)
             .count() as f32
             / planted.len().max(1) as f32;
-        let steps = (1..n).filter(|&f| (c.toe[side][f] || c.heel[side][f]) && !(c.toe[side][f - 1] || c.heel[side][f - 1])).count();
+        let steps = (1..n)
+            .filter(|&f| (c.toe[side][f] || c.heel[side][f]) && !(c.toe[side][f - 1] || c.heel[side][f - 1]))
+            .count();
         eprintln!(
             "foot {side}: planted {:.0} % of frames, {steps} plants, {:.0} % of them with heel or ball under 0.5 m/s",
             100.0 * share,
@@ -323,7 +337,10 @@ fn planting_the_feet_removes_the_skate_of_a_sliding_walk() {
     let report = plant_feet(&mut cleaned, &sk, &ContactSettings::default());
     let (a, b, r) = (skate(&sliding), skate(&cleaned), skate(&real));
     eprintln!("foot skating: real {r:.3}, stretched {a:.3}, planted {b:.3}; {report:?}");
-    assert!(b < 0.5 * a && b <= 1.2 * r.max(0.05), "real {r} stretched {a} planted {b}");
+    assert!(
+        b < 0.5 * a && b <= 1.2 * r.max(0.05),
+        "real {r} stretched {a} planted {b}"
+    );
     // The root still travels where it did, and toes stay above the floor.
     for (x, y) in cleaned.root_translation.iter().zip(&sliding.root_translation) {
         assert!((x.truncate() - y.truncate()).length() < 1e-5);

@@ -579,7 +579,9 @@ impl Editor {
                             Some(r) => format!("Pinned pose, pelvis at ({:.2}, {:.2}, {:.2}) m", r[0], r[1], r[2]),
                             None => "Pinned pose (keeps the take's placement)".into(),
                         });
-                        ui.weak("Tick the parts to keep below (none = the whole body); the root is pinned with the legs.");
+                        ui.weak(
+                            "Tick the parts to keep below (none = the whole body); the root is pinned with the legs.",
+                        );
                     }
                     ClipContent::Effector { joint, position } => {
                         egui::ComboBox::from_label("Joint")
@@ -905,10 +907,17 @@ impl Editor {
     fn modal_ui(&mut self, ui: &mut egui::Ui) {
         let ctx = ui.ctx().clone();
         if ctx.input(|i| i.viewport().close_requested()) && !self.quit_confirmed {
-            if self.is_dirty() {
+            let recover_prompt = matches!(self.modal, Some(Modal::Recover(_)));
+            if recover_prompt && self.is_dirty() {
+                // Both questions at once would lose one; the autosave's comes first.
+                ctx.send_viewport_cmd(egui::ViewportCommand::CancelClose);
+                self.info("choose Recover or Discard for the autosaved work first");
+            } else if self.is_dirty() {
                 ctx.send_viewport_cmd(egui::ViewportCommand::CancelClose);
                 self.modal = Some(Modal::Unsaved(AfterUnsaved::Quit));
             } else {
+                // At the recovery prompt this keeps the file: `on_quit` leaves a
+                // pending recovery alone, and the next start offers it again.
                 self.quit_confirmed = true;
             }
         }
@@ -941,7 +950,7 @@ impl Editor {
                 });
                 match choice {
                     Some(true) => self.recover(*r),
-                    Some(false) => crate::project::file::clear_recovery(&self.options.state_dir),
+                    Some(false) => self.discard_recovery(),
                     None => self.modal = Some(Modal::Recover(r)),
                 }
             }

@@ -394,7 +394,9 @@ impl ViewportPanel {
             if let Some(at) = pointer {
                 if let Some(m) = self.marker_under(input.markers, at, view_size) {
                     self.marker_drag = Some((m.clip, Vec2::new(m.position[0], m.position[1])));
-                } else if let Some((clip, index, points)) = self.handle_under(input.paths, at, view_size, &handles_shown) {
+                } else if let Some((clip, index, points)) =
+                    self.handle_under(input.paths, at, view_size, &handles_shown)
+                {
                     self.handle_drag = Some(HandleDrag { clip, index, points });
                 } else if self.mode == Mode::Draw {
                     self.stroke_px = vec![at];
@@ -769,7 +771,11 @@ impl ViewportPanel {
                 egui::Align2::LEFT_BOTTOM,
                 text,
                 egui::FontId::proportional(12.0),
-                if m.current { Color32::WHITE } else { Color32::from_gray(200) },
+                if m.current {
+                    Color32::WHITE
+                } else {
+                    Color32::from_gray(200)
+                },
             );
         }
         let hint = match (self.mode, input.take.is_some()) {

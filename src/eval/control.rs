@@ -26,7 +26,15 @@ use crate::motion::Motion;
 
 /// The suites, in the order they run.
 pub const SUITES: [&str; 9] = [
-    "paths6", "paths12", "paths30", "late", "loop", "figure8", "waypoints", "keys", "speech",
+    "paths6",
+    "paths12",
+    "paths30",
+    "late",
+    "loop",
+    "figure8",
+    "waypoints",
+    "keys",
+    "speech",
 ];
 
 /// A smooth random walk path of `secs` at 0.8–1.6 m/s with gentle turns, from `start`.
@@ -163,7 +171,14 @@ const PATH_KEYS: [&str; 9] = [
 ];
 
 /// Runs the chosen suites; `paths` scenes per random suite.
-pub fn eval_control(models: &Path, suites: &[String], paths: usize, steps: usize, seed: u64, audio: &Path) -> Result<Value> {
+pub fn eval_control(
+    models: &Path,
+    suites: &[String],
+    paths: usize,
+    steps: usize,
+    seed: u64,
+    audio: &Path,
+) -> Result<Value> {
     let m = Models::load(models);
     let mut out = serde_json::Map::new();
     for suite in suites {

@@ -41,13 +41,19 @@ pub fn with_implied_walks(scene: &Scene) -> Scene {
         .map(|c| (c.start_secs, c.end_secs))
         .collect();
     for c in &scene.conditions {
-        let ConditionKind::Trajectory { points } = &c.kind else { continue };
+        let ConditionKind::Trajectory { points } = &c.kind else {
+            continue;
+        };
         let length: f32 = points
             .windows(2)
             .map(|w| Vec2::from(w[1]).distance(Vec2::from(w[0])))
             .sum();
         let speed = length / (c.end_secs - c.start_secs).max(1e-3);
-        let prompt = if speed > RUN_SPEED_MPS { IMPLIED_RUN } else { IMPLIED_WALK };
+        let prompt = if speed > RUN_SPEED_MPS {
+            IMPLIED_RUN
+        } else {
+            IMPLIED_WALK
+        };
         // The path's span minus the text clips.
         let mut free = vec![(c.start_secs, c.end_secs)];
         for &(a, b) in &texts {
@@ -121,9 +127,7 @@ impl Control {
             .map(|f| {
                 !on_path[f]
                     && match legs.body.get(f).map(|r| r[0]) {
-                        Some(Owner::Condition(i)) => {
-                            !matches!(scene.conditions[i].kind, ConditionKind::Text { .. })
-                        }
+                        Some(Owner::Condition(i)) => !matches!(scene.conditions[i].kind, ConditionKind::Text { .. }),
                         _ => true,
                     }
             })

@@ -36,12 +36,7 @@ pub fn pose_from_file(path: &Path, frame_idx: usize) -> Result<(Vec<[f32; 4]>, [
     let motion = match ext.as_str() {
         "bvh" => crate::motion::retarget::load_bvh_motion(path, &sk).map_err(|e| e.to_string())?,
         "npz" => crate::motion::npz::load_beat2(path, &sk).map_err(|e| e.to_string())?,
-        _ => {
-            return Err(format!(
-                "{}: a pose key reads a .bvh or .npz file",
-                path.display()
-            ))
-        }
+        _ => return Err(format!("{}: a pose key reads a .bvh or .npz file", path.display())),
     };
     if frame_idx >= motion.frame_count() {
         return Err(format!(
@@ -108,10 +103,7 @@ pub fn collect(scene: &Scene) -> (Vec<PoseKey>, Vec<Target>) {
                 keys.push(PoseKey {
                     condition: i,
                     frame_idx: a,
-                    rotations: rotations
-                        .iter()
-                        .map(|q| Quat::from_array(*q).normalize())
-                        .collect(),
+                    rotations: rotations.iter().map(|q| Quat::from_array(*q).normalize()).collect(),
                     keyed,
                     root: root.filter(|_| keyed[0]).map(Vec3::from),
                 });
@@ -146,10 +138,7 @@ impl PoseKey {
         let lo = self.frame_idx.saturating_sub(IMPUTE_FRAMES);
         let hi = (self.frame_idx + IMPUTE_FRAMES + 1).min(frames);
         for f in lo..hi {
-            let w = falloff(
-                (f as f32 - self.frame_idx as f32).abs(),
-                (IMPUTE_FRAMES + 1) as f32,
-            );
+            let w = falloff((f as f32 - self.frame_idx as f32).abs(), (IMPUTE_FRAMES + 1) as f32);
             let row = &mut body[f * BODY_DIM..(f + 1) * BODY_DIM];
             let mut local = [Quat::IDENTITY; JOINT_COUNT];
             for (j, q) in local.iter_mut().enumerate().take(BODY_JOINT_COUNT) {

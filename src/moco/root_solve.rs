@@ -91,7 +91,11 @@ impl RootTargets {
         }
         // Tangent headings, unwrapped along the path (aligned to the solve's branch later).
         let tangent = |k: usize| -> Option<f64> {
-            let (i, j) = if k + 1 < len { (k, k + 1) } else { (k.saturating_sub(1), k) };
+            let (i, j) = if k + 1 < len {
+                (k, k + 1)
+            } else {
+                (k.saturating_sub(1), k)
+            };
             let (dx, dy) = (path[j][0] - path[i][0], path[j][1] - path[i][1]);
             (dx.hypot(dy) > 1e-4).then(|| dx.atan2(-dy))
         };
@@ -231,7 +235,12 @@ pub fn solve_root(t: &RootTargets) -> (Vec<[f64; 3]>, Vec<[f64; 2]>) {
                 }
             }
             let pair: Vec<(f64, f64)> = (0..n)
-                .map(|k| (t.prior_weight[k].max(PRIOR_WEIGHT_ON_PATH) * YAW_RATE_WEIGHT, t.prior[k][2]))
+                .map(|k| {
+                    (
+                        t.prior_weight[k].max(PRIOR_WEIGHT_ON_PATH) * YAW_RATE_WEIGHT,
+                        t.prior[k][2],
+                    )
+                })
                 .collect();
             yaw = solve_chain(t.start_yaw, &pair, &unary);
         }

@@ -15,9 +15,9 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
+use super::control::Control;
 use super::scene::{ConditionKind, Scene, StepRule, Transition, Variant};
 use super::timeline::{frame_span, resolve, Assignment, Modalities, Owner, BODY_PARTS};
-use super::control::Control;
 use super::trajectory::{canonical_path, integrate, resample_path};
 use super::MocoError;
 use crate::body::Skeleton;
@@ -788,7 +788,11 @@ fn finish(
         let skeleton = Skeleton::rest();
         let cleanup = control.finish(&mut motion, &skeleton, &|i| scene.conditions[i].label(i))?;
         if let Some(r) = cleanup {
-            tracing::debug!("feet planted on {:?} frames, pelvis lowered ≤ {:.3} m", r.planted_frames, r.max_pelvis_drop_m);
+            tracing::debug!(
+                "feet planted on {:?} frames, pelvis lowered ≤ {:.3} m",
+                r.planted_frames,
+                r.max_pelvis_drop_m
+            );
         }
         body = encode_body_on_ground(&motion, &skeleton, Some(0.0)).0;
     }

@@ -317,10 +317,10 @@ impl Scene {
         let base = path.parent().unwrap_or(Path::new("."));
         for c in &mut scene.conditions {
             match &mut c.kind {
-                ConditionKind::Audio { file, .. } | ConditionKind::Pose { file: Some(file), .. } => {
-                    if file.is_relative() {
-                        *file = base.join(&*file);
-                    }
+                ConditionKind::Audio { file, .. } | ConditionKind::Pose { file: Some(file), .. }
+                    if file.is_relative() =>
+                {
+                    *file = base.join(&*file);
                 }
                 _ => {}
             }
@@ -472,7 +472,10 @@ impl Scene {
                         return Err(format!("{label}: rotation {j} is not a unit quaternion (x, y, z, w)"));
                     }
                     if let Some(r) = root {
-                        if !(r.iter().all(|x| x.is_finite()) && within_stage(&[r[0], r[1]]) && (-10.0..=10.0).contains(&r[2])) {
+                        if !(r.iter().all(|x| x.is_finite())
+                            && within_stage(&[r[0], r[1]])
+                            && (-10.0..=10.0).contains(&r[2]))
+                        {
                             return Err(format!(
                                 "{label}: root {:?} must be finite, within {MAX_COORDINATE_M} m and at most 10 m high",
                                 r

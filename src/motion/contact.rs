@@ -266,7 +266,9 @@ pub fn plant_feet(motion: &mut Motion, skeleton: &Skeleton, s: &ContactSettings)
     // placed by IK and keeps its world orientation, so the toe moves with it).
     let mut correction = [vec![Vec3::ZERO; n], vec![Vec3::ZERO; n]];
     for side in 0..2 {
-        let planted: Vec<bool> = (0..n).map(|f| contacts.heel[side][f] || contacts.toe[side][f]).collect();
+        let planted: Vec<bool> = (0..n)
+            .map(|f| contacts.heel[side][f] || contacts.toe[side][f])
+            .collect();
         report.planted_frames[side] = planted.iter().filter(|&&p| p).count();
         let toe: Vec<Vec3> = poses.iter().map(|p| p.positions[TOES[side]]).collect();
         // One lock per plant, on the ball of the foot (the toe joint): it is what stays

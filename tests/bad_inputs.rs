@@ -1,0 +1,510 @@
+//! The malformed-input corpus (tests/fixtures/bad/, expected errors in its
+//! expected.json): every file gives its error naming the file and what is wrong, with
+//! no panic, hang or oversized allocation; special files (pipes, folders) are refused
+//! before reading by every reader of user files; a failed re-export leaves the previous
+//! file byte-identical; a glTF and its buffer always match.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use moco::body::Skeleton;
+
+fn bad_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/bad")
+}
+
+/// The reader a user file of this name goes to.
+fn load(path: &Path) -> Result<(), String> {
+    let name = path.file_name().unwrap().to_string_lossy().into_owned();
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let s = Skeleton::rest();
+    match ext.as_str() {
+        "bvh" => moco::motion::retarget::load_bvh_motion(path, &s)
+            .map(|_| ())
+            .map_err(|e| e.to_string()),
+        "npz" => moco::motion::npz::load_beat2(path, &s)
+            .map(|_| ())
+            .map_err(|e| e.to_string()),
+        "wav" | "mp3" | "flac" | "ogg" => moco::encode::audio::load_audio(path)
+            .map(|_| ())
+            .map_err(|e| e.to_string()),
+        "moco" => moco::project::file::load(path).map(|_| ()).map_err(|e| e.to_string()),
+        "json" if name.contains("bone_map") => moco::export::rig::BoneMap::load(path)
+            .map(|_| ())
+            .map_err(|e| e.to_string()),
+        "glb" => moco::export::rig::Rig::load(path)
+            .map(|_| ())
+            .map_err(|e| e.to_string()),
+        _ => panic!("{name}: no reader for this kind of file"),
+    }
+}
+
+/// `load` on a thread, so a reader that hangs fails the test instead of blocking it.
+fn load_within(path: &Path, limit: Duration) -> Result<(), String> {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let p = path.to_path_buf();
+    std::thread::spawn(move || {
+        let _ = tx.send(load(&p));
+    });
+    rx.recv_timeout(limit)
+        .unwrap_or_else(|_| panic!("{}: the reader did not return within {limit:?}", path.display()))
+}
+
+fn expected() -> Vec<(String, Vec<String>)> {
+    let text = std::fs::read_to_string(bad_dir().join("expected.json")).unwrap();
+    let v: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&text).unwrap();
+    v.into_iter()
+        .map(|(k, w)| {
+            (
+                k,
+                w.as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|s| s.as_str().unwrap().to_string())
+                    .collect(),
+            )
+        })
+        .collect()
+}
+
+fn family(ext: &[&str]) {
+    let mut seen = 0;
+    for (name, want) in expected() {
+        if !ext.iter().any(|e| name.ends_with(e)) {
+            continue;
+        }
+        let e = load_within(&bad_dir().join(&name), Duration::from_secs(20))
+            .err()
+            .unwrap_or_else(|| panic!("{name}: read without an error"));
+        assert!(e.contains(&name), "{name}: the error does not name the file: {e}");
+        for w in &want {
+            assert!(e.contains(w.as_str()), "{name}: `{e}` lacks `{w}`");
+        }
+        seen += 1;
+    }
+    assert!(seen > 0, "no fixtures for {ext:?}");
+}
+
+#[test]
+fn every_bad_fixture_has_an_expected_error() {
+    let listed: Vec<String> = expected().into_iter().map(|(k, _)| k).collect();
+    for e in std::fs::read_dir(bad_dir()).unwrap() {
+        let name = e.unwrap().file_name().to_string_lossy().into_owned();
+        if name == "expected.json" {
+            continue;
+        }
+        assert!(listed.contains(&name), "{name} is not in bad/expected.json");
+    }
+    assert!(listed.len() >= 60, "{} files in the corpus", listed.len());
+}
+
+#[test]
+fn bad_bvh_files_give_their_errors() {
+    family(&[".bvh"]);
+}
+
+#[test]
+fn bad_npz_files_give_their_errors() {
+    family(&[".npz"]);
+}
+
+#[test]
+fn bad_audio_files_give_their_errors() {
+    family(&[".wav", ".mp3"]);
+}
+
+#[test]
+fn bad_project_files_give_their_errors() {
+    family(&[".moco"]);
+}
+
+#[test]
+fn bad_rigs_and_bone_maps_give_their_errors() {
+    family(&[".glb", ".json"]);
+}
+
+#[test]
+fn pipes_and_folders_are_refused_before_reading() {
+    let dir = tempfile::tempdir().unwrap();
+    for name in [
+        "take.bvh",
+        "take.npz",
+        "speech.wav",
+        "speech.mp3",
+        "project.moco",
+        "bone_map.json",
+        "rig.glb",
+    ] {
+        let fifo = dir.path().join(format!("pipe {name}"));
+        assert!(std::process::Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap()
+            .success());
+        let e = load_within(&fifo, Duration::from_secs(10)).unwrap_err();
+        assert!(
+            e.contains(&format!("pipe {name}")) && e.contains("named pipe"),
+            "{name}: {e}"
+        );
+        let folder = dir.path().join(format!("folder {name}"));
+        std::fs::create_dir(&folder).unwrap();
+        let e = load_within(&folder, Duration::from_secs(10)).unwrap_err();
+        assert!(
+            e.contains(&format!("folder {name}")) && e.contains("a folder"),
+            "{name}: {e}"
+        );
+    }
+}
+
+#[test]
+fn bvh_joints_are_parsed_in_linear_time_and_capped() {
+    let many = |n: usize| {
+        let joints: String = (0..n)
+            .map(|i| format!(" JOINT j{i}\n {{\n  OFFSET 1 0 0\n  CHANNELS 0\n }}\n"))
+            .collect();
+        format!("HIERARCHY\nROOT hips\n{{\n OFFSET 0 0 0\n CHANNELS 3 Xposition Yposition Zposition\n{joints}}}\nMOTION\nFrames: 1\nFrame Time: 0.1\n0 0 0\n")
+    };
+    let t = std::time::Instant::now();
+    let b = moco::motion::bvh::Bvh::parse(&many(1023), "wide.bvh").unwrap();
+    assert_eq!(b.joints.len(), 1024);
+    let e = moco::motion::bvh::Bvh::parse(&many(100_000), "huge.bvh")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("huge.bvh:") && e.contains("at most 1024"), "{e}");
+    // 10⁵ joints took 18.6 s when every name was compared with every other.
+    assert!(t.elapsed() < Duration::from_secs(2), "{:?}", t.elapsed());
+}
+
+fn rest_take(frames: usize, fps: f32) -> moco::motion::Motion {
+    moco::motion::Motion {
+        fps,
+        local_rotations: vec![glam::Quat::IDENTITY; frames * 55],
+        root_translation: vec![glam::Vec3::ZERO; frames],
+        expressions: vec![0.0; frames * 100],
+        has_details: false,
+    }
+}
+
+#[test]
+fn exports_that_would_grow_past_the_limits_are_refused_before_resampling() {
+    let dir = tempfile::tempdir().unwrap();
+    let skeleton_only = moco::export::gltf::GltfOptions {
+        skeleton_only: true,
+        ..Default::default()
+    };
+    // Two frames 10⁴ s apart: 300,001 frames at 30 fps from a take of a few bytes.
+    for (take, fps, out) in [
+        (rest_take(2, 1e-4), 30.0, "slow.glb"),
+        (rest_take(2, 1e-4), 30.0, "slow.npz"),
+        (rest_take(2, 1e-4), 30.0, "slow.bvh"),
+        (rest_take(3000 * 20, 20.0), 1000.0, "fast.glb"),
+    ] {
+        let path = dir.path().join(out);
+        let opts = moco::export::gltf::GltfOptions {
+            fps,
+            ..skeleton_only.clone()
+        };
+        let e = moco::export::take::write_take(&path, &take, None, &opts)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(out) && e.contains("allowed: at most 3600 s and 432000 frames"),
+            "{e}"
+        );
+        assert!(!path.exists());
+    }
+}
+
+#[test]
+fn a_gltf_always_names_its_own_buffer() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("walk take.gltf");
+    let bins = || -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| n.ends_with(".bin"))
+            .collect();
+        v.sort();
+        v
+    };
+    for (frames, fps) in [(40, 20.0), (60, 30.0), (40, 20.0)] {
+        let opts = moco::export::gltf::GltfOptions {
+            fps,
+            skeleton_only: true,
+            ..Default::default()
+        };
+        moco::export::take::write_take(&path, &rest_take(frames, 20.0), None, &opts).unwrap();
+        let json: serde_json::Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+        let uri = json["buffers"][0]["uri"].as_str().unwrap().replace("%20", " ");
+        let len = json["buffers"][0]["byteLength"].as_u64().unwrap();
+        assert_eq!(bins(), vec![uri.clone()], "one buffer, the one the .gltf names");
+        assert!(
+            uri.starts_with("walk take.") && uri.len() == "walk take.".len() + 16 + 4,
+            "{uri}"
+        );
+        assert_eq!(std::fs::metadata(dir.path().join(&uri)).unwrap().len(), len);
+    }
+}
+
+/// Runs `moco ARGS` with writes capped at `limit_blocks` × 512 bytes (`ulimit -f`), the
+/// file-size signal ignored so the write fails with EFBIG as on a full disk.
+fn moco_with_write_limit(args: &[&str], limit_blocks: Option<u32>) -> std::process::Output {
+    let exe = env!("CARGO_BIN_EXE_moco");
+    let limit = limit_blocks.map(|b| format!("ulimit -f {b}; ")).unwrap_or_default();
+    std::process::Command::new("sh")
+        .arg("-c")
+        .arg(format!("trap '' XFSZ; {limit}exec \"$0\" \"$@\""))
+        .arg(exe)
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn a_re_export_onto_a_full_disk_leaves_the_previous_file_byte_identical() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/beat2_scott_3s.npz");
+    let input = input.to_str().unwrap();
+    for name in ["take.glb", "take.gltf", "take.bvh", "take.npz"] {
+        let out = dir.path().join(name);
+        let out_s = out.to_str().unwrap();
+        let ok = moco_with_write_limit(&["export", input, "--out", out_s, "--skeleton-only"], None);
+        assert!(ok.status.success(), "{}", String::from_utf8_lossy(&ok.stderr));
+        let snapshot = |d: &Path| -> Vec<(String, Vec<u8>)> {
+            let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(d)
+                .unwrap()
+                .map(|e| e.unwrap().path())
+                .map(|p| {
+                    (
+                        p.file_name().unwrap().to_string_lossy().into_owned(),
+                        std::fs::read(&p).unwrap(),
+                    )
+                })
+                .collect();
+            v.sort();
+            v
+        };
+        let before = snapshot(dir.path());
+        let good_len = std::fs::metadata(&out).unwrap().len();
+        assert!(
+            good_len > 16 * 1024,
+            "{name}: {good_len} bytes, more than the limit below"
+        );
+        // The same take at 60 fps onto a "disk" with 8 kB free.
+        let full = moco_with_write_limit(
+            &["export", input, "--out", out_s, "--skeleton-only", "--fps", "60"],
+            Some(16),
+        );
+        let stderr = String::from_utf8_lossy(&full.stderr);
+        assert!(!full.status.success(), "{name}: the re-export must fail");
+        assert!(
+            stderr.contains(name) && stderr.contains("unchanged"),
+            "{name}: {stderr}"
+        );
+        assert_eq!(
+            snapshot(dir.path()),
+            before,
+            "{name}: every file as it was, no temporary left"
+        );
+    }
+}
+
+#[test]
+fn cli_flags_and_output_folders_are_checked_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let fifo = d.join("scene pipe.json");
+    assert!(std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap()
+        .success());
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let take = s(&d.join("take.glb"));
+    let npz = "tests/fixtures/beat2_scott_3s.npz";
+    let cases: Vec<(Vec<String>, Vec<&str>)> = vec![
+        (
+            vec![
+                "generate".into(),
+                "assets/demo.scene.json".into(),
+                "--out".into(),
+                s(&d.join("no such folder/take.glb")),
+            ],
+            vec!["--out", "no such folder", "does not exist"],
+        ),
+        (
+            vec!["generate".into(), "assets/demo.scene.json".into(), "--out".into(), s(d)],
+            vec!["--out", "is a folder"],
+        ),
+        (
+            vec![
+                "generate".into(),
+                "assets/demo.scene.json".into(),
+                "--out".into(),
+                take.clone(),
+                "--steps".into(),
+                "0".into(),
+            ],
+            vec!["--steps 0: allowed: 1 to 1000"],
+        ),
+        (
+            vec![
+                "generate".into(),
+                "assets/demo.scene.json".into(),
+                "--out".into(),
+                take.clone(),
+                "--steps".into(),
+                "5000".into(),
+            ],
+            vec!["--steps 5000: allowed: 1 to 1000"],
+        ),
+        (
+            vec!["generate".into(), s(&fifo), "--out".into(), take.clone()],
+            vec!["scene pipe.json", "named pipe"],
+        ),
+        (
+            vec![
+                "export".into(),
+                npz.into(),
+                "--out".into(),
+                take.clone(),
+                "--fps".into(),
+                "1e9".into(),
+            ],
+            vec!["--fps is 1e9; allowed: 1 to 1000 fps"],
+        ),
+        (
+            vec!["export".into(), npz.into(), "--out".into(), s(&d.join("gone/take.bvh"))],
+            vec!["--out", "gone", "does not exist"],
+        ),
+        (
+            vec![
+                "stick".into(),
+                npz.into(),
+                "--out".into(),
+                s(&d.join("s.png")),
+                "--frames".into(),
+                "1000000000".into(),
+            ],
+            vec!["--frames 1000000000: allowed: 1 to 64"],
+        ),
+    ];
+    for (args, want) in cases {
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let t = std::time::Instant::now();
+        let out = moco_with_write_limit(&args, None);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} succeeded");
+        for w in want {
+            assert!(stderr.contains(w), "{args:?}: `{stderr}` lacks `{w}`");
+        }
+        assert!(t.elapsed() < Duration::from_secs(10), "{args:?} took {:?}", t.elapsed());
+    }
+    assert!(!d.join("take.glb").exists());
+}
+
+/// Byte-level mutations of a valid input: flips, cuts, repeats and digit swaps (what
+/// breaks numbers and lengths), deterministic per seed.
+fn mutate(valid: &[u8], rng: &mut rand_chacha::ChaCha8Rng) -> Vec<u8> {
+    use rand::Rng;
+    let mut b = valid.to_vec();
+    for _ in 0..rng.random_range(1..6) {
+        if b.is_empty() {
+            break;
+        }
+        let i = rng.random_range(0..b.len());
+        match rng.random_range(0..6) {
+            0 => b[i] ^= 1 << rng.random_range(0..8),
+            1 => b.truncate(i),
+            2 => {
+                let j = (i + rng.random_range(1..64)).min(b.len());
+                let chunk = b[i..j].to_vec();
+                b.splice(i..i, chunk);
+            }
+            3 => b[i] = b"0123456789-.eE"[rng.random_range(0..14)],
+            4 => {
+                let big: &[u8] = [&b"1e30"[..], b"-1", b"99999999999", b"nan", b"0"][rng.random_range(0..5)];
+                b.splice(i..i, big.iter().copied());
+            }
+            _ => {
+                b.remove(i);
+            }
+        }
+    }
+    b
+}
+
+/// Runs `f` on mutations of `valid`; a panic fails with the seed that made it.
+/// `MOCO_SMOKE_SCALE=100` runs a hundred times as many (a longer hunt by hand).
+fn smoke(what: &str, valid: &[u8], runs: u64, f: impl Fn(&[u8])) {
+    use rand::SeedableRng;
+    let scale: u64 = std::env::var("MOCO_SMOKE_SCALE")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1);
+    for seed in 0..runs * scale {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let input = mutate(valid, &mut rng);
+        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| f(&input)));
+        assert!(r.is_ok(), "{what}: mutation seed {seed} panicked");
+    }
+}
+
+#[test]
+fn mutated_inputs_never_panic_the_readers() {
+    let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
+    // A BVH head and a few frames keep each run short.
+    let bvh = std::fs::read_to_string(fixtures.join("bandai_walk_normal.bvh")).unwrap();
+    let short: String = bvh.lines().take(140).map(|l| format!("{l}\n")).collect();
+    let short = short.replace("Frames:\t90", "Frames: 6");
+    smoke("bvh", short.as_bytes(), 3000, |b| {
+        let text = String::from_utf8_lossy(b);
+        if let Ok(bvh) = moco::motion::bvh::Bvh::parse(&text, "fuzz.bvh") {
+            if bvh.frame_count() > 0 {
+                let _ = bvh.pose(0);
+            }
+            if let Ok(map) = moco::motion::retarget::SourceMap::from_names(&bvh) {
+                let _ = moco::motion::retarget::retarget_bvh(
+                    &bvh,
+                    &map,
+                    &Skeleton::rest(),
+                    moco::motion::retarget::UpAxis::Auto,
+                );
+            }
+        }
+    });
+    let project = std::fs::read(bad_dir().join("gain_1e38.moco")).unwrap();
+    let project = String::from_utf8(project).unwrap().replace("1e+38", "1.0");
+    assert!(moco::project::file::parse(&project, Path::new("ok.moco")).is_ok());
+    let take_project = std::fs::read_to_string(bad_dir().join("take_fps_1e-9.moco"))
+        .unwrap()
+        .replace("1e-09", "20.0");
+    assert!(
+        moco::project::file::parse(&take_project, Path::new("ok.moco")).is_ok(),
+        "{take_project}"
+    );
+    for valid in [project, take_project] {
+        smoke("project", valid.as_bytes(), 3000, |b| {
+            let _ = moco::project::file::parse(&String::from_utf8_lossy(b), Path::new("fuzz.moco"));
+        });
+    }
+    let dir = tempfile::tempdir().unwrap();
+    for (name, runs) in [("beat2_scott_3s.npz", 400), ("beat2_scott_4s_44k_stereo.wav", 150)] {
+        let valid = std::fs::read(fixtures.join(name)).unwrap();
+        let valid = if name.ends_with(".wav") {
+            valid[..8192].to_vec()
+        } else {
+            valid
+        };
+        let path = dir.path().join(name);
+        smoke(name, &valid, runs, |b| {
+            std::fs::write(&path, b).unwrap();
+            let _ = load(&path);
+        });
+    }
+}
