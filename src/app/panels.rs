@@ -742,7 +742,12 @@ impl Editor {
                 ui.end_row();
             }
             ui.label("Path guidance");
-            ui.checkbox(&mut s.trajectory_guidance, "L-BFGS");
+            ui.checkbox(&mut s.trajectory_guidance, "World root solve")
+                .on_hover_text("Walk the drawn paths where they are drawn, for as long as they last");
+            ui.end_row();
+            ui.label("Feet");
+            ui.checkbox(&mut s.foot_cleanup, "Plant feet")
+                .on_hover_text("Lock each planted foot where it landed (two-bone IK), after sampling");
             ui.end_row();
             let l = ui.label("Smoothing");
             ui.horizontal(|ui| {
