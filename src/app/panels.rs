@@ -865,34 +865,65 @@ impl Editor {
                 let pose = frame
                     .filter(|(m, _)| m.frame_count() > 0)
                     .map(|(m, f)| crate::motion::ik::frame_pose(m, &skeleton, f));
-                let (position, label, error_m) = match &c.content {
+                let cm = |e: f32| format!("{:.1} cm", e * 100.0);
+                let (position, label, error) = match &c.content {
                     ClipContent::Waypoint { position, .. } => {
                         let p = [position[0], position[1], 0.0];
                         let e = pose
                             .as_ref()
-                            .map(|q| q.positions[0].truncate().distance(glam::Vec2::from(*position)));
+                            .map(|q| cm(q.positions[0].truncate().distance(glam::Vec2::from(*position))));
                         (p, "waypoint".to_string(), e)
                     }
                     ClipContent::Effector { joint, position } => {
                         let e = pose
                             .as_ref()
-                            .map(|q| q.positions[joint.joint()].distance(glam::Vec3::from(*position)));
+                            .map(|q| cm(q.positions[joint.joint()].distance(glam::Vec3::from(*position))));
                         (*position, joint.name().replace('_', " "), e)
                     }
                     ClipContent::Pose { rotations, root } => {
-                        let Some(r) = root else { continue };
-                        // The key's own pose, against the take's at its frame.
-                        let mut local = [glam::Quat::IDENTITY; crate::body::JOINT_COUNT];
-                        for (j, q) in rotations.iter().enumerate().take(crate::body::BODY_JOINT_COUNT) {
-                            local[j] = glam::Quat::from_array(*q).normalize();
-                        }
-                        let key = crate::body::fk::fk_frame(&skeleton, &local, glam::Vec3::from(*r));
-                        let e = pose.as_ref().map(|q| {
-                            (0..crate::body::BODY_JOINT_COUNT)
-                                .map(|j| q.positions[j].distance(key.positions[j]))
-                                .fold(0.0f32, f32::max)
+                        // The keyed joints (the clip's parts, all when none are ticked).
+                        let parts: Vec<crate::body::BodyPart> = if c.parts.is_empty() {
+                            crate::body::BodyPart::ALL.to_vec()
+                        } else {
+                            c.parts.clone()
+                        };
+                        let keyed: Vec<usize> = parts
+                            .iter()
+                            .flat_map(|p| p.joints().iter().copied())
+                            .filter(|&j| j < crate::body::BODY_JOINT_COUNT && j < rotations.len())
+                            .collect();
+                        let whole = keyed.contains(&0);
+                        let marker_at = match (root, &pose) {
+                            (Some(r), _) if whole => *r,
+                            (_, Some(q)) => q.positions[keyed.last().copied().unwrap_or(0)].to_array(),
+                            _ => continue,
+                        };
+                        // With the root keyed, how far the take's joints are from the key's;
+                        // otherwise how far its keyed rotations are from the key's.
+                        let e = frame.and_then(|(m, f)| {
+                            let q = pose.as_ref()?;
+                            if whole {
+                                let r = (*root)?;
+                                let mut local = [glam::Quat::IDENTITY; crate::body::JOINT_COUNT];
+                                for (j, k) in rotations.iter().enumerate().take(crate::body::BODY_JOINT_COUNT) {
+                                    local[j] = glam::Quat::from_array(*k).normalize();
+                                }
+                                let key = crate::body::fk::fk_frame(&skeleton, &local, glam::Vec3::from(r));
+                                Some(cm((0..crate::body::BODY_JOINT_COUNT)
+                                    .map(|j| q.positions[j].distance(key.positions[j]))
+                                    .fold(0.0f32, f32::max)))
+                            } else {
+                                let worst = keyed
+                                    .iter()
+                                    .map(|&j| {
+                                        m.local_rotations[f * crate::body::JOINT_COUNT + j]
+                                            .angle_between(glam::Quat::from_array(rotations[j]).normalize())
+                                    })
+                                    .fold(0.0f32, f32::max);
+                                Some(format!("{:.1}°", worst.to_degrees()))
+                            }
                         });
-                        (*r, "pose key".to_string(), e)
+                        (marker_at, "pose key".to_string(), e)
                     }
                     _ => continue,
                 };
@@ -900,7 +931,7 @@ impl Editor {
                     clip: c.id,
                     position,
                     label,
-                    error_m,
+                    error,
                     current: (self.playhead_secs - c.start_secs).abs() < 0.5 / 20.0 + 1e-3,
                     color: super::timeline::clip_color(c.id, t.kind),
                 });

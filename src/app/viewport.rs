@@ -71,8 +71,8 @@ pub struct ViewportMarker {
     /// World position (metres, Z up).
     pub position: [f32; 3],
     pub label: String,
-    /// The take's distance from it at its time (metres), when there is a take.
-    pub error_m: Option<f32>,
+    /// How far the take is from it at its time ("0.4 cm", "1.2°"), when there is a take.
+    pub error: Option<String>,
     /// The playhead is on it.
     pub current: bool,
     pub color: Color32,
@@ -762,8 +762,8 @@ impl ViewportPanel {
                 painter.line_segment([floor, p], egui::Stroke::new(1.0, m.color.gamma_multiply(0.6)));
             }
             painter.circle_stroke(p, if m.current { 8.0 } else { 6.0 }, stroke);
-            let text = match m.error_m {
-                Some(e) => format!("{} · {:.1} cm", m.label, e * 100.0),
+            let text = match &m.error {
+                Some(e) => format!("{} · {e}", m.label),
                 None => m.label.clone(),
             };
             painter.text(

@@ -444,7 +444,9 @@ impl Project {
                 let at = |field: &str| format!("track \"{}\", clip {}: {field}", t.name, c.id.0);
                 check_range(&at("start_secs"), c.start_secs, 0.0, MAX_DURATION_SECS, "s")?;
                 check_range(&at("end_secs"), c.end_secs, 0.0, MAX_DURATION_SECS, "s")?;
-                if c.end_secs <= c.start_secs {
+                // Waypoints, keys and targets may hold for a single frame.
+                let point = c.content.track_kind().is_constraint();
+                if c.end_secs < c.start_secs || (!point && c.end_secs == c.start_secs) {
                     return Err(format!("{} must be after start_secs {}", at("end_secs"), c.start_secs));
                 }
                 if let Some(w) = c.cfg {
