@@ -69,6 +69,9 @@ pub struct FootContacts {
     pub toe: [Vec<bool>; 2],
 }
 
+/// Longest slide one lock absorbs (m); see [`lock_offsets`].
+const MAX_LOCK_SLIDE_M: f32 = 0.15;
+
 const HEELS: [usize; 2] = [joint::LEFT_ANKLE, joint::RIGHT_ANKLE];
 const TOES: [usize; 2] = [joint::LEFT_FOOT, joint::RIGHT_FOOT];
 
@@ -218,7 +221,20 @@ fn lock_offsets(track: &[Vec3], flags: &[bool], min_z: f32, blend: usize) -> Vec
     let n = track.len();
     let mut offset = vec![Vec3::ZERO; n];
     let mut weight = vec![0.0f32; n];
+    // A plant over which the foot slid far is held in stretches of at most
+    // MAX_LOCK_SLIDE_M each: one lock would stretch the leg after the body.
+    let mut locks = Vec::new();
     for (a, b) in segments(flags) {
+        let mut start = a;
+        for f in a..b {
+            if (track[f] - track[start]).truncate().length() > MAX_LOCK_SLIDE_M {
+                locks.push((start, f));
+                start = f;
+            }
+        }
+        locks.push((start, b));
+    }
+    for (a, b) in locks {
         let mean = track[a..b].iter().copied().sum::<Vec3>() / (b - a) as f32;
         let lock = Vec3::new(mean.x, mean.y, mean.z.max(min_z));
         for f in a..b {
