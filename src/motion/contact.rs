@@ -70,7 +70,7 @@ pub struct FootContacts {
 }
 
 /// Longest slide one lock absorbs (m); see [`lock_offsets`].
-const MAX_LOCK_SLIDE_M: f32 = 0.15;
+const MAX_LOCK_SLIDE_M: f32 = 0.35;
 
 const HEELS: [usize; 2] = [joint::LEFT_ANKLE, joint::RIGHT_ANKLE];
 const TOES: [usize; 2] = [joint::LEFT_FOOT, joint::RIGHT_FOOT];
