@@ -62,6 +62,9 @@ pub enum Command {
         /// scene's, 6 unless it says otherwise).
         #[arg(long)]
         smoothing_hz: Option<f32>,
+        /// Leave the feet as sampled (the scene's `foot_cleanup: false`).
+        #[arg(long)]
+        no_foot_cleanup: bool,
         /// Folder with t2m/, s2g/, t2v/, s2d/ checkpoints.
         #[arg(long, default_value = "models")]
         models: PathBuf,
@@ -397,6 +400,7 @@ pub fn run(cli: Cli) -> Result<()> {
             steps,
             variant,
             smoothing_hz,
+            no_foot_cleanup,
             models,
             stick,
         }) => {
@@ -423,6 +427,9 @@ pub fn run(cli: Cli) -> Result<()> {
             if let Some(hz) = smoothing_hz {
                 sc.smoothing_hz = hz;
                 sc.validate().map_err(|e| anyhow::anyhow!("--smoothing-hz: {e}"))?;
+            }
+            if no_foot_cleanup {
+                sc.foot_cleanup = false;
             }
             let t0 = std::time::Instant::now();
             let m = crate::moco::sampler::Models::load(&models);

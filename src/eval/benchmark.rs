@@ -389,6 +389,9 @@ pub struct RunBenchmarkArgs {
     /// Override the scenes' low-pass cut-off (0: score the raw samples).
     #[arg(long)]
     pub smoothing_hz: Option<f32>,
+    /// Score the samples without planted feet (the clean-up is on by default).
+    #[arg(long)]
+    pub no_foot_cleanup: bool,
 }
 
 /// Frames `[a, b)` of body features (`frames × 205`).
@@ -709,6 +712,9 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
                 scene.smoothing_hz = hz;
                 scene.validate().map_err(|e| anyhow::anyhow!("--smoothing-hz: {e}"))?;
             }
+            if args.no_foot_cleanup {
+                scene.foot_cleanup = false;
+            }
             let t0 = Instant::now();
             let g = generate(&scene, &models, &mut |_, _| {}, &cancel)
                 .map_err(|e| anyhow::anyhow!("{}: {e}", it.scene.display()))?;
@@ -757,6 +763,7 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
         "motion_secs_per_variant": items.iter().map(|i| i.duration_secs as f64).sum::<f64>(),
         "steps": args.steps,
         "smoothing_hz": args.smoothing_hz.map_or_else(|| "each scene's (default 6)".to_string(), |hz| hz.to_string()),
+        "foot_cleanup": !args.no_foot_cleanup,
         "vad": manifest.vad,
         "model_trained_steps": model_steps,
         "evaluator": {
