@@ -313,6 +313,20 @@ pub fn eval_control(
                     });
                     let tf = (kf + 40).min(plain.frames() - 1);
                     let donor_wrist = frame_pose(&donor.motion, &sk, tf).positions[Effector::RightWrist.joint()];
+                    // The body stands where the donor stood then, so the wrist can reach.
+                    let donor_root = donor.motion.root_translation[tf];
+                    let donor_yaw =
+                        crate::body::rotation::yaw_of(donor.motion.local_rotations[tf * crate::body::JOINT_COUNT]);
+                    keyed.conditions.push(SceneCondition {
+                        kind: ConditionKind::Waypoint {
+                            position: [donor_root.x, donor_root.y],
+                            heading_deg: Some(donor_yaw.to_degrees()),
+                        },
+                        start_secs: tf as f32 / FEATURE_FPS,
+                        end_secs: tf as f32 / FEATURE_FPS,
+                        parts: vec![],
+                        cfg: None,
+                    });
                     keyed.conditions.push(SceneCondition {
                         kind: ConditionKind::Effector {
                             joint: Effector::RightWrist,
