@@ -1,7 +1,7 @@
 //! MOCO Studio: multi-modal controlled coherent motion synthesis.
 //!
-//! Layers, data flowing one way: `fsio` / `limits` (file I/O and input bounds, used by
-//! all) → `body` → `motion` → `encode` → `model` → `moco` →
+//! Layers, data flowing one way: `fsio` / `limits` / `resources` (file I/O, input
+//! bounds, where the shipped models and assets are; used by all) → `body` → `motion` → `encode` → `model` → `moco` →
 //! `project` → `app` / `render` / `export` / `eval` / `cli`. Lower layers never import
 //! higher ones; nothing below `app` knows egui.
 
@@ -21,3 +21,4 @@ pub mod model;
 pub mod motion;
 pub mod project;
 pub mod render;
+pub mod resources;

@@ -38,14 +38,14 @@ pub struct EditorOptions {
 }
 
 impl EditorOptions {
-    /// The bundled models and demo scene of this checkout, the user's state folder.
+    /// The bundled models and demo scene of the data root, the user's state folder.
     pub fn standard(open: Option<PathBuf>) -> EditorOptions {
-        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let data = crate::resources::data_root();
         EditorOptions {
-            models_dir: root.join("models"),
+            models_dir: data.models(),
             state_dir: file::state_dir(),
             open,
-            default_scene: Some(root.join("assets/demo.scene.json")),
+            default_scene: Some(data.assets().join("demo.scene.json")),
             autosave_every: AUTOSAVE_EVERY,
         }
     }

@@ -19,11 +19,11 @@ pub struct ExportWindow {
     rig: Option<(PathBuf, Arc<Rig>)>,
 }
 
-/// The default human of this checkout, loaded once.
+/// The default human of the data root, loaded once.
 pub fn default_character(cache: &mut Option<Result<Arc<Character>, String>>) -> Result<Arc<Character>, String> {
     cache
         .get_or_insert_with(|| {
-            let assets = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets");
+            let assets = crate::resources::assets_dir();
             Character::default_human(&assets)
                 .map(Arc::new)
                 .map_err(|e| e.to_string())

@@ -31,7 +31,7 @@ pub const MAX_INFLUENCES: usize = 4;
 /// Errors loading a character; each names the file and what to do.
 #[derive(Debug, thiserror::Error)]
 pub enum CharacterError {
-    #[error("{path}: not found; run scripts/setup to install the CC0 MakeHuman assets into assets/anny")]
+    #[error("{path}: not found (the CC0 MakeHuman human, assets/anny); {}", crate::resources::FIX)]
     MissingAssets { path: String },
     #[error("{file}: {source}")]
     Io {
@@ -742,9 +742,9 @@ fn build_default_human(
     })
 }
 
-/// The default assets folder, relative to the working directory.
+/// The assets folder of the data root (see [`crate::resources`]).
 pub fn default_assets_dir() -> PathBuf {
-    PathBuf::from("assets")
+    crate::resources::assets_dir()
 }
 
 #[cfg(test)]

@@ -15,6 +15,10 @@ use crate::motion::Motion;
     about = "MOCO Studio: multi-modal controlled coherent motion synthesis"
 )]
 pub struct Cli {
+    /// Folder holding models/ and assets/ (default: $MOCO_STUDIO_DATA, else
+    /// ../share/moco-studio beside the executable, else the source checkout).
+    #[arg(long, global = true, value_name = "DIR")]
+    pub data_dir: Option<PathBuf>,
     #[command(subcommand)]
     pub command: Option<Command>,
 }
@@ -62,9 +66,9 @@ pub enum Command {
         /// scene's, 6 unless it says otherwise).
         #[arg(long)]
         smoothing_hz: Option<f32>,
-        /// Folder with t2m/, s2g/, t2v/, s2d/ checkpoints.
-        #[arg(long, default_value = "models")]
-        models: PathBuf,
+        /// Folder with t2m/, s2g/, t2v/, s2d/ checkpoints (default: the data root's models/).
+        #[arg(long)]
+        models: Option<PathBuf>,
         /// Also draw stick figures of the result into this PNG.
         #[arg(long)]
         stick: Option<PathBuf>,
@@ -110,6 +114,8 @@ pub enum Command {
         #[command(flatten)]
         benchmark: crate::eval::benchmark::RunBenchmarkArgs,
     },
+    /// Print where the models and assets are read from, and why there.
+    Paths,
     /// Render a motion file (BVH or BEAT2 .npz) as stick-figure PNGs, retargeted onto the
     /// SMPL-X skeleton, for checking by eye.
     Stick {
@@ -151,8 +157,9 @@ pub enum EvalCommand {
     BuildBenchmark(crate::eval::benchmark::BuildBenchmarkArgs),
     /// Validation loss of each bundled denoiser vs. a freshly initialised one.
     ValLoss {
-        #[arg(long, default_value = "models")]
-        models: PathBuf,
+        /// Default: the data root's models/.
+        #[arg(long)]
+        models: Option<PathBuf>,
         /// Shards from `moco dataset build` (default ~/.cache/moco-studio/shards).
         #[arg(long)]
         data: Option<PathBuf>,
@@ -161,8 +168,9 @@ pub enum EvalCommand {
     /// root solve; with `--suites`, world-space control: long and late paths, a loop and
     /// a figure-8, waypoints, pose keys and targets, speech alone, feet before/after.
     Trajectory {
-        #[arg(long, default_value = "models")]
-        models: PathBuf,
+        /// Default: the data root's models/.
+        #[arg(long)]
+        models: Option<PathBuf>,
         #[arg(long, default_value_t = 20)]
         paths: usize,
         #[arg(long, default_value_t = 20)]
@@ -179,8 +187,9 @@ pub enum EvalCommand {
     },
     /// Text + speech: legs near text-only, arm energy following the speech.
     Compose {
-        #[arg(long, default_value = "models")]
-        models: PathBuf,
+        /// Default: the data root's models/.
+        #[arg(long)]
+        models: Option<PathBuf>,
         #[arg(long, default_value = "../shared/data/beat2/2_scott_0_2_2.wav")]
         audio: PathBuf,
         /// Length of the scene (from the start of the audio).
@@ -202,15 +211,17 @@ pub enum BenchCommand {
     },
     /// Each denoiser's ms per frame (with CFG) at batch 1 and 32, parameters, FLOPs.
     Denoiser {
-        #[arg(long, default_value = "models")]
-        models: PathBuf,
+        /// Default: the data root's models/.
+        #[arg(long)]
+        models: Option<PathBuf>,
         #[arg(long, default_value_t = 120)]
         frames: usize,
     },
     /// Seconds to load the bundled models (`Models::load`) and the evaluator.
     Load {
-        #[arg(long, default_value = "models")]
-        models: PathBuf,
+        /// Default: the data root's models/.
+        #[arg(long)]
+        models: Option<PathBuf>,
         /// Timed loads (the first warms the file cache).
         #[arg(long, default_value_t = 5)]
         repeats: usize,
@@ -227,8 +238,9 @@ pub enum BenchCommand {
     /// 3D viewport frame time (p50/p95) offscreen with the default human on a walk, and
     /// the character's load time (wgpu; lavapipe on a machine without a GPU).
     Viewport {
-        #[arg(long, default_value = "assets")]
-        assets: PathBuf,
+        /// Default: the data root's assets/.
+        #[arg(long)]
+        assets: Option<PathBuf>,
         #[arg(long, default_value = "tests/fixtures/bandai_walk_normal.bvh")]
         motion: PathBuf,
         #[arg(long, default_value_t = 1280)]
@@ -241,8 +253,9 @@ pub enum BenchCommand {
     },
     /// Whole-scene generation of a 54 s, 9-clip scene at 100 and 20 steps.
     Generate {
-        #[arg(long, default_value = "models")]
-        models: PathBuf,
+        /// Default: the data root's models/.
+        #[arg(long)]
+        models: Option<PathBuf>,
         #[arg(long, default_value = "../shared/data/beat2/2_scott_0_1_1.wav")]
         audio: PathBuf,
         #[arg(long, value_delimiter = ',', default_values_t = vec![100usize, 20])]
@@ -301,9 +314,26 @@ fn check_input(path: &Path) -> Result<()> {
 
 /// Runs the command line; no subcommand opens the editor.
 pub fn run(cli: Cli) -> Result<()> {
+    if let Some(dir) = cli.data_dir {
+        crate::resources::set_data_dir(dir);
+    }
     let skeleton = Skeleton::rest();
+    let models_or_default = |m: Option<PathBuf>| m.unwrap_or_else(crate::resources::models_dir);
     match cli.command {
         None => crate::app::run_editor(None, false, Vec::new(), None),
+        Some(Command::Paths) => {
+            let d = crate::resources::data_root();
+            let models = d.models();
+            let assets = d.assets();
+            let state = |p: &Path| if p.is_dir() { "" } else { " (missing)" };
+            println!("data root: {} ({})", d.root.display(), d.source);
+            println!("models: {}{}", models.display(), state(&models));
+            println!("assets: {}{}", assets.display(), state(&assets));
+            if !models.is_dir() || !assets.is_dir() {
+                println!("to fix: {}", crate::resources::FIX);
+            }
+            Ok(())
+        }
         Some(Command::Edit { file, generate, shot }) => crate::app::run_editor(file, generate, shot, None),
         Some(Command::Dataset {
             command: DatasetCommand::Build(args),
@@ -425,7 +455,7 @@ pub fn run(cli: Cli) -> Result<()> {
                 sc.validate().map_err(|e| anyhow::anyhow!("--smoothing-hz: {e}"))?;
             }
             let t0 = std::time::Instant::now();
-            let m = crate::moco::sampler::Models::load(&models);
+            let m = crate::moco::sampler::Models::load(&models_or_default(models));
             let bar = indicatif::ProgressBar::new(sc.steps as u64);
             bar.set_style(
                 indicatif::ProgressStyle::with_template(
@@ -445,7 +475,7 @@ pub fn run(cli: Cli) -> Result<()> {
             )?;
             bar.finish_and_clear();
             let opts = crate::export::gltf::GltfOptions::default();
-            crate::export::take::write_take_default_character(&out, &g.motion, &opts, Path::new("assets"))?;
+            crate::export::take::write_take_default_character(&out, &g.motion, &opts, &crate::resources::assets_dir())?;
             if let Some(png) = stick {
                 crate::render::stick::render_stick_png(&g.motion, &skeleton, 8, &png)
                     .with_context(|| format!("writing {}", png.display()))?;
@@ -483,7 +513,9 @@ pub fn run(cli: Cli) -> Result<()> {
                         "secs": m.items.iter().map(|i| i.duration_secs).sum::<f32>(),
                     })
                 }
-                EvalCommand::ValLoss { models, data } => crate::eval::checks::eval_val_loss(&models, data)?,
+                EvalCommand::ValLoss { models, data } => {
+                    crate::eval::checks::eval_val_loss(&models_or_default(models), data)?
+                }
                 EvalCommand::Trajectory {
                     models,
                     paths,
@@ -493,6 +525,7 @@ pub fn run(cli: Cli) -> Result<()> {
                     audio,
                 } => {
                     check_steps("--steps", steps)?;
+                    let models = models_or_default(models);
                     let mut suites = suites;
                     if suites.iter().any(|s| s == "all") {
                         suites = std::iter::once("table4")
@@ -527,7 +560,7 @@ pub fn run(cli: Cli) -> Result<()> {
                     seeds,
                 } => {
                     check_steps("--steps", steps)?;
-                    crate::eval::checks::eval_compose(&models, &audio, secs, steps, seeds)?
+                    crate::eval::checks::eval_compose(&models_or_default(models), &audio, secs, steps, seeds)?
                 }
             };
             println!("{}", serde_json::to_string_pretty(&v)?);
@@ -537,17 +570,24 @@ pub fn run(cli: Cli) -> Result<()> {
             let v = match what {
                 BenchCommand::Editor { audio, frames } => crate::app::bench_editor(&audio, frames)?,
                 BenchCommand::Encode { audio } => crate::eval::bench::bench_encode(&audio)?,
-                BenchCommand::Load { models, repeats } => crate::eval::bench::bench_load(&models, repeats)?,
-                BenchCommand::Denoiser { models, frames } => crate::eval::bench::bench_denoiser(&models, frames)?,
+                BenchCommand::Load { models, repeats } => {
+                    crate::eval::bench::bench_load(&models_or_default(models), repeats)?
+                }
+                BenchCommand::Denoiser { models, frames } => {
+                    crate::eval::bench::bench_denoiser(&models_or_default(models), frames)?
+                }
                 BenchCommand::Viewport {
                     assets,
                     motion,
                     width,
                     height,
                     frames,
-                } => crate::render::bench::bench_viewport(&assets, &motion, [width, height], frames)?,
+                } => {
+                    let assets = assets.unwrap_or_else(crate::resources::assets_dir);
+                    crate::render::bench::bench_viewport(&assets, &motion, [width, height], frames)?
+                }
                 BenchCommand::Generate { models, audio, steps } => {
-                    crate::eval::bench::bench_generate(&models, &audio, &steps)?
+                    crate::eval::bench::bench_generate(&models_or_default(models), &audio, &steps)?
                 }
             };
             println!("{}", serde_json::to_string_pretty(&v)?);
@@ -604,7 +644,7 @@ pub fn run(cli: Cli) -> Result<()> {
                     );
                 }
                 None => {
-                    crate::export::take::write_take_default_character(&out, &m, &opts, Path::new("assets"))?;
+                    crate::export::take::write_take_default_character(&out, &m, &opts, &crate::resources::assets_dir())?;
                 }
             }
             println!(

@@ -16,9 +16,9 @@ use super::EncodeError;
 /// Width of a text embedding.
 pub const TEXT_DIM: usize = 384;
 
-/// Where scripts/setup puts the model.
+/// `models/minilm` of the data root (see [`crate::resources`]).
 pub fn default_model_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("models/minilm")
+    crate::resources::models_dir().join("minilm")
 }
 
 /// The MiniLM sentence encoder.
@@ -34,7 +34,7 @@ impl TextEncoder {
     pub fn load(dir: &Path) -> Result<TextEncoder, EncodeError> {
         let fail = |file: &str, message: String| EncodeError::Model {
             path: dir.join(file).display().to_string(),
-            message: format!("{message} (run scripts/setup to fetch the text model)"),
+            message: format!("{message} (the MiniLM text model: {})", crate::resources::FIX),
         };
         let config_text =
             std::fs::read_to_string(dir.join("config.json")).map_err(|e| fail("config.json", e.to_string()))?;

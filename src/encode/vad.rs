@@ -17,9 +17,9 @@ pub const CHUNK_SAMPLES: usize = 512;
 pub const CONTEXT_SAMPLES: usize = 64;
 const HIDDEN: usize = 128;
 
-/// Where scripts/setup puts the weights.
+/// `models/silero_vad/silero_vad_16k.safetensors` of the data root (see [`crate::resources`]).
 pub fn default_weights() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("models/silero_vad/silero_vad_16k.safetensors")
+    crate::resources::models_dir().join("silero_vad/silero_vad_16k.safetensors")
 }
 
 /// Silero VAD v6: an STFT convolution, four convolutions, an LSTM cell, a 1×1 output.

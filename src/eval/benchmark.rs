@@ -373,10 +373,12 @@ pub struct RunBenchmarkArgs {
     /// Denoising steps per scene (default: 20).
     #[arg(long, default_value_t = 20)]
     pub steps: usize,
-    #[arg(long, default_value = "models")]
-    pub models: PathBuf,
-    #[arg(long, default_value = "models/evaluator")]
-    pub evaluator: PathBuf,
+    /// Folder with t2m/, s2g/, t2v/, s2d/ (default: the data root's models/).
+    #[arg(long)]
+    pub models: Option<PathBuf>,
+    /// The text–motion evaluator (default: the data root's models/evaluator).
+    #[arg(long)]
+    pub evaluator: Option<PathBuf>,
     /// Write PREFIX.json and PREFIX.md (default: BENCHMARK/table1).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -488,8 +490,12 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
     })?)
     .with_context(|| format!("{}: not a benchmark manifest", mpath.display()))?;
     let items: Vec<&BenchItem> = manifest.items.iter().take(args.limit.unwrap_or(usize::MAX)).collect();
-    let eval = Evaluator::load(&args.evaluator)?;
-    let models = Models::load(&args.models);
+    let ev_dir = args
+        .evaluator
+        .clone()
+        .unwrap_or_else(|| crate::resources::models_dir().join("evaluator"));
+    let eval = Evaluator::load(&ev_dir)?;
+    let models = Models::load(&args.models.clone().unwrap_or_else(crate::resources::models_dir));
     models.check_shared_stats()?;
     // The steps of the weights actually loaded (T2M may be training meanwhile).
     let model_steps: serde_json::Map<String, Value> = [
@@ -502,14 +508,14 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
     .map(|(n, c)| {
         (
             n.to_string(),
-            c.as_ref().map_or(Value::Null, |c| json!(c.meta.trained_steps)),
+            c.get().map_or(Value::Null, |c| json!(c.meta.trained_steps)),
         )
     })
     .collect();
     let text_enc = models
         .text
         .as_ref()
-        .context("the text encoder is missing (run scripts/setup)")?;
+        .map_err(|e| anyhow::anyhow!("the text encoder cannot be loaded: {e}"))?;
     // Val shards: ground-truth clips, the caption pool and the real reference set.
     let mut shards: HashMap<String, Shard> = HashMap::new();
     for s in [
@@ -760,7 +766,7 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
         "vad": manifest.vad,
         "model_trained_steps": model_steps,
         "evaluator": {
-            "dir": args.evaluator.display().to_string(),
+            "dir": ev_dir.display().to_string(),
             "trained_steps": eval.meta.trained_steps,
             "val_r1": eval.meta.val_r1,
             "val_r3": eval.meta.val_r3,
