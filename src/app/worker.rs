@@ -15,13 +15,26 @@ use crate::motion::Motion;
 enum Msg {
     Loaded,
     Progress(usize, usize),
-    Done(Result<Motion, String>),
+    Done(Result<Motion, WorkerError>),
+}
+
+/// Why a job produced no take; the generator's own error is kept as it is.
+#[derive(Debug, thiserror::Error)]
+pub enum WorkerError {
+    #[error(transparent)]
+    Generate(#[from] MocoError),
+    #[error("the generator crashed ({0}); your project is unchanged")]
+    Crashed(String),
+    #[error("the model cache was poisoned by an earlier crash")]
+    Poisoned,
+    #[error("the generator stopped unexpectedly")]
+    Stopped,
 }
 
 /// What a finished job reports.
 pub enum WorkerEvent {
     Finished { motion: Motion, scene: Scene, secs: f64 },
-    Failed(String),
+    Failed(WorkerError),
     Cancelled,
 }
 
@@ -82,30 +95,26 @@ impl Worker {
         std::thread::spawn(move || {
             let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                 let loaded = {
-                    let mut slot = models
-                        .lock()
-                        .map_err(|_| "the model cache was poisoned by an earlier crash")?;
+                    let mut slot = models.lock().map_err(|_| WorkerError::Poisoned)?;
                     slot.get_or_insert_with(|| Arc::new(Models::load(&dir))).clone()
                 };
                 let _ = tx.send(Msg::Loaded);
                 let mut progress = |step: usize, total: usize| {
                     let _ = tx.send(Msg::Progress(step, total));
                 };
-                match generate(&job_scene, &loaded, &mut progress, &flag) {
-                    Ok(g) => Ok(g.motion),
-                    Err(MocoError::Cancelled) => Err("cancelled".to_string()),
-                    Err(e) => Err(e.to_string()),
-                }
+                generate(&job_scene, &loaded, &mut progress, &flag)
+                    .map(|g| g.motion)
+                    .map_err(WorkerError::from)
             }));
             let msg = match result {
-                Ok(r) => r.map_err(|e: String| e),
+                Ok(r) => r,
                 Err(panic) => {
                     let what = panic
                         .downcast_ref::<String>()
                         .cloned()
                         .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
                         .unwrap_or_else(|| "unknown".into());
-                    Err(format!("the generator crashed ({what}); your project is unchanged"))
+                    Err(WorkerError::Crashed(what))
                 }
             };
             let _ = tx.send(Msg::Done(msg));
@@ -146,6 +155,7 @@ impl Worker {
                             scene: job.scene,
                             secs: job.started.elapsed().as_secs_f64(),
                         },
+                        Err(WorkerError::Generate(MocoError::Cancelled)) => WorkerEvent::Cancelled,
                         Err(_) if job.cancel.load(Ordering::Acquire) => WorkerEvent::Cancelled,
                         Err(e) => WorkerEvent::Failed(e),
                     });
@@ -153,7 +163,7 @@ impl Worker {
                 Err(TryRecvError::Empty) => return None,
                 Err(TryRecvError::Disconnected) => {
                     self.job = None;
-                    return Some(WorkerEvent::Failed("the generator stopped unexpectedly".into()));
+                    return Some(WorkerEvent::Failed(WorkerError::Stopped));
                 }
             }
         }

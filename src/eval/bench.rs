@@ -212,8 +212,8 @@ fn bench_models(models: &Path, scratch: &Path) -> Result<(Models, Vec<Value>)> {
         let stats = match kind {
             ModelKind::T2v => FeatureStats::load(&t2m_stats, "", 205)
                 .map(|s| FeatureStats {
-                    mean: s.mean[1..4].to_vec(),
-                    std: s.std[1..4].to_vec(),
+                    mean: s.mean[crate::motion::features::body_layout::ROOT_MOTION].to_vec(),
+                    std: s.std[crate::motion::features::body_layout::ROOT_MOTION].to_vec(),
                 })
                 .unwrap_or(FeatureStats {
                     mean: vec![0.0; 3],
@@ -298,7 +298,7 @@ pub fn bench_load(models: &Path, repeats: usize) -> Result<Value> {
     let mut parts = Vec::new();
     let (first, median, _) = time(&mut || {
         let m = Models::load(models);
-        m.t2m.is_some()
+        m.t2m.get().is_some()
     });
     parts.push(json!({"what": "Models::load (t2m, s2g, t2v, s2d, MiniLM, Silero)", "first_secs": first, "median_secs": median}));
     for name in ["t2m", "s2g", "t2v", "s2d"] {

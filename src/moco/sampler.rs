@@ -25,11 +25,12 @@ use crate::encode::audio::{analyze, load_audio, AudioClip};
 use crate::encode::text::TextEncoder;
 use crate::encode::vad::SileroVad;
 use crate::encode::AUDIO_FEATURE_DIM;
-use crate::model::checkpoint::Checkpoint;
+use crate::model::checkpoint::{Checkpoint, Slot};
 use crate::model::diffusion::{guided, Schedule};
 use crate::model::train::TRAJECTORY_SCALE;
+use crate::model::ModelError;
 use crate::motion::features::{
-    apply_details, body_part_dims, decode_body, detail_layout, encode_body_on_ground, BODY_DIM, DETAIL_DIM, FEATURE_FPS,
+    apply_details, body_layout, body_part_dims, decode_body, detail_layout, encode_body_on_ground, BODY_DIM, DETAIL_DIM, FEATURE_FPS,
 };
 use crate::motion::filter::lowpass_zero_lag;
 use crate::motion::Motion;
@@ -39,74 +40,117 @@ pub const MAX_CROP_FRAMES: usize = 120;
 /// Overlap of the windows a long span is split into.
 const WINDOW_OVERLAP: usize = 20;
 
-/// The four denoisers and the encoders; any may be missing until a scene needs it.
+/// The four denoisers and the encoders; each slot keeps why it is absent or broken
+/// until a scene that needs it reports that.
 pub struct Models {
-    pub t2m: Option<Checkpoint>,
-    pub s2g: Option<Checkpoint>,
-    pub t2v: Option<Checkpoint>,
-    pub s2d: Option<Checkpoint>,
-    pub text: Option<TextEncoder>,
+    pub t2m: Slot,
+    pub s2g: Slot,
+    pub t2v: Slot,
+    pub s2d: Slot,
+    pub text: Result<TextEncoder, crate::encode::EncodeError>,
+    /// Absent: the energy VAD stands in (logged).
     pub vad: Option<SileroVad>,
     pub dir: PathBuf,
 }
 
 impl Models {
-    /// Loads whatever of `dir/{t2m,s2g,t2v,s2d}` is there, and the encoders.
+    /// Loads whatever of `dir/{t2m,s2g,t2v,s2d}` is there, and the encoders (from the
+    /// data root); a model whose normalisation differs from T2M's is marked broken.
     pub fn load(dir: &Path) -> Models {
         let dev = Device::Cpu;
-        let load = |name: &str| {
-            Checkpoint::load(&dir.join(name), &dev)
-                .map_err(|e| tracing::info!("{name}: {e}"))
-                .ok()
-        };
-        Models {
-            t2m: load("t2m"),
-            s2g: load("s2g"),
-            t2v: load("t2v"),
-            s2d: load("s2d"),
-            text: TextEncoder::load_default().ok(),
-            vad: SileroVad::load(&crate::encode::vad::default_weights()).ok(),
+        let vad = SileroVad::load(&crate::encode::vad::default_weights())
+            .map_err(|e| tracing::warn!("{e}; using the energy VAD"))
+            .ok();
+        let mut m = Models {
+            t2m: Slot::load(&dir.join("t2m"), &dev),
+            s2g: Slot::load(&dir.join("s2g"), &dev),
+            t2v: Slot::load(&dir.join("t2v"), &dev),
+            s2d: Slot::load(&dir.join("s2d"), &dev),
+            text: TextEncoder::load_default(),
+            vad,
             dir: dir.to_path_buf(),
+        };
+        let (s2g, t2v) = m.stats_mismatches();
+        if let Some(e) = s2g {
+            m.s2g = Slot::Broken(e);
         }
+        if let Some(e) = t2v {
+            m.t2v = Slot::Broken(e);
+        }
+        m
     }
 
-    /// The body models denoise one shared sequence, so they must share its
-    /// normalisation (T2V: the root-velocity dims of it).
-    pub fn check_shared_stats(&self) -> Result<(), MocoError> {
-        let Some(t2m) = &self.t2m else { return Ok(()) };
+    /// S2G's and T2V's disagreement with T2M's normalisation: the body models denoise
+    /// one shared sequence (T2V the root-motion dims of it).
+    fn stats_mismatches(&self) -> (Option<ModelError>, Option<ModelError>) {
+        let Some(t2m) = self.t2m.get() else { return (None, None) };
         let close = |a: &[f32], b: &[f32]| {
             a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-4 * (1.0 + x.abs()))
         };
-        if let Some(s2g) = &self.s2g {
-            if !close(&s2g.stats.mean, &t2m.stats.mean) || !close(&s2g.stats.std, &t2m.stats.std) {
-                return Err(MocoError::Scene(format!(
-                    "{} and {} were trained on different dataset normalisations: retrain S2G on the same `moco dataset build`",
-                    t2m.dir.display(),
-                    s2g.dir.display()
-                )));
-            }
-        }
-        if let Some(t2v) = &self.t2v {
-            if !close(&t2v.stats.mean, &t2m.stats.mean[1..4]) || !close(&t2v.stats.std, &t2m.stats.std[1..4]) {
-                return Err(MocoError::Scene(format!(
-                    "{} and {} were trained on different dataset normalisations: retrain T2V on the same `moco dataset build`",
-                    t2m.dir.display(),
-                    t2v.dir.display()
-                )));
+        let differs = |c: &Checkpoint, name: &str| {
+            ModelError::file(
+                &c.dir,
+                format!(
+                    "trained on a different dataset normalisation than {}: retrain {name} on the same `moco dataset build`",
+                    t2m.dir.display()
+                ),
+            )
+        };
+        let s2g = self
+            .s2g
+            .get()
+            .filter(|s| !close(&s.stats.mean, &t2m.stats.mean) || !close(&s.stats.std, &t2m.stats.std))
+            .map(|s| differs(s, "S2G"));
+        let root = body_layout::ROOT_MOTION;
+        let t2v = self
+            .t2v
+            .get()
+            .filter(|t| {
+                !close(&t.stats.mean, &t2m.stats.mean[root.clone()]) || !close(&t.stats.std, &t2m.stats.std[root.clone()])
+            })
+            .map(|t| differs(t, "T2V"));
+        (s2g, t2v)
+    }
+
+    /// The first broken checkpoint's error (normalisation mismatches included), for
+    /// runs that should stop before they start.
+    pub fn check_shared_stats(&self) -> Result<(), MocoError> {
+        for slot in [&self.t2m, &self.s2g, &self.t2v, &self.s2d] {
+            if let Slot::Broken(e) = slot {
+                return Err(MocoError::Scene(format!("{e}")));
             }
         }
         Ok(())
     }
 
-    fn need<'a>(&'a self, m: &'a Option<Checkpoint>, name: &str, why: &str) -> Result<&'a Checkpoint, MocoError> {
-        m.as_ref().ok_or_else(|| {
-            MocoError::Scene(format!(
-                "{why} needs the {name} model, which is not in {}: train it with `moco train --model {} --out {}`",
+    fn need<'a>(&'a self, m: &'a Slot, name: &str, why: &str) -> Result<&'a Checkpoint, MocoError> {
+        let lower = name.to_lowercase();
+        match m {
+            Slot::Loaded(c) => Ok(c),
+            Slot::Absent(dir) => Err(MocoError::Scene(format!(
+                "{why} needs the {name} model, which is not in {} (no {}): {}; or train it with `moco train --model {lower} --out {}`",
                 self.dir.display(),
-                name.to_lowercase(),
-                self.dir.join(name.to_lowercase()).display()
-            ))
-        })
+                dir.join("config.json").display(),
+                crate::resources::FIX,
+                dir.display()
+            ))),
+            Slot::Broken(e) => Err(MocoError::Scene(format!(
+                "{why} needs the {name} model, which cannot be used: {e}; reinstall it (`bash scripts/setup`, then `bash scripts/install PREFIX` for an installed copy) or retrain it with `moco train --model {lower} --out {}`",
+                self.dir.join(&lower).display()
+            ))),
+        }
+    }
+
+    /// S2D when loaded; a broken S2D is an error (hands and face would silently stay at
+    /// rest), an absent one is not (logged).
+    fn s2d(&self) -> Result<Option<&Checkpoint>, MocoError> {
+        match &self.s2d {
+            Slot::Broken(e) => Err(MocoError::Scene(format!(
+                "the S2D model (hands and face) cannot be used: {e}; reinstall it (`bash scripts/setup`, then `bash scripts/install PREFIX` for an installed copy), retrain it with `moco train --model s2d --out {dir}`, or remove {dir} to generate without hands and face",
+                dir = self.dir.join("s2d").display()
+            ))),
+            slot => Ok(slot.get()),
+        }
     }
 }
 
@@ -162,12 +206,10 @@ fn prepare(scene: &Scene, models: &Models, frames: usize) -> Result<Prepared, Mo
         let (a, b) = frame_span(c.start_secs, c.end_secs, frames);
         match &c.kind {
             ConditionKind::Text { prompt } => {
-                let enc = models.text.as_ref().ok_or_else(|| {
-                    MocoError::Scene(format!(
-                        "{}: the text encoder is missing (run scripts/setup)",
-                        c.label(i)
-                    ))
-                })?;
+                let enc = models
+                    .text
+                    .as_ref()
+                    .map_err(|e| MocoError::Scene(format!("{}: the text encoder cannot be loaded: {e}", c.label(i))))?;
                 p.text.insert(i, enc.embed(prompt)?);
             }
             ConditionKind::Audio {
@@ -592,7 +634,7 @@ pub fn generate(
     };
     // Details crops (S2D): speech owners conditional, elsewhere unconditional.
     let resolved = resolve(scene, Modalities::All);
-    let s2d = models.s2d.as_ref();
+    let s2d = models.s2d()?;
     let detail_crops: Vec<Crop> = match s2d {
         Some(_) => build_crops(
             std::slice::from_ref(&resolved.details),
@@ -845,12 +887,13 @@ fn combine_last(
     t2m.stats.normalize(&mut normed);
     let prep = prepare(scene, models, frames)?;
     let mut details = audio.details.clone();
-    if let Some(s2d) = models.s2d.as_ref() {
+    let s2d = models.s2d()?;
+    if let Some(s2d) = s2d {
         s2d.stats.normalize(&mut details);
     }
     // The parts sampled apart were each finished already; only the placement is needed.
     let control = Control::new(scene, &prep.paths, &asg).placement_only();
-    finish(scene, t2m, models.s2d.as_ref(), normed, details, &control, frames, asg)
+    finish(scene, t2m, s2d, normed, details, &control, frames, asg)
 }
 
 /// Root path of a generated motion, for trajectory metrics.

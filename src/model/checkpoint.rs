@@ -70,6 +70,46 @@ pub struct Checkpoint {
     pub cond_stats: FeatureStats,
 }
 
+/// A model slot as loaded: the checkpoint, or why there is none, kept until a scene
+/// that needs the model can say so (a load error logged and dropped is never seen).
+pub enum Slot {
+    Loaded(Checkpoint),
+    /// No `config.json` in this folder: never installed or trained.
+    Absent(PathBuf),
+    /// There but unusable (truncated, wrong shapes, another feature layout, another
+    /// normalisation): the file and the reason.
+    Broken(ModelError),
+}
+
+impl Slot {
+    /// Loads `dir`; a folder without `config.json` is absent, any other failure broken.
+    pub fn load(dir: &Path, device: &Device) -> Slot {
+        if !dir.join("config.json").exists() {
+            return Slot::Absent(dir.to_path_buf());
+        }
+        match Checkpoint::load(dir, device) {
+            Ok(c) => Slot::Loaded(c),
+            Err(e) => Slot::Broken(e),
+        }
+    }
+
+    /// The checkpoint, when loaded.
+    pub fn get(&self) -> Option<&Checkpoint> {
+        match self {
+            Slot::Loaded(c) => Some(c),
+            _ => None,
+        }
+    }
+
+    /// Why a present checkpoint could not be used.
+    pub fn broken(&self) -> Option<&ModelError> {
+        match self {
+            Slot::Broken(e) => Some(e),
+            _ => None,
+        }
+    }
+}
+
 /// Writes a checkpoint folder: `config.json`, `model.safetensors` (`weights`) and
 /// `stats.safetensors`; files are written to temporaries and renamed, so a crash never
 /// leaves a half-written checkpoint.

@@ -23,7 +23,7 @@ use crate::encode::text::{TextEncoder, TEXT_DIM};
 use crate::encode::vad::SileroVad;
 use crate::encode::AUDIO_FEATURE_DIM;
 use crate::motion::dataset::{split_shards, CaptionIndex, Shard};
-use crate::motion::features::{BODY_DIM, FEATURE_LAYOUT_VERSION};
+use crate::motion::features::{body_layout, BODY_DIM, FEATURE_LAYOUT_VERSION};
 use crate::motion::stats::FeatureStats;
 
 /// Trajectories are divided by this many metres before entering T2V.
@@ -619,8 +619,8 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
     let stats = match model_kind {
         ModelKind::T2m | ModelKind::S2g => body,
         ModelKind::T2v => FeatureStats {
-            mean: body.mean[1..4].to_vec(),
-            std: body.std[1..4].to_vec(),
+            mean: body.mean[body_layout::ROOT_MOTION].to_vec(),
+            std: body.std[body_layout::ROOT_MOTION].to_vec(),
         },
         ModelKind::S2d => FeatureStats::load(&ds_stats_path, "details_", crate::motion::features::DETAIL_DIM)?,
     };

@@ -30,6 +30,8 @@ pub mod body_layout {
     pub const ROOT_HEIGHT: Range<usize> = 0..1;
     pub const ROOT_VELOCITY: Range<usize> = 1..3;
     pub const YAW_VELOCITY: Range<usize> = 3..4;
+    /// Root velocity and yaw velocity together: what T2V denoises.
+    pub const ROOT_MOTION: Range<usize> = ROOT_VELOCITY.start..YAW_VELOCITY.end;
     pub const ROTATIONS: Range<usize> = 4..136;
     pub const POSITIONS: Range<usize> = 136..205;
 }

@@ -1,0 +1,100 @@
+//! Each model slot keeps why it is absent or broken, and a scene that needs the model
+//! reports that: the file, the reason and what to do. Tiny untrained denoisers.
+
+mod common;
+
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+
+use moco::model::checkpoint::Slot;
+use moco::moco::sampler::{generate, Models};
+use moco::moco::scene::{ConditionKind, Scene, SceneCondition};
+use moco::motion::stats::FeatureStats;
+
+fn text_scene() -> Scene {
+    let mut s = Scene::new(3.0);
+    s.steps = 2;
+    s.conditions = vec![SceneCondition {
+        kind: ConditionKind::Text {
+            prompt: "a person walks forward".into(),
+        },
+        start_secs: 0.0,
+        end_secs: 3.0,
+        parts: vec![],
+        cfg: None,
+    }];
+    s
+}
+
+fn error_of(m: &Models) -> String {
+    let never = AtomicBool::new(false);
+    match generate(&text_scene(), m, &mut |_, _| {}, &never) {
+        Ok(_) => String::new(),
+        Err(e) => e.to_string(),
+    }
+}
+
+fn truncate(path: &Path) {
+    let bytes = std::fs::read(path).unwrap();
+    std::fs::write(path, &bytes[..bytes.len() / 3]).unwrap();
+}
+
+#[test]
+fn absent_and_broken_models_say_which_file_and_what_to_do() {
+    let dir = tempfile::tempdir().unwrap();
+    common::write_tiny_models(dir.path());
+    let m = Models::load(dir.path());
+    assert!(m.t2m.get().is_some() && m.s2d.get().is_some());
+    assert!(error_of(&m).is_empty(), "{}", error_of(&m));
+
+    // Absent: the folder, and how to get it.
+    std::fs::remove_dir_all(dir.path().join("t2m")).unwrap();
+    let m = Models::load(dir.path());
+    assert!(matches!(m.t2m, Slot::Absent(_)));
+    let e = error_of(&m);
+    assert!(e.contains("T2M") && e.contains("t2m/config.json"), "{e}");
+    assert!(e.contains("scripts/setup") && e.contains("MOCO_STUDIO_DATA"), "{e}");
+    common::write_tiny_models(dir.path());
+
+    // Truncated weights: the file and the reason, not "absent".
+    let weights = dir.path().join("t2m/model.safetensors");
+    truncate(&weights);
+    let m = Models::load(dir.path());
+    assert!(m.t2m.broken().is_some());
+    let e = error_of(&m);
+    assert!(e.contains(&weights.display().to_string()) && e.contains("cannot be used"), "{e}");
+    assert!(e.contains("reinstall") && e.contains("moco train --model t2m"), "{e}");
+    common::write_tiny_models(dir.path());
+
+    // Weights of another shape than config.json says.
+    std::fs::copy(dir.path().join("t2v/model.safetensors"), dir.path().join("s2g/model.safetensors")).unwrap();
+    let m = Models::load(dir.path());
+    let e = m.s2g.broken().map(|e| e.to_string()).unwrap_or_default();
+    assert!(e.contains("s2g/model.safetensors"), "{e}");
+    common::write_tiny_models(dir.path());
+
+    // A broken optional S2D fails loudly rather than leaving hands and face at rest.
+    truncate(&dir.path().join("s2d/model.safetensors"));
+    let e = error_of(&Models::load(dir.path()));
+    assert!(e.contains("S2D") && e.contains("s2d/model.safetensors") && e.contains("remove"), "{e}");
+    // An absent one is fine.
+    std::fs::remove_dir_all(dir.path().join("s2d")).unwrap();
+    assert!(error_of(&Models::load(dir.path())).is_empty());
+}
+
+#[test]
+fn the_normalisation_check_runs_on_every_load() {
+    let dir = tempfile::tempdir().unwrap();
+    common::write_tiny_models(dir.path());
+    // T2V on other root-velocity statistics than T2M's.
+    let stats = dir.path().join("t2v/stats.safetensors");
+    let mut s = FeatureStats::load(&stats, "", 3).unwrap();
+    let cs = FeatureStats::load(&stats, "cond_", 2).unwrap();
+    s.std = vec![0.5; 3];
+    FeatureStats::save_many(&[("", &s), ("cond_", &cs)], &stats).unwrap();
+    let m = Models::load(dir.path());
+    let e = m.t2v.broken().map(|e| e.to_string()).unwrap_or_default();
+    assert!(e.contains("t2v") && e.contains("normalisation"), "{e}");
+    assert!(m.check_shared_stats().is_err());
+    assert!(m.t2m.get().is_some() && m.s2g.get().is_some());
+}
