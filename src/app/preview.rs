@@ -7,7 +7,7 @@ use glam::{Quat, Vec3};
 
 use super::editor::Editor;
 use crate::body::fk::fk_frame;
-use crate::body::{Skeleton, JOINT_COUNT, PARENTS};
+use crate::body::{joint, Skeleton, JOINT_COUNT, PARENTS};
 use crate::motion::Motion;
 use crate::project::ClipContent;
 
@@ -44,7 +44,7 @@ pub fn preview_ui(ui: &mut egui::Ui, editor: &mut Editor) {
     let pose = take.as_ref().map(|m| pose_at(m, &skeleton, editor.playhead_secs));
     let centre = pose
         .as_ref()
-        .map(|p| Vec3::new(p.positions[0].x, p.positions[0].y, 0.0))
+        .map(|p| Vec3::new(p.positions[joint::PELVIS].x, p.positions[joint::PELVIS].y, 0.0))
         .unwrap_or(Vec3::ZERO);
     let (sa, ca) = azimuth.sin_cos();
     let (se, ce) = elevation.sin_cos();
@@ -129,7 +129,7 @@ pub fn preview_ui(ui: &mut egui::Ui, editor: &mut Editor) {
                 Stroke::new(4.0, color),
             );
         }
-        let head = pose.positions[15] + pose.rotations[15] * skeleton.head_top_offset() * 0.5;
+        let head = pose.positions[joint::HEAD] + pose.rotations[joint::HEAD] * skeleton.head_top_offset() * 0.5;
         painter.circle_filled(project(head), scale * 0.09, Color32::from_gray(230));
     }
     painter.text(

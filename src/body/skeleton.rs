@@ -114,6 +114,19 @@ pub mod joint {
     pub const LEFT_WRIST: usize = 20;
     pub const RIGHT_WRIST: usize = 21;
     pub const JAW: usize = super::JAW;
+    pub const LEFT_EYE: usize = 23;
+    pub const RIGHT_EYE: usize = 24;
+    /// Each hand's finger bases; a finger's three joints follow one another.
+    pub const LEFT_INDEX1: usize = 25;
+    pub const LEFT_MIDDLE1: usize = 28;
+    pub const LEFT_PINKY1: usize = 31;
+    pub const LEFT_RING1: usize = 34;
+    pub const LEFT_THUMB1: usize = 37;
+    pub const RIGHT_INDEX1: usize = 40;
+    pub const RIGHT_MIDDLE1: usize = 43;
+    pub const RIGHT_PINKY1: usize = 46;
+    pub const RIGHT_RING1: usize = 49;
+    pub const RIGHT_THUMB1: usize = 52;
 }
 
 /// Body parts a condition can drive (paper, appendix B; STMC's `bptools`).
@@ -161,17 +174,29 @@ impl BodyPart {
 
     /// The SMPL-X joints of this part.
     pub fn joints(self) -> &'static [usize] {
+        use joint::*;
         match self {
-            BodyPart::Legs => &[0, 1, 2, 4, 5, 7, 8, 10, 11],
-            BodyPart::Spine => &[3, 6, 9],
-            BodyPart::Head => &[12, 15],
-            BodyPart::LeftArm => &[13, 16, 18, 20, 28],
-            BodyPart::RightArm => &[14, 17, 19, 21, 43],
+            BodyPart::Legs => &[
+                PELVIS,
+                LEFT_HIP,
+                RIGHT_HIP,
+                LEFT_KNEE,
+                RIGHT_KNEE,
+                LEFT_ANKLE,
+                RIGHT_ANKLE,
+                LEFT_FOOT,
+                RIGHT_FOOT,
+            ],
+            BodyPart::Spine => &[SPINE1, SPINE2, SPINE3],
+            BodyPart::Head => &[NECK, HEAD],
+            // The middle-finger base stands for the hand (SMPL's "hand" joint).
+            BodyPart::LeftArm => &[LEFT_COLLAR, LEFT_SHOULDER, LEFT_ELBOW, LEFT_WRIST, LEFT_MIDDLE1],
+            BodyPart::RightArm => &[RIGHT_COLLAR, RIGHT_SHOULDER, RIGHT_ELBOW, RIGHT_WRIST, RIGHT_MIDDLE1],
             BodyPart::Hands => &[
                 25, 26, 27, 28, 29, 30, 31, 32, 33, 34, 35, 36, 37, 38, 39, 40, 41, 42, 43, 44, 45, 46, 47, 48, 49, 50,
                 51, 52, 53, 54,
             ],
-            BodyPart::Face => &[22, 23, 24],
+            BodyPart::Face => &[JAW, LEFT_EYE, RIGHT_EYE],
         }
     }
 
@@ -263,6 +288,51 @@ impl Skeleton {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn joint_names_match_their_indices() {
+        use joint::*;
+        for (j, name) in [
+            (PELVIS, "pelvis"),
+            (LEFT_HIP, "left_hip"),
+            (RIGHT_HIP, "right_hip"),
+            (SPINE1, "spine1"),
+            (LEFT_KNEE, "left_knee"),
+            (RIGHT_KNEE, "right_knee"),
+            (SPINE2, "spine2"),
+            (LEFT_ANKLE, "left_ankle"),
+            (RIGHT_ANKLE, "right_ankle"),
+            (SPINE3, "spine3"),
+            (LEFT_FOOT, "left_foot"),
+            (RIGHT_FOOT, "right_foot"),
+            (NECK, "neck"),
+            (LEFT_COLLAR, "left_collar"),
+            (RIGHT_COLLAR, "right_collar"),
+            (HEAD, "head"),
+            (LEFT_SHOULDER, "left_shoulder"),
+            (RIGHT_SHOULDER, "right_shoulder"),
+            (LEFT_ELBOW, "left_elbow"),
+            (RIGHT_ELBOW, "right_elbow"),
+            (LEFT_WRIST, "left_wrist"),
+            (RIGHT_WRIST, "right_wrist"),
+            (JAW, "jaw"),
+            (LEFT_EYE, "left_eye"),
+            (RIGHT_EYE, "right_eye"),
+            (LEFT_INDEX1, "left_index1"),
+            (LEFT_MIDDLE1, "left_middle1"),
+            (LEFT_PINKY1, "left_pinky1"),
+            (LEFT_RING1, "left_ring1"),
+            (LEFT_THUMB1, "left_thumb1"),
+            (RIGHT_INDEX1, "right_index1"),
+            (RIGHT_MIDDLE1, "right_middle1"),
+            (RIGHT_PINKY1, "right_pinky1"),
+            (RIGHT_RING1, "right_ring1"),
+            (RIGHT_THUMB1, "right_thumb1"),
+        ] {
+            assert_eq!(JOINT_NAMES[j], name);
+        }
+        assert_eq!(SMPL24_JOINTS[22..], [LEFT_MIDDLE1, RIGHT_MIDDLE1]);
+    }
 
     #[test]
     fn tree_is_topologically_ordered_and_named() {

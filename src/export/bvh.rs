@@ -66,7 +66,7 @@ fn write_joint(s: &mut String, j: usize, depth: usize, skeleton: &Skeleton, c: D
     if kids.is_empty() {
         // Leaves get a short End Site along their bone (the head's reaches its top), so
         // importers can give the last bone a length and direction.
-        let tip = if j == 15 {
+        let tip = if j == crate::body::joint::HEAD {
             skeleton.head_top_offset()
         } else {
             skeleton.offsets[j].normalize_or_zero() * 0.02

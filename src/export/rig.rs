@@ -21,8 +21,9 @@ use serde_json::Value;
 use super::gltf::{continuous, gltf_from_moco, key_times, prepared_take, write_file, GltfOptions};
 use super::ExportError;
 use crate::body::fk::fk_frame;
+use crate::body::joint::*;
 use crate::body::rotation::{rotation_between_frames, swing};
-use crate::body::skeleton::joint_index;
+use crate::body::skeleton::{joint_index, FINGER_JOINTS};
 use crate::body::{Skeleton, JOINT_COUNT, JOINT_NAMES, PARENTS};
 use crate::motion::Motion;
 
@@ -254,23 +255,24 @@ impl BoneMap {
                 ),
             )
         })?;
-        assign(0, Some(pelvis), &mut map, &mut taken);
+        assign(PELVIS, Some(pelvis), &mut map, &mut taken);
         let neck = find(Side::Center, &["neck"], &taken);
-        assign(12, neck, &mut map, &mut taken);
+        assign(NECK, neck, &mut map, &mut taken);
         let head = find(Side::Center, &["head"], &taken);
-        assign(15, head, &mut map, &mut taken);
-        assign(22, find(Side::Center, &["jaw"], &taken), &mut map, &mut taken);
+        assign(HEAD, head, &mut map, &mut taken);
+        assign(JAW, find(Side::Center, &["jaw"], &taken), &mut map, &mut taken);
+        // Left joints; each right one is the next index.
         #[rustfmt::skip]
         let sided: [(usize, &[&str]); 9] = [
-            (1, &["upleg", "upperleg", "thigh", "femur", "hip"]),
-            (4, &["leg", "lowerleg", "knee", "shin", "calf", "tibia"]),
-            (7, &["foot", "ankle"]),
-            (10, &["toebase", "toe", "toes", "ball"]),
-            (13, &["shoulder", "clavicle", "collar", "clav"]),
-            (16, &["arm", "upperarm", "uparm", "shldr", "humerus"]),
-            (18, &["forearm", "lowerarm", "elbow", "radius"]),
-            (20, &["hand", "wrist"]),
-            (23, &["eye"]),
+            (LEFT_HIP, &["upleg", "upperleg", "thigh", "femur", "hip"]),
+            (LEFT_KNEE, &["leg", "lowerleg", "knee", "shin", "calf", "tibia"]),
+            (LEFT_ANKLE, &["foot", "ankle"]),
+            (LEFT_FOOT, &["toebase", "toe", "toes", "ball"]),
+            (LEFT_COLLAR, &["shoulder", "clavicle", "collar", "clav"]),
+            (LEFT_SHOULDER, &["arm", "upperarm", "uparm", "shldr", "humerus"]),
+            (LEFT_ELBOW, &["forearm", "lowerarm", "elbow", "radius"]),
+            (LEFT_WRIST, &["hand", "wrist"]),
+            (LEFT_EYE, &["eye"]),
         ];
         for (side, offset) in [(Side::Left, 0usize), (Side::Right, 1usize)] {
             for (joint, stems) in sided.iter() {
@@ -279,7 +281,7 @@ impl BoneMap {
             }
         }
         // The spine: the bones between the hips and the neck (or the collar's parent).
-        let top = neck.or_else(|| map.get(&13).and_then(|&c| rig.nodes[c].parent));
+        let top = neck.or_else(|| map.get(&LEFT_COLLAR).and_then(|&c| rig.nodes[c].parent));
         if let Some(top) = top {
             let mut chain = Vec::new();
             let mut n = rig.nodes[top].parent;
@@ -296,9 +298,9 @@ impl BoneMap {
                 let k = chain.len();
                 let picks: Vec<(usize, usize)> = match k {
                     0 => vec![],
-                    1 => vec![(9, chain[0])],
-                    2 => vec![(3, chain[0]), (9, chain[1])],
-                    _ => vec![(3, chain[0]), (6, chain[k / 2]), (9, chain[k - 1])],
+                    1 => vec![(SPINE3, chain[0])],
+                    2 => vec![(SPINE1, chain[0]), (SPINE3, chain[1])],
+                    _ => vec![(SPINE1, chain[0]), (SPINE2, chain[k / 2]), (SPINE3, chain[k - 1])],
                 };
                 for (j, b) in picks {
                     assign(j, Some(b), &mut map, &mut taken);
@@ -306,7 +308,8 @@ impl BoneMap {
             }
         }
         // Fingers: on each side, each finger's bones ordered from the hand outwards.
-        for (side, base) in [(Side::Left, 25usize), (Side::Right, 40usize)] {
+        // Index, middle, pinky, ring, thumb: the SMPL-X order from each hand's first finger joint.
+        for (side, base) in [(Side::Left, LEFT_INDEX1), (Side::Right, RIGHT_INDEX1)] {
             for (f, names) in [
                 (0usize, &["index"][..]),
                 (1, &["middle"]),
@@ -487,20 +490,22 @@ fn is_finger_stem(stem: &str, finger: &str) -> bool {
 /// Where each of our joints aims when its rig bone is turned onto our rest pose: the
 /// first of these joints that is mapped (none: it keeps its parent's correction).
 fn aim_targets(j: usize) -> Vec<usize> {
+    // Left and right joints alternate (hip, knee, ankle, foot; collar, shoulder, elbow,
+    // wrist), so a joint's child on the same side is a fixed step on.
     match j {
-        3 => vec![6, 9, 12],
-        6 => vec![9, 12],
-        12 => vec![15],
-        1 | 2 => vec![j + 3],
-        4 | 5 => vec![j + 3],
-        7 | 8 => vec![j + 3],
-        13 | 14 => vec![j + 3],
-        16 | 17 => vec![j + 2],
-        18 | 19 => vec![j + 2],
-        20 => vec![28, 25, 34],
-        21 => vec![43, 40, 49],
+        SPINE1 => vec![SPINE2, SPINE3, NECK],
+        SPINE2 => vec![SPINE3, NECK],
+        NECK => vec![HEAD],
+        LEFT_HIP | RIGHT_HIP => vec![j + (LEFT_KNEE - LEFT_HIP)],
+        LEFT_KNEE | RIGHT_KNEE => vec![j + (LEFT_ANKLE - LEFT_KNEE)],
+        LEFT_ANKLE | RIGHT_ANKLE => vec![j + (LEFT_FOOT - LEFT_ANKLE)],
+        LEFT_COLLAR | RIGHT_COLLAR => vec![j + (LEFT_SHOULDER - LEFT_COLLAR)],
+        LEFT_SHOULDER | RIGHT_SHOULDER => vec![j + (LEFT_ELBOW - LEFT_SHOULDER)],
+        LEFT_ELBOW | RIGHT_ELBOW => vec![j + (LEFT_WRIST - LEFT_ELBOW)],
+        LEFT_WRIST => vec![LEFT_MIDDLE1, LEFT_INDEX1, LEFT_RING1],
+        RIGHT_WRIST => vec![RIGHT_MIDDLE1, RIGHT_INDEX1, RIGHT_RING1],
         // Finger bases and middles aim at the next bone of their finger.
-        25..=54 if (j - 25) % 3 != 2 => vec![j + 1],
+        _ if FINGER_JOINTS.contains(&j) && (j - FINGER_JOINTS.start) % 3 != 2 => vec![j + 1],
         _ => vec![],
     }
 }
@@ -537,16 +542,20 @@ pub fn retarget(rig: &Rig, map: &BoneMap, motion: &Motion, options: &GltfOptions
     let pos = |j: usize| bones.get(&j).map(|&b| rest_world[b].w_axis.truncate());
 
     // Our axes in the rig's world: up from the hips towards the neck, left across the hips.
-    let pelvis_pos = rest_world[bones[&0]].w_axis.truncate();
-    let up_rig = [12, 9, 15, 6]
+    let pelvis_pos = rest_world[bones[&PELVIS]].w_axis.truncate();
+    let up_rig = [NECK, SPINE3, HEAD, SPINE2]
         .iter()
         .find_map(|&j| pos(j))
         .map(|p| p - pelvis_pos)
         .filter(|d| d.length() > 1e-6);
-    let left_rig = [(1, 2), (16, 17), (13, 14)]
-        .iter()
-        .find_map(|&(l, r)| Some(pos(l)? - pos(r)?))
-        .filter(|d| d.length() > 1e-6);
+    let left_rig = [
+        (LEFT_HIP, RIGHT_HIP),
+        (LEFT_SHOULDER, RIGHT_SHOULDER),
+        (LEFT_COLLAR, RIGHT_COLLAR),
+    ]
+    .iter()
+    .find_map(|&(l, r)| Some(pos(l)? - pos(r)?))
+    .filter(|d| d.length() > 1e-6);
     let rig_from_moco = match (up_rig, left_rig) {
         (Some(u), Some(l)) => rotation_between_frames(Vec3::Z, Vec3::X, u, l).unwrap_or_else(gltf_from_moco),
         (Some(u), None) => Quat::from_rotation_arc(Vec3::Z, u.normalize()),
@@ -557,7 +566,7 @@ pub fn retarget(rig: &Rig, map: &BoneMap, motion: &Motion, options: &GltfOptions
     // Per joint, the world turn taking the rig bone's rest onto our rest pose.
     let mut correction = [Quat::IDENTITY; JOINT_COUNT];
     for j in 0..JOINT_COUNT {
-        let inherited = if j == 0 {
+        let inherited = if j == PELVIS {
             Quat::IDENTITY
         } else {
             correction[PARENTS[j] as usize]
@@ -587,14 +596,20 @@ pub fn retarget(rig: &Rig, map: &BoneMap, motion: &Motion, options: &GltfOptions
         // (a rig stands with feet flat and looks ahead, as ours does; inheriting the shin's
         // straightening would point the toes down); other bones keep it relative to their
         // parent (a hand stays in line with a straightened forearm).
-        let unaimed = if matches!(j, 7 | 8 | 15) {
+        let unaimed = if matches!(j, LEFT_ANKLE | RIGHT_ANKLE | HEAD) {
             Quat::IDENTITY
         } else {
             inherited
         };
         correction[j] = match j {
-            0 => frame(&[3, 6, 9, 12], &[(1, 2), (16, 17)]),
-            9 => frame(&[12, 15], &[(13, 14), (16, 17)]),
+            PELVIS => frame(
+                &[SPINE1, SPINE2, SPINE3, NECK],
+                &[(LEFT_HIP, RIGHT_HIP), (LEFT_SHOULDER, RIGHT_SHOULDER)],
+            ),
+            SPINE3 => frame(
+                &[NECK, HEAD],
+                &[(LEFT_COLLAR, RIGHT_COLLAR), (LEFT_SHOULDER, RIGHT_SHOULDER)],
+            ),
             _ => None,
         }
         .or_else(aimed)
@@ -605,7 +620,7 @@ pub fn retarget(rig: &Rig, map: &BoneMap, motion: &Motion, options: &GltfOptions
     // has three) is re-aimed every frame at where that joint is, so it follows the bend.
     let reaim: BTreeMap<usize, usize> = bones
         .keys()
-        .filter(|&&j| j != 0 && j != 9)
+        .filter(|&&j| j != PELVIS && j != SPINE3)
         .filter_map(|&j| {
             let a = aim_targets(j).into_iter().find(|a| bones.contains_key(a))?;
             (PARENTS[a] as usize != j).then_some((j, a))
@@ -621,37 +636,42 @@ pub fn retarget(rig: &Rig, map: &BoneMap, motion: &Motion, options: &GltfOptions
     let rig_leg = |hip: usize, knee: usize, ankle: usize| {
         Some((pos(knee)? - pos(hip)?).length() + (pos(ankle)? - pos(knee)?).length())
     };
-    let scale = match (rig_leg(1, 4, 7), rig_leg(2, 5, 8)) {
+    let scale = match (
+        rig_leg(LEFT_HIP, LEFT_KNEE, LEFT_ANKLE),
+        rig_leg(RIGHT_HIP, RIGHT_KNEE, RIGHT_ANKLE),
+    ) {
         (Some(l), Some(r)) => 0.5 * (l + r) / skeleton.leg_length(),
         _ => pelvis_pos.dot(up_unit) / skeleton.rest_pelvis_height(),
     };
     let scale = if scale.is_finite() && scale > 1e-6 { scale } else { 1.0 };
     let standing = Vec3::new(0.0, 0.0, skeleton.rest_pelvis_height());
-    let legs_mapped = pos(1).is_some() && pos(2).is_some();
+    let legs_mapped = pos(LEFT_HIP).is_some() && pos(RIGHT_HIP).is_some();
     // Our reference point in a pose, and the rig's in a world.
     let our_ref = |p: &crate::body::Pose| {
         if legs_mapped {
-            0.5 * (p.positions[1] + p.positions[2])
+            0.5 * (p.positions[LEFT_HIP] + p.positions[RIGHT_HIP])
         } else {
-            p.positions[0]
+            p.positions[PELVIS]
         }
     };
     let rig_ref = |w: &[Mat4]| {
         let at = |j: usize| w[bones[&j]].w_axis.truncate();
         if legs_mapped {
-            0.5 * (at(1) + at(2))
+            0.5 * (at(LEFT_HIP) + at(RIGHT_HIP))
         } else {
-            at(0)
+            at(PELVIS)
         }
     };
     let rest_ref_ours = if legs_mapped {
-        0.5 * (rest[1] + rest[2]) + standing
+        0.5 * (rest[LEFT_HIP] + rest[RIGHT_HIP]) + standing
     } else {
         standing
     };
     let rest_ref_rig = rig_ref(&rest_world);
-    let floor = match (pos(7), pos(8)) {
-        (Some(l), Some(r)) => 0.5 * (l + r).dot(up_unit) - scale * (0.5 * (rest[7].z + rest[8].z) + standing.z),
+    let floor = match (pos(LEFT_ANKLE), pos(RIGHT_ANKLE)) {
+        (Some(l), Some(r)) => {
+            0.5 * (l + r).dot(up_unit) - scale * (0.5 * (rest[LEFT_ANKLE].z + rest[RIGHT_ANKLE].z) + standing.z)
+        }
         _ => rest_ref_rig.dot(up_unit) - scale * rest_ref_ours.z,
     };
     // Where the rig's reference point goes for ours at `p`: its rest spot plus the scaled
@@ -662,7 +682,7 @@ pub fn retarget(rig: &Rig, map: &BoneMap, motion: &Motion, options: &GltfOptions
     };
 
     // The carrier of the travel: the lowest node above (or at) every mapped bone.
-    let mut carrier = bones[&0];
+    let mut carrier = bones[&PELVIS];
     while !bones.values().all(|&m| m == carrier || rig.is_ancestor(carrier, m)) {
         match rig.nodes[carrier].parent {
             Some(p) => carrier = p,
@@ -676,7 +696,7 @@ pub fn retarget(rig: &Rig, map: &BoneMap, motion: &Motion, options: &GltfOptions
     // Mapped bones outside the rig chain of the joint above them in our tree.
     let detached: Vec<(usize, usize)> = bones
         .iter()
-        .filter(|(&j, _)| j > 0)
+        .filter(|(&j, _)| j != PELVIS)
         .filter_map(|(&j, &n)| {
             let mut a = PARENTS[j] as usize;
             while !bones.contains_key(&a) {

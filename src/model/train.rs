@@ -191,7 +191,7 @@ impl TrainSet {
                 }
                 ModelKind::T2v => {
                     let mut v: Vec<f32> = (0..frames)
-                        .flat_map(|f| shard.body[f * BODY_DIM + 1..f * BODY_DIM + 4].to_vec())
+                        .flat_map(|f| shard.body[f * BODY_DIM..(f + 1) * BODY_DIM][body_layout::ROOT_MOTION].to_vec())
                         .collect();
                     stats.normalize(&mut v);
                     set.targets.extend(v);

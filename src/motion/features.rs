@@ -12,6 +12,7 @@ use glam::{Quat, Vec2, Vec3};
 
 use super::{Motion, EXPRESSION_COUNT};
 use crate::body::rotation::{quat_from_rot6d, remove_yaw, rot6d_from_quat, rot_z, wrap_angle, yaw_of};
+use crate::body::skeleton::joint::PELVIS;
 use crate::body::skeleton::{BodyPart, BODY_JOINT_COUNT, FINGER_JOINTS, JAW, SMPL24_JOINTS};
 use crate::body::{Skeleton, JOINT_COUNT};
 
@@ -77,8 +78,8 @@ pub fn encode_body_on_ground(motion: &Motion, skeleton: &Skeleton, ground_z: Opt
             .flat_map(|p| SMPL24_JOINTS.iter().map(move |&j| p.positions[j].z))
             .fold(f32::INFINITY, f32::min)
     });
-    let yaw: Vec<f32> = poses.iter().map(|p| yaw_of(p.rotations[0])).collect();
-    let traj: Vec<Vec2> = poses.iter().map(|p| p.positions[0].truncate()).collect();
+    let yaw: Vec<f32> = poses.iter().map(|p| yaw_of(p.rotations[PELVIS])).collect();
+    let traj: Vec<Vec2> = poses.iter().map(|p| p.positions[PELVIS].truncate()).collect();
     let mut vel: Vec<Vec2> = traj.windows(2).map(|w| w[1] - w[0]).collect();
     match vel.len() {
         0 => vel.push(Vec2::ZERO),
@@ -88,7 +89,7 @@ pub fn encode_body_on_ground(motion: &Motion, skeleton: &Skeleton, ground_z: Opt
     for (t, pose) in poses.iter().enumerate() {
         let f = &mut out[t * BODY_DIM..(t + 1) * BODY_DIM];
         let heading_inv = rot_z(-yaw[t]);
-        f[0] = pose.positions[0].z - ground_z;
+        f[0] = pose.positions[PELVIS].z - ground_z;
         let v = heading_inv * vel[t].extend(0.0);
         f[1] = v.x;
         f[2] = v.y;
@@ -104,13 +105,13 @@ pub fn encode_body_on_ground(motion: &Motion, skeleton: &Skeleton, ground_z: Opt
             } else {
                 local[j]
             };
-            let o = 4 + 6 * j;
+            let o = body_layout::ROTATIONS.start + 6 * j;
             f[o..o + 6].copy_from_slice(&rot6d_from_quat(q));
         }
         let floor = traj[t].extend(ground_z);
         for (k, &j) in SMPL24_JOINTS[1..].iter().enumerate() {
             let p = heading_inv * (pose.positions[j] - floor);
-            let o = 136 + 3 * k;
+            let o = body_layout::POSITIONS.start + 3 * k;
             f[o..o + 3].copy_from_slice(&p.to_array());
         }
     }
@@ -135,12 +136,12 @@ pub fn decode_body(features: &[f32], fps: f32, placement: Placement) -> Motion {
         let heading = rot_z(yaw);
         root_translation.push(xy.extend(f[0] + placement.ground_z));
         for j in 0..BODY_JOINT_COUNT {
-            let o = 4 + 6 * j;
+            let o = body_layout::ROTATIONS.start + 6 * j;
             let q = quat_from_rot6d(&f[o..o + 6]);
             // The pelvis feature carries no yaw by construction (the heading is the
             // integrated yaw rate); a model's stray yaw there is dropped so the body faces
             // where the root solve turned it.
-            local_rotations[t * JOINT_COUNT + j] = if j == 0 {
+            local_rotations[t * JOINT_COUNT + j] = if j == PELVIS {
                 (heading * remove_yaw(q)).normalize()
             } else {
                 q
@@ -174,7 +175,7 @@ pub fn decode_body_positions(features: &[f32], placement: Placement) -> Vec<[Vec
         let mut joints = [Vec3::ZERO; 24];
         joints[0] = floor + Vec3::new(0.0, 0.0, f[0]);
         for k in 0..23 {
-            let o = 136 + 3 * k;
+            let o = body_layout::POSITIONS.start + 3 * k;
             joints[k + 1] = floor + heading * Vec3::new(f[o], f[o + 1], f[o + 2]);
         }
         out.push(joints);
@@ -224,14 +225,15 @@ pub fn apply_details(motion: &mut Motion, details: &[f32]) {
 pub fn body_part_dims(part: BodyPart) -> Vec<usize> {
     let mut dims = Vec::new();
     if part == BodyPart::Legs {
-        dims.extend(0..4);
+        dims.extend(body_layout::ROOT_HEIGHT.start..body_layout::YAW_VELOCITY.end);
     }
+    let (rot, pos) = (body_layout::ROTATIONS.start, body_layout::POSITIONS.start);
     for j in (0..BODY_JOINT_COUNT).filter(|&j| BodyPart::of_body_joint(j) == Some(part)) {
-        dims.extend(4 + 6 * j..4 + 6 * j + 6);
+        dims.extend(rot + 6 * j..rot + 6 * j + 6);
     }
     for (k, &j) in SMPL24_JOINTS[1..].iter().enumerate() {
         if BodyPart::of_body_joint(j) == Some(part) {
-            dims.extend(136 + 3 * k..136 + 3 * k + 3);
+            dims.extend(pos + 3 * k..pos + 3 * k + 3);
         }
     }
     dims.sort_unstable();

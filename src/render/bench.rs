@@ -9,6 +9,7 @@ use glam::Vec3;
 use super::camera::Camera;
 use super::scene::{headless_device, FloorPath, Ghost, SceneFrame, SceneRenderer};
 use crate::body::character::{world_from_joint, Character};
+use crate::body::joint;
 use crate::motion::retarget::load_bvh_motion;
 
 /// Milliseconds at quantile `q` of `samples_s` (seconds).
@@ -41,7 +42,7 @@ pub fn bench_viewport(
     let poses = take.poses(&character.skeleton);
     anyhow::ensure!(!poses.is_empty(), "{}: no frames", motion_file.display());
     let (device, queue, adapter) = headless_device()?;
-    let root: Vec<glam::Vec2> = poses.iter().map(|p| p.positions[0].truncate()).collect();
+    let root: Vec<glam::Vec2> = poses.iter().map(|p| p.positions[joint::PELVIS].truncate()).collect();
     let mut results = serde_json::Map::new();
     for (name, msaa, ghosts) in [
         ("msaa1", 1, 0usize),
@@ -55,7 +56,7 @@ pub fn bench_viewport(
         for k in 0..frames + 10 {
             let t = Instant::now();
             let f = k % poses.len();
-            let pelvis = poses[f].positions[0];
+            let pelvis = poses[f].positions[joint::PELVIS];
             let mut frame = SceneFrame::new(Camera {
                 target: Vec3::new(pelvis.x, pelvis.y, 0.9),
                 ..Camera::default()

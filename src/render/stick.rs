@@ -88,7 +88,7 @@ pub fn render_stick_png(
     let left = Vec2::new(-fwd.y, fwd.x);
     for (k, &f) in picks.iter().enumerate() {
         let pose = &poses[f];
-        let centre = pose.positions[0].truncate();
+        let centre = pose.positions[crate::body::joint::PELVIS].truncate();
         let ox = (k as u32 * CELL + CELL / 2) as f32;
         let ground_y = (CELL - 10) as f32;
         line(
