@@ -215,7 +215,7 @@ impl Editor {
     }
 
     /// Applies an edit; an invalid one becomes a message and changes nothing.
-    pub fn apply(&mut self, cmd: Command, merge: Option<u64>) -> bool {
+    pub fn apply(&mut self, cmd: Command, merge: Option<crate::project::MergeKey>) -> bool {
         match self.history.apply(&mut self.doc, &cmd, merge) {
             Ok(()) => {
                 let live: BTreeSet<ClipId> = self
@@ -630,7 +630,9 @@ impl Editor {
         if under.is_empty() {
             return self.info("no clip under the playhead to split");
         }
-        let merge = self.history.revision + 1_000_000_007;
+        let merge = crate::project::MergeKey::Split {
+            revision: self.history.revision,
+        };
         for id in under {
             let new_id = ClipId(self.doc.fresh_id());
             self.apply(Command::SplitClip { id, at_secs: t, new_id }, Some(merge));

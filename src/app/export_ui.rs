@@ -190,7 +190,9 @@ impl Editor {
         if s != before {
             self.apply(
                 Command::SetExport(s.clone()),
-                Some(0xe4_0000_0000 ^ self.inspector_merge),
+                Some(crate::project::MergeKey::Export {
+                    session: self.inspector_merge,
+                }),
             );
         }
         if do_export {

@@ -627,7 +627,10 @@ impl Editor {
                     }
                 });
                 if c != before {
-                    let key = 0x0c11_0000_0000 ^ c.id.0 ^ self.inspector_merge;
+                    let key = crate::project::MergeKey::ClipFields {
+                        clip: c.id.0,
+                        session: self.inspector_merge,
+                    };
                     self.apply(Command::SetClip(c), Some(key));
                 }
                 if finished {
@@ -770,7 +773,10 @@ impl Editor {
             ui.end_row();
         });
         if s != before {
-            self.apply(Command::SetSettings(s), Some(0x5e7 ^ self.inspector_merge));
+            let key = crate::project::MergeKey::Settings {
+                session: self.inspector_merge,
+            };
+            self.apply(Command::SetSettings(s), Some(key));
         }
         if finished {
             self.history.seal();

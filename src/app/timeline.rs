@@ -11,7 +11,7 @@ use egui::{Align2, Color32, CornerRadius, CursorIcon, FontId, Pos2, Rect, Sense,
 use super::playback::AudioCache;
 use crate::moco::timeline::{Assignment, Owner, BODY_PARTS};
 use crate::motion::features::FEATURE_FPS;
-use crate::project::{ClipContent, ClipId, Command, Edge, Project, TrackId, TrackKind};
+use crate::project::{ClipContent, ClipId, Command, Edge, MergeKey, Project, TrackId, TrackKind};
 
 /// Left column with the track names.
 pub const HEADER_WIDTH: f32 = 110.0;
@@ -27,7 +27,7 @@ const SNAP_PIXELS: f32 = 8.0;
 #[derive(Clone, Debug, PartialEq)]
 pub enum Action {
     /// An edit; the same merge key in a row is one undo step.
-    Command(Command, Option<u64>),
+    Command(Command, Option<MergeKey>),
     /// A drag ended.
     Seal,
     Select(ClipId, SelectMode),
@@ -54,17 +54,17 @@ enum Drag {
         /// Seconds from the primary clip's start to the pointer when the drag began.
         grab_offset_secs: f32,
         ids: Vec<ClipId>,
-        merge: u64,
+        merge: MergeKey,
     },
     Trim {
         id: ClipId,
         edge: Edge,
-        merge: u64,
+        merge: MergeKey,
     },
     Scrub,
     Loop {
         from_secs: f32,
-        merge: u64,
+        merge: MergeKey,
     },
 }
 
@@ -140,9 +140,9 @@ impl TimelineState {
         self.drag.is_some()
     }
 
-    fn merge_key(&mut self) -> u64 {
+    fn merge_key(&mut self) -> MergeKey {
         self.next_merge += 1;
-        self.next_merge
+        MergeKey::Gesture(self.next_merge)
     }
 
     /// Snaps `secs` to clip edges and the playhead (within a few pixels), else to whole

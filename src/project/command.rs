@@ -395,7 +395,7 @@ const MAX_UNDO: usize = 500;
 pub struct History {
     undo: Vec<Project>,
     redo: Vec<Project>,
-    last_merge: Option<u64>,
+    last_merge: Option<super::MergeKey>,
     /// Bumped on every change, so views can cache what they derive.
     pub revision: u64,
 }
@@ -403,7 +403,12 @@ pub struct History {
 impl History {
     /// Applies `cmd` to `doc` as a new undo step, or as part of the last one when
     /// `merge` equals the previous command's merge key.
-    pub fn apply(&mut self, doc: &mut Project, cmd: &Command, merge: Option<u64>) -> Result<(), ProjectError> {
+    pub fn apply(
+        &mut self,
+        doc: &mut Project,
+        cmd: &Command,
+        merge: Option<super::MergeKey>,
+    ) -> Result<(), ProjectError> {
         let before = doc.clone();
         doc.apply(cmd)?;
         if merge.is_none() || merge != self.last_merge {

@@ -4,11 +4,13 @@
 pub mod command;
 pub mod document;
 pub mod file;
+pub mod merge;
 
 pub use command::{Command, Edge, History};
 pub use document::{
     Clip, ClipContent, ClipId, ExportFormat, ExportSettings, Project, Settings, Take, TakeId, Track, TrackId, TrackKind,
 };
+pub use merge::MergeKey;
 
 /// Errors of editing and of project files; file errors name the file (and line).
 #[derive(Debug, thiserror::Error)]
