@@ -142,7 +142,12 @@ mod tests {
         let checkout = dir.path().join("checkout");
         std::fs::create_dir_all(checkout.join("models")).unwrap();
         let r = |f: Option<&str>, e: Option<&str>| {
-            resolve(f.map(PathBuf::from), e.map(PathBuf::from), Some(installed.clone()), &checkout)
+            resolve(
+                f.map(PathBuf::from),
+                e.map(PathBuf::from),
+                Some(installed.clone()),
+                &checkout,
+            )
         };
         assert_eq!(r(Some("/f"), Some("/e")).root, PathBuf::from("/f"));
         assert_eq!(r(Some("/f"), Some("/e")).source, Source::Flag);

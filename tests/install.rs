@@ -19,7 +19,11 @@ fn moco_bare(moco: &Path, args: &[&str]) -> Output {
 }
 
 fn text(o: &Output) -> String {
-    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
 }
 
 #[test]
@@ -48,12 +52,19 @@ fn installed_moco_runs_from_anywhere_and_names_what_is_missing() {
         assert!(share.join(f).is_file(), "{f} not installed");
     }
     let desktop = std::fs::read_to_string(prefix.join("share/applications/moco-studio.desktop")).unwrap();
-    assert!(desktop.contains(&format!("Exec=\"{}\" edit %f", moco.display())), "{desktop}");
+    assert!(
+        desktop.contains(&format!("Exec=\"{}\" edit %f", moco.display())),
+        "{desktop}"
+    );
     let icon = desktop.lines().find_map(|l| l.strip_prefix("Icon=")).unwrap();
     assert!(Path::new(icon).is_file(), "{icon}");
 
     let o = moco_bare(&moco, &["paths"]);
-    assert!(o.status.success() && text(&o).contains(&share.display().to_string()), "{}", text(&o));
+    assert!(
+        o.status.success() && text(&o).contains(&share.display().to_string()),
+        "{}",
+        text(&o)
+    );
 
     // A small scene of the installed assets (text and speech), from `/`.
     let scene = tmp.path().join("small.scene.json");

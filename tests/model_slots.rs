@@ -6,9 +6,9 @@ mod common;
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
-use moco::model::checkpoint::Slot;
 use moco::moco::sampler::{generate, Models};
 use moco::moco::scene::{ConditionKind, Scene, SceneCondition};
+use moco::model::checkpoint::Slot;
 use moco::motion::stats::FeatureStats;
 
 fn text_scene() -> Scene {
@@ -62,12 +62,19 @@ fn absent_and_broken_models_say_which_file_and_what_to_do() {
     let m = Models::load(dir.path());
     assert!(m.t2m.broken().is_some());
     let e = error_of(&m);
-    assert!(e.contains(&weights.display().to_string()) && e.contains("cannot be used"), "{e}");
+    assert!(
+        e.contains(&weights.display().to_string()) && e.contains("cannot be used"),
+        "{e}"
+    );
     assert!(e.contains("reinstall") && e.contains("moco train --model t2m"), "{e}");
     common::write_tiny_models(dir.path());
 
     // Weights of another shape than config.json says.
-    std::fs::copy(dir.path().join("t2v/model.safetensors"), dir.path().join("s2g/model.safetensors")).unwrap();
+    std::fs::copy(
+        dir.path().join("t2v/model.safetensors"),
+        dir.path().join("s2g/model.safetensors"),
+    )
+    .unwrap();
     let m = Models::load(dir.path());
     let e = m.s2g.broken().map(|e| e.to_string()).unwrap_or_default();
     assert!(e.contains("s2g/model.safetensors"), "{e}");
@@ -76,7 +83,10 @@ fn absent_and_broken_models_say_which_file_and_what_to_do() {
     // A broken optional S2D fails loudly rather than leaving hands and face at rest.
     truncate(&dir.path().join("s2d/model.safetensors"));
     let e = error_of(&Models::load(dir.path()));
-    assert!(e.contains("S2D") && e.contains("s2d/model.safetensors") && e.contains("remove"), "{e}");
+    assert!(
+        e.contains("S2D") && e.contains("s2d/model.safetensors") && e.contains("remove"),
+        "{e}"
+    );
     // An absent one is fine.
     std::fs::remove_dir_all(dir.path().join("s2d")).unwrap();
     assert!(error_of(&Models::load(dir.path())).is_empty());

@@ -31,7 +31,10 @@ pub const MAX_INFLUENCES: usize = 4;
 /// Errors loading a character; each names the file and what to do.
 #[derive(Debug, thiserror::Error)]
 pub enum CharacterError {
-    #[error("{path}: not found (the CC0 MakeHuman human, assets/anny); {}", crate::resources::FIX)]
+    #[error(
+        "{path}: not found (the CC0 MakeHuman human, assets/anny); {}",
+        crate::resources::FIX
+    )]
     MissingAssets { path: String },
     #[error("{file}: {source}")]
     Io {

@@ -644,7 +644,12 @@ pub fn run(cli: Cli) -> Result<()> {
                     );
                 }
                 None => {
-                    crate::export::take::write_take_default_character(&out, &m, &opts, &crate::resources::assets_dir())?;
+                    crate::export::take::write_take_default_character(
+                        &out,
+                        &m,
+                        &opts,
+                        &crate::resources::assets_dir(),
+                    )?;
                 }
             }
             println!(

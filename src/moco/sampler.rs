@@ -30,7 +30,8 @@ use crate::model::diffusion::{guided, Schedule};
 use crate::model::train::TRAJECTORY_SCALE;
 use crate::model::ModelError;
 use crate::motion::features::{
-    apply_details, body_layout, body_part_dims, decode_body, detail_layout, encode_body_on_ground, BODY_DIM, DETAIL_DIM, FEATURE_FPS,
+    apply_details, body_layout, body_part_dims, decode_body, detail_layout, encode_body_on_ground, BODY_DIM,
+    DETAIL_DIM, FEATURE_FPS,
 };
 use crate::motion::filter::lowpass_zero_lag;
 use crate::motion::Motion;
@@ -106,7 +107,8 @@ impl Models {
             .t2v
             .get()
             .filter(|t| {
-                !close(&t.stats.mean, &t2m.stats.mean[root.clone()]) || !close(&t.stats.std, &t2m.stats.std[root.clone()])
+                !close(&t.stats.mean, &t2m.stats.mean[root.clone()])
+                    || !close(&t.stats.std, &t2m.stats.std[root.clone()])
             })
             .map(|t| differs(t, "T2V"));
         (s2g, t2v)
