@@ -498,7 +498,7 @@ mod tests {
                     ids: vec![id],
                     delta_secs: 0.1,
                 },
-                Some(7),
+                Some(super::super::MergeKey::Gesture(7)),
             )
             .unwrap();
         }
