@@ -42,7 +42,7 @@ impl SileroVad {
             message: m,
         };
         if !path.exists() {
-            return Err(fail("missing (run scripts/setup to fetch Silero VAD)".into()));
+            return Err(fail(format!("missing (Silero VAD: {})", crate::resources::FIX)));
         }
         let device = Device::Cpu;
         // SAFETY: read-only memory map of a file we do not modify while it is mapped.

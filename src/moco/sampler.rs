@@ -129,13 +129,22 @@ impl Models {
         let lower = name.to_lowercase();
         match m {
             Slot::Loaded(c) => Ok(c),
-            Slot::Absent(dir) => Err(MocoError::Scene(format!(
-                "{why} needs the {name} model, which is not in {} (no {}): {}; or train it with `moco train --model {lower} --out {}`",
-                self.dir.display(),
-                dir.join("config.json").display(),
-                crate::resources::FIX,
-                dir.display()
-            ))),
+            Slot::Absent(dir) => {
+                // Say why this folder was searched: a wrong MOCO_STUDIO_DATA shows itself.
+                let data = crate::resources::data_root();
+                let from = if self.dir == data.models() {
+                    format!("; data root from {}", data.source)
+                } else {
+                    String::new()
+                };
+                Err(MocoError::Scene(format!(
+                    "{why} needs the {name} model, which is not in {} (no {}{from}): {}; or train it with `moco train --model {lower} --out {}`",
+                    self.dir.display(),
+                    dir.join("config.json").display(),
+                    crate::resources::FIX,
+                    dir.display()
+                )))
+            }
             Slot::Broken(e) => Err(MocoError::Scene(format!(
                 "{why} needs the {name} model, which cannot be used: {e}; reinstall it (`bash scripts/setup`, then `bash scripts/install PREFIX` for an installed copy) or retrain it with `moco train --model {lower} --out {}`",
                 self.dir.join(&lower).display()
