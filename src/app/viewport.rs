@@ -5,7 +5,7 @@
 //!
 //! ```text
 //! // once, with eframe's CreationContext::wgpu_render_state:
-//! let character = Character::default_human(Path::new("assets"))?;
+//! let character = Character::default_human(&moco::resources::assets_dir())?;
 //! let mut viewport = ViewportPanel::new(render_state, character)?;
 //!
 //! // every frame, inside the panel's area:

@@ -128,7 +128,7 @@ impl Models {
     fn need<'a>(&'a self, m: &'a Slot, name: &str, why: &str) -> Result<&'a Checkpoint, MocoError> {
         let lower = name.to_lowercase();
         match m {
-            Slot::Loaded(c) => Ok(c),
+            Slot::Loaded(c) => Ok(c.as_ref()),
             Slot::Absent(dir) => {
                 // Say why this folder was searched: a wrong MOCO_STUDIO_DATA shows itself.
                 let data = crate::resources::data_root();

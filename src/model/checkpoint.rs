@@ -73,7 +73,8 @@ pub struct Checkpoint {
 /// A model slot as loaded: the checkpoint, or why there is none, kept until a scene
 /// that needs the model can say so (a load error logged and dropped is never seen).
 pub enum Slot {
-    Loaded(Checkpoint),
+    /// Boxed: a checkpoint is large beside the other variants.
+    Loaded(Box<Checkpoint>),
     /// No `config.json` in this folder: never installed or trained.
     Absent(PathBuf),
     /// There but unusable (truncated, wrong shapes, another feature layout, another
@@ -88,7 +89,7 @@ impl Slot {
             return Slot::Absent(dir.to_path_buf());
         }
         match Checkpoint::load(dir, device) {
-            Ok(c) => Slot::Loaded(c),
+            Ok(c) => Slot::Loaded(Box::new(c)),
             Err(e) => Slot::Broken(e),
         }
     }
@@ -96,7 +97,7 @@ impl Slot {
     /// The checkpoint, when loaded.
     pub fn get(&self) -> Option<&Checkpoint> {
         match self {
-            Slot::Loaded(c) => Some(c),
+            Slot::Loaded(c) => Some(c.as_ref()),
             _ => None,
         }
     }
