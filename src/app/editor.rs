@@ -38,14 +38,14 @@ pub struct EditorOptions {
 }
 
 impl EditorOptions {
-    /// The bundled models and demo scene of this checkout, the user's state folder.
+    /// The bundled models and demo scene of the data root, the user's state folder.
     pub fn standard(open: Option<PathBuf>) -> EditorOptions {
-        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let data = crate::resources::data_root();
         EditorOptions {
-            models_dir: root.join("models"),
+            models_dir: data.models(),
             state_dir: file::state_dir(),
             open,
-            default_scene: Some(root.join("assets/demo.scene.json")),
+            default_scene: Some(data.assets().join("demo.scene.json")),
             autosave_every: AUTOSAVE_EVERY,
         }
     }
@@ -215,7 +215,7 @@ impl Editor {
     }
 
     /// Applies an edit; an invalid one becomes a message and changes nothing.
-    pub fn apply(&mut self, cmd: Command, merge: Option<u64>) -> bool {
+    pub fn apply(&mut self, cmd: Command, merge: Option<crate::project::MergeKey>) -> bool {
         match self.history.apply(&mut self.doc, &cmd, merge) {
             Ok(()) => {
                 let live: BTreeSet<ClipId> = self
@@ -630,7 +630,9 @@ impl Editor {
         if under.is_empty() {
             return self.info("no clip under the playhead to split");
         }
-        let merge = self.history.revision + 1_000_000_007;
+        let merge = crate::project::MergeKey::Split {
+            revision: self.history.revision,
+        };
         for id in under {
             let new_id = ClipId(self.doc.fresh_id());
             self.apply(Command::SplitClip { id, at_secs: t, new_id }, Some(merge));

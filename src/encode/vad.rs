@@ -17,9 +17,9 @@ pub const CHUNK_SAMPLES: usize = 512;
 pub const CONTEXT_SAMPLES: usize = 64;
 const HIDDEN: usize = 128;
 
-/// Where scripts/setup puts the weights.
+/// `models/silero_vad/silero_vad_16k.safetensors` of the data root (see [`crate::resources`]).
 pub fn default_weights() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("models/silero_vad/silero_vad_16k.safetensors")
+    crate::resources::models_dir().join("silero_vad/silero_vad_16k.safetensors")
 }
 
 /// Silero VAD v6: an STFT convolution, four convolutions, an LSTM cell, a 1×1 output.
@@ -42,7 +42,7 @@ impl SileroVad {
             message: m,
         };
         if !path.exists() {
-            return Err(fail("missing (run scripts/setup to fetch Silero VAD)".into()));
+            return Err(fail(format!("missing (Silero VAD: {})", crate::resources::FIX)));
         }
         let device = Device::Cpu;
         // SAFETY: read-only memory map of a file we do not modify while it is mapped.
