@@ -504,8 +504,103 @@ pub fn generate(
     progress: &mut dyn FnMut(usize, usize),
     cancel: &AtomicBool,
 ) -> Result<Generated, MocoError> {
+    if scene.looped {
+        return super::inpaint::generate_loop(scene, models, progress, cancel);
+    }
+    generate_known(scene, models, None, progress, cancel)
+}
+
+/// What in-painting keeps of a take ([`super::inpaint`]): over the scene's frames, the
+/// kept take's raw features and, per frame and dim, how much of the denoisers' x̂0 is
+/// used (1 inside the regenerated region and parts, 0 where the take is kept, a ramp in
+/// the blend margin).
+pub(crate) struct Known {
+    /// Raw (denormalised) body features of the kept take, `frames × 205`.
+    pub body: Vec<f32>,
+    /// Raw details of the kept take, `frames × 286`.
+    pub details: Vec<f32>,
+    /// Weight of the generated x̂0 per body value, `frames × 205`.
+    pub body_weight: Vec<f32>,
+    /// Weight of the generated x̂0 per detail value, `frames × 286`.
+    pub details_weight: Vec<f32>,
+    /// Where frame 0 of the kept take stands (replaces the scene's placement).
+    pub placement: crate::motion::features::Placement,
+    /// Per frame: the kept take's floor point and heading, to pin the root solve to
+    /// where the root is kept (`None` where it is regenerated, or everywhere when the
+    /// root is kept as a whole).
+    pub root_pins: Vec<Option<([f64; 2], f64)>>,
+}
+
+impl Known {
+    /// x̂0 (normalised) with the kept take blended in, and the regenerated root solved to
+    /// leave and rejoin the kept root.
+    fn impose_body(&self, b0: &mut [f32], kept_norm: &[f32], stats: &crate::motion::stats::FeatureStats) {
+        for ((x, k), w) in b0.iter_mut().zip(kept_norm).zip(&self.body_weight) {
+            *x = w * *x + (1.0 - w) * k;
+        }
+        if self.root_pins.iter().all(Option::is_none) {
+            return;
+        }
+        use crate::motion::features::body_layout as layout;
+        let mut raw = b0.to_vec();
+        stats.denormalize(&mut raw);
+        let (vel, yaw) = (layout::ROOT_VELOCITY.start, layout::YAW_VELOCITY.start);
+        let prior: Vec<[f64; 3]> = raw
+            .chunks_exact(BODY_DIM)
+            .map(|f| [f[vel] as f64, f[vel + 1] as f64, f[yaw] as f64])
+            .collect();
+        let p = self.placement;
+        let mut t = super::root_solve::RootTargets::new(prior, [p.xy.x as f64, p.xy.y as f64], p.yaw as f64);
+        for (f, pin) in self.root_pins.iter().enumerate() {
+            if let Some((xy, heading)) = pin {
+                t.add_waypoint(f, *xy, Some(*heading));
+            }
+        }
+        let (v, _) = super::root_solve::solve_root(&t);
+        for (f, row) in raw.chunks_exact_mut(BODY_DIM).enumerate() {
+            // Only where the root is regenerated: the kept frames keep their velocities.
+            if self.body_weight[f * BODY_DIM + vel] > 0.0 {
+                row[vel] = v[f][0] as f32;
+                row[vel + 1] = v[f][1] as f32;
+                row[yaw] = v[f][2] as f32;
+            }
+        }
+        stats.normalize(&mut raw);
+        for (f, (row, src)) in b0.chunks_exact_mut(BODY_DIM).zip(raw.chunks_exact(BODY_DIM)).enumerate() {
+            if self.body_weight[f * BODY_DIM + vel] > 0.0 {
+                row[vel..yaw + 1].copy_from_slice(&src[vel..yaw + 1]);
+            }
+        }
+    }
+}
+
+/// x_t where the take is kept: the kept take noised to this level (q_sample), blended by
+/// the weights in the margin.
+fn impose_noisy(x_t: &mut [f32], kept_norm: &[f32], weight: &[f32], alpha_bar: f64, rng: &mut ChaCha8Rng) {
+    let (a, b) = (alpha_bar.sqrt() as f32, (1.0 - alpha_bar).sqrt() as f32);
+    for ((x, k), w) in x_t.iter_mut().zip(kept_norm).zip(weight) {
+        let e: f32 = StandardNormal.sample(rng);
+        if *w < 1.0 {
+            *x = w * *x + (1.0 - w) * (a * k + b * e);
+        }
+    }
+}
+
+/// [`generate`] with part of the take known (in-painting), or nothing known.
+pub(crate) fn generate_known(
+    scene: &Scene,
+    models: &Models,
+    known: Option<&Known>,
+    progress: &mut dyn FnMut(usize, usize),
+    cancel: &AtomicBool,
+) -> Result<Generated, MocoError> {
     scene.validate().map_err(MocoError::Scene)?;
     if scene.variant == Variant::CombineLast {
+        if known.is_some() {
+            return Err(MocoError::Scene(
+                "variant combine-last cannot regenerate a region: use moco (the default)".into(),
+            ));
+        }
         return combine_last(scene, models, progress, cancel);
     }
     let implied = super::control::with_implied_walks(scene);
@@ -643,13 +738,30 @@ pub fn generate(
         }
     }
     let skeleton = Skeleton::rest();
-    let control = Control::new(scene, &prep.paths, &resolve(scene, modalities));
+    let mut control = Control::new(scene, &prep.paths, &resolve(scene, modalities));
     let mut rng = ChaCha8Rng::seed_from_u64(scene.seed);
     let sched = Schedule::cosine(t2m.model.config.diffusion_steps).respaced(scene.steps);
     let n_steps = sched.len();
     let dev = Device::Cpu;
     let mut b_t = randn(frames * BODY_DIM, &mut rng);
     let mut d_t = randn(frames * DETAIL_DIM, &mut rng);
+    // In-painting: the kept take, normalised as the denoisers see it, and its own noise.
+    let mut known_rng = ChaCha8Rng::seed_from_u64(scene.seed ^ 0x1a9a_17ed);
+    let kept_norm = known.map(|k| {
+        let mut b = k.body.clone();
+        t2m.stats.normalize(&mut b);
+        let mut d = k.details.clone();
+        if let Some(s2d) = models.s2d.as_ref() {
+            s2d.stats.normalize(&mut d);
+        }
+        (b, d)
+    });
+    if let (Some(k), Some((kb, kd))) = (known, &kept_norm) {
+        control.placement = k.placement;
+        let ab = sched.alphas_cumprod[n_steps - 1];
+        impose_noisy(&mut b_t, kb, &k.body_weight, ab, &mut known_rng);
+        impose_noisy(&mut d_t, kd, &k.details_weight, ab, &mut known_rng);
+    }
     let body_dims: Vec<Vec<usize>> = BODY_PARTS.iter().map(|&p| body_part_dims(p)).collect();
     let all_details: Vec<Vec<usize>> = vec![(0..DETAIL_DIM).collect()];
     let mut clock = [0.0f64; 4];
@@ -725,6 +837,9 @@ pub fn generate(
         // The whole take's root in the world (paths where drawn, waypoints, standing
         // still where nothing says move) and the pose keys, on this step's x̂0.
         control.apply_step(&mut b0, &t2m.stats, &skeleton);
+        if let (Some(k), Some((kb, _))) = (known, &kept_norm) {
+            k.impose_body(&mut b0, kb, &t2m.stats);
+        }
         clock[2] += tick.elapsed().as_secs_f64();
         let tick = std::time::Instant::now();
         if let Some(s2d) = s2d {
@@ -732,6 +847,11 @@ pub fn generate(
             let p = predict_crops(s2d, &refs, &d_t, DETAIL_DIM, ts)?;
             let prefs: Vec<&Vec<f32>> = p.iter().collect();
             d0 = assemble(frames, DETAIL_DIM, &refs, &prefs, &all_details);
+            if let (Some(k), Some((_, kd))) = (known, &kept_norm) {
+                for ((x, kv), w) in d0.iter_mut().zip(kd).zip(&k.details_weight) {
+                    *x = w * *x + (1.0 - w) * kv;
+                }
+            }
         }
         clock[3] += tick.elapsed().as_secs_f64();
         let step = |x0: &[f32], xt: &[f32], dim: usize, rng: &mut ChaCha8Rng| -> Result<Vec<f32>, MocoError> {
@@ -756,6 +876,11 @@ pub fn generate(
         }
         b_t = step(&b0, &b_t, BODY_DIM, &mut rng)?;
         d_t = step(&d0, &d_t, DETAIL_DIM, &mut rng)?;
+        if let (Some(k), Some((kb, kd)), true) = (known, &kept_norm, i > 0) {
+            let ab = sched.alphas_cumprod[i - 1];
+            impose_noisy(&mut b_t, kb, &k.body_weight, ab, &mut known_rng);
+            impose_noisy(&mut d_t, kd, &k.details_weight, ab, &mut known_rng);
+        }
         progress(n_steps - i, n_steps);
     }
     let mut g = finish(scene, t2m, s2d, b0, d0, &control, frames, resolved)?;

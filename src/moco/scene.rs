@@ -265,6 +265,10 @@ pub struct Scene {
     /// it landed and the legs solved with two-bone IK (on unless switched off).
     #[serde(default = "yes")]
     pub foot_cleanup: bool,
+    /// A seamless loop: the take ends on its first pose (root velocity matched across
+    /// the wrap, the root's offset kept so a walk cycle chains); at least 1 s long.
+    #[serde(default, rename = "loop")]
+    pub looped: bool,
     pub conditions: Vec<SceneCondition>,
 }
 
@@ -305,6 +309,7 @@ impl Scene {
             trajectory_guidance: true,
             smoothing_hz: default_smoothing_hz(),
             foot_cleanup: true,
+            looped: false,
             conditions: Vec::new(),
         }
     }
@@ -374,6 +379,16 @@ impl Scene {
                 self.smoothing_hz,
                 crate::motion::features::FEATURE_FPS
             ));
+        }
+        if self.looped && self.duration_secs < super::inpaint::MIN_LOOP_SECS {
+            return Err(format!(
+                "loop: the scene lasts {} s; a loop needs at least {} s (lengthen duration_secs or set loop to false)",
+                self.duration_secs,
+                super::inpaint::MIN_LOOP_SECS
+            ));
+        }
+        if self.looped && self.variant == Variant::CombineLast {
+            return Err("loop: variant combine-last cannot loop; use moco (the default)".into());
         }
         if !(0.0..=1.0).contains(&self.gamma) {
             return Err(format!("gamma {} must be in [0, 1]", self.gamma));

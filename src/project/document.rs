@@ -261,6 +261,9 @@ pub struct Settings {
     /// Planted feet after sampling; projects saved before it existed get it on.
     #[serde(default = "crate::moco::scene::yes")]
     pub foot_cleanup: bool,
+    /// A seamless loop (the scene's `loop`); projects saved before it existed get off.
+    #[serde(default, rename = "loop")]
+    pub looped: bool,
 }
 
 impl Default for Settings {
@@ -323,6 +326,7 @@ impl Settings {
             trajectory_guidance: s.trajectory_guidance,
             smoothing_hz: s.smoothing_hz,
             foot_cleanup: s.foot_cleanup,
+            looped: s.looped,
         }
     }
 }
@@ -607,6 +611,7 @@ impl Project {
         scene.trajectory_guidance = s.trajectory_guidance;
         scene.smoothing_hz = s.smoothing_hz;
         scene.foot_cleanup = s.foot_cleanup;
+        scene.looped = s.looped;
         let mut clips: Vec<&Clip> = self
             .tracks
             .iter()

@@ -1,0 +1,517 @@
+//! Editing a take without starting over: regenerate a time region (and optionally some
+//! body parts) of a kept take, conditioned on the rest of it (MDM/MoMask-style
+//! in-painting), and seamless loops made by in-painting across the wrap.
+//!
+//! Only a window around the region is denoised: the region plus [`CONTEXT_FRAMES`] of
+//! the kept take on either side, with the scene's conditions cut to that window. At
+//! every step x̂0 outside the region (and outside the chosen parts inside it) is the kept
+//! take, blended over [`DEFAULT_MARGIN_FRAMES`] at the region's edges, and x_t there is
+//! the kept take noised to that step, so the denoisers see the context they join.
+//!
+//! The root: the window is placed where the kept take stands at its first frame, and
+//! where the legs are regenerated the world root solve ([`super::root_solve`]) pins
+//! every kept frame of the window to the kept floor point and heading. The region's root
+//! is therefore integrated from the kept frame before it, and the solve bends the
+//! region's velocities (nearest to the denoisers') so that it arrives where the kept
+//! take continues after it: the kept part after the region never moves or jumps, and
+//! the region absorbs the difference. After decoding, every frame outside the region is
+//! copied from the kept take (rotations, translation, expressions: identical), and the
+//! region is blended into it over the margin.
+
+use std::sync::atomic::AtomicBool;
+
+use glam::{Quat, Vec2, Vec3};
+
+use super::sampler::{generate_known, Generated, Known, Models};
+use super::scene::{ConditionKind, Scene, SceneCondition};
+use super::timeline::{frame_span, resolve, Modalities};
+use super::trajectory::resample_path;
+use super::MocoError;
+use crate::body::rotation::{rot_z, wrap_angle, yaw_of};
+use crate::body::skeleton::{BodyPart, FINGER_JOINTS, JAW};
+use crate::body::{Skeleton, BODY_JOINT_COUNT, JOINT_COUNT};
+use crate::motion::features::{
+    body_part_dims, detail_layout, encode_body_on_ground, encode_details, BODY_DIM, DETAIL_DIM, FEATURE_FPS,
+};
+use crate::motion::{Motion, EXPRESSION_COUNT};
+
+/// Frames of the kept take on each side of the region that the denoisers see (2 s).
+pub const CONTEXT_FRAMES: usize = 40;
+/// Frames at each inner edge of the region over which the new motion blends into the
+/// kept take (0.2 s).
+pub const DEFAULT_MARGIN_FRAMES: usize = 4;
+/// Shortest region that can be regenerated (frames).
+pub const MIN_REGION_FRAMES: usize = 2;
+/// Shortest loop (seconds).
+pub const MIN_LOOP_SECS: f32 = 1.0;
+/// How much of the end of a loop is regenerated across the wrap (frames, 1 s).
+pub const LOOP_BRIDGE_FRAMES: usize = 20;
+
+/// What to regenerate of a kept take.
+#[derive(Clone, Debug)]
+pub struct Inpaint {
+    /// The kept take: 20 fps, as many frames as the scene.
+    pub kept: Motion,
+    /// Regenerated frames `[start, end)`.
+    pub region_frames: (usize, usize),
+    /// Parts regenerated there; empty = the whole body (hands and face included).
+    pub parts: Vec<BodyPart>,
+    /// Blend margin inside each edge of the region that touches kept frames.
+    pub margin_frames: usize,
+}
+
+impl Inpaint {
+    /// The whole body over `start_secs..end_secs` of `kept`, checked against the take.
+    pub fn region_secs(kept: Motion, start_secs: f32, end_secs: f32, parts: Vec<BodyPart>) -> Result<Inpaint, MocoError> {
+        let frames = kept.frame_count();
+        let take_secs = frames as f32 / kept.fps;
+        if !(start_secs.is_finite() && end_secs.is_finite()) {
+            return Err(MocoError::Scene("region: start and end must be numbers of seconds".into()));
+        }
+        if start_secs < 0.0 || end_secs > take_secs + 0.5 / kept.fps || start_secs >= end_secs {
+            return Err(MocoError::Scene(format!(
+                "region {start_secs}–{end_secs} s is not a span inside the take's 0–{take_secs:.2} s: give START < END within it"
+            )));
+        }
+        let a = (start_secs * kept.fps).round() as usize;
+        let b = ((end_secs * kept.fps).round() as usize).min(frames);
+        Ok(Inpaint {
+            kept,
+            region_frames: (a, b),
+            parts,
+            margin_frames: DEFAULT_MARGIN_FRAMES,
+        })
+    }
+}
+
+/// Checks the kept take against the scene: rate, length, finiteness, region.
+fn check(scene: &Scene, inpaint: &Inpaint) -> Result<(), MocoError> {
+    let kept = &inpaint.kept;
+    kept.validate("the kept take")
+        .map_err(|e| MocoError::Scene(e.to_string()))?;
+    if (kept.fps - FEATURE_FPS).abs() > 1e-3 {
+        return Err(MocoError::Scene(format!(
+            "the kept take runs at {} fps; regenerating needs the scene's {FEATURE_FPS} fps take (an .npz that `moco generate` wrote)",
+            kept.fps
+        )));
+    }
+    if kept.local_rotations.len() != kept.frame_count() * JOINT_COUNT {
+        return Err(MocoError::Scene(format!(
+            "the kept take is not on the {JOINT_COUNT}-joint SMPL-X skeleton"
+        )));
+    }
+    let frames = scene.frames();
+    if kept.frame_count() != frames {
+        return Err(MocoError::Scene(format!(
+            "the kept take has {} frames ({:.2} s) but the scene has {frames} ({:.2} s): regenerate from a take of this scene, or set duration_secs to {:.2}",
+            kept.frame_count(),
+            kept.duration_secs(),
+            scene.duration_secs,
+            kept.duration_secs()
+        )));
+    }
+    let (a, b) = inpaint.region_frames;
+    if b > frames || a + MIN_REGION_FRAMES > b {
+        return Err(MocoError::Scene(format!(
+            "region frames {a}–{b} ({:.2}–{:.2} s) are not at least {MIN_REGION_FRAMES} frames inside the take's 0–{frames}",
+            a as f32 / FEATURE_FPS,
+            b as f32 / FEATURE_FPS
+        )));
+    }
+    Ok(())
+}
+
+/// Regenerates `inpaint.region_frames` (and `parts`) of the kept take under `scene`.
+/// Frames outside the region are the kept take's, unchanged.
+pub fn generate_inpainted(
+    scene: &Scene,
+    models: &Models,
+    inpaint: &Inpaint,
+    progress: &mut dyn FnMut(usize, usize),
+    cancel: &AtomicBool,
+) -> Result<Generated, MocoError> {
+    scene.validate().map_err(MocoError::Scene)?;
+    check(scene, inpaint)?;
+    let skeleton = Skeleton::rest();
+    let frames = scene.frames();
+    let (ra, rb) = inpaint.region_frames;
+    let (wa, wb) = (ra.saturating_sub(CONTEXT_FRAMES), (rb + CONTEXT_FRAMES).min(frames));
+    let mut sub = window_scene(scene, wa, wb);
+    sub.looped = false;
+    let kept_win = inpaint.kept.slice(wa..wb);
+    let (body, placement) = encode_body_on_ground(&kept_win, &skeleton, Some(0.0));
+    let details = encode_details(&kept_win);
+    let n = wb - wa;
+    let ramp = region_ramp(frames, ra, rb, inpaint.margin_frames);
+    let parts = &inpaint.parts;
+    let all = parts.is_empty();
+    let mut body_mask = [all; BODY_DIM];
+    for p in parts {
+        for d in body_part_dims(*p) {
+            body_mask[d] = true;
+        }
+    }
+    let mut detail_mask = [all; DETAIL_DIM];
+    if parts.contains(&BodyPart::Hands) {
+        detail_mask[detail_layout::FINGERS].fill(true);
+    }
+    if parts.contains(&BodyPart::Face) {
+        detail_mask[detail_layout::JAW].fill(true);
+        detail_mask[detail_layout::EXPRESSIONS].fill(true);
+    }
+    let mut body_weight = vec![0.0f32; n * BODY_DIM];
+    let mut details_weight = vec![0.0f32; n * DETAIL_DIM];
+    for k in 0..n {
+        let w = ramp[wa + k];
+        for d in 0..BODY_DIM {
+            if body_mask[d] {
+                body_weight[k * BODY_DIM + d] = w;
+            }
+        }
+        for d in 0..DETAIL_DIM {
+            if detail_mask[d] {
+                details_weight[k * DETAIL_DIM + d] = w;
+            }
+        }
+    }
+    // The root: pinned to the kept take on every kept frame when the legs (which own
+    // it) are regenerated.
+    let legs = body_mask[crate::motion::features::body_layout::ROOT_VELOCITY.start];
+    let headings = unwrapped_headings(&kept_win);
+    let root_pins = (0..n)
+        .map(|k| {
+            let kept_frame = !(ra..rb).contains(&(wa + k));
+            (legs && kept_frame).then(|| {
+                let p = kept_win.root_translation[k];
+                ([p.x as f64, p.y as f64], headings[k] as f64)
+            })
+        })
+        .collect();
+    let known = Known {
+        body,
+        details,
+        body_weight,
+        details_weight,
+        placement,
+        root_pins,
+    };
+    let g = generate_known(&sub, models, Some(&known), progress, cancel)?;
+    let regenerated_details = !g.details.is_empty();
+    let mut out = inpaint.kept.clone();
+    let body_joint = |j: usize| all || BodyPart::of_body_joint(j).is_some_and(|p| parts.contains(&p));
+    for f in ra..rb {
+        let (k, w) = (f - wa, ramp[f]);
+        let blend_q = |a: Quat, b: Quat| if w >= 1.0 { b } else { a.slerp(b, w).normalize() };
+        let (src, dst) = (k * JOINT_COUNT, f * JOINT_COUNT);
+        for j in 0..BODY_JOINT_COUNT {
+            if body_joint(j) {
+                out.local_rotations[dst + j] = blend_q(out.local_rotations[dst + j], g.motion.local_rotations[src + j]);
+            }
+        }
+        if legs {
+            let (a, b) = (out.root_translation[f], g.motion.root_translation[k]);
+            out.root_translation[f] = if w >= 1.0 { b } else { a.lerp(b, w) };
+        }
+        if regenerated_details {
+            if all || parts.contains(&BodyPart::Hands) {
+                for j in FINGER_JOINTS {
+                    out.local_rotations[dst + j] =
+                        blend_q(out.local_rotations[dst + j], g.motion.local_rotations[src + j]);
+                }
+            }
+            if all || parts.contains(&BodyPart::Face) {
+                out.local_rotations[dst + JAW] = blend_q(out.local_rotations[dst + JAW], g.motion.local_rotations[src + JAW]);
+                for e in 0..EXPRESSION_COUNT {
+                    let (a, b) = (
+                        out.expressions[f * EXPRESSION_COUNT + e],
+                        g.motion.expressions[k * EXPRESSION_COUNT + e],
+                    );
+                    out.expressions[f * EXPRESSION_COUNT + e] = a + w * (b - a);
+                }
+            }
+            out.has_details = true;
+        }
+    }
+    let (body, _) = encode_body_on_ground(&out, &skeleton, Some(0.0));
+    let details = encode_details(&out);
+    Ok(Generated {
+        timings: g.timings,
+        assignment: resolve(scene, Modalities::All),
+        motion: out,
+        body,
+        details,
+    })
+}
+
+/// Weight of the new motion per frame of the take: 0 outside `[ra, rb)`, 1 inside,
+/// a smooth ramp over `margin` frames at an edge that touches kept frames.
+fn region_ramp(frames: usize, ra: usize, rb: usize, margin: usize) -> Vec<f32> {
+    (0..frames)
+        .map(|f| {
+            if !(ra..rb).contains(&f) {
+                return 0.0;
+            }
+            let m = (margin + 1) as f32;
+            let from_start = if ra == 0 { 1.0 } else { (f + 1 - ra) as f32 / m };
+            let from_end = if rb == frames { 1.0 } else { (rb - f) as f32 / m };
+            let u = from_start.min(from_end).min(1.0);
+            u * u * (3.0 - 2.0 * u)
+        })
+        .collect()
+}
+
+/// Pelvis headings per frame, unwrapped (no 2π jumps), as the root solve wants them.
+fn unwrapped_headings(m: &Motion) -> Vec<f32> {
+    let mut out = Vec::with_capacity(m.frame_count());
+    for f in 0..m.frame_count() {
+        let y = yaw_of(m.local_rotations[f * JOINT_COUNT]);
+        out.push(match out.last() {
+            Some(&prev) => prev + wrap_angle(y - prev),
+            None => y,
+        });
+    }
+    out
+}
+
+/// The scene cut to frames `[wa, wb)` and shifted to start there.
+fn window_scene(scene: &Scene, wa: usize, wb: usize) -> Scene {
+    let frames = scene.frames();
+    let mut out = scene.clone();
+    out.duration_secs = (wb - wa) as f32 / FEATURE_FPS;
+    out.conditions = scene
+        .conditions
+        .iter()
+        .filter_map(|c| cut_condition(c, frames, wa, wb))
+        .collect();
+    out
+}
+
+/// One condition cut to frames `[wa, wb)` of a take of `frames` frames, shifted to start
+/// at `wa`; `None` when nothing of it falls there.
+fn cut_condition(c: &SceneCondition, frames: usize, wa: usize, wb: usize) -> Option<SceneCondition> {
+    let (t0, t1) = (wa as f32 / FEATURE_FPS, wb as f32 / FEATURE_FPS);
+    let mut out = c.clone();
+    match &mut out.kind {
+        ConditionKind::Trajectory { points } => {
+            let (a, b) = frame_span(c.start_secs, c.end_secs, frames);
+            let (fa, fb) = (a.max(wa), b.min(wb));
+            if fb < fa + 2 {
+                return None;
+            }
+            let path = resample_path(points, b - a);
+            *points = path[fa - a..fb - a].iter().map(|p| [p.x, p.y]).collect();
+            out.start_secs = (fa - wa) as f32 / FEATURE_FPS;
+            out.end_secs = (fb - wa) as f32 / FEATURE_FPS;
+            return Some(out);
+        }
+        ConditionKind::Pose { .. } => {
+            if c.start_secs < t0 || c.start_secs >= t1 {
+                return None;
+            }
+            out.start_secs -= t0;
+            out.end_secs = out.start_secs;
+            return Some(out);
+        }
+        ConditionKind::Waypoint { .. } | ConditionKind::Effector { .. } => {
+            if c.end_secs < t0 || c.start_secs >= t1 {
+                return None;
+            }
+        }
+        ConditionKind::Text { .. } | ConditionKind::Audio { .. } => {
+            if c.end_secs.min(t1) - c.start_secs.max(t0) < 0.05 {
+                return None;
+            }
+        }
+    }
+    let s = c.start_secs.max(t0);
+    if let ConditionKind::Audio { offset_secs, .. } = &mut out.kind {
+        *offset_secs += s - c.start_secs;
+    }
+    out.start_secs = s - t0;
+    out.end_secs = (c.end_secs.min(t1) - t0).max(out.start_secs);
+    Some(out)
+}
+
+/// A rigid floor motion: turn by `yaw` about the vertical through `from`, then move
+/// `from` onto `to`.
+#[derive(Clone, Copy, Debug)]
+struct FloorTransform {
+    from: Vec2,
+    to: Vec2,
+    yaw: f32,
+}
+
+impl FloorTransform {
+    fn point(&self, p: Vec3) -> Vec3 {
+        let d = rot_z(self.yaw) * (p - self.from.extend(0.0));
+        d + self.to.extend(0.0)
+    }
+    fn xy(&self, p: [f32; 2]) -> [f32; 2] {
+        let q = self.point(Vec3::new(p[0], p[1], 0.0));
+        [q.x, q.y]
+    }
+    /// Frames of `m` moved rigidly (root translation and pelvis orientation).
+    fn motion(&self, m: &Motion) -> Motion {
+        let mut out = m.clone();
+        let r = rot_z(self.yaw);
+        for f in 0..out.frame_count() {
+            out.root_translation[f] = self.point(out.root_translation[f]);
+            let q = &mut out.local_rotations[f * JOINT_COUNT];
+            *q = (r * *q).normalize();
+        }
+        out
+    }
+    fn condition(&self, c: &mut SceneCondition) {
+        match &mut c.kind {
+            ConditionKind::Trajectory { points } => points.iter_mut().for_each(|p| *p = self.xy(*p)),
+            ConditionKind::Waypoint { position, heading_deg } => {
+                *position = self.xy(*position);
+                if let Some(h) = heading_deg {
+                    *h += self.yaw.to_degrees();
+                }
+            }
+            ConditionKind::Effector { position, .. } => {
+                let q = self.point(Vec3::from(*position));
+                *position = q.to_array();
+            }
+            ConditionKind::Pose { rotations, root, .. } => {
+                if let Some(r) = root {
+                    *r = self.point(Vec3::from(*r)).to_array();
+                }
+                if let Some(q) = rotations.first_mut() {
+                    let turned = (rot_z(self.yaw) * Quat::from_array(*q)).normalize();
+                    *q = turned.to_array();
+                }
+            }
+            ConditionKind::Text { .. } | ConditionKind::Audio { .. } => {}
+        }
+    }
+}
+
+/// A seamless loop of the scene: generated whole, then its last second regenerated with
+/// the take's first frames after the wrap as the kept context, moved to continue where
+/// the take ends (so a walk cycle chains with its root offset). The last frame is the
+/// first frame so moved: the same pose, the same keys.
+pub fn generate_loop(
+    scene: &Scene,
+    models: &Models,
+    progress: &mut dyn FnMut(usize, usize),
+    cancel: &AtomicBool,
+) -> Result<Generated, MocoError> {
+    scene.validate().map_err(MocoError::Scene)?;
+    let mut base = scene.clone();
+    base.looped = false;
+    let total = 2 * scene.steps;
+    let g = generate_known(&base, models, None, &mut |k, _| progress(k, total), cancel)?;
+    let n = g.motion.frame_count();
+    let last = n - 1;
+    let bridge = LOOP_BRIDGE_FRAMES.min(n / 2);
+    let after = CONTEXT_FRAMES.min(last.saturating_sub(bridge)).max(1);
+    let yaw_of_frame = |f: usize| yaw_of(g.motion.local_rotations[f * JOINT_COUNT]);
+    let t = FloorTransform {
+        from: g.motion.root_translation[0].truncate(),
+        to: g.motion.root_translation[last].truncate(),
+        yaw: wrap_angle(yaw_of_frame(last) - yaw_of_frame(0)),
+    };
+    // The take up to its last frame, then its first frames moved to continue there.
+    let head = t.motion(&g.motion.slice(0..after));
+    let mut ext = g.motion.slice(0..last);
+    ext.local_rotations.extend_from_slice(&head.local_rotations);
+    ext.root_translation.extend_from_slice(&head.root_translation);
+    ext.expressions.extend_from_slice(&head.expressions);
+    let shift = last as f32 / FEATURE_FPS;
+    let mut ext_scene = base.clone();
+    ext_scene.duration_secs = (last + after) as f32 / FEATURE_FPS;
+    for c in &base.conditions {
+        if let Some(mut w) = cut_condition(c, n, 0, after) {
+            t.condition(&mut w);
+            w.start_secs += shift;
+            w.end_secs += shift;
+            ext_scene.conditions.push(w);
+        }
+    }
+    let inpaint = Inpaint {
+        kept: ext,
+        region_frames: (last - bridge, last),
+        parts: Vec::new(),
+        margin_frames: DEFAULT_MARGIN_FRAMES,
+    };
+    let steps = scene.steps;
+    let r = generate_inpainted(
+        &ext_scene,
+        models,
+        &inpaint,
+        &mut |k, _| progress(steps + k, total),
+        cancel,
+    )?;
+    let motion = r.motion.slice(0..n);
+    let skeleton = Skeleton::rest();
+    let (body, _) = encode_body_on_ground(&motion, &skeleton, Some(0.0));
+    let details = encode_details(&motion);
+    let mut timings = g.timings;
+    for (t, (_, s)) in timings.iter_mut().zip(r.timings) {
+        t.1 += s;
+    }
+    Ok(Generated {
+        timings,
+        assignment: g.assignment,
+        motion,
+        body,
+        details,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ramp_is_zero_outside_one_inside_and_smooth_at_kept_edges() {
+        let r = region_ramp(100, 20, 40, 4);
+        assert!(r[..20].iter().chain(&r[40..]).all(|&w| w == 0.0));
+        assert!(r[24..36].iter().all(|&w| w == 1.0));
+        assert!(r[20] > 0.0 && r[20] < r[21] && r[21] < r[22] && r[23] < 1.0);
+        assert!(r[39] > 0.0 && r[39] < r[38]);
+        // An edge at the take's end blends nothing there.
+        let r = region_ramp(100, 80, 100, 4);
+        assert_eq!(r[99], 1.0);
+    }
+
+    #[test]
+    fn cut_conditions_keep_their_frames() {
+        let mut s = Scene::new(10.0);
+        s.conditions.push(SceneCondition::text("a person walks forward", 1.0, 6.0));
+        s.conditions.push(SceneCondition {
+            kind: ConditionKind::Trajectory {
+                points: vec![[0.0, 0.0], [0.0, -10.0]],
+            },
+            start_secs: 0.0,
+            end_secs: 10.0,
+            parts: vec![],
+            cfg: None,
+        });
+        s.conditions.push(SceneCondition::text("a person waves", 8.0, 9.0));
+        let w = window_scene(&s, 40, 120);
+        assert_eq!(w.frames(), 80);
+        assert_eq!(w.conditions.len(), 2);
+        assert!((w.conditions[0].start_secs - 0.0).abs() < 1e-6 && (w.conditions[0].end_secs - 4.0).abs() < 1e-5);
+        let ConditionKind::Trajectory { points } = &w.conditions[1].kind else {
+            panic!("path lost")
+        };
+        assert_eq!(points.len(), 80);
+        // Frame 40 of the 200-frame path is 40/199 of the way along it.
+        assert!((points[0][1] + 10.0 * 40.0 / 199.0).abs() < 1e-4);
+        assert!(w.validate().is_ok());
+    }
+
+    #[test]
+    fn floor_transform_moves_points_and_headings_rigidly() {
+        let t = FloorTransform {
+            from: Vec2::new(1.0, 0.0),
+            to: Vec2::new(0.0, 2.0),
+            yaw: std::f32::consts::FRAC_PI_2,
+        };
+        let p = t.point(Vec3::new(2.0, 0.0, 0.9));
+        assert!((p - Vec3::new(0.0, 3.0, 0.9)).length() < 1e-6);
+    }
+}
