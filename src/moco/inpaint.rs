@@ -434,7 +434,10 @@ pub fn generate_loop(
         kept: ext,
         region_frames: (last - bridge, last),
         parts: Vec::new(),
-        margin_frames: DEFAULT_MARGIN_FRAMES,
+        // No blend margin: inside the bridge the kept take is the end as first
+        // generated, which does not lead into the moved start; the bridge is in-painted
+        // whole between the kept frames before it and the start after the wrap.
+        margin_frames: 0,
     };
     let steps = scene.steps;
     let r = generate_inpainted(
