@@ -68,6 +68,17 @@ pub enum Command {
         /// Also draw stick figures of the result into this PNG.
         #[arg(long)]
         stick: Option<PathBuf>,
+        /// Regenerate only part of this take (.npz of this scene, as `moco generate`
+        /// writes it); everything outside --region stays as it is.
+        #[arg(long, requires = "region")]
+        from: Option<PathBuf>,
+        /// The span of --from to regenerate, in seconds.
+        #[arg(long, num_args = 2, value_names = ["START_SECS", "END_SECS"], requires = "from")]
+        region: Option<Vec<f32>>,
+        /// Body parts regenerated in --region (comma-separated: legs, spine, head,
+        /// left_arm, right_arm, hands, face); default: the whole body.
+        #[arg(long, value_delimiter = ',', requires = "from")]
+        parts: Vec<String>,
     },
     /// Export a take file as glTF with the skinned character, BVH or SMPL-X npz, or
     /// retargeted onto your own skinned rig (--rig).
@@ -239,6 +250,13 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 120)]
         frames: usize,
     },
+    /// Regenerating 5 s of a 60 s take vs generating the whole take.
+    Regenerate {
+        #[arg(long, default_value = "models")]
+        models: PathBuf,
+        #[arg(long, default_value_t = 20)]
+        steps: usize,
+    },
     /// Whole-scene generation of a 54 s, 9-clip scene at 100 and 20 steps.
     Generate {
         #[arg(long, default_value = "models")]
@@ -268,6 +286,62 @@ pub fn load_motion(path: &Path, skeleton: &Skeleton) -> Result<Motion> {
         "npz" => crate::motion::npz::load_beat2(path, skeleton)?,
         _ => bail!("{}: unknown motion file type (expected .bvh or .npz)", path.display()),
     })
+}
+
+/// `--parts legs,right_arm`: body part names, each checked.
+fn parse_parts(names: &[String]) -> Result<Vec<crate::body::BodyPart>> {
+    names
+        .iter()
+        .map(|n| {
+            crate::body::BodyPart::from_name(n.trim()).ok_or_else(|| {
+                let all: Vec<&str> = crate::body::BodyPart::ALL.iter().map(|p| p.name()).collect();
+                anyhow::anyhow!("--parts: unknown body part {n:?}; allowed: {}", all.join(", "))
+            })
+        })
+        .collect()
+}
+
+/// The take `--from` names, with `--region` (seconds) and `--parts`, checked against
+/// the scene before any denoising.
+fn kept_take(
+    path: &Path,
+    region: &[f32],
+    parts: Vec<crate::body::BodyPart>,
+    scene: &crate::moco::scene::Scene,
+    skeleton: &Skeleton,
+) -> Result<crate::moco::inpaint::Inpaint> {
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
+    if ext != "npz" {
+        bail!(
+            "--from {}: a take to regenerate must be an .npz on our SMPL-X skeleton (as `moco generate --out take.npz` writes); a .{ext} would be retargeted from another skeleton",
+            path.display()
+        );
+    }
+    let kept = crate::motion::npz::load_beat2(path, skeleton).map_err(|e| anyhow::anyhow!("--from {e}"))?;
+    let fps = crate::motion::features::FEATURE_FPS;
+    if (kept.fps - fps).abs() > 1e-3 {
+        bail!(
+            "--from {}: the take runs at {} fps; regenerating needs the scene's {fps} fps (write it with `moco generate --out take.npz`, not resampled by `moco export --fps`)",
+            path.display(),
+            kept.fps
+        );
+    }
+    if kept.frame_count() != scene.frames() {
+        bail!(
+            "--from {}: the take has {} frames ({:.2} s) but the scene has {} ({:.2} s): use a take generated from this scene, or set its duration_secs to {:.2}",
+            path.display(),
+            kept.frame_count(),
+            kept.duration_secs(),
+            scene.frames(),
+            scene.duration_secs,
+            kept.duration_secs()
+        );
+    }
+    let [start, end] = region else {
+        bail!("--region: give START_SECS END_SECS");
+    };
+    crate::moco::inpaint::Inpaint::region_secs(kept, *start, *end, parts)
+        .map_err(|e| anyhow::anyhow!("--region {start} {end}: {e}"))
 }
 
 fn parse_shot(s: &str) -> Result<(f32, PathBuf), String> {
@@ -399,9 +473,16 @@ pub fn run(cli: Cli) -> Result<()> {
             smoothing_hz,
             models,
             stick,
+            from,
+            region,
+            parts,
         }) => {
             if let Some(s) = steps {
                 check_steps("--steps", s)?;
+            }
+            let parts = parse_parts(&parts)?;
+            if let Some(f) = &from {
+                check_input(f).map_err(|e| anyhow::anyhow!("--from: {e}"))?;
             }
             // Before the generation, not after it: a bad folder would waste the run.
             check_out("--out", &out)?;
@@ -434,15 +515,17 @@ pub fn run(cli: Cli) -> Result<()> {
                 .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
             );
             let cancel = std::sync::atomic::AtomicBool::new(false);
-            let g = crate::moco::sampler::generate(
-                &sc,
-                &m,
-                &mut |k, n| {
-                    bar.set_length(n as u64);
-                    bar.set_position(k as u64);
-                },
-                &cancel,
-            )?;
+            let mut progress = |k: usize, n: usize| {
+                bar.set_length(n as u64);
+                bar.set_position(k as u64);
+            };
+            let g = match (from, region) {
+                (Some(take), Some(region)) => {
+                    let inpaint = kept_take(&take, &region, parts, &sc, &skeleton)?;
+                    crate::moco::inpaint::generate_inpainted(&sc, &m, &inpaint, &mut progress, &cancel)?
+                }
+                _ => crate::moco::sampler::generate(&sc, &m, &mut progress, &cancel)?,
+            };
             bar.finish_and_clear();
             let opts = crate::export::gltf::GltfOptions::default();
             crate::export::take::write_take_default_character(&out, &g.motion, &opts, Path::new("assets"))?;
@@ -546,6 +629,10 @@ pub fn run(cli: Cli) -> Result<()> {
                     height,
                     frames,
                 } => crate::render::bench::bench_viewport(&assets, &motion, [width, height], frames)?,
+                BenchCommand::Regenerate { models, steps } => {
+                    check_steps("--steps", steps)?;
+                    crate::eval::bench::bench_regenerate(&models, steps)?
+                }
                 BenchCommand::Generate { models, audio, steps } => {
                     crate::eval::bench::bench_generate(&models, &audio, &steps)?
                 }

@@ -270,6 +270,72 @@ pub fn bench_generate(models: &Path, audio: &Path, steps: &[usize]) -> Result<Va
     }))
 }
 
+/// Regenerating 5 s (30–35 s) of a 60 s, 6-clip text take against generating the whole
+/// take, both at `steps` steps, on the same models (median of 3 runs each after one
+/// warm-up). In-painting denoises only the region and its context windows.
+pub fn bench_regenerate(models: &Path, steps: usize) -> Result<Value> {
+    use crate::moco::inpaint::{generate_inpainted, Inpaint, CONTEXT_FRAMES};
+    let scratch = tempfile_dir()?;
+    let (m, notes) = bench_models(models, &scratch)?;
+    let prompts = [
+        "a person walks forward",
+        "a person waves the right hand",
+        "a person walks in a circle",
+        "a person stands and talks with their hands",
+        "a person jogs forward",
+        "a person turns around and walks back",
+    ];
+    let mut scene = Scene::new(60.0);
+    scene.steps = steps;
+    for (k, p) in prompts.iter().enumerate() {
+        scene
+            .conditions
+            .push(SceneCondition::text(p, k as f32 * 10.0, (k + 1) as f32 * 10.0));
+    }
+    let cancel = AtomicBool::new(false);
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let mut whole = Vec::new();
+    let mut kept = None;
+    for _ in 0..4 {
+        let t = Instant::now();
+        let g = generate(&scene, &m, &mut |_, _| {}, &cancel)?;
+        whole.push(t.elapsed().as_secs_f64());
+        kept = Some(g.motion);
+    }
+    whole.remove(0);
+    let kept = kept.context("no take generated")?;
+    let inpaint = Inpaint::region_secs(kept, 30.0, 35.0, Vec::new())?;
+    let mut again = scene.clone();
+    again.seed = 1;
+    let mut region = Vec::new();
+    for _ in 0..4 {
+        let t = Instant::now();
+        generate_inpainted(&again, &m, &inpaint, &mut |_, _| {}, &cancel)?;
+        region.push(t.elapsed().as_secs_f64());
+    }
+    region.remove(0);
+    let _ = std::fs::remove_dir_all(&scratch);
+    let (w, r) = (median(whole.clone()), median(region.clone()));
+    Ok(json!({
+        "benchmark": "regenerate",
+        "scene": "60 s, 6 text clips",
+        "steps": steps,
+        "region_secs": [30.0, 35.0],
+        "context_frames_each_side": CONTEXT_FRAMES,
+        "whole_take_secs": w,
+        "whole_take_runs_secs": whole,
+        "regenerate_region_secs": r,
+        "regenerate_region_runs_secs": region,
+        "region_over_whole": r / w,
+        "target": "at most 0.25",
+        "models": notes,
+        "threads": candle_core::utils::get_num_threads(),
+    }))
+}
+
 fn tempfile_dir() -> Result<PathBuf> {
     let d = std::env::temp_dir().join(format!("moco-bench-{}", std::process::id()));
     std::fs::create_dir_all(&d)?;
