@@ -603,3 +603,62 @@ fn project_settings_out_of_range_are_reported_and_seek_never_panics() {
         }
     }
 }
+
+#[test]
+fn regenerate_the_loop_region_keeps_the_rest_of_the_take_and_undo_restores_it() {
+    let dir = tempfile::tempdir().unwrap();
+    common::write_tiny_models(&dir.path().join("models"));
+    let mut ed = Editor::new(options(dir.path()), Playback::silent());
+    let text = ed.doc.tracks.iter().find(|t| t.kind == TrackKind::Text).unwrap().id;
+    ed.add_text_clip(text, 0.0, 6.0, "a person walks forward");
+    let mut s = ed.doc.settings.clone();
+    s.duration_secs = 6.0;
+    s.steps = 3;
+    ed.apply(Command::SetSettings(s), None);
+    let mut h = harness(ed);
+    h.step();
+    h.get_by_label("Generate").click();
+    h.step();
+    wait_for_worker(&mut h, Duration::from_secs(120));
+    let first = h.state().doc.active_take().expect("a take").clone();
+    // Shift+drag on the ruler is the loop region; regenerate 2–4 s of the take.
+    h.state_mut().apply(Command::SetLoop(Some((2.0, 4.0))), None);
+    h.step();
+    h.get_by_label("Regenerate selection").click();
+    h.step();
+    assert!(h.state().worker.is_busy());
+    wait_for_worker(&mut h, Duration::from_secs(120));
+    let edited = h.state().doc.active_take().expect("an edited take").clone();
+    assert_ne!(edited.id, first.id);
+    assert!(edited.name.contains("2.0–4.0 s regenerated"), "{}", edited.name);
+    assert!(!edited.kept);
+    let (a, b) = (40, 80);
+    let (m0, m1) = (&first.motion, &edited.motion);
+    assert_eq!(m1.frame_count(), m0.frame_count());
+    for f in (0..a).chain(b..m0.frame_count()) {
+        assert_eq!(m1.frame_rotations(f), m0.frame_rotations(f), "frame {f}");
+        assert_eq!(m1.root_translation[f], m0.root_translation[f]);
+    }
+    assert!((a + 4..b - 4).any(|f| m1.frame_rotations(f) != m0.frame_rotations(f)));
+    // Undo brings the old take back as the active one.
+    h.key_press_modifiers(Modifiers::COMMAND, egui::Key::Z);
+    h.step();
+    assert_eq!(h.state().doc.active_take().map(|t| t.id), Some(first.id));
+    assert!(h.state().doc.take(edited.id).is_none());
+
+    // Variations of the selected clip's span: three new takes, each its own seed.
+    let clip = h.state().doc.tracks.iter().flat_map(|t| &t.clips).next().unwrap().id;
+    h.state_mut().selection.insert(clip);
+    h.state_mut().variation_count = 3;
+    h.step();
+    h.get_by_label("Variations ×3").click();
+    h.step();
+    wait_for_worker(&mut h, Duration::from_secs(240));
+    let takes = &h.state().doc.takes;
+    let variations: Vec<_> = takes.iter().filter(|t| t.name.contains("variation")).collect();
+    assert_eq!(variations.len(), 3, "{:?}", takes.iter().map(|t| &t.name).collect::<Vec<_>>());
+    let mut seeds: Vec<u64> = variations.iter().map(|t| t.seed).collect();
+    seeds.dedup();
+    assert_eq!(seeds.len(), 3);
+    assert_ne!(variations[0].motion, variations[1].motion);
+}

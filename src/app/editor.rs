@@ -119,7 +119,14 @@ pub struct Editor {
     pub character: Option<Result<Arc<crate::body::character::Character>, String>>,
     /// The 3D viewport, when the window has a wgpu renderer (else the 2D preview shows).
     pub viewport: Option<super::viewport::ViewportPanel>,
+    /// Body parts "Regenerate selection" regenerates (empty: the whole body).
+    pub regen_parts: Vec<crate::body::BodyPart>,
+    /// How many variations "Variations" makes of the selected clip's span.
+    pub variation_count: usize,
 }
+
+/// Variations made at once unless changed.
+pub const DEFAULT_VARIATIONS: usize = 3;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum BottomTab {
@@ -158,6 +165,8 @@ impl Editor {
             export_window: Default::default(),
             character: None,
             viewport: None,
+            regen_parts: Vec::new(),
+            variation_count: DEFAULT_VARIATIONS,
         };
         if let Some(n) = ed.playback.notice.clone() {
             ed.info(n);
@@ -674,6 +683,98 @@ impl Editor {
         }
     }
 
+    /// The span "Regenerate selection" works on: the loop region, else the selected
+    /// clips' span.
+    pub fn edit_region_secs(&self) -> Option<(f32, f32)> {
+        self.doc.loop_region.or_else(|| self.selected_span_secs())
+    }
+
+    fn selected_span_secs(&self) -> Option<(f32, f32)> {
+        let clips: Vec<&Clip> = self
+            .selection
+            .iter()
+            .filter_map(|id| self.doc.clip(*id))
+            .map(|(_, c)| c)
+            .collect();
+        let a = clips.iter().map(|c| c.start_secs).reduce(f32::min)?;
+        let b = clips.iter().map(|c| c.end_secs).reduce(f32::max)?;
+        Some((a, b))
+    }
+
+    /// The active take as the kept take of an edit over `region` (seconds), checked
+    /// against the scene it would be regenerated under.
+    fn inpaint_of(
+        &self,
+        region: (f32, f32),
+        parts: Vec<crate::body::BodyPart>,
+    ) -> Result<(Scene, crate::moco::inpaint::Inpaint), String> {
+        let take = self
+            .doc
+            .active_take()
+            .ok_or("there is no take to edit: Generate one first")?;
+        let (scene, _) = self.scene()?;
+        if take.motion.frame_count() != scene.frames() {
+            return Err(format!(
+                "{} is {:.2} s but the scene is now {:.2} s: generate the whole take again",
+                take.name,
+                take.motion.duration_secs(),
+                scene.duration_secs
+            ));
+        }
+        let inpaint =
+            crate::moco::inpaint::Inpaint::region_secs((*take.motion).clone(), region.0, region.1, parts)
+                .map_err(|e| e.to_string())?;
+        Ok((scene, inpaint))
+    }
+
+    /// A seed no take of this project used yet, after the scene's.
+    fn fresh_seed(&self, from: u64) -> u64 {
+        let mut s = from.wrapping_add(1);
+        while self.doc.takes.iter().any(|t| t.seed == s) {
+            s = s.wrapping_add(1);
+        }
+        s
+    }
+
+    /// "Regenerate selection": the loop region (or the selected clips' span) of the
+    /// active take, the parts in `regen_parts`, with a fresh seed; the rest of the take
+    /// is kept. The result arrives as a new take (Keep / Discard).
+    pub fn regenerate_selection(&mut self) {
+        let Some(region) = self.edit_region_secs() else {
+            return self.error("Regenerate selection: Shift+drag a time range on the ruler or select clips first");
+        };
+        match self.inpaint_of(region, self.regen_parts.clone()) {
+            Ok((scene, inpaint)) => {
+                let seed = self.fresh_seed(scene.seed);
+                self.worker.start_regenerate(scene, inpaint, vec![seed]);
+            }
+            Err(e) => self.error(format!("cannot regenerate {:.2}–{:.2} s: {e}", region.0, region.1)),
+        }
+    }
+
+    /// `variation_count` variations of the selected clip's span (its parts), each with
+    /// its own seed, as new takes; keep one.
+    pub fn variations(&mut self) {
+        let clips: Vec<&Clip> = self.selection.iter().filter_map(|id| self.doc.clip(*id)).map(|(_, c)| c).collect();
+        let [clip] = clips[..] else {
+            return self.error("Variations: select one clip");
+        };
+        let region = (clip.start_secs, clip.end_secs);
+        let parts = clip.parts.clone();
+        match self.inpaint_of(region, parts) {
+            Ok((scene, inpaint)) => {
+                let mut seeds = Vec::new();
+                let mut s = scene.seed;
+                for _ in 0..self.variation_count.clamp(1, 16) {
+                    s = self.fresh_seed(s);
+                    seeds.push(s);
+                }
+                self.worker.start_regenerate(scene, inpaint, seeds);
+            }
+            Err(e) => self.error(format!("cannot make variations of {:.2}–{:.2} s: {e}", region.0, region.1)),
+        }
+    }
+
     /// A new seed, then Generate.
     pub fn regenerate_new_seed(&mut self) {
         let mut s = self.doc.settings.clone();
@@ -705,6 +806,36 @@ impl Editor {
                 if self.apply(Command::AddTake(take), None) {
                     self.info(format!("Take {n} generated in {secs:.1} s (seed {})", scene.seed));
                 }
+            }
+            Some(WorkerEvent::Regenerated {
+                takes,
+                scene,
+                region_secs: (a, b),
+                secs,
+            }) => {
+                let count = takes.len();
+                for (k, (seed, motion)) in takes.into_iter().enumerate() {
+                    let id = TakeId(self.doc.fresh_id());
+                    let n = self.doc.takes.len() + 1;
+                    let what = if count == 1 {
+                        format!("{a:.1}–{b:.1} s regenerated")
+                    } else {
+                        format!("variation {} of {a:.1}–{b:.1} s", k + 1)
+                    };
+                    let take = Take {
+                        id,
+                        name: format!("Take {n} ({what})"),
+                        seed,
+                        steps: scene.steps,
+                        variant: scene.variant,
+                        kept: false,
+                        motion: Arc::new(motion),
+                    };
+                    self.apply(Command::AddTake(take), None);
+                }
+                self.info(format!(
+                    "{count} take(s) of {a:.1}–{b:.1} s in {secs:.1} s; the rest of the take is unchanged"
+                ));
             }
             Some(WorkerEvent::Failed(e)) => self.error(format!("generation failed: {e}")),
             Some(WorkerEvent::Cancelled) => self.info("generation cancelled"),

@@ -377,10 +377,59 @@ impl Editor {
                 {
                     self.regenerate_new_seed();
                 }
+                self.regenerate_ui(ui);
             }
             ui.separator();
             self.takes_ui(ui);
         });
+    }
+
+    /// "Regenerate selection" with its parts, and "Variations" of the selected clip.
+    fn regenerate_ui(&mut self, ui: &mut egui::Ui) {
+        let has_take = self.doc.active_take().is_some();
+        let region = self.edit_region_secs();
+        let hover = match region {
+            Some((a, b)) => format!("Regenerate {a:.2}–{b:.2} s of the take, keeping the rest"),
+            None => "Shift+drag a range on the ruler (or select clips) first".into(),
+        };
+        if ui
+            .add_enabled(has_take && region.is_some(), egui::Button::new("Regenerate selection"))
+            .on_hover_text(hover)
+            .clicked()
+        {
+            self.regenerate_selection();
+        }
+        let label = if self.regen_parts.is_empty() {
+            "whole body".to_string()
+        } else {
+            self.regen_parts.iter().map(|p| p.name()).collect::<Vec<_>>().join(", ")
+        };
+        ui.menu_button(format!("Parts: {label}"), |ui| {
+            for p in crate::body::BodyPart::ALL {
+                let mut on = self.regen_parts.contains(&p);
+                if ui.checkbox(&mut on, p.name()).changed() {
+                    self.regen_parts.retain(|q| *q != p);
+                    if on {
+                        self.regen_parts.push(p);
+                        self.regen_parts.sort();
+                    }
+                }
+            }
+            if ui.button("Whole body").clicked() {
+                self.regen_parts.clear();
+            }
+        });
+        let one_clip = self.selection.len() == 1;
+        if ui
+            .add_enabled(
+                has_take && one_clip,
+                egui::Button::new(format!("Variations ×{}", self.variation_count)),
+            )
+            .on_hover_text("New takes of the selected clip's span only, each with its own seed; keep one")
+            .clicked()
+        {
+            self.variations();
+        }
     }
 
     fn selection_span(&self) -> Option<(f32, f32)> {

@@ -7,6 +7,7 @@ use std::sync::mpsc::{channel, Receiver, TryRecvError};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
+use crate::moco::inpaint::{generate_inpainted, Inpaint};
 use crate::moco::sampler::{generate, Models};
 use crate::moco::scene::Scene;
 use crate::moco::MocoError;
@@ -15,12 +16,28 @@ use crate::motion::Motion;
 enum Msg {
     Loaded,
     Progress(usize, usize),
-    Done(Result<Motion, String>),
+    Done(Result<Vec<(u64, Motion)>, String>),
+}
+
+/// What a job makes: a whole take, or regenerated regions of a kept take.
+#[derive(Clone)]
+enum JobKind {
+    Generate,
+    /// The kept take's region regenerated once per seed (one seed: "Regenerate
+    /// selection"; several: variations).
+    Regenerate { inpaint: Box<Inpaint>, seeds: Vec<u64> },
 }
 
 /// What a finished job reports.
 pub enum WorkerEvent {
     Finished { motion: Motion, scene: Scene, secs: f64 },
+    /// Regenerated takes, one per seed, of `region_secs` of the active take.
+    Regenerated {
+        takes: Vec<(u64, Motion)>,
+        scene: Scene,
+        region_secs: (f32, f32),
+        secs: f64,
+    },
     Failed(String),
     Cancelled,
 }
@@ -29,6 +46,7 @@ struct Job {
     rx: Receiver<Msg>,
     cancel: Arc<AtomicBool>,
     scene: Scene,
+    kind: JobKind,
     started: Instant,
     /// When the first denoising step began (models loaded).
     stepping_since: Option<Instant>,
@@ -72,7 +90,24 @@ impl Worker {
 
     /// Starts generating `scene` (a running job is cancelled first).
     pub fn start(&mut self, scene: Scene) {
+        self.start_job(scene, JobKind::Generate);
+    }
+
+    /// Starts regenerating `inpaint`'s region of its kept take under `scene`, once per
+    /// seed (a running job is cancelled first).
+    pub fn start_regenerate(&mut self, scene: Scene, inpaint: Inpaint, seeds: Vec<u64>) {
+        self.start_job(
+            scene,
+            JobKind::Regenerate {
+                inpaint: Box::new(inpaint),
+                seeds,
+            },
+        );
+    }
+
+    fn start_job(&mut self, scene: Scene, kind: JobKind) {
         self.cancel();
+        let job_kind = kind.clone();
         let (tx, rx) = channel();
         let cancel = Arc::new(AtomicBool::new(false));
         let flag = cancel.clone();
@@ -91,8 +126,34 @@ impl Worker {
                 let mut progress = |step: usize, total: usize| {
                     let _ = tx.send(Msg::Progress(step, total));
                 };
-                match generate(&job_scene, &loaded, &mut progress, &flag) {
-                    Ok(g) => Ok(g.motion),
+                let made = match &job_kind {
+                    JobKind::Generate => {
+                        generate(&job_scene, &loaded, &mut progress, &flag).map(|g| vec![(job_scene.seed, g.motion)])
+                    }
+                    JobKind::Regenerate { inpaint, seeds } => {
+                        let mut out = Vec::new();
+                        let count = seeds.len();
+                        let mut failed = None;
+                        for (k, &seed) in seeds.iter().enumerate() {
+                            let mut s = job_scene.clone();
+                            s.seed = seed;
+                            let mut each = |step: usize, total: usize| progress(k * total + step, count * total);
+                            match generate_inpainted(&s, &loaded, inpaint, &mut each, &flag) {
+                                Ok(g) => out.push((seed, g.motion)),
+                                Err(e) => {
+                                    failed = Some(e);
+                                    break;
+                                }
+                            }
+                        }
+                        match failed {
+                            Some(e) => Err(e),
+                            None => Ok(out),
+                        }
+                    }
+                };
+                match made {
+                    Ok(m) => Ok(m),
                     Err(MocoError::Cancelled) => Err("cancelled".to_string()),
                     Err(e) => Err(e.to_string()),
                 }
@@ -114,6 +175,7 @@ impl Worker {
             rx,
             cancel,
             scene,
+            kind,
             started: Instant::now(),
             stepping_since: None,
             step: 0,
@@ -140,14 +202,26 @@ impl Worker {
                 }
                 Ok(Msg::Done(r)) => {
                     let job = self.job.take()?;
-                    return Some(match r {
-                        Ok(motion) => WorkerEvent::Finished {
-                            motion,
+                    let secs = job.started.elapsed().as_secs_f64();
+                    return Some(match (r, job.kind) {
+                        (Ok(mut takes), JobKind::Generate) if takes.len() == 1 => WorkerEvent::Finished {
+                            motion: takes.remove(0).1,
                             scene: job.scene,
-                            secs: job.started.elapsed().as_secs_f64(),
+                            secs,
                         },
-                        Err(_) if job.cancel.load(Ordering::Acquire) => WorkerEvent::Cancelled,
-                        Err(e) => WorkerEvent::Failed(e),
+                        (Ok(takes), JobKind::Regenerate { inpaint, .. }) => {
+                            let (a, b) = inpaint.region_frames;
+                            let fps = inpaint.kept.fps;
+                            WorkerEvent::Regenerated {
+                                takes,
+                                scene: job.scene,
+                                region_secs: (a as f32 / fps, b as f32 / fps),
+                                secs,
+                            }
+                        }
+                        (Ok(_), JobKind::Generate) => WorkerEvent::Failed("the generator returned no take".into()),
+                        (Err(_), _) if job.cancel.load(Ordering::Acquire) => WorkerEvent::Cancelled,
+                        (Err(e), _) => WorkerEvent::Failed(e),
                     });
                 }
                 Err(TryRecvError::Empty) => return None,

@@ -274,7 +274,7 @@ pub fn bench_generate(models: &Path, audio: &Path, steps: &[usize]) -> Result<Va
 /// take, both at `steps` steps, on the same models (median of 3 runs each after one
 /// warm-up). In-painting denoises only the region and its context windows.
 pub fn bench_regenerate(models: &Path, steps: usize) -> Result<Value> {
-    use crate::moco::inpaint::{generate_inpainted, Inpaint, CONTEXT_FRAMES};
+    use crate::moco::inpaint::{context_frames, generate_inpainted, Inpaint};
     let scratch = tempfile_dir()?;
     let (m, notes) = bench_models(models, &scratch)?;
     let prompts = [
@@ -297,12 +297,20 @@ pub fn bench_regenerate(models: &Path, steps: usize) -> Result<Value> {
         v.sort_by(f64::total_cmp);
         v[v.len() / 2]
     };
+    let timings = |g: &crate::moco::sampler::Generated| {
+        g.timings
+            .iter()
+            .map(|(k, v)| (k.to_string(), json!(v)))
+            .collect::<serde_json::Map<_, _>>()
+    };
     let mut whole = Vec::new();
     let mut kept = None;
+    let mut whole_timings = serde_json::Map::new();
     for _ in 0..4 {
         let t = Instant::now();
         let g = generate(&scene, &m, &mut |_, _| {}, &cancel)?;
         whole.push(t.elapsed().as_secs_f64());
+        whole_timings = timings(&g);
         kept = Some(g.motion);
     }
     whole.remove(0);
@@ -311,10 +319,12 @@ pub fn bench_regenerate(models: &Path, steps: usize) -> Result<Value> {
     let mut again = scene.clone();
     again.seed = 1;
     let mut region = Vec::new();
+    let mut region_timings = serde_json::Map::new();
     for _ in 0..4 {
         let t = Instant::now();
-        generate_inpainted(&again, &m, &inpaint, &mut |_, _| {}, &cancel)?;
+        let g = generate_inpainted(&again, &m, &inpaint, &mut |_, _| {}, &cancel)?;
         region.push(t.elapsed().as_secs_f64());
+        region_timings = timings(&g);
     }
     region.remove(0);
     let _ = std::fs::remove_dir_all(&scratch);
@@ -324,9 +334,11 @@ pub fn bench_regenerate(models: &Path, steps: usize) -> Result<Value> {
         "scene": "60 s, 6 text clips",
         "steps": steps,
         "region_secs": [30.0, 35.0],
-        "context_frames_each_side": CONTEXT_FRAMES,
+        "context_frames_each_side": context_frames(100),
         "whole_take_secs": w,
         "whole_take_runs_secs": whole,
+        "whole_take_per_denoiser_secs": whole_timings,
+        "regenerate_per_denoiser_secs": region_timings,
         "regenerate_region_secs": r,
         "regenerate_region_runs_secs": region,
         "region_over_whole": r / w,

@@ -2,8 +2,8 @@
 //! body parts) of a kept take, conditioned on the rest of it (MDM/MoMask-style
 //! in-painting), and seamless loops made by in-painting across the wrap.
 //!
-//! Only a window around the region is denoised: the region plus [`CONTEXT_FRAMES`] of
-//! the kept take on either side, with the scene's conditions cut to that window. At
+//! Only a window around the region is denoised: the region plus 0.5–2 s of the kept
+//! take on either side ([`context_frames`], as much as fits one denoiser crop), with the scene's conditions cut to that window. At
 //! every step x̂0 outside the region (and outside the chosen parts inside it) is the kept
 //! take, blended over [`DEFAULT_MARGIN_FRAMES`] at the region's edges, and x_t there is
 //! the kept take noised to that step, so the denoisers see the context they join.
@@ -22,7 +22,7 @@ use std::sync::atomic::AtomicBool;
 
 use glam::{Quat, Vec2, Vec3};
 
-use super::sampler::{generate_known, Generated, Known, Models};
+use super::sampler::{generate_known, Generated, Known, Models, MAX_CROP_FRAMES};
 use super::scene::{ConditionKind, Scene, SceneCondition};
 use super::timeline::{frame_span, resolve, Modalities};
 use super::trajectory::resample_path;
@@ -35,8 +35,16 @@ use crate::motion::features::{
 };
 use crate::motion::{Motion, EXPRESSION_COUNT};
 
-/// Frames of the kept take on each side of the region that the denoisers see (2 s).
+/// Most frames of the kept take on each side of the region that the denoisers see (2 s).
 pub const CONTEXT_FRAMES: usize = 40;
+/// Fewest (0.5 s): a region plus its context is fitted into one denoiser crop
+/// ([`MAX_CROP_FRAMES`]) when it can be, since a second crop doubles the work.
+pub const MIN_CONTEXT_FRAMES: usize = 10;
+
+/// Context frames on each side of a region of `region_frames`.
+pub fn context_frames(region_frames: usize) -> usize {
+    (MAX_CROP_FRAMES.saturating_sub(region_frames) / 2).clamp(MIN_CONTEXT_FRAMES, CONTEXT_FRAMES)
+}
 /// Frames at each inner edge of the region over which the new motion blends into the
 /// kept take (0.2 s).
 pub const DEFAULT_MARGIN_FRAMES: usize = 4;
@@ -135,7 +143,8 @@ pub fn generate_inpainted(
     let skeleton = Skeleton::rest();
     let frames = scene.frames();
     let (ra, rb) = inpaint.region_frames;
-    let (wa, wb) = (ra.saturating_sub(CONTEXT_FRAMES), (rb + CONTEXT_FRAMES).min(frames));
+    let context = context_frames(rb - ra);
+    let (wa, wb) = (ra.saturating_sub(context), (rb + context).min(frames));
     let mut sub = window_scene(scene, wa, wb);
     sub.looped = false;
     let kept_win = inpaint.kept.slice(wa..wb);
