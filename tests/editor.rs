@@ -656,7 +656,12 @@ fn regenerate_the_loop_region_keeps_the_rest_of_the_take_and_undo_restores_it() 
     wait_for_worker(&mut h, Duration::from_secs(240));
     let takes = &h.state().doc.takes;
     let variations: Vec<_> = takes.iter().filter(|t| t.name.contains("variation")).collect();
-    assert_eq!(variations.len(), 3, "{:?}", takes.iter().map(|t| &t.name).collect::<Vec<_>>());
+    assert_eq!(
+        variations.len(),
+        3,
+        "{:?}",
+        takes.iter().map(|t| &t.name).collect::<Vec<_>>()
+    );
     let mut seeds: Vec<u64> = variations.iter().map(|t| t.seed).collect();
     seeds.dedup();
     assert_eq!(seeds.len(), 3);

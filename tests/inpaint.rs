@@ -55,7 +55,10 @@ fn max_diff(a: &Motion, b: &Motion, frames: impl Iterator<Item = usize>) -> f32 
     let mut d = 0.0f32;
     for f in frames {
         for j in 0..JOINT_COUNT {
-            let (p, q) = (a.local_rotations[f * JOINT_COUNT + j], b.local_rotations[f * JOINT_COUNT + j]);
+            let (p, q) = (
+                a.local_rotations[f * JOINT_COUNT + j],
+                b.local_rotations[f * JOINT_COUNT + j],
+            );
             d = d.max(glam::Vec4::from(p - q).abs().max_element());
         }
         d = d.max((a.root_translation[f] - b.root_translation[f]).abs().max_element());
@@ -107,7 +110,10 @@ fn regenerated_region_leaves_the_rest_identical_and_joins_smoothly_on_the_shippe
     let (_, mtd_inner) = join_metrics(&kept, &inner);
     println!("worst MTD anywhere in the whole take: {mtd_inner:.2} cm");
     assert!(jit <= 1.5 * jit0 + 5.0, "join jitter {jit} vs whole {jit0}");
-    assert!(mtd <= mtd_inner.max(mtd0) * 1.25 + 0.5, "join MTD {mtd} vs {mtd0}/{mtd_inner}");
+    assert!(
+        mtd <= mtd_inner.max(mtd0) * 1.25 + 0.5,
+        "join MTD {mtd} vs {mtd0}/{mtd_inner}"
+    );
     // The root arrives where the kept take goes on: no jump at the region's end.
     let step_in = (g.motion.root_translation[rb] - g.motion.root_translation[rb - 1]).length();
     let step_kept = (kept.root_translation[rb + 1] - kept.root_translation[rb]).length();
@@ -126,7 +132,8 @@ fn a_walk_loop_ends_on_its_first_pose_on_the_shipped_weights() {
     let g = generate(&scene, &models, &mut |_, _| {}, &cancel).unwrap();
     let m = &g.motion;
     let n = m.frame_count();
-    assert_eq!(n, 80);
+    // One period of 4 s: 80 frames and the first one again at 4 s.
+    assert_eq!(n, 81);
     // Same pose: the local joints (heading frame, relative to the floor point) of the
     // last frame are the first frame's.
     let local = local_joints_of(&g.body);
@@ -145,6 +152,14 @@ fn a_walk_loop_ends_on_its_first_pose_on_the_shipped_weights() {
     let dv_max = (0..n - 2).map(|f| (v(f + 1) - v(f)).length()).fold(0.0f32, f32::max);
     println!("root velocity before the wrap {v_wrap:?}, at the start {v_start:?} (m/frame); largest change between frames {dv_max}");
     assert!((v_wrap - v_start).length() <= dv_max * 1.5, "{v_wrap:?} vs {v_start:?}");
+    // Exported at 30 fps the first and last keys are the same pose too.
+    let at30 = m.resampled(30.0);
+    let k = at30.frame_count();
+    assert_eq!(k, 121);
+    for j in 1..JOINT_COUNT {
+        let (a, b) = (at30.local_rotations[j], at30.local_rotations[(k - 1) * JOINT_COUNT + j]);
+        assert!(a.dot(b).abs() > 1.0 - 1e-6, "joint {j}");
+    }
     let (jit, mtd) = join_metrics(m, &[n - 1]);
     let (jit_in, mtd_in) = join_metrics(m, &[n / 2]);
     println!("wrap: jitter {jit:.1} vs mid-take {jit_in:.1} m/s³; MTD {mtd:.2} vs {mtd_in:.2} cm");
@@ -168,7 +183,10 @@ fn regenerating_one_arm_keeps_every_other_joint_and_the_root() {
     for f in 0..kept.frame_count() {
         assert_eq!(g.motion.root_translation[f], kept.root_translation[f]);
         for j in 0..JOINT_COUNT {
-            let (a, b) = (g.motion.local_rotations[f * JOINT_COUNT + j], kept.local_rotations[f * JOINT_COUNT + j]);
+            let (a, b) = (
+                g.motion.local_rotations[f * JOINT_COUNT + j],
+                kept.local_rotations[f * JOINT_COUNT + j],
+            );
             if arm.contains(&j) && j < 22 {
                 arm_changed = arm_changed.max(glam::Vec4::from(a - b).abs().max_element());
             } else {
@@ -205,8 +223,12 @@ fn bad_regions_takes_and_loops_are_named() {
             .map(|e| e.to_string())
             .unwrap_or_default()
     };
-    let e = run(&scene, Motion::rest(30.0, 120, &Skeleton::rest()));
-    assert!(e.contains("30 fps") && e.contains("20 fps"), "{e}");
+    // Another rate is resampled, but the length must still be the scene's.
+    let e = run(&scene, Motion::rest(30.0, 150, &Skeleton::rest()));
+    assert!(
+        e.contains("150 frames at 30 fps (5.00 s)") && e.contains("80 at 20 fps (4.00 s)"),
+        "{e}"
+    );
     let e = run(&scene, Motion::rest(20.0, 100, &Skeleton::rest()));
     assert!(e.contains("100 frames") && e.contains("80"), "{e}");
     let mut short = scene.clone();
@@ -218,5 +240,108 @@ fn bad_regions_takes_and_loops_are_named() {
         .map(|e| e.to_string())
         .unwrap_or_default();
     assert!(e.contains("loop") && e.contains("at least 1 s"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn cli_regenerates_a_region_of_an_npz_take_and_names_bad_flags() {
+    use moco::motion::npz::read_npz;
+    let dir = std::env::temp_dir().join(format!("moco-inpaint-cli-{}", std::process::id()));
+    let models = dir.join("models");
+    common::write_tiny_models(&models);
+    let scene = dir.join("scene.json");
+    std::fs::write(
+        &scene,
+        r#"{"version": 2, "duration_secs": 5, "steps": 2, "seed": 4,
+            "conditions": [{"kind": "text", "prompt": "a person walks forward", "start_secs": 0, "end_secs": 5}]}"#,
+    )
+    .unwrap();
+    let (take, new) = (dir.join("take.npz"), dir.join("new.npz"));
+    let p = |x: &Path| x.to_str().unwrap().to_string();
+    let run = |extra: &[&str]| -> (bool, String) {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_moco"))
+            .arg("generate")
+            .arg(&scene)
+            .arg("--models")
+            .arg(&models)
+            .args(extra)
+            .output()
+            .unwrap();
+        (out.status.success(), String::from_utf8_lossy(&out.stderr).into_owned())
+    };
+    let (ok, err) = run(&["--out", &p(&take)]);
+    assert!(ok, "{err}");
+    let (ok, err) = run(&[
+        "--from",
+        &p(&take),
+        "--region",
+        "1.5",
+        "3",
+        "--parts",
+        "legs,right_arm",
+        "--seed",
+        "9",
+        "--out",
+        &p(&new),
+    ]);
+    assert!(ok, "{err}");
+    let a = read_npz(&take, &["poses", "trans"]).unwrap();
+    let b = read_npz(&new, &["poses", "trans"]).unwrap();
+    for ((name, x), (_, y)) in a.iter().zip(&b) {
+        assert_eq!(x.shape, y.shape);
+        let width = x.shape[1];
+        let mut inside = 0.0f64;
+        for f in 0..x.shape[0] {
+            let d = (0..width)
+                .map(|k| (x.data[f * width + k] - y.data[f * width + k]).abs())
+                .fold(0.0f64, |m, v| m.max(v as f64));
+            // `moco generate` wrote the take at 30 fps; the region is 20 fps frames 30–59.
+            let s = f as f64 * 20.0 / 30.0;
+            if (30.0..=59.0).contains(&s) {
+                inside = inside.max(d);
+            } else {
+                let k = (0..width)
+                    .max_by(|&i, &j| {
+                        let di = (x.data[f * width + i] - y.data[f * width + i]).abs();
+                        let dj = (x.data[f * width + j] - y.data[f * width + j]).abs();
+                        di.total_cmp(&dj)
+                    })
+                    .unwrap_or(0);
+                assert!(
+                    d <= 1e-6,
+                    "{name} frame {f} value {k} differs by {d}: {} vs {}",
+                    x.data[f * width + k],
+                    y.data[f * width + k]
+                );
+            }
+        }
+        assert!(inside > 1e-4, "nothing changed in the region");
+    }
+    let (ok, err) = run(&["--from", &p(&take), "--region", "4", "9", "--out", &p(&new)]);
+    assert!(!ok && err.contains("--region 4 9") && err.contains("0–4.97 s"), "{err}");
+    let (ok, err) = run(&[
+        "--from",
+        &p(&take),
+        "--region",
+        "1",
+        "2",
+        "--parts",
+        "tail",
+        "--out",
+        &p(&new),
+    ]);
+    assert!(!ok && err.contains("--parts") && err.contains("right_arm"), "{err}");
+    let (ok, err) = run(&["--region", "1", "2", "--out", &p(&new)]);
+    assert!(!ok && err.contains("--from"), "{err}");
+    let bvh = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/bandai_walk_normal.bvh");
+    let (ok, err) = run(&["--from", &p(&bvh), "--region", "1", "2", "--out", &p(&new)]);
+    assert!(!ok && err.contains("--from") && err.contains("skeleton"), "{err}");
+    // A take of another length than the scene.
+    let mut short = moco::motion::npz::load_take(&take).unwrap().slice(0..60);
+    short.fps = 20.0;
+    let short_path = dir.join("short.npz");
+    moco::export::npz::write_npz(&short, &short_path).unwrap();
+    let (ok, err) = run(&["--from", &p(&short_path), "--region", "1", "2", "--out", &p(&new)]);
+    assert!(!ok && err.contains("60 frames") && err.contains("100"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -721,9 +721,8 @@ impl Editor {
                 scene.duration_secs
             ));
         }
-        let inpaint =
-            crate::moco::inpaint::Inpaint::region_secs((*take.motion).clone(), region.0, region.1, parts)
-                .map_err(|e| e.to_string())?;
+        let inpaint = crate::moco::inpaint::Inpaint::region_secs((*take.motion).clone(), region.0, region.1, parts)
+            .map_err(|e| e.to_string())?;
         Ok((scene, inpaint))
     }
 
@@ -755,7 +754,12 @@ impl Editor {
     /// `variation_count` variations of the selected clip's span (its parts), each with
     /// its own seed, as new takes; keep one.
     pub fn variations(&mut self) {
-        let clips: Vec<&Clip> = self.selection.iter().filter_map(|id| self.doc.clip(*id)).map(|(_, c)| c).collect();
+        let clips: Vec<&Clip> = self
+            .selection
+            .iter()
+            .filter_map(|id| self.doc.clip(*id))
+            .map(|(_, c)| c)
+            .collect();
         let [clip] = clips[..] else {
             return self.error("Variations: select one clip");
         };
@@ -771,7 +775,10 @@ impl Editor {
                 }
                 self.worker.start_regenerate(scene, inpaint, seeds);
             }
-            Err(e) => self.error(format!("cannot make variations of {:.2}–{:.2} s: {e}", region.0, region.1)),
+            Err(e) => self.error(format!(
+                "cannot make variations of {:.2}–{:.2} s: {e}",
+                region.0, region.1
+            )),
         }
     }
 

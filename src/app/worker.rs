@@ -25,12 +25,19 @@ enum JobKind {
     Generate,
     /// The kept take's region regenerated once per seed (one seed: "Regenerate
     /// selection"; several: variations).
-    Regenerate { inpaint: Box<Inpaint>, seeds: Vec<u64> },
+    Regenerate {
+        inpaint: Box<Inpaint>,
+        seeds: Vec<u64>,
+    },
 }
 
 /// What a finished job reports.
 pub enum WorkerEvent {
-    Finished { motion: Motion, scene: Scene, secs: f64 },
+    Finished {
+        motion: Motion,
+        scene: Scene,
+        secs: f64,
+    },
     /// Regenerated takes, one per seed, of `region_secs` of the active take.
     Regenerated {
         takes: Vec<(u64, Motion)>,
@@ -211,7 +218,7 @@ impl Worker {
                         },
                         (Ok(takes), JobKind::Regenerate { inpaint, .. }) => {
                             let (a, b) = inpaint.region_frames;
-                            let fps = inpaint.kept.fps;
+                            let fps = crate::motion::features::FEATURE_FPS;
                             WorkerEvent::Regenerated {
                                 takes,
                                 scene: job.scene,

@@ -308,34 +308,21 @@ fn kept_take(
     region: &[f32],
     parts: Vec<crate::body::BodyPart>,
     scene: &crate::moco::scene::Scene,
-    skeleton: &Skeleton,
 ) -> Result<crate::moco::inpaint::Inpaint> {
-    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
     if ext != "npz" {
         bail!(
             "--from {}: a take to regenerate must be an .npz on our SMPL-X skeleton (as `moco generate --out take.npz` writes); a .{ext} would be retargeted from another skeleton",
             path.display()
         );
     }
-    let kept = crate::motion::npz::load_beat2(path, skeleton).map_err(|e| anyhow::anyhow!("--from {e}"))?;
-    let fps = crate::motion::features::FEATURE_FPS;
-    if (kept.fps - fps).abs() > 1e-3 {
-        bail!(
-            "--from {}: the take runs at {} fps; regenerating needs the scene's {fps} fps (write it with `moco generate --out take.npz`, not resampled by `moco export --fps`)",
-            path.display(),
-            kept.fps
-        );
-    }
-    if kept.frame_count() != scene.frames() {
-        bail!(
-            "--from {}: the take has {} frames ({:.2} s) but the scene has {} ({:.2} s): use a take generated from this scene, or set its duration_secs to {:.2}",
-            path.display(),
-            kept.frame_count(),
-            kept.duration_secs(),
-            scene.frames(),
-            scene.duration_secs,
-            kept.duration_secs()
-        );
+    let kept = crate::motion::npz::load_take(path).map_err(|e| anyhow::anyhow!("--from {e}"))?;
+    if let Err(e) = crate::moco::inpaint::check_take_length(&kept, scene) {
+        bail!("--from {}: {e}", path.display());
     }
     let [start, end] = region else {
         bail!("--region: give START_SECS END_SECS");
@@ -521,7 +508,7 @@ pub fn run(cli: Cli) -> Result<()> {
             };
             let g = match (from, region) {
                 (Some(take), Some(region)) => {
-                    let inpaint = kept_take(&take, &region, parts, &sc, &skeleton)?;
+                    let inpaint = kept_take(&take, &region, parts, &sc)?;
                     crate::moco::inpaint::generate_inpainted(&sc, &m, &inpaint, &mut progress, &cancel)?
                 }
                 _ => crate::moco::sampler::generate(&sc, &m, &mut progress, &cancel)?,

@@ -58,9 +58,10 @@ pub const LOOP_BRIDGE_FRAMES: usize = 20;
 /// What to regenerate of a kept take.
 #[derive(Clone, Debug)]
 pub struct Inpaint {
-    /// The kept take: 20 fps, as many frames as the scene.
+    /// The kept take: the scene's frames at 20 fps, or its length at another rate (an
+    /// export at 30 fps); the result is at the kept take's rate.
     pub kept: Motion,
-    /// Regenerated frames `[start, end)`.
+    /// Regenerated frames `[start, end)` at the features' 20 fps.
     pub region_frames: (usize, usize),
     /// Parts regenerated there; empty = the whole body (hands and face included).
     pub parts: Vec<BodyPart>,
@@ -70,19 +71,26 @@ pub struct Inpaint {
 
 impl Inpaint {
     /// The whole body over `start_secs..end_secs` of `kept`, checked against the take.
-    pub fn region_secs(kept: Motion, start_secs: f32, end_secs: f32, parts: Vec<BodyPart>) -> Result<Inpaint, MocoError> {
-        let frames = kept.frame_count();
-        let take_secs = frames as f32 / kept.fps;
+    pub fn region_secs(
+        kept: Motion,
+        start_secs: f32,
+        end_secs: f32,
+        parts: Vec<BodyPart>,
+    ) -> Result<Inpaint, MocoError> {
+        let take_secs = kept.duration_secs();
+        let frames = (take_secs * FEATURE_FPS).round() as usize;
         if !(start_secs.is_finite() && end_secs.is_finite()) {
-            return Err(MocoError::Scene("region: start and end must be numbers of seconds".into()));
+            return Err(MocoError::Scene(
+                "region: start and end must be numbers of seconds".into(),
+            ));
         }
         if start_secs < 0.0 || end_secs > take_secs + 0.5 / kept.fps || start_secs >= end_secs {
             return Err(MocoError::Scene(format!(
                 "region {start_secs}–{end_secs} s is not a span inside the take's 0–{take_secs:.2} s: give START < END within it"
             )));
         }
-        let a = (start_secs * kept.fps).round() as usize;
-        let b = ((end_secs * kept.fps).round() as usize).min(frames);
+        let a = (start_secs * FEATURE_FPS).round() as usize;
+        let b = ((end_secs * FEATURE_FPS).round() as usize).min(frames);
         Ok(Inpaint {
             kept,
             region_frames: (a, b),
@@ -92,32 +100,46 @@ impl Inpaint {
     }
 }
 
+/// Whether `kept` is as long as the scene: at the scene's 20 fps its frame count; at
+/// another rate (an export at 30 fps) its length, within a frame of the coarser rate.
+pub fn check_take_length(kept: &Motion, scene: &Scene) -> Result<(), MocoError> {
+    let frames = scene.frames();
+    let same_rate = (kept.fps - FEATURE_FPS).abs() < 1e-6;
+    let scene_secs = frames as f32 / FEATURE_FPS;
+    let fits = if same_rate {
+        kept.frame_count() == frames
+    } else {
+        (kept.duration_secs() - scene_secs).abs() <= 1.0 / kept.fps.min(FEATURE_FPS) + 1e-4
+    };
+    if !fits {
+        return Err(MocoError::Scene(format!(
+            "the kept take has {} frames at {} fps ({:.2} s) but the scene has {frames} at {FEATURE_FPS} fps ({scene_secs:.2} s): regenerate from a take of this scene, or set duration_secs to {:.2}",
+            kept.frame_count(),
+            kept.fps,
+            kept.duration_secs(),
+            kept.duration_secs()
+        )));
+    }
+    Ok(())
+}
+
 /// Checks the kept take against the scene: rate, length, finiteness, region.
 fn check(scene: &Scene, inpaint: &Inpaint) -> Result<(), MocoError> {
     let kept = &inpaint.kept;
     kept.validate("the kept take")
         .map_err(|e| MocoError::Scene(e.to_string()))?;
-    if (kept.fps - FEATURE_FPS).abs() > 1e-3 {
-        return Err(MocoError::Scene(format!(
-            "the kept take runs at {} fps; regenerating needs the scene's {FEATURE_FPS} fps take (an .npz that `moco generate` wrote)",
-            kept.fps
-        )));
-    }
     if kept.local_rotations.len() != kept.frame_count() * JOINT_COUNT {
         return Err(MocoError::Scene(format!(
             "the kept take is not on the {JOINT_COUNT}-joint SMPL-X skeleton"
         )));
     }
     let frames = scene.frames();
-    if kept.frame_count() != frames {
-        return Err(MocoError::Scene(format!(
-            "the kept take has {} frames ({:.2} s) but the scene has {frames} ({:.2} s): regenerate from a take of this scene, or set duration_secs to {:.2}",
-            kept.frame_count(),
-            kept.duration_secs(),
-            scene.duration_secs,
-            kept.duration_secs()
-        )));
+    if scene.looped {
+        return Err(MocoError::Scene(
+            "loop: regenerating a region of a looped take is not supported; set loop to false, regenerate, then generate the loop again".into(),
+        ));
     }
+    check_take_length(kept, scene)?;
     let (a, b) = inpaint.region_frames;
     if b > frames || a + MIN_REGION_FRAMES > b {
         return Err(MocoError::Scene(format!(
@@ -145,9 +167,9 @@ pub fn generate_inpainted(
     let (ra, rb) = inpaint.region_frames;
     let context = context_frames(rb - ra);
     let (wa, wb) = (ra.saturating_sub(context), (rb + context).min(frames));
-    let mut sub = window_scene(scene, wa, wb);
-    sub.looped = false;
-    let kept_win = inpaint.kept.slice(wa..wb);
+    let sub = window_scene(scene, wa, wb);
+    let kept20 = at_feature_rate(&inpaint.kept, frames);
+    let kept_win = kept20.slice(wa..wb);
     let (body, placement) = encode_body_on_ground(&kept_win, &skeleton, Some(0.0));
     let details = encode_details(&kept_win);
     let n = wb - wa;
@@ -206,38 +228,63 @@ pub fn generate_inpainted(
     };
     let g = generate_known(&sub, models, Some(&known), progress, cancel)?;
     let regenerated_details = !g.details.is_empty();
-    let mut out = inpaint.kept.clone();
+    let hands = regenerated_details && (all || parts.contains(&BodyPart::Hands));
+    let face = regenerated_details && (all || parts.contains(&BodyPart::Face));
+    // Back at the kept take's own rate: its frames outside the region are copied as
+    // they are; inside, the new motion (sampled at the frame's time) blends in.
+    let kept = &inpaint.kept;
+    let rate = FEATURE_FPS as f64 / kept.fps as f64;
+    let mut out = kept.clone();
     let body_joint = |j: usize| all || BodyPart::of_body_joint(j).is_some_and(|p| parts.contains(&p));
-    for f in ra..rb {
-        let (k, w) = (f - wa, ramp[f]);
-        let blend_q = |a: Quat, b: Quat| if w >= 1.0 { b } else { a.slerp(b, w).normalize() };
-        let (src, dst) = (k * JOINT_COUNT, f * JOINT_COUNT);
+    for f in 0..kept.frame_count() {
+        let s = f as f64 * rate;
+        if s < ra as f64 - 1e-9 || s > (rb - 1) as f64 + 1e-9 {
+            continue;
+        }
+        let i0 = (s.floor() as usize).clamp(ra, rb - 1);
+        let i1 = (i0 + 1).min(wb - 1);
+        let a = (s - i0 as f64).clamp(0.0, 1.0) as f32;
+        let w = ramp[i0] + a * (ramp[i1] - ramp[i0]);
+        let (g0, g1) = ((i0 - wa) * JOINT_COUNT, (i1 - wa) * JOINT_COUNT);
+        let gm = &g.motion;
+        let new_q = |j: usize| {
+            gm.local_rotations[g0 + j]
+                .slerp(gm.local_rotations[g1 + j], a)
+                .normalize()
+        };
+        let dst = f * JOINT_COUNT;
+        let mut blend_q = |j: usize| {
+            let (old, new) = (out.local_rotations[dst + j], new_q(j));
+            out.local_rotations[dst + j] = if w >= 1.0 { new } else { old.slerp(new, w).normalize() };
+        };
         for j in 0..BODY_JOINT_COUNT {
             if body_joint(j) {
-                out.local_rotations[dst + j] = blend_q(out.local_rotations[dst + j], g.motion.local_rotations[src + j]);
+                blend_q(j);
             }
+        }
+        if hands {
+            FINGER_JOINTS.for_each(&mut blend_q);
+        }
+        if face {
+            blend_q(JAW);
         }
         if legs {
-            let (a, b) = (out.root_translation[f], g.motion.root_translation[k]);
-            out.root_translation[f] = if w >= 1.0 { b } else { a.lerp(b, w) };
+            let new = gm.root_translation[i0 - wa].lerp(gm.root_translation[i1 - wa], a);
+            let old = out.root_translation[f];
+            out.root_translation[f] = if w >= 1.0 { new } else { old.lerp(new, w) };
         }
-        if regenerated_details {
-            if all || parts.contains(&BodyPart::Hands) {
-                for j in FINGER_JOINTS {
-                    out.local_rotations[dst + j] =
-                        blend_q(out.local_rotations[dst + j], g.motion.local_rotations[src + j]);
-                }
+        if face {
+            for e in 0..EXPRESSION_COUNT {
+                let (e0, e1) = (
+                    gm.expressions[(i0 - wa) * EXPRESSION_COUNT + e],
+                    gm.expressions[(i1 - wa) * EXPRESSION_COUNT + e],
+                );
+                let new = e0 + a * (e1 - e0);
+                let old = &mut out.expressions[f * EXPRESSION_COUNT + e];
+                *old += w * (new - *old);
             }
-            if all || parts.contains(&BodyPart::Face) {
-                out.local_rotations[dst + JAW] = blend_q(out.local_rotations[dst + JAW], g.motion.local_rotations[src + JAW]);
-                for e in 0..EXPRESSION_COUNT {
-                    let (a, b) = (
-                        out.expressions[f * EXPRESSION_COUNT + e],
-                        g.motion.expressions[k * EXPRESSION_COUNT + e],
-                    );
-                    out.expressions[f * EXPRESSION_COUNT + e] = a + w * (b - a);
-                }
-            }
+        }
+        if hands || face {
             out.has_details = true;
         }
     }
@@ -250,6 +297,27 @@ pub fn generate_inpainted(
         body,
         details,
     })
+}
+
+/// The kept take at the features' rate with the scene's `frames` (a take exported at
+/// another rate is resampled, its last frame held or cut to the scene's length).
+fn at_feature_rate(kept: &Motion, frames: usize) -> Motion {
+    if (kept.fps - FEATURE_FPS).abs() < 1e-6 && kept.frame_count() == frames {
+        return kept.clone();
+    }
+    let mut m = kept.resampled(FEATURE_FPS);
+    let n = m.frame_count();
+    if n > frames {
+        m = m.slice(0..frames);
+    }
+    let n = n.min(frames);
+    for _ in n..frames {
+        let last = m.slice(n - 1..n);
+        m.local_rotations.extend_from_slice(&last.local_rotations);
+        m.root_translation.extend_from_slice(&last.root_translation);
+        m.expressions.extend_from_slice(&last.expressions);
+    }
+    m
 }
 
 /// Weight of the new motion per frame of the take: 0 outside `[ra, rb)`, 1 inside,
@@ -399,8 +467,10 @@ impl FloorTransform {
 
 /// A seamless loop of the scene: generated whole, then its last second regenerated with
 /// the take's first frames after the wrap as the kept context, moved to continue where
-/// the take ends (so a walk cycle chains with its root offset). The last frame is the
-/// first frame so moved: the same pose, the same keys.
+/// the take goes on (its last step extrapolated), so a walk cycle chains with its root
+/// offset. The take gets one frame more than the scene, at exactly `duration_secs`: the
+/// first frame so moved (the same pose, the same keys), so the loop's period is the
+/// scene's duration and a cycle modifier repeats it without a doubled frame.
 pub fn generate_loop(
     scene: &Scene,
     models: &Models,
@@ -413,24 +483,32 @@ pub fn generate_loop(
     let total = 2 * scene.steps;
     let g = generate_known(&base, models, None, &mut |k, _| progress(k, total), cancel)?;
     let n = g.motion.frame_count();
-    let last = n - 1;
+    if n < 3 {
+        return Err(MocoError::Scene(format!(
+            "loop: {n} frames are too few to loop; a loop needs at least {MIN_LOOP_SECS} s"
+        )));
+    }
     let bridge = LOOP_BRIDGE_FRAMES.min(n / 2);
-    let after = CONTEXT_FRAMES.min(last.saturating_sub(bridge)).max(1);
-    let yaw_of_frame = |f: usize| yaw_of(g.motion.local_rotations[f * JOINT_COUNT]);
+    let after = context_frames(bridge).min(n - bridge);
+    let headings = unwrapped_headings(&g.motion);
+    let root = &g.motion.root_translation;
+    // Where the take would stand one frame after its end.
+    let next_xy = (2.0 * root[n - 1] - root[n - 2]).truncate();
+    let next_yaw = 2.0 * headings[n - 1] - headings[n - 2];
     let t = FloorTransform {
-        from: g.motion.root_translation[0].truncate(),
-        to: g.motion.root_translation[last].truncate(),
-        yaw: wrap_angle(yaw_of_frame(last) - yaw_of_frame(0)),
+        from: root[0].truncate(),
+        to: next_xy,
+        yaw: wrap_angle(next_yaw - headings[0]),
     };
-    // The take up to its last frame, then its first frames moved to continue there.
+    // The take, then its first frames moved to continue after it.
     let head = t.motion(&g.motion.slice(0..after));
-    let mut ext = g.motion.slice(0..last);
+    let mut ext = g.motion.clone();
     ext.local_rotations.extend_from_slice(&head.local_rotations);
     ext.root_translation.extend_from_slice(&head.root_translation);
     ext.expressions.extend_from_slice(&head.expressions);
-    let shift = last as f32 / FEATURE_FPS;
+    let shift = n as f32 / FEATURE_FPS;
     let mut ext_scene = base.clone();
-    ext_scene.duration_secs = (last + after) as f32 / FEATURE_FPS;
+    ext_scene.duration_secs = (n + after) as f32 / FEATURE_FPS;
     for c in &base.conditions {
         if let Some(mut w) = cut_condition(c, n, 0, after) {
             t.condition(&mut w);
@@ -441,7 +519,7 @@ pub fn generate_loop(
     }
     let inpaint = Inpaint {
         kept: ext,
-        region_frames: (last - bridge, last),
+        region_frames: (n - bridge, n),
         parts: Vec::new(),
         // No blend margin: inside the bridge the kept take is the end as first
         // generated, which does not lead into the moved start; the bridge is in-painted
@@ -456,7 +534,7 @@ pub fn generate_loop(
         &mut |k, _| progress(steps + k, total),
         cancel,
     )?;
-    let motion = r.motion.slice(0..n);
+    let motion = r.motion.slice(0..n + 1);
     let skeleton = Skeleton::rest();
     let (body, _) = encode_body_on_ground(&motion, &skeleton, Some(0.0));
     let details = encode_details(&motion);
@@ -492,7 +570,8 @@ mod tests {
     #[test]
     fn cut_conditions_keep_their_frames() {
         let mut s = Scene::new(10.0);
-        s.conditions.push(SceneCondition::text("a person walks forward", 1.0, 6.0));
+        s.conditions
+            .push(SceneCondition::text("a person walks forward", 1.0, 6.0));
         s.conditions.push(SceneCondition {
             kind: ConditionKind::Trajectory {
                 points: vec![[0.0, 0.0], [0.0, -10.0]],

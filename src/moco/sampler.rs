@@ -566,7 +566,11 @@ impl Known {
             }
         }
         stats.normalize(&mut raw);
-        for (f, (row, src)) in b0.chunks_exact_mut(BODY_DIM).zip(raw.chunks_exact(BODY_DIM)).enumerate() {
+        for (f, (row, src)) in b0
+            .chunks_exact_mut(BODY_DIM)
+            .zip(raw.chunks_exact(BODY_DIM))
+            .enumerate()
+        {
             if self.body_weight[f * BODY_DIM + vel] > 0.0 {
                 row[vel..yaw + 1].copy_from_slice(&src[vel..yaw + 1]);
             }

@@ -29,6 +29,12 @@ pub fn read_npz(path: &Path, names: &[&str]) -> Result<Vec<(String, NpyArray)>, 
 /// ours, so they carry over after the change of up axis (conjugation by the axis
 /// change); the motion is then grounded.
 pub fn load_beat2(path: &Path, skeleton: &Skeleton) -> Result<Motion, MotionError> {
+    Ok(load_take(path)?.grounded(skeleton))
+}
+
+/// An SMPL-X npz exactly as written (no floor levelling): a take of ours to edit,
+/// whose frames must stay as they are.
+pub fn load_take(path: &Path) -> Result<Motion, MotionError> {
     let file = path.display().to_string();
     let arrays = read_npz(path, &["poses", "trans", "expressions", "mocap_frame_rate"])?;
     let get = |name: &str| arrays.iter().find(|(n, _)| n == name).map(|(_, a)| a);
@@ -130,7 +136,7 @@ pub fn load_beat2(path: &Path, skeleton: &Skeleton) -> Result<Motion, MotionErro
         has_details,
     };
     m.validate(&file)?;
-    Ok(m.grounded(skeleton))
+    Ok(m)
 }
 
 #[cfg(test)]
