@@ -294,7 +294,7 @@ fn cli_regenerates_a_region_of_an_npz_take_and_names_bad_flags() {
         for f in 0..x.shape[0] {
             let d = (0..width)
                 .map(|k| (x.data[f * width + k] - y.data[f * width + k]).abs())
-                .fold(0.0f64, |m, v| m.max(v as f64));
+                .fold(0.0f64, |m, v| m.max(v));
             // `moco generate` wrote the take at 30 fps; the region is 20 fps frames 30–59.
             let s = f as f64 * 20.0 / 30.0;
             if (30.0..=59.0).contains(&s) {
