@@ -162,7 +162,14 @@ fn a_walk_loop_ends_on_its_first_pose_on_the_shipped_weights() {
     }
     let (jit, mtd) = join_metrics(m, &[n - 1]);
     let (jit_in, mtd_in) = join_metrics(m, &[n / 2]);
-    println!("wrap: jitter {jit:.1} vs mid-take {jit_in:.1} m/s³; MTD {mtd:.2} vs {mtd_in:.2} cm");
+    let inner: Vec<usize> = (5..n - 25).collect();
+    let (_, mtd_any) = join_metrics(m, &inner);
+    println!(
+        "wrap: jitter {jit:.1} vs mid-take {jit_in:.1} m/s³; MTD {mtd:.2} vs mid-take {mtd_in:.2}, worst before the bridge {mtd_any:.2} cm"
+    );
+    // The wrap is no rougher than the take's own motion.
+    assert!(jit <= 1.5 * jit_in + 5.0, "wrap jitter {jit} vs {jit_in}");
+    assert!(mtd <= 1.25 * mtd_any.max(mtd_in) + 0.5, "wrap MTD {mtd} vs {mtd_any}");
 }
 
 #[test]

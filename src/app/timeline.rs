@@ -397,7 +397,11 @@ pub fn timeline_ui(
         for clip in &track.clips {
             let (x0, x1) = (state.x_of(rect, clip.start_secs), state.x_of(rect, clip.end_secs));
             // A key or a one-frame waypoint is a marker wide enough to grab.
-            let x1 = if track.kind.is_constraint() { x1.max(x0 + 16.0) } else { x1 };
+            let x1 = if track.kind.is_constraint() {
+                x1.max(x0 + 16.0)
+            } else {
+                x1
+            };
             if x1 < clip_left || x0 > rect.right() {
                 continue;
             }

@@ -52,8 +52,8 @@ pub const DEFAULT_MARGIN_FRAMES: usize = 4;
 pub const MIN_REGION_FRAMES: usize = 2;
 /// Shortest loop (seconds).
 pub const MIN_LOOP_SECS: f32 = 1.0;
-/// How much of the end of a loop is regenerated across the wrap (frames, 1 s).
-pub const LOOP_BRIDGE_FRAMES: usize = 20;
+/// How much of the end of a loop is regenerated across the wrap (frames, 1.5 s).
+pub const LOOP_BRIDGE_FRAMES: usize = 30;
 
 /// What to regenerate of a kept take.
 #[derive(Clone, Debug)]
@@ -465,7 +465,7 @@ impl FloorTransform {
     }
 }
 
-/// A seamless loop of the scene: generated whole, then its last second regenerated with
+/// A seamless loop of the scene: generated whole, then its last 1.5 s regenerated with
 /// the take's first frames after the wrap as the kept context, moved to continue where
 /// the take goes on (its last step extrapolated), so a walk cycle chains with its root
 /// offset. The take gets one frame more than the scene, at exactly `duration_secs`: the
