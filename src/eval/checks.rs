@@ -5,7 +5,7 @@ use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
 use anyhow::Result;
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use serde_json::{json, Value};
 
 use super::metrics::trajectory_errors;
@@ -15,24 +15,6 @@ use crate::moco::sampler::{generate, Models};
 use crate::moco::scene::{ConditionKind, Scene, SceneCondition, Variant};
 use crate::moco::trajectory::{canonical_path, resample_path};
 use crate::motion::features::{body_part_dims, BODY_DIM};
-
-/// A smooth random walk path of `secs` at 0.8–1.6 m/s with gentle turns.
-fn random_path(rng: &mut rand_chacha::ChaCha8Rng, secs: f32) -> Vec<[f32; 2]> {
-    let speed = rng.random_range(0.8..1.6f32);
-    let mut heading = rng.random_range(-3.1..3.1f32);
-    let mut turn = rng.random_range(-0.4..0.4f32);
-    let (mut x, mut y) = (0.0f32, 0.0f32);
-    let mut pts = vec![[x, y]];
-    let n = (secs * 4.0) as usize;
-    for _ in 0..n {
-        turn = (turn + rng.random_range(-0.15..0.15f32)).clamp(-0.6, 0.6);
-        heading += turn * 0.25;
-        x += heading.sin() * speed * 0.25;
-        y -= heading.cos() * speed * 0.25;
-        pts.push([x, y]);
-    }
-    pts
-}
 
 /// Table 4: trajectory errors over `paths` random paths, with and without L-BFGS.
 pub fn eval_trajectory(models: &Path, paths: usize, steps: usize, seed: u64) -> Result<Value> {
@@ -44,7 +26,7 @@ pub fn eval_trajectory(models: &Path, paths: usize, steps: usize, seed: u64) -> 
         let mut sums = [0.0f64; 4];
         let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         for i in 0..paths {
-            let pts = random_path(&mut r, secs);
+            let pts = super::control::random_path(&mut r, secs, [0.0, 0.0]);
             let mut s = Scene::new(secs);
             s.steps = steps;
             s.seed = seed + i as u64;
