@@ -801,6 +801,10 @@ impl Editor {
             ui.checkbox(&mut s.foot_cleanup, "Plant feet")
                 .on_hover_text("Lock each planted foot where it landed (two-bone IK), after sampling");
             ui.end_row();
+            ui.label("Loop");
+            ui.checkbox(&mut s.looped, "Seamless loop")
+                .on_hover_text("The take ends on its first pose (root offset kept), so it chains without a pop");
+            ui.end_row();
             let l = ui.label("Smoothing");
             ui.horizontal(|ui| {
                 let mut on = s.smoothing_hz > 0.0;
