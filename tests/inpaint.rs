@@ -162,13 +162,41 @@ fn a_walk_loop_ends_on_its_first_pose_on_the_shipped_weights() {
     }
     let (jit, mtd) = join_metrics(m, &[n - 1]);
     let (jit_in, mtd_in) = join_metrics(m, &[n / 2]);
-    let inner: Vec<usize> = (5..n - 25).collect();
+    // From the start on: across the wrap the end must move as fast as the start does.
+    let inner: Vec<usize> = (3..n - 25).collect();
     let (_, mtd_any) = join_metrics(m, &inner);
     println!(
         "wrap: jitter {jit:.1} vs mid-take {jit_in:.1} m/s³; MTD {mtd:.2} vs mid-take {mtd_in:.2}, worst before the bridge {mtd_any:.2} cm"
     );
     // The wrap is no rougher than the take's own motion.
     assert!(jit <= 1.5 * jit_in + 5.0, "wrap jitter {jit} vs {jit_in}");
+    // Chained: the next cycle is this one moved on the floor so that its first frame
+    // is the last one; across the wrap no joint changes speed more than inside a cycle.
+    let w = world_joints(m);
+    let (c0, c1) = (w[0][0], w[n - 1][0]);
+    let (mut dot, mut cross) = (0.0f32, 0.0f32);
+    for (p, q) in w[0].iter().zip(&w[n - 1]) {
+        let (a, b) = ((*p - c0).truncate(), (*q - c1).truncate());
+        dot += a.dot(b);
+        cross += a.perp_dot(b);
+    }
+    let turn = glam::Quat::from_rotation_z(cross.atan2(dot));
+    let next = |f: usize, j: usize| turn * (w[f][j] - c0) + c1;
+    let accel = |a: glam::Vec3, b: glam::Vec3, c: glam::Vec3| (a - 2.0 * b + c).length();
+    // A pop is a spike: the acceleration at the wrap frame well above both its
+    // neighbours'. (The take's own first frames can be fast: a generated start often
+    // settles within its first 0.15 s, and the wrap must lead into that.)
+    #[allow(clippy::needless_range_loop)] // j picks the same joint in five frames
+    for j in 0..24 {
+        let wrap = accel(w[n - 2][j], w[n - 1][j], next(1, j));
+        let before = accel(w[n - 3][j], w[n - 2][j], w[n - 1][j]);
+        let after = accel(next(0, j), next(1, j), next(2, j));
+        println!("joint {j}: acceleration {before:.3} | wrap {wrap:.3} | {after:.3} m/frame²");
+        assert!(
+            wrap <= 1.5 * before.max(after) + 0.02,
+            "pop at the wrap, joint {j}: {wrap} vs {before} before and {after} after"
+        );
+    }
     assert!(mtd <= 1.25 * mtd_any.max(mtd_in) + 0.5, "wrap MTD {mtd} vs {mtd_any}");
 }
 

@@ -45,6 +45,12 @@ impl FrameBench {
 #[derive(Default)]
 pub struct Shots {
     pub pending: Vec<(f32, PathBuf)>,
+    /// `moco edit --regenerate A B`: once the shots above are taken, regenerate A–B s of
+    /// the take as "Regenerate selection" does, then take `after`.
+    pub regenerate: Option<(f32, f32)>,
+    pub after: Vec<(f32, PathBuf)>,
+    /// `moco edit --close-up M`: the camera follows the character from M metres.
+    pub close_up_m: Option<f32>,
     /// Frames to let pass at the current shot's playhead before capturing.
     wait_frames: usize,
     in_flight: Option<std::sync::mpsc::Receiver<()>>,
@@ -56,6 +62,18 @@ pub struct EditorApp {
     title: String,
     bench: Option<FrameBench>,
     shots: Shots,
+}
+
+impl Shots {
+    /// `shots`, then optionally a regeneration of a span and the `after` shots.
+    pub fn new(shots: Vec<(f32, PathBuf)>, regenerate: Option<(f32, f32)>, after: Vec<(f32, PathBuf)>) -> Shots {
+        Shots {
+            pending: shots,
+            regenerate,
+            after,
+            ..Default::default()
+        }
+    }
 }
 
 impl EditorApp {
@@ -83,6 +101,13 @@ impl EditorApp {
             self.shots.in_flight = None;
             self.shots.pending.remove(0);
             if self.shots.pending.is_empty() {
+                if let Some((start_secs, end_secs)) = self.shots.regenerate.take() {
+                    self.editor
+                        .apply(crate::project::Command::SetLoop(Some((start_secs, end_secs))), None);
+                    self.editor.regenerate_selection();
+                    self.shots.pending = std::mem::take(&mut self.shots.after);
+                    return;
+                }
                 self.editor.quit_confirmed = true;
                 ui.ctx().send_viewport_cmd(egui::ViewportCommand::Close);
                 return;
@@ -187,12 +212,7 @@ impl eframe::App for EditorApp {
 }
 
 /// Opens the editor window on `open` (a project or scene), else on the demo scene.
-pub fn run_editor(
-    open: Option<PathBuf>,
-    generate: bool,
-    shots: Vec<(f32, PathBuf)>,
-    bench: Option<FrameBench>,
-) -> Result<()> {
+pub fn run_editor(open: Option<PathBuf>, generate: bool, shots: Shots, bench: Option<FrameBench>) -> Result<()> {
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_inner_size([1400.0, 900.0])
@@ -215,7 +235,10 @@ pub fn run_editor(
                 editor.generate();
             }
             let mut app = EditorApp::new(editor, bench);
-            app.shots.pending = shots;
+            if let (Some(d), Some(v)) = (shots.close_up_m, app.editor.viewport.as_mut()) {
+                v.close_up(d);
+            }
+            app.shots = shots;
             Ok(Box::new(app))
         }),
     )
@@ -249,7 +272,7 @@ pub fn bench_editor(audio: &std::path::Path, frames: usize) -> Result<serde_json
     run_editor(
         Some(scene_path),
         false,
-        Vec::new(),
+        Shots::default(),
         Some(FrameBench::new(frames, out.clone())),
     )?;
     let text =

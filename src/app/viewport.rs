@@ -208,6 +208,8 @@ pub struct ViewportPanel {
     marker_drag: Option<(ClipId, Vec2)>,
     message: Option<String>,
     framed_once: bool,
+    /// Set by [`Self::close_up`]: the distance kept whenever a take is framed.
+    close_up_m: Option<f32>,
     /// The take the camera last framed (its address): a new take is framed once, so
     /// a generated walk that leaves the view is seen without pressing F.
     framed_take: Option<usize>,
@@ -249,6 +251,7 @@ impl ViewportPanel {
             marker_drag: None,
             message: None,
             framed_once: false,
+            close_up_m: None,
             framed_take: None,
             last_rect: None,
         };
@@ -288,6 +291,13 @@ impl ViewportPanel {
     }
 
     /// Onion-skin settings.
+    /// The camera follows the character from `distance_m`, looking at its chest
+    /// (`moco edit --close-up`, for screenshots of one moment of a long take).
+    pub fn close_up(&mut self, distance_m: f32) {
+        self.follow = true;
+        self.close_up_m = Some(distance_m);
+    }
+
     pub fn ghosts_mut(&mut self) -> &mut GhostSettings {
         &mut self.ghosts
     }
@@ -347,6 +357,10 @@ impl ViewportPanel {
             self.frame_all(input, view_size);
             self.framed_once = true;
             self.framed_take = take_id;
+            if let Some(d) = self.close_up_m {
+                self.camera.distance_m = d;
+                self.camera.target.z = 1.1;
+            }
         }
         if self.follow {
             if let Some(p) = pelvis {

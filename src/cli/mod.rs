@@ -35,6 +35,16 @@ pub enum Command {
         /// (repeatable: `--shot 3=a.png --shot 9=b.png`).
         #[arg(long, value_parser = parse_shot)]
         shot: Vec<(f32, PathBuf)>,
+        /// After the `--shot`s, regenerate START–END s of the take ("Regenerate selection"
+        /// over that loop region), then take the `--shot-after`s.
+        #[arg(long, num_args = 2, value_names = ["START_SECS", "END_SECS"], requires = "generate")]
+        regenerate: Option<Vec<f32>>,
+        /// Screenshots after `--regenerate` (as `--shot`).
+        #[arg(long, value_parser = parse_shot, requires = "regenerate")]
+        shot_after: Vec<(f32, PathBuf)>,
+        /// For the shots: the camera follows the character from this many metres.
+        #[arg(long, value_name = "METRES")]
+        close_up: Option<f32>,
     },
     /// Build training datasets from the shared mocap archives.
     Dataset {
@@ -385,7 +395,7 @@ pub fn run(cli: Cli) -> Result<()> {
     let skeleton = Skeleton::rest();
     let models_or_default = |m: Option<PathBuf>| m.unwrap_or_else(crate::resources::models_dir);
     match cli.command {
-        None => crate::app::run_editor(None, false, Vec::new(), None),
+        None => crate::app::run_editor(None, false, Default::default(), None),
         Some(Command::Paths) => {
             let d = crate::resources::data_root();
             let models = d.models();
@@ -399,7 +409,22 @@ pub fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Some(Command::Edit { file, generate, shot }) => crate::app::run_editor(file, generate, shot, None),
+        Some(Command::Edit {
+            file,
+            generate,
+            shot,
+            regenerate,
+            shot_after,
+            close_up,
+        }) => {
+            let regenerate = regenerate.and_then(|r| match r[..] {
+                [start_secs, end_secs] => Some((start_secs, end_secs)),
+                _ => None,
+            });
+            let mut shots = crate::app::Shots::new(shot, regenerate, shot_after);
+            shots.close_up_m = close_up.filter(|d| d.is_finite() && *d > 0.1 && *d < 1e3);
+            crate::app::run_editor(file, generate, shots, None)
+        }
         Some(Command::Dataset {
             command: DatasetCommand::Build(args),
         }) => {

@@ -50,6 +50,10 @@ pub fn context_frames(region_frames: usize) -> usize {
 pub const DEFAULT_MARGIN_FRAMES: usize = 4;
 /// Shortest region that can be regenerated (frames).
 pub const MIN_REGION_FRAMES: usize = 2;
+/// Frames before the wrap bent to carry pose and velocity over it (1.2 s of the 1.5 s
+/// bridge: long enough that the bend adds no jerk of its own).
+const LOOP_JOIN_FRAMES: usize = 24;
+
 /// Shortest loop (seconds).
 pub const MIN_LOOP_SECS: f32 = 1.0;
 /// How much of the end of a loop is regenerated across the wrap (frames, 1.5 s).
@@ -534,7 +538,11 @@ pub fn generate_loop(
         &mut |k, _| progress(steps + k, total),
         cancel,
     )?;
-    let motion = r.motion.slice(0..n + 1);
+    // In-painting leaves the bridge's last frames close to, but not exactly leading
+    // into, the moved start: bend them so pose and velocity carry over the wrap.
+    let mut joined = r.motion;
+    crate::motion::seam::join_c1(&mut joined, n, LOOP_JOIN_FRAMES.min(bridge));
+    let motion = joined.slice(0..n + 1);
     let skeleton = Skeleton::rest();
     let (body, _) = encode_body_on_ground(&motion, &skeleton, Some(0.0));
     let details = encode_details(&motion);
