@@ -622,3 +622,44 @@ fn expression_shapes_become_animated_morph_weights() {
         }
     }
 }
+
+/// A 4 s walk loop on the shipped weights (`docs/scenes/loop_walk.scene.json`), exported
+/// as GLB, chained three times in Blender by scripts/blender_loop_chain.py: the first and
+/// last keys hold the same pose, the cycles meet, and no joint pops at the joins.
+#[test]
+fn a_walk_loop_chains_three_times_in_blender_without_a_pop() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/scenes/loop_walk.scene.json");
+    let glb = dir.path().join("loop.glb");
+    let out = Command::new(env!("CARGO_BIN_EXE_moco"))
+        .arg("generate")
+        .arg(&scene)
+        .arg("--out")
+        .arg(&glb)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/blender_loop_chain.py");
+    let json = dir.path().join("chain.json");
+    let out = Command::new("blender")
+        .args(["-b", "--factory-startup", "--python-exit-code", "1", "--python"])
+        .arg(&script)
+        .arg("--")
+        .arg(&glb)
+        .arg(&json)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success() && stdout.contains("BLENDER_LOOP {"),
+        "blender loop check failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    eprintln!("{r}");
+    assert_eq!(r["keys"], 121);
+    assert!(r["first_last_key_max_diff"].as_f64().unwrap() < 1e-5);
+    let join = r["join_max_accel_m_per_frame2"].as_f64().unwrap();
+    let inside = r["inside_p99_accel_m_per_frame2"].as_f64().unwrap();
+    assert!(join < inside, "{join} vs {inside}");
+}
