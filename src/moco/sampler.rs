@@ -964,10 +964,10 @@ fn finish(
 ) -> Result<Generated, MocoError> {
     t2m.stats.denormalize(&mut body);
     let mut motion = decode_body(&body, FEATURE_FPS, control.placement);
+    // Planted feet, keys and targets act on the skeleton's rotations; the features are
+    // re-read from the result (with or without them) so metrics see what is exported.
+    let skeleton = Skeleton::rest();
     if control.edits_result() {
-        // Planted feet, keys and targets act on the skeleton's rotations; the features
-        // are re-read from the result so metrics see what is exported.
-        let skeleton = Skeleton::rest();
         let cleanup = control.finish(&mut motion, &skeleton, &|i| scene.conditions[i].label(i))?;
         if let Some(r) = cleanup {
             tracing::debug!(
@@ -976,8 +976,8 @@ fn finish(
                 r.max_pelvis_drop_m
             );
         }
-        body = encode_body_on_ground(&motion, &skeleton, Some(0.0)).0;
     }
+    body = encode_body_on_ground(&motion, &skeleton, Some(0.0)).0;
     match s2d {
         Some(s2d) => {
             s2d.stats.denormalize(&mut details);

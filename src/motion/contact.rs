@@ -34,6 +34,10 @@ pub struct ContactSettings {
     /// The pelvis is lowered at most this much for a leg to reach its lock; beyond it
     /// the foot stops short (a crouch reads worse than a centimetre of slide).
     pub max_pelvis_drop_m: f32,
+    /// Cut-off of a zero-lag low-pass over the heel and toe tracks before their speeds
+    /// are taken (Hz; 0 = off): generated feet jitter by centimetres a frame while
+    /// planted, which reads as 1–3 m/s and would hide the plant.
+    pub speed_smoothing_hz: f32,
     /// Contacts shorter than this many frames are dropped (a swing foot brushing the floor).
     pub min_frames: usize,
     /// Gaps of at most this many frames between two contacts, with the joint low
@@ -55,6 +59,7 @@ impl Default for ContactSettings {
             swing_clearance_m: 0.07,
             target_smoothing_hz: 6.0,
             max_pelvis_drop_m: 0.03,
+            speed_smoothing_hz: 2.0,
             min_frames: 3,
             max_gap_frames: 2,
             blend_frames: 4,
@@ -162,7 +167,11 @@ pub fn detect_contacts(motion: &Motion, skeleton: &Skeleton, s: &ContactSettings
         .collect();
     let speeds: Vec<Vec<f32>> = [HEELS[0], HEELS[1], TOES[0], TOES[1]]
         .iter()
-        .map(|&j| speed_of(&|f| poses[f].positions[j]))
+        .map(|&j| {
+            let mut rows: Vec<f32> = poses.iter().flat_map(|p| p.positions[j].to_array()).collect();
+            crate::motion::filter::lowpass_zero_lag(&mut rows, 3, 0..2, s.speed_smoothing_hz, motion.fps);
+            speed_of(&|f| Vec3::from_slice(&rows[f * 3..f * 3 + 3]))
+        })
         .collect();
     // A foot's speed: the slower of its heel and toe (one of them rests while it rolls).
     let foot_speed: Vec<Vec<f32>> = (0..2)
