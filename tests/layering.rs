@@ -10,6 +10,7 @@ const LAYERS: &[&[&str]] = &[
     &["body"],
     &["motion"],
     &["encode"],
+    &["dataset"],
     &["model"],
     &["moco"],
     &["project"],

@@ -288,7 +288,7 @@ pub enum BenchCommand {
 #[derive(Subcommand, Debug)]
 pub enum DatasetCommand {
     /// Read the shared archives and write training shards.
-    Build(crate::motion::dataset::BuildArgs),
+    Build(crate::dataset::BuildArgs),
 }
 
 /// Loads a motion file onto our skeleton, by extension.
@@ -403,7 +403,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Some(Command::Dataset {
             command: DatasetCommand::Build(args),
         }) => {
-            let summary = crate::motion::dataset::build(&args)?;
+            let summary = crate::dataset::build(&args)?;
             println!("{}", summary.report());
             Ok(())
         }

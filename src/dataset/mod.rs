@@ -1,0 +1,367 @@
+//! `moco dataset build`: the shared archives → training shards (safetensors, read back by
+//! `motion::dataset::Shard`).
+//!
+//! Clips are split into train/validation by clip name, never by window; the single BEAT2
+//! speech clip is split by time into two non-overlapping segments. Above `encode/`, so the
+//! speech is read by the same audio reader as the editor's and the sampler's.
+
+pub mod clips;
+pub mod labels;
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use rayon::prelude::*;
+use safetensors::tensor::{Dtype, TensorView};
+use serde::{Deserialize, Serialize};
+
+use crate::body::Skeleton;
+use crate::motion::dataset::{default_cache, peak_memory_mib, window_starts, AUDIO_RATE, SAMPLES_PER_FRAME};
+use crate::motion::features::{BODY_DIM, DETAIL_DIM, FEATURE_FPS, FEATURE_LAYOUT_VERSION};
+use crate::motion::stats::{f32_bytes, FeatureStats, StatsAccumulator};
+use crate::motion::MotionError;
+use clips::{collect_files, process, unpack_once, Processed, RawClip};
+use labels::{bandai_captions, bandai_labels, cmu_captions, is_val, read_cmu_descriptions};
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct BuildArgs {
+    /// The shared data folder (with bandai/, cmu/, beat2/).
+    #[arg(long, default_value = "../shared/data")]
+    pub data: PathBuf,
+    /// Where the archives are unpacked (default: ~/.cache/moco-studio).
+    #[arg(long)]
+    pub cache: Option<PathBuf>,
+    /// Output folder for the shards (default: CACHE/shards).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Longest training window, in frames at 20 fps.
+    #[arg(long, default_value_t = 120)]
+    pub window_frames: usize,
+    /// Step between windows of clips longer than a window.
+    #[arg(long, default_value_t = 40)]
+    pub stride_frames: usize,
+    /// Shortest clip kept, in frames.
+    #[arg(long, default_value_t = 20)]
+    pub min_frames: usize,
+    /// Share of clips held out for validation.
+    #[arg(long, default_value_t = 0.1)]
+    pub val_fraction: f32,
+    /// Do not add left/right mirrored copies.
+    #[arg(long)]
+    pub no_mirror: bool,
+    /// Use at most this many clips per source (quick runs).
+    #[arg(long)]
+    pub limit: Option<usize>,
+}
+
+/// What `moco dataset build` did.
+#[derive(Clone, Debug, Serialize, Deserialize, Default)]
+pub struct BuildSummary {
+    pub clips_per_source: BTreeMap<String, usize>,
+    pub minutes_per_source: BTreeMap<String, f32>,
+    pub windows_per_label: BTreeMap<String, usize>,
+    pub train_windows: usize,
+    pub val_windows: usize,
+    pub skipped: Vec<String>,
+    pub shards: Vec<String>,
+    pub wall_secs: f32,
+    pub peak_memory_mib: f32,
+}
+
+impl BuildSummary {
+    pub fn report(&self) -> String {
+        let mut s = String::from("dataset built\n");
+        for (src, n) in &self.clips_per_source {
+            s += &format!(
+                "  {src}: {n} clips, {:.1} min\n",
+                self.minutes_per_source.get(src).copied().unwrap_or(0.0)
+            );
+        }
+        s += &format!(
+            "  windows: {} train, {} validation\n",
+            self.train_windows, self.val_windows
+        );
+        s += "  windows per label (mirrored included):\n";
+        for (l, n) in &self.windows_per_label {
+            s += &format!("    {l}: {n}\n");
+        }
+        if !self.skipped.is_empty() {
+            s += &format!("  skipped {} files:\n", self.skipped.len());
+            for k in &self.skipped {
+                s += &format!("    {k}\n");
+            }
+        }
+        s += &format!("  shards: {}\n", self.shards.join(", "));
+        s += &format!(
+            "  wall time {:.1} s, peak memory {:.0} MiB",
+            self.wall_secs, self.peak_memory_mib
+        );
+        s
+    }
+}
+
+/// Builds the dataset.
+pub fn build(args: &BuildArgs) -> Result<BuildSummary, MotionError> {
+    let started = Instant::now();
+    let skeleton = Skeleton::rest();
+    let cache = args.cache.clone().unwrap_or_else(default_cache);
+    let out_dir = args.out.clone().unwrap_or_else(|| cache.join("shards"));
+    std::fs::create_dir_all(&out_dir).map_err(|e| MotionError::io(&out_dir, e))?;
+    let mut summary = BuildSummary::default();
+    let mirror = !args.no_mirror;
+
+    // Bandai.
+    let bandai_archive = args.data.join("bandai/bandai-namco-research-motiondataset.tar.xz");
+    let mut bandai_files = Vec::new();
+    if bandai_archive.exists() {
+        unpack_once(&bandai_archive, &cache.join("bandai"))?;
+        collect_files(&cache.join("bandai"), "bvh", &mut bandai_files);
+    } else {
+        summary.skipped.push(format!("{}: not found", bandai_archive.display()));
+    }
+    if let Some(l) = args.limit {
+        bandai_files.truncate(l);
+    }
+    // CMU.
+    let cmu_archive = args.data.join("cmu/cmu-bvh-sample.tar.xz");
+    let mut cmu_files = Vec::new();
+    if cmu_archive.exists() {
+        unpack_once(&cmu_archive, &cache.join("cmu"))?;
+        collect_files(&cache.join("cmu"), "bvh", &mut cmu_files);
+    } else {
+        summary.skipped.push(format!("{}: not found", cmu_archive.display()));
+    }
+    if let Some(l) = args.limit {
+        cmu_files.truncate(l);
+    }
+    let cmu_desc = read_cmu_descriptions(&args.data.join("cmu/cmu_data.csv"));
+
+    let bvh_jobs: Vec<(PathBuf, &'static str)> = bandai_files
+        .iter()
+        .map(|p| (p.clone(), "bandai"))
+        .chain(cmu_files.iter().map(|p| (p.clone(), "cmu")))
+        .collect();
+    let results: Vec<Result<Vec<Processed>, String>> = bvh_jobs
+        .par_iter()
+        .map(|(path, source)| {
+            let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("").to_string();
+            let motion = crate::motion::retarget::load_bvh_motion(path, &skeleton).map_err(|e| e.to_string())?;
+            if (motion.duration_secs() * FEATURE_FPS) < args.min_frames as f32 {
+                return Err(format!("{}: shorter than {} frames", path.display(), args.min_frames));
+            }
+            let (label, captions) = if *source == "bandai" {
+                let (content, style) = bandai_labels(&stem)
+                    .ok_or_else(|| format!("{}: file name has no content_style labels", path.display()))?;
+                (content.clone(), bandai_captions(&content, &style))
+            } else {
+                let desc = cmu_desc.get(&stem).cloned().unwrap_or_else(|| "a motion".into());
+                (desc.to_lowercase(), cmu_captions(&desc))
+            };
+            let val = is_val(&stem, args.val_fraction);
+            let raw = RawClip {
+                name: stem,
+                source,
+                label,
+                captions,
+                motion,
+                audio: None,
+                val,
+            };
+            Ok(process(raw, mirror, &skeleton))
+        })
+        .collect();
+    let mut clips: Vec<Processed> = Vec::new();
+    for r in results {
+        match r {
+            Ok(p) => clips.extend(p),
+            Err(e) => summary.skipped.push(e),
+        }
+    }
+    // BEAT2: speech + motion pairs; split by time (last 15 % held out).
+    let mut npz = Vec::new();
+    collect_files(&args.data.join("beat2"), "npz", &mut npz);
+    for path in npz {
+        let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("").to_string();
+        let wav_path = path.with_extension("wav");
+        let motion = match crate::motion::npz::load_beat2(&path, &skeleton) {
+            Ok(m) => m,
+            Err(e) => {
+                summary.skipped.push(e.to_string());
+                continue;
+            }
+        };
+        let audio = match crate::encode::audio::load_audio(&wav_path) {
+            Ok(a) => a.samples,
+            Err(e) => {
+                summary.skipped.push(e.to_string());
+                continue;
+            }
+        };
+        let frames = motion.frame_count();
+        let cut = ((frames as f32) * 0.85) as usize;
+        for (part, range, val) in [("train", 0..cut, false), ("val", cut..frames, true)] {
+            let seg = motion.slice(range.clone());
+            let t0 = range.start as f32 / motion.fps;
+            let a0 = (t0 * AUDIO_RATE as f32) as usize;
+            let seg_frames = ((seg.frame_count() - 1) as f32 * FEATURE_FPS / seg.fps) as usize + 1;
+            let mut a: Vec<f32> = audio
+                .iter()
+                .skip(a0)
+                .take(seg_frames * SAMPLES_PER_FRAME)
+                .copied()
+                .collect();
+            a.resize(seg_frames * SAMPLES_PER_FRAME, 0.0);
+            let captions = vec![
+                "a person talks, gesturing with the hands".into(),
+                "someone speaks and gestures".into(),
+            ];
+            let raw = RawClip {
+                name: format!("{stem}@{part}"),
+                source: "beat2",
+                label: "speech".into(),
+                captions,
+                motion: seg,
+                audio: Some(a),
+                val,
+            };
+            clips.extend(process(raw, mirror, &skeleton));
+        }
+    }
+
+    // Stats over the training frames; windows; shards.
+    // Body stats weigh each source equally: the speech clip moves joints (spine, hips)
+    // that the retargeted mocap barely does, and all body models share one normalisation.
+    let mut body_accs: BTreeMap<String, StatsAccumulator> = BTreeMap::new();
+    let mut detail_acc = StatsAccumulator::new(DETAIL_DIM);
+    for c in clips.iter().filter(|c| !c.val) {
+        body_accs
+            .entry(c.info.source.clone())
+            .or_insert_with(|| StatsAccumulator::new(BODY_DIM))
+            .add(&c.body);
+        if let Some(d) = &c.details {
+            detail_acc.add(d);
+        }
+    }
+    let body_stats = StatsAccumulator::balanced(&body_accs.values().collect::<Vec<_>>());
+    let detail_stats = detail_acc.finish();
+    FeatureStats::save_many(
+        &[("body_", &body_stats), ("details_", &detail_stats)],
+        &out_dir.join("stats.safetensors"),
+    )?;
+
+    for c in &clips {
+        if !c.info.mirrored {
+            *summary.clips_per_source.entry(c.info.source.clone()).or_default() += 1;
+            *summary.minutes_per_source.entry(c.info.source.clone()).or_default() +=
+                c.info.frames as f32 / FEATURE_FPS / 60.0;
+        }
+    }
+    let mut groups: BTreeMap<(String, bool), Vec<&Processed>> = BTreeMap::new();
+    for c in &clips {
+        groups.entry((c.info.source.clone(), c.val)).or_default().push(c);
+    }
+    for ((source, val), group) in groups {
+        let name = format!("{source}-{}.safetensors", if val { "val" } else { "train" });
+        let windows = write_shard(&out_dir.join(&name), &group, args)?;
+        for (label, n) in windows.1 {
+            *summary.windows_per_label.entry(label).or_default() += n;
+        }
+        if val {
+            summary.val_windows += windows.0;
+        } else {
+            summary.train_windows += windows.0;
+        }
+        summary.shards.push(name);
+    }
+    summary.wall_secs = started.elapsed().as_secs_f32();
+    summary.peak_memory_mib = peak_memory_mib();
+    let index = out_dir.join("index.json");
+    let json = serde_json::to_string_pretty(&summary)
+        .map_err(|e| MotionError::invalid(&index.display().to_string(), e.to_string()))?;
+    crate::fsio::write_atomic(&index, json.as_bytes())
+        .map_err(|e| MotionError::invalid(&index.display().to_string(), e.message))?;
+    Ok(summary)
+}
+
+/// Writes one shard; returns its window count and windows per label.
+fn write_shard(
+    path: &Path,
+    clips: &[&Processed],
+    args: &BuildArgs,
+) -> Result<(usize, BTreeMap<String, usize>), MotionError> {
+    let file = path.display().to_string();
+    let mut body = Vec::new();
+    let mut details = Vec::new();
+    let mut traj = Vec::new();
+    let mut audio = Vec::new();
+    let has_details = clips.iter().all(|c| c.details.is_some());
+    let has_audio = clips.iter().all(|c| c.audio.is_some());
+    let mut windows: Vec<i32> = Vec::new();
+    let mut infos = Vec::new();
+    let mut per_label: BTreeMap<String, usize> = BTreeMap::new();
+    let mut offset = 0usize;
+    for (ci, c) in clips.iter().enumerate() {
+        let mut info = c.info.clone();
+        info.frame_offset = offset;
+        body.extend_from_slice(&c.body);
+        traj.extend_from_slice(&c.trajectory);
+        if has_details {
+            details.extend_from_slice(c.details.as_deref().unwrap_or(&[]));
+        }
+        if has_audio {
+            audio.extend_from_slice(c.audio.as_deref().unwrap_or(&[]));
+        }
+        for (s, len) in window_starts(info.frames, args.window_frames, args.stride_frames) {
+            windows.extend([(offset + s) as i32, len as i32, ci as i32]);
+            *per_label.entry(info.label.clone()).or_default() += 1;
+        }
+        offset += info.frames;
+        infos.push(info);
+    }
+    let n_windows = windows.len() / 3;
+    let windows_bytes: Vec<u8> = windows.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let body_bytes = f32_bytes(&body);
+    let traj_bytes = f32_bytes(&traj);
+    let detail_bytes = f32_bytes(&details);
+    let audio_bytes = f32_bytes(&audio);
+    let bad = |e: safetensors::SafeTensorError| MotionError::invalid(&file, e.to_string());
+    let mut views: Vec<(String, TensorView)> = vec![
+        (
+            "body".into(),
+            TensorView::new(Dtype::F32, vec![offset, BODY_DIM], &body_bytes).map_err(bad)?,
+        ),
+        (
+            "trajectory".into(),
+            TensorView::new(Dtype::F32, vec![offset, 3], &traj_bytes).map_err(bad)?,
+        ),
+        (
+            "windows".into(),
+            TensorView::new(Dtype::I32, vec![n_windows, 3], &windows_bytes).map_err(bad)?,
+        ),
+    ];
+    if has_details {
+        views.push((
+            "details".into(),
+            TensorView::new(Dtype::F32, vec![offset, DETAIL_DIM], &detail_bytes).map_err(bad)?,
+        ));
+    }
+    if has_audio {
+        views.push((
+            "audio".into(),
+            TensorView::new(Dtype::F32, vec![offset * SAMPLES_PER_FRAME], &audio_bytes).map_err(bad)?,
+        ));
+    }
+    let mut meta = HashMap::new();
+    meta.insert("layout_version".to_string(), FEATURE_LAYOUT_VERSION.to_string());
+    meta.insert("fps".to_string(), FEATURE_FPS.to_string());
+    meta.insert("window_frames".to_string(), args.window_frames.to_string());
+    meta.insert("audio_rate".to_string(), AUDIO_RATE.to_string());
+    meta.insert(
+        "clips".to_string(),
+        serde_json::to_string(&infos).map_err(|e| MotionError::invalid(&file, e.to_string()))?,
+    );
+    let data = safetensors::serialize(views, Some(meta)).map_err(bad)?;
+    crate::fsio::write_atomic(path, &data).map_err(|e| MotionError::invalid(&path.display().to_string(), e.message))?;
+    Ok((n_windows, per_label))
+}
