@@ -13,8 +13,8 @@ use crate::body::BodyPart;
 use crate::encode::audio::load_audio;
 use crate::moco::sampler::{generate, Models};
 use crate::moco::scene::{ConditionKind, Scene, SceneCondition, Variant};
-use crate::moco::trajectory::{canonical_path, resample_path};
 use crate::motion::features::{body_part_dims, BODY_DIM};
+use crate::motion::path::{canonical_path, resample_path};
 
 /// Table 4: trajectory errors over `paths` random paths, with and without L-BFGS.
 pub fn eval_trajectory(models: &Path, paths: usize, steps: usize, seed: u64) -> Result<Value> {

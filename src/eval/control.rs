@@ -18,10 +18,10 @@ use crate::body::Skeleton;
 use crate::moco::keys::pose_of_frame;
 use crate::moco::sampler::{generate, Generated, Models};
 use crate::moco::scene::{ConditionKind, Effector, Scene, SceneCondition};
-use crate::moco::trajectory::{heading_of, resample_path};
 use crate::motion::contact::{plant_feet, ContactSettings};
 use crate::motion::features::{encode_body_on_ground, FEATURE_FPS};
 use crate::motion::ik::frame_pose;
+use crate::motion::path::{heading_of, resample_path};
 use crate::motion::Motion;
 
 /// The suites, in the order they run.

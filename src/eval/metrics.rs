@@ -225,7 +225,7 @@ pub struct TrajectoryErrors {
 
 /// Table 4's errors of body features (`frames × 205`, their root velocities integrated
 /// from the origin facing −Y) against a target path per frame in that same frame (as
-/// [`crate::moco::trajectory::canonical_path`] gives it). The heading is the integrated
+/// [`crate::motion::path::canonical_path`] gives it). The heading is the integrated
 /// yaw; the tangent at frame k is the direction from target k to k+1.
 pub fn trajectory_errors(body: &[f32], target: &[[f64; 2]]) -> TrajectoryErrors {
     let ours = crate::moco::sampler::root_path(body);

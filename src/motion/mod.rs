@@ -8,6 +8,7 @@ pub mod features;
 pub mod filter;
 pub mod ik;
 pub mod npz;
+pub mod path;
 pub mod retarget;
 pub mod stats;
 

@@ -4,7 +4,7 @@
 use glam::Vec2;
 
 use super::camera::Camera;
-use crate::moco::trajectory::resample_path;
+use crate::motion::path::resample_path;
 
 /// Spacing of drawn-path points, metres (about two steps per point at walking pace).
 pub const PATH_SPACING_M: f32 = 0.25;
