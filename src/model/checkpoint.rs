@@ -14,6 +14,10 @@ use super::ModelError;
 use crate::motion::features::FEATURE_LAYOUT_VERSION;
 use crate::motion::stats::FeatureStats;
 
+/// Trajectories are divided by this many metres before entering T2V: an input scaling
+/// the shipped T2V checkpoints were trained with, so training and sampling share it.
+pub const TRAJECTORY_SCALE: f32 = 2.0;
+
 /// What `config.json` holds.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct CheckpointMeta {

@@ -26,8 +26,8 @@ use crate::motion::dataset::{split_shards, CaptionIndex, Shard};
 use crate::motion::features::{body_layout, BODY_DIM, FEATURE_LAYOUT_VERSION};
 use crate::motion::stats::FeatureStats;
 
-/// Trajectories are divided by this many metres before entering T2V.
-pub const TRAJECTORY_SCALE: f32 = 2.0;
+// Kept here as a path too: the sampler names it `model::train::TRAJECTORY_SCALE`.
+pub use super::checkpoint::TRAJECTORY_SCALE;
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct TrainArgs {
