@@ -7,9 +7,8 @@ use std::sync::Arc;
 use super::editor::Editor;
 use crate::body::character::Character;
 use crate::body::JOINT_NAMES;
-use crate::export::gltf::GltfOptions;
-use crate::export::rig::{write_retargeted_glb, BoneMap, Rig};
-use crate::motion::Motion;
+use crate::export::rig::{BoneMap, Rig};
+use crate::export::take::{export_take, Loaded};
 use crate::project::{Command, ExportFormat, ExportSettings};
 
 /// The export window's own state (a loaded rig is not part of the document).
@@ -29,38 +28,6 @@ pub fn default_character(cache: &mut Option<Result<Arc<Character>, String>>) -> 
                 .map_err(|e| e.to_string())
         })
         .clone()
-}
-
-/// Writes `motion` to `path` as the settings say; the message names the file.
-pub fn export_take(
-    motion: &Motion,
-    settings: &ExportSettings,
-    character: Option<&Character>,
-    rig: Option<&Rig>,
-    path: &Path,
-) -> Result<(), String> {
-    let options = GltfOptions {
-        fps: settings.fps,
-        skeleton_only: settings.skeleton_only,
-        in_place: settings.in_place,
-        animation_name: path
-            .file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_else(|| "take".into()),
-    };
-    let character = if settings.skeleton_only { None } else { character };
-    match (settings.format, rig) {
-        (ExportFormat::Glb, Some(rig)) => {
-            let map = BoneMap {
-                version: 1,
-                bones: settings.bone_map.clone(),
-            };
-            write_retargeted_glb(path, rig, &map, motion, &options)
-        }
-        // By the file's extension, so fps and in-place apply to every format alike.
-        _ => crate::export::take::write_take(path, motion, character, &options).map(|_| ()),
-    }
-    .map_err(|e| e.to_string())
 }
 
 impl Editor {
@@ -86,12 +53,7 @@ impl Editor {
                 };
                 ui.label(format!("{} · {:.1} s", take.name, take.motion.duration_secs()));
                 ui.horizontal(|ui| {
-                    for f in [
-                        ExportFormat::Glb,
-                        ExportFormat::Gltf,
-                        ExportFormat::Bvh,
-                        ExportFormat::Npz,
-                    ] {
+                    for f in ExportFormat::ALL {
                         ui.selectable_value(&mut s.format, f, f.extension().to_uppercase());
                     }
                 });
@@ -102,7 +64,7 @@ impl Editor {
                             .labelled_by(l.id);
                     });
                 }
-                if matches!(s.format, ExportFormat::Glb | ExportFormat::Gltf) {
+                if s.format.has_mesh() {
                     ui.checkbox(&mut s.in_place, "In place (root motion removed)");
                     if s.rig.is_none() {
                         ui.checkbox(&mut s.skeleton_only, "Skeleton only (no mesh)");
@@ -235,42 +197,37 @@ impl Editor {
             return false;
         };
         let motion = take.motion.clone();
-        let s = self.doc.export.clone();
-        let rig = match &s.rig {
-            Some(p) if s.format == ExportFormat::Glb => {
-                let loaded = self
-                    .export_window
-                    .rig
-                    .as_ref()
-                    .filter(|(q, _)| q == p)
-                    .map(|(_, r)| r.clone());
-                match loaded
-                    .map(Ok)
-                    .unwrap_or_else(|| Rig::load(p).map(Arc::new).map_err(|e| e.to_string()))
-                {
-                    Ok(r) => Some(r),
-                    Err(e) => {
-                        self.error(e);
-                        return false;
-                    }
+        let mut s = self.doc.export.clone();
+        let format = ExportFormat::of_path(path).unwrap_or(s.format);
+        // The rig and the default human stay loaded between exports.
+        let rig = self
+            .export_window
+            .rig
+            .as_ref()
+            .filter(|(q, _)| Some(q.as_path()) == s.rig_for(format))
+            .map(|(_, r)| r.clone());
+        let character = if s.uses_default_human(format) {
+            match default_character(&mut self.character) {
+                Ok(c) => Some(c),
+                Err(e) => {
+                    self.error(format!("{e} — exporting the skeleton only"));
+                    s.skeleton_only = true;
+                    None
                 }
             }
-            _ => None,
+        } else {
+            None
         };
-        let character =
-            if matches!(s.format, ExportFormat::Glb | ExportFormat::Gltf) && !s.skeleton_only && rig.is_none() {
-                match default_character(&mut self.character) {
-                    Ok(c) => Some(c),
-                    Err(e) => {
-                        self.error(format!("{e} — exporting the skeleton only"));
-                        None
-                    }
-                }
-            } else {
-                None
-            };
-        match export_take(&motion, &s, character.as_deref(), rig.as_deref(), path) {
-            Ok(()) => {
+        let loaded = Loaded {
+            rig: rig.as_deref(),
+            character: character.as_deref(),
+        };
+        let name = path
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "take".into());
+        match export_take(path, &motion, &s, loaded, &name) {
+            Ok(_) => {
                 self.info(format!("exported {}", path.display()));
                 true
             }

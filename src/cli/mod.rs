@@ -8,6 +8,9 @@ use clap::{Parser, Subcommand};
 use crate::body::Skeleton;
 use crate::motion::Motion;
 
+/// The animation name in the CLI's glTF files (the clip name game engines show).
+const ANIMATION_NAME: &str = "take";
+
 #[derive(Parser, Debug)]
 #[command(
     name = "moco",
@@ -508,7 +511,7 @@ pub fn run(cli: Cli) -> Result<()> {
             }
             // Before the generation, not after it: a bad folder would waste the run.
             check_out("--out", &out)?;
-            crate::export::take::TakeFormat::from_path(&out)?;
+            crate::export::take::format_of(&out)?;
             if let Some(png) = &stick {
                 check_out("--stick", png)?;
             }
@@ -552,8 +555,8 @@ pub fn run(cli: Cli) -> Result<()> {
                 _ => crate::moco::sampler::generate(&sc, &m, &mut progress, &cancel)?,
             };
             bar.finish_and_clear();
-            let opts = crate::export::gltf::GltfOptions::default();
-            crate::export::take::write_take_default_character(&out, &g.motion, &opts, &crate::resources::assets_dir())?;
+            let settings = crate::project::ExportSettings::default();
+            crate::export::take::export_take(&out, &g.motion, &settings, Default::default(), ANIMATION_NAME)?;
             if let Some(png) = stick {
                 crate::render::stick::render_stick_png(&g.motion, &skeleton, 8, &png)
                     .with_context(|| format!("writing {}", png.display()))?;
@@ -692,47 +695,34 @@ pub fn run(cli: Cli) -> Result<()> {
                 check_out("--save-bone-map", p)?;
             }
             let m = load_motion(&input, &skeleton)?;
-            let opts = crate::export::gltf::GltfOptions {
+            let format = crate::export::take::format_of(&out)?;
+            if rig.is_some() && format != crate::project::ExportFormat::Glb {
+                bail!("{}: a retargeted rig is written as .glb", out.display());
+            }
+            let settings = crate::project::ExportSettings {
+                format,
                 fps,
                 skeleton_only,
                 in_place,
+                bone_map: match &bone_map {
+                    Some(p) => crate::export::rig::BoneMap::load(p)?.bones,
+                    None => Default::default(),
+                },
+                rig: rig.clone(),
                 ..Default::default()
             };
-            match rig {
-                Some(rig_path) => {
-                    use crate::export::rig::{BoneMap, Rig};
-                    if !out.extension().is_some_and(|e| e.eq_ignore_ascii_case("glb")) {
-                        bail!("{}: a retargeted rig is written as .glb", out.display());
-                    }
-                    let r = Rig::load(&rig_path)?;
-                    let map = match &bone_map {
-                        Some(p) => {
-                            let map = BoneMap::load(p)?;
-                            map.check(&r, &p.display().to_string())?;
-                            map
-                        }
-                        None => BoneMap::auto(&r)?,
-                    };
-                    if let Some(p) = &save_bone_map {
-                        map.save(p)?;
-                    }
-                    crate::export::rig::write_retargeted_glb(&out, &r, &map, &m, &opts)?;
-                    println!(
-                        "{}: {} of 55 joints drive bones of {} (unmapped: {})",
-                        input.display(),
-                        map.bones.len(),
-                        rig_path.display(),
-                        map.unmapped().join(", ")
-                    );
+            let done = crate::export::take::export_take(&out, &m, &settings, Default::default(), ANIMATION_NAME)?;
+            if let (Some(map), Some(rig_path)) = (&done.bone_map, &rig) {
+                if let Some(p) = &save_bone_map {
+                    map.save(p)?;
                 }
-                None => {
-                    crate::export::take::write_take_default_character(
-                        &out,
-                        &m,
-                        &opts,
-                        &crate::resources::assets_dir(),
-                    )?;
-                }
+                println!(
+                    "{}: {} of 55 joints drive bones of {} (unmapped: {})",
+                    input.display(),
+                    map.bones.len(),
+                    rig_path.display(),
+                    map.unmapped().join(", ")
+                );
             }
             println!(
                 "{}: {} frames at {} fps → {} at {fps} fps",

@@ -1,71 +1,23 @@
-//! One entry point for writing a take in any of the formats we export, picked by the
-//! file extension (the CLI's `--out` and the editor's File → Export use it).
+//! One entry point for exporting a take, [`export_take`]: the CLI's `generate` and
+//! `export` and the editor's File → Export all call it, so format choice, rig loading and
+//! bone-map checking happen in one place.
 
 use std::path::Path;
 
 use super::gltf::{BufferPlacement, GltfOptions};
+use super::rig::{BoneMap, Rig};
 use super::ExportError;
 use crate::body::character::Character;
 use crate::body::Skeleton;
 use crate::motion::Motion;
+use crate::project::{ExportFormat, ExportSettings};
 
-/// The formats a take can be written in.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum TakeFormat {
-    /// Binary glTF: skeleton, skinned character, animation in one file.
-    Glb,
-    /// glTF JSON with its buffer in a `.bin` beside it (named by its content hash).
-    Gltf,
-    /// BVH on our skeleton (Y up, centimetres).
-    Bvh,
-    /// SMPL-X parameters (`poses`, `trans`, `expressions`), Y up.
-    Npz,
-}
-
-impl TakeFormat {
-    /// All formats, in menu order.
-    pub const ALL: [TakeFormat; 4] = [TakeFormat::Glb, TakeFormat::Gltf, TakeFormat::Bvh, TakeFormat::Npz];
-
-    /// The file extension, without the dot.
-    pub fn extension(self) -> &'static str {
-        match self {
-            TakeFormat::Glb => "glb",
-            TakeFormat::Gltf => "gltf",
-            TakeFormat::Bvh => "bvh",
-            TakeFormat::Npz => "npz",
-        }
-    }
-
-    /// A short description for file dialogs.
-    pub fn description(self) -> &'static str {
-        match self {
-            TakeFormat::Glb => "glTF binary (character + animation)",
-            TakeFormat::Gltf => "glTF with .bin (character + animation)",
-            TakeFormat::Bvh => "BVH motion capture",
-            TakeFormat::Npz => "SMPL-X parameters (.npz)",
-        }
-    }
-
-    /// Whether the format carries a mesh (the others are skeleton motion only).
-    pub fn has_mesh(self) -> bool {
-        matches!(self, TakeFormat::Glb | TakeFormat::Gltf)
-    }
-
-    /// The format of an output path, from its extension.
-    pub fn from_path(path: &Path) -> Result<TakeFormat, ExportError> {
-        let ext = path
-            .extension()
-            .and_then(|e| e.to_str())
-            .unwrap_or("")
-            .to_ascii_lowercase();
-        TakeFormat::ALL
-            .into_iter()
-            .find(|f| f.extension() == ext)
-            .ok_or_else(|| ExportError::Invalid {
-                path: path.display().to_string(),
-                message: "unknown output type; write .glb, .gltf, .bvh or .npz".into(),
-            })
-    }
+/// The format of an output path, from its extension.
+pub fn format_of(path: &Path) -> Result<ExportFormat, ExportError> {
+    ExportFormat::of_path(path).ok_or_else(|| ExportError::Invalid {
+        path: path.display().to_string(),
+        message: "unknown output type; write .glb, .gltf, .bvh or .npz".into(),
+    })
 }
 
 /// Writes `motion` to `path` in the format its extension names, at `options.fps`
@@ -77,14 +29,14 @@ pub fn write_take(
     motion: &Motion,
     character: Option<&Character>,
     options: &GltfOptions,
-) -> Result<TakeFormat, ExportError> {
-    let format = TakeFormat::from_path(path)?;
+) -> Result<ExportFormat, ExportError> {
+    let format = format_of(path)?;
     match format {
-        TakeFormat::Glb => super::gltf::write_glb(path, motion, character, options)?,
-        TakeFormat::Gltf => super::gltf::write_gltf(path, motion, character, options, BufferPlacement::Paired)?,
-        TakeFormat::Bvh | TakeFormat::Npz => {
+        ExportFormat::Glb => super::gltf::write_glb(path, motion, character, options)?,
+        ExportFormat::Gltf => super::gltf::write_gltf(path, motion, character, options, BufferPlacement::Paired)?,
+        ExportFormat::Bvh | ExportFormat::Npz => {
             let take = super::gltf::prepared_take(motion, options.fps, options.in_place, &path.display().to_string())?;
-            if format == TakeFormat::Bvh {
+            if format == ExportFormat::Bvh {
                 let skeleton = character.map(|c| c.skeleton.clone()).unwrap_or_else(Skeleton::rest);
                 super::bvh::write_bvh(&take, &skeleton, options.fps, path)?;
             } else {
@@ -95,23 +47,89 @@ pub fn write_take(
     Ok(format)
 }
 
-/// [`write_take`] with MOCO Studio's default human (the CC0 MakeHuman mesh under
-/// `assets_dir`, installed by scripts/setup) in glTF files; BVH, NPZ and skeleton-only
-/// glTF do not need it and do not load it.
-pub fn write_take_default_character(
+/// What the caller already holds for an export (the editor keeps both between exports);
+/// what is None is loaded by [`export_take`] when the export needs it.
+#[derive(Clone, Copy, Default)]
+pub struct Loaded<'a> {
+    /// The rig read from `settings.rig`.
+    pub rig: Option<&'a Rig>,
+    /// MOCO Studio's default human.
+    pub character: Option<&'a Character>,
+}
+
+/// What [`export_take`] wrote.
+#[derive(Clone, Debug)]
+pub struct Exported {
+    pub format: ExportFormat,
+    /// The bone map that drove the user's rig (None when no rig was animated).
+    pub bone_map: Option<BoneMap>,
+}
+
+/// The bone map of `settings` for `rig`, checked against it; bones matched by name when
+/// the settings name none.
+pub fn bone_map_for(settings: &ExportSettings, rig: &Rig) -> Result<BoneMap, ExportError> {
+    if settings.bone_map.is_empty() {
+        return BoneMap::auto(rig);
+    }
+    let map = BoneMap {
+        version: 1,
+        bones: settings.bone_map.clone(),
+    };
+    map.check(rig, &format!("the bone map for {}", rig.path))?;
+    Ok(map)
+}
+
+/// Writes `motion` to `path` as `settings` say, in the format of the path's extension,
+/// resampled to `settings.fps`, the clip named `animation_name`:
+/// - a `.glb` with `settings.rig` is that rig animated through [`bone_map_for`];
+/// - other glTF carries the default human (from the data root's assets) unless
+///   `settings.skeleton_only`;
+/// - BVH and npz are our skeleton's motion.
+pub fn export_take(
     path: &Path,
     motion: &Motion,
-    options: &GltfOptions,
-    assets_dir: &Path,
-) -> Result<TakeFormat, ExportError> {
-    let format = TakeFormat::from_path(path)?;
-    let character = if format.has_mesh() && !options.skeleton_only {
-        Some(Character::default_human(assets_dir).map_err(|e| ExportError::Invalid {
-            path: path.display().to_string(),
-            message: format!("cannot load the default character: {e}"),
-        })?)
-    } else {
-        None
+    settings: &ExportSettings,
+    loaded: Loaded<'_>,
+    animation_name: &str,
+) -> Result<Exported, ExportError> {
+    let invalid = |message: String| ExportError::Invalid {
+        path: path.display().to_string(),
+        message,
     };
-    write_take(path, motion, character.as_ref(), options)
+    settings.validate().map_err(invalid)?;
+    let format = format_of(path)?;
+    let options = GltfOptions {
+        fps: settings.fps,
+        skeleton_only: settings.skeleton_only,
+        in_place: settings.in_place,
+        animation_name: animation_name.to_string(),
+    };
+    if let Some(rig_path) = settings.rig_for(format) {
+        let read;
+        let rig = match loaded.rig {
+            Some(r) => r,
+            None => {
+                read = Rig::load(rig_path)?;
+                &read
+            }
+        };
+        let map = bone_map_for(settings, rig)?;
+        super::rig::write_retargeted_glb(path, rig, &map, motion, &options)?;
+        return Ok(Exported {
+            format,
+            bone_map: Some(map),
+        });
+    }
+    let read;
+    let character = match loaded.character {
+        _ if !settings.uses_default_human(format) => None,
+        Some(c) => Some(c),
+        None => {
+            read = Character::default_human(&crate::resources::assets_dir())
+                .map_err(|e| invalid(format!("cannot load the default character: {e}")))?;
+            Some(&read)
+        }
+    };
+    write_take(path, motion, character, &options)?;
+    Ok(Exported { format, bone_map: None })
 }

@@ -8,6 +8,7 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
+pub use super::export_settings::{ExportFormat, ExportSettings};
 use crate::body::BodyPart;
 use crate::moco::scene::{CfgWeights, ConditionKind, Scene, SceneCondition, StepRule, Transition, Variant};
 use crate::motion::Motion;
@@ -327,67 +328,6 @@ impl Settings {
             smoothing_hz: s.smoothing_hz,
             foot_cleanup: s.foot_cleanup,
             looped: s.looped,
-        }
-    }
-}
-
-/// File format of an export.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ExportFormat {
-    #[default]
-    Glb,
-    Gltf,
-    Bvh,
-    Npz,
-}
-
-impl ExportFormat {
-    pub fn extension(self) -> &'static str {
-        match self {
-            ExportFormat::Glb => "glb",
-            ExportFormat::Gltf => "gltf",
-            ExportFormat::Bvh => "bvh",
-            ExportFormat::Npz => "npz",
-        }
-    }
-}
-
-/// How the take is exported, kept with the project so the next export repeats it.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
-pub struct ExportSettings {
-    pub format: ExportFormat,
-    pub fps: f32,
-    pub skeleton_only: bool,
-    pub in_place: bool,
-    /// The user's own skinned .glb to animate instead of the default human.
-    pub rig: Option<PathBuf>,
-    /// Our joint name → the rig's bone name (edited in the export window).
-    pub bone_map: std::collections::BTreeMap<String, String>,
-}
-
-impl ExportSettings {
-    pub fn validate(&self) -> Result<(), String> {
-        crate::limits::check_range(
-            "export.fps",
-            self.fps,
-            crate::limits::MIN_FPS,
-            crate::limits::MAX_FPS,
-            "fps",
-        )
-    }
-}
-
-impl Default for ExportSettings {
-    fn default() -> Self {
-        ExportSettings {
-            format: ExportFormat::Glb,
-            fps: 30.0,
-            skeleton_only: false,
-            in_place: false,
-            rig: None,
-            bone_map: Default::default(),
         }
     }
 }

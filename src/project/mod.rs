@@ -3,13 +3,13 @@
 
 pub mod command;
 pub mod document;
+pub mod export_settings;
 pub mod file;
 pub mod merge;
 
 pub use command::{Command, Edge, History};
-pub use document::{
-    Clip, ClipContent, ClipId, ExportFormat, ExportSettings, Project, Settings, Take, TakeId, Track, TrackId, TrackKind,
-};
+pub use document::{Clip, ClipContent, ClipId, Project, Settings, Take, TakeId, Track, TrackId, TrackKind};
+pub use export_settings::{ExportFormat, ExportSettings};
 pub use merge::MergeKey;
 
 /// Errors of editing and of project files; file errors name the file (and line).
