@@ -2,13 +2,18 @@
 //! background MOCO worker and playback with sound. The UI turns input into commands of
 //! `project`; nothing here edits the document directly.
 
+pub mod commands;
 pub mod editor;
 pub mod export_ui;
+pub mod inspector_ui;
+pub mod menu_ui;
 pub mod panels;
 pub mod playback;
 pub mod plots;
 pub mod preview;
+pub mod status_ui;
 pub mod timeline;
+pub mod toolbar_ui;
 pub mod viewport;
 pub mod worker;
 
