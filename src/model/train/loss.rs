@@ -1,0 +1,233 @@
+//! Batches on the device, the diffusion loss (x̂0 MSE plus the velocity term) and the
+//! validation loss at fixed noise.
+
+use std::path::Path;
+
+use candle_core::{Device, Tensor};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+use super::default_sources;
+use super::set::{dims_of, Example, TrainSet};
+use crate::encode::text::TextEncoder;
+use crate::encode::vad::SileroVad;
+use crate::model::denoiser::{masked_mse, Denoiser, ModelKind};
+use crate::model::diffusion::Schedule;
+use crate::model::ModelError;
+use crate::motion::stats::FeatureStats;
+
+/// A padded batch on the device.
+pub struct TensorBatch {
+    pub x0: Tensor,
+    pub cond: Tensor,
+    pub mask: Tensor,
+    pub keep: Tensor,
+}
+
+pub(super) fn collate(
+    examples: &[Example],
+    input_dim: usize,
+    cond_dim: usize,
+    token_cond: bool,
+    keep: &[f32],
+    dev: &Device,
+) -> candle_core::Result<TensorBatch> {
+    let b = examples.len();
+    let t = examples.iter().map(|e| e.len).max().unwrap_or(1);
+    let mut x = vec![0.0f32; b * t * input_dim];
+    let mut mask = vec![0.0f32; b * t];
+    let mut cond = vec![0.0f32; if token_cond { b * cond_dim } else { b * t * cond_dim }];
+    for (i, e) in examples.iter().enumerate() {
+        x[i * t * input_dim..i * t * input_dim + e.len * input_dim].copy_from_slice(&e.x0);
+        mask[i * t..i * t + e.len].fill(1.0);
+        if token_cond {
+            cond[i * cond_dim..(i + 1) * cond_dim].copy_from_slice(&e.cond);
+        } else {
+            cond[i * t * cond_dim..i * t * cond_dim + e.len * cond_dim].copy_from_slice(&e.cond);
+        }
+    }
+    let cond = if token_cond {
+        Tensor::from_vec(cond, (b, cond_dim), dev)?
+    } else {
+        Tensor::from_vec(cond, (b, t, cond_dim), dev)?
+    };
+    Ok(TensorBatch {
+        x0: Tensor::from_vec(x, (b, t, input_dim), dev)?,
+        cond,
+        mask: Tensor::from_vec(mask, (b, t), dev)?,
+        keep: Tensor::from_vec(keep.to_vec(), b, dev)?,
+    })
+}
+
+pub(super) fn randn(shape: &[usize], rng: &mut ChaCha8Rng, dev: &Device) -> candle_core::Result<Tensor> {
+    let n: usize = shape.iter().product();
+    let v: Vec<f32> = (0..n).map(|_| StandardNormal.sample(rng)).collect();
+    Tensor::from_vec(v, shape, dev)
+}
+
+/// One diffusion training loss: noise a batch at random levels and score x̂0. Returns
+/// the plain x̂0 loss and, when `velocity_weight > 0`, the velocity loss (both masked
+/// means per feature); the caller optimises `plain + velocity_weight · velocity`.
+pub(super) fn diffusion_loss(
+    model: &Denoiser,
+    sched: &Schedule,
+    batch: &TensorBatch,
+    ts: &[usize],
+    rng: &mut ChaCha8Rng,
+    train: bool,
+    velocity_weight: f64,
+) -> candle_core::Result<(Tensor, Option<Tensor>)> {
+    let noise = randn(batch.x0.dims(), rng, batch.x0.device())?;
+    let x_t = sched.q_sample(&batch.x0, ts, &noise)?;
+    let timesteps: Vec<u32> = ts.iter().map(|&t| t as u32).collect();
+    let pred = model.predict(&x_t, &timesteps, &batch.mask, &batch.cond, &batch.keep, train)?;
+    let plain = masked_mse(&pred, &batch.x0, &batch.mask)?;
+    if velocity_weight <= 0.0 {
+        return Ok((plain, None));
+    }
+    Ok((plain, Some(velocity_mse(&pred, &batch.x0, &batch.mask)?)))
+}
+
+/// Squared error of the frame-to-frame differences of `pred` and `target`
+/// (`batch × frames × dim`), over pairs of frames that are both real.
+pub(super) fn velocity_mse(pred: &Tensor, target: &Tensor, frame_mask: &Tensor) -> candle_core::Result<Tensor> {
+    let n = pred.dim(1)?;
+    if n < 2 {
+        return pred.zeros_like()?.sum_all();
+    }
+    let diff = |x: &Tensor| -> candle_core::Result<Tensor> { x.narrow(1, 1, n - 1)? - x.narrow(1, 0, n - 1)? };
+    let m = frame_mask.to_dtype(candle_core::DType::F32)?;
+    let pair_mask = (m.narrow(1, 1, n - 1)? * m.narrow(1, 0, n - 1)?)?;
+    masked_mse(&diff(pred)?, &diff(target)?, &pair_mask)
+}
+
+/// The validation loss a training run reports (up to 256 held-out windows of the
+/// default sources, fixed noise levels and noise, batches of 32, windows ≤ 120 frames),
+/// for any model of `kind` with its normalisation `stats`: lets `moco eval val-loss`
+/// compare trained weights with a fresh initialisation on the same windows.
+///
+/// Returns the loss with each window's own condition and with the null condition: the
+/// gap is how much the model uses its condition (none at all when they are equal).
+pub fn validation_loss(model: &Denoiser, stats: &FeatureStats, data: &Path) -> Result<(f64, f64), ModelError> {
+    let kind = model.config.kind;
+    let (input_dim, cond_dim) = dims_of(kind);
+    let text = if kind == ModelKind::T2m {
+        Some(TextEncoder::load_default()?)
+    } else {
+        None
+    };
+    let vad = match kind {
+        ModelKind::S2g | ModelKind::S2d => SileroVad::load(&crate::encode::vad::default_weights()).ok(),
+        _ => None,
+    };
+    let set = TrainSet::load(
+        kind,
+        data,
+        &default_sources(kind),
+        "val",
+        stats,
+        text.as_ref(),
+        vad.as_ref(),
+    )?;
+    let sched = Schedule::cosine(model.config.diffusion_steps);
+    let token = model.config.cond_kind == crate::model::denoiser::CondKind::Token;
+    let shape = ValShape {
+        batch: 32,
+        max_frames: 120,
+        input_dim,
+        cond_dim,
+        token,
+    };
+    let with = validate(model, &sched, &set, &shape, 1.0, &Device::Cpu)?;
+    let without = validate(model, &sched, &set, &shape, 0.0, &Device::Cpu)?;
+    Ok((with, without))
+}
+
+/// Batch layout of a validation pass.
+pub(super) struct ValShape {
+    pub(super) batch: usize,
+    pub(super) max_frames: usize,
+    pub(super) input_dim: usize,
+    pub(super) cond_dim: usize,
+    pub(super) token: bool,
+}
+
+/// Loss on up to 256 validation windows at fixed noise levels and noise (seed 1234),
+/// with the condition kept (`keep` 1) or replaced by the null embedding (0).
+pub(super) fn validate(
+    model: &Denoiser,
+    sched: &Schedule,
+    set: &TrainSet,
+    shape: &ValShape,
+    keep: f32,
+    dev: &Device,
+) -> Result<f64, ModelError> {
+    let ValShape {
+        batch,
+        max_frames,
+        input_dim,
+        cond_dim,
+        token,
+    } = *shape;
+    let mut rng = ChaCha8Rng::seed_from_u64(1234);
+    let n = set.len().min(256);
+    let mut total = 0.0;
+    let mut count = 0;
+    for chunk in (0..n).collect::<Vec<_>>().chunks(batch) {
+        let examples: Vec<Example> = chunk
+            .iter()
+            .map(|&i| set.example(i * set.len() / n, max_frames, &mut rng))
+            .collect();
+        let keep = vec![keep; chunk.len()];
+        let batch = collate(&examples, input_dim, cond_dim, token, &keep, dev)?;
+        let ts: Vec<usize> = chunk.iter().map(|&i| (i * 37) % sched.len()).collect();
+        let (loss, _) = diffusion_loss(model, sched, &batch, &ts, &mut rng, false, 0.0)?;
+        total += loss.to_scalar::<f32>()? as f64 * chunk.len() as f64;
+        count += chunk.len();
+    }
+    Ok(total / count.max(1) as f64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A smooth target, and two predictions with the same plain error: an offset and
+    /// alternating frame noise. Only the noise costs velocity loss, and the last
+    /// (padding) frame does not count.
+    #[test]
+    fn velocity_loss_sees_frame_noise_but_not_an_offset() {
+        let dev = Device::Cpu;
+        let frames = 6;
+        let target: Vec<f32> = (0..frames).map(|f| (f as f32 * 0.3).sin()).collect();
+        let offset: Vec<f32> = target.iter().map(|v| v + 0.1).collect();
+        let noisy: Vec<f32> = target
+            .iter()
+            .enumerate()
+            .map(|(f, v)| if f % 2 == 0 { v + 0.1 } else { v - 0.1 })
+            .collect();
+        let t = |v: &[f32]| Tensor::from_vec(v.to_vec(), (1, frames, 1), &dev).unwrap();
+        let mut mask = vec![1.0f32; frames];
+        mask[frames - 1] = 0.0;
+        let mask = Tensor::from_vec(mask, (1, frames), &dev).unwrap();
+        let loss = |p: &[f32]| {
+            (
+                masked_mse(&t(p), &t(&target), &mask)
+                    .unwrap()
+                    .to_scalar::<f32>()
+                    .unwrap(),
+                velocity_mse(&t(p), &t(&target), &mask)
+                    .unwrap()
+                    .to_scalar::<f32>()
+                    .unwrap(),
+            )
+        };
+        let (plain_offset, vel_offset) = loss(&offset);
+        let (plain_noisy, vel_noisy) = loss(&noisy);
+        assert!((plain_offset - plain_noisy).abs() < 1e-6 && (plain_offset - 0.01).abs() < 1e-6);
+        assert!(vel_offset.abs() < 1e-9, "{vel_offset}");
+        // Each real pair of frames differs by 0.2 from the target's step: 0.04.
+        assert!((vel_noisy - 0.04).abs() < 1e-6, "{vel_noisy}");
+    }
+}
