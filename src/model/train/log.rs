@@ -1,8 +1,10 @@
 //! The run's records: `loss.csv` (and its header upgrade), `train_state.json`'s progress
 //! and the `loss.png` curves.
 
+use std::io::Write;
 use std::path::Path;
 
+use super::TrainArgs;
 use crate::model::ModelError;
 
 pub(super) const CSV_HEADER: &str =
@@ -62,4 +64,104 @@ pub(super) fn write_plot(csv: &Path, png: &Path) {
     if let Err(e) = crate::model::plot::plot_png(&series, png) {
         tracing::warn!("cannot write {}: {e}", png.display());
     }
+}
+
+/// Opens `loss.csv` for appending: a new run writes the header, a resumed one brings an
+/// older header up to date.
+pub(super) fn open_csv(csv_path: &Path, step: usize) -> Result<std::fs::File, ModelError> {
+    let mut csv = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(csv_path)
+        .map_err(|e| ModelError::file(csv_path, e.to_string()))?;
+    if step > 0 {
+        upgrade_csv_header(csv_path)?;
+    }
+    if step == 0 {
+        writeln!(csv, "{CSV_HEADER}").map_err(|e| ModelError::file(csv_path, e.to_string()))?;
+    }
+    Ok(csv)
+}
+
+/// The terminal's progress bar (hidden with `--quiet`), at `step`.
+pub(super) fn progress_bar(args: &TrainArgs, step: usize) -> indicatif::ProgressBar {
+    let bar = if args.quiet {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::new(args.steps as u64)
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps {msg} [{elapsed_precise} < {eta_precise}]")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar.set_position(step as u64);
+    bar
+}
+
+/// Training losses summed since the last row of `loss.csv`.
+#[derive(Default)]
+pub(super) struct Running {
+    loss: f64,
+    velocity: f64,
+    n: usize,
+}
+
+impl Running {
+    pub(super) fn add(&mut self, loss: f64, velocity: f64) {
+        self.loss += loss;
+        self.velocity += velocity;
+        self.n += 1;
+    }
+
+    pub(super) fn mean_loss(&self) -> f64 {
+        self.loss / self.n as f64
+    }
+}
+
+/// What a row of `loss.csv` says besides the running losses.
+pub(super) struct Row {
+    pub(super) lr: f64,
+    pub(super) grad_norm: f64,
+    pub(super) val_loss: Option<f64>,
+    pub(super) val_null: Option<f64>,
+}
+
+/// Appends a row (the running means, then resets them), records the training loss in
+/// `state`, and with `--quiet` prints the validation rows.
+pub(super) fn write_row(
+    csv: &mut std::fs::File,
+    csv_path: &Path,
+    state: &mut TrainState,
+    running: &mut Running,
+    row: &Row,
+    quiet: bool,
+) -> Result<(), ModelError> {
+    let train_loss = running.loss / running.n.max(1) as f64;
+    let train_velocity = running.velocity / running.n.max(1) as f64;
+    state.last_train = Some(train_loss);
+    writeln!(
+        csv,
+        "{},{:.3},{:.6},{:.6},{},{:.4},{},{:.6}",
+        state.step,
+        state.minutes,
+        row.lr,
+        train_loss,
+        row.val_loss.map(|v| format!("{v:.6}")).unwrap_or_default(),
+        row.grad_norm,
+        row.val_null.map(|v| format!("{v:.6}")).unwrap_or_default(),
+        train_velocity,
+    )
+    .map_err(|e| ModelError::file(csv_path, e.to_string()))?;
+    if quiet && row.val_loss.is_some() {
+        eprintln!(
+            "step {} train {:.4} (velocity {:.4}) val {:.4} (null condition {:.4})",
+            state.step,
+            train_loss,
+            train_velocity,
+            row.val_loss.unwrap_or(f64::NAN),
+            row.val_null.unwrap_or(f64::NAN)
+        );
+    }
+    *running = Running::default();
+    Ok(())
 }

@@ -10,9 +10,7 @@ use rand_distr::{Distribution, StandardNormal};
 
 use super::default_sources;
 use super::set::{dims_of, Example, TrainSet};
-use crate::encode::text::TextEncoder;
-use crate::encode::vad::SileroVad;
-use crate::model::denoiser::{masked_mse, Denoiser, ModelKind};
+use crate::model::denoiser::{masked_mse, Denoiser};
 use crate::model::diffusion::Schedule;
 use crate::model::ModelError;
 use crate::motion::stats::FeatureStats;
@@ -112,15 +110,7 @@ pub(super) fn velocity_mse(pred: &Tensor, target: &Tensor, frame_mask: &Tensor) 
 pub fn validation_loss(model: &Denoiser, stats: &FeatureStats, data: &Path) -> Result<(f64, f64), ModelError> {
     let kind = model.config.kind;
     let (input_dim, cond_dim) = dims_of(kind);
-    let text = if kind == ModelKind::T2m {
-        Some(TextEncoder::load_default()?)
-    } else {
-        None
-    };
-    let vad = match kind {
-        ModelKind::S2g | ModelKind::S2d => SileroVad::load(&crate::encode::vad::default_weights()).ok(),
-        _ => None,
-    };
+    let (text, vad) = super::set::condition_encoders(kind)?;
     let set = TrainSet::load(
         kind,
         data,

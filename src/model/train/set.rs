@@ -271,6 +271,36 @@ pub fn dims_of(kind: ModelKind) -> (usize, usize) {
     }
 }
 
+/// The normalisation of what a `kind` model denoises: the dataset's statistics in
+/// `data`, restricted to its features.
+pub(super) fn motion_stats(kind: ModelKind, data: &Path) -> Result<FeatureStats, ModelError> {
+    let ds_stats_path = data.join("stats.safetensors");
+    let body = FeatureStats::load(&ds_stats_path, "body_", BODY_DIM)?;
+    Ok(match kind {
+        ModelKind::T2m | ModelKind::S2g => body,
+        ModelKind::T2v => FeatureStats {
+            mean: body.mean[body_layout::ROOT_MOTION].to_vec(),
+            std: body.std[body_layout::ROOT_MOTION].to_vec(),
+        },
+        ModelKind::S2d => FeatureStats::load(&ds_stats_path, "details_", crate::motion::features::DETAIL_DIM)?,
+    })
+}
+
+/// The encoders a `kind` model's conditions need: MiniLM for T2M, Silero VAD (when its
+/// weights load) for the speech models.
+pub(super) fn condition_encoders(kind: ModelKind) -> Result<(Option<TextEncoder>, Option<SileroVad>), ModelError> {
+    let text = if kind == ModelKind::T2m {
+        Some(TextEncoder::load_default()?)
+    } else {
+        None
+    };
+    let vad = match kind {
+        ModelKind::S2g | ModelKind::S2d => SileroVad::load(&crate::encode::vad::default_weights()).ok(),
+        _ => None,
+    };
+    Ok((text, vad))
+}
+
 #[cfg(test)]
 mod tests {
     use rand::SeedableRng;
