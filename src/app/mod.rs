@@ -2,9 +2,12 @@
 //! background MOCO worker and playback with sound. The UI turns input into commands of
 //! `project`; nothing here edits the document directly.
 
+pub mod clip_edit;
 pub mod commands;
 pub mod editor;
 pub mod export_ui;
+pub mod files;
+pub mod generation;
 pub mod inspector_ui;
 pub mod menu_ui;
 pub mod panels;
