@@ -3,6 +3,10 @@
 
 pub mod bench;
 pub mod camera;
+mod gpu_character;
+mod overlay;
+mod pipelines;
 pub mod scene;
 pub mod stick;
 pub mod stroke;
+mod targets;

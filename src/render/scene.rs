@@ -10,24 +10,26 @@
 //! offscreen keeps the renderer independent of the egui pass's MSAA and depth settings.
 
 use eframe::wgpu;
-use eframe::wgpu::util::DeviceExt;
 use glam::{Mat4, Vec2, Vec3};
 
 use super::camera::Camera;
-use crate::body::character::{Character, Surface};
+pub use super::gpu_character::clustered_indices;
+use super::gpu_character::{upload_character, GpuCharacter};
+use super::overlay::{path_triangles, OverlayVertex};
+use super::pipelines::{Globals, Pipelines, Uniforms};
+pub use super::targets::headless_device;
+use super::targets::Targets;
+use crate::body::character::Character;
 use crate::body::skeleton::joint_index;
 use crate::body::JOINT_COUNT;
 
 /// Format of the rendered image.
 pub const COLOR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
-const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
+pub(super) const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 /// Ghost poses drawn at most per frame.
 pub const MAX_GHOSTS: usize = 48;
 /// Floor size (half-width, metres) around the camera; the grid fades out towards it.
 const FLOOR_HALF_WIDTH_M: f32 = 30.0;
-/// Paths float this high over the floor so they win the depth test.
-const PATH_LIFT_M: f32 = 0.004;
-
 /// Errors of the renderer (no adapter, a failed readback).
 #[derive(Debug, thiserror::Error)]
 pub enum RenderError {
@@ -92,71 +94,13 @@ impl SceneFrame {
     }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Globals {
-    view_proj: [[f32; 4]; 4],
-    eye: [f32; 4],
-    key_dir: [f32; 4],
-    sky: [f32; 4],
-    ground: [f32; 4],
-    key_color: [f32; 4],
-    shadow_points: [[f32; 4]; 4],
-    floor: [f32; 4],
-}
-
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct MeshAttributes {
-    normal: [f32; 3],
-    joints: [u16; 4],
-    weights: [f32; 4],
-    color: [u8; 4],
-}
-
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct OverlayVertex {
-    position: [f32; 3],
-    color: [f32; 4],
-}
-
 /// Bytes of one pose in the shader (55 matrices + a tint).
-const POSE_BYTES: u64 = (JOINT_COUNT * 64 + 16) as u64;
+pub(super) const POSE_BYTES: u64 = (JOINT_COUNT * 64 + 16) as u64;
 /// Slots: the character and its ghosts.
-const POSE_SLOTS: u64 = 1 + MAX_GHOSTS as u64;
+pub(super) const POSE_SLOTS: u64 = 1 + MAX_GHOSTS as u64;
 
 /// Linear background colour (what the floor fades into).
 const BACKGROUND: [f64; 3] = [0.16, 0.17, 0.19];
-
-/// Albedo (sRGB bytes) of a surface.
-fn surface_color(surface: Surface) -> [u8; 4] {
-    match surface {
-        Surface::Skin => [198, 160, 138, 255],
-        Surface::Eye => [235, 235, 232, 255],
-    }
-}
-
-struct GpuCharacter {
-    positions: wgpu::Buffer,
-    attributes: wgpu::Buffer,
-    indices: wgpu::Buffer,
-    index_count: u32,
-    /// A coarser mesh for ghosts (vertex clustering): translucent onion skins do not
-    /// need full detail, and software rasterisers pay per triangle.
-    ghost_indices: wgpu::Buffer,
-    ghost_index_count: u32,
-    /// Expression coefficients last uploaded into `positions`.
-    uploaded_expressions: Vec<f32>,
-}
-
-struct Targets {
-    size: [u32; 2],
-    multisampled: Option<wgpu::TextureView>,
-    output: wgpu::Texture,
-    output_view: wgpu::TextureView,
-    depth: wgpu::TextureView,
-}
 
 /// GPU resources for drawing [`SceneFrame`]s of one character.
 pub struct SceneRenderer {
@@ -181,211 +125,8 @@ impl SceneRenderer {
     /// Builds pipelines and uploads `character`. `sample_count` is the MSAA level (1 or 4).
     pub fn new(device: &wgpu::Device, character: &Character, sample_count: u32) -> SceneRenderer {
         let sample_count = if sample_count >= 4 { 4 } else { 1 };
-        let globals_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("moco globals"),
-            entries: &[wgpu::BindGroupLayoutEntry {
-                binding: 0,
-                visibility: wgpu::ShaderStages::VERTEX_FRAGMENT,
-                ty: wgpu::BindingType::Buffer {
-                    ty: wgpu::BufferBindingType::Uniform,
-                    has_dynamic_offset: false,
-                    min_binding_size: wgpu::BufferSize::new(std::mem::size_of::<Globals>() as u64),
-                },
-                count: None,
-            }],
-        });
-        let pose_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("moco pose"),
-            entries: &[wgpu::BindGroupLayoutEntry {
-                binding: 0,
-                visibility: wgpu::ShaderStages::VERTEX,
-                ty: wgpu::BindingType::Buffer {
-                    ty: wgpu::BufferBindingType::Uniform,
-                    has_dynamic_offset: true,
-                    min_binding_size: wgpu::BufferSize::new(POSE_BYTES),
-                },
-                count: None,
-            }],
-        });
-        let globals = device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("moco globals"),
-            size: std::mem::size_of::<Globals>() as u64,
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
-        let align = device.limits().min_uniform_buffer_offset_alignment.max(16) as u64;
-        let pose_stride = POSE_BYTES.div_ceil(align) * align;
-        let poses = device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("moco poses"),
-            size: pose_stride * POSE_SLOTS,
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
-        let globals_bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("moco globals"),
-            layout: &globals_layout,
-            entries: &[wgpu::BindGroupEntry {
-                binding: 0,
-                resource: globals.as_entire_binding(),
-            }],
-        });
-        let pose_bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("moco pose"),
-            layout: &pose_layout,
-            entries: &[wgpu::BindGroupEntry {
-                binding: 0,
-                resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
-                    buffer: &poses,
-                    offset: 0,
-                    size: wgpu::BufferSize::new(POSE_BYTES),
-                }),
-            }],
-        });
-        let mesh_shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("moco mesh.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(
-                concat!(
-                    include_str!("../../shaders/common.wgsl"),
-                    include_str!("../../shaders/mesh.wgsl")
-                )
-                .into(),
-            ),
-        });
-        let floor_shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("moco floor.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(
-                concat!(
-                    include_str!("../../shaders/common.wgsl"),
-                    include_str!("../../shaders/floor.wgsl")
-                )
-                .into(),
-            ),
-        });
-        let overlay_shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("moco overlay.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(
-                concat!(
-                    include_str!("../../shaders/common.wgsl"),
-                    include_str!("../../shaders/overlay.wgsl")
-                )
-                .into(),
-            ),
-        });
-        let mesh_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("moco mesh"),
-            bind_group_layouts: &[Some(&globals_layout), Some(&pose_layout)],
-            immediate_size: 0,
-        });
-        let globals_only = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("moco globals only"),
-            bind_group_layouts: &[Some(&globals_layout)],
-            immediate_size: 0,
-        });
-        let position_layout = wgpu::VertexBufferLayout {
-            array_stride: 12,
-            step_mode: wgpu::VertexStepMode::Vertex,
-            attributes: &wgpu::vertex_attr_array![0 => Float32x3],
-        };
-        let attribute_layout = wgpu::VertexBufferLayout {
-            array_stride: std::mem::size_of::<MeshAttributes>() as u64,
-            step_mode: wgpu::VertexStepMode::Vertex,
-            attributes: &wgpu::vertex_attr_array![1 => Float32x3, 2 => Uint16x4, 3 => Float32x4, 4 => Unorm8x4],
-        };
-        let alpha_blend = wgpu::BlendState::ALPHA_BLENDING;
-        let depth = |write: bool, compare: wgpu::CompareFunction| wgpu::DepthStencilState {
-            format: DEPTH_FORMAT,
-            depth_write_enabled: Some(write),
-            depth_compare: Some(compare),
-            stencil: wgpu::StencilState::default(),
-            bias: wgpu::DepthBiasState::default(),
-        };
-        let multisample = wgpu::MultisampleState {
-            count: sample_count,
-            mask: !0,
-            alpha_to_coverage_enabled: false,
-        };
-        // Every pipeline here: one shader module with `vs_main`/`fs_main`, one colour
-        // target, our depth and multisample states.
-        let pipeline = |label: &str,
-                        layout: &wgpu::PipelineLayout,
-                        shader: &wgpu::ShaderModule,
-                        buffers: &[Option<wgpu::VertexBufferLayout>],
-                        primitive: wgpu::PrimitiveState,
-                        depth_stencil: wgpu::DepthStencilState,
-                        blend: Option<wgpu::BlendState>| {
-            device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-                label: Some(label),
-                layout: Some(layout),
-                vertex: wgpu::VertexState {
-                    module: shader,
-                    entry_point: Some("vs_main"),
-                    compilation_options: Default::default(),
-                    buffers,
-                },
-                primitive,
-                depth_stencil: Some(depth_stencil),
-                multisample,
-                fragment: Some(wgpu::FragmentState {
-                    module: shader,
-                    entry_point: Some("fs_main"),
-                    compilation_options: Default::default(),
-                    targets: &[Some(wgpu::ColorTargetState {
-                        format: COLOR_FORMAT,
-                        blend,
-                        write_mask: wgpu::ColorWrites::ALL,
-                    })],
-                }),
-                multiview_mask: None,
-                cache: None,
-            })
-        };
-        let mesh_buffers = [Some(position_layout.clone()), Some(attribute_layout.clone())];
-        let mesh_primitive = wgpu::PrimitiveState {
-            topology: wgpu::PrimitiveTopology::TriangleList,
-            front_face: wgpu::FrontFace::Ccw,
-            cull_mode: Some(wgpu::Face::Back),
-            ..Default::default()
-        };
-        let mesh_pipeline = pipeline(
-            "moco mesh",
-            &mesh_layout,
-            &mesh_shader,
-            &mesh_buffers,
-            mesh_primitive,
-            depth(true, wgpu::CompareFunction::Less),
-            None,
-        );
-        let ghost_pipeline = pipeline(
-            "moco ghost",
-            &mesh_layout,
-            &mesh_shader,
-            &mesh_buffers,
-            mesh_primitive,
-            depth(false, wgpu::CompareFunction::Less),
-            Some(alpha_blend),
-        );
-        let floor_pipeline = pipeline(
-            "moco floor",
-            &globals_only,
-            &floor_shader,
-            &[],
-            wgpu::PrimitiveState::default(),
-            depth(true, wgpu::CompareFunction::Less),
-            Some(alpha_blend),
-        );
-        let overlay_pipeline = pipeline(
-            "moco overlay",
-            &globals_only,
-            &overlay_shader,
-            &[Some(wgpu::VertexBufferLayout {
-                array_stride: std::mem::size_of::<OverlayVertex>() as u64,
-                step_mode: wgpu::VertexStepMode::Vertex,
-                attributes: &wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x4],
-            })],
-            wgpu::PrimitiveState::default(),
-            depth(false, wgpu::CompareFunction::LessEqual),
-            Some(alpha_blend),
-        );
+        let u = Uniforms::new(device);
+        let p = Pipelines::new(device, &u.globals_layout, &u.pose_layout, sample_count);
         let overlay_capacity = 4096 * std::mem::size_of::<OverlayVertex>() as u64;
         let overlay = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("moco overlay"),
@@ -395,15 +136,15 @@ impl SceneRenderer {
         });
         SceneRenderer {
             sample_count,
-            globals,
-            globals_bind,
-            poses,
-            pose_bind,
-            pose_stride,
-            mesh_pipeline,
-            ghost_pipeline,
-            floor_pipeline,
-            overlay_pipeline,
+            globals: u.globals,
+            globals_bind: u.globals_bind,
+            poses: u.poses,
+            pose_bind: u.pose_bind,
+            pose_stride: u.pose_stride,
+            mesh_pipeline: p.mesh,
+            ghost_pipeline: p.ghost,
+            floor_pipeline: p.floor,
+            overlay_pipeline: p.overlay,
             overlay,
             overlay_capacity,
             character: upload_character(device, character),
@@ -435,55 +176,7 @@ impl SceneRenderer {
         if self.targets.as_ref().is_some_and(|t| t.size == size) {
             return false;
         }
-        let extent = wgpu::Extent3d {
-            width: size[0],
-            height: size[1],
-            depth_or_array_layers: 1,
-        };
-        let texture = |label: &str, format, samples, usage| {
-            device.create_texture(&wgpu::TextureDescriptor {
-                label: Some(label),
-                size: extent,
-                mip_level_count: 1,
-                sample_count: samples,
-                dimension: wgpu::TextureDimension::D2,
-                format,
-                usage,
-                view_formats: &[],
-            })
-        };
-        let output = texture(
-            "moco viewport",
-            COLOR_FORMAT,
-            1,
-            wgpu::TextureUsages::RENDER_ATTACHMENT
-                | wgpu::TextureUsages::TEXTURE_BINDING
-                | wgpu::TextureUsages::COPY_SRC,
-        );
-        let multisampled = (self.sample_count > 1).then(|| {
-            texture(
-                "moco viewport msaa",
-                COLOR_FORMAT,
-                self.sample_count,
-                wgpu::TextureUsages::RENDER_ATTACHMENT,
-            )
-            .create_view(&Default::default())
-        });
-        let depth = texture(
-            "moco viewport depth",
-            DEPTH_FORMAT,
-            self.sample_count,
-            wgpu::TextureUsages::RENDER_ATTACHMENT,
-        )
-        .create_view(&Default::default());
-        let output_view = output.create_view(&Default::default());
-        self.targets = Some(Targets {
-            size,
-            multisampled,
-            output,
-            output_view,
-            depth,
-        });
+        self.targets = Some(Targets::new(device, size, self.sample_count));
         true
     }
 
@@ -676,61 +369,10 @@ impl SceneRenderer {
 
     /// Reads the last rendered image back (waits for the GPU).
     pub fn read_rgba(&self, device: &wgpu::Device, queue: &wgpu::Queue) -> Result<image::RgbaImage, RenderError> {
-        let t = self.targets.as_ref().ok_or(RenderError::NothingRendered)?;
-        let [w, h] = t.size;
-        let row = (w * 4).div_ceil(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT) * wgpu::COPY_BYTES_PER_ROW_ALIGNMENT;
-        let buffer = device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("moco readback"),
-            size: row as u64 * h as u64,
-            usage: wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::MAP_READ,
-            mapped_at_creation: false,
-        });
-        let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
-            label: Some("moco readback"),
-        });
-        encoder.copy_texture_to_buffer(
-            wgpu::TexelCopyTextureInfo {
-                texture: &t.output,
-                mip_level: 0,
-                origin: wgpu::Origin3d::ZERO,
-                aspect: wgpu::TextureAspect::All,
-            },
-            wgpu::TexelCopyBufferInfo {
-                buffer: &buffer,
-                layout: wgpu::TexelCopyBufferLayout {
-                    offset: 0,
-                    bytes_per_row: Some(row),
-                    rows_per_image: Some(h),
-                },
-            },
-            wgpu::Extent3d {
-                width: w,
-                height: h,
-                depth_or_array_layers: 1,
-            },
-        );
-        queue.submit([encoder.finish()]);
-        let slice = buffer.slice(..);
-        let (tx, rx) = std::sync::mpsc::channel();
-        slice.map_async(wgpu::MapMode::Read, move |r| {
-            let _ = tx.send(r);
-        });
-        device
-            .poll(wgpu::PollType::wait_indefinitely())
-            .map_err(|e| RenderError::Readback(e.to_string()))?;
-        rx.recv()
-            .map_err(|e| RenderError::Readback(e.to_string()))?
-            .map_err(|e| RenderError::Readback(e.to_string()))?;
-        let data = slice
-            .get_mapped_range()
-            .map_err(|e| RenderError::Readback(e.to_string()))?;
-        let mut pixels = Vec::with_capacity((w * h * 4) as usize);
-        for y in 0..h as usize {
-            pixels.extend_from_slice(&data[y * row as usize..y * row as usize + (w * 4) as usize]);
-        }
-        drop(data);
-        buffer.unmap();
-        image::RgbaImage::from_raw(w, h, pixels).ok_or_else(|| RenderError::Readback("size mismatch".into()))
+        self.targets
+            .as_ref()
+            .ok_or(RenderError::NothingRendered)?
+            .read_rgba(device, queue)
     }
 
     /// Waits until the GPU has finished all submitted work (benchmarks).
@@ -748,186 +390,5 @@ fn srgb_encode(linear: f64) -> f64 {
         linear * 12.92
     } else {
         1.055 * linear.powf(1.0 / 2.4) - 0.055
-    }
-}
-
-fn upload_character(device: &wgpu::Device, c: &Character) -> GpuCharacter {
-    let mut colors = vec![surface_color(Surface::Skin); c.vertex_count()];
-    for s in &c.submeshes {
-        let tri = &c.indices[s.first_index as usize..(s.first_index + s.index_count) as usize];
-        for &i in tri {
-            colors[i as usize] = surface_color(s.surface);
-        }
-        if s.surface == Surface::Eye && !tri.is_empty() {
-            // The iris: the front cap of the eyeball (eyes look along −Y at rest).
-            let centre = tri.iter().map(|&i| c.positions[i as usize]).sum::<Vec3>() / tri.len() as f32;
-            for &i in tri {
-                let d = (c.positions[i as usize] - centre).normalize_or_zero();
-                if d.y < -0.8 {
-                    colors[i as usize] = [70, 52, 40, 255];
-                }
-            }
-        }
-    }
-    let attributes: Vec<MeshAttributes> = (0..c.vertex_count())
-        .map(|v| MeshAttributes {
-            normal: c.normals[v].to_array(),
-            joints: c.joints[v],
-            weights: c.weights[v],
-            color: colors[v],
-        })
-        .collect();
-    let positions = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-        label: Some("moco character positions"),
-        contents: bytemuck::cast_slice(&c.positions),
-        usage: wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_DST,
-    });
-    let attributes = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-        label: Some("moco character attributes"),
-        contents: bytemuck::cast_slice(&attributes),
-        usage: wgpu::BufferUsages::VERTEX,
-    });
-    let indices = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-        label: Some("moco character indices"),
-        contents: bytemuck::cast_slice(&c.indices),
-        usage: wgpu::BufferUsages::INDEX,
-    });
-    let coarse = clustered_indices(&c.positions, &c.indices, GHOST_CELL_M);
-    let ghost_indices = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-        label: Some("moco ghost indices"),
-        contents: bytemuck::cast_slice(&coarse),
-        usage: wgpu::BufferUsages::INDEX,
-    });
-    GpuCharacter {
-        positions,
-        attributes,
-        indices,
-        index_count: c.indices.len() as u32,
-        ghost_indices,
-        ghost_index_count: coarse.len() as u32,
-        uploaded_expressions: Vec::new(),
-    }
-}
-
-/// Cell size of the ghosts' vertex clustering.
-const GHOST_CELL_M: f32 = 0.03;
-
-/// Vertex-clustering simplification: every vertex snaps to the first vertex of its grid
-/// cell, triangles that collapse are dropped. The result indexes the same vertices.
-pub fn clustered_indices(positions: &[Vec3], indices: &[u32], cell_m: f32) -> Vec<u32> {
-    let mut first: std::collections::HashMap<(i32, i32, i32), u32> = std::collections::HashMap::new();
-    let map: Vec<u32> = positions
-        .iter()
-        .enumerate()
-        .map(|(v, p)| {
-            let k = (*p / cell_m).floor();
-            *first.entry((k.x as i32, k.y as i32, k.z as i32)).or_insert(v as u32)
-        })
-        .collect();
-    let mut out = Vec::new();
-    for t in indices.chunks_exact(3) {
-        let (a, b, c) = (map[t[0] as usize], map[t[1] as usize], map[t[2] as usize]);
-        if a != b && b != c && a != c {
-            out.extend([a, b, c]);
-        }
-    }
-    out
-}
-
-/// A path as floor triangles: a quad per segment, a disc at every joint (round joins),
-/// and handle discs.
-fn path_triangles(path: &FloorPath, out: &mut Vec<OverlayVertex>) {
-    let z = PATH_LIFT_M;
-    let half = 0.5 * path.width_m.max(0.002);
-    let color = path.color;
-    let mut quad = |a: Vec2, b: Vec2, c: Vec2, d: Vec2, z: f32, color: [f32; 4]| {
-        for p in [a, b, c, a, c, d] {
-            out.push(OverlayVertex {
-                position: [p.x, p.y, z],
-                color,
-            });
-        }
-    };
-    for w in path.points.windows(2) {
-        let dir = (w[1] - w[0]).normalize_or_zero();
-        if dir == Vec2::ZERO {
-            continue;
-        }
-        let n = Vec2::new(-dir.y, dir.x) * half;
-        quad(w[0] - n, w[1] - n, w[1] + n, w[0] + n, z, color);
-    }
-    let disc = |out: &mut Vec<OverlayVertex>, c: Vec2, r: f32, z: f32, color: [f32; 4]| {
-        const SIDES: usize = 12;
-        for k in 0..SIDES {
-            let a0 = k as f32 / SIDES as f32 * std::f32::consts::TAU;
-            let a1 = (k + 1) as f32 / SIDES as f32 * std::f32::consts::TAU;
-            for p in [c, c + r * Vec2::from_angle(a0), c + r * Vec2::from_angle(a1)] {
-                out.push(OverlayVertex {
-                    position: [p.x, p.y, z],
-                    color,
-                });
-            }
-        }
-    };
-    if path.points.len() > 2 {
-        for p in &path.points[1..path.points.len() - 1] {
-            disc(out, *p, half, z, color);
-        }
-    }
-    if path.handles {
-        let dark = [color[0] * 0.35, color[1] * 0.35, color[2] * 0.35, 1.0];
-        for (k, p) in path.points.iter().enumerate() {
-            let hot = path.highlighted_handle == Some(k);
-            let r = if hot { 0.07 } else { 0.045 };
-            disc(out, *p, r, z + 0.001, dark);
-            let inner = if hot { [1.0, 0.95, 0.6, 1.0] } else { color };
-            disc(out, *p, r * 0.65, z + 0.002, inner);
-        }
-    }
-}
-
-/// A wgpu device on the first adapter (lavapipe on a machine without a GPU), for
-/// offscreen rendering in tests and benchmarks. Returns the adapter's description too.
-pub fn headless_device() -> Result<(wgpu::Device, wgpu::Queue, String), RenderError> {
-    // Vulkan (lavapipe) first, quietly; then every backend (GL/llvmpipe) unless the
-    // user chose with WGPU_BACKEND.
-    let from_env = wgpu::Backends::from_env();
-    let mut last_error = String::new();
-    let mut found = None;
-    for backends in [from_env.unwrap_or(wgpu::Backends::PRIMARY), wgpu::Backends::all()] {
-        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
-        desc.backends = backends;
-        let instance = wgpu::Instance::new(desc);
-        match block_on(instance.request_adapter(&wgpu::RequestAdapterOptions::default())) {
-            Ok(a) => {
-                found = Some(a);
-                break;
-            }
-            Err(e) => last_error = e.to_string(),
-        }
-        if from_env.is_some() {
-            break;
-        }
-    }
-    let adapter = found.ok_or(RenderError::NoAdapter(last_error))?;
-    let info = adapter.get_info();
-    let (device, queue) = block_on(adapter.request_device(&wgpu::DeviceDescriptor {
-        label: Some("moco offscreen"),
-        ..Default::default()
-    }))
-    .map_err(|e| RenderError::Device(e.to_string()))?;
-    Ok((device, queue, format!("{} ({:?})", info.name, info.backend)))
-}
-
-/// Drives a future to completion on this thread (wgpu's native futures resolve at once).
-fn block_on<F: std::future::Future>(future: F) -> F::Output {
-    let mut future = std::pin::pin!(future);
-    let waker = std::task::Waker::noop();
-    let mut cx = std::task::Context::from_waker(waker);
-    loop {
-        if let std::task::Poll::Ready(v) = future.as_mut().poll(&mut cx) {
-            return v;
-        }
-        std::thread::yield_now();
     }
 }
