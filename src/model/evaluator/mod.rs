@@ -98,7 +98,7 @@ pub struct EvaluatorMeta {
 }
 
 /// Pre-LN self-attention block with an additive key mask.
-pub(super) struct Block {
+struct Block {
     ln1: LayerNorm,
     qkv: Linear,
     out: Linear,
@@ -155,7 +155,7 @@ pub struct EvaluatorNet {
     device: Device,
 }
 
-pub(super) fn unit_rows(x: &Tensor) -> CResult<Tensor> {
+fn unit_rows(x: &Tensor) -> CResult<Tensor> {
     let n = (x.sqr()?.sum_keepdim(D::Minus1)?.sqrt()? + 1e-8)?;
     x.broadcast_div(&n)
 }
@@ -381,7 +381,7 @@ pub struct CaptionSet {
     threshold: f32,
 }
 
-pub(super) fn side_words(caption: &str) -> u8 {
+fn side_words(caption: &str) -> u8 {
     caption
         .split(|c: char| !c.is_alphanumeric())
         .fold(0u8, |acc, w| match w {

@@ -12,7 +12,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::*;
+use super::{collate_motion, r_precision, CaptionSet, EvaluatorConfig, EvaluatorMeta, EvaluatorNet};
 use crate::encode::text::TextEncoder;
 use crate::model::optim::AdamW;
 use crate::model::train::{TrainArgs, TrainReport};
@@ -32,12 +32,7 @@ struct EvalSet {
     clip_span: Vec<(usize, usize)>,
 }
 
-fn load_set(
-    dir: &Path,
-    sources: &[String],
-    split: &str,
-    captions: &mut CaptionIndex,
-) -> Result<EvalSet, ModelError> {
+fn load_set(dir: &Path, sources: &[String], split: &str, captions: &mut CaptionIndex) -> Result<EvalSet, ModelError> {
     let mut set = EvalSet {
         body: Vec::new(),
         windows: Vec::new(),

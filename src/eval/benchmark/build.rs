@@ -1,0 +1,288 @@
+//! `moco eval build-benchmark`: the items cut from the held-out split.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::{BenchItem, BenchSpeech, BenchText, Manifest, TextGt};
+use crate::encode::audio::{analyze, load_audio, AudioClip};
+use crate::encode::vad::SileroVad;
+use crate::eval::metrics::FPS;
+use crate::moco::scene::{ConditionKind, Scene, SceneCondition};
+use crate::motion::dataset::{Shard, AUDIO_RATE, SAMPLES_PER_FRAME};
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct BuildBenchmarkArgs {
+    /// Folder to write the scenes, audio and benchmark.json into.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 24)]
+    pub items: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Shortest and longest item, seconds.
+    #[arg(long, default_value_t = 6.0)]
+    pub min_secs: f32,
+    #[arg(long, default_value_t = 10.0)]
+    pub max_secs: f32,
+    /// Shards from `moco dataset build` (default ~/.cache/moco-studio/shards).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// The BEAT2 folder: its recordings without motion are held-out speech.
+    #[arg(long, default_value = "../shared/data/beat2")]
+    pub beat2: PathBuf,
+}
+
+/// Bandai contents / CMU descriptions with a lower-body action.
+fn lower_body_label(label: &str) -> bool {
+    [
+        "walk", "run", "dash", "jog", "jump", "kick", "bow", "turn", "step", "stride",
+    ]
+    .iter()
+    .any(|k| label.contains(k))
+}
+
+fn write_wav16(path: &Path, samples: &[f32]) -> Result<()> {
+    let spec = hound::WavSpec {
+        channels: 1,
+        sample_rate: AUDIO_RATE,
+        bits_per_sample: 16,
+        sample_format: hound::SampleFormat::Int,
+    };
+    let mut w = hound::WavWriter::create(path, spec).with_context(|| format!("writing {}", path.display()))?;
+    for s in samples {
+        w.write_sample((s.clamp(-1.0, 1.0) * 32767.0).round() as i16)?;
+    }
+    w.finalize()?;
+    Ok(())
+}
+
+fn shards_dir(data: &Option<PathBuf>) -> PathBuf {
+    data.clone()
+        .unwrap_or_else(|| crate::motion::dataset::default_cache().join("shards"))
+}
+
+/// A held-out recording: samples, where from, and its speech segments.
+struct Recording {
+    source: String,
+    samples: Vec<f32>,
+    segments: Vec<(f32, f32)>,
+}
+
+/// `moco eval build-benchmark`.
+pub fn build_benchmark(args: &BuildBenchmarkArgs) -> Result<Manifest> {
+    if args.items == 0 || !(args.min_secs >= 4.0 && args.max_secs >= args.min_secs) {
+        bail!("--items must be at least 1 and 4 ≤ --min-secs ≤ --max-secs");
+    }
+    let data = shards_dir(&args.data);
+    let vad = SileroVad::load(&crate::encode::vad::default_weights()).ok();
+    let vad_name = if vad.is_some() { "silero (gated)" } else { "energy" };
+    // Held-out speech: BEAT2's val segment (shard) and the recordings without motion.
+    let beat_val = Shard::load(&data.join("beat2-val.safetensors")).context("the BEAT2 val shard")?;
+    let gt_clip = beat_val
+        .clips
+        .iter()
+        .find(|c| !c.mirrored)
+        .context("beat2-val has no clip")?
+        .clone();
+    let audio = beat_val.audio.as_ref().context("beat2-val has no audio")?;
+    let gt_samples = audio
+        [gt_clip.frame_offset * SAMPLES_PER_FRAME..(gt_clip.frame_offset + gt_clip.frames) * SAMPLES_PER_FRAME]
+        .to_vec();
+    let seg_of = |samples: &[f32], name: &str| -> Result<Vec<(f32, f32)>> {
+        let clip = AudioClip {
+            path: PathBuf::from(name),
+            samples: samples.to_vec(),
+            source_rate: AUDIO_RATE,
+            source_channels: 1,
+        };
+        Ok(analyze(&clip, vad.as_ref())?.speech_segments)
+    };
+    let mut recordings = vec![Recording {
+        source: format!("beat2-val.safetensors:{}", gt_clip.name),
+        segments: seg_of(&gt_samples, &gt_clip.name)?,
+        samples: gt_samples.clone(),
+    }];
+    let gt_segments = recordings[0].segments.clone();
+    let mut wavs: Vec<PathBuf> = std::fs::read_dir(&args.beat2)
+        .with_context(|| format!("reading {}", args.beat2.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().and_then(|e| e.to_str()) == Some("wav") && !p.with_extension("npz").exists())
+        .collect();
+    wavs.sort();
+    for w in wavs {
+        let clip = load_audio(&w)?;
+        recordings.push(Recording {
+            source: w.display().to_string(),
+            segments: analyze(&clip, vad.as_ref())?.speech_segments,
+            samples: clip.samples,
+        });
+    }
+    // Neighbouring segment pairs of at least a second each.
+    let mut pairs: Vec<(usize, usize)> = Vec::new();
+    for (r, rec) in recordings.iter().enumerate() {
+        for k in 0..rec.segments.len().saturating_sub(1) {
+            let (a, b) = (rec.segments[k], rec.segments[k + 1]);
+            if a.1 - a.0 >= 1.0 && b.1 - b.0 >= 1.0 {
+                pairs.push((r, k));
+            }
+        }
+    }
+    if pairs.is_empty() {
+        bail!("no pair of neighbouring speech segments in the held-out speech");
+    }
+    // Held-out text clips with lower-body actions.
+    let mut text_clips: Vec<(String, crate::motion::dataset::ClipInfo)> = Vec::new();
+    for source in ["bandai", "cmu"] {
+        let name = format!("{source}-val.safetensors");
+        let path = data.join(&name);
+        if !path.exists() {
+            continue;
+        }
+        let shard = Shard::load(&path)?;
+        for c in shard.clips {
+            if !c.mirrored && lower_body_label(&c.label) && c.frames >= 20 && !c.captions.is_empty() {
+                text_clips.push((name.clone(), c));
+            }
+        }
+    }
+    if text_clips.len() < 2 {
+        bail!("fewer than two held-out text clips in {}", data.display());
+    }
+    let mut labels: Vec<&str> = text_clips.iter().map(|(_, c)| c.label.as_str()).collect();
+    labels.sort_unstable();
+    labels.dedup();
+    let by_label: Vec<Vec<usize>> = labels
+        .iter()
+        .map(|l| (0..text_clips.len()).filter(|&i| text_clips[i].1.label == *l).collect())
+        .collect();
+    std::fs::create_dir_all(args.out.join("audio")).with_context(|| format!("creating {}", args.out.display()))?;
+    let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
+    let mut items = Vec::new();
+    for i in 0..args.items {
+        let dur = (rng.random_range(args.min_secs..=args.max_secs) * 20.0).round() / 20.0;
+        // Two prompts of different labels, each label equally likely (the val clips are
+        // mostly turning walks), then a clip of it.
+        let pick = |rng: &mut ChaCha8Rng| {
+            let group = &by_label[rng.random_range(0..by_label.len())];
+            group[rng.random_range(0..group.len())]
+        };
+        let a = pick(&mut rng);
+        let b = loop {
+            let b = pick(&mut rng);
+            if text_clips[b].1.label != text_clips[a].1.label {
+                break b;
+            }
+        };
+        // A random duration of 2 s up to the clip's length (at most 6 s and half the item).
+        let max_text = (dur / 2.0).min(6.0);
+        let lens: Vec<f32> = [a, b]
+            .iter()
+            .map(|&c| {
+                let hi = (text_clips[c].1.frames as f32 / FPS).min(max_text);
+                let lo = 2.0f32.min(hi);
+                (rng.random_range(lo..=hi) * 20.0).floor() / 20.0
+            })
+            .collect();
+        let t1 = rng.random_range(0.0..=(dur - lens[0] - lens[1]).max(0.0));
+        let t2 = rng.random_range(t1 + lens[0]..=(dur - lens[1]).max(t1 + lens[0]));
+        let mut texts = Vec::new();
+        for (k, (&c, start)) in [a, b].iter().zip([t1, t2]).enumerate() {
+            let (shard, clip) = &text_clips[c];
+            let frames = ((lens[k] * FPS).round() as usize).min(clip.frames);
+            let start = (start * 20.0).round() / 20.0;
+            texts.push(BenchText {
+                prompt: clip.captions[0].clone(),
+                start_secs: start,
+                end_secs: ((start * FPS).round() as usize + frames).min((dur * FPS).round() as usize) as f32 / FPS,
+                gt: TextGt {
+                    shard: shard.clone(),
+                    clip: clip.name.clone(),
+                    clip_frame: (clip.frames - frames) / 2,
+                    frames,
+                },
+            });
+        }
+        // Two neighbouring speech segments, each at most 45 % of the item, their gap kept
+        // up to a second.
+        let (r, k) = pairs[rng.random_range(0..pairs.len())];
+        let rec = &recordings[r];
+        let (s1, s2) = (rec.segments[k], rec.segments[k + 1]);
+        let cap = 0.45 * dur;
+        let frame_round = |x: f32| (x * 20.0).floor() / 20.0;
+        let (l1, l2) = (frame_round((s1.1 - s1.0).min(cap)), frame_round((s2.1 - s2.0).min(cap)));
+        let gap = frame_round((s2.0 - s1.1).clamp(0.0, 1.0));
+        let block = l1 + gap + l2;
+        let b0 = rng.random_range(0.0..=(dur - block).max(0.0));
+        let b0 = (b0 * 20.0).round() / 20.0;
+        let mut speech = Vec::new();
+        for (n, (seg, len, at)) in [(s1, l1, b0), (s2, l2, b0 + l1 + gap)].into_iter().enumerate() {
+            let a0 = (seg.0 * AUDIO_RATE as f32) as usize;
+            let a1 = ((seg.0 + len) * AUDIO_RATE as f32) as usize;
+            let cut = &rec.samples[a0.min(rec.samples.len())..a1.min(rec.samples.len())];
+            let file = PathBuf::from("audio").join(format!("item_{i:02}_speech{}.wav", n + 1));
+            write_wav16(&args.out.join(&file), cut)?;
+            let at = (at * 20.0).round() / 20.0;
+            speech.push(BenchSpeech {
+                file,
+                source: rec.source.clone(),
+                source_start_secs: seg.0,
+                source_end_secs: seg.0 + len,
+                start_secs: at,
+                end_secs: ((at + len) * 20.0).round().min(dur * 20.0) / 20.0,
+            });
+        }
+        let mut scene = Scene::new(dur);
+        scene.seed = i as u64;
+        for t in &texts {
+            scene.conditions.push(SceneCondition {
+                kind: ConditionKind::Text {
+                    prompt: t.prompt.clone(),
+                },
+                start_secs: t.start_secs,
+                end_secs: t.end_secs,
+                parts: vec![],
+                cfg: None,
+            });
+        }
+        for s in &speech {
+            scene.conditions.push(SceneCondition {
+                kind: ConditionKind::Audio {
+                    file: s.file.clone(),
+                    offset_secs: 0.0,
+                    gain: 1.0,
+                },
+                start_secs: s.start_secs,
+                end_secs: s.end_secs,
+                parts: vec![],
+                cfg: None,
+            });
+        }
+        let scene_file = PathBuf::from(format!("item_{i:02}.scene.json"));
+        std::fs::write(args.out.join(&scene_file), serde_json::to_string_pretty(&scene)?)?;
+        // Check it loads (audio paths resolve against the folder).
+        Scene::load(&args.out.join(&scene_file)).map_err(|e| anyhow::anyhow!("{e}"))?;
+        items.push(BenchItem {
+            scene: scene_file,
+            duration_secs: dur,
+            texts,
+            speech,
+        });
+    }
+    let manifest = Manifest {
+        version: 1,
+        seed: args.seed,
+        vad: vad_name.into(),
+        data,
+        gt_speech_clip: gt_clip.name.clone(),
+        gt_speech_segments: gt_segments,
+        items,
+    };
+    std::fs::write(
+        args.out.join("benchmark.json"),
+        serde_json::to_string_pretty(&manifest)?,
+    )?;
+    Ok(manifest)
+}
