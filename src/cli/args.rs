@@ -1,0 +1,298 @@
+//! The `moco` command line's commands and flags (clap); `--help` text comes from the
+//! doc comments here.
+
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "moco",
+    version,
+    about = "MOCO Studio: multi-modal controlled coherent motion synthesis"
+)]
+pub struct Cli {
+    /// Folder holding models/ and assets/ (default: $MOCO_STUDIO_DATA, else
+    /// ../share/moco-studio beside the executable, else the source checkout).
+    #[arg(long, global = true, value_name = "DIR")]
+    pub data_dir: Option<PathBuf>,
+    #[command(subcommand)]
+    pub command: Option<Command>,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Open the editor on a project (.moco) or scene (.json); plain `moco` opens the demo.
+    Edit {
+        file: Option<PathBuf>,
+        /// Start generating as soon as the window opens.
+        #[arg(long)]
+        generate: bool,
+        /// After generating, screenshot the window at SECS into PNG, then quit
+        /// (repeatable: `--shot 3=a.png --shot 9=b.png`).
+        #[arg(long, value_parser = parse_shot)]
+        shot: Vec<(f32, PathBuf)>,
+    },
+    /// Build training datasets from the shared mocap archives.
+    Dataset {
+        #[command(subcommand)]
+        command: DatasetCommand,
+    },
+    /// Train a denoiser on dataset shards (resumes an existing --out).
+    Train(crate::model::train::TrainArgs),
+    /// Run a condition encoder on an input and print what it made.
+    Encode {
+        #[command(subcommand)]
+        command: EncodeCommand,
+    },
+    /// Generate a scene's motion with MOCO and write it (.glb, .gltf, .bvh or .npz).
+    Generate {
+        /// A scene file (JSON, schema in README.md).
+        scene: PathBuf,
+        /// Output file: take.glb / take.gltf (skinned default human, 30 fps), take.bvh
+        /// (30 fps) or take.npz (SMPL-X).
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        seed: Option<u64>,
+        #[arg(long)]
+        steps: Option<usize>,
+        #[arg(long, value_enum)]
+        variant: Option<crate::moco::scene::Variant>,
+        /// Cut-off of the low-pass run over x̂0 (body and fingers) at every step, in Hz (0: off; default: the
+        /// scene's, 6 unless it says otherwise).
+        #[arg(long)]
+        smoothing_hz: Option<f32>,
+        /// Leave the feet as sampled (the scene's `foot_cleanup: false`).
+        #[arg(long)]
+        no_foot_cleanup: bool,
+        /// Folder with t2m/, s2g/, t2v/, s2d/ checkpoints (default: the data root's models/).
+        #[arg(long)]
+        models: Option<PathBuf>,
+        /// Also draw stick figures of the result into this PNG.
+        #[arg(long)]
+        stick: Option<PathBuf>,
+        /// Regenerate only part of this take (.npz of this scene, as `moco generate`
+        /// writes it); everything outside --region stays as it is.
+        #[arg(long, requires = "region")]
+        from: Option<PathBuf>,
+        /// The span of --from to regenerate, in seconds.
+        #[arg(long, num_args = 2, value_names = ["START_SECS", "END_SECS"], requires = "from")]
+        region: Option<Vec<f32>>,
+        /// Body parts regenerated in --region (comma-separated: legs, spine, head,
+        /// left_arm, right_arm, hands, face); default: the whole body.
+        #[arg(long, value_delimiter = ',', requires = "from")]
+        parts: Vec<String>,
+    },
+    /// Export a take file as glTF with the skinned character, BVH or SMPL-X npz, or
+    /// retargeted onto your own skinned rig (--rig).
+    Export {
+        /// A take: .npz (SMPL-X, as `moco generate` writes) or .bvh.
+        input: PathBuf,
+        /// Output: .glb, .gltf (+ NAME.<content hash>.bin beside it), .bvh or .npz; .glb with --rig.
+        #[arg(long)]
+        out: PathBuf,
+        /// Frame rate of the written keys (the take is resampled).
+        #[arg(long, default_value_t = 30.0)]
+        fps: f32,
+        /// glTF of the skeleton and its animation, without the character's mesh.
+        #[arg(long)]
+        skeleton_only: bool,
+        /// Remove the root's horizontal motion (the take plays on the spot).
+        #[arg(long)]
+        in_place: bool,
+        /// Retarget onto this skinned humanoid (.glb) and write it animated.
+        #[arg(long)]
+        rig: Option<PathBuf>,
+        /// Bone map (JSON) for --rig; default: bones matched by name.
+        #[arg(long, requires = "rig")]
+        bone_map: Option<PathBuf>,
+        /// Also write the bone map used for --rig here, to edit and pass to --bone-map.
+        #[arg(long, requires = "rig")]
+        save_bone_map: Option<PathBuf>,
+    },
+    /// Measure speed and memory; prints JSON.
+    Bench {
+        #[command(subcommand)]
+        what: BenchCommand,
+    },
+    /// Evaluate the bundled models; prints JSON. `moco eval --benchmark DIR` scores MOCO
+    /// and the baselines on a benchmark from `moco eval build-benchmark` (Table 1).
+    #[command(args_conflicts_with_subcommands = true)]
+    Eval {
+        #[command(subcommand)]
+        what: Option<EvalCommand>,
+        #[command(flatten)]
+        benchmark: crate::eval::benchmark::RunBenchmarkArgs,
+    },
+    /// Print where the models and assets are read from, and why there.
+    Paths,
+    /// Render a motion file (BVH or BEAT2 .npz) as stick-figure PNGs, retargeted onto the
+    /// SMPL-X skeleton, for checking by eye.
+    Stick {
+        /// A .bvh or .npz file.
+        input: PathBuf,
+        /// Output PNG.
+        #[arg(long)]
+        out: PathBuf,
+        /// Number of frames to draw.
+        #[arg(long, default_value_t = 6)]
+        frames: usize,
+        /// First and last second to draw (default: the whole clip).
+        #[arg(long, num_args = 2, value_names = ["START_SECS", "END_SECS"])]
+        span: Option<Vec<f32>>,
+        /// Mirror left/right before drawing.
+        #[arg(long)]
+        mirror: bool,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+pub enum EncodeCommand {
+    /// Embed a prompt with the text encoder and print a summary.
+    Text {
+        /// The prompt.
+        text: String,
+    },
+    /// Load an audio file and print its features, onsets and speech segments.
+    Audio {
+        /// A WAV, MP3, FLAC or OGG file.
+        file: PathBuf,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+pub enum EvalCommand {
+    /// Build the multi-modal benchmark (paper appendix F) from the held-out split:
+    /// scene files, speech cuts and benchmark.json.
+    BuildBenchmark(crate::eval::benchmark::BuildBenchmarkArgs),
+    /// Validation loss of each bundled denoiser vs. a freshly initialised one.
+    ValLoss {
+        /// Default: the data root's models/.
+        #[arg(long)]
+        models: Option<PathBuf>,
+        /// Shards from `moco dataset build` (default ~/.cache/moco-studio/shards).
+        #[arg(long)]
+        data: Option<PathBuf>,
+    },
+    /// Trajectory errors (the paper's Table 4) over random paths, with and without the
+    /// root solve; with `--suites`, world-space control: long and late paths, a loop and
+    /// a figure-8, waypoints, pose keys and targets, speech alone, feet before/after.
+    Trajectory {
+        /// Default: the data root's models/.
+        #[arg(long)]
+        models: Option<PathBuf>,
+        #[arg(long, default_value_t = 20)]
+        paths: usize,
+        #[arg(long, default_value_t = 20)]
+        steps: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Comma-separated: table4, paths6, paths12, paths30, late, loop, figure8,
+        /// waypoints, keys, speech (or `all`).
+        #[arg(long, default_value = "table4", value_delimiter = ',')]
+        suites: Vec<String>,
+        /// Speech for the `speech` suite.
+        #[arg(long, default_value = "tests/fixtures/beat2_scott_20s.wav")]
+        audio: PathBuf,
+    },
+    /// Text + speech: legs near text-only, arm energy following the speech.
+    Compose {
+        /// Default: the data root's models/.
+        #[arg(long)]
+        models: Option<PathBuf>,
+        #[arg(long, default_value = "../shared/data/beat2/2_scott_0_2_2.wav")]
+        audio: PathBuf,
+        /// Length of the scene (from the start of the audio).
+        #[arg(long, default_value_t = 10.0)]
+        secs: f32,
+        #[arg(long, default_value_t = 20)]
+        steps: usize,
+        #[arg(long, default_value_t = 3)]
+        seeds: u64,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+pub enum BenchCommand {
+    /// Seconds to encode one minute of audio and one prompt.
+    Encode {
+        #[arg(long, default_value = "../shared/data/beat2/2_scott_0_1_1.wav")]
+        audio: PathBuf,
+    },
+    /// Each denoiser's ms per frame (with CFG) at batch 1 and 32, parameters, FLOPs.
+    Denoiser {
+        /// Default: the data root's models/.
+        #[arg(long)]
+        models: Option<PathBuf>,
+        #[arg(long, default_value_t = 120)]
+        frames: usize,
+    },
+    /// Seconds to load the bundled models (`Models::load`) and the evaluator.
+    Load {
+        /// Default: the data root's models/.
+        #[arg(long)]
+        models: Option<PathBuf>,
+        /// Timed loads (the first warms the file cache).
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
+    },
+    /// Editor frame time (p50/p95) on a 60 s, 12-clip scene, idle and while generating;
+    /// opens a window (run under `xvfb-run` on a headless machine).
+    Editor {
+        #[arg(long, default_value = "../shared/data/beat2/2_scott_0_1_1.wav")]
+        audio: PathBuf,
+        /// Frames measured idle, then while generating.
+        #[arg(long, default_value_t = 300)]
+        frames: usize,
+    },
+    /// 3D viewport frame time (p50/p95) offscreen with the default human on a walk, and
+    /// the character's load time (wgpu; lavapipe on a machine without a GPU).
+    Viewport {
+        /// Default: the data root's assets/.
+        #[arg(long)]
+        assets: Option<PathBuf>,
+        #[arg(long, default_value = "tests/fixtures/bandai_walk_normal.bvh")]
+        motion: PathBuf,
+        #[arg(long, default_value_t = 1280)]
+        width: u32,
+        #[arg(long, default_value_t = 800)]
+        height: u32,
+        /// Timed frames per configuration.
+        #[arg(long, default_value_t = 120)]
+        frames: usize,
+    },
+    /// Regenerating 5 s of a 60 s take vs generating the whole take.
+    Regenerate {
+        /// Default: the data root's models/.
+        #[arg(long)]
+        models: Option<PathBuf>,
+        #[arg(long, default_value_t = 20)]
+        steps: usize,
+    },
+    /// Whole-scene generation of a 54 s, 9-clip scene at 100 and 20 steps.
+    Generate {
+        /// Default: the data root's models/.
+        #[arg(long)]
+        models: Option<PathBuf>,
+        #[arg(long, default_value = "../shared/data/beat2/2_scott_0_1_1.wav")]
+        audio: PathBuf,
+        #[arg(long, value_delimiter = ',', default_values_t = vec![100usize, 20])]
+        steps: Vec<usize>,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+pub enum DatasetCommand {
+    /// Read the shared archives and write training shards.
+    Build(crate::dataset::BuildArgs),
+}
+
+/// `--shot SECS=FILE.png`.
+fn parse_shot(s: &str) -> Result<(f32, PathBuf), String> {
+    let (secs, path) = s.split_once('=').ok_or("expected SECS=FILE.png, e.g. 3.5=shot.png")?;
+    let secs: f32 = secs
+        .parse()
+        .map_err(|_| format!("{secs:?} is not a number of seconds"))?;
+    Ok((secs, PathBuf::from(path)))
+}
