@@ -1,6 +1,6 @@
-//! The editor's state and every action it can take. Panels (in `panels.rs`) only read
-//! this state and call these methods or queue [`Action`]s, so tests can drive the same
-//! paths the mouse does.
+//! The editor's state, its messages, undo and playback; what else it can do is in
+//! clip_edit, generation and files. Panels only read this state and call these methods
+//! or queue [`Action`]s, so tests can drive the same paths the mouse does.
 
 use std::collections::BTreeSet;
 use std::path::PathBuf;
@@ -327,6 +327,23 @@ impl Editor {
                 self.playhead_secs = t.min(self.doc.settings.duration_secs);
             }
         }
+    }
+
+    /// The selected clips, in selection order.
+    pub fn selected_clips(&self) -> Vec<&Clip> {
+        self.selection
+            .iter()
+            .filter_map(|id| self.doc.clip(*id))
+            .map(|(_, c)| c)
+            .collect()
+    }
+
+    /// From the first selected clip's start to the last one's end.
+    pub fn selected_span_secs(&self) -> Option<(f32, f32)> {
+        let clips = self.selected_clips();
+        let a = clips.iter().map(|c| c.start_secs).reduce(f32::min)?;
+        let b = clips.iter().map(|c| c.end_secs).reduce(f32::max)?;
+        Some((a, b))
     }
 
     /// Records one frame's UI time.

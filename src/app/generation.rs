@@ -8,7 +8,7 @@ use super::worker::WorkerEvent;
 use crate::moco::scene::Scene;
 use crate::moco::scene::Variant;
 use crate::moco::timeline::{resolve, Assignment, Modalities};
-use crate::project::{Clip, ClipId, Command, Take, TakeId};
+use crate::project::{ClipId, Command, Take, TakeId};
 
 impl Editor {
     /// The scene the worker would generate now, validated.
@@ -51,18 +51,6 @@ impl Editor {
     /// clips' span.
     pub fn edit_region_secs(&self) -> Option<(f32, f32)> {
         self.doc.loop_region.or_else(|| self.selected_span_secs())
-    }
-
-    pub(super) fn selected_span_secs(&self) -> Option<(f32, f32)> {
-        let clips: Vec<&Clip> = self
-            .selection
-            .iter()
-            .filter_map(|id| self.doc.clip(*id))
-            .map(|(_, c)| c)
-            .collect();
-        let a = clips.iter().map(|c| c.start_secs).reduce(f32::min)?;
-        let b = clips.iter().map(|c| c.end_secs).reduce(f32::max)?;
-        Some((a, b))
     }
 
     /// The active take as the kept take of an edit over `region` (seconds), checked
@@ -118,12 +106,7 @@ impl Editor {
     /// `variation_count` variations of the selected clip's span (its parts), each with
     /// its own seed, as new takes; keep one.
     pub fn variations(&mut self) {
-        let clips: Vec<&Clip> = self
-            .selection
-            .iter()
-            .filter_map(|id| self.doc.clip(*id))
-            .map(|(_, c)| c)
-            .collect();
+        let clips = self.selected_clips();
         let [clip] = clips[..] else {
             return self.error("Variations: select one clip");
         };

@@ -41,7 +41,8 @@ impl Editor {
                 .changed()
             {
                 let region = if looping {
-                    self.selection_span().or(Some((0.0, self.doc.settings.duration_secs)))
+                    self.selected_span_secs()
+                        .or(Some((0.0, self.doc.settings.duration_secs)))
                 } else {
                     None
                 };
@@ -138,21 +139,6 @@ impl Editor {
         {
             self.variations();
         }
-    }
-
-    pub(super) fn selection_span(&self) -> Option<(f32, f32)> {
-        let clips: Vec<_> = self
-            .selection
-            .iter()
-            .filter_map(|id| self.doc.clip(*id))
-            .map(|(_, c)| c)
-            .collect();
-        if clips.is_empty() {
-            return None;
-        }
-        let a = clips.iter().map(|c| c.start_secs).fold(f32::INFINITY, f32::min);
-        let b = clips.iter().map(|c| c.end_secs).fold(f32::NEG_INFINITY, f32::max);
-        Some((a, b))
     }
 
     pub(super) fn takes_ui(&mut self, ui: &mut egui::Ui) {

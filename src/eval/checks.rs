@@ -223,7 +223,7 @@ pub fn eval_compose(models: &Path, audio: &Path, secs: f32, steps: usize, seeds:
 pub fn eval_val_loss(models: &Path, data: Option<std::path::PathBuf>) -> Result<Value> {
     use candle_core::{DType, Device};
     use candle_nn::{VarBuilder, VarMap};
-    let data = data.unwrap_or_else(|| crate::motion::dataset::default_cache().join("shards"));
+    let data = data.unwrap_or_else(crate::motion::dataset::default_shards);
     let mut rows = Vec::new();
     for name in ["t2m", "s2g", "t2v", "s2d"] {
         let dir = models.join(name);

@@ -41,6 +41,11 @@ pub fn default_cache() -> PathBuf {
     }
 }
 
+/// Where `moco dataset build` writes its shards by default (`CACHE/shards`).
+pub fn default_shards() -> PathBuf {
+    default_cache().join("shards")
+}
+
 /// Peak resident memory of this process (Linux), in MiB.
 pub fn peak_memory_mib() -> f32 {
     std::fs::read_to_string("/proc/self/status")

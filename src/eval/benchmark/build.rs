@@ -60,8 +60,7 @@ fn write_wav16(path: &Path, samples: &[f32]) -> Result<()> {
 }
 
 fn shards_dir(data: &Option<PathBuf>) -> PathBuf {
-    data.clone()
-        .unwrap_or_else(|| crate::motion::dataset::default_cache().join("shards"))
+    data.clone().unwrap_or_else(crate::motion::dataset::default_shards)
 }
 
 /// A held-out recording: samples, where from, and its speech segments.

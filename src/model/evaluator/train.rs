@@ -191,10 +191,7 @@ fn validate(
 pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
     let started = Instant::now();
     let dev = Device::Cpu;
-    let data = args
-        .data
-        .clone()
-        .unwrap_or_else(|| crate::motion::dataset::default_cache().join("shards"));
+    let data = args.data.clone().unwrap_or_else(crate::motion::dataset::default_shards);
     let sources = args
         .sources
         .clone()

@@ -161,10 +161,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
     };
     let started = Instant::now();
     let dev = Device::Cpu;
-    let data = args
-        .data
-        .clone()
-        .unwrap_or_else(|| crate::motion::dataset::default_cache().join("shards"));
+    let data = args.data.clone().unwrap_or_else(crate::motion::dataset::default_shards);
     let sources = args.sources.clone().unwrap_or_else(|| default_sources(model_kind));
     std::fs::create_dir_all(&args.out).map_err(|e| ModelError::file(&args.out, e.to_string()))?;
     let (input_dim, cond_dim) = dims_of(model_kind);
