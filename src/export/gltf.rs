@@ -11,6 +11,9 @@
 //! rotation [`gltf_from_moco`] (−90° about X) maps one onto the other. It is applied to
 //! positions (p' = C·p) and to rotations (q' = C·q·C⁻¹), so every joint frame stays
 //! aligned with the world at rest, as ours are, and identity rotations are the T-pose.
+//!
+//! Over 600 lines on purpose, one role: the glTF document of a take (skeleton, skin, mesh,
+//! animation) and its GLB / `.gltf` containers; the rig exporter reuses its pieces.
 
 use std::path::Path;
 
