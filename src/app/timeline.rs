@@ -4,8 +4,8 @@
 //!
 //! It only reads the document and emits [`Action`]s; the editor applies them.
 //!
-//! Over 600 lines on purpose, one role: the timeline widget; `timeline_ui` is one immediate-mode
-//! pass over ruler, tracks and clips, its gestures sharing one drag state.
+//! Over 600 lines on purpose, one role: the timeline widget; `timeline_ui` is one
+//! immediate-mode pass over ruler, tracks and clips, its gestures sharing one drag state.
 
 use std::collections::BTreeSet;
 

@@ -39,8 +39,8 @@
 //! colour + depth + MSAA targets, so it does not depend on the window's depth or MSAA
 //! settings) into a texture that egui draws as an image in the same frame.
 //!
-//! Over 600 lines on purpose, one role: the viewport panel (its input, camera, drawing tools and
-//! what it hands the renderer); the GPU side is in render/.
+//! Over 600 lines on purpose, one role: the viewport panel (its input, camera, drawing
+//! tools and what it hands the renderer); the GPU side is in render/.
 
 use std::path::Path;
 

@@ -16,8 +16,8 @@
 //! Loading parses the OBJ and two weight JSON files directly (about 0.1 s in release,
 //! `moco bench viewport` measures it), so no converted cache is needed.
 //!
-//! Over 600 lines on purpose, one role: the skinned character and how the default human is read and
-//! bound to our skeleton; kept whole while face blendshapes are added beside it.
+//! Over 600 lines on purpose, one role: the skinned character and how the default human is
+//! read and bound to our skeleton; kept whole while face blendshapes are added beside it.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};

@@ -18,8 +18,8 @@
 //! copied from the kept take (rotations, translation, expressions: identical), and the
 //! region is blended into it over the margin.
 //!
-//! Over 600 lines on purpose, one role: region and loop in-painting: the kept window, its conditions
-//! and the blend back into the take.
+//! Over 600 lines on purpose, one role: region and loop in-painting: the kept window, its
+//! conditions and the blend back into the take.
 
 use std::sync::atomic::AtomicBool;
 

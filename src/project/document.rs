@@ -3,8 +3,8 @@
 //! It knows nothing of the UI; every change goes through [`super::Command`] so that it
 //! is undoable and testable.
 //!
-//! Over 600 lines on purpose, one role: the document's types and their conversion to and from a
-//! scene.
+//! Over 600 lines on purpose, one role: the document's types and their conversion to and
+//! from a scene.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
