@@ -141,6 +141,26 @@ fn cancelling_stops_and_a_three_minute_timeline_works() {
     let never = AtomicBool::new(false);
     let g = generate(&long, &m, &mut |_, _| {}, &never).unwrap();
     assert_eq!(g.motion.frame_count(), 3600);
+    // Every frame is there and finite: features, joint rotations (unit) and root.
+    assert_eq!(g.body.len(), 3600 * moco::motion::features::BODY_DIM);
+    assert!(g.body.iter().all(|v| v.is_finite()));
+    assert_eq!(g.motion.local_rotations.len(), 3600 * moco::body::JOINT_COUNT);
+    assert!(g
+        .motion
+        .local_rotations
+        .iter()
+        .all(|q| q.is_finite() && (q.length() - 1.0).abs() < 1e-3));
+    assert_eq!(g.motion.root_translation.len(), 3600);
+    assert!(g.motion.root_translation.iter().all(|p| p.is_finite()));
+    // Every 20 s block of the timeline is assigned its own text clip, so no frame is left
+    // to the unconditional prior by accident.
+    for (i, c) in long.conditions.iter().enumerate() {
+        let mid = ((c.start_secs + c.end_secs) * 0.5 * 20.0) as usize;
+        assert!(
+            g.assignment.body[mid].contains(&moco::moco::timeline::Owner::Condition(i)),
+            "condition {i} drives nothing at frame {mid}"
+        );
+    }
 }
 
 #[test]
