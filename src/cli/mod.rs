@@ -421,7 +421,6 @@ pub fn run(cli: Cli) -> Result<()> {
                     None => Default::default(),
                 },
                 rig: rig.clone(),
-                ..Default::default()
             };
             let done = crate::export::take::export_take(&out, &m, &settings, Default::default(), ANIMATION_NAME)?;
             if let (Some(map), Some(rig_path)) = (&done.bone_map, &rig) {
