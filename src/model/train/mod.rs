@@ -137,7 +137,7 @@ pub enum TrainTarget {
     S2g,
     T2v,
     S2d,
-    /// The contrastive text–motion evaluator (src/model/evaluator.rs).
+    /// The contrastive text–motion evaluator (src/model/evaluator/).
     Evaluator,
 }
 
