@@ -32,6 +32,16 @@ pub enum Command {
         /// (repeatable: `--shot 3=a.png --shot 9=b.png`).
         #[arg(long, value_parser = parse_shot)]
         shot: Vec<(f32, PathBuf)>,
+        /// After the `--shot`s, regenerate START–END s of the take ("Regenerate selection"
+        /// over that loop region), then take the `--shot-after`s.
+        #[arg(long, num_args = 2, value_names = ["START_SECS", "END_SECS"], requires = "generate")]
+        regenerate: Option<Vec<f32>>,
+        /// Screenshots after `--regenerate` (as `--shot`).
+        #[arg(long, value_parser = parse_shot, requires = "regenerate")]
+        shot_after: Vec<(f32, PathBuf)>,
+        /// For the shots: the camera follows the character from this many metres.
+        #[arg(long, value_name = "METRES")]
+        close_up: Option<f32>,
     },
     /// Build training datasets from the shared mocap archives.
     Dataset {

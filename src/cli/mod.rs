@@ -100,7 +100,7 @@ pub fn run(cli: Cli) -> Result<()> {
     let skeleton = Skeleton::rest();
     let models_or_default = |m: Option<PathBuf>| m.unwrap_or_else(crate::resources::models_dir);
     match cli.command {
-        None => crate::app::run_editor(None, false, Vec::new(), None),
+        None => crate::app::run_editor(None, false, Default::default(), None),
         Some(Command::Paths) => {
             let d = crate::resources::data_root();
             let models = d.models();
@@ -114,7 +114,22 @@ pub fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Some(Command::Edit { file, generate, shot }) => crate::app::run_editor(file, generate, shot, None),
+        Some(Command::Edit {
+            file,
+            generate,
+            shot,
+            regenerate,
+            shot_after,
+            close_up,
+        }) => {
+            let regenerate = regenerate.and_then(|r| match r[..] {
+                [start_secs, end_secs] => Some((start_secs, end_secs)),
+                _ => None,
+            });
+            let mut shots = crate::app::Shots::new(shot, regenerate, shot_after);
+            shots.close_up_m = close_up.filter(|d| d.is_finite() && *d > 0.1 && *d < 1e3);
+            crate::app::run_editor(file, generate, shots, None)
+        }
         Some(Command::Dataset {
             command: DatasetCommand::Build(args),
         }) => {

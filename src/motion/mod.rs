@@ -10,6 +10,7 @@ pub mod ik;
 pub mod npz;
 pub mod path;
 pub mod retarget;
+pub mod seam;
 pub mod stats;
 
 use glam::{Quat, Vec3};
