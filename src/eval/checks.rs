@@ -13,8 +13,8 @@ use crate::body::BodyPart;
 use crate::encode::audio::load_audio;
 use crate::moco::sampler::{generate, Models};
 use crate::moco::scene::{ConditionKind, Scene, SceneCondition, Variant};
-use crate::moco::trajectory::{canonical_path, resample_path};
 use crate::motion::features::{body_part_dims, BODY_DIM};
+use crate::motion::path::{canonical_path, resample_path};
 
 /// Table 4: trajectory errors over `paths` random paths, with and without L-BFGS.
 pub fn eval_trajectory(models: &Path, paths: usize, steps: usize, seed: u64) -> Result<Value> {
@@ -223,7 +223,7 @@ pub fn eval_compose(models: &Path, audio: &Path, secs: f32, steps: usize, seeds:
 pub fn eval_val_loss(models: &Path, data: Option<std::path::PathBuf>) -> Result<Value> {
     use candle_core::{DType, Device};
     use candle_nn::{VarBuilder, VarMap};
-    let data = data.unwrap_or_else(|| crate::motion::dataset::default_cache().join("shards"));
+    let data = data.unwrap_or_else(crate::motion::dataset::default_shards);
     let mut rows = Vec::new();
     for name in ["t2m", "s2g", "t2v", "s2d"] {
         let dir = models.join(name);
