@@ -9,7 +9,7 @@ use super::editor::{AfterUnsaved, BottomTab, Editor, Modal};
 use super::timeline::{timeline_ui, Action, TimelineInput};
 use super::viewport::{ViewportEvent, ViewportInput, ViewportPath};
 use crate::body::BodyPart;
-use crate::moco::scene::{StepRule, Transition, Variant};
+use crate::moco::scene::{Sampler, StepRule, Transition, Variant};
 use crate::project::{ClipContent, Command, TrackKind};
 
 const PROJECT_FILTER: (&str, &[&str]) = ("MOCO Studio project", &["moco"]);
@@ -739,6 +739,18 @@ impl Editor {
                 .response
                 .labelled_by(l.id);
             ui.end_row();
+            let l = ui.label("Sampler");
+            egui::ComboBox::from_id_salt("sampler")
+                .selected_text(sampler_name(s.sampler))
+                .show_ui(ui, |ui| {
+                    for v in [Sampler::Dpmpp, Sampler::Full] {
+                        ui.selectable_value(&mut s.sampler, v, sampler_name(v));
+                    }
+                })
+                .response
+                .on_hover_text("DPM-Solver++ takes a few steps (4–8); the full sampler is the reference (20–50)")
+                .labelled_by(l.id);
+            ui.end_row();
             let l = ui.label("Step rule");
             egui::ComboBox::from_id_salt("step_rule")
                 .selected_text(match s.step_rule {
@@ -1086,7 +1098,14 @@ impl Editor {
     }
 }
 
-pub fn variant_name(v: Variant) -> &'static str {
+pub fn sampler_name(s: Sampler) -> &'static str {
+    match s {
+        Sampler::Dpmpp => "fast (DPM-Solver++)",
+        Sampler::Full => "full (reference)",
+    }
+}
+
+fn variant_name(v: Variant) -> &'static str {
     match v {
         Variant::Moco => "MOCO (per part)",
         Variant::TextOnly => "text only",

@@ -58,8 +58,13 @@ pub enum Command {
         out: PathBuf,
         #[arg(long)]
         seed: Option<u64>,
+        /// Denoising steps of the chosen sampler (default: the scene's).
         #[arg(long)]
         steps: Option<usize>,
+        /// `full` (the reference ancestral sampler) or `dpmpp` (DPM-Solver++(2M), a few
+        /// steps); default: the scene's `sampler`.
+        #[arg(long, value_enum)]
+        sampler: Option<crate::moco::scene::Sampler>,
         #[arg(long, value_enum)]
         variant: Option<crate::moco::scene::Variant>,
         /// Cut-off of the low-pass run over x̂0 (body and fingers) at every step, in Hz (0: off; default: the
@@ -273,15 +278,20 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 20)]
         steps: usize,
     },
-    /// Whole-scene generation of a 54 s, 9-clip scene at 100 and 20 steps.
+    /// Whole-scene generation of a 54 s, 9-clip scene: the full sampler at 20 steps and
+    /// DPM-Solver++ at 5, in the same run.
     Generate {
         /// Default: the data root's models/.
         #[arg(long)]
         models: Option<PathBuf>,
         #[arg(long, default_value = "../shared/data/beat2/2_scott_0_1_1.wav")]
         audio: PathBuf,
-        #[arg(long, value_delimiter = ',', default_values_t = vec![100usize, 20])]
+        /// Step counts of the full (reference) sampler.
+        #[arg(long, value_delimiter = ',', default_values_t = vec![20usize])]
         steps: Vec<usize>,
+        /// Step counts of the DPM-Solver++ sampler.
+        #[arg(long, value_delimiter = ',', default_values_t = vec![5usize])]
+        fast_steps: Vec<usize>,
     },
 }
 
@@ -490,6 +500,7 @@ pub fn run(cli: Cli) -> Result<()> {
             out,
             seed,
             steps,
+            sampler,
             variant,
             smoothing_hz,
             no_foot_cleanup,
@@ -519,6 +530,9 @@ pub fn run(cli: Cli) -> Result<()> {
             }
             if let Some(s) = steps {
                 sc.steps = s;
+            }
+            if let Some(s) = sampler {
+                sc.sampler = s;
             }
             if let Some(v) = variant {
                 sc.variant = v;
@@ -668,8 +682,16 @@ pub fn run(cli: Cli) -> Result<()> {
                     check_steps("--steps", steps)?;
                     crate::eval::bench::bench_regenerate(&models_or_default(models), steps)?
                 }
-                BenchCommand::Generate { models, audio, steps } => {
-                    crate::eval::bench::bench_generate(&models_or_default(models), &audio, &steps)?
+                BenchCommand::Generate {
+                    models,
+                    audio,
+                    steps,
+                    fast_steps,
+                } => {
+                    for &s in steps.iter().chain(&fast_steps) {
+                        check_steps("--steps/--fast-steps", s)?;
+                    }
+                    crate::eval::bench::bench_generate(&models_or_default(models), &audio, &steps, &fast_steps)?
                 }
             };
             println!("{}", serde_json::to_string_pretty(&v)?);

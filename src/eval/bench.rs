@@ -13,7 +13,7 @@ use crate::encode::audio::{analyze, load_audio, AudioClip};
 use crate::encode::text::TextEncoder;
 use crate::encode::vad::{default_weights, SileroVad};
 use crate::moco::sampler::{generate, Models};
-use crate::moco::scene::{ConditionKind, Scene, SceneCondition};
+use crate::moco::scene::{ConditionKind, Sampler, Scene, SceneCondition};
 use crate::model::checkpoint::{save_checkpoint, CheckpointMeta};
 use crate::model::denoiser::{CondKind, Config, Denoiser, ModelKind};
 use crate::model::train::dims_of;
@@ -236,20 +236,26 @@ fn bench_models(models: &Path, scratch: &Path) -> Result<(Models, Vec<Value>)> {
 }
 
 /// Whole-scene generation time and peak memory for the 54 s, 9-clip scene.
-pub fn bench_generate(models: &Path, audio: &Path, steps: &[usize]) -> Result<Value> {
+pub fn bench_generate(models: &Path, audio: &Path, steps: &[usize], fast_steps: &[usize]) -> Result<Value> {
     let scratch = tempfile_dir()?;
     let t = Instant::now();
     let (m, notes) = bench_models(models, &scratch)?;
     let load_secs = t.elapsed().as_secs_f64();
     let mut runs = Vec::new();
-    for &n in steps {
+    let runs_of = steps
+        .iter()
+        .map(|&n| (Sampler::Full, n))
+        .chain(fast_steps.iter().map(|&n| (Sampler::Dpmpp, n)));
+    for (sampler, n) in runs_of {
         let mut scene = demo_54s_scene(audio);
         scene.steps = n;
+        scene.sampler = sampler;
         let cancel = AtomicBool::new(false);
         let t = Instant::now();
         let g = generate(&scene, &m, &mut |_, _| {}, &cancel)?;
         let secs = t.elapsed().as_secs_f64();
         runs.push(json!({
+            "sampler": sampler.name(),
             "steps": n,
             "wall_secs": secs,
             "motion_secs": g.motion.duration_secs(),

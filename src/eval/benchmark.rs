@@ -32,7 +32,7 @@ use super::table::{markdown_table, Row};
 use crate::encode::audio::{analyze, load_audio, AudioClip};
 use crate::encode::vad::SileroVad;
 use crate::moco::sampler::{generate, Models};
-use crate::moco::scene::{ConditionKind, Scene, SceneCondition, Variant};
+use crate::moco::scene::{ConditionKind, Sampler, Scene, SceneCondition, Variant};
 use crate::model::evaluator::{r_precision, CaptionSet, Evaluator};
 use crate::motion::dataset::{Shard, AUDIO_RATE, SAMPLES_PER_FRAME};
 use crate::motion::features::BODY_DIM;
@@ -373,6 +373,9 @@ pub struct RunBenchmarkArgs {
     /// Denoising steps per scene (default: 20).
     #[arg(long, default_value_t = 20)]
     pub steps: usize,
+    /// `full` (the reference ancestral sampler) or `dpmpp` (DPM-Solver++(2M)).
+    #[arg(long, value_enum, default_value_t = Sampler::Full)]
+    pub sampler: Sampler,
     /// Folder with t2m/, s2g/, t2v/, s2d/ (default: the data root's models/).
     #[arg(long)]
     pub models: Option<PathBuf>,
@@ -713,6 +716,7 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
         for it in &items {
             let mut scene = Scene::load(&dir.join(&it.scene)).map_err(|e| anyhow::anyhow!("{e}"))?;
             scene.steps = args.steps;
+            scene.sampler = args.sampler;
             scene.variant = variant;
             if let Some(hz) = args.smoothing_hz {
                 scene.smoothing_hz = hz;
@@ -768,6 +772,7 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
         "speech_secs": speech_secs,
         "motion_secs_per_variant": items.iter().map(|i| i.duration_secs as f64).sum::<f64>(),
         "steps": args.steps,
+        "sampler": args.sampler.name(),
         "smoothing_hz": args.smoothing_hz.map_or_else(|| "each scene's (default 6)".to_string(), |hz| hz.to_string()),
         "foot_cleanup": !args.no_foot_cleanup,
         "vad": manifest.vad,

@@ -57,7 +57,7 @@ pub fn markdown_table(rows: &[Row], meta: &Value) -> String {
     let steps = meta.get("model_trained_steps").cloned().unwrap_or(Value::Null);
     let ev = meta.get("evaluator").cloned().unwrap_or(Value::Null);
     s += &format!(
-        "\n{} items ({} text and {} speech intervals, {:.0} s of motion per method), {} denoising steps, {} CPU thread(s); \
+        "\n{} items ({} text and {} speech intervals, {:.0} s of motion per method), {} denoising steps ({} sampler), {} CPU thread(s); \
          models trained for t2m {} / s2g {} / t2v {} / s2d {} steps; evaluator {} steps (its own val R1 {} / R3 {} over {} queries). \
          R1/R3: %, each text interval's motion against its prompt and 31 other held-out captions. FID: evaluator embeddings \
          vs. {} held-out real clips. BC (0–1, σ 0.3 s) and L1div (m) over the speech intervals; MTD (cm/frame) at \
@@ -68,6 +68,7 @@ pub fn markdown_table(rows: &[Row], meta: &Value) -> String {
         g("speech_intervals"),
         g("motion_secs_per_variant").as_f64().unwrap_or(0.0),
         g("steps"),
+        g("sampler").as_str().unwrap_or("full"),
         g("threads"),
         steps["t2m"],
         steps["s2g"],

@@ -16,7 +16,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
 use super::control::Control;
-use super::scene::{ConditionKind, Scene, StepRule, Transition, Variant};
+use super::scene::{ConditionKind, Sampler, Scene, StepRule, Transition, Variant};
 use super::timeline::{frame_span, resolve, Assignment, Modalities, Owner, BODY_PARTS};
 use super::trajectory::{canonical_path, integrate, resample_path};
 use super::MocoError;
@@ -664,11 +664,43 @@ pub(crate) fn generate_known(
     let scene = &implied;
     let frames = scene.frames();
     let t2m = models.need(&models.t2m, "T2M", "every scene (its unconditional branch fills gaps)")?;
+    let prep = prepare(scene, models, frames)?;
+    let plan = plan(scene, models, &prep, frames)?;
+    sample(scene, t2m, &plan, &prep, known, progress, cancel)
+}
+
+/// A trajectory crop: T2V's window of one path, in the path's canonical frame.
+struct TrajCrop {
+    a: usize,
+    b: usize,
+    cond: Vec<f32>,
+    weight: Vec<f32>,
+}
+
+/// Which denoiser sees which window with which condition: fixed for the whole
+/// sampling, so made once.
+struct Plan<'a> {
+    modalities: Modalities,
+    /// T2M's body crops, then S2G's (assembled in this order).
+    t2m_crops: Vec<Crop>,
+    s2g_crops: Vec<Crop>,
+    s2g: Option<&'a Checkpoint>,
+    detail_crops: Vec<Crop>,
+    s2d: Option<&'a Checkpoint>,
+    traj_crops: Vec<TrajCrop>,
+    /// T2V's view of `traj_crops`.
+    t2v_crops: Vec<Crop>,
+    t2v: Option<&'a Checkpoint>,
+    resolved: Assignment,
+}
+
+/// The crops of every denoiser for this scene: per-part owners from the timeline,
+/// cross-fades or DiffCollage at seams, long spans split into windows.
+fn plan<'a>(scene: &Scene, models: &'a Models, prep: &Prepared, frames: usize) -> Result<Plan<'a>, MocoError> {
     let has_audio = scene
         .conditions
         .iter()
         .any(|c| matches!(c.kind, ConditionKind::Audio { .. }));
-    let prep = prepare(scene, models, frames)?;
     let modalities = match scene.variant {
         Variant::TextOnly => Modalities::TextOnly,
         Variant::AudioOnly => Modalities::AudioOnly,
@@ -770,13 +802,6 @@ pub(crate) fn generate_known(
     } else {
         Some(models.need(&models.t2v, "T2V", "trajectory conditions")?)
     };
-    struct TrajCrop {
-        a: usize,
-        b: usize,
-        cond: Vec<f32>,
-        weight: Vec<f32>,
-        cfg: f32,
-    }
     let mut traj_crops: Vec<TrajCrop> = Vec::new();
     for (pa, pb, path) in &prep.paths {
         let wins = windows(*pa, *pb);
@@ -790,16 +815,63 @@ pub(crate) fn generate_known(
                     .flat_map(|p| [p.x / TRAJECTORY_SCALE, p.y / TRAJECTORY_SCALE])
                     .collect(),
                 weight: (a..b).map(|f| window_weight(&wins, k, f)).collect(),
-                cfg: scene.cfg.trajectory,
             });
         }
     }
+    let t2v_crops: Vec<Crop> = traj_crops
+        .iter()
+        .map(|c| Crop {
+            a: c.a,
+            b: c.b,
+            cond: CropCond::Sequence(c.cond.clone()),
+            cfg: scene.cfg.trajectory,
+            weights: Vec::new(),
+        })
+        .collect();
+    let (t2m_crops, s2g_crops): (Vec<(bool, Crop)>, Vec<(bool, Crop)>) = body_crops.into_iter().partition(|(s, _)| !s);
+    Ok(Plan {
+        modalities,
+        t2m_crops: t2m_crops.into_iter().map(|(_, c)| c).collect(),
+        s2g_crops: s2g_crops.into_iter().map(|(_, c)| c).collect(),
+        s2g,
+        detail_crops,
+        s2d,
+        traj_crops,
+        t2v_crops,
+        t2v,
+        resolved,
+    })
+}
+
+/// The step levels of the chosen sampler over the denoisers' training schedule.
+fn schedule_of(scene: &Scene, training_steps: usize) -> Schedule {
+    let full = Schedule::cosine(training_steps);
+    match scene.sampler {
+        Sampler::Full => full.respaced(scene.steps),
+        Sampler::Dpmpp => full.respaced_for_solver(scene.steps),
+    }
+}
+
+/// The denoising loop: at every level each denoiser predicts x̂0 for its crops, the
+/// predictions are assembled per part, the trajectory and the world controls act on
+/// the assembled x̂0, and the chosen sampler steps to the next level.
+#[allow(clippy::too_many_arguments)]
+fn sample(
+    scene: &Scene,
+    t2m: &Checkpoint,
+    plan: &Plan,
+    prep: &Prepared,
+    known: Option<&Known>,
+    progress: &mut dyn FnMut(usize, usize),
+    cancel: &AtomicBool,
+) -> Result<Generated, MocoError> {
+    let frames = scene.frames();
+    let s2d = plan.s2d;
     let skeleton = Skeleton::rest();
-    let mut control = Control::new(scene, &prep.paths, &resolve(scene, modalities));
+    let mut control = Control::new(scene, &prep.paths, &resolve(scene, plan.modalities));
     let mut rng = ChaCha8Rng::seed_from_u64(scene.seed);
-    let sched = Schedule::cosine(t2m.model.config.diffusion_steps).respaced(scene.steps);
+    let sched = schedule_of(scene, t2m.model.config.diffusion_steps);
     let n_steps = sched.len();
-    let dev = Device::Cpu;
     let mut b_t = randn(frames * BODY_DIM, &mut rng);
     let mut d_t = randn(frames * DETAIL_DIM, &mut rng);
     // In-painting: the kept take, normalised as the denoisers see it, and its own noise.
@@ -824,20 +896,12 @@ pub(crate) fn generate_known(
     let mut clock = [0.0f64; 4];
     let mut b0 = vec![0.0f32; frames * BODY_DIM];
     let mut d0 = vec![0.0f32; frames * DETAIL_DIM];
-    // Which model serves each body crop, and T2V's view of the trajectory crops: fixed
-    // for the whole sampling, so made once.
-    let t2m_crops: Vec<&Crop> = body_crops.iter().filter(|(s2g, _)| !s2g).map(|(_, c)| c).collect();
-    let s2g_crops: Vec<&Crop> = body_crops.iter().filter(|(s2g, _)| *s2g).map(|(_, c)| c).collect();
-    let t2v_crops: Vec<Crop> = traj_crops
-        .iter()
-        .map(|c| Crop {
-            a: c.a,
-            b: c.b,
-            cond: CropCond::Sequence(c.cond.clone()),
-            cfg: c.cfg,
-            weights: Vec::new(),
-        })
-        .collect();
+    // The multistep solver's memory: the previous level's composed x̂0.
+    let mut prev: Option<(Vec<f32>, Vec<f32>)> = None;
+    let t2m_crops: Vec<&Crop> = plan.t2m_crops.iter().collect();
+    let s2g_crops: Vec<&Crop> = plan.s2g_crops.iter().collect();
+    let body_crops: Vec<&Crop> = t2m_crops.iter().chain(s2g_crops.iter()).copied().collect();
+    let detail_crops: Vec<&Crop> = plan.detail_crops.iter().collect();
     for i in (0..n_steps).rev() {
         if cancel.load(Ordering::Relaxed) {
             return Err(MocoError::Cancelled);
@@ -847,14 +911,13 @@ pub(crate) fn generate_known(
         let p_t2m = predict_crops(t2m, &t2m_crops, &b_t, BODY_DIM, ts)?;
         clock[0] += tick.elapsed().as_secs_f64();
         let tick = std::time::Instant::now();
-        let p_s2g = match s2g {
+        let p_s2g = match plan.s2g {
             Some(m) => predict_crops(m, &s2g_crops, &b_t, BODY_DIM, ts)?,
             None => Vec::new(),
         };
         clock[1] += tick.elapsed().as_secs_f64();
-        let crops: Vec<&Crop> = t2m_crops.iter().chain(s2g_crops.iter()).copied().collect();
         let preds: Vec<&Vec<f32>> = p_t2m.iter().chain(p_s2g.iter()).collect();
-        b0 = assemble(frames, BODY_DIM, &crops, &preds, &body_dims);
+        b0 = assemble(frames, BODY_DIM, &body_crops, &preds, &body_dims);
         // x̂0 is an estimate of clean motion, so it has no business jerking from frame to
         // frame; taking that off at every step keeps the next steps from treating a
         // mid-noise estimate's wobble as signal and building on it. Per-dimension
@@ -862,35 +925,8 @@ pub(crate) fn generate_known(
         // path's root velocities are smoothed before L-BFGS, which must have the last word
         // on them for the root to stay on the path.
         lowpass_zero_lag(&mut b0, BODY_DIM, 0..BODY_DIM, scene.smoothing_hz, FEATURE_FPS);
-        // Trajectory: T2V's velocities (L-BFGS-guided) replace the root velocity dims.
         let tick = std::time::Instant::now();
-        if let Some(t2v) = t2v {
-            let vel_x: Vec<f32> = (0..frames)
-                .flat_map(|f| b_t[f * BODY_DIM + 1..f * BODY_DIM + 4].to_vec())
-                .collect();
-            let preds = predict_crops(t2v, &t2v_crops.iter().collect::<Vec<_>>(), &vel_x, 3, ts)?;
-            let mut num = vec![0.0f32; frames * 3];
-            let mut den = vec![0.0f32; frames];
-            for (c, p) in traj_crops.iter().zip(preds) {
-                let mut v = p.clone();
-                t2v.stats.denormalize(&mut v);
-                lowpass_zero_lag(&mut v, 3, 0..3, scene.smoothing_hz, FEATURE_FPS);
-                t2v.stats.normalize(&mut v);
-                for (k, f) in (c.a..c.b).enumerate() {
-                    for d in 0..3 {
-                        num[f * 3 + d] += c.weight[k] * v[k * 3 + d];
-                    }
-                    den[f] += c.weight[k];
-                }
-            }
-            for f in 0..frames {
-                if den[f] > 1e-6 {
-                    for d in 0..3 {
-                        b0[f * BODY_DIM + 1 + d] = num[f * 3 + d] / den[f];
-                    }
-                }
-            }
-        }
+        steer_root(scene, plan, &b_t, &mut b0, ts, frames)?;
         // The whole take's root in the world (paths where drawn, waypoints, standing
         // still where nothing says move) and the pose keys, on this step's x̂0.
         control.apply_step(&mut b0, &t2m.stats, &skeleton);
@@ -900,10 +936,9 @@ pub(crate) fn generate_known(
         clock[2] += tick.elapsed().as_secs_f64();
         let tick = std::time::Instant::now();
         if let Some(s2d) = s2d {
-            let refs: Vec<&Crop> = detail_crops.iter().collect();
-            let p = predict_crops(s2d, &refs, &d_t, DETAIL_DIM, ts)?;
+            let p = predict_crops(s2d, &detail_crops, &d_t, DETAIL_DIM, ts)?;
             let prefs: Vec<&Vec<f32>> = p.iter().collect();
-            d0 = assemble(frames, DETAIL_DIM, &refs, &prefs, &all_details);
+            d0 = assemble(frames, DETAIL_DIM, &detail_crops, &prefs, &all_details);
             if let (Some(k), Some((_, kd))) = (known, &kept_norm) {
                 for ((x, kv), w) in d0.iter_mut().zip(kd).zip(&k.details_weight) {
                     *x = w * *x + (1.0 - w) * kv;
@@ -911,17 +946,6 @@ pub(crate) fn generate_known(
             }
         }
         clock[3] += tick.elapsed().as_secs_f64();
-        let step = |x0: &[f32], xt: &[f32], dim: usize, rng: &mut ChaCha8Rng| -> Result<Vec<f32>, MocoError> {
-            let x0t = Tensor::from_vec(x0.to_vec(), (frames, dim), &dev)?;
-            let noise = Tensor::from_vec(randn(frames * dim, rng), (frames, dim), &dev)?;
-            let next = match scene.step_rule {
-                StepRule::Ddpm => {
-                    sched.ddpm_step(&x0t, &Tensor::from_vec(xt.to_vec(), (frames, dim), &dev)?, i, &noise)?
-                }
-                StepRule::Renoise => sched.renoise_step(&x0t, i, &noise)?,
-            };
-            Ok(next.flatten_all()?.to_vec1::<f32>()?)
-        };
         if s2d.is_some() {
             lowpass_zero_lag(
                 &mut d0,
@@ -931,8 +955,23 @@ pub(crate) fn generate_known(
                 FEATURE_FPS,
             );
         }
-        b_t = step(&b0, &b_t, BODY_DIM, &mut rng)?;
-        d_t = step(&d0, &d_t, DETAIL_DIM, &mut rng)?;
+        match scene.sampler {
+            Sampler::Full => {
+                b_t = ancestral_step(scene, &sched, &b0, &b_t, i, frames, BODY_DIM, &mut rng)?;
+                d_t = ancestral_step(scene, &sched, &d0, &d_t, i, frames, DETAIL_DIM, &mut rng)?;
+            }
+            // The last level's x̂0 is the result: the solver's final jump to σ = 0.
+            Sampler::Dpmpp if i > 0 => {
+                let (pb, pd) = match &prev {
+                    Some((pb, pd)) => (Some(pb.as_slice()), Some(pd.as_slice())),
+                    None => (None, None),
+                };
+                b_t = sched.dpmpp_2m_step(&b_t, &b0, pb, i);
+                d_t = sched.dpmpp_2m_step(&d_t, &d0, pd, i);
+                prev = Some((b0.clone(), d0.clone()));
+            }
+            Sampler::Dpmpp => {}
+        }
         if let (Some(k), Some((kb, kd)), true) = (known, &kept_norm, i > 0) {
             let ab = sched.alphas_cumprod[i - 1];
             impose_noisy(&mut b_t, kb, &k.body_weight, ab, &mut known_rng);
@@ -940,7 +979,7 @@ pub(crate) fn generate_known(
         }
         progress(n_steps - i, n_steps);
     }
-    let mut g = finish(scene, t2m, s2d, b0, d0, &control, frames, resolved)?;
+    let mut g = finish(scene, t2m, s2d, b0, d0, &control, frames, plan.resolved.clone())?;
     g.timings = vec![
         ("t2m", clock[0]),
         ("s2g", clock[1]),
@@ -948,6 +987,68 @@ pub(crate) fn generate_known(
         ("s2d", clock[3]),
     ];
     Ok(g)
+}
+
+/// Trajectory crops: T2V's velocities (L-BFGS-guided) replace the root velocity dims
+/// of x̂0 where a path is drawn.
+fn steer_root(
+    scene: &Scene,
+    plan: &Plan,
+    b_t: &[f32],
+    b0: &mut [f32],
+    ts: u32,
+    frames: usize,
+) -> Result<(), MocoError> {
+    let Some(t2v) = plan.t2v else { return Ok(()) };
+    let vel_x: Vec<f32> = (0..frames)
+        .flat_map(|f| b_t[f * BODY_DIM + 1..f * BODY_DIM + 4].to_vec())
+        .collect();
+    let preds = predict_crops(t2v, &plan.t2v_crops.iter().collect::<Vec<_>>(), &vel_x, 3, ts)?;
+    let mut num = vec![0.0f32; frames * 3];
+    let mut den = vec![0.0f32; frames];
+    for (c, p) in plan.traj_crops.iter().zip(preds) {
+        let mut v = p.clone();
+        t2v.stats.denormalize(&mut v);
+        lowpass_zero_lag(&mut v, 3, 0..3, scene.smoothing_hz, FEATURE_FPS);
+        t2v.stats.normalize(&mut v);
+        for (k, f) in (c.a..c.b).enumerate() {
+            for d in 0..3 {
+                num[f * 3 + d] += c.weight[k] * v[k * 3 + d];
+            }
+            den[f] += c.weight[k];
+        }
+    }
+    for f in 0..frames {
+        if den[f] > 1e-6 {
+            for d in 0..3 {
+                b0[f * BODY_DIM + 1 + d] = num[f * 3 + d] / den[f];
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The full sampler's step from level `i` by the scene's step rule (fresh noise from
+/// `rng`).
+#[allow(clippy::too_many_arguments)]
+fn ancestral_step(
+    scene: &Scene,
+    sched: &Schedule,
+    x0: &[f32],
+    xt: &[f32],
+    i: usize,
+    frames: usize,
+    dim: usize,
+    rng: &mut ChaCha8Rng,
+) -> Result<Vec<f32>, MocoError> {
+    let dev = Device::Cpu;
+    let x0t = Tensor::from_vec(x0.to_vec(), (frames, dim), &dev)?;
+    let noise = Tensor::from_vec(randn(frames * dim, rng), (frames, dim), &dev)?;
+    let next = match scene.step_rule {
+        StepRule::Ddpm => sched.ddpm_step(&x0t, &Tensor::from_vec(xt.to_vec(), (frames, dim), &dev)?, i, &noise)?,
+        StepRule::Renoise => sched.renoise_step(&x0t, i, &noise)?,
+    };
+    Ok(next.flatten_all()?.to_vec1::<f32>()?)
 }
 
 /// Denormalises x̂0 and decodes it into a placed motion.

@@ -198,6 +198,27 @@ pub enum StepRule {
     Renoise,
 }
 
+/// How the denoising steps are taken.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Sampler {
+    /// The reference: `steps` evenly respaced ancestral steps by the step rule.
+    #[default]
+    Full,
+    /// DPM-Solver++(2M) on the composed x̂0: a few steps (4–8), deterministic after the
+    /// first noise; the step rule does not apply.
+    Dpmpp,
+}
+
+impl Sampler {
+    pub fn name(self) -> &'static str {
+        match self {
+            Sampler::Full => "full",
+            Sampler::Dpmpp => "dpmpp",
+        }
+    }
+}
+
 /// How crops meet at seams.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
@@ -243,6 +264,9 @@ pub struct Scene {
     pub variant: Variant,
     #[serde(default)]
     pub step_rule: StepRule,
+    /// The full sampler or the few-step DPM-Solver++ (`steps` counts either's steps).
+    #[serde(default)]
+    pub sampler: Sampler,
     #[serde(default)]
     pub transition: Transition,
     #[serde(default = "default_overlap")]
@@ -302,6 +326,7 @@ impl Scene {
             steps: default_steps(),
             variant: Variant::Moco,
             step_rule: StepRule::Ddpm,
+            sampler: Sampler::default(),
             transition: Transition::Diffcollage,
             transition_secs: default_overlap(),
             gamma: default_gamma(),

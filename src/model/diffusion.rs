@@ -1,6 +1,7 @@
 //! Gaussian diffusion with x0 prediction: the cosine schedule (s = 0.008), q_sample,
 //! the DDPM posterior q(x_{t−1} | x_t, x̂0), MOCO's eq. 10 re-noising, DDIM-style
-//! respacing to fewer steps, and classifier-free guidance.
+//! respacing to fewer steps, DPM-Solver++(2M) for few-step sampling, and
+//! classifier-free guidance.
 
 use candle_core::{Result, Tensor};
 
@@ -61,6 +62,59 @@ impl Schedule {
         Schedule {
             alphas_cumprod: picks.iter().map(|&i| self.alphas_cumprod[i]).collect(),
             model_timesteps: picks.iter().map(|&i| self.model_timesteps[i]).collect(),
+        }
+    }
+
+    /// Levels for DPM-Solver++ with `steps` model evaluations: `steps + 1` evenly spaced
+    /// levels of this schedule less the cleanest, which the last update jumps past
+    /// straight to x̂0 (diffusers' "linspace" spacing with a final σ of 0). Every
+    /// evaluation then moves along the ODE; none is spent at the nearly clean level 0.
+    pub fn respaced_for_solver(&self, steps: usize) -> Schedule {
+        let n = self.len();
+        let steps = steps.clamp(1, n.saturating_sub(1).max(1));
+        let picks: Vec<usize> = (1..=steps)
+            .map(|i| ((i as f64) * (n - 1) as f64 / steps as f64).round() as usize)
+            .collect();
+        Schedule {
+            alphas_cumprod: picks.iter().map(|&i| self.alphas_cumprod[i]).collect(),
+            model_timesteps: picks.iter().map(|&i| self.model_timesteps[i]).collect(),
+        }
+    }
+
+    /// log(α/σ) at level `t`, α = √ᾱ, σ = √(1−ᾱ).
+    fn log_snr_half(&self, t: usize) -> f64 {
+        let ab = self.alphas_cumprod[t];
+        0.5 * (ab / (1.0 - ab)).ln()
+    }
+
+    /// One DPM-Solver++(2M) update (Lu et al. 2022, the data-prediction multistep form)
+    /// from level `t ≥ 1` to `t − 1`, with x̂0 at `t` and, after the first update, the
+    /// x̂0 of the level before (`t + 1`) for the second-order correction:
+    /// x_{t−1} = (σ_{t−1}/σ_t) x_t − α_{t−1}(e^{−h} − 1) D,
+    /// D = (1 + 1/2r) x̂0_t − (1/2r) x̂0_{t+1}, h = λ_{t−1} − λ_t, r = h_{prev}/h.
+    /// MOCO composes x̂0 per part at every step, so the solver takes the composed x̂0.
+    pub fn dpmpp_2m_step(&self, x_t: &[f32], x0_hat: &[f32], x0_hat_prev: Option<&[f32]>, t: usize) -> Vec<f32> {
+        debug_assert!(t >= 1 && t < self.len());
+        let (lam, lam_next) = (self.log_snr_half(t), self.log_snr_half(t - 1));
+        let h = lam_next - lam;
+        let sigma = (1.0 - self.alphas_cumprod[t]).sqrt();
+        let (alpha_next, sigma_next) = (
+            self.alphas_cumprod[t - 1].sqrt(),
+            (1.0 - self.alphas_cumprod[t - 1]).sqrt(),
+        );
+        let cx = (sigma_next / sigma) as f32;
+        let cd = (-alpha_next * (-h).exp_m1()) as f32;
+        match x0_hat_prev {
+            Some(prev) if t + 1 < self.len() => {
+                let r = (lam - self.log_snr_half(t + 1)) / h;
+                let (a, b) = ((1.0 + 0.5 / r) as f32, (0.5 / r) as f32);
+                x_t.iter()
+                    .zip(x0_hat)
+                    .zip(prev)
+                    .map(|((x, d), p)| cx * x + cd * (a * d - b * p))
+                    .collect()
+            }
+            _ => x_t.iter().zip(x0_hat).map(|(x, d)| cx * x + cd * d).collect(),
         }
     }
 
@@ -154,6 +208,55 @@ mod tests {
         let mean = c0 + ct * ab.sqrt();
         assert!((mean - s.alphas_cumprod[49].sqrt()).abs() < 1e-9);
         assert!(var > 0.0);
+    }
+
+    /// Gaussian data N(0, s²): the exact x̂0 is E[x0 | x_t] = α s² x_t / (α² s² + σ²) and
+    /// the probability-flow ODE keeps x_t / √(α² s² + σ²) constant, so the solver's end
+    /// point is known in closed form.
+    fn solver_error(steps: usize, second_order: bool) -> f64 {
+        let s2 = 0.25f64;
+        let sched = Schedule::cosine(100).respaced_for_solver(steps);
+        let n = sched.len();
+        let denoise = |x: f32, t: usize| {
+            let ab = sched.alphas_cumprod[t];
+            (ab.sqrt() * s2 * x as f64 / (ab * s2 + 1.0 - ab)) as f32
+        };
+        let x_start = 1.7f32;
+        let mut x = vec![x_start];
+        let mut prev: Option<Vec<f32>> = None;
+        for t in (1..n).rev() {
+            let d = vec![denoise(x[0], t)];
+            x = sched.dpmpp_2m_step(&x, &d, if second_order { prev.as_deref() } else { None }, t);
+            prev = Some(d);
+        }
+        let ab = |t: usize| sched.alphas_cumprod[t];
+        let exact = x_start as f64 * (ab(0) * s2 + 1.0 - ab(0)).sqrt() / (ab(n - 1) * s2 + 1.0 - ab(n - 1)).sqrt();
+        (x[0] as f64 - exact).abs()
+    }
+
+    #[test]
+    fn dpm_solver_follows_the_ode_and_its_second_order_pays() {
+        // A point mass (x̂0 constant) is solved exactly by one update.
+        let s = Schedule::cosine(100).respaced_for_solver(5);
+        let (c, eps) = (0.8f32, -1.3f32);
+        let at = |t: usize| {
+            (
+                s.alphas_cumprod[t].sqrt() as f32,
+                (1.0 - s.alphas_cumprod[t]).sqrt() as f32,
+            )
+        };
+        let (a3, s3) = at(3);
+        let (a2, s2) = at(2);
+        let next = s.dpmpp_2m_step(&[a3 * c + s3 * eps], &[c], Some(&[c]), 3);
+        assert!((next[0] - (a2 * c + s2 * eps)).abs() < 1e-5, "{next:?}");
+        // Gaussian data: the multistep correction beats first order (DDIM) and the error
+        // falls faster than linearly with the steps.
+        let (e1, e2) = (solver_error(6, false), solver_error(6, true));
+        assert!(e2 < 0.5 * e1, "2M {e2} vs DDIM {e1}");
+        let e2_fine = solver_error(12, true);
+        assert!(e2_fine < 0.4 * e2, "6 steps {e2}, 12 steps {e2_fine}");
+        assert_eq!(s.len(), 5);
+        assert_eq!(s.model_timesteps, vec![20, 40, 59, 79, 99]);
     }
 
     #[test]

@@ -9,7 +9,7 @@ use std::sync::Arc;
 use serde::{Deserialize, Serialize};
 
 use crate::body::BodyPart;
-use crate::moco::scene::{CfgWeights, ConditionKind, Scene, SceneCondition, StepRule, Transition, Variant};
+use crate::moco::scene::{CfgWeights, ConditionKind, Sampler, Scene, SceneCondition, StepRule, Transition, Variant};
 use crate::motion::Motion;
 
 /// Current project schema version.
@@ -250,6 +250,9 @@ pub struct Settings {
     pub steps: usize,
     pub variant: Variant,
     pub step_rule: StepRule,
+    /// Projects saved before the few-step sampler existed get the scene default.
+    #[serde(default)]
+    pub sampler: Sampler,
     pub transition: Transition,
     pub transition_secs: f32,
     pub gamma: f32,
@@ -319,6 +322,7 @@ impl Settings {
             steps: s.steps,
             variant: s.variant,
             step_rule: s.step_rule,
+            sampler: s.sampler,
             transition: s.transition,
             transition_secs: s.transition_secs,
             gamma: s.gamma,
@@ -606,6 +610,7 @@ impl Project {
         scene.steps = s.steps;
         scene.variant = s.variant;
         scene.step_rule = s.step_rule;
+        scene.sampler = s.sampler;
         scene.transition = s.transition;
         scene.transition_secs = s.transition_secs;
         scene.gamma = s.gamma;
