@@ -104,7 +104,7 @@ pub fn bench_denoiser(models: &Path, frames: usize) -> Result<Value> {
     for kind in [ModelKind::T2m, ModelKind::S2g, ModelKind::T2v, ModelKind::S2d] {
         let (config, from_checkpoint) = config_for(models, kind);
         let vm = VarMap::new();
-        let model = Denoiser::new(config.clone(), VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
+        let mut model = Denoiser::new(config.clone(), VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
         let params = Denoiser::parameter_count(&config);
         let flops = Denoiser::flops_per_frame(&config, frames);
         let mut per_batch = Vec::new();
@@ -118,25 +118,35 @@ pub fn bench_denoiser(models: &Path, frames: usize) -> Result<Value> {
             };
             let keep = Tensor::ones(rows_n, DType::F32, &dev)?;
             let ts = vec![50u32; rows_n];
-            let run = || -> Result<()> {
-                model.predict(&x, &ts, &mask, &cond, &keep, false)?;
-                Ok(())
-            };
-            run()?;
             let reps = if batch == 1 { 10 } else { 2 };
-            let t = Instant::now();
-            for _ in 0..reps {
-                run()?;
+            // The training path's candle ops (before) and the fused kernels (after),
+            // alternated in the same run so a busy machine slows both alike.
+            let mut secs = [0.0f64; 2];
+            let mut outs: Vec<Tensor> = Vec::new();
+            for fused in [false, true] {
+                model.set_fused(fused);
+                outs.push(model.predict(&x, &ts, &mask, &cond, &keep, false)?);
             }
-            let secs = t.elapsed().as_secs_f64() / reps as f64;
-            let ms_per_frame = secs * 1e3 / (batch * frames) as f64;
-            let achieved = flops * 2.0 * (batch * frames) as f64 / secs / 1e9;
+            for _ in 0..reps {
+                for (k, fused) in [false, true].into_iter().enumerate() {
+                    model.set_fused(fused);
+                    let t = Instant::now();
+                    model.predict(&x, &ts, &mask, &cond, &keep, false)?;
+                    secs[k] += t.elapsed().as_secs_f64() / reps as f64;
+                }
+            }
+            let same_bits = outs[0].flatten_all()?.to_vec1::<f32>()? == outs[1].flatten_all()?.to_vec1::<f32>()?;
+            let gflops = |s: f64| flops * 2.0 * (batch * frames) as f64 / s / 1e9;
             per_batch.push(json!({
                 "batch": batch,
-                "ms_per_frame_with_cfg": ms_per_frame,
-                "forward_secs": secs,
-                "gflops": achieved,
-                "share_of_matmul_peak": achieved / peak,
+                "ms_per_frame_with_cfg": secs[1] * 1e3 / (batch * frames) as f64,
+                "forward_secs": secs[1],
+                "gflops": gflops(secs[1]),
+                "share_of_matmul_peak": gflops(secs[1]) / peak,
+                "unfused_forward_secs": secs[0],
+                "unfused_gflops": gflops(secs[0]),
+                "unfused_share_of_matmul_peak": gflops(secs[0]) / peak,
+                "fused_equals_unfused_bitwise": same_bits,
             }));
         }
         rows.push(json!({

@@ -10,6 +10,8 @@
 
 use candle_core::{DType, Device, Module, Result, Tensor, D};
 use candle_nn::{layer_norm, linear, LayerNorm, LayerNormConfig, Linear, VarBuilder};
+
+use super::fused;
 use serde::{Deserialize, Serialize};
 
 /// Which of MOCO's four denoisers.
@@ -174,6 +176,58 @@ impl Attention {
         let out = att.matmul(&v)?.transpose(1, 2)?.reshape((b, tq, d))?;
         self.o.forward(&out)
     }
+
+    /// [`Attention::forward`] for inference, same bits: q, k and v of self-attention in
+    /// one product (k and v together for cross-attention), heads split by one copy,
+    /// scale, key mask and softmax in one in-place sweep, biases added in place.
+    fn forward_fused(&self, x: &Tensor, ctx: Option<&Tensor>, key_bias: &Tensor) -> Result<Tensor> {
+        let (b, tq, d) = x.dims3()?;
+        let (h, dh) = (self.heads, d / self.heads);
+        let bias_of = |l: &Linear| {
+            l.bias()
+                .cloned()
+                .ok_or_else(|| candle_core::Error::Msg("attention without bias".into()))
+        };
+        let project = |x: &Tensor, ls: &[&Linear]| -> Result<Tensor> {
+            let (b, t, k) = x.dims3()?;
+            let w = Tensor::cat(&ls.iter().map(|l| l.weight()).collect::<Vec<_>>(), 0)?;
+            let bias = Tensor::cat(&ls.iter().map(|l| bias_of(l)).collect::<Result<Vec<_>>>()?, 0)?;
+            let y = x.contiguous()?.reshape((b * t, k))?.matmul(&w.t()?)?;
+            fused::add_bias_(&y, &bias)?;
+            y.reshape((b, t, ls.len(), h, dh))?
+                .permute((2, 0, 3, 1, 4))?
+                .contiguous()
+        };
+        let (q, k, v) = match ctx {
+            None => {
+                let qkv = project(x, &[&self.q, &self.k, &self.v])?;
+                (qkv.get(0)?, qkv.get(1)?, qkv.get(2)?)
+            }
+            Some(ctx) => {
+                let q = project(x, &[&self.q])?.get(0)?;
+                let kv = project(ctx, &[&self.k, &self.v])?;
+                (q, kv.get(0)?, kv.get(1)?)
+            }
+        };
+        let att = q.matmul(&k.t()?)?;
+        fused::masked_softmax_(&att, &key_bias.contiguous()?, 1.0 / (dh as f64).sqrt())?;
+        let out = att.matmul(&v)?.transpose(1, 2)?.reshape((b * tq, d))?;
+        let y = out.matmul(&self.o.weight().t()?)?;
+        fused::add_bias_(&y, &bias_of(&self.o)?)?;
+        y.reshape((b, tq, d))
+    }
+}
+
+/// `x (B, T, k) · wᵀ + bias` with the bias and, when `gelu`, the GELU added in place.
+fn linear_fused(x: &Tensor, l: &Linear, gelu: bool) -> Result<Tensor> {
+    let (b, t, k) = x.dims3()?;
+    let y = x.contiguous()?.reshape((b * t, k))?.matmul(&l.weight().t()?)?;
+    match (l.bias(), gelu) {
+        (Some(bias), true) => fused::add_bias_gelu_(&y, bias)?,
+        (Some(bias), false) => fused::add_bias_(&y, bias)?,
+        (None, _) => candle_core::bail!("linear_fused: a layer without bias"),
+    }
+    y.reshape((b, t, ()))
 }
 
 /// Pre-LN block: self-attention, optional cross-attention, feed-forward.
@@ -231,6 +285,41 @@ impl Block {
             .ff2
             .forward(&dropout(&self.ff1.forward(&h)?.gelu_erf()?, p, train)?)?;
         &x + dropout(&h, p, train)?
+    }
+
+    /// [`Block::forward`] for inference with the in-place kernels of [`fused`]: the same
+    /// operations in the same order, without a fresh tensor per elementwise op.
+    fn forward_fused(
+        &self,
+        x: &Tensor,
+        self_bias: &Tensor,
+        cond: Option<(&Tensor, &Tensor)>,
+        film: Option<&[Tensor; 4]>,
+    ) -> Result<Tensor> {
+        let modulate = |h: &Tensor, scale: usize| -> Result<()> {
+            match film {
+                Some(f) => fused::modulate_(h, &(&f[scale] + 1.0)?, &f[scale + 1]),
+                None => Ok(()),
+            }
+        };
+        let h = self.ln1.forward(x)?;
+        modulate(&h, 0)?;
+        // Residuals are added into the branch's fresh output (x + y = y + x bitwise).
+        let mut x = {
+            let y = self.attn.forward_fused(&h, None, self_bias)?;
+            fused::add_(&y, x)?;
+            y
+        };
+        if let (Some((ln2, cross)), Some((ctx, ctx_bias))) = (&self.cross, cond) {
+            let y = cross.forward_fused(&ln2.forward(&x)?, Some(ctx), ctx_bias)?;
+            fused::add_(&y, &x)?;
+            x = y;
+        }
+        let h = self.ln3.forward(&x)?;
+        modulate(&h, 2)?;
+        let y = linear_fused(&linear_fused(&h, &self.ff1, true)?, &self.ff2, false)?;
+        fused::add_(&y, &x)?;
+        Ok(y)
     }
 }
 
@@ -330,6 +419,9 @@ pub struct Denoiser {
     ln_out: LayerNorm,
     output: Linear,
     device: Device,
+    /// Inference through the in-place kernels (the default); off, the training path's
+    /// candle ops (the reference the fused path is tested and benchmarked against).
+    fused: bool,
 }
 
 impl Denoiser {
@@ -367,8 +459,14 @@ impl Denoiser {
             ln_out: ln(d, vb.pp("ln_out"))?,
             output: linear(d, config.input_dim, vb.pp("output"))?,
             device: vb.device().clone(),
+            fused: true,
             config,
         })
+    }
+
+    /// Inference through the fused kernels (default) or the training path's ops.
+    pub fn set_fused(&mut self, fused: bool) {
+        self.fused = fused;
     }
 
     /// Predicts x̂0 `(B, T, input_dim)`.
@@ -422,7 +520,11 @@ impl Denoiser {
         let cond = seq_cond.as_ref().map(|c| (c, &frame_bias));
         for (i, block) in self.blocks.iter().enumerate() {
             let f = film.as_ref().map(|f| &f[i]);
-            h = block.forward(&h, &self_bias, cond, f, cfg.dropout, train)?;
+            h = if train || !self.fused {
+                block.forward(&h, &self_bias, cond, f, cfg.dropout, train)?
+            } else {
+                block.forward_fused(&h, &self_bias, cond, f)?
+            };
         }
         let h = self.ln_out.forward(&h.narrow(1, n_prefix, t)?)?;
         self.output.forward(&h)

@@ -4,6 +4,7 @@ pub mod checkpoint;
 pub mod denoiser;
 pub mod diffusion;
 pub mod evaluator;
+pub mod fused;
 pub mod optim;
 pub mod plot;
 pub mod train;
