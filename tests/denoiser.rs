@@ -380,3 +380,41 @@ fn the_direct_condition_path_starts_as_a_no_op_and_then_tells_two_prompts_apart(
     assert!(a_walk * 2.0 < a_bye, "prompt A: walk {a_walk} vs bye {a_bye}");
     assert!(b_bye * 2.0 < b_walk, "prompt B: bye {b_bye} vs walk {b_walk}");
 }
+
+#[test]
+fn the_fused_inference_forward_gives_the_training_path_bits() {
+    // Every weight random (the zero-initialised adaLN and frame paths too), one padded
+    // row and one dropped condition, so every kernel of the fused path is exercised.
+    for (kind, cond_dim) in [(ModelKind::T2m, 8), (ModelKind::S2g, 45), (ModelKind::S2d, 45)] {
+        let config = tiny(kind, cond_dim);
+        let (mut m, vm) = build(&config);
+        let mut vars = vm.all_vars();
+        vars.sort_by_key(|v| v.shape().dims().to_vec());
+        for (i, v) in vars.iter().enumerate() {
+            v.set(&(randn(v.shape().dims(), 100 + i as u64) * 0.2).unwrap())
+                .unwrap();
+        }
+        let (b, t) = (3, 24);
+        let x = randn(&[b, t, config.input_dim], 1);
+        let cond = match kind {
+            ModelKind::T2m => randn(&[b, cond_dim], 2),
+            _ => randn(&[b, t, cond_dim], 2),
+        };
+        let mut mask = vec![1f32; b * t];
+        mask[2 * t + 17..].fill(0.0);
+        let mask = Tensor::from_vec(mask, (b, t), &Device::Cpu).unwrap();
+        let keep = Tensor::new(&[1f32, 0.0, 1.0], &Device::Cpu).unwrap();
+        let ts = [3u32, 50, 97];
+        let fused = predict(&m, &x, &ts, &mask, &cond, &keep);
+        m.set_fused(false);
+        let reference = predict(&m, &x, &ts, &mask, &cond, &keep);
+        let (f, r) = (
+            fused.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+            reference.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+        );
+        assert_eq!(f, r, "{kind:?}: fused and reference forwards differ");
+        let row = t * config.input_dim;
+        assert_ne!(f[..row], f[row..2 * row], "{kind:?}: rows must differ");
+        assert!(f.iter().all(|v| v.is_finite()));
+    }
+}

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use moco::moco::sampler::{generate, root_path, Models};
-use moco::moco::scene::{ConditionKind, Scene, SceneCondition, Variant};
+use moco::moco::scene::{ConditionKind, Sampler, Scene, SceneCondition, Variant};
 use moco::moco::MocoError;
 
 fn tiny_models(dir: &Path) -> Models {
@@ -97,6 +97,26 @@ fn same_scene_and_seed_give_the_same_bytes_for_every_variant() {
         moco::export::npz::write_npz(&b.motion, &out2).unwrap();
         assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&out2).unwrap());
     }
+    // The few-step sampler: the same bytes for the same scene and seed, and not the
+    // full sampler's motion.
+    for sampler in [Sampler::Dpmpp, Sampler::Full] {
+        let mut s = mixed_scene();
+        s.sampler = sampler;
+        let mut calls = 0;
+        let a = generate(&s, &m, &mut |_, _| calls += 1, &never).unwrap();
+        let b = generate(&s, &m, &mut |_, _| {}, &never).unwrap();
+        assert_eq!(calls, s.steps, "{sampler:?}");
+        let (pa, pb) = (dir.path().join("a.npz"), dir.path().join("b.npz"));
+        moco::export::npz::write_npz(&a.motion, &pa).unwrap();
+        moco::export::npz::write_npz(&b.motion, &pb).unwrap();
+        assert_eq!(std::fs::read(&pa).unwrap(), std::fs::read(&pb).unwrap(), "{sampler:?}");
+        assert!(a.body.iter().all(|x| x.is_finite()));
+    }
+    let mut s = mixed_scene();
+    let full = generate(&s, &m, &mut |_, _| {}, &never).unwrap();
+    s.sampler = Sampler::Dpmpp;
+    let fast = generate(&s, &m, &mut |_, _| {}, &never).unwrap();
+    assert_ne!(full.body, fast.body);
     // A different seed gives a different motion.
     let mut s = mixed_scene();
     let a = generate(&s, &m, &mut |_, _| {}, &never).unwrap();

@@ -194,25 +194,37 @@ impl Attention {
             let bias = Tensor::cat(&ls.iter().map(|l| bias_of(l)).collect::<Result<Vec<_>>>()?, 0)?;
             let y = x.contiguous()?.reshape((b * t, k))?.matmul(&w.t()?)?;
             fused::add_bias_(&y, &bias)?;
-            y.reshape((b, t, ls.len(), h, dh))?
-                .permute((2, 0, 3, 1, 4))?
-                .contiguous()
+            y.reshape((b, t, ls.len() * d))
         };
-        let (q, k, v) = match ctx {
+        let heads = |proj, col| fused::Heads { proj, col };
+        let out = match ctx {
             None => {
                 let qkv = project(x, &[&self.q, &self.k, &self.v])?;
-                (qkv.get(0)?, qkv.get(1)?, qkv.get(2)?)
+                fused::attention(
+                    heads(&qkv, 0),
+                    heads(&qkv, d),
+                    heads(&qkv, 2 * d),
+                    h,
+                    dh,
+                    &key_bias.contiguous()?,
+                    1.0 / (dh as f64).sqrt(),
+                )?
             }
             Some(ctx) => {
-                let q = project(x, &[&self.q])?.get(0)?;
+                let q = project(x, &[&self.q])?;
                 let kv = project(ctx, &[&self.k, &self.v])?;
-                (q, kv.get(0)?, kv.get(1)?)
+                fused::attention(
+                    heads(&q, 0),
+                    heads(&kv, 0),
+                    heads(&kv, d),
+                    h,
+                    dh,
+                    &key_bias.contiguous()?,
+                    1.0 / (dh as f64).sqrt(),
+                )?
             }
         };
-        let att = q.matmul(&k.t()?)?;
-        fused::masked_softmax_(&att, &key_bias.contiguous()?, 1.0 / (dh as f64).sqrt())?;
-        let out = att.matmul(&v)?.transpose(1, 2)?.reshape((b * tq, d))?;
-        let y = out.matmul(&self.o.weight().t()?)?;
+        let y = out.reshape((b * tq, d))?.matmul(&self.o.weight().t()?)?;
         fused::add_bias_(&y, &bias_of(&self.o)?)?;
         y.reshape((b, tq, d))
     }

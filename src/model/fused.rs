@@ -73,67 +73,6 @@ pub fn add_bias_gelu_(x: &Tensor, bias: &Tensor) -> Result<()> {
     x.inplace_op2(bias, &BiasAct { gelu: true })
 }
 
-/// Attention scores `(B, H, Tq, Tk)` ← softmax(scores · scale + key_bias[b]) over keys.
-struct MaskedSoftmax {
-    scale: f32,
-    heads_times_queries: usize,
-}
-
-impl InplaceOp2 for MaskedSoftmax {
-    fn name(&self) -> &'static str {
-        "masked-softmax"
-    }
-
-    fn cpu_fwd(&self, s1: &mut CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<()> {
-        use candle_core::cpu::kernels::VecOps;
-        let x = contiguous_f32(s1, l1, self.name())?;
-        let bias = read_f32(s2, l2, self.name())?;
-        let tk = l1.dims().last().copied().unwrap_or(0);
-        let per_batch = self.heads_times_queries * tk;
-        if tk == 0 || per_batch == 0 || x.len() != bias.len() / tk * per_batch {
-            bail!(
-                "masked-softmax: {} scores do not match a key bias of {}",
-                x.len(),
-                bias.len()
-            );
-        }
-        let (scale, hq) = (self.scale, self.heads_times_queries);
-        x.par_chunks_mut(tk).enumerate().for_each(|(r, row)| {
-            let kb = &bias[(r / hq) * tk..(r / hq + 1) * tk];
-            for (v, b) in row.iter_mut().zip(kb) {
-                // `scores / √dh` is candle's affine (v·m + 0), then the broadcast add.
-                *v = (*v * scale + 0.0) + b;
-            }
-            let mut max = f32::NEG_INFINITY;
-            // SAFETY: `row` holds `tk` > 0 values and `max` is a valid f32.
-            unsafe { f32::vec_reduce_max(row.as_ptr(), &mut max, tk) };
-            for v in row.iter_mut() {
-                *v = (*v - max).exp();
-            }
-            let mut sum = 0f32;
-            // SAFETY: as above.
-            unsafe { f32::vec_reduce_sum(row.as_ptr(), &mut sum, tk) };
-            for v in row.iter_mut() {
-                *v /= sum;
-            }
-        });
-        Ok(())
-    }
-}
-
-/// Softmax over the keys of `scores (B, H, Tq, Tk)` after `· scale` and the additive key
-/// bias `(B, Tk)`, in place.
-pub fn masked_softmax_(scores: &Tensor, key_bias: &Tensor, scale: f64) -> Result<()> {
-    let (_, h, tq, _) = scores.dims4()?;
-    scores.inplace_op2(
-        key_bias,
-        &MaskedSoftmax {
-            scale: scale as f32,
-            heads_times_queries: h * tq,
-        },
-    )
-}
-
 /// `x (B, T, d)` ← x · scale[b] + shift[b] (adaLN; `scale` already holds 1 + s).
 struct Modulate;
 
@@ -201,4 +140,147 @@ impl InplaceOp2 for AddInto {
 /// `x ← x + y` in place (a residual connection into a fresh branch output).
 pub fn add_(x: &Tensor, y: &Tensor) -> Result<()> {
     x.inplace_op2(&y.contiguous()?, &AddInto)
+}
+
+/// A raw pointer the rayon tasks of [`attention`] write through, each into its own
+/// disjoint rows and columns of the output.
+#[derive(Clone, Copy)]
+struct OutPtr(*mut f32);
+// SAFETY: every task writes a disjoint (batch, head) block; the buffer outlives them.
+unsafe impl Send for OutPtr {}
+unsafe impl Sync for OutPtr {}
+
+fn slice_of<'a>(storage: &'a candle_core::Storage, layout: &Layout, name: &str) -> Result<&'a [f32]> {
+    match (storage, layout.contiguous_offsets()) {
+        (candle_core::Storage::Cpu(CpuStorage::F32(v)), Some((a, b))) => Ok(&v[a..b]),
+        _ => bail!("attention: {name} must be a contiguous f32 CPU tensor"),
+    }
+}
+
+/// Where one attention operand's heads lie in a projection: `(B, T, width)` rows, head
+/// `i` at columns `col + i·dh`.
+pub struct Heads<'a> {
+    pub proj: &'a Tensor,
+    pub col: usize,
+}
+
+/// Multi-head attention core for inference, read straight out of the projections
+/// (no head-split copies): queries `q`, keys `k` and values `v` (`(B, T, width)` each,
+/// possibly the same fused q/k/v product), `heads` × `dh`, additive `key_bias (B, Tk)`
+/// → `(B, Tq, heads·dh)`, heads side by side. Each (batch, head) is one rayon task:
+/// Q·Kᵀ into a scratch block, scale + mask + softmax in place, ·V straight into its
+/// columns of the output — no scores tensor, no transposes. The same gemm products and
+/// softmax as candle's batched matmul path, so the same bits.
+#[allow(clippy::too_many_arguments)]
+pub fn attention(
+    q: Heads,
+    k: Heads,
+    v: Heads,
+    heads: usize,
+    dh: usize,
+    key_bias: &Tensor,
+    scale: f64,
+) -> Result<Tensor> {
+    use candle_core::cpu::kernels::VecOps;
+    let (b, tq, wq) = q.proj.dims3()?;
+    let (_, tk, wk) = k.proj.dims3()?;
+    let (_, _, wv) = v.proj.dims3()?;
+    let (qs, ql) = q.proj.storage_and_layout();
+    let (ks, kl) = k.proj.storage_and_layout();
+    let (vs, vl) = v.proj.storage_and_layout();
+    let (bs, bl) = key_bias.storage_and_layout();
+    let (qd, kd, vd) = (
+        slice_of(&qs, ql, "q")?,
+        slice_of(&ks, kl, "k")?,
+        slice_of(&vs, vl, "v")?,
+    );
+    let bias = slice_of(&bs, bl, "key bias")?;
+    let d = heads * dh;
+    if q.col + d > wq
+        || k.col + d > wk
+        || v.col + d > wv
+        || kd.len() != b * tk * wk
+        || vd.len() != b * tk * wv
+        || bias.len() != b * tk
+    {
+        bail!("attention: shapes of q, k, v and the key bias disagree");
+    }
+    let mut out = vec![0f32; b * tq * d];
+    let dst = OutPtr(out.as_mut_ptr());
+    let scale = scale as f32;
+    (0..b * heads).into_par_iter().for_each(|bh| {
+        let dst = dst;
+        let (bi, hi) = (bh / heads, bh % heads);
+        let qp = &qd[bi * tq * wq + q.col + hi * dh..];
+        let kp = &kd[bi * tk * wk + k.col + hi * dh..];
+        let vp = &vd[bi * tk * wv + v.col + hi * dh..];
+        let mut s = vec![0f32; tq * tk];
+        // SAFETY: the pointers and strides stay inside q, k, s (sizes checked above).
+        unsafe {
+            gemm::gemm(
+                tq,
+                tk,
+                dh,
+                s.as_mut_ptr(),
+                1,
+                tk as isize,
+                false,
+                qp.as_ptr(),
+                1,
+                wq as isize,
+                kp.as_ptr(),
+                wk as isize,
+                1,
+                0.0,
+                1.0,
+                false,
+                false,
+                false,
+                gemm::Parallelism::None,
+            );
+        }
+        let kb = &bias[bi * tk..(bi + 1) * tk];
+        for row in s.chunks_exact_mut(tk) {
+            for (x, c) in row.iter_mut().zip(kb) {
+                *x = (*x * scale + 0.0) + c;
+            }
+            let mut max = f32::NEG_INFINITY;
+            // SAFETY: `row` holds `tk` values.
+            unsafe { f32::vec_reduce_max(row.as_ptr(), &mut max, tk) };
+            for x in row.iter_mut() {
+                *x = (*x - max).exp();
+            }
+            let mut sum = 0f32;
+            // SAFETY: as above.
+            unsafe { f32::vec_reduce_sum(row.as_ptr(), &mut sum, tk) };
+            for x in row.iter_mut() {
+                *x /= sum;
+            }
+        }
+        // SAFETY: this task alone writes rows bi·tq.. of columns hi·dh..(hi+1)·dh.
+        unsafe {
+            gemm::gemm(
+                tq,
+                dh,
+                tk,
+                dst.0.add(bi * tq * d + hi * dh),
+                1,
+                d as isize,
+                false,
+                s.as_ptr(),
+                1,
+                tk as isize,
+                vp.as_ptr(),
+                1,
+                wv as isize,
+                0.0,
+                1.0,
+                false,
+                false,
+                false,
+                gemm::Parallelism::None,
+            );
+        }
+    });
+    Tensor::from_vec(out, (b, tq, d), &candle_core::Device::Cpu)
 }
