@@ -828,11 +828,18 @@ fn plan<'a>(scene: &Scene, models: &'a Models, prep: &Prepared, frames: usize) -
             weights: Vec::new(),
         })
         .collect();
-    let (t2m_crops, s2g_crops): (Vec<(bool, Crop)>, Vec<(bool, Crop)>) = body_crops.into_iter().partition(|(s, _)| !s);
+    let (mut t2m_crops, mut s2g_crops) = (Vec::new(), Vec::new());
+    for (speech, c) in body_crops {
+        if speech {
+            s2g_crops.push(c)
+        } else {
+            t2m_crops.push(c)
+        }
+    }
     Ok(Plan {
         modalities,
-        t2m_crops: t2m_crops.into_iter().map(|(_, c)| c).collect(),
-        s2g_crops: s2g_crops.into_iter().map(|(_, c)| c).collect(),
+        t2m_crops,
+        s2g_crops,
         s2g,
         detail_crops,
         s2d,

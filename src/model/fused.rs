@@ -150,6 +150,13 @@ struct OutPtr(*mut f32);
 unsafe impl Send for OutPtr {}
 unsafe impl Sync for OutPtr {}
 
+impl OutPtr {
+    /// Through a method, so closures capture the whole `Send` wrapper, not the field.
+    fn get(self) -> *mut f32 {
+        self.0
+    }
+}
+
 fn slice_of<'a>(storage: &'a candle_core::Storage, layout: &Layout, name: &str) -> Result<&'a [f32]> {
     match (storage, layout.contiguous_offsets()) {
         (candle_core::Storage::Cpu(CpuStorage::F32(v)), Some((a, b))) => Ok(&v[a..b]),
@@ -209,7 +216,6 @@ pub fn attention(
     let dst = OutPtr(out.as_mut_ptr());
     let scale = scale as f32;
     (0..b * heads).into_par_iter().for_each(|bh| {
-        let dst = dst;
         let (bi, hi) = (bh / heads, bh % heads);
         let qp = &qd[bi * tq * wq + q.col + hi * dh..];
         let kp = &kd[bi * tk * wk + k.col + hi * dh..];
@@ -263,7 +269,7 @@ pub fn attention(
                 tq,
                 dh,
                 tk,
-                dst.0.add(bi * tq * d + hi * dh),
+                dst.get().add(bi * tq * d + hi * dh),
                 1,
                 d as isize,
                 false,
