@@ -28,9 +28,11 @@ fn read_f32<'a>(s: &'a CpuStorage, l: &Layout, name: &str) -> Result<&'a [f32]> 
     }
 }
 
-/// x ← x + bias (bias over the last dim), then GELU (erf) when `gelu`.
+/// x ← x + bias (bias over the last dim), then GELU (erf) when `gelu`; or, with
+/// `whole`, x ← x + y for a `y` of x's own shape.
 struct BiasAct {
     gelu: bool,
+    whole: bool,
 }
 
 impl InplaceOp2 for BiasAct {
@@ -42,8 +44,14 @@ impl InplaceOp2 for BiasAct {
         let x = contiguous_f32(s1, l1, self.name())?;
         let bias = read_f32(s2, l2, self.name())?;
         let n = bias.len();
-        if n == 0 || x.len() % n != 0 {
-            bail!("bias-act: bias of {n} does not divide {} values", x.len());
+        if n == 0 || x.len() % n != 0 || (self.whole && n != x.len()) {
+            bail!("bias-act: an operand of {n} does not fit {} values", x.len());
+        }
+        if self.whole {
+            x.par_chunks_mut(16_384)
+                .zip(bias.par_chunks(16_384))
+                .for_each(|(a, b)| a.iter_mut().zip(b).for_each(|(u, v)| *u += v));
+            return Ok(());
         }
         let gelu = self.gelu;
         x.par_chunks_mut(n * rows_per_task(n, x.len() / n)).for_each(|rows| {
@@ -65,12 +73,24 @@ impl InplaceOp2 for BiasAct {
 
 /// `x (…, n)` ← x + bias, in place.
 pub fn add_bias_(x: &Tensor, bias: &Tensor) -> Result<()> {
-    x.inplace_op2(bias, &BiasAct { gelu: false })
+    x.inplace_op2(
+        bias,
+        &BiasAct {
+            gelu: false,
+            whole: false,
+        },
+    )
 }
 
 /// `x (…, n)` ← GELU(x + bias), in place.
 pub fn add_bias_gelu_(x: &Tensor, bias: &Tensor) -> Result<()> {
-    x.inplace_op2(bias, &BiasAct { gelu: true })
+    x.inplace_op2(
+        bias,
+        &BiasAct {
+            gelu: true,
+            whole: false,
+        },
+    )
 }
 
 /// `x (B, T, d)` ← x · scale[b] + shift[b] (adaLN; `scale` already holds 1 + s).
@@ -116,30 +136,15 @@ pub fn modulate_(x: &Tensor, scale: &Tensor, shift: &Tensor) -> Result<()> {
     x.inplace_op3(&scale.contiguous()?, &shift.contiguous()?, &Modulate)
 }
 
-/// x ← x + y, same shapes.
-struct AddInto;
-
-impl InplaceOp2 for AddInto {
-    fn name(&self) -> &'static str {
-        "add-into"
-    }
-
-    fn cpu_fwd(&self, s1: &mut CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<()> {
-        let x = contiguous_f32(s1, l1, self.name())?;
-        let y = read_f32(s2, l2, self.name())?;
-        if x.len() != y.len() {
-            bail!("add-into: {} vs {} values", x.len(), y.len());
-        }
-        x.par_chunks_mut(16_384)
-            .zip(y.par_chunks(16_384))
-            .for_each(|(a, b)| a.iter_mut().zip(b).for_each(|(u, v)| *u += v));
-        Ok(())
-    }
-}
-
 /// `x ← x + y` in place (a residual connection into a fresh branch output).
 pub fn add_(x: &Tensor, y: &Tensor) -> Result<()> {
-    x.inplace_op2(&y.contiguous()?, &AddInto)
+    x.inplace_op2(
+        &y.contiguous()?,
+        &BiasAct {
+            gelu: false,
+            whole: true,
+        },
+    )
 }
 
 /// A raw pointer the rayon tasks of [`attention`] write through, each into its own
@@ -169,6 +174,45 @@ fn slice_of<'a>(storage: &'a candle_core::Storage, layout: &Layout, name: &str) 
 pub struct Heads<'a> {
     pub proj: &'a Tensor,
     pub col: usize,
+}
+
+/// dst (m × n, row stride `dst_rs`) = lhs (m × k) · rhs (k × n), operands given as
+/// (pointer, row stride, column stride); one thread (the caller parallelises), the
+/// products candle's matmul makes.
+///
+/// # Safety
+/// Every pointer with its strides must stay inside its buffer.
+#[allow(clippy::too_many_arguments)]
+unsafe fn product(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: *mut f32,
+    dst_rs: usize,
+    lhs: (*const f32, usize, usize),
+    rhs: (*const f32, usize, usize),
+) {
+    gemm::gemm(
+        m,
+        n,
+        k,
+        dst,
+        1,
+        dst_rs as isize,
+        false,
+        lhs.0,
+        lhs.2 as isize,
+        lhs.1 as isize,
+        rhs.0,
+        rhs.2 as isize,
+        rhs.1 as isize,
+        0.0,
+        1.0,
+        false,
+        false,
+        false,
+        gemm::Parallelism::None,
+    )
 }
 
 /// Multi-head attention core for inference, read straight out of the projections
@@ -223,28 +267,16 @@ pub fn attention(
         let mut s = vec![0f32; tq * tk];
         // SAFETY: the pointers and strides stay inside q, k, s (sizes checked above).
         unsafe {
-            gemm::gemm(
+            product(
                 tq,
                 tk,
                 dh,
                 s.as_mut_ptr(),
-                1,
-                tk as isize,
-                false,
-                qp.as_ptr(),
-                1,
-                wq as isize,
-                kp.as_ptr(),
-                wk as isize,
-                1,
-                0.0,
-                1.0,
-                false,
-                false,
-                false,
-                gemm::Parallelism::None,
-            );
-        }
+                tk,
+                (qp.as_ptr(), wq, 1),
+                (kp.as_ptr(), 1, wk),
+            )
+        };
         let kb = &bias[bi * tk..(bi + 1) * tk];
         for row in s.chunks_exact_mut(tk) {
             for (x, c) in row.iter_mut().zip(kb) {
@@ -264,29 +296,18 @@ pub fn attention(
             }
         }
         // SAFETY: this task alone writes rows bi·tq.. of columns hi·dh..(hi+1)·dh.
+        let at = bi * tq * d + hi * dh;
         unsafe {
-            gemm::gemm(
+            product(
                 tq,
                 dh,
                 tk,
-                dst.get().add(bi * tq * d + hi * dh),
-                1,
-                d as isize,
-                false,
-                s.as_ptr(),
-                1,
-                tk as isize,
-                vp.as_ptr(),
-                1,
-                wv as isize,
-                0.0,
-                1.0,
-                false,
-                false,
-                false,
-                gemm::Parallelism::None,
-            );
-        }
+                dst.get().add(at),
+                d,
+                (s.as_ptr(), tk, 1),
+                (vp.as_ptr(), wv, 1),
+            )
+        };
     });
     Tensor::from_vec(out, (b, tq, d), &candle_core::Device::Cpu)
 }
