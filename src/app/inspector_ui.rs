@@ -2,7 +2,7 @@
 
 use super::editor::Editor;
 use crate::body::BodyPart;
-use crate::moco::scene::{StepRule, Transition, Variant};
+use crate::moco::scene::{Sampler, StepRule, Transition, Variant};
 use crate::project::{ClipContent, Command, TrackKind};
 
 impl Editor {
@@ -197,6 +197,18 @@ impl Editor {
                 .response
                 .labelled_by(l.id);
             ui.end_row();
+            let l = ui.label("Sampler");
+            egui::ComboBox::from_id_salt("sampler")
+                .selected_text(sampler_name(s.sampler))
+                .show_ui(ui, |ui| {
+                    for v in [Sampler::Dpmpp, Sampler::Full] {
+                        ui.selectable_value(&mut s.sampler, v, sampler_name(v));
+                    }
+                })
+                .response
+                .on_hover_text("DPM-Solver++ takes a few steps (4–8); the full sampler is the reference (20–50)")
+                .labelled_by(l.id);
+            ui.end_row();
             let l = ui.label("Step rule");
             egui::ComboBox::from_id_salt("step_rule")
                 .selected_text(match s.step_rule {
@@ -298,6 +310,13 @@ impl Editor {
             self.history.seal();
             self.inspector_merge = self.inspector_merge.wrapping_add(1 << 40);
         }
+    }
+}
+
+pub fn sampler_name(s: Sampler) -> &'static str {
+    match s {
+        Sampler::Dpmpp => "fast (DPM-Solver++)",
+        Sampler::Full => "full (reference)",
     }
 }
 

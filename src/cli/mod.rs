@@ -220,6 +220,7 @@ pub fn run(cli: Cli) -> Result<()> {
             out,
             seed,
             steps,
+            sampler,
             variant,
             smoothing_hz,
             no_foot_cleanup,
@@ -249,6 +250,9 @@ pub fn run(cli: Cli) -> Result<()> {
             }
             if let Some(s) = steps {
                 sc.steps = s;
+            }
+            if let Some(s) = sampler {
+                sc.sampler = s;
             }
             if let Some(v) = variant {
                 sc.variant = v;
@@ -398,8 +402,16 @@ pub fn run(cli: Cli) -> Result<()> {
                     check_steps("--steps", steps)?;
                     crate::eval::bench::bench_regenerate(&models_or_default(models), steps)?
                 }
-                BenchCommand::Generate { models, audio, steps } => {
-                    crate::eval::bench::bench_generate(&models_or_default(models), &audio, &steps)?
+                BenchCommand::Generate {
+                    models,
+                    audio,
+                    steps,
+                    fast_steps,
+                } => {
+                    for &s in steps.iter().chain(&fast_steps) {
+                        check_steps("--steps/--fast-steps", s)?;
+                    }
+                    crate::eval::bench::bench_generate(&models_or_default(models), &audio, &steps, &fast_steps)?
                 }
             };
             println!("{}", serde_json::to_string_pretty(&v)?);

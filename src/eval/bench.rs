@@ -13,7 +13,7 @@ use crate::encode::audio::{analyze, load_audio, AudioClip};
 use crate::encode::text::TextEncoder;
 use crate::encode::vad::{default_weights, SileroVad};
 use crate::moco::sampler::{generate, Models};
-use crate::moco::scene::{ConditionKind, Scene, SceneCondition};
+use crate::moco::scene::{ConditionKind, Sampler, Scene, SceneCondition};
 use crate::model::checkpoint::{save_checkpoint, CheckpointMeta};
 use crate::model::denoiser::{CondKind, Config, Denoiser, ModelKind};
 use crate::model::train::dims_of;
@@ -104,7 +104,7 @@ pub fn bench_denoiser(models: &Path, frames: usize) -> Result<Value> {
     for kind in [ModelKind::T2m, ModelKind::S2g, ModelKind::T2v, ModelKind::S2d] {
         let (config, from_checkpoint) = config_for(models, kind);
         let vm = VarMap::new();
-        let model = Denoiser::new(config.clone(), VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
+        let mut model = Denoiser::new(config.clone(), VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
         let params = Denoiser::parameter_count(&config);
         let flops = Denoiser::flops_per_frame(&config, frames);
         let mut per_batch = Vec::new();
@@ -118,25 +118,35 @@ pub fn bench_denoiser(models: &Path, frames: usize) -> Result<Value> {
             };
             let keep = Tensor::ones(rows_n, DType::F32, &dev)?;
             let ts = vec![50u32; rows_n];
-            let run = || -> Result<()> {
-                model.predict(&x, &ts, &mask, &cond, &keep, false)?;
-                Ok(())
-            };
-            run()?;
             let reps = if batch == 1 { 10 } else { 2 };
-            let t = Instant::now();
-            for _ in 0..reps {
-                run()?;
+            // The training path's candle ops (before) and the fused kernels (after),
+            // alternated in the same run so a busy machine slows both alike.
+            let mut secs = [0.0f64; 2];
+            let mut outs: Vec<Tensor> = Vec::new();
+            for fused in [false, true] {
+                model.set_fused(fused);
+                outs.push(model.predict(&x, &ts, &mask, &cond, &keep, false)?);
             }
-            let secs = t.elapsed().as_secs_f64() / reps as f64;
-            let ms_per_frame = secs * 1e3 / (batch * frames) as f64;
-            let achieved = flops * 2.0 * (batch * frames) as f64 / secs / 1e9;
+            for _ in 0..reps {
+                for (k, fused) in [false, true].into_iter().enumerate() {
+                    model.set_fused(fused);
+                    let t = Instant::now();
+                    model.predict(&x, &ts, &mask, &cond, &keep, false)?;
+                    secs[k] += t.elapsed().as_secs_f64() / reps as f64;
+                }
+            }
+            let same_bits = outs[0].flatten_all()?.to_vec1::<f32>()? == outs[1].flatten_all()?.to_vec1::<f32>()?;
+            let gflops = |s: f64| flops * 2.0 * (batch * frames) as f64 / s / 1e9;
             per_batch.push(json!({
                 "batch": batch,
-                "ms_per_frame_with_cfg": ms_per_frame,
-                "forward_secs": secs,
-                "gflops": achieved,
-                "share_of_matmul_peak": achieved / peak,
+                "ms_per_frame_with_cfg": secs[1] * 1e3 / (batch * frames) as f64,
+                "forward_secs": secs[1],
+                "gflops": gflops(secs[1]),
+                "share_of_matmul_peak": gflops(secs[1]) / peak,
+                "unfused_forward_secs": secs[0],
+                "unfused_gflops": gflops(secs[0]),
+                "unfused_share_of_matmul_peak": gflops(secs[0]) / peak,
+                "fused_equals_unfused_bitwise": same_bits,
             }));
         }
         rows.push(json!({
@@ -236,20 +246,26 @@ fn bench_models(models: &Path, scratch: &Path) -> Result<(Models, Vec<Value>)> {
 }
 
 /// Whole-scene generation time and peak memory for the 54 s, 9-clip scene.
-pub fn bench_generate(models: &Path, audio: &Path, steps: &[usize]) -> Result<Value> {
+pub fn bench_generate(models: &Path, audio: &Path, steps: &[usize], fast_steps: &[usize]) -> Result<Value> {
     let scratch = tempfile_dir()?;
     let t = Instant::now();
     let (m, notes) = bench_models(models, &scratch)?;
     let load_secs = t.elapsed().as_secs_f64();
     let mut runs = Vec::new();
-    for &n in steps {
+    let runs_of = steps
+        .iter()
+        .map(|&n| (Sampler::Full, n))
+        .chain(fast_steps.iter().map(|&n| (Sampler::Dpmpp, n)));
+    for (sampler, n) in runs_of {
         let mut scene = demo_54s_scene(audio);
         scene.steps = n;
+        scene.sampler = sampler;
         let cancel = AtomicBool::new(false);
         let t = Instant::now();
         let g = generate(&scene, &m, &mut |_, _| {}, &cancel)?;
         let secs = t.elapsed().as_secs_f64();
         runs.push(json!({
+            "sampler": sampler.name(),
             "steps": n,
             "wall_secs": secs,
             "motion_secs": g.motion.duration_secs(),

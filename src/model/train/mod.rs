@@ -34,8 +34,7 @@ use loss::{collate, diffusion_loss, validate, ValShape};
 use schedule::{ema_decay, learning_rate};
 use set::Example;
 
-// Kept here as a path too: the sampler names it `model::train::TRAJECTORY_SCALE`.
-pub use super::checkpoint::TRAJECTORY_SCALE;
+use super::checkpoint::TRAJECTORY_SCALE;
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct TrainArgs {
