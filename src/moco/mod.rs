@@ -1,9 +1,13 @@
 //! MOCO: one coherent motion for a whole timeline of text, speech and trajectory
 //! conditions (paper §3.3–3.4, appendix B).
 
+mod baselines;
 pub mod control;
+mod crops;
 pub mod inpaint;
 pub mod keys;
+pub mod models;
+mod prepare;
 pub mod root_solve;
 pub mod sampler;
 pub mod scene;

@@ -1,0 +1,137 @@
+//! The models a scene is sampled with: the four denoisers and the encoders, each slot
+//! loaded once and kept absent or broken-with-its-error until a scene needs it.
+
+use std::path::{Path, PathBuf};
+
+use candle_core::Device;
+
+use super::MocoError;
+use crate::encode::text::TextEncoder;
+use crate::encode::vad::SileroVad;
+use crate::model::checkpoint::{Checkpoint, Slot};
+use crate::model::ModelError;
+use crate::motion::features::body_layout;
+
+/// The four denoisers and the encoders; each slot keeps why it is absent or broken
+/// until a scene that needs it reports that.
+pub struct Models {
+    pub t2m: Slot,
+    pub s2g: Slot,
+    pub t2v: Slot,
+    pub s2d: Slot,
+    pub text: Result<TextEncoder, crate::encode::EncodeError>,
+    /// Absent: the energy VAD stands in (logged).
+    pub vad: Option<SileroVad>,
+    pub dir: PathBuf,
+}
+
+impl Models {
+    /// Loads whatever of `dir/{t2m,s2g,t2v,s2d}` is there, and the encoders (from the
+    /// data root); a model whose normalisation differs from T2M's is marked broken.
+    pub fn load(dir: &Path) -> Models {
+        let dev = Device::Cpu;
+        let vad = SileroVad::load(&crate::encode::vad::default_weights())
+            .map_err(|e| tracing::warn!("{e}; using the energy VAD"))
+            .ok();
+        let mut m = Models {
+            t2m: Slot::load(&dir.join("t2m"), &dev),
+            s2g: Slot::load(&dir.join("s2g"), &dev),
+            t2v: Slot::load(&dir.join("t2v"), &dev),
+            s2d: Slot::load(&dir.join("s2d"), &dev),
+            text: TextEncoder::load_default(),
+            vad,
+            dir: dir.to_path_buf(),
+        };
+        let (s2g, t2v) = m.stats_mismatches();
+        if let Some(e) = s2g {
+            m.s2g = Slot::Broken(e);
+        }
+        if let Some(e) = t2v {
+            m.t2v = Slot::Broken(e);
+        }
+        m
+    }
+
+    /// S2G's and T2V's disagreement with T2M's normalisation: the body models denoise
+    /// one shared sequence (T2V the root-motion dims of it).
+    fn stats_mismatches(&self) -> (Option<ModelError>, Option<ModelError>) {
+        let Some(t2m) = self.t2m.get() else { return (None, None) };
+        let close = |a: &[f32], b: &[f32]| {
+            a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-4 * (1.0 + x.abs()))
+        };
+        let differs = |c: &Checkpoint, name: &str| {
+            ModelError::file(
+                &c.dir,
+                format!(
+                    "trained on a different dataset normalisation than {}: retrain {name} on the same `moco dataset build`",
+                    t2m.dir.display()
+                ),
+            )
+        };
+        let s2g = self
+            .s2g
+            .get()
+            .filter(|s| !close(&s.stats.mean, &t2m.stats.mean) || !close(&s.stats.std, &t2m.stats.std))
+            .map(|s| differs(s, "S2G"));
+        let root = body_layout::ROOT_MOTION;
+        let t2v = self
+            .t2v
+            .get()
+            .filter(|t| {
+                !close(&t.stats.mean, &t2m.stats.mean[root.clone()])
+                    || !close(&t.stats.std, &t2m.stats.std[root.clone()])
+            })
+            .map(|t| differs(t, "T2V"));
+        (s2g, t2v)
+    }
+
+    /// The first broken checkpoint's error (normalisation mismatches included), for
+    /// runs that should stop before they start.
+    pub fn check_shared_stats(&self) -> Result<(), MocoError> {
+        for slot in [&self.t2m, &self.s2g, &self.t2v, &self.s2d] {
+            if let Slot::Broken(e) = slot {
+                return Err(MocoError::Scene(format!("{e}")));
+            }
+        }
+        Ok(())
+    }
+
+    pub(super) fn need<'a>(&'a self, m: &'a Slot, name: &str, why: &str) -> Result<&'a Checkpoint, MocoError> {
+        let lower = name.to_lowercase();
+        match m {
+            Slot::Loaded(c) => Ok(c.as_ref()),
+            Slot::Absent(dir) => {
+                // Say why this folder was searched: a wrong MOCO_STUDIO_DATA shows itself.
+                let data = crate::resources::data_root();
+                let from = if self.dir == data.models() {
+                    format!("; data root from {}", data.source)
+                } else {
+                    String::new()
+                };
+                Err(MocoError::Scene(format!(
+                    "{why} needs the {name} model, which is not in {} (no {}{from}): {}; or train it with `moco train --model {lower} --out {}`",
+                    self.dir.display(),
+                    dir.join("config.json").display(),
+                    crate::resources::FIX,
+                    dir.display()
+                )))
+            }
+            Slot::Broken(e) => Err(MocoError::Scene(format!(
+                "{why} needs the {name} model, which cannot be used: {e}; reinstall it (`bash scripts/setup`, then `bash scripts/install PREFIX` for an installed copy) or retrain it with `moco train --model {lower} --out {}`",
+                self.dir.join(&lower).display()
+            ))),
+        }
+    }
+
+    /// S2D when loaded; a broken S2D is an error (hands and face would silently stay at
+    /// rest), an absent one is not (logged).
+    pub(super) fn s2d(&self) -> Result<Option<&Checkpoint>, MocoError> {
+        match &self.s2d {
+            Slot::Broken(e) => Err(MocoError::Scene(format!(
+                "the S2D model (hands and face) cannot be used: {e}; reinstall it (`bash scripts/setup`, then `bash scripts/install PREFIX` for an installed copy), retrain it with `moco train --model s2d --out {dir}`, or remove {dir} to generate without hands and face",
+                dir = self.dir.join("s2d").display()
+            ))),
+            slot => Ok(slot.get()),
+        }
+    }
+}
