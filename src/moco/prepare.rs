@@ -125,36 +125,87 @@ pub(super) fn plan<'a>(
         _ => Modalities::All,
     };
     let ext = ((scene.transition_secs * FEATURE_FPS) / 2.0).round() as usize;
-    let cond_of = |o: Owner, a: usize, b: usize| -> (CropCond, f32) {
-        match o {
-            Owner::Unconditional => (CropCond::None, 1.0),
-            Owner::Condition(i) => {
-                let c = &scene.conditions[i];
-                match &c.kind {
-                    ConditionKind::Text { .. } => {
-                        (CropCond::Token(prep.text[&i].clone()), c.cfg.unwrap_or(scene.cfg.text))
+    let cond_of = |o: Owner, a: usize, b: usize| crop_cond(scene, prep, frames, o, a, b);
+    let body_crops = body_crops(scene, modalities, ext, &cond_of);
+    let s2g = if body_crops.iter().any(|(a, _)| *a) {
+        Some(models.need(&models.s2g, "S2G", "speech conditions")?)
+    } else {
+        None
+    };
+    let resolved = resolve(scene, Modalities::All);
+    let s2d = models.s2d()?;
+    let detail_crops: Vec<Crop> = match s2d {
+        Some(_) => detail_crops(scene, &resolved, ext, &cond_of),
+        None => Vec::new(),
+    };
+    if has_audio && s2d.is_none() {
+        tracing::warn!("no S2D model: hands and face stay at rest");
+    }
+    let t2v = if prep.paths.is_empty() {
+        None
+    } else {
+        Some(models.need(&models.t2v, "T2V", "trajectory conditions")?)
+    };
+    let (traj_crops, t2v_crops) = trajectory_crops(scene, prep);
+    let (mut t2m_crops, mut s2g_crops) = (Vec::new(), Vec::new());
+    for (speech, c) in body_crops {
+        if speech {
+            s2g_crops.push(c)
+        } else {
+            t2m_crops.push(c)
+        }
+    }
+    Ok(Plan {
+        modalities,
+        t2m_crops,
+        s2g_crops,
+        s2g,
+        detail_crops,
+        s2d,
+        traj_crops,
+        t2v_crops,
+        t2v,
+        resolved,
+    })
+}
+
+/// What the crop of owner `o` over `[a, b)` conditions on, and its guidance scale.
+fn crop_cond(scene: &Scene, prep: &Prepared, frames: usize, o: Owner, a: usize, b: usize) -> (CropCond, f32) {
+    match o {
+        Owner::Unconditional => (CropCond::None, 1.0),
+        Owner::Condition(i) => {
+            let c = &scene.conditions[i];
+            match &c.kind {
+                ConditionKind::Text { .. } => (CropCond::Token(prep.text[&i].clone()), c.cfg.unwrap_or(scene.cfg.text)),
+                ConditionKind::Audio { .. } => {
+                    // Crops reach past the clip into seams; there the speech is silent
+                    // (zero, the clip's mean features).
+                    let (ca, cb) = frame_span(c.start_secs, c.end_secs, frames);
+                    let f = &prep.audio[&i];
+                    let mut seq = vec![0.0f32; (b - a) * AUDIO_FEATURE_DIM];
+                    for g in a.max(ca)..b.min(cb) {
+                        let (src, dst) = ((g - ca) * AUDIO_FEATURE_DIM, (g - a) * AUDIO_FEATURE_DIM);
+                        seq[dst..dst + AUDIO_FEATURE_DIM].copy_from_slice(&f[src..src + AUDIO_FEATURE_DIM]);
                     }
-                    ConditionKind::Audio { .. } => {
-                        // Crops reach past the clip into seams; there the speech is silent
-                        // (zero, the clip's mean features).
-                        let (ca, cb) = frame_span(c.start_secs, c.end_secs, frames);
-                        let f = &prep.audio[&i];
-                        let mut seq = vec![0.0f32; (b - a) * AUDIO_FEATURE_DIM];
-                        for g in a.max(ca)..b.min(cb) {
-                            let (src, dst) = ((g - ca) * AUDIO_FEATURE_DIM, (g - a) * AUDIO_FEATURE_DIM);
-                            seq[dst..dst + AUDIO_FEATURE_DIM].copy_from_slice(&f[src..src + AUDIO_FEATURE_DIM]);
-                        }
-                        (CropCond::Sequence(seq), c.cfg.unwrap_or(scene.cfg.audio))
-                    }
-                    ConditionKind::Trajectory { .. }
-                    | ConditionKind::Waypoint { .. }
-                    | ConditionKind::Pose { .. }
-                    | ConditionKind::Effector { .. } => (CropCond::None, 1.0),
+                    (CropCond::Sequence(seq), c.cfg.unwrap_or(scene.cfg.audio))
                 }
+                ConditionKind::Trajectory { .. }
+                | ConditionKind::Waypoint { .. }
+                | ConditionKind::Pose { .. }
+                | ConditionKind::Effector { .. } => (CropCond::None, 1.0),
             }
         }
-    };
-    // Body crops; Sequence-conditioned ones are S2G's.
+    }
+}
+
+/// Body crops, each marked whether it is S2G's (Sequence-conditioned); the weighted
+/// average baseline lays both modalities' crops over each other, weighted by γ.
+fn body_crops(
+    scene: &Scene,
+    modalities: Modalities,
+    ext: usize,
+    cond_of: &dyn Fn(Owner, usize, usize) -> (CropCond, f32),
+) -> Vec<(bool, Crop)> {
     let mut body_crops: Vec<(bool, Crop)> = Vec::new();
     let text_asg = resolve(scene, Modalities::TextOnly);
     let audio_asg = resolve(scene, Modalities::AudioOnly);
@@ -183,43 +234,37 @@ pub(super) fn plan<'a>(
                 1.0
             }
         };
-        for crop in build_crops(&tracks, &factor, ext, scene.transition, &cond_of) {
+        for crop in build_crops(&tracks, &factor, ext, scene.transition, cond_of) {
             body_crops.push((matches!(crop.cond, CropCond::Sequence(_)), crop));
         }
     }
-    let s2g = if body_crops.iter().any(|(a, _)| *a) {
-        Some(models.need(&models.s2g, "S2G", "speech conditions")?)
-    } else {
-        None
-    };
-    // Details crops (S2D): speech owners conditional, elsewhere unconditional.
-    let resolved = resolve(scene, Modalities::All);
-    let s2d = models.s2d()?;
-    let detail_crops: Vec<Crop> = match s2d {
-        Some(_) => build_crops(
-            std::slice::from_ref(&resolved.details),
-            &|_, _| 1.0,
-            ext,
-            Transition::Average,
-            &|o, a, b| match o {
-                Owner::Condition(i) => {
-                    let (seq, _) = cond_of(o, a, b);
-                    (seq, scene.conditions[i].cfg.unwrap_or(scene.cfg.details))
-                }
-                Owner::Unconditional => (CropCond::None, 1.0),
-            },
-        ),
-        None => Vec::new(),
-    };
-    if has_audio && s2d.is_none() {
-        tracing::warn!("no S2D model: hands and face stay at rest");
-    }
-    // Trajectory crops (T2V), one set per path.
-    let t2v = if prep.paths.is_empty() {
-        None
-    } else {
-        Some(models.need(&models.t2v, "T2V", "trajectory conditions")?)
-    };
+    body_crops
+}
+
+/// Details crops (S2D): speech owners conditional, elsewhere unconditional.
+fn detail_crops(
+    scene: &Scene,
+    resolved: &Assignment,
+    ext: usize,
+    cond_of: &dyn Fn(Owner, usize, usize) -> (CropCond, f32),
+) -> Vec<Crop> {
+    build_crops(
+        std::slice::from_ref(&resolved.details),
+        &|_, _| 1.0,
+        ext,
+        Transition::Average,
+        &|o, a, b| match o {
+            Owner::Condition(i) => {
+                let (seq, _) = cond_of(o, a, b);
+                (seq, scene.conditions[i].cfg.unwrap_or(scene.cfg.details))
+            }
+            Owner::Unconditional => (CropCond::None, 1.0),
+        },
+    )
+}
+
+/// Trajectory crops (T2V), one set of windows per path, and T2V's view of them.
+fn trajectory_crops(scene: &Scene, prep: &Prepared) -> (Vec<TrajCrop>, Vec<Crop>) {
     let mut traj_crops: Vec<TrajCrop> = Vec::new();
     for (pa, pb, path) in &prep.paths {
         let wins = windows(*pa, *pb);
@@ -246,24 +291,5 @@ pub(super) fn plan<'a>(
             weights: Vec::new(),
         })
         .collect();
-    let (mut t2m_crops, mut s2g_crops) = (Vec::new(), Vec::new());
-    for (speech, c) in body_crops {
-        if speech {
-            s2g_crops.push(c)
-        } else {
-            t2m_crops.push(c)
-        }
-    }
-    Ok(Plan {
-        modalities,
-        t2m_crops,
-        s2g_crops,
-        s2g,
-        detail_crops,
-        s2d,
-        traj_crops,
-        t2v_crops,
-        t2v,
-        resolved,
-    })
+    (traj_crops, t2v_crops)
 }
