@@ -5,7 +5,8 @@
 //! It only reads the document and emits [`Action`]s; the editor applies them.
 //!
 //! Over 600 lines on purpose, one role: the timeline widget; `timeline_ui` is one
-//! immediate-mode pass over ruler, tracks and clips, its gestures sharing one drag state.
+//! immediate-mode pass over ruler, tracks, clips and strip, in steps sharing one drag
+//! state.
 
 use std::collections::BTreeSet;
 
@@ -14,7 +15,7 @@ use egui::{Align2, Color32, CornerRadius, CursorIcon, FontId, Pos2, Rect, Sense,
 use super::playback::AudioCache;
 use crate::moco::timeline::{Assignment, Owner, BODY_PARTS};
 use crate::motion::features::FEATURE_FPS;
-use crate::project::{ClipContent, ClipId, Command, Edge, MergeKey, Project, TrackId, TrackKind};
+use crate::project::{Clip, ClipContent, ClipId, Command, Edge, MergeKey, Project, Track, TrackId, TrackKind};
 
 /// Left column with the track names.
 pub const HEADER_WIDTH: f32 = 110.0;
@@ -188,6 +189,16 @@ pub struct TimelineInput<'a> {
     pub assignment: Option<(&'a Assignment, &'a [ClipId])>,
 }
 
+/// One pass's geometry and look, shared by the timeline's steps.
+struct Pass<'p> {
+    /// The whole timeline (header column, ruler, tracks, strip).
+    rect: Rect,
+    /// Left edge of the clip area, right of the header column.
+    clip_left: f32,
+    painter: &'p egui::Painter,
+    visuals: &'p egui::Visuals,
+}
+
 /// Draws the timeline and collects what the user did.
 pub fn timeline_ui(
     ui: &mut egui::Ui,
@@ -209,8 +220,46 @@ pub fn timeline_ui(
     let painter = ui.painter_at(rect);
     let visuals = ui.visuals().clone();
     painter.rect_filled(rect, 0.0, visuals.extreme_bg_color);
+    zoom_pan_ui(ui, state, rect);
 
-    // Zoom (Ctrl + scroll) at the pointer, pan (scroll).
+    let clip_left = rect.left() + HEADER_WIDTH;
+    let area = Rect::from_min_max(Pos2::new(clip_left, rect.top()), rect.max);
+    let ruler = Rect::from_min_size(rect.min, Vec2::new(width, RULER_HEIGHT));
+    let track_rect = |i: usize| {
+        Rect::from_min_size(
+            Pos2::new(rect.left(), rect.top() + RULER_HEIGHT + i as f32 * TRACK_HEIGHT),
+            Vec2::new(width, TRACK_HEIGHT),
+        )
+    };
+    let pass = Pass {
+        rect,
+        clip_left,
+        painter: &painter,
+        visuals: &visuals,
+    };
+    draw_ruler(&pass, state, ruler, project);
+    ruler_ui(ui, &pass, state, ruler, project, actions);
+
+    // Tracks.
+    let pointer = ui.ctx().pointer_interact_pos();
+    for (ti, track) in tracks.iter().enumerate() {
+        let tr = track_rect(ti);
+        track_header_ui(ui, &pass, track, tr, actions);
+        lane_ui(ui, &pass, state, input, track, tr, actions);
+        for clip in &track.clips {
+            clip_ui(ui, &pass, state, input, audio, track, clip, tr, actions);
+        }
+    }
+
+    drag_ui(ui, state, input, rect, pointer, actions);
+    let _ = bg;
+    draw_strip(&pass, state, input);
+    draw_playhead(&pass, state, input.playhead_secs);
+    let _ = area;
+}
+
+/// Zoom (Ctrl + scroll) at the pointer, pan (scroll, middle drag).
+fn zoom_pan_ui(ui: &egui::Ui, state: &mut TimelineState, rect: Rect) {
     if let Some(pos) = ui.ctx().pointer_hover_pos().filter(|p| rect.contains(*p)) {
         let (scroll, zoom, ctrl) = ui.input(|i| (i.smooth_scroll_delta, i.zoom_delta(), i.modifiers.command));
         if zoom != 1.0 {
@@ -225,18 +274,17 @@ pub fn timeline_ui(
             state.view_start_secs -= ui.input(|i| i.pointer.delta().x) / state.px_per_sec;
         }
     }
+}
 
-    let clip_left = rect.left() + HEADER_WIDTH;
-    let area = Rect::from_min_max(Pos2::new(clip_left, rect.top()), rect.max);
-    let ruler = Rect::from_min_size(rect.min, Vec2::new(width, RULER_HEIGHT));
-    let track_rect = |i: usize| {
-        Rect::from_min_size(
-            Pos2::new(rect.left(), rect.top() + RULER_HEIGHT + i as f32 * TRACK_HEIGHT),
-            Vec2::new(width, TRACK_HEIGHT),
-        )
-    };
-
-    // Ruler: seconds with frame ticks when zoomed in.
+/// The ruler: seconds with frame ticks when zoomed in, the scene's end and the loop
+/// region.
+fn draw_ruler(pass: &Pass, state: &TimelineState, ruler: Rect, project: &Project) {
+    let Pass {
+        rect,
+        clip_left,
+        painter,
+        visuals,
+    } = *pass;
     painter.rect_filled(ruler, 0.0, visuals.faint_bg_color);
     let step_secs = [0.05f32, 0.1, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0, 30.0, 60.0]
         .into_iter()
@@ -303,8 +351,18 @@ pub fn timeline_ui(
             Color32::from_rgb(230, 190, 60),
         );
     }
+}
 
-    // Ruler: click or drag scrubs; Shift + drag sets the loop region.
+/// Ruler: click or drag scrubs; Shift + drag sets the loop region.
+fn ruler_ui(
+    ui: &egui::Ui,
+    pass: &Pass,
+    state: &mut TimelineState,
+    ruler: Rect,
+    project: &Project,
+    actions: &mut Vec<Action>,
+) {
+    let (rect, clip_left) = (pass.rect, pass.clip_left);
     let ruler_resp = ui.interact(
         Rect::from_min_max(Pos2::new(clip_left, ruler.top()), ruler.max),
         ui.scope_id().with("ruler"),
@@ -333,200 +391,250 @@ pub fn timeline_ui(
         actions.push(Action::Command(Command::SetLoop(None), None));
     }
     ruler_resp.on_hover_text("Click or drag: move the playhead. Shift+drag: loop region. Right-click: clear the loop.");
+}
 
-    // Tracks.
-    let pointer = ui.ctx().pointer_interact_pos();
-    for (ti, track) in tracks.iter().enumerate() {
-        let tr = track_rect(ti);
-        let header = Rect::from_min_size(tr.min, Vec2::new(HEADER_WIDTH, TRACK_HEIGHT));
-        painter.rect_filled(header.shrink(1.0), 2.0, visuals.widgets.noninteractive.bg_fill);
-        painter.text(
-            header.left_center() + Vec2::new(6.0, -7.0),
-            Align2::LEFT_CENTER,
-            &track.name,
-            FontId::proportional(13.0),
-            if track.muted {
-                visuals.weak_text_color()
-            } else {
-                text_color
-            },
-        );
-        painter.text(
-            header.left_center() + Vec2::new(6.0, 9.0),
-            Align2::LEFT_CENTER,
-            track.kind.name(),
-            FontId::proportional(10.0),
-            visuals.weak_text_color(),
-        );
-        let mute = ui.interact(
-            Rect::from_center_size(header.right_center() - Vec2::new(18.0, 0.0), Vec2::new(32.0, 16.0)),
-            ui.scope_id().with(("mute", track.id)),
-            Sense::click(),
-        );
-        painter.text(
-            mute.rect.center(),
-            Align2::CENTER_CENTER,
-            if track.muted { "muted" } else { "mute" },
-            FontId::proportional(9.0),
-            text_color,
-        );
-        if mute.clicked() {
-            actions.push(Action::Command(Command::SetTrackMuted(track.id, !track.muted), None));
+/// A track's header: name, kind and the mute toggle.
+fn track_header_ui(ui: &egui::Ui, pass: &Pass, track: &Track, tr: Rect, actions: &mut Vec<Action>) {
+    let (painter, visuals) = (pass.painter, pass.visuals);
+    let text_color = visuals.text_color();
+    let header = Rect::from_min_size(tr.min, Vec2::new(HEADER_WIDTH, TRACK_HEIGHT));
+    painter.rect_filled(header.shrink(1.0), 2.0, visuals.widgets.noninteractive.bg_fill);
+    painter.text(
+        header.left_center() + Vec2::new(6.0, -7.0),
+        Align2::LEFT_CENTER,
+        &track.name,
+        FontId::proportional(13.0),
+        if track.muted {
+            visuals.weak_text_color()
+        } else {
+            text_color
+        },
+    );
+    painter.text(
+        header.left_center() + Vec2::new(6.0, 9.0),
+        Align2::LEFT_CENTER,
+        track.kind.name(),
+        FontId::proportional(10.0),
+        visuals.weak_text_color(),
+    );
+    let mute = ui.interact(
+        Rect::from_center_size(header.right_center() - Vec2::new(18.0, 0.0), Vec2::new(32.0, 16.0)),
+        ui.scope_id().with(("mute", track.id)),
+        Sense::click(),
+    );
+    painter.text(
+        mute.rect.center(),
+        Align2::CENTER_CENTER,
+        if track.muted { "muted" } else { "mute" },
+        FontId::proportional(9.0),
+        text_color,
+    );
+    if mute.clicked() {
+        actions.push(Action::Command(Command::SetTrackMuted(track.id, !track.muted), None));
+    }
+    let mute = mute.on_hover_text("Mute: leave this track's clips out of Generate and playback");
+    let _ = mute;
+    painter.line_segment(
+        [tr.left_bottom(), tr.right_bottom()],
+        Stroke::new(1.0, visuals.widgets.noninteractive.bg_stroke.color),
+    );
+}
+
+/// Empty stretches of a track: double-click adds a clip there, a click clears the
+/// selection and moves the playhead.
+fn lane_ui(
+    ui: &egui::Ui,
+    pass: &Pass,
+    state: &TimelineState,
+    input: &TimelineInput,
+    track: &Track,
+    tr: Rect,
+    actions: &mut Vec<Action>,
+) {
+    let (rect, clip_left, project) = (pass.rect, pass.clip_left, input.project);
+    let lane = Rect::from_min_max(Pos2::new(clip_left, tr.top()), tr.max);
+    let lane_resp = ui.interact(lane, ui.scope_id().with(("lane", track.id)), Sense::click());
+    if lane_resp.double_clicked() {
+        if let Some(p) = lane_resp.interact_pointer_pos() {
+            let secs = state.snap(project, state.secs_of(rect, p.x).max(0.0), input.playhead_secs, &[]);
+            actions.push(Action::AddClipAt(track.id, secs));
         }
-        let mute = mute.on_hover_text("Mute: leave this track's clips out of Generate and playback");
-        let _ = mute;
-        painter.line_segment(
-            [tr.left_bottom(), tr.right_bottom()],
-            Stroke::new(1.0, visuals.widgets.noninteractive.bg_stroke.color),
-        );
-
-        // Empty stretches: double-click adds a clip there.
-        let lane = Rect::from_min_max(Pos2::new(clip_left, tr.top()), tr.max);
-        let lane_resp = ui.interact(lane, ui.scope_id().with(("lane", track.id)), Sense::click());
-        if lane_resp.double_clicked() {
-            if let Some(p) = lane_resp.interact_pointer_pos() {
-                let secs = state.snap(project, state.secs_of(rect, p.x).max(0.0), input.playhead_secs, &[]);
-                actions.push(Action::AddClipAt(track.id, secs));
-            }
-        } else if lane_resp.clicked() {
-            actions.push(Action::ClearSelection);
-            if let Some(p) = lane_resp.interact_pointer_pos() {
-                actions.push(Action::SetPlayhead(
-                    state.secs_of(rect, p.x).clamp(0.0, project.settings.duration_secs),
-                ));
-            }
-        }
-
-        for clip in &track.clips {
-            let (x0, x1) = (state.x_of(rect, clip.start_secs), state.x_of(rect, clip.end_secs));
-            // A key or a one-frame waypoint is a marker wide enough to grab.
-            let x1 = if track.kind.is_constraint() {
-                x1.max(x0 + 16.0)
-            } else {
-                x1
-            };
-            if x1 < clip_left || x0 > rect.right() {
-                continue;
-            }
-            let body = Rect::from_min_max(
-                Pos2::new(x0.max(clip_left), tr.top() + 3.0),
-                Pos2::new(x1, tr.bottom() - 3.0),
-            );
-            let selected = input.selection.contains(&clip.id);
-            let color = clip_color(clip.id, track.kind);
-            let fill = if track.muted { color.gamma_multiply(0.4) } else { color };
-            painter.rect_filled(body, CornerRadius::same(4), fill.gamma_multiply(0.85));
-            if let ClipContent::Audio { file, in_secs, .. } = &clip.content {
-                draw_waveform(
-                    &painter,
-                    state,
-                    rect,
-                    body,
-                    clip.start_secs,
-                    clip.end_secs,
-                    *in_secs,
-                    file,
-                    audio,
-                );
-            }
-            if let ClipContent::Trajectory { points } = &clip.content {
-                draw_path_thumbnail(&painter, body, points);
-            }
-            painter.rect_stroke(
-                body,
-                CornerRadius::same(4),
-                if selected {
-                    Stroke::new(2.0, Color32::WHITE)
-                } else {
-                    Stroke::new(1.0, Color32::from_black_alpha(120))
-                },
-                StrokeKind::Inside,
-            );
-            let mut label = clip.content.label();
-            if !clip.parts.is_empty() {
-                let parts: Vec<&str> = clip.parts.iter().map(|p| p.name()).collect();
-                label = format!("{label}  [{}]", parts.join(", "));
-            }
-            let text_painter = painter.with_clip_rect(body.shrink(2.0));
-            text_painter.text(
-                body.left_top() + Vec2::new(5.0, 3.0),
-                Align2::LEFT_TOP,
-                label,
-                FontId::proportional(12.0),
-                Color32::WHITE,
-            );
-
-            let body_resp = ui.interact(body, ui.scope_id().with(("clip", clip.id)), Sense::click_and_drag());
-            let left_edge = Rect::from_min_max(
-                Pos2::new(x0 - EDGE_GRAB / 2.0, body.top()),
-                Pos2::new(x0 + EDGE_GRAB, body.bottom()),
-            );
-            let right_edge = Rect::from_min_max(
-                Pos2::new(x1 - EDGE_GRAB, body.top()),
-                Pos2::new(x1 + EDGE_GRAB / 2.0, body.bottom()),
-            );
-            let le = ui.interact(left_edge, ui.scope_id().with(("trim-start", clip.id)), Sense::drag());
-            let re = ui.interact(right_edge, ui.scope_id().with(("trim-end", clip.id)), Sense::drag());
-            for (resp, edge) in [(&le, Edge::Start), (&re, Edge::End)] {
-                if resp.hovered() || resp.dragged() {
-                    ui.ctx().set_cursor_icon(CursorIcon::ResizeHorizontal);
-                }
-                if resp.drag_started() {
-                    let merge = state.merge_key();
-                    state.drag = Some(Drag::Trim {
-                        id: clip.id,
-                        edge,
-                        merge,
-                    });
-                    actions.push(Action::Select(clip.id, SelectMode::Keep));
-                }
-            }
-            if body_resp.clicked() {
-                let toggle = ui.input(|i| i.modifiers.shift || i.modifiers.command);
-                actions.push(Action::Select(
-                    clip.id,
-                    if toggle {
-                        SelectMode::Toggle
-                    } else {
-                        SelectMode::Replace
-                    },
-                ));
-            }
-            if body_resp.drag_started() {
-                // Where the button went down: the drag only starts after the pointer has
-                // moved a few pixels, and the clip must not lag the pointer by that much.
-                let origin = ui
-                    .input(|i| i.pointer.press_origin())
-                    .or(body_resp.interact_pointer_pos());
-                if let Some(p) = origin {
-                    let ids: Vec<ClipId> = if selected {
-                        input.selection.iter().copied().collect()
-                    } else {
-                        vec![clip.id]
-                    };
-                    actions.push(Action::Select(clip.id, SelectMode::Keep));
-                    let merge = state.merge_key();
-                    state.drag = Some(Drag::Move {
-                        primary: clip.id,
-                        grab_offset_secs: state.secs_of(rect, p.x) - clip.start_secs,
-                        ids,
-                        merge,
-                    });
-                }
-            }
-            if body_resp.hovered() && !le.hovered() && !re.hovered() {
-                ui.ctx().set_cursor_icon(CursorIcon::Grab);
-            }
-            body_resp.on_hover_text(format!(
-                "{:.2}–{:.2} s ({:.2} s). Drag to move, drag an edge to trim, double-click a track to add.",
-                clip.start_secs,
-                clip.end_secs,
-                clip.duration_secs()
+    } else if lane_resp.clicked() {
+        actions.push(Action::ClearSelection);
+        if let Some(p) = lane_resp.interact_pointer_pos() {
+            actions.push(Action::SetPlayhead(
+                state.secs_of(rect, p.x).clamp(0.0, project.settings.duration_secs),
             ));
         }
     }
+}
 
-    // Drags in progress.
+/// One clip: drawn with its waveform or path, and its gestures (select, move, trim).
+#[allow(clippy::too_many_arguments)]
+fn clip_ui(
+    ui: &egui::Ui,
+    pass: &Pass,
+    state: &mut TimelineState,
+    input: &TimelineInput,
+    audio: &mut AudioCache,
+    track: &Track,
+    clip: &Clip,
+    tr: Rect,
+    actions: &mut Vec<Action>,
+) {
+    let (rect, clip_left) = (pass.rect, pass.clip_left);
+    let (x0, x1) = (state.x_of(rect, clip.start_secs), state.x_of(rect, clip.end_secs));
+    // A key or a one-frame waypoint is a marker wide enough to grab.
+    let x1 = if track.kind.is_constraint() {
+        x1.max(x0 + 16.0)
+    } else {
+        x1
+    };
+    if x1 < clip_left || x0 > rect.right() {
+        return;
+    }
+    let body = Rect::from_min_max(
+        Pos2::new(x0.max(clip_left), tr.top() + 3.0),
+        Pos2::new(x1, tr.bottom() - 3.0),
+    );
+    let selected = input.selection.contains(&clip.id);
+    draw_clip(pass, state, audio, track, clip, body, selected);
+    let body_resp = ui.interact(body, ui.scope_id().with(("clip", clip.id)), Sense::click_and_drag());
+    let left_edge = Rect::from_min_max(
+        Pos2::new(x0 - EDGE_GRAB / 2.0, body.top()),
+        Pos2::new(x0 + EDGE_GRAB, body.bottom()),
+    );
+    let right_edge = Rect::from_min_max(
+        Pos2::new(x1 - EDGE_GRAB, body.top()),
+        Pos2::new(x1 + EDGE_GRAB / 2.0, body.bottom()),
+    );
+    let le = ui.interact(left_edge, ui.scope_id().with(("trim-start", clip.id)), Sense::drag());
+    let re = ui.interact(right_edge, ui.scope_id().with(("trim-end", clip.id)), Sense::drag());
+    for (resp, edge) in [(&le, Edge::Start), (&re, Edge::End)] {
+        if resp.hovered() || resp.dragged() {
+            ui.ctx().set_cursor_icon(CursorIcon::ResizeHorizontal);
+        }
+        if resp.drag_started() {
+            let merge = state.merge_key();
+            state.drag = Some(Drag::Trim {
+                id: clip.id,
+                edge,
+                merge,
+            });
+            actions.push(Action::Select(clip.id, SelectMode::Keep));
+        }
+    }
+    if body_resp.clicked() {
+        let toggle = ui.input(|i| i.modifiers.shift || i.modifiers.command);
+        actions.push(Action::Select(
+            clip.id,
+            if toggle {
+                SelectMode::Toggle
+            } else {
+                SelectMode::Replace
+            },
+        ));
+    }
+    if body_resp.drag_started() {
+        // Where the button went down: the drag only starts after the pointer has
+        // moved a few pixels, and the clip must not lag the pointer by that much.
+        let origin = ui
+            .input(|i| i.pointer.press_origin())
+            .or(body_resp.interact_pointer_pos());
+        if let Some(p) = origin {
+            let ids: Vec<ClipId> = if selected {
+                input.selection.iter().copied().collect()
+            } else {
+                vec![clip.id]
+            };
+            actions.push(Action::Select(clip.id, SelectMode::Keep));
+            let merge = state.merge_key();
+            state.drag = Some(Drag::Move {
+                primary: clip.id,
+                grab_offset_secs: state.secs_of(rect, p.x) - clip.start_secs,
+                ids,
+                merge,
+            });
+        }
+    }
+    if body_resp.hovered() && !le.hovered() && !re.hovered() {
+        ui.ctx().set_cursor_icon(CursorIcon::Grab);
+    }
+    body_resp.on_hover_text(format!(
+        "{:.2}–{:.2} s ({:.2} s). Drag to move, drag an edge to trim, double-click a track to add.",
+        clip.start_secs,
+        clip.end_secs,
+        clip.duration_secs()
+    ));
+}
+
+/// A clip's body: its tint, waveform or path thumbnail, outline (white when selected)
+/// and label.
+fn draw_clip(
+    pass: &Pass,
+    state: &TimelineState,
+    audio: &mut AudioCache,
+    track: &Track,
+    clip: &Clip,
+    body: Rect,
+    selected: bool,
+) {
+    let (rect, painter) = (pass.rect, pass.painter);
+    let color = clip_color(clip.id, track.kind);
+    let fill = if track.muted { color.gamma_multiply(0.4) } else { color };
+    painter.rect_filled(body, CornerRadius::same(4), fill.gamma_multiply(0.85));
+    if let ClipContent::Audio { file, in_secs, .. } = &clip.content {
+        draw_waveform(
+            painter,
+            state,
+            rect,
+            body,
+            clip.start_secs,
+            clip.end_secs,
+            *in_secs,
+            file,
+            audio,
+        );
+    }
+    if let ClipContent::Trajectory { points } = &clip.content {
+        draw_path_thumbnail(painter, body, points);
+    }
+    painter.rect_stroke(
+        body,
+        CornerRadius::same(4),
+        if selected {
+            Stroke::new(2.0, Color32::WHITE)
+        } else {
+            Stroke::new(1.0, Color32::from_black_alpha(120))
+        },
+        StrokeKind::Inside,
+    );
+    let mut label = clip.content.label();
+    if !clip.parts.is_empty() {
+        let parts: Vec<&str> = clip.parts.iter().map(|p| p.name()).collect();
+        label = format!("{label}  [{}]", parts.join(", "));
+    }
+    let text_painter = painter.with_clip_rect(body.shrink(2.0));
+    text_painter.text(
+        body.left_top() + Vec2::new(5.0, 3.0),
+        Align2::LEFT_TOP,
+        label,
+        FontId::proportional(12.0),
+        Color32::WHITE,
+    );
+}
+
+/// Drags in progress: a moved or trimmed clip follows the pointer (snapped); the
+/// release seals the gesture into one undo step.
+fn drag_ui(
+    ui: &egui::Ui,
+    state: &mut TimelineState,
+    input: &TimelineInput,
+    rect: Rect,
+    pointer: Option<Pos2>,
+    actions: &mut Vec<Action>,
+) {
+    let (project, tracks) = (input.project, &input.project.tracks);
     let released = ui.input(|i| i.pointer.any_released());
     if let (Some(drag), Some(p)) = (state.drag.clone(), pointer) {
         let secs = state.secs_of(rect, p.x);
@@ -593,9 +701,18 @@ pub fn timeline_ui(
         state.drag = None;
         actions.push(Action::Seal);
     }
-    let _ = bg;
+}
 
-    // The assignment strip.
+/// The assignment strip: which condition drives each body part (and hands+face) at
+/// every frame, in its clip's colour.
+fn draw_strip(pass: &Pass, state: &TimelineState, input: &TimelineInput) {
+    let Pass {
+        rect,
+        clip_left,
+        painter,
+        visuals,
+    } = *pass;
+    let (project, tracks) = (input.project, &input.project.tracks);
     let strip_top = rect.top() + RULER_HEIGHT + TRACK_HEIGHT * tracks.len() as f32 + 6.0;
     let names = ["legs", "spine", "head", "left arm", "right arm", "hands+face"];
     for (r, name) in names.iter().enumerate() {
@@ -647,9 +764,12 @@ pub fn timeline_ui(
             }
         }
     }
+}
 
-    // The playhead over everything.
-    let x = state.x_of(rect, input.playhead_secs);
+/// The playhead over everything.
+fn draw_playhead(pass: &Pass, state: &TimelineState, playhead_secs: f32) {
+    let (rect, clip_left, painter) = (pass.rect, pass.clip_left, pass.painter);
+    let x = state.x_of(rect, playhead_secs);
     if x >= clip_left && x <= rect.right() {
         painter.line_segment(
             [Pos2::new(x, rect.top()), Pos2::new(x, rect.bottom())],
@@ -665,10 +785,8 @@ pub fn timeline_ui(
             Stroke::NONE,
         ));
     }
-    let _ = area;
 }
 
-#[allow(clippy::too_many_arguments)]
 fn draw_waveform(
     painter: &egui::Painter,
     state: &TimelineState,

@@ -1,5 +1,8 @@
 //! A scene: conditions on a timeline and the sampler's settings, as JSON (schema
 //! version 2, documented in README.md; version 1 files read unchanged).
+//!
+//! Over 600 lines on purpose, one role: the scene format (its types, JSON defaults and
+//! validation) with its unit tests.
 
 use std::path::{Path, PathBuf};
 

@@ -7,6 +7,9 @@
 //! (audio features, trajectory) by cross-attention in every layer. The condition can be
 //! dropped per batch row (`cond_keep` = 0) for classifier-free guidance; a learned null
 //! embedding stands in for it. Padded frames are masked out of every attention.
+//!
+//! Over 600 lines on purpose, one role: the denoiser's model file (config, attention,
+//! blocks, FiLM, forward), one file as candle-transformers keeps each model.
 
 use candle_core::{DType, Device, Module, Result, Tensor, D};
 use candle_nn::{layer_norm, linear, LayerNorm, LayerNormConfig, Linear, VarBuilder};
