@@ -123,36 +123,9 @@ impl Pipelines {
         pose_layout: &wgpu::BindGroupLayout,
         sample_count: u32,
     ) -> Pipelines {
-        let mesh_shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("moco mesh.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(
-                concat!(
-                    include_str!("../../shaders/common.wgsl"),
-                    include_str!("../../shaders/mesh.wgsl")
-                )
-                .into(),
-            ),
-        });
-        let floor_shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("moco floor.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(
-                concat!(
-                    include_str!("../../shaders/common.wgsl"),
-                    include_str!("../../shaders/floor.wgsl")
-                )
-                .into(),
-            ),
-        });
-        let overlay_shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("moco overlay.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(
-                concat!(
-                    include_str!("../../shaders/common.wgsl"),
-                    include_str!("../../shaders/overlay.wgsl")
-                )
-                .into(),
-            ),
-        });
+        let mesh_shader = shader_module(device, "moco mesh.wgsl", include_str!("../../shaders/mesh.wgsl"));
+        let floor_shader = shader_module(device, "moco floor.wgsl", include_str!("../../shaders/floor.wgsl"));
+        let overlay_shader = shader_module(device, "moco overlay.wgsl", include_str!("../../shaders/overlay.wgsl"));
         let mesh_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
             label: Some("moco mesh"),
             bind_group_layouts: &[Some(globals_layout), Some(pose_layout)],
@@ -174,53 +147,6 @@ impl Pipelines {
             attributes: &wgpu::vertex_attr_array![1 => Float32x3, 2 => Uint16x4, 3 => Float32x4, 4 => Unorm8x4],
         };
         let alpha_blend = wgpu::BlendState::ALPHA_BLENDING;
-        let depth = |write: bool, compare: wgpu::CompareFunction| wgpu::DepthStencilState {
-            format: DEPTH_FORMAT,
-            depth_write_enabled: Some(write),
-            depth_compare: Some(compare),
-            stencil: wgpu::StencilState::default(),
-            bias: wgpu::DepthBiasState::default(),
-        };
-        let multisample = wgpu::MultisampleState {
-            count: sample_count,
-            mask: !0,
-            alpha_to_coverage_enabled: false,
-        };
-        // Every pipeline here: one shader module with `vs_main`/`fs_main`, one colour
-        // target, our depth and multisample states.
-        let pipeline = |label: &str,
-                        layout: &wgpu::PipelineLayout,
-                        shader: &wgpu::ShaderModule,
-                        buffers: &[Option<wgpu::VertexBufferLayout>],
-                        primitive: wgpu::PrimitiveState,
-                        depth_stencil: wgpu::DepthStencilState,
-                        blend: Option<wgpu::BlendState>| {
-            device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-                label: Some(label),
-                layout: Some(layout),
-                vertex: wgpu::VertexState {
-                    module: shader,
-                    entry_point: Some("vs_main"),
-                    compilation_options: Default::default(),
-                    buffers,
-                },
-                primitive,
-                depth_stencil: Some(depth_stencil),
-                multisample,
-                fragment: Some(wgpu::FragmentState {
-                    module: shader,
-                    entry_point: Some("fs_main"),
-                    compilation_options: Default::default(),
-                    targets: &[Some(wgpu::ColorTargetState {
-                        format: COLOR_FORMAT,
-                        blend,
-                        write_mask: wgpu::ColorWrites::ALL,
-                    })],
-                }),
-                multiview_mask: None,
-                cache: None,
-            })
-        };
         let mesh_buffers = [Some(position_layout.clone()), Some(attribute_layout.clone())];
         let mesh_primitive = wgpu::PrimitiveState {
             topology: wgpu::PrimitiveTopology::TriangleList,
@@ -228,46 +154,47 @@ impl Pipelines {
             cull_mode: Some(wgpu::Face::Back),
             ..Default::default()
         };
-        let mesh_pipeline = pipeline(
-            "moco mesh",
-            &mesh_layout,
-            &mesh_shader,
-            &mesh_buffers,
-            mesh_primitive,
-            depth(true, wgpu::CompareFunction::Less),
-            None,
-        );
-        let ghost_pipeline = pipeline(
-            "moco ghost",
-            &mesh_layout,
-            &mesh_shader,
-            &mesh_buffers,
-            mesh_primitive,
-            depth(false, wgpu::CompareFunction::Less),
-            Some(alpha_blend),
-        );
-        let floor_pipeline = pipeline(
-            "moco floor",
-            &globals_only,
-            &floor_shader,
-            &[],
-            wgpu::PrimitiveState::default(),
-            depth(true, wgpu::CompareFunction::Less),
-            Some(alpha_blend),
-        );
-        let overlay_pipeline = pipeline(
-            "moco overlay",
-            &globals_only,
-            &overlay_shader,
-            &[Some(wgpu::VertexBufferLayout {
+        let pipeline = |spec: PipelineSpec| build_pipeline(device, &spec, sample_count);
+        let mesh_pipeline = pipeline(PipelineSpec {
+            label: "moco mesh",
+            layout: &mesh_layout,
+            shader: &mesh_shader,
+            buffers: &mesh_buffers,
+            primitive: mesh_primitive,
+            depth_stencil: depth_state(true, wgpu::CompareFunction::Less),
+            blend: None,
+        });
+        let ghost_pipeline = pipeline(PipelineSpec {
+            label: "moco ghost",
+            layout: &mesh_layout,
+            shader: &mesh_shader,
+            buffers: &mesh_buffers,
+            primitive: mesh_primitive,
+            depth_stencil: depth_state(false, wgpu::CompareFunction::Less),
+            blend: Some(alpha_blend),
+        });
+        let floor_pipeline = pipeline(PipelineSpec {
+            label: "moco floor",
+            layout: &globals_only,
+            shader: &floor_shader,
+            buffers: &[],
+            primitive: wgpu::PrimitiveState::default(),
+            depth_stencil: depth_state(true, wgpu::CompareFunction::Less),
+            blend: Some(alpha_blend),
+        });
+        let overlay_pipeline = pipeline(PipelineSpec {
+            label: "moco overlay",
+            layout: &globals_only,
+            shader: &overlay_shader,
+            buffers: &[Some(wgpu::VertexBufferLayout {
                 array_stride: std::mem::size_of::<OverlayVertex>() as u64,
                 step_mode: wgpu::VertexStepMode::Vertex,
                 attributes: &wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x4],
             })],
-            wgpu::PrimitiveState::default(),
-            depth(false, wgpu::CompareFunction::LessEqual),
-            Some(alpha_blend),
-        );
+            primitive: wgpu::PrimitiveState::default(),
+            depth_stencil: depth_state(false, wgpu::CompareFunction::LessEqual),
+            blend: Some(alpha_blend),
+        });
         Pipelines {
             mesh: mesh_pipeline,
             ghost: ghost_pipeline,
@@ -275,4 +202,68 @@ impl Pipelines {
             overlay: overlay_pipeline,
         }
     }
+}
+
+/// A shader module: `common.wgsl` followed by one of ours.
+fn shader_module(device: &wgpu::Device, label: &str, wgsl: &str) -> wgpu::ShaderModule {
+    device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some(label),
+        source: wgpu::ShaderSource::Wgsl([include_str!("../../shaders/common.wgsl"), wgsl].concat().into()),
+    })
+}
+
+/// Our depth test: the one depth format, writing or not.
+fn depth_state(write: bool, compare: wgpu::CompareFunction) -> wgpu::DepthStencilState {
+    wgpu::DepthStencilState {
+        format: DEPTH_FORMAT,
+        depth_write_enabled: Some(write),
+        depth_compare: Some(compare),
+        stencil: wgpu::StencilState::default(),
+        bias: wgpu::DepthBiasState::default(),
+    }
+}
+
+/// What differs between the pipelines.
+struct PipelineSpec<'a> {
+    label: &'a str,
+    layout: &'a wgpu::PipelineLayout,
+    shader: &'a wgpu::ShaderModule,
+    buffers: &'a [Option<wgpu::VertexBufferLayout<'a>>],
+    primitive: wgpu::PrimitiveState,
+    depth_stencil: wgpu::DepthStencilState,
+    blend: Option<wgpu::BlendState>,
+}
+
+/// Every pipeline here: one shader module with `vs_main`/`fs_main`, one colour target,
+/// our depth state and `sample_count`-fold multisampling.
+fn build_pipeline(device: &wgpu::Device, spec: &PipelineSpec, sample_count: u32) -> wgpu::RenderPipeline {
+    device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+        label: Some(spec.label),
+        layout: Some(spec.layout),
+        vertex: wgpu::VertexState {
+            module: spec.shader,
+            entry_point: Some("vs_main"),
+            compilation_options: Default::default(),
+            buffers: spec.buffers,
+        },
+        primitive: spec.primitive,
+        depth_stencil: Some(spec.depth_stencil.clone()),
+        multisample: wgpu::MultisampleState {
+            count: sample_count,
+            mask: !0,
+            alpha_to_coverage_enabled: false,
+        },
+        fragment: Some(wgpu::FragmentState {
+            module: spec.shader,
+            entry_point: Some("fs_main"),
+            compilation_options: Default::default(),
+            targets: &[Some(wgpu::ColorTargetState {
+                format: COLOR_FORMAT,
+                blend: spec.blend,
+                write_mask: wgpu::ColorWrites::ALL,
+            })],
+        }),
+        multiview_mask: None,
+        cache: None,
+    })
 }
