@@ -787,6 +787,7 @@ fn draw_playhead(pass: &Pass, state: &TimelineState, playhead_secs: f32) {
     }
 }
 
+#[allow(clippy::too_many_arguments)]
 fn draw_waveform(
     painter: &egui::Painter,
     state: &TimelineState,
