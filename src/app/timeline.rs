@@ -199,6 +199,12 @@ struct Pass<'p> {
     visuals: &'p egui::Visuals,
 }
 
+impl<'p> Pass<'p> {
+    fn parts(&self) -> (Rect, f32, &'p egui::Painter, &'p egui::Visuals) {
+        (self.rect, self.clip_left, self.painter, self.visuals)
+    }
+}
+
 /// Draws the timeline and collects what the user did.
 pub fn timeline_ui(
     ui: &mut egui::Ui,
@@ -279,12 +285,7 @@ fn zoom_pan_ui(ui: &egui::Ui, state: &mut TimelineState, rect: Rect) {
 /// The ruler: seconds with frame ticks when zoomed in, the scene's end and the loop
 /// region.
 fn draw_ruler(pass: &Pass, state: &TimelineState, ruler: Rect, project: &Project) {
-    let Pass {
-        rect,
-        clip_left,
-        painter,
-        visuals,
-    } = *pass;
+    let (rect, clip_left, painter, visuals) = pass.parts();
     painter.rect_filled(ruler, 0.0, visuals.faint_bg_color);
     let step_secs = [0.05f32, 0.1, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0, 30.0, 60.0]
         .into_iter()
@@ -706,12 +707,7 @@ fn drag_ui(
 /// The assignment strip: which condition drives each body part (and hands+face) at
 /// every frame, in its clip's colour.
 fn draw_strip(pass: &Pass, state: &TimelineState, input: &TimelineInput) {
-    let Pass {
-        rect,
-        clip_left,
-        painter,
-        visuals,
-    } = *pass;
+    let (rect, clip_left, painter, visuals) = pass.parts();
     let (project, tracks) = (input.project, &input.project.tracks);
     let strip_top = rect.top() + RULER_HEIGHT + TRACK_HEIGHT * tracks.len() as f32 + 6.0;
     let names = ["legs", "spine", "head", "left arm", "right arm", "hands+face"];
