@@ -148,3 +148,27 @@ put("gain_1e38.moco", project(audio_clips=[{"id": 11, "start_secs": 0, "end_secs
     "kind": "audio", "file": "/nonexistent/speech.wav", "in_secs": 0, "gain": 1e38}}]))
 put("wav_not_riff.wav", b"RIFX" + bytes(60))
 put("rig_empty.glb", b"")
+
+# ---- scene JSON (Scene::validate): gains, guidance weights, seams, offsets ----
+def scene(conditions, **fields):
+    s = {"version": 2, "duration_secs": 4.0, "seed": 0, "steps": 50}
+    s.update(fields)
+    s["conditions"] = conditions
+    return json.dumps(s, indent=1)
+
+SPEECH = "../beat2_scott_20s.wav"  # relative to bad/: a file that exists
+put("scene_gain_1e38.scene.json", scene([{"kind": "audio", "file": SPEECH, "gain": 1e38, "start_secs": 0, "end_secs": 2}]))
+put("scene_offset_minus_1.scene.json", scene([{"kind": "audio", "file": SPEECH, "offset_secs": -1, "start_secs": 0, "end_secs": 2}]))
+put("scene_cfg_minus_1e30.scene.json", scene([], cfg={"text": -1e30, "audio": 2.5, "trajectory": 2.5, "details": 2.0}))
+put("scene_cfg_1e39.scene.json", scene([], cfg={"text": 2.5, "audio": 1e39, "trajectory": 2.5, "details": 2.0}))
+put("scene_clip_cfg_100.scene.json", scene([{"kind": "text", "prompt": "a person walks", "cfg": 100, "start_secs": 0, "end_secs": 2}]))
+put("scene_transition_1e9.scene.json", scene([], transition_secs=1e9))
+
+# ---- float WAVs whose samples are not audio (found by the fuzzer) ----
+def float_wav(samples, rate=16000):
+    data = struct.pack("<%df" % len(samples), *samples)
+    fmt = struct.pack("<HHIIHH", 3, 1, rate, rate * 4, 4, 32)
+    body = b"WAVE" + b"fmt " + struct.pack("<I", len(fmt)) + fmt + b"data" + struct.pack("<I", len(data)) + data
+    return b"RIFF" + struct.pack("<I", len(body)) + body
+put("wav_float_nan.wav", float_wav([0.0] * 8 + [float("nan")] + [0.0] * 7))
+put("wav_float_1e30.wav", float_wav([0.25] * 16000 + [1e30] + [0.0] * 15))

@@ -26,6 +26,8 @@ pub const MAX_PROJECT_BYTES: u64 = 1 << 30;
 /// Largest rig (.glb) and bone map read.
 pub const MAX_RIG_BYTES: u64 = 1 << 30;
 pub const MAX_BONE_MAP_BYTES: u64 = 16 << 20;
+/// Largest scene JSON read (a 100,000-point path is about 3 MB).
+pub const MAX_SCENE_BYTES: u64 = 64 << 20;
 /// Diffusion steps.
 pub const MIN_STEPS: usize = 1;
 pub const MAX_STEPS: usize = 1000;

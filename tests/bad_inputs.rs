@@ -32,6 +32,9 @@ fn load(path: &Path) -> Result<(), String> {
             .map(|_| ())
             .map_err(|e| e.to_string()),
         "moco" => moco::project::file::load(path).map(|_| ()).map_err(|e| e.to_string()),
+        "json" if name.ends_with(".scene.json") => moco::moco::scene::Scene::load(path)
+            .map(|_| ())
+            .map_err(|e| e.to_string()),
         "json" if name.contains("bone_map") => moco::export::rig::BoneMap::load(path)
             .map(|_| ())
             .map_err(|e| e.to_string()),
@@ -73,7 +76,9 @@ fn expected() -> Vec<(String, Vec<String>)> {
 fn family(ext: &[&str]) {
     let mut seen = 0;
     for (name, want) in expected() {
-        if !ext.iter().any(|e| name.ends_with(e)) {
+        // Scenes are `.json` too; only their own family reads them.
+        let scene = name.ends_with(".scene.json");
+        if !ext.iter().any(|e| name.ends_with(e)) || scene != ext.contains(&".scene.json") {
             continue;
         }
         let e = load_within(&bad_dir().join(&name), Duration::from_secs(20))
@@ -119,6 +124,12 @@ fn bad_audio_files_give_their_errors() {
 #[test]
 fn bad_project_files_give_their_errors() {
     family(&[".moco"]);
+}
+
+#[test]
+fn bad_scenes_give_their_errors() {
+    // Gains, guidance weights, seams and offsets are bounded before a model runs.
+    family(&[".scene.json"]);
 }
 
 #[test]

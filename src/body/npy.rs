@@ -115,8 +115,19 @@ pub fn parse_npy(bytes: &[u8], what: &str) -> Result<NpyArray, NpyError> {
 pub fn read_npz(path: &Path, names: &[&str]) -> Result<Vec<(String, NpyArray)>, NpyError> {
     let file = path.display().to_string();
     let f = crate::fsio::open_regular(path).map_err(|e| NpyError::invalid(&file, e.message))?;
-    let mut zip =
-        zip::ZipArchive::new(f).map_err(|e| NpyError::invalid(&file, format!("not an .npz (zip) archive: {e}")))?;
+    read_npz_from(f, &file, names)
+}
+
+/// [`read_npz`] over any seekable source (an archive in memory: the fuzz harness);
+/// `file` names it in errors.
+pub fn read_npz_from(
+    source: impl std::io::Read + std::io::Seek,
+    file: &str,
+    names: &[&str],
+) -> Result<Vec<(String, NpyArray)>, NpyError> {
+    let file = file.to_string();
+    let mut zip = zip::ZipArchive::new(source)
+        .map_err(|e| NpyError::invalid(&file, format!("not an .npz (zip) archive: {e}")))?;
     // Every declared (uncompressed) size is checked before anything is inflated; a
     // zip bomb either declares its true size or is caught lying when read below.
     let mut total = 0u64;
@@ -154,7 +165,8 @@ pub fn read_npz(path: &Path, names: &[&str]) -> Result<Vec<(String, NpyArray)>, 
         let mut entry = zip
             .by_name(&entry_name)
             .map_err(|e| NpyError::invalid(&file, format!("entry `{entry_name}`: {e}")))?;
-        let mut bytes = Vec::with_capacity(declared as usize);
+        // The declared size is only a claim: memory grows with what actually inflates.
+        let mut bytes = Vec::with_capacity(declared.min(1 << 20) as usize);
         (&mut entry)
             .take(declared + 1)
             .read_to_end(&mut bytes)

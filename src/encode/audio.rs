@@ -63,12 +63,35 @@ pub fn load_audio(path: &Path) -> Result<AudioClip, EncodeError> {
             ),
         ));
     }
-    drop(f);
-    let is_wav = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .is_some_and(|e| e.eq_ignore_ascii_case("wav"));
-    let (interleaved, rate, channels) = if is_wav { read_wav(path)? } else { read_symphonia(path)? };
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
+    // The file checked above is the one decoded.
+    let (interleaved, rate, channels) = if ext == "wav" {
+        read_wav(std::io::BufReader::new(f), path)?
+    } else {
+        let gapless = if ext == "mp3" { lame_gapless(path) } else { None };
+        read_symphonia(Box::new(f), &ext, gapless, path)?
+    };
+    mono_16k(&interleaved, rate, channels, path)
+}
+
+/// [`load_audio`] of a file's bytes in memory, `ext` (`wav`, `mp3`, `flac`, `ogg`)
+/// standing for its extension and `path` naming it (the fuzz harness).
+pub fn decode_audio_bytes(bytes: Vec<u8>, ext: &str, path: &Path) -> Result<AudioClip, EncodeError> {
+    let ext = ext.to_ascii_lowercase();
+    let (interleaved, rate, channels) = if ext == "wav" {
+        read_wav(std::io::Cursor::new(bytes), path)?
+    } else {
+        let gapless = if ext == "mp3" { lame_gapless_of(&bytes) } else { None };
+        read_symphonia(Box::new(std::io::Cursor::new(bytes)), &ext, gapless, path)?
+    };
+    mono_16k(&interleaved, rate, channels, path)
+}
+
+/// Largest sample magnitude accepted (full scale is 1).
+const MAX_SAMPLE: f32 = 1000.0;
+
+/// Mixes decoded interleaved samples down to mono and resamples them to 16 kHz.
+fn mono_16k(interleaved: &[f32], rate: u32, channels: u16, path: &Path) -> Result<AudioClip, EncodeError> {
     if rate == 0 || channels == 0 {
         return Err(err(path, "sample rate or channel count is zero: the header is corrupt"));
     }
@@ -79,6 +102,18 @@ pub fn load_audio(path: &Path) -> Result<AudioClip, EncodeError> {
         .collect();
     if mono.is_empty() {
         return Err(err(path, "no audio samples (empty recording)"));
+    }
+    // A float WAV can hold NaN or huge values; they would turn the audio features and
+    // then the whole motion into NaN. Full scale is ±1; 1000 is 60 dB over it.
+    if let Some(i) = mono.iter().position(|s| !(s.is_finite() && s.abs() <= MAX_SAMPLE)) {
+        return Err(err(
+            path,
+            format!(
+                "sample {i} (at {:.3} s) is {}; allowed: -{MAX_SAMPLE} to {MAX_SAMPLE} (full scale is ±1): the file is damaged",
+                i as f64 / rate as f64,
+                crate::limits::number(mono[i])
+            ),
+        ));
     }
     let samples = resample(&mono, rate, SAMPLE_RATE).map_err(|m| err(path, m))?;
     Ok(AudioClip {
@@ -100,8 +135,8 @@ fn too_long(path: &Path, secs: f64) -> EncodeError {
     )
 }
 
-fn read_wav(path: &Path) -> Result<(Vec<f32>, u32, u16), EncodeError> {
-    let mut r = hound::WavReader::open(path).map_err(|e| err(path, format!("not a readable WAV file: {e}")))?;
+fn read_wav(source: impl std::io::Read + std::io::Seek, path: &Path) -> Result<(Vec<f32>, u32, u16), EncodeError> {
+    let mut r = hound::WavReader::new(source).map_err(|e| err(path, format!("not a readable WAV file: {e}")))?;
     let spec = r.spec();
     if spec.sample_rate == 0 || spec.channels == 0 {
         return Err(err(path, "sample rate or channel count is zero: the header is corrupt"));
@@ -121,7 +156,13 @@ fn read_wav(path: &Path) -> Result<(Vec<f32>, u32, u16), EncodeError> {
     Ok((samples, spec.sample_rate, spec.channels))
 }
 
-fn read_symphonia(path: &Path) -> Result<(Vec<f32>, u32, u16), EncodeError> {
+/// Decodes through symphonia; `gapless` is the MP3 encoder delay and padding to trim.
+fn read_symphonia(
+    source: Box<dyn symphonia::core::io::MediaSource>,
+    ext: &str,
+    gapless: Option<(usize, usize)>,
+    path: &Path,
+) -> Result<(Vec<f32>, u32, u16), EncodeError> {
     use symphonia::core::audio::SampleBuffer;
     use symphonia::core::codecs::{DecoderOptions, CODEC_TYPE_NULL};
     use symphonia::core::errors::Error as SymError;
@@ -130,10 +171,9 @@ fn read_symphonia(path: &Path) -> Result<(Vec<f32>, u32, u16), EncodeError> {
     use symphonia::core::meta::MetadataOptions;
     use symphonia::core::probe::Hint;
 
-    let file = std::fs::File::open(path).map_err(|e| err(path, e.to_string()))?;
-    let mss = MediaSourceStream::new(Box::new(file), Default::default());
+    let mss = MediaSourceStream::new(source, Default::default());
     let mut hint = Hint::new();
-    if let Some(ext) = path.extension().and_then(|e| e.to_str()) {
+    if !ext.is_empty() {
         hint.with_extension(ext);
     }
     let probed = symphonia::default::get_probe()
@@ -184,7 +224,7 @@ fn read_symphonia(path: &Path) -> Result<(Vec<f32>, u32, u16), EncodeError> {
         }
     }
     // MP3 encoders delay the signal and pad its end; the LAME tag records by how much.
-    if let (Some((delay, padding)), true) = (lame_gapless(path), channels > 0) {
+    if let (Some((delay, padding)), true) = (gapless, channels > 0) {
         let ch = channels as usize;
         let start = ((delay + MP3_DECODER_DELAY) * ch).min(out.len());
         let end = out
@@ -201,16 +241,14 @@ const MP3_DECODER_DELAY: usize = 529;
 
 /// Encoder delay and end padding (samples) from an MP3's LAME tag, if it has one.
 fn lame_gapless(path: &Path) -> Option<(usize, usize)> {
-    if !path
-        .extension()
-        .and_then(|e| e.to_str())
-        .is_some_and(|e| e.eq_ignore_ascii_case("mp3"))
-    {
-        return None;
-    }
     let mut head = vec![0u8; 4096];
     let n = std::io::Read::read(&mut std::fs::File::open(path).ok()?, &mut head).ok()?;
-    let head = &head[..n];
+    lame_gapless_of(&head[..n])
+}
+
+/// [`lame_gapless`] of a file's first bytes.
+fn lame_gapless_of(head: &[u8]) -> Option<(usize, usize)> {
+    let head = &head[..head.len().min(4096)];
     // Skip an ID3v2 tag: 10-byte header with a 28-bit synchsafe size.
     let skip = if head.len() > 10 && &head[..3] == b"ID3" {
         10 + head[6..10].iter().fold(0usize, |a, b| (a << 7) | (*b as usize & 0x7f))

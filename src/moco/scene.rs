@@ -316,9 +316,17 @@ impl Scene {
 
     /// Reads and validates a scene file; audio paths are taken relative to it.
     pub fn load(path: &Path) -> Result<Scene, MocoError> {
-        let text = std::fs::read_to_string(path).map_err(|e| MocoError::Scene(format!("{}: {e}", path.display())))?;
+        // Pipes and devices are refused before reading; the size is capped.
+        let text = crate::fsio::read_text_limited(path, crate::limits::MAX_SCENE_BYTES)
+            .map_err(|e| MocoError::Scene(e.to_string()))?;
+        Scene::parse(&text, path)
+    }
+
+    /// Parses and validates scene JSON as [`Scene::load`] does; `path` names it in
+    /// errors and audio paths are taken relative to its folder.
+    pub fn parse(text: &str, path: &Path) -> Result<Scene, MocoError> {
         let mut scene: Scene =
-            serde_json::from_str(&text).map_err(|e| MocoError::Scene(format!("{}: {e}", path.display())))?;
+            serde_json::from_str(text).map_err(|e| MocoError::Scene(format!("{}: {e}", path.display())))?;
         let base = path.parent().unwrap_or(Path::new("."));
         for c in &mut scene.conditions {
             match &mut c.kind {
@@ -390,8 +398,18 @@ impl Scene {
         if self.looped && self.variant == Variant::CombineLast {
             return Err("loop: variant combine-last cannot loop; use moco (the default)".into());
         }
-        if !(0.0..=1.0).contains(&self.gamma) {
-            return Err(format!("gamma {} must be in [0, 1]", self.gamma));
+        use crate::limits::{check_range, MAX_CFG, MAX_DURATION_SECS, MAX_GAIN, MAX_TRANSITION_SECS};
+        check_range("gamma", self.gamma, 0.0, 1.0, "")?;
+        check_range("transition_secs", self.transition_secs, 0.0, MAX_TRANSITION_SECS, "s")?;
+        // Guidance weights scale the difference of two denoiser outputs: a huge one
+        // turns the sample into NaN, which would then be blamed on the output file.
+        for (name, w) in [
+            ("text", self.cfg.text),
+            ("audio", self.cfg.audio),
+            ("trajectory", self.cfg.trajectory),
+            ("details", self.cfg.details),
+        ] {
+            check_range(&format!("cfg.{name}"), w, 0.0, MAX_CFG, "")?;
         }
         for (i, c) in self.conditions.iter().enumerate() {
             let label = c.label(i);
@@ -415,9 +433,7 @@ impl Scene {
                 return Err(format!("{label}: shorter than one frame (50 ms)"));
             }
             if let Some(w) = c.cfg {
-                if !(w.is_finite() && (0.0..=20.0).contains(&w)) {
-                    return Err(format!("{label}: cfg {w} must be in [0, 20]"));
-                }
+                check_range("cfg", w, 0.0, MAX_CFG, "").map_err(|e| format!("{label}: {e}"))?;
             }
             match &c.kind {
                 ConditionKind::Text { prompt } if prompt.trim().is_empty() => {
@@ -431,9 +447,9 @@ impl Scene {
                     if !file.exists() {
                         return Err(format!("{label}: audio file not found"));
                     }
-                    if !(offset_secs.is_finite() && *offset_secs >= 0.0 && gain.is_finite() && *gain >= 0.0) {
-                        return Err(format!("{label}: offset_secs and gain must be non-negative numbers"));
-                    }
+                    check_range("offset_secs", *offset_secs, 0.0, MAX_DURATION_SECS, "s")
+                        .and_then(|()| check_range("gain", *gain, 0.0, MAX_GAIN, ""))
+                        .map_err(|e| format!("{label}: {e}"))?;
                 }
                 ConditionKind::Trajectory { points } => {
                     if points.len() < 2 {

@@ -35,8 +35,16 @@ pub fn load_beat2(path: &Path, skeleton: &Skeleton) -> Result<Motion, MotionErro
 /// An SMPL-X npz exactly as written (no floor levelling): a take of ours to edit,
 /// whose frames must stay as they are.
 pub fn load_take(path: &Path) -> Result<Motion, MotionError> {
-    let file = path.display().to_string();
-    let arrays = read_npz(path, &["poses", "trans", "expressions", "mocap_frame_rate"])?;
+    let arrays = read_npz(path, &TAKE_ARRAYS)?;
+    take_from_arrays(&arrays, &path.display().to_string())
+}
+
+/// The entries of an SMPL-X take.
+pub const TAKE_ARRAYS: [&str; 4] = ["poses", "trans", "expressions", "mocap_frame_rate"];
+
+/// A take from its arrays as [`read_npz`] returns them; `file` names it in errors.
+pub fn take_from_arrays(arrays: &[(String, NpyArray)], file: &str) -> Result<Motion, MotionError> {
+    let file = file.to_string();
     let get = |name: &str| arrays.iter().find(|(n, _)| n == name).map(|(_, a)| a);
     let poses =
         get("poses").ok_or_else(|| MotionError::invalid(&file, "no `poses` array (frames × 165 axis-angle)"))?;
