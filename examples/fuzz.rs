@@ -76,6 +76,9 @@ fn dirs(target: &str) -> (PathBuf, PathBuf, PathBuf) {
 
 fn replay(t: &harness::Target, files: &[PathBuf]) -> ExitCode {
     harness::quiet_panics();
+    if std::env::var_os("FUZZ_TRACE").is_some() {
+        harness::TRACE_OVERSIZE.store(true, std::sync::atomic::Ordering::Relaxed);
+    }
     let cx = harness::Ctx::new();
     let mut failed = false;
     for f in files {

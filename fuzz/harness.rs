@@ -53,12 +53,23 @@ thread_local! {
     static BIGGEST: Cell<usize> = const { Cell::new(0) };
 }
 
+/// Print where each allocation over [`OVERSIZE_BYTES`] comes from (replays only).
+pub static TRACE_OVERSIZE: AtomicBool = AtomicBool::new(false);
+
+thread_local! {
+    static IN_TRACE: Cell<bool> = const { Cell::new(false) };
+}
+
 fn note(size: usize) {
     let _ = BIGGEST.try_with(|b| {
         if size > b.get() {
             b.set(size)
         }
     });
+    if size > OVERSIZE_BYTES && TRACE_OVERSIZE.load(Ordering::Relaxed) && !IN_TRACE.with(|t| t.replace(true)) {
+        eprintln!("allocation of {size} bytes:\n{}", std::backtrace::Backtrace::force_capture());
+        IN_TRACE.with(|t| t.set(false));
+    }
 }
 
 /// The system allocator, noting the largest request per thread and refusing requests
@@ -277,9 +288,13 @@ fn project(_: &Ctx, data: &[u8]) -> Result<(), String> {
     let (p, _) = moco::project::file::parse(&text_of(data), &path).map_err(|e| e.to_string())?;
     let (s, _) = p.to_scene();
     let v = s.validate();
-    // Audio files named in the project need not exist; everything else must hold.
+    // Audio files named in the project need not exist, and a clip may run past the
+    // scene's end (shortening the scene in the editor leaves it there; generating then
+    // says so); everything else the scene check refuses, the project check must refuse.
     invariant!(
-        v.is_ok() || v.as_ref().is_err_and(|e| e.contains("audio file not found")),
+        v.is_ok()
+            || v.as_ref()
+                .is_err_and(|e| e.contains("audio file not found") || e.contains("lies outside the scene")),
         "a valid project makes an invalid scene: {v:?}"
     );
     let a = resolve(&s, Modalities::All);
@@ -1086,7 +1101,9 @@ pub fn run(t: &Target, cx: &Ctx, cfg: &Config) -> Report {
         slowest = slowest.max(elapsed);
         let class = class_of(&result);
         if let Some(mut f) = finding {
-            let key = format!("{} {}", f.kind, f.message.split(" at ").next().unwrap_or(""));
+            // One file per kind of failure: messages with their numbers blanked.
+            let msg = f.message.split(" at ").next().unwrap_or("").to_string();
+            let key = format!("{} {}", f.kind, class_of(&Err(msg)));
             let seen = crash_classes.entry(key).or_insert(0);
             *seen += 1;
             if *seen == 1 {

@@ -167,8 +167,17 @@ put("scene_transition_1e9.scene.json", scene([], transition_secs=1e9))
 # ---- float WAVs whose samples are not audio (found by the fuzzer) ----
 def float_wav(samples, rate=16000):
     data = struct.pack("<%df" % len(samples), *samples)
-    fmt = struct.pack("<HHIIHH", 3, 1, rate, rate * 4, 4, 32)
+    fmt = struct.pack("<HHIIHH", 3, 1, rate, (rate * 4) & 0xFFFFFFFF, 4, 32)
     body = b"WAVE" + b"fmt " + struct.pack("<I", len(fmt)) + fmt + b"data" + struct.pack("<I", len(data)) + data
     return b"RIFF" + struct.pack("<I", len(body)) + body
 put("wav_float_nan.wav", float_wav([0.0] * 8 + [float("nan")] + [0.0] * 7))
 put("wav_float_1e30.wav", float_wav([0.25] * 16000 + [1e30] + [0.0] * 15))
+
+# ---- what the fuzzer found (fuzz/harness.rs), made by hand ----
+# A native FLAC whose picture block declares a 4 GiB MIME type (symphonia 0.5 would
+# allocate it before reading), and a float WAV at 1 GHz (one at 2.1 GHz took 15 s to resample).
+streaminfo = struct.pack(">HH", 256, 256) + bytes(6) + bytes([0x03, 0xE8, 0x00, 0xF0]) + bytes(4) + bytes(16)
+picture = struct.pack(">II", 3, 0xFFFFFFFF) + b"image/png"
+put("flac_picture_4gib.flac", b"fLaC" + bytes([0x00]) + len(streaminfo).to_bytes(3, "big") + streaminfo
+    + bytes([0x86]) + len(picture).to_bytes(3, "big") + picture)
+put("wav_rate_1ghz.wav", float_wav([0.0] * 64, rate=1000000000))

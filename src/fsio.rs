@@ -267,9 +267,91 @@ pub fn content_hash(bytes: &[u8]) -> u64 {
     h
 }
 
+/// A log that grows by whole lines (a training run's `loss.csv`), kept so a crash can
+/// never damage a line already written. The start is atomic: a new run replaces any old
+/// file with just `header` through [`write_atomic`]; a resumed run rewrites it, also
+/// atomically, keeping the rows whose first field (the step) is at most the checkpoint's
+/// step (rows logged after it are logged again), dropping a torn last line and putting
+/// `header` first when the old one differs (older runs logged fewer columns). After that
+/// each row is appended with one write of the whole line to a file opened for append,
+/// so the bytes before it are never written again; the worst a crash leaves is a torn
+/// last line, which the next resume drops.
+pub struct AppendLog {
+    file: std::fs::File,
+    path: PathBuf,
+}
+
+impl AppendLog {
+    /// Starts the log at `path`: fresh with `header` when `resume_step` is `None`, else
+    /// kept up to that step as described above.
+    pub fn open(path: &Path, header: &str, resume_step: Option<u64>) -> Result<AppendLog, FsError> {
+        let kept = match resume_step {
+            None => format!("{header}\n"),
+            Some(step) => {
+                let old = match std::fs::read_to_string(path) {
+                    Ok(t) => t,
+                    Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+                    Err(e) => return Err(FsError::new(path, format!("cannot read: {e}"))),
+                };
+                let mut out = format!("{header}\n");
+                // Only whole lines: a torn last one has no newline yet.
+                let whole = old.rfind('\n').map_or("", |i| &old[..i + 1]);
+                for line in whole.lines().skip(1) {
+                    let row_step = line.split(',').next().and_then(|f| f.trim().parse::<u64>().ok());
+                    if row_step.is_some_and(|s| s <= step) {
+                        out.push_str(line);
+                        out.push('\n');
+                    }
+                }
+                out
+            }
+        };
+        write_atomic(path, kept.as_bytes())?;
+        let file = std::fs::OpenOptions::new()
+            .append(true)
+            .open(path)
+            .map_err(|e| FsError::new(path, format!("cannot append: {e}")))?;
+        Ok(AppendLog {
+            file,
+            path: path.to_path_buf(),
+        })
+    }
+
+    /// Appends one row (a newline is added).
+    pub fn line(&mut self, row: &str) -> Result<(), FsError> {
+        let mut bytes = Vec::with_capacity(row.len() + 1);
+        bytes.extend_from_slice(row.as_bytes());
+        bytes.push(b'\n');
+        self.file
+            .write_all(&bytes)
+            .map_err(|e| FsError::new(&self.path, format!("cannot append: {e}")))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_append_log_keeps_whole_rows_up_to_the_checkpoint() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("loss.csv");
+        let mut log = AppendLog::open(&p, "step,loss", None).unwrap();
+        for step in [10, 20, 30] {
+            log.line(&format!("{step},0.5")).unwrap();
+        }
+        drop(log);
+        // A crash in the middle of a row, and an old header with fewer columns.
+        let mut text = std::fs::read_to_string(&p).unwrap().replace("step,loss", "step");
+        text.push_str("40,0.");
+        std::fs::write(&p, &text).unwrap();
+        let mut log = AppendLog::open(&p, "step,loss", Some(20)).unwrap();
+        log.line("30,0.25").unwrap();
+        assert_eq!(std::fs::read_to_string(&p).unwrap(), "step,loss\n10,0.5\n20,0.5\n30,0.25\n");
+        // A new run in the same folder starts over.
+        drop(AppendLog::open(&p, "step,loss", None).unwrap());
+        assert_eq!(std::fs::read_to_string(&p).unwrap(), "step,loss\n");
+    }
 
     #[test]
     fn a_failed_write_leaves_the_old_file_and_no_temporary() {

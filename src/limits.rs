@@ -21,6 +21,10 @@ pub const MAX_NPZ_ENTRY_BYTES: u64 = 256 << 20;
 pub const MAX_NPZ_TOTAL_BYTES: u64 = 512 << 20;
 /// Largest audio file read (an hour of 44.1 kHz stereo 16-bit WAV is 635 MB).
 pub const MAX_AUDIO_BYTES: u64 = 1 << 30;
+/// Sample rates of audio files (telephone 8 kHz down to 1 kHz, studio 768 kHz at most);
+/// a corrupt header's rate of billions would make resampling run for minutes.
+pub const MIN_AUDIO_RATE_HZ: u32 = 1000;
+pub const MAX_AUDIO_RATE_HZ: u32 = 768_000;
 /// Largest project file read (takes are embedded: an hour of take is about 85 MB).
 pub const MAX_PROJECT_BYTES: u64 = 1 << 30;
 /// Largest rig (.glb) and bone map read.

@@ -118,7 +118,7 @@ fn bad_npz_files_give_their_errors() {
 
 #[test]
 fn bad_audio_files_give_their_errors() {
-    family(&[".wav", ".mp3"]);
+    family(&[".wav", ".mp3", ".flac", ".ogg"]);
 }
 
 #[test]

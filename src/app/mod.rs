@@ -104,8 +104,14 @@ impl EditorApp {
             .request_screenshot(move |img: std::sync::Arc<egui::ColorImage>| {
                 let [w, h] = img.size;
                 let bytes: Vec<u8> = img.pixels.iter().flat_map(|c| c.to_array()).collect();
-                match image::RgbaImage::from_raw(w as u32, h as u32, bytes).map(|i| i.save(&path)) {
-                    Some(Ok(())) => eprintln!("wrote {}", path.display()),
+                // Encoded in memory and written through the atomic writer.
+                let png = image::RgbaImage::from_raw(w as u32, h as u32, bytes).and_then(|i| {
+                    let mut out = std::io::Cursor::new(Vec::new());
+                    i.write_to(&mut out, image::ImageFormat::Png).ok()?;
+                    crate::fsio::write_atomic(&path, out.get_ref()).ok()
+                });
+                match png {
+                    Some(()) => eprintln!("wrote {}", path.display()),
                     _ => eprintln!("{}: could not write the screenshot", path.display()),
                 }
                 let _ = tx.send(());

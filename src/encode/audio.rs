@@ -69,7 +69,7 @@ pub fn load_audio(path: &Path) -> Result<AudioClip, EncodeError> {
         read_wav(std::io::BufReader::new(f), path)?
     } else {
         let gapless = if ext == "mp3" { lame_gapless(path) } else { None };
-        read_symphonia(Box::new(f), &ext, gapless, path)?
+        read_symphonia_guarded(Box::new(f), &ext, gapless, path)?
     };
     mono_16k(&interleaved, rate, channels, path)
 }
@@ -82,7 +82,7 @@ pub fn decode_audio_bytes(bytes: Vec<u8>, ext: &str, path: &Path) -> Result<Audi
         read_wav(std::io::Cursor::new(bytes), path)?
     } else {
         let gapless = if ext == "mp3" { lame_gapless_of(&bytes) } else { None };
-        read_symphonia(Box::new(std::io::Cursor::new(bytes)), &ext, gapless, path)?
+        read_symphonia_guarded(Box::new(std::io::Cursor::new(bytes)), &ext, gapless, path)?
     };
     mono_16k(&interleaved, rate, channels, path)
 }
@@ -90,11 +90,137 @@ pub fn decode_audio_bytes(bytes: Vec<u8>, ext: &str, path: &Path) -> Result<Audi
 /// Largest sample magnitude accepted (full scale is 1).
 const MAX_SAMPLE: f32 = 1000.0;
 
+/// `Err` unless `rate` is within the documented sample rates.
+fn check_rate(rate: u32, path: &Path) -> Result<(), EncodeError> {
+    use crate::limits::{MAX_AUDIO_RATE_HZ, MIN_AUDIO_RATE_HZ};
+    if rate == 0 {
+        return Err(err(path, "sample rate or channel count is zero: the header is corrupt"));
+    }
+    if !(MIN_AUDIO_RATE_HZ..=MAX_AUDIO_RATE_HZ).contains(&rate) {
+        return Err(err(
+            path,
+            format!("sample rate {rate} Hz; allowed: {MIN_AUDIO_RATE_HZ} to {MAX_AUDIO_RATE_HZ} Hz: the header is corrupt"),
+        ));
+    }
+    Ok(())
+}
+
+/// [`read_symphonia`] with a decoder panic (symphonia 0.5 panics on some damaged
+/// headers, e.g. a time base of 0) turned into an error naming the file.
+fn read_symphonia_guarded(
+    mut source: Box<dyn symphonia::core::io::MediaSource>,
+    ext: &str,
+    gapless: Option<(usize, usize)>,
+    path: &Path,
+) -> Result<(Vec<f32>, u32, u16), EncodeError> {
+    use std::io::{Read, Seek, SeekFrom};
+    let io = |e: std::io::Error| err(path, format!("cannot read: {e}"));
+    let file_len = source.seek(SeekFrom::End(0)).map_err(io)?;
+    source.seek(SeekFrom::Start(0)).map_err(io)?;
+    let mut head = Vec::new();
+    (&mut source).take(HEAD_BYTES).read_to_end(&mut head).map_err(io)?;
+    source.seek(SeekFrom::Start(0)).map_err(io)?;
+    check_declared_lengths(&head, file_len).map_err(|m| err(path, m))?;
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| read_symphonia(source, ext, gapless, path)))
+        .unwrap_or_else(|_| Err(err(path, "the audio decoder failed on damaged data: the file is corrupt")))
+}
+
+/// How much of a file [`check_declared_lengths`] looks at: symphonia's probe searches the
+/// first MiB for a format's marker; its metadata blocks follow.
+const HEAD_BYTES: u64 = 2 << 20;
+
+/// The places in `bytes` (within the probe's first MiB) where `marker` occurs.
+fn markers<'a>(bytes: &'a [u8], marker: &'a [u8]) -> impl Iterator<Item = usize> + 'a {
+    let window = &bytes[..bytes.len().min(1 << 20)];
+    window
+        .windows(marker.len())
+        .enumerate()
+        .filter(move |(_, w)| *w == marker)
+        .map(|(i, _)| i)
+}
+
+fn u32_at(b: &[u8], i: usize, big_endian: bool) -> Option<u64> {
+    let x: [u8; 4] = b.get(i..i.checked_add(4)?)?.try_into().ok()?;
+    Some(if big_endian {
+        u32::from_be_bytes(x)
+    } else {
+        u32::from_le_bytes(x)
+    } as u64)
+}
+
+/// symphonia 0.5 allocates what a FLAC picture block or a Vorbis comment declares before
+/// reading it: 4 GiB from a file of a few bytes (found by fuzzing). Those lengths are
+/// checked first against their block (FLAC) or the rest of the file (Vorbis), in the
+/// first [`HEAD_BYTES`] of the file, where the probe finds them.
+fn check_declared_lengths(head: &[u8], file_len: u64) -> Result<(), String> {
+    let damaged = |what: &str, n: u64, room: u64| {
+        Err(format!(
+            "{what} declares {n} bytes where {room} remain: the file is damaged"
+        ))
+    };
+    // A Vorbis comment: vendor string, count, then length-prefixed comments (LE).
+    let comment = |at: usize, room: u64| -> Result<(), String> {
+        let Some(vendor) = u32_at(head, at, false) else { return Ok(()) };
+        if vendor > room.saturating_sub(8) {
+            return damaged("a Vorbis comment's vendor string", vendor, room);
+        }
+        let mut pos = at as u64 + 8 + vendor;
+        let end = at as u64 + room;
+        let Some(count) = usize::try_from(pos - 4).ok().and_then(|i| u32_at(head, i, false)) else {
+            return Ok(());
+        };
+        for _ in 0..count {
+            let Some(n) = usize::try_from(pos).ok().and_then(|i| u32_at(head, i, false)) else { break };
+            if n > end.saturating_sub(pos + 4) {
+                return damaged("a Vorbis comment", n, end.saturating_sub(pos + 4));
+            }
+            pos += 4 + n;
+        }
+        Ok(())
+    };
+    for start in markers(head, b"fLaC") {
+        let mut p = start + 4;
+        // Metadata blocks: a type byte (high bit: the last one) and a 24-bit length.
+        for _ in 0..4096 {
+            let Some(h) = head.get(p..p + 4) else { break };
+            let len = u32::from_be_bytes([0, h[1], h[2], h[3]]) as u64;
+            let body = p + 4;
+            match h[0] & 0x7f {
+                // Picture: type, MIME length and text, description length and text, four
+                // sizes, data length and data (big-endian).
+                6 => {
+                    let mut used = 8;
+                    for field in ["MIME type", "description", "picture"] {
+                        let at = body + used as usize - 4;
+                        let Some(n) = u32_at(head, at, true) else { break };
+                        if n > len.saturating_sub(used) {
+                            return damaged(&format!("a FLAC picture's {field}"), n, len.saturating_sub(used));
+                        }
+                        used += n + if field == "description" { 20 } else { 4 };
+                    }
+                }
+                4 => comment(body, len)?,
+                _ => {}
+            }
+            if h[0] & 0x80 != 0 {
+                break;
+            }
+            p = body + len as usize;
+        }
+    }
+    for start in markers(head, b"\x03vorbis") {
+        let at = start + 7;
+        comment(at, file_len.saturating_sub(at as u64))?;
+    }
+    Ok(())
+}
+
 /// Mixes decoded interleaved samples down to mono and resamples them to 16 kHz.
 fn mono_16k(interleaved: &[f32], rate: u32, channels: u16, path: &Path) -> Result<AudioClip, EncodeError> {
     if rate == 0 || channels == 0 {
         return Err(err(path, "sample rate or channel count is zero: the header is corrupt"));
     }
+    check_rate(rate, path)?;
     let ch = channels as usize;
     let mono: Vec<f32> = interleaved
         .chunks_exact(ch)
@@ -116,6 +242,12 @@ fn mono_16k(interleaved: &[f32], rate: u32, channels: u16, path: &Path) -> Resul
         ));
     }
     let samples = resample(&mono, rate, SAMPLE_RATE).map_err(|m| err(path, m))?;
+    if samples.is_empty() {
+        return Err(err(
+            path,
+            format!("{} samples at {rate} Hz are shorter than one sample at 16 kHz", mono.len()),
+        ));
+    }
     Ok(AudioClip {
         path: path.to_path_buf(),
         samples,
@@ -141,6 +273,7 @@ fn read_wav(source: impl std::io::Read + std::io::Seek, path: &Path) -> Result<(
     if spec.sample_rate == 0 || spec.channels == 0 {
         return Err(err(path, "sample rate or channel count is zero: the header is corrupt"));
     }
+    check_rate(spec.sample_rate, path)?;
     let secs = r.duration() as f64 / spec.sample_rate as f64;
     if secs > MAX_DURATION_SECS {
         return Err(too_long(path, secs));
@@ -190,6 +323,9 @@ fn read_symphonia(
         .make(&track.codec_params, &DecoderOptions::default())
         .map_err(|e| err(path, format!("unsupported codec: {e}")))?;
     let mut rate = track.codec_params.sample_rate.unwrap_or(0);
+    if rate > 0 {
+        check_rate(rate, path)?;
+    }
     let mut channels = track.codec_params.channels.map(|c| c.count() as u16).unwrap_or(0);
     if let (Some(n), true) = (track.codec_params.n_frames, rate > 0) {
         if n as f64 / rate as f64 > MAX_DURATION_SECS {
@@ -214,6 +350,7 @@ fn read_symphonia(
             Err(e) => return Err(err(path, format!("cannot decode: {e}"))),
         };
         let spec = *decoded.spec();
+        check_rate(spec.rate, path)?;
         rate = spec.rate;
         channels = spec.channels.count() as u16;
         let mut buf = SampleBuffer::<f32>::new(decoded.capacity() as u64, spec);

@@ -337,7 +337,7 @@ pub fn build_benchmark(args: &BuildBenchmarkArgs) -> Result<Manifest> {
             });
         }
         let scene_file = PathBuf::from(format!("item_{i:02}.scene.json"));
-        std::fs::write(args.out.join(&scene_file), serde_json::to_string_pretty(&scene)?)?;
+        crate::fsio::write_atomic(&args.out.join(&scene_file), serde_json::to_string_pretty(&scene)?.as_bytes())?;
         // Check it loads (audio paths resolve against the folder).
         Scene::load(&args.out.join(&scene_file)).map_err(|e| anyhow::anyhow!("{e}"))?;
         items.push(BenchItem {
@@ -356,9 +356,9 @@ pub fn build_benchmark(args: &BuildBenchmarkArgs) -> Result<Manifest> {
         gt_speech_segments: gt_segments,
         items,
     };
-    std::fs::write(
-        args.out.join("benchmark.json"),
-        serde_json::to_string_pretty(&manifest)?,
+    crate::fsio::write_atomic(
+        &args.out.join("benchmark.json"),
+        serde_json::to_string_pretty(&manifest)?.as_bytes(),
     )?;
     Ok(manifest)
 }
@@ -792,10 +792,10 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
         }
     }
     let json_path = prefix.with_extension("json");
-    std::fs::write(&json_path, serde_json::to_string_pretty(&out)?)
+    crate::fsio::write_atomic(&json_path, serde_json::to_string_pretty(&out)?.as_bytes())
         .with_context(|| format!("writing {}", json_path.display()))?;
     let md_path = prefix.with_extension("md");
-    std::fs::write(&md_path, markdown_table(&rows, &out["meta"]))
+    crate::fsio::write_atomic(&md_path, markdown_table(&rows, &out["meta"]).as_bytes())
         .with_context(|| format!("writing {}", md_path.display()))?;
     Ok(out)
 }

@@ -63,6 +63,17 @@ impl Rig {
 
     /// Parses GLB bytes; `what` names them in errors.
     pub fn from_glb_bytes(bytes: &[u8], what: &str) -> Result<Rig, ExportError> {
+        // gltf 1.4 panics on some malformed files (an accessor index out of range in
+        // its validation, found by fuzzing): that is an error about the file, not a crash.
+        std::panic::catch_unwind(|| Rig::parse_glb(bytes, what)).unwrap_or_else(|_| {
+            Err(rig_err(
+                what,
+                "the glTF reader failed on malformed data; re-export the rig from your tool as .glb",
+            ))
+        })
+    }
+
+    fn parse_glb(bytes: &[u8], what: &str) -> Result<Rig, ExportError> {
         let glb = gltf::binary::Glb::from_slice(bytes).map_err(|e| {
             rig_err(
                 what,

@@ -429,7 +429,9 @@ impl Scene {
                     c.start_secs, c.end_secs, self.duration_secs
                 ));
             }
-            if !point && c.end_secs - c.start_secs < 0.05 {
+            // With the editor's slack: a clip it shortened to one frame, 1.30–1.35 s, is
+            // 0.04999995 s in f32.
+            if !point && c.end_secs - c.start_secs < 0.05 - 1e-4 {
                 return Err(format!("{label}: shorter than one frame (50 ms)"));
             }
             if let Some(w) = c.cfg {

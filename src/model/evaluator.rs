@@ -11,7 +11,6 @@
 //! was trained with), `loss.csv`; `train_state.*` for resuming (not committed).
 
 use std::collections::HashMap;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -683,15 +682,14 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
     }
     let queries = val_set.as_ref().map(|v| val_queries(v, &config));
     let csv_path = args.out.join("loss.csv");
-    let mut csv = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&csv_path)
-        .map_err(|e| ModelError::file(&csv_path, e.to_string()))?;
-    if state.step == 0 {
-        writeln!(csv, "step,minutes,lr,train_loss,val_loss,val_r1,val_r3")
-            .map_err(|e| ModelError::file(&csv_path, e.to_string()))?;
-    }
+    // Rows past the checkpoint are logged again by this run; see `AppendLog`.
+    let resume_step = (state.step > 0).then_some(state.step as u64);
+    let mut csv = crate::fsio::AppendLog::open(
+        &csv_path,
+        "step,minutes,lr,train_loss,val_loss,val_r1,val_r3",
+        resume_step,
+    )
+    .map_err(|e| ModelError::file(&csv_path, e.message))?;
     FeatureStats::save_many(&[("", &stats)], &args.out.join("stats.safetensors"))?;
     let data_note =
         format!("moco dataset build shards from {sources:?} (Bandai Namco CC BY-NC 4.0, CMU free): non-commercial");
@@ -783,8 +781,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
             let train_loss = running / running_n.max(1) as f64;
             state.last_train = Some(train_loss);
             let fmt = |x: Option<f64>| x.map(|v| format!("{v:.5}")).unwrap_or_default();
-            writeln!(
-                csv,
+            csv.line(&format!(
                 "{},{:.3},{:.6},{:.5},{},{},{}",
                 state.step,
                 state.minutes,
@@ -793,8 +790,8 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
                 fmt(val.map(|v| v.0)),
                 fmt(val.map(|v| v.1)),
                 fmt(val.map(|v| v.2)),
-            )
-            .map_err(|e| ModelError::file(&csv_path, e.to_string()))?;
+            ))
+            .map_err(|e| ModelError::file(&csv_path, e.message))?;
             if let Some(v) = val {
                 eprintln!(
                     "step {} train {:.4} val {:.4} R1 {:.3} R3 {:.3} ({} queries)",

@@ -3,7 +3,6 @@
 //! resumable checkpoints.
 
 use std::collections::HashMap;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -439,19 +438,6 @@ fn velocity_mse(pred: &Tensor, target: &Tensor, frame_mask: &Tensor) -> candle_c
 
 const CSV_HEADER: &str = "step,minutes,lr,train_loss,val_loss,grad_norm,val_loss_null_condition,train_velocity_loss";
 
-/// Names the columns a resumed run appends that an older `loss.csv` lacks.
-fn upgrade_csv_header(csv_path: &Path) -> Result<(), ModelError> {
-    let text = std::fs::read_to_string(csv_path).map_err(|e| ModelError::file(csv_path, e.to_string()))?;
-    let Some((first, rest)) = text.split_once('\n') else {
-        return Ok(());
-    };
-    if first.trim() == CSV_HEADER || !first.starts_with("step,") {
-        return Ok(());
-    }
-    crate::fsio::write_atomic(csv_path, format!("{CSV_HEADER}\n{rest}").as_bytes())
-        .map_err(|e| ModelError::file(csv_path, e.message))
-}
-
 /// Progress of a run, kept in `train_state.json`.
 #[derive(serde::Serialize, serde::Deserialize, Default, Clone)]
 struct TrainState {
@@ -726,17 +712,10 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed.wrapping_add(state.step as u64 * 7919));
     let val_every = args.val_every.unwrap_or((train_set.len() / args.batch).max(1));
     let csv_path = args.out.join("loss.csv");
-    let mut csv = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&csv_path)
-        .map_err(|e| ModelError::file(&csv_path, e.to_string()))?;
-    if state.step > 0 {
-        upgrade_csv_header(&csv_path)?;
-    }
-    if state.step == 0 {
-        writeln!(csv, "{CSV_HEADER}").map_err(|e| ModelError::file(&csv_path, e.to_string()))?;
-    }
+    // Rows past the checkpoint are logged again by this run; see `AppendLog`.
+    let resume_step = (state.step > 0).then_some(state.step as u64);
+    let mut csv = crate::fsio::AppendLog::open(&csv_path, CSV_HEADER, resume_step)
+        .map_err(|e| ModelError::file(&csv_path, e.message))?;
     let bar = if args.quiet {
         indicatif::ProgressBar::hidden()
     } else {
@@ -869,8 +848,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
             let train_loss = running / running_n.max(1) as f64;
             let train_velocity = running_vel / running_n.max(1) as f64;
             state.last_train = Some(train_loss);
-            writeln!(
-                csv,
+            csv.line(&format!(
                 "{},{:.3},{:.6},{:.6},{},{:.4},{},{:.6}",
                 state.step,
                 state.minutes,
@@ -880,8 +858,8 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
                 grad_norm,
                 val_null.map(|v| format!("{v:.6}")).unwrap_or_default(),
                 train_velocity,
-            )
-            .map_err(|e| ModelError::file(&csv_path, e.to_string()))?;
+            ))
+            .map_err(|e| ModelError::file(&csv_path, e.message))?;
             if args.quiet && val_loss.is_some() {
                 eprintln!(
                     "step {} train {:.4} (velocity {:.4}) val {:.4} (null condition {:.4})",

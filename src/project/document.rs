@@ -453,6 +453,14 @@ impl Project {
                 if c.end_secs < c.start_secs || (!point && c.end_secs == c.start_secs) {
                     return Err(format!("{} must be after start_secs {}", at("end_secs"), c.start_secs));
                 }
+                // What the edits allow (and generating requires): one frame at least.
+                if !point && c.end_secs - c.start_secs < MIN_CLIP_SECS - 1e-4 {
+                    return Err(format!(
+                        "{} is {} s after start_secs; a clip lasts at least {MIN_CLIP_SECS} s (one frame)",
+                        at("end_secs"),
+                        number(c.end_secs - c.start_secs)
+                    ));
+                }
                 if let Some(w) = c.cfg {
                     check_range(&at("cfg"), w, 0.0, MAX_CFG, "")?;
                 }
@@ -471,6 +479,13 @@ impl Project {
                         check_range(&at("gain"), *gain, 0.0, MAX_GAIN, "")?;
                     }
                     ClipContent::Trajectory { points } => {
+                        if points.len() < 2 {
+                            return Err(format!(
+                                "{} has {} point(s); a path needs at least two",
+                                at("points"),
+                                points.len()
+                            ));
+                        }
                         if points.len() > MAX_PATH_POINTS {
                             return Err(format!(
                                 "{} has {} points; allowed: at most {MAX_PATH_POINTS}",
@@ -505,6 +520,15 @@ impl Project {
                             for v in q {
                                 // Unit quaternions; a little slack for rounding in hand edits.
                                 check_range(&at(&format!("rotations[{i}]")), *v, -1.01, 1.01, "")?;
+                            }
+                            // The same slack as the scene check, which generating applies.
+                            let n2: f32 = q.iter().map(|x| x * x).sum();
+                            if (n2 - 1.0).abs() >= 0.05 {
+                                return Err(format!(
+                                    "{} is not a unit quaternion (x, y, z, w; its length is {:.3})",
+                                    at(&format!("rotations[{i}]")),
+                                    n2.sqrt()
+                                ));
                             }
                         }
                         for v in root.iter().flatten() {
