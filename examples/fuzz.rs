@@ -55,7 +55,10 @@ fn parse_args() -> Result<Args, String> {
             t if harness::target(t).is_some() => a.targets.push(t.to_string()),
             other => {
                 let names: Vec<&str> = harness::targets().iter().map(|t| t.name).collect();
-                return Err(format!("unknown argument `{other}`; targets: {}, all", names.join(", ")));
+                return Err(format!(
+                    "unknown argument `{other}`; targets: {}, all",
+                    names.join(", ")
+                ));
             }
         }
     }
@@ -285,11 +288,18 @@ fn make_seeds() -> Result<(), String> {
     let map = BoneMap::auto(&rig).map_err(|e| e.to_string())?;
     write("bone_map", "seed-robot_auto.json", map.to_json().as_bytes())?;
     let mut few = map.clone();
-    few.bones.retain(|k, _| ["pelvis", "spine1", "head", "left_wrist"].contains(&k.as_str()));
+    few.bones
+        .retain(|k, _| ["pelvis", "spine1", "head", "left_wrist"].contains(&k.as_str()));
     write("bone_map", "seed-robot_four_bones.json", few.to_json().as_bytes())?;
-    for e in std::fs::read_dir(root.join("tests/fixtures/bad")).map_err(|e| e.to_string())?.flatten() {
+    for e in std::fs::read_dir(root.join("tests/fixtures/bad"))
+        .map_err(|e| e.to_string())?
+        .flatten()
+    {
         let p = e.path();
-        let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let name = p
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
         let small = e.metadata().map(|m| m.len() <= 4096).unwrap_or(false);
         let target = if name.ends_with(".moco") {
             "project"

@@ -67,7 +67,10 @@ fn note(size: usize) {
         }
     });
     if size > OVERSIZE_BYTES && TRACE_OVERSIZE.load(Ordering::Relaxed) && !IN_TRACE.with(|t| t.replace(true)) {
-        eprintln!("allocation of {size} bytes:\n{}", std::backtrace::Backtrace::force_capture());
+        eprintln!(
+            "allocation of {size} bytes:\n{}",
+            std::backtrace::Backtrace::force_capture()
+        );
         IN_TRACE.with(|t| t.set(false));
     }
 }
@@ -122,7 +125,9 @@ impl Ctx {
         let take = Motion {
             fps: 30.0,
             local_rotations: vec![glam::Quat::IDENTITY; frames * moco::body::JOINT_COUNT],
-            root_translation: (0..frames).map(|i| glam::Vec3::new(0.0, 0.05 * i as f32, 0.9)).collect(),
+            root_translation: (0..frames)
+                .map(|i| glam::Vec3::new(0.0, 0.05 * i as f32, 0.9))
+                .collect(),
             expressions: vec![0.0; frames * moco::motion::EXPRESSION_COUNT],
             has_details: false,
         };
@@ -160,7 +165,8 @@ pub struct Target {
 
 macro_rules! invariant {
     ($cond:expr, $($msg:tt)*) => {
-        if !$cond {
+        let holds: bool = $cond;
+        if !holds {
             panic!("invariant: {}", format!($($msg)*));
         }
     };
@@ -263,7 +269,12 @@ fn scene(_: &Ctx, data: &[u8]) -> Result<(), String> {
     let path = repo().join("fuzz/corpus/scene/fuzz.scene.json");
     let s = moco::moco::scene::Scene::parse(&text_of(data), &path).map_err(|e| e.to_string())?;
     let a = resolve(&s, Modalities::All);
-    invariant!(a.body.len() == s.frames(), "timeline of {} frames for {}", a.body.len(), s.frames());
+    invariant!(
+        a.body.len() == s.frames(),
+        "timeline of {} frames for {}",
+        a.body.len(),
+        s.frames()
+    );
     // A scene opened in the editor becomes a project, which must save and read back.
     let p = moco::project::Project::from_scene(&s);
     let v = p.validate();
@@ -278,7 +289,11 @@ fn round_trip(p: &moco::project::Project, what: &str) {
     invariant!(json.is_ok(), "{what}: the project does not serialise: {json:?}");
     if let Ok(json) = json {
         let back = moco::project::file::parse(&json, &path);
-        invariant!(back.is_ok(), "{what}: the saved project does not read back: {:?}", back.err());
+        invariant!(
+            back.is_ok(),
+            "{what}: the saved project does not read back: {:?}",
+            back.err()
+        );
     }
 }
 
@@ -298,7 +313,12 @@ fn project(_: &Ctx, data: &[u8]) -> Result<(), String> {
         "a valid project makes an invalid scene: {v:?}"
     );
     let a = resolve(&s, Modalities::All);
-    invariant!(a.body.len() == s.frames(), "timeline of {} frames for {}", a.body.len(), s.frames());
+    invariant!(
+        a.body.len() == s.frames(),
+        "timeline of {} frames for {}",
+        a.body.len(),
+        s.frames()
+    );
     round_trip(&p, "project");
     Ok(())
 }
@@ -686,7 +706,9 @@ fn mutate_once(d: &mut Vec<u8>, other: &[u8], t: &Target, rng: &mut Rng) {
         }
         2 if len > 0 => {
             let i = rng.below(len);
-            d[i] = *rng.pick(&[0u8, 0xff, 0x7f, 0x80, 1, b'0', b'9', b'-', b'.', b'\n', b' ', b'"', b'{']);
+            d[i] = *rng.pick(&[
+                0u8, 0xff, 0x7f, 0x80, 1, b'0', b'9', b'-', b'.', b'\n', b' ', b'"', b'{',
+            ]);
         }
         3 if len > 0 => {
             // An interesting integer, 1 to 8 bytes, either endian.
@@ -969,9 +991,9 @@ pub fn class_of(result: &Result<(), String>) -> String {
 
 pub fn hash(bytes: &[u8]) -> u64 {
     // FNV-1a: stable across runs and platforms, for file names.
-    bytes
-        .iter()
-        .fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+    })
 }
 
 /// The corpus files of a folder, smallest first (file names are their hashes, so the
@@ -1108,9 +1130,7 @@ pub fn run(t: &Target, cx: &Ctx, cfg: &Config) -> Report {
             *seen += 1;
             if *seen == 1 {
                 let _ = std::fs::create_dir_all(&cfg.crashes);
-                let p = cfg
-                    .crashes
-                    .join(format!("{}-{:016x}.{}", f.kind, hash(&input), t.ext));
+                let p = cfg.crashes.join(format!("{}-{:016x}.{}", f.kind, hash(&input), t.ext));
                 if std::fs::write(&p, &input).is_ok() {
                     f.file = Some(p);
                 }

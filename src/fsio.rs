@@ -347,7 +347,10 @@ mod tests {
         std::fs::write(&p, &text).unwrap();
         let mut log = AppendLog::open(&p, "step,loss", Some(20)).unwrap();
         log.line("30,0.25").unwrap();
-        assert_eq!(std::fs::read_to_string(&p).unwrap(), "step,loss\n10,0.5\n20,0.5\n30,0.25\n");
+        assert_eq!(
+            std::fs::read_to_string(&p).unwrap(),
+            "step,loss\n10,0.5\n20,0.5\n30,0.25\n"
+        );
         // A new run in the same folder starts over.
         drop(AppendLog::open(&p, "step,loss", None).unwrap());
         assert_eq!(std::fs::read_to_string(&p).unwrap(), "step,loss\n");

@@ -63,7 +63,11 @@ pub fn load_audio(path: &Path) -> Result<AudioClip, EncodeError> {
             ),
         ));
     }
-    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
     // The file checked above is the one decoded.
     let (interleaved, rate, channels) = if ext == "wav" {
         read_wav(std::io::BufReader::new(f), path)?
@@ -99,7 +103,9 @@ fn check_rate(rate: u32, path: &Path) -> Result<(), EncodeError> {
     if !(MIN_AUDIO_RATE_HZ..=MAX_AUDIO_RATE_HZ).contains(&rate) {
         return Err(err(
             path,
-            format!("sample rate {rate} Hz; allowed: {MIN_AUDIO_RATE_HZ} to {MAX_AUDIO_RATE_HZ} Hz: the header is corrupt"),
+            format!(
+                "sample rate {rate} Hz; allowed: {MIN_AUDIO_RATE_HZ} to {MAX_AUDIO_RATE_HZ} Hz: the header is corrupt"
+            ),
         ));
     }
     Ok(())
@@ -121,8 +127,15 @@ fn read_symphonia_guarded(
     (&mut source).take(HEAD_BYTES).read_to_end(&mut head).map_err(io)?;
     source.seek(SeekFrom::Start(0)).map_err(io)?;
     check_declared_lengths(&head, file_len).map_err(|m| err(path, m))?;
-    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| read_symphonia(source, ext, gapless, path)))
-        .unwrap_or_else(|_| Err(err(path, "the audio decoder failed on damaged data: the file is corrupt")))
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        read_symphonia(source, ext, gapless, path)
+    }))
+    .unwrap_or_else(|_| {
+        Err(err(
+            path,
+            "the audio decoder failed on damaged data: the file is corrupt",
+        ))
+    })
 }
 
 /// How much of a file [`check_declared_lengths`] looks at: symphonia's probe searches the
@@ -160,7 +173,9 @@ fn check_declared_lengths(head: &[u8], file_len: u64) -> Result<(), String> {
     };
     // A Vorbis comment: vendor string, count, then length-prefixed comments (LE).
     let comment = |at: usize, room: u64| -> Result<(), String> {
-        let Some(vendor) = u32_at(head, at, false) else { return Ok(()) };
+        let Some(vendor) = u32_at(head, at, false) else {
+            return Ok(());
+        };
         if vendor > room.saturating_sub(8) {
             return damaged("a Vorbis comment's vendor string", vendor, room);
         }
@@ -170,7 +185,9 @@ fn check_declared_lengths(head: &[u8], file_len: u64) -> Result<(), String> {
             return Ok(());
         };
         for _ in 0..count {
-            let Some(n) = usize::try_from(pos).ok().and_then(|i| u32_at(head, i, false)) else { break };
+            let Some(n) = usize::try_from(pos).ok().and_then(|i| u32_at(head, i, false)) else {
+                break;
+            };
             if n > end.saturating_sub(pos + 4) {
                 return damaged("a Vorbis comment", n, end.saturating_sub(pos + 4));
             }
@@ -245,7 +262,10 @@ fn mono_16k(interleaved: &[f32], rate: u32, channels: u16, path: &Path) -> Resul
     if samples.is_empty() {
         return Err(err(
             path,
-            format!("{} samples at {rate} Hz are shorter than one sample at 16 kHz", mono.len()),
+            format!(
+                "{} samples at {rate} Hz are shorter than one sample at 16 kHz",
+                mono.len()
+            ),
         ));
     }
     Ok(AudioClip {

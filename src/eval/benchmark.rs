@@ -337,7 +337,10 @@ pub fn build_benchmark(args: &BuildBenchmarkArgs) -> Result<Manifest> {
             });
         }
         let scene_file = PathBuf::from(format!("item_{i:02}.scene.json"));
-        crate::fsio::write_atomic(&args.out.join(&scene_file), serde_json::to_string_pretty(&scene)?.as_bytes())?;
+        crate::fsio::write_atomic(
+            &args.out.join(&scene_file),
+            serde_json::to_string_pretty(&scene)?.as_bytes(),
+        )?;
         // Check it loads (audio paths resolve against the folder).
         Scene::load(&args.out.join(&scene_file)).map_err(|e| anyhow::anyhow!("{e}"))?;
         items.push(BenchItem {

@@ -508,12 +508,13 @@ impl Project {
                         }
                     }
                     ClipContent::Pose { rotations, root } => {
-                        if rotations.len() > crate::body::JOINT_COUNT {
+                        // A key holds the body joints (the editor's keys and scenes' do).
+                        if rotations.len() != crate::body::BODY_JOINT_COUNT {
                             return Err(format!(
-                                "{} has {} joints; allowed: at most {}",
+                                "{} has {} joints; a pose key has one per body joint ({})",
                                 at("rotations"),
                                 rotations.len(),
-                                crate::body::JOINT_COUNT
+                                crate::body::BODY_JOINT_COUNT
                             ));
                         }
                         for (i, q) in rotations.iter().enumerate() {
@@ -531,14 +532,17 @@ impl Project {
                                 ));
                             }
                         }
-                        for v in root.iter().flatten() {
-                            check_range(&at("root"), *v, -MAX_COORD_M, MAX_COORD_M, "m")?;
+                        if let Some(r) = root {
+                            check_range(&at("root[0]"), r[0], -MAX_COORD_M, MAX_COORD_M, "m")?;
+                            check_range(&at("root[1]"), r[1], -MAX_COORD_M, MAX_COORD_M, "m")?;
+                            // Height, as the scene check: a pelvis at most 10 m up or down.
+                            check_range(&at("root[2]"), r[2], -10.0, 10.0, "m")?;
                         }
                     }
                     ClipContent::Effector { position, .. } => {
-                        for v in position {
-                            check_range(&at("position"), *v, -MAX_COORD_M, MAX_COORD_M, "m")?;
-                        }
+                        check_range(&at("position[0]"), position[0], -MAX_COORD_M, MAX_COORD_M, "m")?;
+                        check_range(&at("position[1]"), position[1], -MAX_COORD_M, MAX_COORD_M, "m")?;
+                        check_range(&at("position[2]"), position[2], -10.0, 10.0, "m")?;
                     }
                 }
             }
