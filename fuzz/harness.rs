@@ -265,22 +265,26 @@ fn audio(_: &Ctx, data: &[u8]) -> Result<(), String> {
 }
 
 fn scene(_: &Ctx, data: &[u8]) -> Result<(), String> {
-    use moco::moco::timeline::{resolve, Modalities};
     let path = repo().join("fuzz/corpus/scene/fuzz.scene.json");
     let s = moco::moco::scene::Scene::parse(&text_of(data), &path).map_err(|e| e.to_string())?;
-    let a = resolve(&s, Modalities::All);
-    invariant!(
-        a.body.len() == s.frames(),
-        "timeline of {} frames for {}",
-        a.body.len(),
-        s.frames()
-    );
+    timeline_covers(&s);
     // A scene opened in the editor becomes a project, which must save and read back.
     let p = moco::project::Project::from_scene(&s);
     let v = p.validate();
     invariant!(v.is_ok(), "a valid scene makes an invalid project: {v:?}");
     round_trip(&p, "scene");
     Ok(())
+}
+
+/// The timeline assigns every frame of the scene.
+fn timeline_covers(s: &moco::moco::scene::Scene) {
+    let a = moco::moco::timeline::resolve(s, moco::moco::timeline::Modalities::All);
+    let frames = s.frames();
+    invariant!(
+        a.body.len() == frames,
+        "timeline of {} frames for {frames}",
+        a.body.len()
+    );
 }
 
 fn round_trip(p: &moco::project::Project, what: &str) {
@@ -298,7 +302,6 @@ fn round_trip(p: &moco::project::Project, what: &str) {
 }
 
 fn project(_: &Ctx, data: &[u8]) -> Result<(), String> {
-    use moco::moco::timeline::{resolve, Modalities};
     let path = repo().join("fuzz/corpus/project/fuzz.moco");
     let (p, _) = moco::project::file::parse(&text_of(data), &path).map_err(|e| e.to_string())?;
     let (s, _) = p.to_scene();
@@ -312,13 +315,7 @@ fn project(_: &Ctx, data: &[u8]) -> Result<(), String> {
                 .is_err_and(|e| e.contains("audio file not found") || e.contains("lies outside the scene")),
         "a valid project makes an invalid scene: {v:?}"
     );
-    let a = resolve(&s, Modalities::All);
-    invariant!(
-        a.body.len() == s.frames(),
-        "timeline of {} frames for {}",
-        a.body.len(),
-        s.frames()
-    );
+    timeline_covers(&s);
     round_trip(&p, "project");
     Ok(())
 }

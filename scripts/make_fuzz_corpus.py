@@ -140,22 +140,22 @@ def float_wav(samples16, rate, channels):
     return b"RIFF" + struct.pack("<I", len(body)) + body
 
 
-def crc8(data):
-    c = 0
+def crc(data, poly, bits, init=0):
+    """MSB-first CRC without reflection (FLAC's CRC-8 and CRC-16, Ogg's CRC-32)."""
+    top, mask, c = 1 << (bits - 1), (1 << bits) - 1, init
     for b in data:
-        c ^= b
+        c ^= b << (bits - 8)
         for _ in range(8):
-            c = ((c << 1) ^ 0x07) & 0xFF if c & 0x80 else (c << 1) & 0xFF
+            c = ((c << 1) ^ poly) & mask if c & top else (c << 1) & mask
     return c
+
+
+def crc8(data):
+    return crc(data, 0x07, 8)
 
 
 def crc16(data):
-    c = 0
-    for b in data:
-        c ^= b << 8
-        for _ in range(8):
-            c = ((c << 1) ^ 0x8005) & 0xFFFF if c & 0x8000 else (c << 1) & 0xFFFF
-    return c
+    return crc(data, 0x8005, 16)
 
 
 class Bits:
@@ -232,12 +232,7 @@ def flac_bytes(samples, rate):
 
 
 def ogg_crc(data):
-    c = 0
-    for b in data:
-        c ^= b << 24
-        for _ in range(8):
-            c = ((c << 1) ^ 0x04C11DB7) & 0xFFFFFFFF if c & 0x80000000 else (c << 1) & 0xFFFFFFFF
-    return c
+    return crc(data, 0x04C11DB7, 32)
 
 
 def ogg_page(packet, seq, granule, flags):
