@@ -457,10 +457,10 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
         }
     }
     let json_path = prefix.with_extension("json");
-    std::fs::write(&json_path, serde_json::to_string_pretty(&out)?)
+    crate::fsio::write_atomic(&json_path, serde_json::to_string_pretty(&out)?.as_bytes())
         .with_context(|| format!("writing {}", json_path.display()))?;
     let md_path = prefix.with_extension("md");
-    std::fs::write(&md_path, markdown_table(&rows, &out["meta"]))
+    crate::fsio::write_atomic(&md_path, markdown_table(&rows, &out["meta"]).as_bytes())
         .with_context(|| format!("writing {}", md_path.display()))?;
     Ok(out)
 }
