@@ -224,9 +224,9 @@ fn segments(flags: &[bool]) -> Vec<(usize, usize)> {
 }
 
 /// Per frame, the offset that moves a joint onto its locked positions: the lock inside
-/// each contact (where the joint was on average, never below `min_z`), fading to zero
+/// each contact (where the joint was on average), fading to zero
 /// over `blend` frames around it.
-fn lock_offsets(track: &[Vec3], flags: &[bool], min_z: f32, blend: usize) -> Vec<Vec3> {
+fn lock_offsets(track: &[Vec3], flags: &[bool], blend: usize) -> Vec<Vec3> {
     let n = track.len();
     let mut offset = vec![Vec3::ZERO; n];
     let mut weight = vec![0.0f32; n];
@@ -245,7 +245,7 @@ fn lock_offsets(track: &[Vec3], flags: &[bool], min_z: f32, blend: usize) -> Vec
     }
     for (a, b) in locks {
         let mean = track[a..b].iter().copied().sum::<Vec3>() / (b - a) as f32;
-        let lock = Vec3::new(mean.x, mean.y, mean.z.max(min_z));
+        let lock = mean;
         for f in a..b {
             offset[f] = lock - track[f];
             weight[f] = 1.0;
@@ -299,7 +299,7 @@ pub fn plant_feet(motion: &mut Motion, skeleton: &Skeleton, s: &ContactSettings)
         // One lock per plant, on the ball of the foot (the toe joint): it is what stays
         // put from heel strike to push-off, and switching between a heel and a toe lock
         // within one plant would jump. Vertically the foot is only kept out of the floor.
-        let toe_off = lock_offsets(&toe, &planted, f32::MIN, s.blend_frames);
+        let toe_off = lock_offsets(&toe, &planted, s.blend_frames);
         for f in 0..n {
             let lift = if planted[f] { (toe_h - toe[f].z).max(0.0) } else { 0.0 };
             correction[side][f] = Vec3::new(toe_off[f].x, toe_off[f].y, lift);
@@ -403,7 +403,7 @@ mod tests {
     fn locks_fade_in_and_out() {
         let track: Vec<Vec3> = (0..12).map(|f| Vec3::new(0.01 * f as f32, 0.0, 0.0)).collect();
         let flags: Vec<bool> = (0..12).map(|f| (4..8).contains(&f)).collect();
-        let off = lock_offsets(&track, &flags, -1.0, 2);
+        let off = lock_offsets(&track, &flags, 2);
         // Inside the contact every frame lands on the mean (x = 0.055).
         for f in 4..8 {
             assert!((track[f].x + off[f].x - 0.055).abs() < 1e-6);
