@@ -36,13 +36,7 @@ fn shipped_models() -> Models {
 }
 
 fn cond(kind: ConditionKind, a: f32, b: f32) -> SceneCondition {
-    SceneCondition {
-        kind,
-        start_secs: a,
-        end_secs: b,
-        parts: vec![],
-        cfg: None,
-    }
+    SceneCondition::new(kind, a, b)
 }
 
 fn walk(a: f32, b: f32) -> SceneCondition {

@@ -21,13 +21,7 @@ fn speech() -> PathBuf {
 }
 
 fn cond(kind: ConditionKind, a: f32, b: f32) -> SceneCondition {
-    SceneCondition {
-        kind,
-        start_secs: a,
-        end_secs: b,
-        parts: vec![],
-        cfg: None,
-    }
+    SceneCondition::new(kind, a, b)
 }
 
 fn mixed_scene() -> Scene {

@@ -128,15 +128,20 @@ pub struct SceneCondition {
 }
 
 impl SceneCondition {
-    /// A text prompt from `start_secs` to `end_secs`, default parts and guidance.
-    pub fn text(prompt: &str, start_secs: f32, end_secs: f32) -> SceneCondition {
+    /// A condition of any kind from `start_secs` to `end_secs`, default parts and guidance.
+    pub fn new(kind: ConditionKind, start_secs: f32, end_secs: f32) -> SceneCondition {
         SceneCondition {
-            kind: ConditionKind::Text { prompt: prompt.into() },
+            kind,
             start_secs,
             end_secs,
             parts: vec![],
             cfg: None,
         }
+    }
+
+    /// A text prompt from `start_secs` to `end_secs`, default parts and guidance.
+    pub fn text(prompt: &str, start_secs: f32, end_secs: f32) -> SceneCondition {
+        SceneCondition::new(ConditionKind::Text { prompt: prompt.into() }, start_secs, end_secs)
     }
 
     /// Speech from `file` (starting `offset_secs` into it) over `start_secs..end_secs`.
