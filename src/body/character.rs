@@ -21,6 +21,7 @@ use std::path::{Path, PathBuf};
 
 use glam::{Mat4, Quat, Vec2, Vec3};
 
+use super::face::{default_face_path, FaceLandmarks, FaceShapes};
 use super::fk::Pose;
 use super::rotation::{rotation_between_frames, swing};
 use super::skeleton::{joint_index, Skeleton, JOINT_COUNT, JOINT_NAMES};
@@ -107,6 +108,10 @@ pub struct Character {
     pub submeshes: Vec<Submesh>,
     /// Face expression blend shapes (SMPL-X only).
     pub expressions: Option<BlendShapes>,
+    /// ARKit-named face shapes (the default human, [`super::face`]).
+    pub face: Option<FaceShapes>,
+    /// Why the default human has no face shapes (a missing or damaged face file).
+    pub face_error: Option<String>,
 }
 
 /// `world_from_joint` matrices of a posed skeleton (rotation and position of each joint).
@@ -149,6 +154,16 @@ impl Character {
         out
     }
 
+    /// The rest mesh with SMPL-X expression coefficients and ARKit face weights
+    /// (`face_weights[k]` for `face.shapes[k]`) applied; what the viewport uploads.
+    pub fn rest_positions_morphed(&self, coefficients: &[f32], face_weights: &[f32]) -> Vec<Vec3> {
+        let mut out = self.rest_positions_with_expressions(coefficients);
+        if let Some(face) = &self.face {
+            face.apply(&mut out, face_weights);
+        }
+        out
+    }
+
     /// Linear-blend skinning on the CPU: world vertex positions for joint transforms
     /// `world_from_joint` (e.g. [`world_from_joint`] of an FK pose).
     pub fn skin(&self, world_from_joint: &[Mat4; JOINT_COUNT]) -> Vec<Vec3> {
@@ -183,8 +198,30 @@ impl Character {
         super::smplx::load_smplx_npz(path)
     }
 
-    /// The CC0 MakeHuman default human from `assets_dir/anny` (installed by scripts/setup).
+    /// The CC0 MakeHuman default human from `assets_dir/anny` (installed by scripts/setup),
+    /// with its face shapes from `assets_dir/face` (without them, and saying why in
+    /// `face_error`, when that file is missing or damaged).
     pub fn default_human(assets_dir: &Path) -> Result<Character, CharacterError> {
+        let (mut c, _, _) = Self::default_human_sources(assets_dir)?;
+        let path = default_face_path(assets_dir);
+        match FaceShapes::load(&path, c.vertex_count()) {
+            Ok(f) => c.face = Some(f),
+            Err(e) => c.face_error = Some(e.to_string()),
+        }
+        Ok(c)
+    }
+
+    /// Generates the default human's face shapes from its mesh and the default rig's
+    /// face weights (what `moco assets face` writes), with what it found.
+    pub fn generate_default_face(assets_dir: &Path) -> Result<(FaceShapes, FaceLandmarks), CharacterError> {
+        let (c, src, jaw_weights) = Self::default_human_sources(assets_dir)?;
+        let path = assets_dir.join("anny/rigs/standard/weights.default.json");
+        super::face::generate(&c, &src, &jaw_weights, &path)
+    }
+
+    /// The default human without face shapes, the OBJ vertex of each of its vertices
+    /// and the default rig's weights.
+    fn default_human_sources(assets_dir: &Path) -> Result<(Character, Vec<u32>, WeightsFile), CharacterError> {
         let anny = assets_dir.join("anny");
         let obj_path = anny.join("3dobjs/base.obj");
         let rig_path = anny.join("rigs/standard/rig.game_engine.json");
@@ -201,7 +238,8 @@ impl Character {
         let rig: HashMap<String, RigBone> = parse_json(&rig_path)?;
         let weights: WeightsFile = parse_json(&weights_path)?;
         let jaw_weights: WeightsFile = parse_json(&jaw_weights_path)?;
-        build_default_human(&obj, &obj_path, &rig, &rig_path, &weights, &jaw_weights)
+        let (c, src) = build_default_human(&obj, &obj_path, &rig, &rig_path, &weights, &jaw_weights)?;
+        Ok((c, src, jaw_weights))
     }
 }
 
@@ -558,7 +596,7 @@ fn build_default_human(
     rig_path: &Path,
     weights: &WeightsFile,
     jaw_weights: &WeightsFile,
-) -> Result<Character, CharacterError> {
+) -> Result<(Character, Vec<u32>), CharacterError> {
     let skeleton = Skeleton::rest();
     let rest = skeleton.rest_positions();
     // Vertices of each joint-marking cube group.
@@ -730,19 +768,24 @@ fn build_default_human(
     } else {
         None
     };
-    Ok(Character {
-        name: "Default human".to_string(),
-        positions,
-        normals,
-        uvs,
-        indices,
-        joints,
-        weights: ws,
-        rest_joint_positions: rest,
-        skeleton,
-        submeshes,
-        expressions: None,
-    })
+    Ok((
+        Character {
+            name: "Default human".to_string(),
+            positions,
+            normals,
+            uvs,
+            indices,
+            joints,
+            weights: ws,
+            rest_joint_positions: rest,
+            skeleton,
+            submeshes,
+            expressions: None,
+            face: None,
+            face_error: None,
+        },
+        src_vertex,
+    ))
 }
 
 /// The assets folder of the data root (see [`crate::resources`]).

@@ -1,6 +1,7 @@
 //! The SMPL-X body: the 55-joint tree, its rest skeleton, rotations and forward kinematics.
 
 pub mod character;
+pub mod face;
 pub mod fk;
 pub mod npy;
 mod rest_data;

@@ -180,6 +180,8 @@ pub fn load_smplx_npz(path: &Path) -> Result<Character, CharacterError> {
         skeleton,
         rest_joint_positions,
         expressions,
+        face: None,
+        face_error: None,
     })
 }
 

@@ -130,6 +130,11 @@ pub enum Command {
     },
     /// Print where the models and assets are read from, and why there.
     Paths,
+    /// Make the assets generated from the default human's mesh.
+    Assets {
+        #[command(subcommand)]
+        command: AssetsCommand,
+    },
     /// Render a motion file (BVH or BEAT2 .npz) as stick-figure PNGs, retargeted onto the
     /// SMPL-X skeleton, for checking by eye.
     Stick {
@@ -147,6 +152,20 @@ pub enum Command {
         /// Mirror left/right before drawing.
         #[arg(long)]
         mirror: bool,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+pub enum AssetsCommand {
+    /// Generate the default human's ARKit face shapes (jawOpen, mouthFunnel,
+    /// eyeBlinkLeft, …) from its mesh and the default rig's face weights.
+    Face {
+        /// Output (default: the data root's assets/face/default_human_face.bin).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Also render the neutral face and each shape into this folder (PNGs).
+        #[arg(long)]
+        preview: Option<PathBuf>,
     },
 }
 
@@ -396,6 +415,46 @@ pub fn run(cli: Cli) -> Result<()> {
             println!("assets: {}{}", assets.display(), state(&assets));
             if !models.is_dir() || !assets.is_dir() {
                 println!("to fix: {}", crate::resources::FIX);
+            }
+            Ok(())
+        }
+        Some(Command::Assets {
+            command: AssetsCommand::Face { out, preview },
+        }) => {
+            let assets = crate::resources::assets_dir();
+            let (face, marks) = crate::body::character::Character::generate_default_face(&assets)?;
+            let out = out.unwrap_or_else(|| crate::body::face::default_face_path(&assets));
+            check_out("--out", &out)?;
+            crate::fsio::write_atomic(&out, &face.to_bytes())?;
+            println!(
+                "mouth centre {:.3?} m, half width {:.1} mm; eyes {:.3?} (radius {:.1} mm), lid openings {:.1} / {:.1} mm",
+                marks.mouth_centre.to_array(),
+                marks.mouth_half_width_m * 1000.0,
+                [marks.eyes[0].0.to_array(), marks.eyes[1].0.to_array()],
+                marks.eyes[0].1 * 1000.0,
+                marks.eye_opening_m[0] * 1000.0,
+                marks.eye_opening_m[1] * 1000.0
+            );
+            for s in &face.shapes {
+                let max = s.deltas.iter().map(|(_, d)| d.length()).fold(0.0f32, f32::max);
+                println!(
+                    "{:16} {:5} vertices, largest offset {:.1} mm",
+                    s.name,
+                    s.deltas.len(),
+                    max * 1000.0
+                );
+            }
+            println!(
+                "{} shapes on {} vertices → {}",
+                face.shapes.len(),
+                face.vertex_count,
+                out.display()
+            );
+            if let Some(dir) = preview {
+                let mut c = crate::body::character::Character::default_human(&assets)?;
+                c.face = Some(face);
+                let files = crate::render::morph::render_face_previews(&c, &dir).map_err(|e| anyhow::anyhow!(e))?;
+                println!("previews: {}", files.len());
             }
             Ok(())
         }

@@ -35,6 +35,21 @@ impl Default for Camera {
     }
 }
 
+impl Camera {
+    /// The close-up face preset: in front of the head (`head` its world position,
+    /// `facing_yaw_rad` the way the character faces, 0 = −Y) at 0.6 m, a little above
+    /// the mouth, narrow lens.
+    pub fn face_close_up(head: Vec3, facing_yaw_rad: f32) -> Camera {
+        Camera {
+            target: head + Vec3::new(0.0, 0.0, 0.03),
+            yaw_rad: facing_yaw_rad,
+            pitch_rad: 0.06,
+            distance_m: 0.6,
+            fov_y_rad: 28f32.to_radians(),
+        }
+    }
+}
+
 /// Limits keeping the camera above the floor-ish and out of degenerate views.
 const PITCH_LIMIT_RAD: f32 = 1.5;
 const MIN_DISTANCE_M: f32 = 0.2;

@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod camera;
+pub mod morph;
 pub mod scene;
 pub mod stick;
 pub mod stroke;

@@ -71,6 +71,8 @@ pub struct SceneFrame {
     pub pose: Option<[Mat4; JOINT_COUNT]>,
     /// Expression coefficients for characters with blend shapes (empty: neutral).
     pub expressions: Vec<f32>,
+    /// Weights of the character's ARKit face shapes (`Character::face`; empty: neutral).
+    pub face_weights: Vec<f32>,
     pub ghosts: Vec<Ghost>,
     /// Paths on the floor, drawn in order.
     pub paths: Vec<FloorPath>,
@@ -85,6 +87,7 @@ impl SceneFrame {
             camera,
             pose: None,
             expressions: Vec::new(),
+            face_weights: Vec::new(),
             ghosts: Vec::new(),
             paths: Vec::new(),
             show_character: true,
@@ -146,8 +149,9 @@ struct GpuCharacter {
     /// need full detail, and software rasterisers pay per triangle.
     ghost_indices: wgpu::Buffer,
     ghost_index_count: u32,
-    /// Expression coefficients last uploaded into `positions`.
+    /// Expression coefficients and face weights last uploaded into `positions`.
     uploaded_expressions: Vec<f32>,
+    uploaded_face: Vec<f32>,
 }
 
 struct Targets {
@@ -568,10 +572,13 @@ impl SceneRenderer {
         }
 
         // Expressions change the rest mesh: blend on the CPU, upload when they change.
-        if frame.expressions != self.character.uploaded_expressions && c.expressions.is_some() {
-            let p = c.rest_positions_with_expressions(&frame.expressions);
+        let morphs_changed = frame.expressions != self.character.uploaded_expressions
+            || frame.face_weights != self.character.uploaded_face;
+        if morphs_changed && (c.expressions.is_some() || c.face.is_some()) {
+            let p = c.rest_positions_morphed(&frame.expressions, &frame.face_weights);
             queue.write_buffer(&self.character.positions, 0, bytemuck::cast_slice(&p));
             self.character.uploaded_expressions = frame.expressions.clone();
+            self.character.uploaded_face = frame.face_weights.clone();
         }
 
         // Paths → floor triangles.
@@ -806,6 +813,7 @@ fn upload_character(device: &wgpu::Device, c: &Character) -> GpuCharacter {
         ghost_indices,
         ghost_index_count: coarse.len() as u32,
         uploaded_expressions: Vec::new(),
+        uploaded_face: Vec::new(),
     }
 }
 

@@ -1,0 +1,127 @@
+//! The default human's face: the shipped ARKit face shapes (assets/face), what they
+//! move, and what a damaged face file does (the body still loads, without a face).
+
+use std::path::Path;
+
+use glam::Vec3;
+use moco::body::character::Character;
+use moco::body::face::{default_face_path, FaceShapes, FACE_SHAPE_NAMES};
+use moco::body::skeleton::joint;
+
+fn human() -> Character {
+    Character::default_human(Path::new("assets")).expect("assets/anny is installed by scripts/setup")
+}
+
+#[test]
+fn shipped_face_shapes_load_and_match_the_generator() {
+    let c = human();
+    assert!(c.face_error.is_none(), "{:?}", c.face_error);
+    let face = c.face.as_ref().unwrap();
+    assert_eq!(face.names(), FACE_SHAPE_NAMES.to_vec());
+    assert_eq!(face.vertex_count, c.vertex_count());
+    // The shipped file is what `moco assets face` makes from the mesh now.
+    let (generated, marks) = Character::generate_default_face(Path::new("assets")).unwrap();
+    assert_eq!(&generated, face, "assets/face is stale: run `moco assets face`");
+    // Landmarks where a face has them: the mouth below the eyes, in front of the head.
+    assert!(marks.mouth_centre.z < marks.eyes[0].0.z - 0.04);
+    assert!(marks.eyes[0].0.x > 0.02 && marks.eyes[1].0.x < -0.02, "left eye on +X");
+    assert!(
+        (0.003..0.012).contains(&marks.eye_opening_m[0]),
+        "{:?}",
+        marks.eye_opening_m
+    );
+    for s in &face.shapes {
+        assert!(s.deltas.len() > 50, "{} moves {} vertices", s.name, s.deltas.len());
+    }
+}
+
+#[test]
+fn shapes_deform_only_the_face() {
+    let c = human();
+    let face = c.face.as_ref().unwrap();
+    let head = c.rest_joint_positions[joint::HEAD];
+    let neck = c.rest_joint_positions[joint::NECK];
+    for s in &face.shapes {
+        for &(v, d) in &s.deltas {
+            let p = c.positions[v as usize];
+            // On the head and the throat above the neck joint, in front of the ears.
+            assert!(
+                (p - head).length() < 0.16 && p.z > neck.z - 0.05 && p.y < head.y + 0.03,
+                "{} moves vertex {v} at {p} (head {head})",
+                s.name
+            );
+            let on_head: f32 = (0..4)
+                .filter(|&i| [joint::HEAD, moco::body::skeleton::JAW].contains(&(c.joints[v as usize][i] as usize)))
+                .map(|i| c.weights[v as usize][i])
+                .sum();
+            // Under the chin the jaw's skin blends into the neck's.
+            assert!(
+                d.length() <= 0.045 * on_head + 1e-6,
+                "{} moves vertex {v} by {d} with {on_head} on the head",
+                s.name
+            );
+        }
+    }
+    // Region by region: the jaw lowers the chin, blinks move their own eye only, a
+    // smile lifts its own corner.
+    let name = |n: &str| face.index_of(n).unwrap();
+    let moved = |k: usize| -> Vec<(Vec3, Vec3)> {
+        face.shapes[k]
+            .deltas
+            .iter()
+            .map(|&(v, d)| (c.positions[v as usize], d))
+            .collect()
+    };
+    let jaw = moved(name("jawOpen"));
+    let lowest = jaw.iter().map(|(_, d)| d.z).fold(0.0f32, f32::min);
+    assert!(lowest < -0.02, "jawOpen lowers the chin 2+ cm ({lowest})");
+    for (p, d) in moved(name("eyeBlinkLeft")) {
+        assert!(p.x > 0.0, "left blink moves the right side at {p}");
+        assert!(p.z > head.z - 0.02, "left blink below the eye at {p}");
+        assert!(d.length() < 0.012);
+    }
+    for (p, _) in moved(name("eyeBlinkRight")) {
+        assert!(p.x < 0.0, "right blink moves the left side at {p}");
+    }
+    let smile = moved(name("mouthSmileLeft"));
+    let lift: f32 = smile.iter().filter(|(p, _)| p.x > 0.0).map(|(_, d)| d.z).sum();
+    let other: f32 = smile.iter().filter(|(p, _)| p.x < 0.0).map(|(_, d)| d.z).sum();
+    assert!(
+        lift > 10.0 * other.abs().max(1e-6),
+        "smile left lifts the left corner: {lift} vs {other}"
+    );
+    // Blending: zero weights leave the rest mesh, weight 1 adds the offsets.
+    assert_eq!(c.rest_positions_morphed(&[], &[0.0; 10]), c.positions);
+    let open = c.rest_positions_morphed(&[], &[1.0]);
+    let (v, d) = face.shapes[0].deltas[0];
+    assert!((open[v as usize] - (c.positions[v as usize] + d)).length() < 1e-6);
+}
+
+#[test]
+fn a_damaged_face_file_leaves_the_body_without_a_face() {
+    let good = std::fs::read(default_face_path(Path::new("assets"))).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    std::os::unix::fs::symlink(std::fs::canonicalize("assets/anny").unwrap(), dir.path().join("anny")).unwrap();
+    std::fs::create_dir_all(dir.path().join("face")).unwrap();
+    let path = default_face_path(dir.path());
+    // Missing.
+    let c = Character::default_human(dir.path()).unwrap();
+    assert!(c.face.is_none());
+    let e = c.face_error.unwrap();
+    assert!(
+        e.contains("default_human_face.bin") && e.contains("moco assets face"),
+        "{e}"
+    );
+    // Truncated.
+    std::fs::write(&path, &good[..good.len() / 2]).unwrap();
+    let c = Character::default_human(dir.path()).unwrap();
+    assert!(c.face.is_none() && c.vertex_count() > 10_000);
+    let e = c.face_error.unwrap();
+    assert!(e.contains("truncated") && e.contains("without face shapes"), "{e}");
+    // Made for another mesh.
+    let mut other = FaceShapes::from_bytes(&good, human().vertex_count(), &path).unwrap();
+    other.vertex_count -= 1;
+    std::fs::write(&path, other.to_bytes()).unwrap();
+    let e = Character::default_human(dir.path()).unwrap().face_error.unwrap();
+    assert!(e.contains("14676 vertices") && e.contains("the mesh changed"), "{e}");
+}
