@@ -125,3 +125,86 @@ fn a_damaged_face_file_leaves_the_body_without_a_face() {
     let e = Character::default_human(dir.path()).unwrap().face_error.unwrap();
     assert!(e.contains("14676 vertices") && e.contains("the mesh changed"), "{e}");
 }
+
+// ---------------------------------------------------------------------------------------
+// The mapping from a take and its speech to the face weights, on real BEAT2 speech.
+
+mod mapping {
+    use std::path::Path;
+
+    use moco::body::face::shape;
+    use moco::body::Skeleton;
+    use moco::encode::audio::{analyze, load_audio};
+    use moco::encode::face::{face_curves, FaceAudio};
+    use moco::encode::vad::{default_weights, SileroVad};
+    use moco::motion::Motion;
+
+    pub fn pearson(a: &[f32], b: &[f32]) -> f32 {
+        let n = a.len().min(b.len()) as f32;
+        let (ma, mb) = (a.iter().sum::<f32>() / n, b.iter().sum::<f32>() / n);
+        let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+        for (x, y) in a.iter().zip(b) {
+            sab += (x - ma) * (y - mb);
+            saa += (x - ma) * (x - ma);
+            sbb += (y - mb) * (y - mb);
+        }
+        sab / (saa * sbb).sqrt().max(1e-12)
+    }
+
+    /// Whether 20 fps frame `k` lies outside every speech segment.
+    pub fn in_pause(segments: &[(f32, f32)], k: usize) -> bool {
+        let t = (k as f32 + 0.5) / 20.0;
+        !segments.iter().any(|&(a, b)| t >= a && t < b)
+    }
+
+    #[test]
+    fn mouth_opens_with_the_energy_and_closes_in_vad_silence_on_beat2() {
+        let clip = load_audio(Path::new("assets/speech/beat2_scott_0_2_2_10s.wav")).unwrap();
+        let vad = SileroVad::load(&default_weights()).unwrap();
+        let f = analyze(&clip, Some(&vad)).unwrap();
+        let audio = FaceAudio::from_features(&f);
+        let m = Motion::rest(20.0, f.frames, &Skeleton::rest());
+        let c = face_curves(&m, Some(&audio), 3, 20.0);
+        assert_eq!(c.frame_count(), f.frames);
+        let jaw = c.curve(shape::JAW_OPEN);
+        let envelope: Vec<f32> = f.energy_db.iter().map(|d| 10f32.powf(d / 20.0)).collect();
+        let r = pearson(&jaw, &envelope);
+        assert!(r >= 0.5, "jawOpen vs energy envelope r = {r}");
+        // VAD silence: frames outside the VAD's speech segments (pauses of 100 ms or more).
+        let silent: Vec<f32> = (0..f.frames)
+            .filter(|&k| in_pause(&f.speech_segments, k))
+            .map(|k| jaw[k])
+            .collect();
+        assert!(silent.len() >= 10, "the excerpt has pauses ({} frames)", silent.len());
+        let mean_silent = silent.iter().sum::<f32>() / silent.len() as f32;
+        eprintln!(
+            "BEAT2 excerpt: r = {r:.3}, mean jawOpen in VAD silence {mean_silent:.4} ({} frames)",
+            silent.len()
+        );
+        assert!(mean_silent < 0.05, "jawOpen in VAD silence {mean_silent}");
+        let peak = jaw.iter().copied().fold(0.0f32, f32::max);
+        assert!((0.4..=0.8).contains(&peak), "jawOpen peak {peak}");
+        // Mouth shapes vary with the vowels, only while speaking.
+        for s in [shape::MOUTH_FUNNEL, shape::MOUTH_SMILE_LEFT, shape::MOUTH_PUCKER] {
+            let w = c.curve(s);
+            let max = w.iter().copied().fold(0.0f32, f32::max);
+            assert!(max > 0.05, "shape {s} never moves ({max})");
+            let in_silence = (0..f.frames)
+                .filter(|&k| in_pause(&f.speech_segments, k))
+                .map(|k| w[k])
+                .fold(0.0f32, f32::max);
+            assert!(in_silence < 0.1, "shape {s} in silence {in_silence}");
+        }
+        // The generated jaw adds to the opening while speaking, not in silence.
+        let mut opened = m.clone();
+        for t in 0..opened.frame_count() {
+            opened.local_rotations[t * 55 + moco::body::skeleton::JAW] =
+                glam::Quat::from_rotation_x(if t % 10 < 3 { 0.08 } else { 0.0 });
+        }
+        let c2 = face_curves(&opened, Some(&audio), 3, 20.0);
+        let more: f32 = c2.curve(shape::JAW_OPEN).iter().sum::<f32>() - jaw.iter().sum::<f32>();
+        assert!(more > 0.5, "{more}");
+        // Deterministic.
+        assert_eq!(face_curves(&m, Some(&audio), 3, 20.0), c);
+    }
+}

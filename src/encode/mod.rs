@@ -1,6 +1,7 @@
 //! Condition encoders: text embeddings (MiniLM) and, later, audio features.
 
 pub mod audio;
+pub mod face;
 pub mod text;
 pub mod vad;
 

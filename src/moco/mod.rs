@@ -2,6 +2,7 @@
 //! conditions (paper §3.3–3.4, appendix B).
 
 pub mod control;
+pub mod face;
 pub mod inpaint;
 pub mod keys;
 pub mod root_solve;

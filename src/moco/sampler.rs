@@ -232,23 +232,7 @@ fn prepare(scene: &Scene, models: &Models, frames: usize) -> Result<Prepared, Mo
                     let clip = load_audio(file).map_err(|e| MocoError::Scene(format!("{}: {e}", c.label(i))))?;
                     clips.insert(file.clone(), clip);
                 }
-                let clip = &clips[file];
-                let spf = (16_000.0 / FEATURE_FPS) as usize;
-                let start = (offset_secs * 16_000.0) as usize;
-                let mut samples: Vec<f32> = clip
-                    .samples
-                    .iter()
-                    .skip(start)
-                    .take((b - a) * spf)
-                    .map(|s| s * gain)
-                    .collect();
-                samples.resize((b - a) * spf, 0.0);
-                let seg = AudioClip {
-                    path: clip.path.clone(),
-                    samples,
-                    source_rate: 16_000,
-                    source_channels: 1,
-                };
+                let seg = condition_segment(&clips[file], *offset_secs, *gain, b - a);
                 let mut f = analyze(&seg, models.vad.as_ref())?.features;
                 f.resize((b - a) * AUDIO_FEATURE_DIM, 0.0);
                 p.audio.insert(i, f);
@@ -259,6 +243,27 @@ fn prepare(scene: &Scene, models: &Models, frames: usize) -> Result<Prepared, Mo
         }
     }
     Ok(p)
+}
+
+/// The samples an audio condition plays over `frames` feature frames: from its in
+/// point, with its gain, padded with silence.
+pub(crate) fn condition_segment(clip: &AudioClip, offset_secs: f32, gain: f32, frames: usize) -> AudioClip {
+    let spf = (16_000.0 / FEATURE_FPS) as usize;
+    let start = (offset_secs * 16_000.0) as usize;
+    let mut samples: Vec<f32> = clip
+        .samples
+        .iter()
+        .skip(start)
+        .take(frames * spf)
+        .map(|s| s * gain)
+        .collect();
+    samples.resize(frames * spf, 0.0);
+    AudioClip {
+        path: clip.path.clone(),
+        samples,
+        source_rate: 16_000,
+        source_channels: 1,
+    }
 }
 
 /// Windows covering `[a, b)`: one if short enough, else overlapping windows.
