@@ -37,9 +37,11 @@ pub fn export_take(
     settings: &ExportSettings,
     character: Option<&Character>,
     rig: Option<&Rig>,
+    face_curves: Option<crate::encode::face::FaceCurves>,
     path: &Path,
 ) -> Result<(), String> {
     let options = GltfOptions {
+        face_curves,
         fps: settings.fps,
         skeleton_only: settings.skeleton_only,
         in_place: settings.in_place,
@@ -269,7 +271,12 @@ impl Editor {
             } else {
                 None
             };
-        match export_take(&motion, &s, character.as_deref(), rig.as_deref(), path) {
+        // The face from the speech under the take (the energy VAD, as the editor draws it).
+        let face = character.as_ref().filter(|c| c.face.is_some()).and_then(|_| {
+            let (scene, _) = self.doc.to_scene();
+            crate::moco::face::scene_face_curves(&scene, &motion, None, s.fps).ok()
+        });
+        match export_take(&motion, &s, character.as_deref(), rig.as_deref(), face, path) {
             Ok(()) => {
                 self.info(format!("exported {}", path.display()));
                 true

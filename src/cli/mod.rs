@@ -75,6 +75,10 @@ pub enum Command {
         /// Also draw stick figures of the result into this PNG.
         #[arg(long)]
         stick: Option<PathBuf>,
+        /// Also write the default human's ARKit face curves (jawOpen, mouthFunnel,
+        /// eyeBlinkLeft, …) per frame at 30 fps: .csv or .json.
+        #[arg(long)]
+        face_curves: Option<PathBuf>,
         /// Regenerate only part of this take (.npz of this scene, as `moco generate`
         /// writes it); everything outside --region stays as it is.
         #[arg(long, requires = "region")]
@@ -554,6 +558,7 @@ pub fn run(cli: Cli) -> Result<()> {
             no_foot_cleanup,
             models,
             stick,
+            face_curves,
             from,
             region,
             parts,
@@ -611,7 +616,18 @@ pub fn run(cli: Cli) -> Result<()> {
                 _ => crate::moco::sampler::generate(&sc, &m, &mut progress, &cancel)?,
             };
             bar.finish_and_clear();
-            let opts = crate::export::gltf::GltfOptions::default();
+            let mut opts = crate::export::gltf::GltfOptions::default();
+            let face = crate::moco::face::scene_face_curves(&sc, &g.motion, m.vad.as_ref(), opts.fps)?;
+            if let Some(path) = &face_curves {
+                let bytes = match path.extension().and_then(|e| e.to_str()) {
+                    Some("csv") => face.to_csv().into_bytes(),
+                    Some("json") => serde_json::to_vec_pretty(&face.to_json())?,
+                    _ => bail!("--face-curves {}: write .csv or .json", path.display()),
+                };
+                check_out("--face-curves", path)?;
+                crate::fsio::write_atomic(path, &bytes)?;
+            }
+            opts.face_curves = Some(face);
             crate::export::take::write_take_default_character(&out, &g.motion, &opts, &crate::resources::assets_dir())?;
             if let Some(png) = stick {
                 crate::render::stick::render_stick_png(&g.motion, &skeleton, 8, &png)

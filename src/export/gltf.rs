@@ -41,6 +41,9 @@ pub struct GltfOptions {
     pub in_place: bool,
     /// Name of the animation (the clip name game engines show).
     pub animation_name: String,
+    /// Weights of the default human's ARKit face shapes per frame (`moco generate` makes
+    /// them from the scene's speech); None: from the take alone (jaw joint and blinks).
+    pub face_curves: Option<crate::encode::face::FaceCurves>,
 }
 
 impl Default for GltfOptions {
@@ -50,6 +53,7 @@ impl Default for GltfOptions {
             skeleton_only: false,
             in_place: false,
             animation_name: "take".to_string(),
+            face_curves: None,
         }
     }
 }
@@ -119,6 +123,12 @@ pub fn check_character(ch: &Character, what: &str) -> Result<(), ExportError> {
         if (s.first_index + s.index_count) as usize > ch.indices.len() || !s.index_count.is_multiple_of(3) {
             return Err(bad(format!("submesh `{}` runs past the index list", s.name)));
         }
+    }
+    if let Some(f) = ch.face.as_ref().filter(|f| f.vertex_count != n) {
+        return Err(bad(format!(
+            "face shapes for {} vertices on a mesh of {n}",
+            f.vertex_count
+        )));
     }
     if let Some(e) = &ch.expressions {
         if e.offsets.len() != e.count * n || e.offsets.iter().any(|d| !d.is_finite()) {
@@ -615,6 +625,7 @@ fn build(
 
     let mut morph_node = None;
     let mut morph_count = 0;
+    let mut face_morphs = false;
     if let Some(m) = mesh {
         let n = m.positions.len();
         let positions: Vec<f32> = m
@@ -672,9 +683,13 @@ fn build(
                     }
                 })
                 .collect(),
-            None => Vec::new(),
+            None => match &m.face {
+                Some(face) => super::morph::face_targets(face, c, &mut |d| bb.floats(d, 3, array, true)),
+                None => Vec::new(),
+            },
         };
         morph_count = targets.len();
+        face_morphs = m.expressions.is_none() && m.face.is_some();
         // One primitive per surface run (skin, eyes), sharing the vertex attributes.
         let whole = [crate::body::character::Submesh {
             name: m.name.clone(),
@@ -721,7 +736,11 @@ fn build(
         }
         let gl_mesh = bb.root.push(json::Mesh {
             extensions: None,
-            extras: Default::default(),
+            extras: if face_morphs {
+                super::morph::target_names_extras()
+            } else {
+                Default::default()
+            },
             name: Some(m.name.clone()),
             primitives,
             weights: (morph_count > 0).then(|| vec![0.0; morph_count]),
@@ -776,11 +795,17 @@ fn build(
         json::animation::Property::Translation,
     );
     if let Some(node) = morph_node {
-        let mut w = Vec::with_capacity(frames * morph_count);
-        for f in 0..frames {
-            let e = &take.expressions[f * crate::motion::EXPRESSION_COUNT..(f + 1) * crate::motion::EXPRESSION_COUNT];
-            w.extend((0..morph_count).map(|k| e.get(k).copied().unwrap_or(0.0)));
-        }
+        let w = if face_morphs {
+            super::morph::face_weights(&take, options, morph_count)
+        } else {
+            let mut w = Vec::with_capacity(frames * morph_count);
+            for f in 0..frames {
+                let e =
+                    &take.expressions[f * crate::motion::EXPRESSION_COUNT..(f + 1) * crate::motion::EXPRESSION_COUNT];
+                w.extend((0..morph_count).map(|k| e.get(k).copied().unwrap_or(0.0)));
+            }
+            w
+        };
         let output = bb.floats(&w, 1, None, false);
         push_channel(
             &mut animation,

@@ -3,6 +3,7 @@
 
 pub mod bvh;
 pub mod gltf;
+pub mod morph;
 pub mod npz;
 pub mod rig;
 pub mod take;
