@@ -302,6 +302,7 @@ mod panel {
                     time_secs: self.time_secs,
                     paths: &self.paths,
                     markers: &[],
+                    face: None,
                 };
                 let events = self.panel.ui(ui, &input);
                 self.events.extend(events);

@@ -119,6 +119,8 @@ pub struct Editor {
     pub character: Option<Result<Arc<crate::body::character::Character>, String>>,
     /// The 3D viewport, when the window has a wgpu renderer (else the 2D preview shows).
     pub viewport: Option<super::viewport::ViewportPanel>,
+    /// The active take's face curves (the default human's mouth and blinks).
+    pub face: super::face::FaceCache,
     /// Body parts "Regenerate selection" regenerates (empty: the whole body).
     pub regen_parts: Vec<crate::body::BodyPart>,
     /// How many variations "Variations" makes of the selected clip's span.
@@ -165,6 +167,7 @@ impl Editor {
             export_window: Default::default(),
             character: None,
             viewport: None,
+            face: Default::default(),
             regen_parts: Vec::new(),
             variation_count: DEFAULT_VARIATIONS,
         };

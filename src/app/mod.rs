@@ -4,6 +4,7 @@
 
 pub mod editor;
 pub mod export_ui;
+pub mod face;
 pub mod panels;
 pub mod playback;
 pub mod plots;
@@ -187,6 +188,9 @@ impl eframe::App for EditorApp {
 }
 
 /// Opens the editor window on `open` (a project or scene), else on the demo scene.
+/// `moco edit --face-cam`: the viewport starts with the close-up face camera.
+pub static FACE_CAM_AT_START: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
 pub fn run_editor(
     open: Option<PathBuf>,
     generate: bool,
@@ -210,6 +214,9 @@ pub fn run_editor(
             let mut editor = Editor::new(editor_options, playback);
             if let Some(rs) = &cc.wgpu_render_state {
                 editor.attach_viewport(rs);
+                if let Some(v) = editor.viewport.as_mut() {
+                    v.face_cam = FACE_CAM_AT_START.load(std::sync::atomic::Ordering::Relaxed);
+                }
             }
             if generate {
                 editor.generate();

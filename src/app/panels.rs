@@ -863,7 +863,9 @@ impl Editor {
             .collect();
         let take = self.doc.active_take().map(|t| t.motion.clone());
         let markers = self.constraint_markers(take.as_deref());
+        let face = take.as_deref().and_then(|m| self.face.get(&self.doc, m));
         let input = ViewportInput {
+            face,
             take: take.as_deref(),
             time_secs: self.playhead_secs,
             paths: &paths,

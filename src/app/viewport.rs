@@ -10,7 +10,7 @@
 //!
 //! // every frame, inside the panel's area:
 //! let paths: Vec<ViewportPath> = …;               // the trajectory clips' paths
-//! let events = viewport.ui(ui, &ViewportInput { take, time_secs, paths: &paths, markers: &markers });
+//! let events = viewport.ui(ui, &ViewportInput { take, time_secs, paths: &paths, markers: &markers, face: None });
 //! for e in events {
 //!     match e {
 //!         ViewportEvent::PathDrawn { points, start_secs, end_secs } => …, // a new trajectory clip
@@ -86,6 +86,8 @@ pub struct ViewportInput<'a> {
     pub time_secs: f32,
     pub paths: &'a [ViewportPath],
     pub markers: &'a [ViewportMarker],
+    /// The take's face curves for the default human (None: a neutral face).
+    pub face: Option<&'a crate::encode::face::FaceCurves>,
 }
 
 /// What the user did in the viewport.
@@ -212,6 +214,11 @@ pub struct ViewportPanel {
     /// a generated walk that leaves the view is seen without pressing F.
     framed_take: Option<usize>,
     last_rect: Option<Rect>,
+    /// Whether the face shapes play (off: the face muted, neutral).
+    pub face_shown: bool,
+    /// The close-up face camera, following the head.
+    pub face_cam: bool,
+    face_cam_was: bool,
 }
 
 impl ViewportPanel {
@@ -251,6 +258,9 @@ impl ViewportPanel {
             framed_once: false,
             framed_take: None,
             last_rect: None,
+            face_shown: true,
+            face_cam: false,
+            face_cam_was: false,
         };
         panel.pelvis_lift_m = panel.skeleton.rest_pelvis_height() - Skeleton::rest().rest_pelvis_height();
         Ok(panel)
@@ -347,8 +357,24 @@ impl ViewportPanel {
             self.frame_all(input, view_size);
             self.framed_once = true;
             self.framed_take = take_id;
+            // A new take re-aims the face camera too.
+            self.face_cam_was = false;
         }
-        if self.follow {
+        if self.face_cam {
+            let w = world.unwrap_or_else(|| crate::render::morph::rest_standing(&self.default_character).0);
+            let head = w[crate::body::skeleton::joint::HEAD];
+            let target = head.w_axis.truncate();
+            // In front of the face wherever the head turns (the head's −Y); zoom kept.
+            let f = head.transform_vector3(-Vec3::Y).normalize_or(-Vec3::Y);
+            let distance = self.camera.distance_m;
+            self.camera = Camera::face_close_up(target, f.x.atan2(-f.y));
+            self.camera.pitch_rad = f.z.clamp(-0.6, 0.6).asin() + 0.06;
+            if self.face_cam_was {
+                self.camera.distance_m = distance;
+            }
+        }
+        self.face_cam_was = self.face_cam;
+        if self.follow && !self.face_cam {
             if let Some(p) = pelvis {
                 self.camera.target.x = p.x;
                 self.camera.target.y = p.y;
@@ -513,6 +539,10 @@ impl ViewportPanel {
                 self.frame_all(input, Vec2::new(size.x.max(1.0), size.y.max(1.0)));
             }
             ui.toggle_value(&mut self.show_root_path, "Root path");
+            ui.toggle_value(&mut self.face_cam, "Face cam")
+                .on_hover_text("Close-up of the face, following the head");
+            ui.toggle_value(&mut self.face_shown, "Face")
+                .on_hover_text("The face shapes (mouth with the speech, blinks); off: the face muted, neutral");
             ui.separator();
             ui.checkbox(&mut self.ghosts.enabled, "Ghosts");
             if self.ghosts.enabled {
@@ -669,7 +699,10 @@ impl ViewportPanel {
         frame.pose = world;
         if let Some(m) = input.take.filter(|m| m.frame_count() > 0) {
             let f = Self::frame_index(m, input.time_secs);
-            if self.has_expressions && m.expressions.len() >= (f + 1) * EXPRESSION_COUNT {
+            if let Some(c) = input.face.filter(|_| self.face_shown) {
+                frame.face_weights = c.frame((input.time_secs * c.fps).round().max(0.0) as usize).to_vec();
+            }
+            if self.has_expressions && self.face_shown && m.expressions.len() >= (f + 1) * EXPRESSION_COUNT {
                 frame.expressions = m.expressions[f * EXPRESSION_COUNT..(f + 1) * EXPRESSION_COUNT].to_vec();
             }
             if self.ghosts.enabled {

@@ -35,6 +35,9 @@ pub enum Command {
         /// (repeatable: `--shot 3=a.png --shot 9=b.png`).
         #[arg(long, value_parser = parse_shot)]
         shot: Vec<(f32, PathBuf)>,
+        /// Start with the close-up face camera (the viewport's "Face cam").
+        #[arg(long)]
+        face_cam: bool,
     },
     /// Build training datasets from the shared mocap archives.
     Dataset {
@@ -462,7 +465,15 @@ pub fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Some(Command::Edit { file, generate, shot }) => crate::app::run_editor(file, generate, shot, None),
+        Some(Command::Edit {
+            file,
+            generate,
+            shot,
+            face_cam,
+        }) => {
+            crate::app::FACE_CAM_AT_START.store(face_cam, std::sync::atomic::Ordering::Relaxed);
+            crate::app::run_editor(file, generate, shot, None)
+        }
         Some(Command::Dataset {
             command: DatasetCommand::Build(args),
         }) => {
