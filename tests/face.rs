@@ -208,3 +208,64 @@ mod mapping {
         assert_eq!(face_curves(&m, Some(&audio), 3, 20.0), c);
     }
 }
+
+// ---------------------------------------------------------------------------------------
+// Held-out voices (espeak-ng, never in any training data) through the whole pipeline:
+// MOCO generates the take, the face curves come from it and the speech.
+
+#[test]
+fn held_out_voices_open_the_mouth_with_the_energy_and_close_it_in_pauses() {
+    use moco::body::face::shape;
+    use moco::encode::audio::{analyze, load_audio};
+    use moco::encode::vad::{default_weights, SileroVad};
+    use moco::moco::scene::{Scene, SceneCondition};
+
+    let models = moco::moco::sampler::Models::load(Path::new("models"));
+    let vad = SileroVad::load(&default_weights()).unwrap();
+    let never = std::sync::atomic::AtomicBool::new(false);
+    for name in [
+        "espeak_en_us_150wpm.wav",
+        "espeak_en_gb_f3_122wpm.wav",
+        "espeak_en_scotland_m3_165wpm.wav",
+    ] {
+        let path = std::fs::canonicalize(Path::new("tests/fixtures").join(name)).unwrap();
+        let clip = load_audio(&path).unwrap();
+        let secs = clip.duration_secs();
+        assert!((10.0..=12.0).contains(&secs), "{name}: {secs} s");
+        let mut scene = Scene::new(secs);
+        scene.seed = 11;
+        scene.steps = 20;
+        scene.conditions = vec![
+            SceneCondition::text("a person stands and talks", 0.0, secs),
+            SceneCondition::speech(&path, 0.0, 0.0, secs),
+        ];
+        let g = moco::moco::sampler::generate(&scene, &models, &mut |_, _| {}, &never).unwrap();
+        let c = moco::moco::face::scene_face_curves(&scene, &g.motion, Some(&vad), 20.0).unwrap();
+        let f = analyze(&clip, Some(&vad)).unwrap();
+        let n = c.frame_count().min(f.frames);
+        let jaw = &c.curve(shape::JAW_OPEN)[..n];
+        let envelope: Vec<f32> = f.energy_db[..n].iter().map(|d| 10f32.powf(d / 20.0)).collect();
+        let r = mapping::pearson(jaw, &envelope);
+        let pauses: Vec<f32> = (0..n)
+            .filter(|&k| mapping::in_pause(&f.speech_segments, k))
+            .map(|k| jaw[k])
+            .collect();
+        let pause_mean = pauses.iter().sum::<f32>() / pauses.len().max(1) as f32;
+        let speech_mean = (0..n)
+            .filter(|&k| !mapping::in_pause(&f.speech_segments, k))
+            .map(|k| jaw[k])
+            .sum::<f32>()
+            / (n - pauses.len()).max(1) as f32;
+        eprintln!(
+            "FACE_VOICE {{\"voice\": \"{name}\", \"secs\": {secs:.2}, \"r_jawopen_energy\": {r:.3}, \"mean_jawopen_in_vad_pauses\": {pause_mean:.4}, \"pause_frames\": {}, \"mean_jawopen_in_speech\": {speech_mean:.3}}}",
+            pauses.len()
+        );
+        assert!(r >= 0.5, "{name}: r = {r}");
+        assert!(pauses.len() >= 10, "{name}: {} pause frames", pauses.len());
+        assert!(pause_mean < 0.05, "{name}: {pause_mean} in pauses");
+        assert!(
+            speech_mean > 5.0 * pause_mean.max(0.01),
+            "{name}: {speech_mean} while speaking"
+        );
+    }
+}
