@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use moco::moco::sampler::{generate, root_path, Models};
-use moco::moco::scene::{ConditionKind, Scene, SceneCondition, Variant};
+use moco::moco::scene::{ConditionKind, Sampler, Scene, SceneCondition, Variant};
 use moco::moco::MocoError;
 
 fn tiny_models(dir: &Path) -> Models {
@@ -97,6 +97,26 @@ fn same_scene_and_seed_give_the_same_bytes_for_every_variant() {
         moco::export::npz::write_npz(&b.motion, &out2).unwrap();
         assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&out2).unwrap());
     }
+    // The few-step sampler: the same bytes for the same scene and seed, and not the
+    // full sampler's motion.
+    for sampler in [Sampler::Dpmpp, Sampler::Full] {
+        let mut s = mixed_scene();
+        s.sampler = sampler;
+        let mut calls = 0;
+        let a = generate(&s, &m, &mut |_, _| calls += 1, &never).unwrap();
+        let b = generate(&s, &m, &mut |_, _| {}, &never).unwrap();
+        assert_eq!(calls, s.steps, "{sampler:?}");
+        let (pa, pb) = (dir.path().join("a.npz"), dir.path().join("b.npz"));
+        moco::export::npz::write_npz(&a.motion, &pa).unwrap();
+        moco::export::npz::write_npz(&b.motion, &pb).unwrap();
+        assert_eq!(std::fs::read(&pa).unwrap(), std::fs::read(&pb).unwrap(), "{sampler:?}");
+        assert!(a.body.iter().all(|x| x.is_finite()));
+    }
+    let mut s = mixed_scene();
+    let full = generate(&s, &m, &mut |_, _| {}, &never).unwrap();
+    s.sampler = Sampler::Dpmpp;
+    let fast = generate(&s, &m, &mut |_, _| {}, &never).unwrap();
+    assert_ne!(full.body, fast.body);
     // A different seed gives a different motion.
     let mut s = mixed_scene();
     let a = generate(&s, &m, &mut |_, _| {}, &never).unwrap();
@@ -141,6 +161,26 @@ fn cancelling_stops_and_a_three_minute_timeline_works() {
     let never = AtomicBool::new(false);
     let g = generate(&long, &m, &mut |_, _| {}, &never).unwrap();
     assert_eq!(g.motion.frame_count(), 3600);
+    // Every frame is there and finite: features, joint rotations (unit) and root.
+    assert_eq!(g.body.len(), 3600 * moco::motion::features::BODY_DIM);
+    assert!(g.body.iter().all(|v| v.is_finite()));
+    assert_eq!(g.motion.local_rotations.len(), 3600 * moco::body::JOINT_COUNT);
+    assert!(g
+        .motion
+        .local_rotations
+        .iter()
+        .all(|q| q.is_finite() && (q.length() - 1.0).abs() < 1e-3));
+    assert_eq!(g.motion.root_translation.len(), 3600);
+    assert!(g.motion.root_translation.iter().all(|p| p.is_finite()));
+    // Every 20 s block of the timeline is assigned its own text clip, so no frame is left
+    // to the unconditional prior by accident.
+    for (i, c) in long.conditions.iter().enumerate() {
+        let mid = ((c.start_secs + c.end_secs) * 0.5 * 20.0) as usize;
+        assert!(
+            g.assignment.body[mid].contains(&moco::moco::timeline::Owner::Condition(i)),
+            "condition {i} drives nothing at frame {mid}"
+        );
+    }
 }
 
 #[test]

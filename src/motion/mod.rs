@@ -8,7 +8,9 @@ pub mod features;
 pub mod filter;
 pub mod ik;
 pub mod npz;
+pub mod path;
 pub mod retarget;
+pub mod seam;
 pub mod stats;
 
 use glam::{Quat, Vec3};

@@ -2,14 +2,18 @@
 //!
 //! It knows nothing of the UI; every change goes through [`super::Command`] so that it
 //! is undoable and testable.
+//!
+//! Over 600 lines on purpose, one role: the document's types and their conversion to and
+//! from a scene.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
+pub use super::export_settings::{ExportFormat, ExportSettings};
 use crate::body::BodyPart;
-use crate::moco::scene::{CfgWeights, ConditionKind, Scene, SceneCondition, StepRule, Transition, Variant};
+use crate::moco::scene::{CfgWeights, ConditionKind, Sampler, Scene, SceneCondition, StepRule, Transition, Variant};
 use crate::motion::Motion;
 
 /// Current project schema version.
@@ -250,6 +254,9 @@ pub struct Settings {
     pub steps: usize,
     pub variant: Variant,
     pub step_rule: StepRule,
+    /// Projects saved before the few-step sampler existed get the scene default.
+    #[serde(default)]
+    pub sampler: Sampler,
     pub transition: Transition,
     pub transition_secs: f32,
     pub gamma: f32,
@@ -319,6 +326,7 @@ impl Settings {
             steps: s.steps,
             variant: s.variant,
             step_rule: s.step_rule,
+            sampler: s.sampler,
             transition: s.transition,
             transition_secs: s.transition_secs,
             gamma: s.gamma,
@@ -327,67 +335,6 @@ impl Settings {
             smoothing_hz: s.smoothing_hz,
             foot_cleanup: s.foot_cleanup,
             looped: s.looped,
-        }
-    }
-}
-
-/// File format of an export.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ExportFormat {
-    #[default]
-    Glb,
-    Gltf,
-    Bvh,
-    Npz,
-}
-
-impl ExportFormat {
-    pub fn extension(self) -> &'static str {
-        match self {
-            ExportFormat::Glb => "glb",
-            ExportFormat::Gltf => "gltf",
-            ExportFormat::Bvh => "bvh",
-            ExportFormat::Npz => "npz",
-        }
-    }
-}
-
-/// How the take is exported, kept with the project so the next export repeats it.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
-pub struct ExportSettings {
-    pub format: ExportFormat,
-    pub fps: f32,
-    pub skeleton_only: bool,
-    pub in_place: bool,
-    /// The user's own skinned .glb to animate instead of the default human.
-    pub rig: Option<PathBuf>,
-    /// Our joint name → the rig's bone name (edited in the export window).
-    pub bone_map: std::collections::BTreeMap<String, String>,
-}
-
-impl ExportSettings {
-    pub fn validate(&self) -> Result<(), String> {
-        crate::limits::check_range(
-            "export.fps",
-            self.fps,
-            crate::limits::MIN_FPS,
-            crate::limits::MAX_FPS,
-            "fps",
-        )
-    }
-}
-
-impl Default for ExportSettings {
-    fn default() -> Self {
-        ExportSettings {
-            format: ExportFormat::Glb,
-            fps: 30.0,
-            skeleton_only: false,
-            in_place: false,
-            rig: None,
-            bone_map: Default::default(),
         }
     }
 }
@@ -606,6 +553,7 @@ impl Project {
         scene.steps = s.steps;
         scene.variant = s.variant;
         scene.step_rule = s.step_rule;
+        scene.sampler = s.sampler;
         scene.transition = s.transition;
         scene.transition_secs = s.transition_secs;
         scene.gamma = s.gamma;

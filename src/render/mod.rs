@@ -3,7 +3,11 @@
 
 pub mod bench;
 pub mod camera;
+mod gpu_character;
 pub mod morph;
+mod overlay;
+mod pipelines;
 pub mod scene;
 pub mod stick;
 pub mod stroke;
+mod targets;

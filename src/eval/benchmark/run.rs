@@ -1,17 +1,5 @@
-//! The multi-modal benchmark (paper appendix F, after STMC's construction) built from
-//! our held-out split, and `moco eval --benchmark` that scores MOCO and the baselines
-//! on it (the paper's Table 1).
-//!
-//! An item is a scene of 6–10 s with two text prompts and two speech segments. Each
-//! prompt is the caption of a held-out Bandai/CMU clip with a lower-body action (walk,
-//! run, turn, jump, kick, bow…, as the paper's 40 texts focus on lower-body movement);
-//! its interval is that clip's length (2–6 s, at most half the item), and the clip's
-//! centre is the ground truth for retrieval and FID. The speech segments are two
-//! neighbouring VAD segments (Silero, our gated rules) of held-out speech: the BEAT2
-//! recordings no model trained on and the held-out last 15 % of the one we did. Text
-//! and speech blocks start at random times (either may come first); the seed fixes
-//! everything. Each item is written as `item_NN.scene.json` with its speech cut into
-//! `audio/`, and `benchmark.json` records where every piece came from.
+//! `moco eval --benchmark`: MOCO and the baselines generated on every item and scored
+//! (the paper's Table 1).
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -19,349 +7,21 @@ use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
-use super::metrics::{
+use super::{BenchItem, Manifest};
+use crate::encode::audio::{analyze, load_audio, AudioClip};
+use crate::encode::vad::SileroVad;
+use crate::eval::metrics::{
     beat_consistency, foot_skating_ratio, frechet_distance, jitter, joints_of, l1_diversity, local_joints_of,
     max_transition_distance, mean_joint_speed, BcSettings, Joints, FPS,
 };
-use super::table::{markdown_table, Row};
-use crate::encode::audio::{analyze, load_audio, AudioClip};
-use crate::encode::vad::SileroVad;
+use crate::eval::table::{markdown_table, Row};
 use crate::moco::sampler::{generate, Models};
-use crate::moco::scene::{ConditionKind, Scene, SceneCondition, Variant};
+use crate::moco::scene::{Sampler, Scene, Variant};
 use crate::model::evaluator::{r_precision, CaptionSet, Evaluator};
 use crate::motion::dataset::{Shard, AUDIO_RATE, SAMPLES_PER_FRAME};
 use crate::motion::features::BODY_DIM;
-
-#[derive(clap::Args, Debug, Clone)]
-pub struct BuildBenchmarkArgs {
-    /// Folder to write the scenes, audio and benchmark.json into.
-    #[arg(long)]
-    pub out: PathBuf,
-    #[arg(long, default_value_t = 24)]
-    pub items: usize,
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Shortest and longest item, seconds.
-    #[arg(long, default_value_t = 6.0)]
-    pub min_secs: f32,
-    #[arg(long, default_value_t = 10.0)]
-    pub max_secs: f32,
-    /// Shards from `moco dataset build` (default ~/.cache/moco-studio/shards).
-    #[arg(long)]
-    pub data: Option<PathBuf>,
-    /// The BEAT2 folder: its recordings without motion are held-out speech.
-    #[arg(long, default_value = "../shared/data/beat2")]
-    pub beat2: PathBuf,
-}
-
-/// Where a prompt's ground truth lives: frames of a clip in a val shard.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct TextGt {
-    pub shard: String,
-    pub clip: String,
-    /// First frame within the clip and frame count (20 fps).
-    pub clip_frame: usize,
-    pub frames: usize,
-}
-
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct BenchText {
-    pub prompt: String,
-    pub start_secs: f32,
-    pub end_secs: f32,
-    pub gt: TextGt,
-}
-
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct BenchSpeech {
-    /// The cut, relative to the benchmark folder.
-    pub file: PathBuf,
-    /// Where it was cut from and the span in that recording.
-    pub source: String,
-    pub source_start_secs: f32,
-    pub source_end_secs: f32,
-    pub start_secs: f32,
-    pub end_secs: f32,
-}
-
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct BenchItem {
-    pub scene: PathBuf,
-    pub duration_secs: f32,
-    pub texts: Vec<BenchText>,
-    pub speech: Vec<BenchSpeech>,
-}
-
-/// `benchmark.json`.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct Manifest {
-    pub version: u32,
-    pub seed: u64,
-    pub vad: String,
-    pub data: PathBuf,
-    /// The held-out speech clip with motion (its shard name) and its VAD segments
-    /// (seconds from the clip's start): the ground truth of BC and L1div.
-    pub gt_speech_clip: String,
-    pub gt_speech_segments: Vec<(f32, f32)>,
-    pub items: Vec<BenchItem>,
-}
-
-/// Bandai contents / CMU descriptions with a lower-body action.
-fn lower_body_label(label: &str) -> bool {
-    [
-        "walk", "run", "dash", "jog", "jump", "kick", "bow", "turn", "step", "stride",
-    ]
-    .iter()
-    .any(|k| label.contains(k))
-}
-
-fn write_wav16(path: &Path, samples: &[f32]) -> Result<()> {
-    let spec = hound::WavSpec {
-        channels: 1,
-        sample_rate: AUDIO_RATE,
-        bits_per_sample: 16,
-        sample_format: hound::SampleFormat::Int,
-    };
-    let mut w = hound::WavWriter::create(path, spec).with_context(|| format!("writing {}", path.display()))?;
-    for s in samples {
-        w.write_sample((s.clamp(-1.0, 1.0) * 32767.0).round() as i16)?;
-    }
-    w.finalize()?;
-    Ok(())
-}
-
-fn shards_dir(data: &Option<PathBuf>) -> PathBuf {
-    data.clone()
-        .unwrap_or_else(|| crate::motion::dataset::default_cache().join("shards"))
-}
-
-/// A held-out recording: samples, where from, and its speech segments.
-struct Recording {
-    source: String,
-    samples: Vec<f32>,
-    segments: Vec<(f32, f32)>,
-}
-
-/// `moco eval build-benchmark`.
-pub fn build_benchmark(args: &BuildBenchmarkArgs) -> Result<Manifest> {
-    if args.items == 0 || !(args.min_secs >= 4.0 && args.max_secs >= args.min_secs) {
-        bail!("--items must be at least 1 and 4 ≤ --min-secs ≤ --max-secs");
-    }
-    let data = shards_dir(&args.data);
-    let vad = SileroVad::load(&crate::encode::vad::default_weights()).ok();
-    let vad_name = if vad.is_some() { "silero (gated)" } else { "energy" };
-    // Held-out speech: BEAT2's val segment (shard) and the recordings without motion.
-    let beat_val = Shard::load(&data.join("beat2-val.safetensors")).context("the BEAT2 val shard")?;
-    let gt_clip = beat_val
-        .clips
-        .iter()
-        .find(|c| !c.mirrored)
-        .context("beat2-val has no clip")?
-        .clone();
-    let audio = beat_val.audio.as_ref().context("beat2-val has no audio")?;
-    let gt_samples = audio
-        [gt_clip.frame_offset * SAMPLES_PER_FRAME..(gt_clip.frame_offset + gt_clip.frames) * SAMPLES_PER_FRAME]
-        .to_vec();
-    let seg_of = |samples: &[f32], name: &str| -> Result<Vec<(f32, f32)>> {
-        let clip = AudioClip {
-            path: PathBuf::from(name),
-            samples: samples.to_vec(),
-            source_rate: AUDIO_RATE,
-            source_channels: 1,
-        };
-        Ok(analyze(&clip, vad.as_ref())?.speech_segments)
-    };
-    let mut recordings = vec![Recording {
-        source: format!("beat2-val.safetensors:{}", gt_clip.name),
-        segments: seg_of(&gt_samples, &gt_clip.name)?,
-        samples: gt_samples.clone(),
-    }];
-    let gt_segments = recordings[0].segments.clone();
-    let mut wavs: Vec<PathBuf> = std::fs::read_dir(&args.beat2)
-        .with_context(|| format!("reading {}", args.beat2.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().and_then(|e| e.to_str()) == Some("wav") && !p.with_extension("npz").exists())
-        .collect();
-    wavs.sort();
-    for w in wavs {
-        let clip = load_audio(&w)?;
-        recordings.push(Recording {
-            source: w.display().to_string(),
-            segments: analyze(&clip, vad.as_ref())?.speech_segments,
-            samples: clip.samples,
-        });
-    }
-    // Neighbouring segment pairs of at least a second each.
-    let mut pairs: Vec<(usize, usize)> = Vec::new();
-    for (r, rec) in recordings.iter().enumerate() {
-        for k in 0..rec.segments.len().saturating_sub(1) {
-            let (a, b) = (rec.segments[k], rec.segments[k + 1]);
-            if a.1 - a.0 >= 1.0 && b.1 - b.0 >= 1.0 {
-                pairs.push((r, k));
-            }
-        }
-    }
-    if pairs.is_empty() {
-        bail!("no pair of neighbouring speech segments in the held-out speech");
-    }
-    // Held-out text clips with lower-body actions.
-    let mut text_clips: Vec<(String, crate::motion::dataset::ClipInfo)> = Vec::new();
-    for source in ["bandai", "cmu"] {
-        let name = format!("{source}-val.safetensors");
-        let path = data.join(&name);
-        if !path.exists() {
-            continue;
-        }
-        let shard = Shard::load(&path)?;
-        for c in shard.clips {
-            if !c.mirrored && lower_body_label(&c.label) && c.frames >= 20 && !c.captions.is_empty() {
-                text_clips.push((name.clone(), c));
-            }
-        }
-    }
-    if text_clips.len() < 2 {
-        bail!("fewer than two held-out text clips in {}", data.display());
-    }
-    let mut labels: Vec<&str> = text_clips.iter().map(|(_, c)| c.label.as_str()).collect();
-    labels.sort_unstable();
-    labels.dedup();
-    let by_label: Vec<Vec<usize>> = labels
-        .iter()
-        .map(|l| (0..text_clips.len()).filter(|&i| text_clips[i].1.label == *l).collect())
-        .collect();
-    std::fs::create_dir_all(args.out.join("audio")).with_context(|| format!("creating {}", args.out.display()))?;
-    let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
-    let mut items = Vec::new();
-    for i in 0..args.items {
-        let dur = (rng.random_range(args.min_secs..=args.max_secs) * 20.0).round() / 20.0;
-        // Two prompts of different labels, each label equally likely (the val clips are
-        // mostly turning walks), then a clip of it.
-        let pick = |rng: &mut ChaCha8Rng| {
-            let group = &by_label[rng.random_range(0..by_label.len())];
-            group[rng.random_range(0..group.len())]
-        };
-        let a = pick(&mut rng);
-        let b = loop {
-            let b = pick(&mut rng);
-            if text_clips[b].1.label != text_clips[a].1.label {
-                break b;
-            }
-        };
-        // A random duration of 2 s up to the clip's length (at most 6 s and half the item).
-        let max_text = (dur / 2.0).min(6.0);
-        let lens: Vec<f32> = [a, b]
-            .iter()
-            .map(|&c| {
-                let hi = (text_clips[c].1.frames as f32 / FPS).min(max_text);
-                let lo = 2.0f32.min(hi);
-                (rng.random_range(lo..=hi) * 20.0).floor() / 20.0
-            })
-            .collect();
-        let t1 = rng.random_range(0.0..=(dur - lens[0] - lens[1]).max(0.0));
-        let t2 = rng.random_range(t1 + lens[0]..=(dur - lens[1]).max(t1 + lens[0]));
-        let mut texts = Vec::new();
-        for (k, (&c, start)) in [a, b].iter().zip([t1, t2]).enumerate() {
-            let (shard, clip) = &text_clips[c];
-            let frames = ((lens[k] * FPS).round() as usize).min(clip.frames);
-            let start = (start * 20.0).round() / 20.0;
-            texts.push(BenchText {
-                prompt: clip.captions[0].clone(),
-                start_secs: start,
-                end_secs: ((start * FPS).round() as usize + frames).min((dur * FPS).round() as usize) as f32 / FPS,
-                gt: TextGt {
-                    shard: shard.clone(),
-                    clip: clip.name.clone(),
-                    clip_frame: (clip.frames - frames) / 2,
-                    frames,
-                },
-            });
-        }
-        // Two neighbouring speech segments, each at most 45 % of the item, their gap kept
-        // up to a second.
-        let (r, k) = pairs[rng.random_range(0..pairs.len())];
-        let rec = &recordings[r];
-        let (s1, s2) = (rec.segments[k], rec.segments[k + 1]);
-        let cap = 0.45 * dur;
-        let frame_round = |x: f32| (x * 20.0).floor() / 20.0;
-        let (l1, l2) = (frame_round((s1.1 - s1.0).min(cap)), frame_round((s2.1 - s2.0).min(cap)));
-        let gap = frame_round((s2.0 - s1.1).clamp(0.0, 1.0));
-        let block = l1 + gap + l2;
-        let b0 = rng.random_range(0.0..=(dur - block).max(0.0));
-        let b0 = (b0 * 20.0).round() / 20.0;
-        let mut speech = Vec::new();
-        for (n, (seg, len, at)) in [(s1, l1, b0), (s2, l2, b0 + l1 + gap)].into_iter().enumerate() {
-            let a0 = (seg.0 * AUDIO_RATE as f32) as usize;
-            let a1 = ((seg.0 + len) * AUDIO_RATE as f32) as usize;
-            let cut = &rec.samples[a0.min(rec.samples.len())..a1.min(rec.samples.len())];
-            let file = PathBuf::from("audio").join(format!("item_{i:02}_speech{}.wav", n + 1));
-            write_wav16(&args.out.join(&file), cut)?;
-            let at = (at * 20.0).round() / 20.0;
-            speech.push(BenchSpeech {
-                file,
-                source: rec.source.clone(),
-                source_start_secs: seg.0,
-                source_end_secs: seg.0 + len,
-                start_secs: at,
-                end_secs: ((at + len) * 20.0).round().min(dur * 20.0) / 20.0,
-            });
-        }
-        let mut scene = Scene::new(dur);
-        scene.seed = i as u64;
-        for t in &texts {
-            scene.conditions.push(SceneCondition {
-                kind: ConditionKind::Text {
-                    prompt: t.prompt.clone(),
-                },
-                start_secs: t.start_secs,
-                end_secs: t.end_secs,
-                parts: vec![],
-                cfg: None,
-            });
-        }
-        for s in &speech {
-            scene.conditions.push(SceneCondition {
-                kind: ConditionKind::Audio {
-                    file: s.file.clone(),
-                    offset_secs: 0.0,
-                    gain: 1.0,
-                },
-                start_secs: s.start_secs,
-                end_secs: s.end_secs,
-                parts: vec![],
-                cfg: None,
-            });
-        }
-        let scene_file = PathBuf::from(format!("item_{i:02}.scene.json"));
-        std::fs::write(args.out.join(&scene_file), serde_json::to_string_pretty(&scene)?)?;
-        // Check it loads (audio paths resolve against the folder).
-        Scene::load(&args.out.join(&scene_file)).map_err(|e| anyhow::anyhow!("{e}"))?;
-        items.push(BenchItem {
-            scene: scene_file,
-            duration_secs: dur,
-            texts,
-            speech,
-        });
-    }
-    let manifest = Manifest {
-        version: 1,
-        seed: args.seed,
-        vad: vad_name.into(),
-        data,
-        gt_speech_clip: gt_clip.name.clone(),
-        gt_speech_segments: gt_segments,
-        items,
-    };
-    std::fs::write(
-        args.out.join("benchmark.json"),
-        serde_json::to_string_pretty(&manifest)?,
-    )?;
-    Ok(manifest)
-}
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct RunBenchmarkArgs {
@@ -373,6 +33,9 @@ pub struct RunBenchmarkArgs {
     /// Denoising steps per scene (default: 20).
     #[arg(long, default_value_t = 20)]
     pub steps: usize,
+    /// `full` (the reference ancestral sampler) or `dpmpp` (DPM-Solver++(2M)).
+    #[arg(long, value_enum, default_value_t = Sampler::Full)]
+    pub sampler: Sampler,
     /// Folder with t2m/, s2g/, t2v/, s2d/ (default: the data root's models/).
     #[arg(long)]
     pub models: Option<PathBuf>,
@@ -713,6 +376,7 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
         for it in &items {
             let mut scene = Scene::load(&dir.join(&it.scene)).map_err(|e| anyhow::anyhow!("{e}"))?;
             scene.steps = args.steps;
+            scene.sampler = args.sampler;
             scene.variant = variant;
             if let Some(hz) = args.smoothing_hz {
                 scene.smoothing_hz = hz;
@@ -768,6 +432,7 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
         "speech_secs": speech_secs,
         "motion_secs_per_variant": items.iter().map(|i| i.duration_secs as f64).sum::<f64>(),
         "steps": args.steps,
+        "sampler": args.sampler.name(),
         "smoothing_hz": args.smoothing_hz.map_or_else(|| "each scene's (default 6)".to_string(), |hz| hz.to_string()),
         "foot_cleanup": !args.no_foot_cleanup,
         "vad": manifest.vad,

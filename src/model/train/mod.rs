@@ -1,0 +1,412 @@
+//! `moco train`: AdamW with warm-up and cosine decay, gradient clipping, EMA weights,
+//! condition dropout for CFG, validation loss each epoch, loss curves (CSV + PNG) and
+//! resumable checkpoints.
+
+mod log;
+mod loss;
+mod schedule;
+mod set;
+mod vars;
+
+pub use loss::{validation_loss, TensorBatch};
+pub use set::{dims_of, TrainSet, STANDING_SPEED};
+pub(crate) use vars::{named_vars, set_vars};
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::{VarBuilder, VarMap};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::checkpoint::CheckpointMeta;
+use super::denoiser::{Config, Denoiser, ModelKind};
+use super::diffusion::Schedule;
+use super::optim::AdamW;
+use super::ModelError;
+use crate::encode::AUDIO_FEATURE_DIM;
+use crate::motion::features::FEATURE_LAYOUT_VERSION;
+use crate::motion::stats::FeatureStats;
+use log::{write_plot, TrainState};
+use loss::{collate, diffusion_loss, validate, ValShape};
+use schedule::{ema_decay, learning_rate};
+use set::Example;
+
+use super::checkpoint::TRAJECTORY_SCALE;
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct TrainArgs {
+    /// Which model: a denoiser, or the text–motion evaluator used by `moco eval`.
+    #[arg(long, value_enum)]
+    pub model: TrainTarget,
+    /// Folder of shards from `moco dataset build` (default ~/.cache/moco-studio/shards).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Checkpoint folder; an existing one is resumed.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Which shard sources (default: t2m bandai,cmu; t2v bandai,cmu,beat2; s2g/s2d beat2).
+    #[arg(long, value_delimiter = ',')]
+    pub sources: Option<Vec<String>>,
+    #[arg(long, default_value_t = 32)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 2e-4)]
+    pub lr: f64,
+    /// Steps of the whole schedule (warm-up + cosine decay); training may stop earlier.
+    #[arg(long, default_value_t = 20_000)]
+    pub steps: usize,
+    #[arg(long, default_value_t = 200)]
+    pub warmup: usize,
+    /// Stop after this many minutes (a checkpoint is written first).
+    #[arg(long)]
+    pub max_minutes: Option<f64>,
+    /// CPU threads for candle (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Longest training window in frames (windows are cropped at random to it).
+    #[arg(long, default_value_t = 120)]
+    pub max_frames: usize,
+    #[arg(long)]
+    pub latent: Option<usize>,
+    #[arg(long)]
+    pub layers: Option<usize>,
+    #[arg(long)]
+    pub heads: Option<usize>,
+    #[arg(long)]
+    pub ff: Option<usize>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Write a checkpoint every N steps.
+    #[arg(long, default_value_t = 200)]
+    pub checkpoint_every: usize,
+    /// Validate every N steps (default: once per epoch of training windows).
+    #[arg(long)]
+    pub val_every: Option<usize>,
+    #[arg(long, default_value_t = 0.999)]
+    pub ema: f64,
+    /// Hide the progress bar (logs a line per validation instead).
+    #[arg(long)]
+    pub quiet: bool,
+    /// Switch on the direct condition path (`cond_film`: adaLN-zero modulation by the
+    /// text, or speech/trajectory added to each frame) when resuming a checkpoint that
+    /// lacks it: the new tensors start at zero, so the model starts out exactly as it
+    /// was, and everything else resumes with its optimiser state.
+    #[arg(long)]
+    pub film: bool,
+    /// Weight of the velocity term (MDM's L_vel): the squared error of x̂0's
+    /// frame-to-frame differences, on top of the plain x̂0 error. It penalises
+    /// frame-to-frame noise twice as hard as the plain loss does, which is what makes
+    /// a briefly trained model jittery. 0 trains on the plain loss alone.
+    #[arg(long, default_value_t = 1.0)]
+    pub velocity_loss: f64,
+    /// S2G only: share of each batch drawn from sources without speech (e.g.
+    /// `--sources beat2,bandai`): their standing windows (mean root speed under 0.25 m/s,
+    /// the upper-body actions) are trained with the null condition, widening the
+    /// unconditional prior that speech guidance works from. Validation stays on speech.
+    #[arg(long, default_value_t = 0.25)]
+    pub silent_share: f64,
+}
+
+/// What the run did.
+pub struct TrainReport {
+    pub steps: usize,
+    pub train_loss: f64,
+    pub val_loss: Option<f64>,
+    pub out: PathBuf,
+}
+
+/// The shard sources a denoiser trains on by default.
+pub fn default_sources(kind: ModelKind) -> Vec<String> {
+    match kind {
+        ModelKind::T2m => vec!["bandai", "cmu"],
+        ModelKind::T2v => vec!["bandai", "cmu", "beat2"],
+        ModelKind::S2g | ModelKind::S2d => vec!["beat2"],
+    }
+    .into_iter()
+    .map(String::from)
+    .collect()
+}
+
+/// What `moco train --model` trains.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum TrainTarget {
+    T2m,
+    S2g,
+    T2v,
+    S2d,
+    /// The contrastive text–motion evaluator (src/model/evaluator/).
+    Evaluator,
+}
+
+impl TrainTarget {
+    /// The denoiser it names, if it names one.
+    pub fn denoiser(self) -> Option<ModelKind> {
+        match self {
+            TrainTarget::T2m => Some(ModelKind::T2m),
+            TrainTarget::S2g => Some(ModelKind::S2g),
+            TrainTarget::T2v => Some(ModelKind::T2v),
+            TrainTarget::S2d => Some(ModelKind::S2d),
+            TrainTarget::Evaluator => None,
+        }
+    }
+}
+
+/// Trains (or resumes) a denoiser, or the evaluator.
+pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
+    let Some(model_kind) = args.model.denoiser() else {
+        return super::evaluator::train(args);
+    };
+    let started = Instant::now();
+    let dev = Device::Cpu;
+    let data = args.data.clone().unwrap_or_else(crate::motion::dataset::default_shards);
+    let sources = args.sources.clone().unwrap_or_else(|| default_sources(model_kind));
+    std::fs::create_dir_all(&args.out).map_err(|e| ModelError::file(&args.out, e.to_string()))?;
+    let (input_dim, cond_dim) = dims_of(model_kind);
+    let stats = set::motion_stats(model_kind, &data)?;
+    let cond_stats = FeatureStats {
+        mean: vec![0.0; cond_dim],
+        std: vec![1.0; cond_dim],
+    };
+    let (text, vad) = set::condition_encoders(model_kind)?;
+    let train_set = TrainSet::load(
+        model_kind,
+        &data,
+        &sources,
+        "train",
+        &stats,
+        text.as_ref(),
+        vad.as_ref(),
+    )?;
+    let val_set = TrainSet::load(model_kind, &data, &sources, "val", &stats, text.as_ref(), vad.as_ref()).ok();
+    if train_set.silent_len() > 0 {
+        eprintln!(
+            "{} of {} training windows have no speech (standing, from {sources:?}): {:.0} % of each batch, null condition",
+            train_set.silent_len(),
+            train_set.len(),
+            100.0 * args.silent_share
+        );
+    }
+
+    // Model: resume the config of an existing run, else defaults with overrides.
+    let resumed: Option<CheckpointMeta> = std::fs::read_to_string(args.out.join("config.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok());
+    let config = model_config(args, resumed.as_ref(), model_kind, input_dim, cond_dim);
+    let varmap = VarMap::new();
+    let model = Denoiser::new(config.clone(), VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
+    let named = named_vars(&varmap)?;
+    let mut opt = AdamW::new(named.clone(), 0.01)?;
+    let mut ema: HashMap<String, Tensor> = named
+        .iter()
+        .map(|(k, v)| {
+            (
+                k.clone(),
+                v.as_tensor().copy().unwrap_or_else(|_| v.as_tensor().clone()),
+            )
+        })
+        .collect();
+    let state_path = args.out.join("train_state.safetensors");
+    let mut state = vars::resume(args, resumed.as_ref(), &named, &mut ema, &mut opt, &state_path, &dev)?;
+    let sched = Schedule::cosine(config.diffusion_steps);
+    let mut rng = ChaCha8Rng::seed_from_u64(args.seed.wrapping_add(state.step as u64 * 7919));
+    let val_every = args.val_every.unwrap_or((train_set.len() / args.batch).max(1));
+    let csv_path = args.out.join("loss.csv");
+    let mut csv = log::open_csv(&csv_path, state.step)?;
+    let bar = log::progress_bar(args, state.step);
+    let minutes_before = state.minutes;
+    let mut running = log::Running::default();
+    FeatureStats::save_many(
+        &[("", &stats), ("cond_", &cond_stats)],
+        &args.out.join("stats.safetensors"),
+    )?;
+    let write_checkpoint = |state: &TrainState, opt: &AdamW, ema: &HashMap<String, Tensor>| -> Result<(), ModelError> {
+        let mut all: HashMap<String, Tensor> = HashMap::new();
+        for (name, var) in &named {
+            all.insert(format!("w.{name}"), var.as_tensor().clone());
+            if let Some(e) = ema.get(name) {
+                all.insert(format!("ema.{name}"), e.clone());
+            }
+        }
+        for (k, v) in opt.state() {
+            all.insert(k, v);
+        }
+        super::checkpoint::save_tensors(&all, &state_path)?;
+        let meta = checkpoint_meta(&config, model_kind, state, &sources);
+        super::checkpoint::save_checkpoint(&args.out, &meta, ema, &stats, &cond_stats)?;
+        let sj = serde_json::to_string(state).map_err(|e| ModelError::Invalid(e.to_string()))?;
+        let state_json = args.out.join("train_state.json");
+        crate::fsio::write_atomic(&state_json, sj.as_bytes()).map_err(|e| ModelError::file(&state_json, e.message))?;
+        write_plot(&csv_path, &args.out.join("loss.png"));
+        Ok(())
+    };
+    let shape = ValShape {
+        batch: args.batch,
+        max_frames: args.max_frames,
+        input_dim,
+        cond_dim,
+        token: config.cond_kind == super::denoiser::CondKind::Token,
+    };
+    let deadline = args.max_minutes.map(|m| m * 60.0);
+    while state.step < args.steps {
+        if deadline.is_some_and(|d| started.elapsed().as_secs_f64() > d) {
+            break;
+        }
+        let (batch, ts) = draw_batch(&train_set, args, &config, &shape, &sched, &mut rng, &dev)?;
+        let (plain, velocity) = diffusion_loss(&model, &sched, &batch, &ts, &mut rng, true, args.velocity_loss)?;
+        let loss = match &velocity {
+            Some(v) => (&plain + (v * args.velocity_loss)?)?,
+            None => plain.clone(),
+        };
+        let grads = loss.backward()?;
+        let lr = learning_rate(args, state.step);
+        let grad_norm = opt.step(&grads, lr, 1.0)?;
+        update_ema(&named, &mut ema, ema_decay(args, state.step))?;
+        // The logged training loss stays the plain x̂0 loss, comparable across runs
+        // with and without the velocity term (which gets its own column).
+        running.add(
+            plain.to_scalar::<f32>()? as f64,
+            velocity.map(|v| v.to_scalar::<f32>()).transpose()?.unwrap_or(0.0) as f64,
+        );
+        state.step += 1;
+        state.minutes = minutes_before + started.elapsed().as_secs_f64() / 60.0;
+        bar.set_position(state.step as u64);
+        bar.set_message(format!("loss {:.4}", running.mean_loss()));
+        let val = match &val_set {
+            Some(v) if state.step % val_every == 0 => {
+                Some(validation_step(&model, &sched, v, &shape, &dev, &mut state)?)
+            }
+            _ => None,
+        };
+        if state.step % 10 == 0 || val.is_some() {
+            let row = log::Row {
+                lr,
+                grad_norm,
+                val_loss: val.map(|v| v.0),
+                val_null: val.map(|v| v.1),
+            };
+            log::write_row(&mut csv, &csv_path, &mut state, &mut running, &row, args.quiet)?;
+        }
+        if state.step % args.checkpoint_every == 0 {
+            write_checkpoint(&state, &opt, &ema)?;
+        }
+    }
+    write_checkpoint(&state, &opt, &ema)?;
+    bar.finish();
+    Ok(TrainReport {
+        steps: state.step,
+        train_loss: state.last_train.unwrap_or(f64::NAN),
+        val_loss: state.last_val,
+        out: args.out.clone(),
+    })
+}
+
+/// The model's configuration: a resumed run's own (with `--film` added if asked), else
+/// the defaults for `kind` with the size flags applied.
+fn model_config(
+    args: &TrainArgs,
+    resumed: Option<&CheckpointMeta>,
+    kind: ModelKind,
+    input_dim: usize,
+    cond_dim: usize,
+) -> Config {
+    match resumed {
+        Some(m) => {
+            let mut c = m.model.clone();
+            c.cond_film |= args.film;
+            c
+        }
+        None => {
+            let mut c = Config::default_for(kind, cond_dim);
+            c.input_dim = input_dim;
+            c.latent = args.latent.unwrap_or(c.latent);
+            c.layers = args.layers.unwrap_or(c.layers);
+            c.heads = args.heads.unwrap_or(c.heads);
+            c.ff = args.ff.unwrap_or(c.ff);
+            c
+        }
+    }
+}
+
+/// What `config.json` says of a run at `state`.
+fn checkpoint_meta(config: &Config, kind: ModelKind, state: &TrainState, sources: &[String]) -> CheckpointMeta {
+    CheckpointMeta {
+        model: config.clone(),
+        feature_layout_version: FEATURE_LAYOUT_VERSION,
+        condition: match kind {
+            ModelKind::T2m => "all-MiniLM-L6-v2 sentence embedding (384)".into(),
+            ModelKind::T2v => format!("root path XY per frame from the window start, heading frame, metres / {TRAJECTORY_SCALE}"),
+            _ => format!(
+                "per-frame audio features ({AUDIO_FEATURE_DIM}: 40 log-mel, onset, energy, log f0, voicing, speech probability)"
+            ),
+        },
+        stats: "stats.safetensors".into(),
+        trained_steps: state.step,
+        trained_minutes: state.minutes,
+        train_loss: state.last_train,
+        val_loss: state.last_val,
+        data: format!("moco dataset build shards from {sources:?} (Bandai Namco CC BY-NC 4.0, BEAT2 non-commercial, CMU free): non-commercial"),
+    }
+}
+
+/// One training batch: windows picked (speechless ones at their share), cropped, their
+/// conditions kept or dropped (CFG dropout; always dropped for speechless windows), and a
+/// noise level per example. The random draws come in this order, as runs always drew them.
+fn draw_batch(
+    set: &TrainSet,
+    args: &TrainArgs,
+    config: &Config,
+    shape: &ValShape,
+    sched: &Schedule,
+    rng: &mut ChaCha8Rng,
+    dev: &Device,
+) -> Result<(TensorBatch, Vec<usize>), ModelError> {
+    let picks: Vec<(usize, bool)> = (0..args.batch).map(|_| set.pick(args.silent_share, rng)).collect();
+    let examples: Vec<Example> = picks
+        .iter()
+        .map(|&(i, _)| set.example(i, args.max_frames, rng))
+        .collect();
+    let keep: Vec<f32> = picks
+        .iter()
+        .map(|&(_, silent)| {
+            // Drawn for every example, so runs without speechless data draw as before.
+            let dropped = rng.random::<f32>() < config.cond_drop;
+            if dropped || silent {
+                0.0
+            } else {
+                1.0
+            }
+        })
+        .collect();
+    let batch = collate(&examples, shape.input_dim, shape.cond_dim, shape.token, &keep, dev)?;
+    let ts: Vec<usize> = (0..args.batch).map(|_| rng.random_range(0..sched.len())).collect();
+    Ok((batch, ts))
+}
+
+/// Moves the EMA weights towards the current ones by `1 − decay`.
+fn update_ema(named: &[(String, Var)], ema: &mut HashMap<String, Tensor>, decay: f64) -> Result<(), ModelError> {
+    for (name, var) in named {
+        if let Some(e) = ema.get_mut(name) {
+            // Detached, or every EMA tensor would hold the graph of all earlier ones.
+            *e = ((&*e * decay)? + (var.as_tensor().detach() * (1.0 - decay))?)?.detach();
+        }
+    }
+    Ok(())
+}
+
+/// The validation losses with and without the condition, recorded in `state`.
+fn validation_step(
+    model: &Denoiser,
+    sched: &Schedule,
+    set: &TrainSet,
+    shape: &ValShape,
+    dev: &Device,
+    state: &mut TrainState,
+) -> Result<(f64, f64), ModelError> {
+    let val_loss = validate(model, sched, set, shape, 1.0, dev)?;
+    let val_null = validate(model, sched, set, shape, 0.0, dev)?;
+    state.last_val = Some(val_loss);
+    state.best_val = Some(state.best_val.map_or(val_loss, |b| b.min(val_loss)));
+    Ok((val_loss, val_null))
+}
