@@ -6,6 +6,7 @@ pub mod clip_edit;
 pub mod commands;
 pub mod editor;
 pub mod export_ui;
+pub mod face;
 pub mod files;
 pub mod generation;
 pub mod inspector_ui;
@@ -226,6 +227,9 @@ impl eframe::App for EditorApp {
 }
 
 /// Opens the editor window on `open` (a project or scene), else on the demo scene.
+/// `moco edit --face-cam`: the viewport starts with the close-up face camera.
+pub static FACE_CAM_AT_START: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
 pub fn run_editor(open: Option<PathBuf>, generate: bool, shots: Shots, bench: Option<FrameBench>) -> Result<()> {
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
@@ -244,6 +248,9 @@ pub fn run_editor(open: Option<PathBuf>, generate: bool, shots: Shots, bench: Op
             let mut editor = Editor::new(editor_options, playback);
             if let Some(rs) = &cc.wgpu_render_state {
                 editor.attach_viewport(rs);
+                if let Some(v) = editor.viewport.as_mut() {
+                    v.face_cam = FACE_CAM_AT_START.load(std::sync::atomic::Ordering::Relaxed);
+                }
             }
             if generate {
                 editor.generate();

@@ -42,6 +42,9 @@ pub enum Command {
         /// For the shots: the camera follows the character from this many metres.
         #[arg(long, value_name = "METRES")]
         close_up: Option<f32>,
+        /// Start with the close-up face camera (the viewport's "Face cam").
+        #[arg(long)]
+        face_cam: bool,
     },
     /// Build training datasets from the shared mocap archives.
     Dataset {
@@ -87,6 +90,10 @@ pub enum Command {
         /// Also draw stick figures of the result into this PNG.
         #[arg(long)]
         stick: Option<PathBuf>,
+        /// Also write the default human's ARKit face curves (jawOpen, mouthFunnel,
+        /// eyeBlinkLeft, …) per frame at 30 fps: .csv or .json.
+        #[arg(long)]
+        face_curves: Option<PathBuf>,
         /// Regenerate only part of this take (.npz of this scene, as `moco generate`
         /// writes it); everything outside --region stays as it is.
         #[arg(long, requires = "region")]
@@ -142,6 +149,11 @@ pub enum Command {
     },
     /// Print where the models and assets are read from, and why there.
     Paths,
+    /// Make the assets generated from the default human's mesh.
+    Assets {
+        #[command(subcommand)]
+        command: AssetsCommand,
+    },
     /// Render a motion file (BVH or BEAT2 .npz) as stick-figure PNGs, retargeted onto the
     /// SMPL-X skeleton, for checking by eye.
     Stick {
@@ -159,6 +171,20 @@ pub enum Command {
         /// Mirror left/right before drawing.
         #[arg(long)]
         mirror: bool,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+pub enum AssetsCommand {
+    /// Generate the default human's ARKit face shapes (jawOpen, mouthFunnel,
+    /// eyeBlinkLeft, …) from its mesh and the default rig's face weights.
+    Face {
+        /// Output (default: the data root's assets/face/default_human_face.bin).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Also render the neutral face and each shape into this folder (PNGs).
+        #[arg(long)]
+        preview: Option<PathBuf>,
     },
 }
 

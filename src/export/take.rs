@@ -55,6 +55,8 @@ pub struct Loaded<'a> {
     pub rig: Option<&'a Rig>,
     /// MOCO Studio's default human.
     pub character: Option<&'a Character>,
+    /// Its face curves over the take (None: from the take alone).
+    pub face_curves: Option<&'a crate::encode::face::FaceCurves>,
 }
 
 /// What [`export_take`] wrote.
@@ -103,6 +105,7 @@ pub fn export_take(
         skeleton_only: settings.skeleton_only,
         in_place: settings.in_place,
         animation_name: animation_name.to_string(),
+        face_curves: loaded.face_curves.cloned(),
     };
     if let Some(rig_path) = settings.rig_for(format) {
         let read;

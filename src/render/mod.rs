@@ -4,6 +4,7 @@
 pub mod bench;
 pub mod camera;
 mod gpu_character;
+pub mod morph;
 mod overlay;
 mod pipelines;
 pub mod scene;
