@@ -7,8 +7,8 @@ use glam::Vec3;
 use moco::body::Skeleton;
 use moco::encode::text::{cosine, TextEncoder};
 use moco::eval::metrics::{
-    beat_consistency, foot_skating_ratio, jitter, joints_of, l1_diversity, local_joints_of, max_transition_distance,
-    mean_joint_speed, trajectory_errors, BcSettings, Joints, FPS,
+    beat_consistency, beat_consistency_emage, foot_skating_ratio, jitter, joints_of, l1_diversity, local_joints_of,
+    max_transition_distance, mean_joint_speed, trajectory_errors, BcSettings, EmageBcSettings, Joints, FPS,
 };
 use moco::moco::sampler::root_path;
 use moco::moco::trajectory::integrate;
@@ -50,17 +50,22 @@ fn bc_is_one_when_speed_minima_sit_on_the_onsets() {
     let joints = pulsing(200, 1.0);
     let mean = mean_joint_speed(std::slice::from_ref(&joints), FPS);
     let onsets: Vec<f32> = (1..10).map(|k| k as f32).collect();
-    let bc = beat_consistency(&joints, FPS, &onsets, &mean, BcSettings::default()).unwrap();
-    assert!((bc - 1.0).abs() < 1e-6, "{bc}");
+    let gated = |o: &[f32]| beat_consistency(&joints, FPS, o, BcSettings::default());
+    let emage = |o: &[f32]| beat_consistency_emage(&joints, FPS, o, &mean, EmageBcSettings::default());
+    for bc in [gated(&onsets).unwrap(), emage(&onsets).unwrap()] {
+        assert!((bc - 1.0).abs() < 1e-6, "{bc}");
+    }
     // Onsets half a period off: every one 0.5 s from a beat, exp(−0.25 / 0.18).
     let off: Vec<f32> = onsets.iter().map(|t| t + 0.5).collect();
-    let bc_off = beat_consistency(&joints, FPS, &off, &mean, BcSettings::default()).unwrap();
-    assert!((bc_off - (-0.25f64 / 0.18).exp()).abs() < 1e-3, "{bc_off}");
+    for bc_off in [gated(&off).unwrap(), emage(&off).unwrap()] {
+        assert!((bc_off - (-0.25f64 / 0.18).exp()).abs() < 1e-3, "{bc_off}");
+    }
     // No onsets, no score; a motion with no beats scores 0.
-    assert!(beat_consistency(&joints, FPS, &[], &mean, BcSettings::default()).is_none());
+    assert!(gated(&[]).is_none() && emage(&[]).is_none());
     let still = vec![joints[0]; 100];
+    assert_eq!(beat_consistency(&still, FPS, &onsets, BcSettings::default()), Some(0.0));
     assert_eq!(
-        beat_consistency(&still, FPS, &onsets, &mean, BcSettings::default()),
+        beat_consistency_emage(&still, FPS, &onsets, &mean, EmageBcSettings::default()),
         Some(0.0)
     );
 }

@@ -4,7 +4,9 @@
 //!
 //! | metric | definition | units |
 //! |---|---|---|
-//! | [`beat_consistency`] | EMAGE's BC: per upper-body joint, mean over audio onsets of exp(−d²/2σ²), d = distance to the nearest motion beat (local minimum of that joint's speed); mean over joints | 0–1 |
+//! | [`beat_consistency`] | EMAGE's BC with gated beats: per upper-body joint, mean over audio onsets of exp(−d²/2σ²), d = distance to the nearest motion beat (local minimum of that joint's 2.5 Hz low-passed speed with strokes faster than 0.3 m/s before and after); mean over joints | 0–1 |
+//! | [`beat_consistency_emage`] | the same with EMAGE's ungated beats (minima of the raw speed above 0.3 × mean speed): the old column | 0–1 |
+//! | [`arm_speech_correlation`] | Pearson correlation of wrist speed with the audio energy envelope, max over motion lags 0–0.3 s | −1–1 |
 //! | [`l1_diversity`] | EMAGE's L1div: per clip, Σ over joints and axes of the mean absolute deviation of positions from the clip's mean pose | metres |
 //! | [`max_transition_distance`] | largest mean-over-joints jump between consecutive local poses within ±`window` of interval seams, ×100 | cm per frame |
 //! | [`trajectory_errors`] | Table 4: mean and final root distance to the target path; mean and final heading error against its tangent | m, rad |
@@ -45,7 +47,8 @@ pub fn local_joints_of(body: &[f32]) -> Vec<Joints> {
 /// SMPL joints EMAGE's BC uses: spine1–3, neck, collars, head, shoulders, elbows, wrists.
 pub const BC_UPPER_BODY: [usize; 13] = [3, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21];
 
-/// Settings of [`beat_consistency`] (EMAGE's `alignment(0.3, 7, …)` at 30 fps).
+/// Settings of [`beat_consistency`]: EMAGE's kernel and minimum order, with motion beats
+/// gated so that frame noise and standing still give none.
 #[derive(Clone, Copy, Debug)]
 pub struct BcSettings {
     /// σ of the Gaussian kernel, seconds (EMAGE: 0.3).
@@ -53,14 +56,46 @@ pub struct BcSettings {
     /// A motion beat is a frame whose speed is below that of every frame within this
     /// many seconds on either side (EMAGE: order 7 frames at 30 fps ≈ 0.23 s).
     pub order_secs: f32,
-    /// …and whose speed is above this share of the joint's mean speed (EMAGE: 0.3 of
-    /// the dataset's mean velocity), so standing still is not a beat.
-    pub min_speed_share: f32,
+    /// Joint positions are low-passed (zero-lag, this cut-off) before speeds are taken,
+    /// so frame-to-frame noise makes no minima (gesture strokes are slower than 2.5 Hz).
+    pub smoothing_hz: f32,
+    /// …and the joint must have moved faster than [`Self::min_peak_speed_mps`] within
+    /// this many seconds before the minimum and again after it.
+    pub peak_window_secs: f32,
+    /// Speed (m/s) the joint must exceed before and after a beat: a stroke, not a drift.
+    pub min_peak_speed_mps: f32,
+    /// The minimum must be below this share of the slower of those two peaks.
+    pub max_dip_share: f32,
 }
 
 impl Default for BcSettings {
     fn default() -> Self {
         BcSettings {
+            sigma_secs: 0.3,
+            order_secs: 7.0 / 30.0,
+            smoothing_hz: 2.5,
+            peak_window_secs: 0.5,
+            min_peak_speed_mps: 0.3,
+            max_dip_share: 0.5,
+        }
+    }
+}
+
+/// Settings of [`beat_consistency_emage`], EMAGE's `alignment(0.3, 7, …)` at 30 fps as
+/// first implemented here (kept as the old column for comparison).
+#[derive(Clone, Copy, Debug)]
+pub struct EmageBcSettings {
+    /// σ of the Gaussian kernel, seconds (EMAGE: 0.3).
+    pub sigma_secs: f32,
+    /// Minimum order, seconds (EMAGE: 7 frames at 30 fps).
+    pub order_secs: f32,
+    /// A beat's own speed must exceed this share of the joint's mean speed (EMAGE: 0.3).
+    pub min_speed_share: f32,
+}
+
+impl Default for EmageBcSettings {
+    fn default() -> Self {
+        EmageBcSettings {
             sigma_secs: 0.3,
             order_secs: 7.0 / 30.0,
             min_speed_share: 0.3,
@@ -84,59 +119,170 @@ pub fn joint_speeds(joints: &[Joints], fps: f32) -> Vec<[f32; 24]> {
         .collect()
 }
 
-/// Motion beats of one joint (seconds): strict local minima of its speed within
-/// ±`order_secs`, faster than `min_speed` (m/s).
+/// Frames that are strict minima of `speed` within ±`order` frames (not the ends).
+fn speed_minima(speed: &[f32], order: usize) -> impl Iterator<Item = usize> + '_ {
+    let n = speed.len();
+    (1..n.saturating_sub(1)).filter(move |&t| {
+        (t.saturating_sub(order)..(t + order + 1).min(n))
+            .filter(|&u| u != t)
+            .all(|u| speed[u] > speed[t])
+    })
+}
+
+/// Motion beats of one joint (seconds), EMAGE's rule: strict local minima of its speed
+/// within ±`order_secs`, faster than `min_speed` (m/s).
 pub fn motion_beats(speed: &[f32], fps: f32, order_secs: f32, min_speed: f32) -> Vec<f32> {
     let order = (order_secs * fps).round().max(1.0) as usize;
+    speed_minima(speed, order)
+        .filter(|&t| speed[t] > min_speed)
+        .map(|t| t as f32 / fps)
+        .collect()
+}
+
+/// Gated motion beats of one joint (seconds): strict minima of its speed within
+/// ±`order_secs` where the joint moved faster than `min_peak_speed_mps` within
+/// `peak_window_secs` before and again after, and the minimum is below `max_dip_share`
+/// of the slower of those peaks: the stop between two strokes. `speed` should come from
+/// low-passed positions ([`gesture_speeds`]).
+pub fn gated_motion_beats(speed: &[f32], fps: f32, settings: &BcSettings) -> Vec<f32> {
+    let order = (settings.order_secs * fps).round().max(1.0) as usize;
+    let look = (settings.peak_window_secs * fps).round().max(1.0) as usize;
     let n = speed.len();
-    (0..n)
+    speed_minima(speed, order)
         .filter(|&t| {
-            // A minimum needs neighbours on both sides.
-            t >= 1
-                && t + 1 < n
-                && speed[t] > min_speed
-                && (t.saturating_sub(order)..(t + order + 1).min(n))
-                    .filter(|&u| u != t)
-                    .all(|u| speed[u] > speed[t])
+            let before = speed[t.saturating_sub(look)..t].iter().copied().fold(0.0, f32::max);
+            let after = speed[t + 1..(t + 1 + look).min(n)].iter().copied().fold(0.0, f32::max);
+            before > settings.min_peak_speed_mps
+                && after > settings.min_peak_speed_mps
+                && speed[t] < settings.max_dip_share * before.min(after)
         })
         .map(|t| t as f32 / fps)
         .collect()
 }
 
-/// Beat consistency (EMAGE's BC, 0–1, higher is better): for each upper-body joint
-/// ([`BC_UPPER_BODY`]), the mean over audio onsets of exp(−d²/(2σ²)) with d the time to
-/// that joint's nearest motion beat ([`motion_beats`]); then the mean over joints. A
-/// joint without beats scores 0. `None` without onsets. `mean_speed[j]` is the
-/// reference speed of joint j (m/s) that [`BcSettings::min_speed_share`] scales.
-pub fn beat_consistency(
+/// Joint speeds (m/s) of positions low-passed at `smoothing_hz` (zero lag).
+pub fn gesture_speeds(joints: &[Joints], fps: f32, smoothing_hz: f32) -> Vec<[f32; 24]> {
+    let mut flat: Vec<f32> = joints
+        .iter()
+        .flat_map(|f| f.iter().flat_map(|p| p.to_array()))
+        .collect();
+    crate::motion::filter::lowpass_zero_lag(&mut flat, 72, 0..72, smoothing_hz, fps);
+    let smoothed: Vec<Joints> = flat
+        .chunks_exact(72)
+        .map(|f| {
+            let mut j = [Vec3::ZERO; 24];
+            for (k, p) in j.iter_mut().enumerate() {
+                *p = Vec3::new(f[3 * k], f[3 * k + 1], f[3 * k + 2]);
+            }
+            j
+        })
+        .collect();
+    joint_speeds(&smoothed, fps)
+}
+
+/// The Gaussian alignment score of EMAGE's BC for one joint: the mean over audio onsets
+/// of exp(−d²/(2σ²)), d the time to the nearest beat; 0 without beats.
+fn onset_alignment(beats: &[f32], onsets_secs: &[f32], sigma_secs: f32) -> f64 {
+    if beats.is_empty() || onsets_secs.is_empty() {
+        return 0.0;
+    }
+    let two_s2 = 2.0 * (sigma_secs as f64).powi(2);
+    let score: f64 = onsets_secs
+        .iter()
+        .map(|&o| {
+            let d = beats.iter().map(|&b| (b - o).abs()).fold(f32::INFINITY, f32::min) as f64;
+            (-(d * d) / two_s2).exp()
+        })
+        .sum();
+    score / onsets_secs.len() as f64
+}
+
+/// Beat consistency (0–1, higher is better), EMAGE's BC with gated beats: for each
+/// upper-body joint ([`BC_UPPER_BODY`]), the mean over audio onsets of exp(−d²/(2σ²))
+/// with d the time to that joint's nearest gated motion beat ([`gated_motion_beats`] of
+/// [`gesture_speeds`]); then the mean over joints. A joint without beats scores 0, so a
+/// still or merely jittering body scores 0. `None` without onsets or below 3 frames.
+pub fn beat_consistency(joints: &[Joints], fps: f32, onsets_secs: &[f32], settings: BcSettings) -> Option<f64> {
+    if onsets_secs.is_empty() || joints.len() < 3 {
+        return None;
+    }
+    let speeds = gesture_speeds(joints, fps, settings.smoothing_hz);
+    let total: f64 = BC_UPPER_BODY
+        .iter()
+        .map(|&j| {
+            let sp: Vec<f32> = speeds.iter().map(|s| s[j]).collect();
+            onset_alignment(
+                &gated_motion_beats(&sp, fps, &settings),
+                onsets_secs,
+                settings.sigma_secs,
+            )
+        })
+        .sum();
+    Some(total / BC_UPPER_BODY.len() as f64)
+}
+
+/// The first BC here, EMAGE's rule on raw speeds ([`motion_beats`] above
+/// `min_speed_share × mean_speed[j]`): frame noise makes beats, so jitter raises it.
+/// Kept as the old column. `None` without onsets or below 3 frames.
+pub fn beat_consistency_emage(
     joints: &[Joints],
     fps: f32,
     onsets_secs: &[f32],
     mean_speed: &[f32; 24],
-    settings: BcSettings,
+    settings: EmageBcSettings,
 ) -> Option<f64> {
     if onsets_secs.is_empty() || joints.len() < 3 {
         return None;
     }
     let speeds = joint_speeds(joints, fps);
-    let two_s2 = 2.0 * (settings.sigma_secs as f64).powi(2);
-    let mut total = 0.0;
-    for &j in &BC_UPPER_BODY {
-        let sp: Vec<f32> = speeds.iter().map(|s| s[j]).collect();
-        let beats = motion_beats(&sp, fps, settings.order_secs, settings.min_speed_share * mean_speed[j]);
-        if beats.is_empty() {
-            continue;
-        }
-        let score: f64 = onsets_secs
-            .iter()
-            .map(|&o| {
-                let d = beats.iter().map(|&b| (b - o).abs()).fold(f32::INFINITY, f32::min) as f64;
-                (-(d * d) / two_s2).exp()
-            })
-            .sum();
-        total += score / onsets_secs.len() as f64;
-    }
+    let total: f64 = BC_UPPER_BODY
+        .iter()
+        .map(|&j| {
+            let sp: Vec<f32> = speeds.iter().map(|s| s[j]).collect();
+            let beats = motion_beats(&sp, fps, settings.order_secs, settings.min_speed_share * mean_speed[j]);
+            onset_alignment(&beats, onsets_secs, settings.sigma_secs)
+        })
+        .sum();
     Some(total / BC_UPPER_BODY.len() as f64)
+}
+
+/// SMPL wrists, whose speed the gesture–speech correlation reads.
+pub const WRISTS: [usize; 2] = [20, 21];
+
+/// Arm–speech coupling (−1–1, higher = arms follow the speech): the Pearson correlation
+/// between the summed wrist speed ([`gesture_speeds`] of local joints) and the audio
+/// energy envelope (dB per frame, floored 60 dB below its peak), with the motion lagging
+/// the audio by 0 to `max_lag_secs`; the maximum over those lags. `None` below 10
+/// frames or for a constant signal.
+pub fn arm_speech_correlation(local: &[Joints], energy_db: &[f32], fps: f32, max_lag_secs: f32) -> Option<f64> {
+    let n = local.len().min(energy_db.len());
+    if n < 10 {
+        return None;
+    }
+    let speeds = gesture_speeds(&local[..n], fps, BcSettings::default().smoothing_hz);
+    let wrist: Vec<f64> = speeds
+        .iter()
+        .map(|s| WRISTS.iter().map(|&j| s[j] as f64).sum())
+        .collect();
+    let peak = energy_db[..n].iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let env: Vec<f64> = energy_db[..n].iter().map(|&e| e.max(peak - 60.0) as f64).collect();
+    let max_lag = ((max_lag_secs * fps).round().max(0.0) as usize).min(n - 10);
+    (0..=max_lag)
+        .filter_map(|lag| pearson(&wrist[lag..], &env[..n - lag]))
+        .reduce(f64::max)
+}
+
+/// Pearson correlation of two equally long series; `None` when either is constant.
+fn pearson(a: &[f64], b: &[f64]) -> Option<f64> {
+    let n = a.len().min(b.len()) as f64;
+    let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for (x, y) in a.iter().zip(b) {
+        sab += (x - ma) * (y - mb);
+        saa += (x - ma).powi(2);
+        sbb += (y - mb).powi(2);
+    }
+    (saa > 1e-12 && sbb > 1e-12).then(|| sab / (saa * sbb).sqrt())
 }
 
 /// Mean speed of every joint over some motions (m/s), the reference for BC's threshold.

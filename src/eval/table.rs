@@ -13,8 +13,10 @@ pub struct Row {
     pub r3: Option<f64>,
     /// Fréchet distance of evaluator embeddings to the held-out real clips.
     pub fid: Option<f64>,
-    /// Beat consistency (0–1).
+    /// Beat consistency with gated beats (0–1, [`crate::eval::metrics::beat_consistency`]).
     pub bc: Option<f64>,
+    /// The old, ungated BC (0–1, [`crate::eval::metrics::beat_consistency_emage`]).
+    pub bc_emage: Option<f64>,
     /// L1 diversity of local poses (m).
     pub l1div: Option<f64>,
     /// Max transition distance at seams, mean over items (cm per frame).
@@ -35,16 +37,17 @@ fn cell(v: Option<f64>, digits: usize) -> String {
 /// The Markdown table with a note of how it was made (from `meta`).
 pub fn markdown_table(rows: &[Row], meta: &Value) -> String {
     let mut s = String::new();
-    s += "| Method | R1 ↑ | R3 ↑ | FID ↓ | BC ↑ | L1div ↑ | MTD ↓ | Foot skate ↓ | Jitter ↓ | Time (s) | s / motion-s |\n";
-    s += "|---|---|---|---|---|---|---|---|---|---|---|\n";
+    s += "| Method | R1 ↑ | R3 ↑ | FID ↓ | BC ↑ | BC (ungated) | L1div ↑ | MTD ↓ | Foot skate ↓ | Jitter ↓ | Time (s) | s / motion-s |\n";
+    s += "|---|---|---|---|---|---|---|---|---|---|---|---|\n";
     for r in rows {
         s += &format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
             r.method,
             cell(r.r1, 1),
             cell(r.r3, 1),
             cell(r.fid, 3),
             cell(r.bc, 3),
+            cell(r.bc_emage, 3),
             cell(r.l1div, 3),
             cell(r.mtd, 2),
             cell(r.foot_skating, 3),
@@ -60,7 +63,7 @@ pub fn markdown_table(rows: &[Row], meta: &Value) -> String {
         "\n{} items ({} text and {} speech intervals, {:.0} s of motion per method), {} denoising steps ({} sampler), {} CPU thread(s); \
          models trained for t2m {} / s2g {} / t2v {} / s2d {} steps; evaluator {} steps (its own val R1 {} / R3 {} over {} queries). \
          R1/R3: %, each text interval's motion against its prompt and 31 other held-out captions. FID: evaluator embeddings \
-         vs. {} held-out real clips. BC (0–1, σ 0.3 s) and L1div (m) over the speech intervals; MTD (cm/frame) at \
+         vs. {} held-out real clips. BC (0–1, σ 0.3 s; beats gated: 2.5 Hz low-passed speed minima between strokes > 0.3 m/s; the ungated column is EMAGE's raw-speed rule, which frame noise inflates) and L1div (m) over the speech intervals; MTD (cm/frame) at \
          interval seams ±0.25 s; foot skate: share of frames; jitter: m/s³. Ground-truth rows: the held-out clips \
          themselves (MTD at a pseudo-seam in their middle).\n",
         g("items"),

@@ -13,8 +13,8 @@ use super::{BenchItem, Manifest};
 use crate::encode::audio::{analyze, load_audio, AudioClip};
 use crate::encode::vad::SileroVad;
 use crate::eval::metrics::{
-    beat_consistency, foot_skating_ratio, frechet_distance, jitter, joints_of, l1_diversity, local_joints_of,
-    max_transition_distance, mean_joint_speed, BcSettings, Joints, FPS,
+    beat_consistency, beat_consistency_emage, foot_skating_ratio, frechet_distance, jitter, joints_of, l1_diversity,
+    local_joints_of, max_transition_distance, mean_joint_speed, BcSettings, EmageBcSettings, Joints, FPS,
 };
 use crate::eval::table::{markdown_table, Row};
 use crate::moco::sampler::{generate, Models};
@@ -118,7 +118,12 @@ fn score(
     let bcs: Vec<f64> = c
         .speech
         .iter()
-        .filter_map(|(j, o)| beat_consistency(j, FPS, o, bc_speed, BcSettings::default()))
+        .filter_map(|(j, o)| beat_consistency(j, FPS, o, BcSettings::default()))
+        .collect();
+    let bcs_emage: Vec<f64> = c
+        .speech
+        .iter()
+        .filter_map(|(j, o)| beat_consistency_emage(j, FPS, o, bc_speed, EmageBcSettings::default()))
         .collect();
     let clips: Vec<Vec<Joints>> = c.speech.iter().map(|(j, _)| j.clone()).collect();
     Ok(Row {
@@ -127,6 +132,7 @@ fn score(
         r3,
         fid,
         bc: mean(&bcs),
+        bc_emage: mean(&bcs_emage),
         l1div: l1_diversity(&clips),
         mtd: mean(&c.mtd),
         foot_skating: mean(&c.skate),
@@ -253,7 +259,7 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
     );
     let ref_slices: Vec<&[f32]> = reference_crops.iter().map(|v| v.as_slice()).collect();
     let reference = eval.embed_motions(&ref_slices)?;
-    // BC's speed floor: mean local joint speeds of the BEAT2 training motion.
+    // The old BC's speed floor: mean local joint speeds of the BEAT2 training motion.
     let bc_speed = match shards.get("beat2-train.safetensors") {
         Some(s) => {
             let motions: Vec<Vec<Joints>> = s
