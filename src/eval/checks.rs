@@ -62,17 +62,9 @@ pub fn eval_trajectory(models: &Path, paths: usize, steps: usize, seed: u64) -> 
     )
 }
 
-/// Pearson correlation.
+/// Pearson correlation (0 for a constant series).
 fn correlation(a: &[f64], b: &[f64]) -> f64 {
-    let n = a.len().min(b.len()) as f64;
-    let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
-    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
-    for (x, y) in a.iter().zip(b) {
-        sab += (x - ma) * (y - mb);
-        saa += (x - ma).powi(2);
-        sbb += (y - mb).powi(2);
-    }
-    sab / (saa.sqrt() * sbb.sqrt()).max(1e-12)
+    crate::eval::metrics::pearson(a, b).unwrap_or(0.0)
 }
 
 /// RMS energy per 50 ms frame of 16 kHz samples.

@@ -273,7 +273,7 @@ pub fn arm_speech_correlation(local: &[Joints], energy_db: &[f32], fps: f32, max
 }
 
 /// Pearson correlation of two equally long series; `None` when either is constant.
-fn pearson(a: &[f64], b: &[f64]) -> Option<f64> {
+pub(crate) fn pearson(a: &[f64], b: &[f64]) -> Option<f64> {
     let n = a.len().min(b.len()) as f64;
     let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
     let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
