@@ -137,7 +137,17 @@ pub fn run(cli: Cli) -> Result<()> {
             println!("{}", summary.report());
             Ok(())
         }
-        Some(Command::Train(args)) => {
+        Some(Command::Train(mut args)) => {
+            if args.distill.is_some() && args.distill_cfg.is_none() {
+                // A student folds in the guidance scenes sample its kind with.
+                let w = crate::moco::scene::CfgWeights::default();
+                args.distill_cfg = args.model.denoiser().map(|k| match k {
+                    crate::model::denoiser::ModelKind::T2m => w.text,
+                    crate::model::denoiser::ModelKind::S2g => w.audio,
+                    crate::model::denoiser::ModelKind::T2v => w.trajectory,
+                    crate::model::denoiser::ModelKind::S2d => w.details,
+                } as f64);
+            }
             if let Some(t) = args.threads {
                 // candle's CPU kernels size their pool from this, read on first use.
                 std::env::set_var("RAYON_NUM_THREADS", t.to_string());

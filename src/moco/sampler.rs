@@ -465,9 +465,12 @@ fn predict_crops(
     let token = cfg.cond_kind == crate::model::denoiser::CondKind::Token;
     let t_max = crops.iter().map(|c| c.b - c.a).max().unwrap_or(1);
     let mut rows: Vec<(usize, bool)> = Vec::new();
+    // A distilled student has the guidance folded in: one conditional row, no CFG.
+    let folded = ck.meta.distilled.as_ref().is_some_and(|d| d.guidance_folded.is_some());
     for (i, c) in crops.iter().enumerate() {
         match c.cond {
             CropCond::None => rows.push((i, false)),
+            _ if folded => rows.push((i, true)),
             _ => {
                 rows.push((i, true));
                 rows.push((i, false));
@@ -512,6 +515,10 @@ fn predict_crops(
         let len = c.b - c.a;
         let p = match c.cond {
             CropCond::None => {
+                row += 1;
+                pred.narrow(0, row - 1, 1)?
+            }
+            _ if folded => {
                 row += 1;
                 pred.narrow(0, row - 1, 1)?
             }
@@ -969,9 +976,10 @@ fn sample(
             }
             // The last level's x̂0 is the result: the solver's final jump to σ = 0.
             Sampler::Dpmpp if i > 0 => {
+                // A distilled T2M is trained for first-order steps: no multistep memory.
                 let (pb, pd) = match &prev {
-                    Some((pb, pd)) => (Some(pb.as_slice()), Some(pd.as_slice())),
-                    None => (None, None),
+                    Some((pb, pd)) if t2m.meta.distilled.is_none() => (Some(pb.as_slice()), Some(pd.as_slice())),
+                    _ => (None, None),
                 };
                 b_t = sched.dpmpp_2m_step(&b_t, &b0, pb, i);
                 d_t = sched.dpmpp_2m_step(&d_t, &d0, pd, i);

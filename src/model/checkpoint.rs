@@ -33,6 +33,29 @@ pub struct CheckpointMeta {
     pub val_loss: Option<f64>,
     /// Data the weights were trained on, and its licence.
     pub data: String,
+    /// Set for a few-step student distilled from a teacher (`moco train --distill`):
+    /// which teacher, for which sampler and steps, with which guidance folded in.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub distilled: Option<DistillCard>,
+}
+
+/// The model card of a distilled checkpoint.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DistillCard {
+    /// The teacher's checkpoint folder, as given.
+    pub teacher: String,
+    pub teacher_trained_steps: usize,
+    /// How it was distilled, in words.
+    pub method: String,
+    /// The sampler it is distilled for (`dpmpp`, run first-order: see `sampler_steps`).
+    pub sampler: String,
+    /// Model evaluations of the student's sampler.
+    pub sampler_steps: usize,
+    /// Teacher evaluations the student replaces (its DPM-Solver++(2M) steps).
+    pub teacher_steps: usize,
+    /// The classifier-free guidance weight folded into the student's conditional
+    /// prediction: one row per crop, no unconditional row; `None` if not folded.
+    pub guidance_folded: Option<f32>,
 }
 
 /// Writes tensors to a temporary file and renames it into place.
@@ -59,6 +82,7 @@ impl CheckpointMeta {
             train_loss: None,
             val_loss: None,
             data: data.into(),
+            distilled: None,
         }
     }
 }

@@ -1,7 +1,9 @@
 //! `moco train`: AdamW with warm-up and cosine decay, gradient clipping, EMA weights,
 //! condition dropout for CFG, validation loss each epoch, loss curves (CSV + PNG) and
-//! resumable checkpoints.
+//! resumable checkpoints; with `--distill TEACHER`, a few-step student of a trained
+//! denoiser (distill.rs), resumed and logged the same way.
 
+mod distill;
 mod log;
 mod loss;
 mod schedule;
@@ -107,6 +109,21 @@ pub struct TrainArgs {
     /// unconditional prior that speech guidance works from. Validation stays on speech.
     #[arg(long, default_value_t = 0.25)]
     pub silent_share: f64,
+    /// Distil a few-step student from the trained denoiser in this folder (of the
+    /// `--model` kind): initialised from it, same architecture, trained so that one
+    /// step of `--sampler dpmpp --steps N` (N = `--distill-steps`) does what
+    /// `--distill-substeps` of the teacher's do. `--out` resumes as ever.
+    #[arg(long)]
+    pub distill: Option<PathBuf>,
+    /// Sampler steps the student is distilled for.
+    #[arg(long, default_value_t = 5)]
+    pub distill_steps: usize,
+    /// Teacher DPM-Solver++ steps per student step (5 × 4: the 20-step teacher).
+    #[arg(long, default_value_t = 4)]
+    pub distill_substeps: usize,
+    /// Guidance weight folded into the student (default: the scene's for the kind).
+    #[arg(long)]
+    pub distill_cfg: Option<f64>,
 }
 
 /// What the run did.
@@ -164,10 +181,31 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
     let sources = args.sources.clone().unwrap_or_else(|| default_sources(model_kind));
     std::fs::create_dir_all(&args.out).map_err(|e| ModelError::file(&args.out, e.to_string()))?;
     let (input_dim, cond_dim) = dims_of(model_kind);
-    let stats = set::motion_stats(model_kind, &data)?;
-    let cond_stats = FeatureStats {
-        mean: vec![0.0; cond_dim],
-        std: vec![1.0; cond_dim],
+    let mut distiller = match &args.distill {
+        Some(dir) => {
+            let w = args.distill_cfg.ok_or_else(|| {
+                ModelError::Invalid("--distill needs the guidance weight to fold in (--distill-cfg)".into())
+            })?;
+            Some(distill::Distiller::load(
+                dir,
+                model_kind,
+                args.distill_steps,
+                args.distill_substeps,
+                w,
+            )?)
+        }
+        None => None,
+    };
+    // A student keeps its teacher's normalisation: the sampler composes them all.
+    let (stats, cond_stats) = match &distiller {
+        Some(d) => (d.teacher.stats.clone(), d.teacher.cond_stats.clone()),
+        None => (
+            set::motion_stats(model_kind, &data)?,
+            FeatureStats {
+                mean: vec![0.0; cond_dim],
+                std: vec![1.0; cond_dim],
+            },
+        ),
     };
     let (text, vad) = set::condition_encoders(model_kind)?;
     let train_set = TrainSet::load(
@@ -193,7 +231,22 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
     let resumed: Option<CheckpointMeta> = std::fs::read_to_string(args.out.join("config.json"))
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok());
-    let config = model_config(args, resumed.as_ref(), model_kind, input_dim, cond_dim);
+    if let Some(meta) = &resumed {
+        if meta.distilled.is_some() != distiller.is_some() {
+            return Err(ModelError::file(
+                &args.out.join("config.json"),
+                if distiller.is_some() {
+                    "a normal training run: resume it without --distill, or distil into a new --out"
+                } else {
+                    "a distilled student: resume it with --distill and its teacher (model card `distilled.teacher`)"
+                },
+            ));
+        }
+    }
+    let config = match (&distiller, &resumed) {
+        (Some(d), None) => d.teacher.meta.model.clone(),
+        _ => model_config(args, resumed.as_ref(), model_kind, input_dim, cond_dim),
+    };
     let varmap = VarMap::new();
     let model = Denoiser::new(config.clone(), VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
     let named = named_vars(&varmap)?;
@@ -209,7 +262,19 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         .collect();
     let state_path = args.out.join("train_state.safetensors");
     let mut state = vars::resume(args, resumed.as_ref(), &named, &mut ema, &mut opt, &state_path, &dev)?;
-    let sched = Schedule::cosine(config.diffusion_steps);
+    if let (Some(d), None) = (&distiller, &resumed) {
+        // A new student starts as its teacher.
+        let path = d.teacher.dir.join("model.safetensors");
+        let t = candle_core::safetensors::load(&path, &dev).map_err(|e| ModelError::file(&path, e.to_string()))?;
+        set_vars(&named, &t, &path, "", &|_| false)?;
+        for (name, var) in &named {
+            ema.insert(name.clone(), var.as_tensor().copy()?);
+        }
+    }
+    let sched = match &distiller {
+        Some(d) => d.student_grid().clone(),
+        None => Schedule::cosine(config.diffusion_steps),
+    };
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed.wrapping_add(state.step as u64 * 7919));
     let val_every = args.val_every.unwrap_or((train_set.len() / args.batch).max(1));
     let csv_path = args.out.join("loss.csv");
@@ -221,6 +286,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         &[("", &stats), ("cond_", &cond_stats)],
         &args.out.join("stats.safetensors"),
     )?;
+    let card = distiller.as_ref().map(|d| d.card.clone());
     let write_checkpoint = |state: &TrainState, opt: &AdamW, ema: &HashMap<String, Tensor>| -> Result<(), ModelError> {
         let mut all: HashMap<String, Tensor> = HashMap::new();
         for (name, var) in &named {
@@ -233,7 +299,8 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
             all.insert(k, v);
         }
         super::checkpoint::save_tensors(&all, &state_path)?;
-        let meta = checkpoint_meta(&config, model_kind, state, &sources);
+        let mut meta = checkpoint_meta(&config, model_kind, state, &sources);
+        meta.distilled = card.clone();
         super::checkpoint::save_checkpoint(&args.out, &meta, ema, &stats, &cond_stats)?;
         let sj = serde_json::to_string(state).map_err(|e| ModelError::Invalid(e.to_string()))?;
         let state_json = args.out.join("train_state.json");
@@ -248,13 +315,19 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         cond_dim,
         token: config.cond_kind == super::denoiser::CondKind::Token,
     };
+    if let (Some(d), Some(v)) = (distiller.as_mut(), &val_set) {
+        d.prepare_validation(v, &shape, &dev)?;
+    }
     let deadline = args.max_minutes.map(|m| m * 60.0);
     while state.step < args.steps {
         if deadline.is_some_and(|d| started.elapsed().as_secs_f64() > d) {
             break;
         }
         let (batch, ts) = draw_batch(&train_set, args, &config, &shape, &sched, &mut rng, &dev)?;
-        let (plain, velocity) = diffusion_loss(&model, &sched, &batch, &ts, &mut rng, true, args.velocity_loss)?;
+        let (plain, velocity) = match &distiller {
+            Some(d) => d.loss(&model, &batch, &ts, &mut rng, args.velocity_loss)?,
+            None => diffusion_loss(&model, &sched, &batch, &ts, &mut rng, true, args.velocity_loss)?,
+        };
         let loss = match &velocity {
             Some(v) => (&plain + (v * args.velocity_loss)?)?,
             None => plain.clone(),
@@ -274,9 +347,10 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         bar.set_position(state.step as u64);
         bar.set_message(format!("loss {:.4}", running.mean_loss()));
         let val = match &val_set {
-            Some(v) if state.step % val_every == 0 => {
-                Some(validation_step(&model, &sched, v, &shape, &dev, &mut state)?)
-            }
+            Some(v) if state.step % val_every == 0 => Some(match &distiller {
+                Some(d) => record_validation(d.validate(&model)?, &mut state),
+                None => validation_step(&model, &sched, v, &shape, &dev, &mut state)?,
+            }),
             _ => None,
         };
         if state.step % 10 == 0 || val.is_some() {
@@ -346,6 +420,7 @@ fn checkpoint_meta(config: &Config, kind: ModelKind, state: &TrainState, sources
         trained_minutes: state.minutes,
         train_loss: state.last_train,
         val_loss: state.last_val,
+        distilled: None,
         data: format!("moco dataset build shards from {sources:?} (Bandai Namco CC BY-NC 4.0, BEAT2 non-commercial, CMU free): non-commercial"),
     }
 }
@@ -406,7 +481,12 @@ fn validation_step(
 ) -> Result<(f64, f64), ModelError> {
     let val_loss = validate(model, sched, set, shape, 1.0, dev)?;
     let val_null = validate(model, sched, set, shape, 0.0, dev)?;
+    Ok(record_validation((val_loss, val_null), state))
+}
+
+/// Records validation losses (with, without the condition) in `state`.
+fn record_validation((val_loss, val_null): (f64, f64), state: &mut TrainState) -> (f64, f64) {
     state.last_val = Some(val_loss);
     state.best_val = Some(state.best_val.map_or(val_loss, |b| b.min(val_loss)));
-    Ok((val_loss, val_null))
+    (val_loss, val_null)
 }
