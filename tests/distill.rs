@@ -11,7 +11,7 @@ use std::process::Command;
 use std::sync::atomic::AtomicBool;
 
 use moco::moco::sampler::{generate, Models};
-use moco::moco::scene::{ConditionKind, Sampler, Scene, SceneCondition};
+use moco::moco::scene::{Sampler, Scene, SceneCondition};
 use moco::model::checkpoint::Checkpoint;
 use moco::motion::dataset::ClipInfo;
 use moco::motion::features::{FEATURE_FPS, FEATURE_LAYOUT_VERSION};
@@ -157,22 +157,14 @@ fn distillation_lowers_its_loss_resumes_from_its_step_and_samples_in_place_of_th
     );
     let fast = dir.path().join("fast");
     std::fs::create_dir_all(&fast).unwrap();
+    std::fs::create_dir_all(fast.join("t2m")).unwrap();
     for f in ["config.json", "model.safetensors", "stats.safetensors"] {
-        std::fs::create_dir_all(fast.join("t2m")).unwrap();
         std::fs::copy(out.join(f), fast.join("t2m").join(f)).unwrap();
     }
     let mut scene = Scene::new(4.0);
     scene.sampler = Sampler::Dpmpp;
     scene.steps = 5;
-    scene.conditions = vec![SceneCondition {
-        kind: ConditionKind::Text {
-            prompt: "a person walks forward".into(),
-        },
-        start_secs: 0.0,
-        end_secs: 4.0,
-        parts: vec![],
-        cfg: None,
-    }];
+    scene.conditions = vec![SceneCondition::text("a person walks forward", 0.0, 4.0)];
     let never = AtomicBool::new(false);
     let (m_fast, m_teacher) = (Models::load(&fast), Models::load(&models));
     let mut calls = 0;
