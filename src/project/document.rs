@@ -400,6 +400,14 @@ impl Project {
                 if c.end_secs < c.start_secs || (!point && c.end_secs == c.start_secs) {
                     return Err(format!("{} must be after start_secs {}", at("end_secs"), c.start_secs));
                 }
+                // What the edits allow (and generating requires): one frame at least.
+                if !point && c.end_secs - c.start_secs < MIN_CLIP_SECS - 1e-4 {
+                    return Err(format!(
+                        "{} is {} s after start_secs; a clip lasts at least {MIN_CLIP_SECS} s (one frame)",
+                        at("end_secs"),
+                        number(c.end_secs - c.start_secs)
+                    ));
+                }
                 if let Some(w) = c.cfg {
                     check_range(&at("cfg"), w, 0.0, MAX_CFG, "")?;
                 }
@@ -418,6 +426,13 @@ impl Project {
                         check_range(&at("gain"), *gain, 0.0, MAX_GAIN, "")?;
                     }
                     ClipContent::Trajectory { points } => {
+                        if points.len() < 2 {
+                            return Err(format!(
+                                "{} has {} point(s); a path needs at least two",
+                                at("points"),
+                                points.len()
+                            ));
+                        }
                         if points.len() > MAX_PATH_POINTS {
                             return Err(format!(
                                 "{} has {} points; allowed: at most {MAX_PATH_POINTS}",
@@ -440,12 +455,13 @@ impl Project {
                         }
                     }
                     ClipContent::Pose { rotations, root } => {
-                        if rotations.len() > crate::body::JOINT_COUNT {
+                        // A key holds the body joints (the editor's keys and scenes' do).
+                        if rotations.len() != crate::body::BODY_JOINT_COUNT {
                             return Err(format!(
-                                "{} has {} joints; allowed: at most {}",
+                                "{} has {} joints; a pose key has one per body joint ({})",
                                 at("rotations"),
                                 rotations.len(),
-                                crate::body::JOINT_COUNT
+                                crate::body::BODY_JOINT_COUNT
                             ));
                         }
                         for (i, q) in rotations.iter().enumerate() {
@@ -453,15 +469,27 @@ impl Project {
                                 // Unit quaternions; a little slack for rounding in hand edits.
                                 check_range(&at(&format!("rotations[{i}]")), *v, -1.01, 1.01, "")?;
                             }
+                            // The same slack as the scene check, which generating applies.
+                            let n2: f32 = q.iter().map(|x| x * x).sum();
+                            if (n2 - 1.0).abs() >= 0.05 {
+                                return Err(format!(
+                                    "{} is not a unit quaternion (x, y, z, w; its length is {:.3})",
+                                    at(&format!("rotations[{i}]")),
+                                    n2.sqrt()
+                                ));
+                            }
                         }
-                        for v in root.iter().flatten() {
-                            check_range(&at("root"), *v, -MAX_COORD_M, MAX_COORD_M, "m")?;
+                        if let Some(r) = root {
+                            check_range(&at("root[0]"), r[0], -MAX_COORD_M, MAX_COORD_M, "m")?;
+                            check_range(&at("root[1]"), r[1], -MAX_COORD_M, MAX_COORD_M, "m")?;
+                            // Height, as the scene check: a pelvis at most 10 m up or down.
+                            check_range(&at("root[2]"), r[2], -10.0, 10.0, "m")?;
                         }
                     }
                     ClipContent::Effector { position, .. } => {
-                        for v in position {
-                            check_range(&at("position"), *v, -MAX_COORD_M, MAX_COORD_M, "m")?;
-                        }
+                        check_range(&at("position[0]"), position[0], -MAX_COORD_M, MAX_COORD_M, "m")?;
+                        check_range(&at("position[1]"), position[1], -MAX_COORD_M, MAX_COORD_M, "m")?;
+                        check_range(&at("position[2]"), position[2], -10.0, 10.0, "m")?;
                     }
                 }
             }

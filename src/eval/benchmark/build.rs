@@ -260,7 +260,10 @@ pub fn build_benchmark(args: &BuildBenchmarkArgs) -> Result<Manifest> {
             });
         }
         let scene_file = PathBuf::from(format!("item_{i:02}.scene.json"));
-        std::fs::write(args.out.join(&scene_file), serde_json::to_string_pretty(&scene)?)?;
+        crate::fsio::write_atomic(
+            &args.out.join(&scene_file),
+            serde_json::to_string_pretty(&scene)?.as_bytes(),
+        )?;
         // Check it loads (audio paths resolve against the folder).
         Scene::load(&args.out.join(&scene_file)).map_err(|e| anyhow::anyhow!("{e}"))?;
         items.push(BenchItem {
@@ -279,9 +282,9 @@ pub fn build_benchmark(args: &BuildBenchmarkArgs) -> Result<Manifest> {
         gt_speech_segments: gt_segments,
         items,
     };
-    std::fs::write(
-        args.out.join("benchmark.json"),
-        serde_json::to_string_pretty(&manifest)?,
+    crate::fsio::write_atomic(
+        &args.out.join("benchmark.json"),
+        serde_json::to_string_pretty(&manifest)?.as_bytes(),
     )?;
     Ok(manifest)
 }
