@@ -2,7 +2,7 @@
 
 mod args;
 
-pub use args::{BenchCommand, Cli, Command, DatasetCommand, EncodeCommand, EvalCommand};
+pub use args::{AssetsCommand, BenchCommand, Cli, Command, DatasetCommand, EncodeCommand, EvalCommand};
 
 use std::path::{Path, PathBuf};
 
@@ -114,10 +114,51 @@ pub fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
+        Some(Command::Assets {
+            command: AssetsCommand::Face { out, preview },
+        }) => {
+            let assets = crate::resources::assets_dir();
+            let (face, marks) = crate::body::character::Character::generate_default_face(&assets)?;
+            let out = out.unwrap_or_else(|| crate::body::face::default_face_path(&assets));
+            check_out("--out", &out)?;
+            crate::fsio::write_atomic(&out, &face.to_bytes())?;
+            println!(
+                "mouth centre {:.3?} m, half width {:.1} mm; eyes {:.3?} (radius {:.1} mm), lid openings {:.1} / {:.1} mm",
+                marks.mouth_centre.to_array(),
+                marks.mouth_half_width_m * 1000.0,
+                [marks.eyes[0].0.to_array(), marks.eyes[1].0.to_array()],
+                marks.eyes[0].1 * 1000.0,
+                marks.eye_opening_m[0] * 1000.0,
+                marks.eye_opening_m[1] * 1000.0
+            );
+            for s in &face.shapes {
+                let max = s.deltas.iter().map(|(_, d)| d.length()).fold(0.0f32, f32::max);
+                println!(
+                    "{:16} {:5} vertices, largest offset {:.1} mm",
+                    s.name,
+                    s.deltas.len(),
+                    max * 1000.0
+                );
+            }
+            println!(
+                "{} shapes on {} vertices → {}",
+                face.shapes.len(),
+                face.vertex_count,
+                out.display()
+            );
+            if let Some(dir) = preview {
+                let mut c = crate::body::character::Character::default_human(&assets)?;
+                c.face = Some(face);
+                let files = crate::render::morph::render_face_previews(&c, &dir).map_err(|e| anyhow::anyhow!(e))?;
+                println!("previews: {}", files.len());
+            }
+            Ok(())
+        }
         Some(Command::Edit {
             file,
             generate,
             shot,
+            face_cam,
             regenerate,
             shot_after,
             close_up,
@@ -128,6 +169,7 @@ pub fn run(cli: Cli) -> Result<()> {
             });
             let mut shots = crate::app::Shots::new(shot, regenerate, shot_after);
             shots.close_up_m = close_up.filter(|d| d.is_finite() && *d > 0.1 && *d < 1e3);
+            crate::app::FACE_CAM_AT_START.store(face_cam, std::sync::atomic::Ordering::Relaxed);
             crate::app::run_editor(file, generate, shots, None)
         }
         Some(Command::Dataset {
@@ -137,7 +179,17 @@ pub fn run(cli: Cli) -> Result<()> {
             println!("{}", summary.report());
             Ok(())
         }
-        Some(Command::Train(args)) => {
+        Some(Command::Train(mut args)) => {
+            if args.distill.is_some() && args.distill_cfg.is_none() {
+                // A student folds in the guidance scenes sample its kind with.
+                let w = crate::moco::scene::CfgWeights::default();
+                args.distill_cfg = args.model.denoiser().map(|k| match k {
+                    crate::model::denoiser::ModelKind::T2m => w.text,
+                    crate::model::denoiser::ModelKind::S2g => w.audio,
+                    crate::model::denoiser::ModelKind::T2v => w.trajectory,
+                    crate::model::denoiser::ModelKind::S2d => w.details,
+                } as f64);
+            }
             if let Some(t) = args.threads {
                 // candle's CPU kernels size their pool from this, read on first use.
                 std::env::set_var("RAYON_NUM_THREADS", t.to_string());
@@ -226,6 +278,7 @@ pub fn run(cli: Cli) -> Result<()> {
             no_foot_cleanup,
             models,
             stick,
+            face_curves,
             from,
             region,
             parts,
@@ -287,7 +340,21 @@ pub fn run(cli: Cli) -> Result<()> {
             };
             bar.finish_and_clear();
             let settings = crate::project::ExportSettings::default();
-            crate::export::take::export_take(&out, &g.motion, &settings, Default::default(), ANIMATION_NAME)?;
+            let face = crate::moco::face::scene_face_curves(&sc, &g.motion, m.vad.as_ref(), settings.fps)?;
+            if let Some(path) = &face_curves {
+                let bytes = match path.extension().and_then(|e| e.to_str()) {
+                    Some("csv") => face.to_csv().into_bytes(),
+                    Some("json") => serde_json::to_vec_pretty(&face.to_json())?,
+                    _ => bail!("--face-curves {}: write .csv or .json", path.display()),
+                };
+                check_out("--face-curves", path)?;
+                crate::fsio::write_atomic(path, &bytes)?;
+            }
+            let loaded = crate::export::take::Loaded {
+                face_curves: Some(&face),
+                ..Default::default()
+            };
+            crate::export::take::export_take(&out, &g.motion, &settings, loaded, ANIMATION_NAME)?;
             if let Some(png) = stick {
                 crate::render::stick::render_stick_png(&g.motion, &skeleton, 8, &png)
                     .with_context(|| format!("writing {}", png.display()))?;

@@ -63,15 +63,181 @@ pub fn load_audio(path: &Path) -> Result<AudioClip, EncodeError> {
             ),
         ));
     }
-    drop(f);
-    let is_wav = path
+    let ext = path
         .extension()
         .and_then(|e| e.to_str())
-        .is_some_and(|e| e.eq_ignore_ascii_case("wav"));
-    let (interleaved, rate, channels) = if is_wav { read_wav(path)? } else { read_symphonia(path)? };
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    // The file checked above is the one decoded.
+    let (interleaved, rate, channels) = if ext == "wav" {
+        read_wav(std::io::BufReader::new(f), path)?
+    } else {
+        let gapless = if ext == "mp3" { lame_gapless(path) } else { None };
+        read_symphonia_guarded(Box::new(f), &ext, gapless, path)?
+    };
+    mono_16k(&interleaved, rate, channels, path)
+}
+
+/// [`load_audio`] of a file's bytes in memory, `ext` (`wav`, `mp3`, `flac`, `ogg`)
+/// standing for its extension and `path` naming it (the fuzz harness).
+pub fn decode_audio_bytes(bytes: Vec<u8>, ext: &str, path: &Path) -> Result<AudioClip, EncodeError> {
+    let ext = ext.to_ascii_lowercase();
+    let (interleaved, rate, channels) = if ext == "wav" {
+        read_wav(std::io::Cursor::new(bytes), path)?
+    } else {
+        let gapless = if ext == "mp3" { lame_gapless_of(&bytes) } else { None };
+        read_symphonia_guarded(Box::new(std::io::Cursor::new(bytes)), &ext, gapless, path)?
+    };
+    mono_16k(&interleaved, rate, channels, path)
+}
+
+/// Largest sample magnitude accepted (full scale is 1).
+const MAX_SAMPLE: f32 = 1000.0;
+
+/// `Err` unless `rate` is within the documented sample rates.
+fn check_rate(rate: u32, path: &Path) -> Result<(), EncodeError> {
+    use crate::limits::{MAX_AUDIO_RATE_HZ, MIN_AUDIO_RATE_HZ};
+    if rate == 0 {
+        return Err(err(path, "sample rate or channel count is zero: the header is corrupt"));
+    }
+    if !(MIN_AUDIO_RATE_HZ..=MAX_AUDIO_RATE_HZ).contains(&rate) {
+        return Err(err(
+            path,
+            format!(
+                "sample rate {rate} Hz; allowed: {MIN_AUDIO_RATE_HZ} to {MAX_AUDIO_RATE_HZ} Hz: the header is corrupt"
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// [`read_symphonia`] with a decoder panic (symphonia 0.5 panics on some damaged
+/// headers, e.g. a time base of 0) turned into an error naming the file.
+fn read_symphonia_guarded(
+    mut source: Box<dyn symphonia::core::io::MediaSource>,
+    ext: &str,
+    gapless: Option<(usize, usize)>,
+    path: &Path,
+) -> Result<(Vec<f32>, u32, u16), EncodeError> {
+    use std::io::{Read, Seek, SeekFrom};
+    let io = |e: std::io::Error| err(path, format!("cannot read: {e}"));
+    let file_len = source.seek(SeekFrom::End(0)).map_err(io)?;
+    source.seek(SeekFrom::Start(0)).map_err(io)?;
+    let mut head = Vec::new();
+    (&mut source).take(HEAD_BYTES).read_to_end(&mut head).map_err(io)?;
+    source.seek(SeekFrom::Start(0)).map_err(io)?;
+    check_declared_lengths(&head, file_len).map_err(|m| err(path, m))?;
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        read_symphonia(source, ext, gapless, path)
+    }))
+    .unwrap_or_else(|_| {
+        Err(err(
+            path,
+            "the audio decoder failed on damaged data: the file is corrupt",
+        ))
+    })
+}
+
+/// How much of a file [`check_declared_lengths`] looks at: symphonia's probe searches the
+/// first MiB for a format's marker; its metadata blocks follow.
+const HEAD_BYTES: u64 = 2 << 20;
+
+/// The places in `bytes` (within the probe's first MiB) where `marker` occurs.
+fn markers<'a>(bytes: &'a [u8], marker: &'a [u8]) -> impl Iterator<Item = usize> + 'a {
+    let window = &bytes[..bytes.len().min(1 << 20)];
+    window
+        .windows(marker.len())
+        .enumerate()
+        .filter(move |(_, w)| *w == marker)
+        .map(|(i, _)| i)
+}
+
+fn u32_at(b: &[u8], i: usize, big_endian: bool) -> Option<u64> {
+    let x: [u8; 4] = b.get(i..i.checked_add(4)?)?.try_into().ok()?;
+    Some(if big_endian {
+        u32::from_be_bytes(x)
+    } else {
+        u32::from_le_bytes(x)
+    } as u64)
+}
+
+/// symphonia 0.5 allocates what a FLAC picture block or a Vorbis comment declares before
+/// reading it: 4 GiB from a file of a few bytes (found by fuzzing). Those lengths are
+/// checked first against their block (FLAC) or the rest of the file (Vorbis), in the
+/// first [`HEAD_BYTES`] of the file, where the probe finds them.
+fn check_declared_lengths(head: &[u8], file_len: u64) -> Result<(), String> {
+    let damaged = |what: &str, n: u64, room: u64| {
+        Err(format!(
+            "{what} declares {n} bytes where {room} remain: the file is damaged"
+        ))
+    };
+    // A Vorbis comment: vendor string, count, then length-prefixed comments (LE).
+    let comment = |at: usize, room: u64| -> Result<(), String> {
+        let Some(vendor) = u32_at(head, at, false) else {
+            return Ok(());
+        };
+        if vendor > room.saturating_sub(8) {
+            return damaged("a Vorbis comment's vendor string", vendor, room);
+        }
+        let mut pos = at as u64 + 8 + vendor;
+        let end = at as u64 + room;
+        let Some(count) = usize::try_from(pos - 4).ok().and_then(|i| u32_at(head, i, false)) else {
+            return Ok(());
+        };
+        for _ in 0..count {
+            let Some(n) = usize::try_from(pos).ok().and_then(|i| u32_at(head, i, false)) else {
+                break;
+            };
+            if n > end.saturating_sub(pos + 4) {
+                return damaged("a Vorbis comment", n, end.saturating_sub(pos + 4));
+            }
+            pos += 4 + n;
+        }
+        Ok(())
+    };
+    for start in markers(head, b"fLaC") {
+        let mut p = start + 4;
+        // Metadata blocks: a type byte (high bit: the last one) and a 24-bit length.
+        for _ in 0..4096 {
+            let Some(h) = head.get(p..p + 4) else { break };
+            let len = u32::from_be_bytes([0, h[1], h[2], h[3]]) as u64;
+            let body = p + 4;
+            match h[0] & 0x7f {
+                // Picture: type, MIME length and text, description length and text, four
+                // sizes, data length and data (big-endian).
+                6 => {
+                    let mut used = 8;
+                    for field in ["MIME type", "description", "picture"] {
+                        let at = body + used as usize - 4;
+                        let Some(n) = u32_at(head, at, true) else { break };
+                        if n > len.saturating_sub(used) {
+                            return damaged(&format!("a FLAC picture's {field}"), n, len.saturating_sub(used));
+                        }
+                        used += n + if field == "description" { 20 } else { 4 };
+                    }
+                }
+                4 => comment(body, len)?,
+                _ => {}
+            }
+            if h[0] & 0x80 != 0 {
+                break;
+            }
+            p = body + len as usize;
+        }
+    }
+    for start in markers(head, b"\x03vorbis") {
+        let at = start + 7;
+        comment(at, file_len.saturating_sub(at as u64))?;
+    }
+    Ok(())
+}
+
+/// Mixes decoded interleaved samples down to mono and resamples them to 16 kHz.
+fn mono_16k(interleaved: &[f32], rate: u32, channels: u16, path: &Path) -> Result<AudioClip, EncodeError> {
     if rate == 0 || channels == 0 {
         return Err(err(path, "sample rate or channel count is zero: the header is corrupt"));
     }
+    check_rate(rate, path)?;
     let ch = channels as usize;
     let mono: Vec<f32> = interleaved
         .chunks_exact(ch)
@@ -80,7 +246,28 @@ pub fn load_audio(path: &Path) -> Result<AudioClip, EncodeError> {
     if mono.is_empty() {
         return Err(err(path, "no audio samples (empty recording)"));
     }
+    // A float WAV can hold NaN or huge values; they would turn the audio features and
+    // then the whole motion into NaN. Full scale is ±1; 1000 is 60 dB over it.
+    if let Some(i) = mono.iter().position(|s| !(s.is_finite() && s.abs() <= MAX_SAMPLE)) {
+        return Err(err(
+            path,
+            format!(
+                "sample {i} (at {:.3} s) is {}; allowed: -{MAX_SAMPLE} to {MAX_SAMPLE} (full scale is ±1): the file is damaged",
+                i as f64 / rate as f64,
+                crate::limits::number(mono[i])
+            ),
+        ));
+    }
     let samples = resample(&mono, rate, SAMPLE_RATE).map_err(|m| err(path, m))?;
+    if samples.is_empty() {
+        return Err(err(
+            path,
+            format!(
+                "{} samples at {rate} Hz are shorter than one sample at 16 kHz",
+                mono.len()
+            ),
+        ));
+    }
     Ok(AudioClip {
         path: path.to_path_buf(),
         samples,
@@ -100,12 +287,13 @@ fn too_long(path: &Path, secs: f64) -> EncodeError {
     )
 }
 
-fn read_wav(path: &Path) -> Result<(Vec<f32>, u32, u16), EncodeError> {
-    let mut r = hound::WavReader::open(path).map_err(|e| err(path, format!("not a readable WAV file: {e}")))?;
+fn read_wav(source: impl std::io::Read + std::io::Seek, path: &Path) -> Result<(Vec<f32>, u32, u16), EncodeError> {
+    let mut r = hound::WavReader::new(source).map_err(|e| err(path, format!("not a readable WAV file: {e}")))?;
     let spec = r.spec();
     if spec.sample_rate == 0 || spec.channels == 0 {
         return Err(err(path, "sample rate or channel count is zero: the header is corrupt"));
     }
+    check_rate(spec.sample_rate, path)?;
     let secs = r.duration() as f64 / spec.sample_rate as f64;
     if secs > MAX_DURATION_SECS {
         return Err(too_long(path, secs));
@@ -121,7 +309,13 @@ fn read_wav(path: &Path) -> Result<(Vec<f32>, u32, u16), EncodeError> {
     Ok((samples, spec.sample_rate, spec.channels))
 }
 
-fn read_symphonia(path: &Path) -> Result<(Vec<f32>, u32, u16), EncodeError> {
+/// Decodes through symphonia; `gapless` is the MP3 encoder delay and padding to trim.
+fn read_symphonia(
+    source: Box<dyn symphonia::core::io::MediaSource>,
+    ext: &str,
+    gapless: Option<(usize, usize)>,
+    path: &Path,
+) -> Result<(Vec<f32>, u32, u16), EncodeError> {
     use symphonia::core::audio::SampleBuffer;
     use symphonia::core::codecs::{DecoderOptions, CODEC_TYPE_NULL};
     use symphonia::core::errors::Error as SymError;
@@ -130,10 +324,9 @@ fn read_symphonia(path: &Path) -> Result<(Vec<f32>, u32, u16), EncodeError> {
     use symphonia::core::meta::MetadataOptions;
     use symphonia::core::probe::Hint;
 
-    let file = std::fs::File::open(path).map_err(|e| err(path, e.to_string()))?;
-    let mss = MediaSourceStream::new(Box::new(file), Default::default());
+    let mss = MediaSourceStream::new(source, Default::default());
     let mut hint = Hint::new();
-    if let Some(ext) = path.extension().and_then(|e| e.to_str()) {
+    if !ext.is_empty() {
         hint.with_extension(ext);
     }
     let probed = symphonia::default::get_probe()
@@ -150,6 +343,9 @@ fn read_symphonia(path: &Path) -> Result<(Vec<f32>, u32, u16), EncodeError> {
         .make(&track.codec_params, &DecoderOptions::default())
         .map_err(|e| err(path, format!("unsupported codec: {e}")))?;
     let mut rate = track.codec_params.sample_rate.unwrap_or(0);
+    if rate > 0 {
+        check_rate(rate, path)?;
+    }
     let mut channels = track.codec_params.channels.map(|c| c.count() as u16).unwrap_or(0);
     if let (Some(n), true) = (track.codec_params.n_frames, rate > 0) {
         if n as f64 / rate as f64 > MAX_DURATION_SECS {
@@ -174,6 +370,7 @@ fn read_symphonia(path: &Path) -> Result<(Vec<f32>, u32, u16), EncodeError> {
             Err(e) => return Err(err(path, format!("cannot decode: {e}"))),
         };
         let spec = *decoded.spec();
+        check_rate(spec.rate, path)?;
         rate = spec.rate;
         channels = spec.channels.count() as u16;
         let mut buf = SampleBuffer::<f32>::new(decoded.capacity() as u64, spec);
@@ -184,7 +381,7 @@ fn read_symphonia(path: &Path) -> Result<(Vec<f32>, u32, u16), EncodeError> {
         }
     }
     // MP3 encoders delay the signal and pad its end; the LAME tag records by how much.
-    if let (Some((delay, padding)), true) = (lame_gapless(path), channels > 0) {
+    if let (Some((delay, padding)), true) = (gapless, channels > 0) {
         let ch = channels as usize;
         let start = ((delay + MP3_DECODER_DELAY) * ch).min(out.len());
         let end = out
@@ -201,16 +398,14 @@ const MP3_DECODER_DELAY: usize = 529;
 
 /// Encoder delay and end padding (samples) from an MP3's LAME tag, if it has one.
 fn lame_gapless(path: &Path) -> Option<(usize, usize)> {
-    if !path
-        .extension()
-        .and_then(|e| e.to_str())
-        .is_some_and(|e| e.eq_ignore_ascii_case("mp3"))
-    {
-        return None;
-    }
     let mut head = vec![0u8; 4096];
     let n = std::io::Read::read(&mut std::fs::File::open(path).ok()?, &mut head).ok()?;
-    let head = &head[..n];
+    lame_gapless_of(&head[..n])
+}
+
+/// [`lame_gapless`] of a file's first bytes.
+fn lame_gapless_of(head: &[u8]) -> Option<(usize, usize)> {
+    let head = &head[..head.len().min(4096)];
     // Skip an ID3v2 tag: 10-byte header with a 28-bit synchsafe size.
     let skip = if head.len() > 10 && &head[..3] == b"ID3" {
         10 + head[6..10].iter().fold(0usize, |a, b| (a << 7) | (*b as usize & 0x7f))

@@ -236,9 +236,12 @@ pub(super) fn predict_crops(
     let token = cfg.cond_kind == crate::model::denoiser::CondKind::Token;
     let t_max = crops.iter().map(|c| c.b - c.a).max().unwrap_or(1);
     let mut rows: Vec<(usize, bool)> = Vec::new();
+    // A distilled student has the guidance folded in: one conditional row, no CFG.
+    let folded = ck.meta.distilled.as_ref().is_some_and(|d| d.guidance_folded.is_some());
     for (i, c) in crops.iter().enumerate() {
         match c.cond {
             CropCond::None => rows.push((i, false)),
+            _ if folded => rows.push((i, true)),
             _ => {
                 rows.push((i, true));
                 rows.push((i, false));
@@ -283,6 +286,10 @@ pub(super) fn predict_crops(
         let len = c.b - c.a;
         let p = match c.cond {
             CropCond::None => {
+                row += 1;
+                pred.narrow(0, row - 1, 1)?
+            }
+            _ if folded => {
                 row += 1;
                 pred.narrow(0, row - 1, 1)?
             }

@@ -4,6 +4,7 @@
 mod baselines;
 pub mod control;
 mod crops;
+pub mod face;
 pub mod inpaint;
 pub mod keys;
 pub mod models;

@@ -286,9 +286,10 @@ fn sample(
             }
             // The last level's x̂0 is the result: the solver's final jump to σ = 0.
             Sampler::Dpmpp if i > 0 => {
+                // A distilled T2M is trained for first-order steps: no multistep memory.
                 let (pb, pd) = match &prev {
-                    Some((pb, pd)) => (Some(pb.as_slice()), Some(pd.as_slice())),
-                    None => (None, None),
+                    Some((pb, pd)) if t2m.meta.distilled.is_none() => (Some(pb.as_slice()), Some(pd.as_slice())),
+                    _ => (None, None),
                 };
                 b_t = sched.dpmpp_2m_step(&b_t, &b0, pb, i);
                 d_t = sched.dpmpp_2m_step(&d_t, &d0, pd, i);

@@ -35,6 +35,8 @@ pub(super) struct GpuCharacter {
     pub(super) ghost_index_count: u32,
     /// Expression coefficients last uploaded into `positions`.
     pub(super) uploaded_expressions: Vec<f32>,
+    /// Face weights last uploaded into `positions`.
+    pub(super) uploaded_face: Vec<f32>,
 }
 
 pub(super) fn upload_character(device: &wgpu::Device, c: &Character) -> GpuCharacter {
@@ -92,6 +94,7 @@ pub(super) fn upload_character(device: &wgpu::Device, c: &Character) -> GpuChara
         ghost_indices,
         ghost_index_count: coarse.len() as u32,
         uploaded_expressions: Vec::new(),
+        uploaded_face: Vec::new(),
     }
 }
 

@@ -1,7 +1,6 @@
-//! The run's records: `loss.csv` (and its header upgrade), `train_state.json`'s progress
+//! The run's records: `loss.csv`, `train_state.json`'s progress
 //! and the `loss.png` curves.
 
-use std::io::Write;
 use std::path::Path;
 
 use super::TrainArgs;
@@ -9,19 +8,6 @@ use crate::model::ModelError;
 
 pub(super) const CSV_HEADER: &str =
     "step,minutes,lr,train_loss,val_loss,grad_norm,val_loss_null_condition,train_velocity_loss";
-
-/// Names the columns a resumed run appends that an older `loss.csv` lacks.
-pub(super) fn upgrade_csv_header(csv_path: &Path) -> Result<(), ModelError> {
-    let text = std::fs::read_to_string(csv_path).map_err(|e| ModelError::file(csv_path, e.to_string()))?;
-    let Some((first, rest)) = text.split_once('\n') else {
-        return Ok(());
-    };
-    if first.trim() == CSV_HEADER || !first.starts_with("step,") {
-        return Ok(());
-    }
-    crate::fsio::write_atomic(csv_path, format!("{CSV_HEADER}\n{rest}").as_bytes())
-        .map_err(|e| ModelError::file(csv_path, e.message))
-}
 
 /// Progress of a run, kept in `train_state.json`.
 #[derive(serde::Serialize, serde::Deserialize, Default, Clone)]
@@ -66,21 +52,11 @@ pub(super) fn write_plot(csv: &Path, png: &Path) {
     }
 }
 
-/// Opens `loss.csv` for appending: a new run writes the header, a resumed one brings an
-/// older header up to date.
-pub(super) fn open_csv(csv_path: &Path, step: usize) -> Result<std::fs::File, ModelError> {
-    let mut csv = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(csv_path)
-        .map_err(|e| ModelError::file(csv_path, e.to_string()))?;
-    if step > 0 {
-        upgrade_csv_header(csv_path)?;
-    }
-    if step == 0 {
-        writeln!(csv, "{CSV_HEADER}").map_err(|e| ModelError::file(csv_path, e.to_string()))?;
-    }
-    Ok(csv)
+/// Opens `loss.csv`: a new run writes the header; a resumed one keeps the rows up to
+/// its checkpoint (under today's header) and appends whole lines after them.
+pub(super) fn open_csv(csv_path: &Path, step: usize) -> Result<crate::fsio::AppendLog, ModelError> {
+    let resume_step = (step > 0).then_some(step as u64);
+    crate::fsio::AppendLog::open(csv_path, CSV_HEADER, resume_step).map_err(|e| ModelError::file(csv_path, e.message))
 }
 
 /// The terminal's progress bar (hidden with `--quiet`), at `step`.
@@ -129,7 +105,7 @@ pub(super) struct Row {
 /// Appends a row (the running means, then resets them), records the training loss in
 /// `state`, and with `--quiet` prints the validation rows.
 pub(super) fn write_row(
-    csv: &mut std::fs::File,
+    csv: &mut crate::fsio::AppendLog,
     csv_path: &Path,
     state: &mut TrainState,
     running: &mut Running,
@@ -139,8 +115,7 @@ pub(super) fn write_row(
     let train_loss = running.loss / running.n.max(1) as f64;
     let train_velocity = running.velocity / running.n.max(1) as f64;
     state.last_train = Some(train_loss);
-    writeln!(
-        csv,
+    csv.line(&format!(
         "{},{:.3},{:.6},{:.6},{},{:.4},{},{:.6}",
         state.step,
         state.minutes,
@@ -150,8 +125,8 @@ pub(super) fn write_row(
         row.grad_norm,
         row.val_null.map(|v| format!("{v:.6}")).unwrap_or_default(),
         train_velocity,
-    )
-    .map_err(|e| ModelError::file(csv_path, e.to_string()))?;
+    ))
+    .map_err(|e| ModelError::file(csv_path, e.message))?;
     if quiet && row.val_loss.is_some() {
         eprintln!(
             "step {} train {:.4} (velocity {:.4}) val {:.4} (null condition {:.4})",
