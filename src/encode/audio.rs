@@ -3,6 +3,10 @@
 //! features per motion frame (20 fps, aligned to frame centres): 40 log-mel bands,
 //! onset strength (spectral flux), RMS energy, pitch (f0 + voicing) and speech
 //! probability, plus onset times and speech segments.
+//!
+//! Over 600 lines, two roles kept together for now: decoding (with its guards against
+//! malformed files) and the per-frame features; split into `audio/{load, features}.rs`
+//! when either grows.
 
 use std::path::{Path, PathBuf};
 
