@@ -2,6 +2,10 @@
 //! joint positions decoded from body features (24 SMPL joints, world metres, Z up, at
 //! [`FEATURE_FPS`]). Every function states its definition and units.
 //!
+//! Over 600 lines on purpose, one role: the metrics side by side, so that one table
+//! above defines them all and their shared helpers (speeds, low-pass, correlation) stay
+//! in one place.
+//!
 //! | metric | definition | units |
 //! |---|---|---|
 //! | [`beat_consistency`] | EMAGE's BC with gated beats: per upper-body joint, mean over audio onsets of exp(−d²/2σ²), d = distance to the nearest motion beat (local minimum of that joint's 2.5 Hz low-passed speed with strokes faster than 0.3 m/s before and after); mean over joints | 0–1 |
