@@ -13,7 +13,7 @@ use glam::Vec2;
 use moco::body::{joint, Skeleton, JOINT_COUNT};
 use moco::eval::metrics::{foot_skating_ratio, joints_of, FPS};
 use moco::moco::sampler::{generate, Models};
-use moco::moco::scene::{ConditionKind, Effector, Scene, SceneCondition};
+use moco::moco::scene::{ConditionKind, Effector, PosePin, Scene, SceneCondition};
 use moco::moco::trajectory::resample_path;
 use moco::motion::contact::{detect_contacts, plant_feet, ContactSettings};
 use moco::motion::features::{encode_body_on_ground, FEATURE_FPS};
@@ -183,6 +183,64 @@ fn a_pose_key_from_a_real_frame_and_a_wrist_target_are_hit() {
 }
 
 #[test]
+fn a_world_position_key_and_a_wrist_target_over_a_span_are_guided_and_hit() {
+    let m = shipped_models();
+    let sk = Skeleton::rest();
+    let scene_dir = tempfile::tempdir().unwrap();
+    let bvh = scene_dir.path().join("bye.bvh");
+    std::fs::copy(fixture("bandai_bye_normal.bvh"), &bvh).unwrap();
+    // Frame 30 of a real clip pinned by its joints' world positions only (version 3),
+    // and a wrist held on a point for a second while the pelvis stands on a waypoint.
+    let json = r#"{"version": 3, "duration_secs": 6, "steps": 4, "conditions": [
+        {"kind": "text", "prompt": "a person walks forward", "start_secs": 0, "end_secs": 6},
+        {"kind": "pose", "file": "bye.bvh", "frame_idx": 30, "pin": "positions", "start_secs": 2.5, "end_secs": 2.5},
+        {"kind": "waypoint", "position": [0, 0], "heading_deg": 0, "start_secs": 4.0, "end_secs": 5.0},
+        {"kind": "effector", "joint": "left_wrist", "position": [0.3, -0.2, 1.0], "start_secs": 4.0, "end_secs": 5.0}
+    ]}"#;
+    let path = scene_dir.path().join("key.scene.json");
+    std::fs::write(&path, json).unwrap();
+    let s = Scene::load(&path).unwrap();
+    let ConditionKind::Pose {
+        rotations, positions, ..
+    } = &s.conditions[1].kind
+    else {
+        panic!("not a pose key");
+    };
+    assert!(
+        rotations.is_empty() && positions.len() == 22,
+        "pin: positions keeps positions only"
+    );
+    let mut last = moco::moco::sampler::LastEstimate::default();
+    let g = moco::moco::sampler::generate_observed(&s, &m, &mut last, &AtomicBool::new(false)).unwrap();
+    let source = load_bvh_motion(&bvh, &sk).unwrap();
+    let want = frame_pose(&source, &sk, 30);
+    let got = frame_pose(&g.motion, &sk, 50);
+    let worst = (0..22)
+        .map(|j| (got.positions[j] - want.positions[j]).length())
+        .fold(0.0, f32::max);
+    eprintln!("position key: worst joint {worst:.4} m");
+    let sampled = last.motion.expect("the sampler showed its x̂0");
+    let key_sampled = frame_pose(&sampled, &sk, 50);
+    let worst_sampled = (1..22)
+        .map(|j| {
+            (key_sampled.positions[j] - key_sampled.positions[0] - (want.positions[j] - want.positions[0])).length()
+        })
+        .fold(0.0, f32::max);
+    eprintln!("position key on the last x̂0, relative to the pelvis: worst joint {worst_sampled:.4} m");
+    assert!(worst_sampled < 0.03, "{worst_sampled} m");
+    assert!(worst < 0.02, "{worst} m");
+    let goal = glam::Vec3::new(0.3, -0.2, 1.0);
+    // The take's last x̂0, decoded without the final IK, already has the wrist there:
+    // the target steered the sampling, not only the clean-up.
+    for f in 80..100 {
+        let hit = (frame_pose(&g.motion, &sk, f).positions[joint::LEFT_WRIST] - goal).length();
+        let guided = (frame_pose(&sampled, &sk, f).positions[joint::LEFT_WRIST] - goal).length();
+        assert!(hit < 0.02, "frame {f}: the wrist misses by {hit} m");
+        assert!(guided < 0.03, "frame {f}: the sampled wrist is {guided} m off");
+    }
+}
+
+#[test]
 fn bad_constraints_name_the_condition() {
     let dir = tempfile::tempdir().unwrap();
     let m = tiny_models(dir.path());
@@ -242,13 +300,61 @@ fn bad_constraints_name_the_condition() {
                 ConditionKind::Pose {
                     rotations: vec![[0.0, 0.0, 0.0, 1.0]; 5],
                     root: None,
+                    positions: vec![],
                     file: None,
                     frame_idx: 0,
+                    pin: PosePin::Rotations,
                 },
                 1.0,
                 1.0,
             ),
             "5 rotations; a pose key has one per body joint (22)",
+        ),
+        (
+            with(
+                ConditionKind::Pose {
+                    rotations: vec![],
+                    root: None,
+                    positions: vec![],
+                    file: None,
+                    frame_idx: 0,
+                    pin: PosePin::Positions,
+                },
+                1.0,
+                1.0,
+            ),
+            "a pose key needs `rotations` or `positions`",
+        ),
+        (
+            // Every joint on one point: no skeleton can stand like that.
+            with(
+                ConditionKind::Pose {
+                    rotations: vec![],
+                    root: None,
+                    positions: vec![[0.0, 0.0, 1.0]; 22],
+                    file: None,
+                    frame_idx: 0,
+                    pin: PosePin::Positions,
+                },
+                1.0,
+                1.0,
+            ),
+            "misses its keyed position",
+        ),
+        (
+            with(
+                ConditionKind::Pose {
+                    rotations: vec![],
+                    root: None,
+                    positions: vec![[f32::NAN, 0.0, 1.0]; 22],
+                    file: None,
+                    frame_idx: 0,
+                    pin: PosePin::Positions,
+                },
+                1.0,
+                1.0,
+            ),
+            "position 0 [NaN, 0.0, 1.0] must be finite",
         ),
     ];
     for (scene, want) in cases {

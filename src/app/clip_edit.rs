@@ -75,12 +75,15 @@ impl Editor {
             return self.error("Pin pose needs a take: generate one first, then pin a frame of it.".to_string());
         };
         let (rotations, root) = crate::moco::keys::pose_of_frame(&m, f);
+        let positions = crate::moco::keys::positions_of_frame(&m, &crate::body::Skeleton::rest(), f);
         let at = f as f32 / m.fps;
         self.add_constraint_clip(
             track,
             ClipContent::Pose {
                 rotations,
                 root: Some(root),
+                positions,
+                pin: Default::default(),
             },
             at,
             vec![],

@@ -81,10 +81,30 @@ impl Editor {
                         });
                         ui.weak("The character's pelvis passes over this floor point from Start to End.");
                     }
-                    ClipContent::Pose { root, .. } => {
+                    ClipContent::Pose {
+                        root, positions, pin, ..
+                    } => {
                         ui.label(match root {
                             Some(r) => format!("Pinned pose, pelvis at ({:.2}, {:.2}, {:.2}) m", r[0], r[1], r[2]),
                             None => "Pinned pose (keeps the take's placement)".into(),
+                        });
+                        use crate::moco::scene::PosePin;
+                        ui.add_enabled_ui(positions.len() == crate::body::BODY_JOINT_COUNT, |ui| {
+                            egui::ComboBox::from_label("Pins")
+                                .selected_text(match pin {
+                                    PosePin::Rotations => "joint rotations",
+                                    PosePin::Positions => "world positions",
+                                    PosePin::Both => "rotations and positions",
+                                })
+                                .show_ui(ui, |ui| {
+                                    for (p, name) in [
+                                        (PosePin::Rotations, "joint rotations"),
+                                        (PosePin::Positions, "world positions"),
+                                        (PosePin::Both, "rotations and positions"),
+                                    ] {
+                                        finished |= ui.selectable_value(pin, p, name).changed();
+                                    }
+                                });
                         });
                         ui.weak(
                             "Tick the parts to keep below (none = the whole body); the root is pinned with the legs.",

@@ -214,7 +214,12 @@ impl Editor {
                             .map(|q| cm(q.positions[joint.joint()].distance(glam::Vec3::from(*position))));
                         (*position, joint.name().replace('_', " "), e)
                     }
-                    ClipContent::Pose { rotations, root } => {
+                    ClipContent::Pose {
+                        rotations,
+                        root,
+                        positions,
+                        pin,
+                    } => {
                         // The keyed joints (the clip's parts, all when none are ticked).
                         let parts: Vec<crate::body::BodyPart> = if c.parts.is_empty() {
                             crate::body::BodyPart::ALL.to_vec()
@@ -224,7 +229,7 @@ impl Editor {
                         let keyed: Vec<usize> = parts
                             .iter()
                             .flat_map(|p| p.joints().iter().copied())
-                            .filter(|&j| j < crate::body::BODY_JOINT_COUNT && j < rotations.len())
+                            .filter(|&j| j < crate::body::BODY_JOINT_COUNT && j < rotations.len().max(positions.len()))
                             .collect();
                         let whole = keyed.contains(&0);
                         let marker_at = match (root, &pose) {
@@ -232,11 +237,19 @@ impl Editor {
                             (_, Some(q)) => q.positions[keyed.last().copied().unwrap_or(0)].to_array(),
                             _ => continue,
                         };
+                        // Pinned positions: how far the take's keyed joints are from them.
                         // With the root keyed, how far the take's joints are from the key's;
                         // otherwise how far its keyed rotations are from the key's.
                         let e = frame.and_then(|(m, f)| {
                             let q = pose.as_ref()?;
-                            if whole {
+                            if *pin != crate::moco::scene::PosePin::Rotations
+                                && positions.len() == crate::body::BODY_JOINT_COUNT
+                            {
+                                Some(cm(keyed
+                                    .iter()
+                                    .map(|&j| q.positions[j].distance(glam::Vec3::from(positions[j])))
+                                    .fold(0.0f32, f32::max)))
+                            } else if whole {
                                 let r = (*root)?;
                                 let mut local = [glam::Quat::IDENTITY; crate::body::JOINT_COUNT];
                                 for (j, k) in rotations.iter().enumerate().take(crate::body::BODY_JOINT_COUNT) {

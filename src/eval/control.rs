@@ -15,9 +15,9 @@ use serde_json::{json, Value};
 
 use super::metrics::{foot_skating_ratio, jitter, joints_of};
 use crate::body::Skeleton;
-use crate::moco::keys::pose_of_frame;
-use crate::moco::sampler::{generate, Generated, Models};
-use crate::moco::scene::{ConditionKind, Effector, Scene, SceneCondition};
+use crate::moco::keys::{pose_of_frame, positions_of_frame};
+use crate::moco::sampler::{generate, generate_observed, Generated, LastEstimate, Models};
+use crate::moco::scene::{ConditionKind, Effector, PosePin, Scene, SceneCondition};
 use crate::motion::contact::{plant_feet, ContactSettings};
 use crate::motion::features::{encode_body_on_ground, FEATURE_FPS};
 use crate::motion::ik::frame_pose;
@@ -86,7 +86,7 @@ fn generate_both(scene: &Scene, models: &Models) -> Result<(Generated, Motion)> 
     // Keys and targets are hit after the feet, as the sampler does.
     let (keys, targets) = crate::moco::keys::collect(scene);
     for k in &keys {
-        k.apply_exact(&mut cleaned);
+        k.apply_exact(&mut cleaned, &Skeleton::rest(), "key")?;
     }
     for t in &targets {
         t.apply_exact(&mut cleaned, &Skeleton::rest(), "target")?;
@@ -283,7 +283,8 @@ pub fn eval_control(
             }
             "keys" => {
                 // Pin a frame of one take (seed k + 1000) into the same scene with seed k,
-                // as "Pin pose at playhead" does; a wrist target from that take too.
+                // as "Pin pose at playhead" does, once by its rotations and once by its
+                // joints' world positions alone; a wrist target from that take too.
                 let sk = Skeleton::rest();
                 for i in 0..paths {
                     let mut base = Scene::new(8.0);
@@ -295,81 +296,131 @@ pub fn eval_control(
                     let key_secs = rng.random_range(2.0..6.0f32);
                     let kf = (key_secs * FEATURE_FPS).round() as usize;
                     let (rotations, root) = pose_of_frame(&donor.motion, kf);
+                    let positions = positions_of_frame(&donor.motion, &sk, kf);
                     let donor_pose = frame_pose(&donor.motion, &sk, kf);
                     let mut plain = base.clone();
                     plain.seed = seed + i as u64;
-                    let mut keyed = plain.clone();
-                    keyed.conditions.push(SceneCondition {
-                        kind: ConditionKind::Pose {
-                            rotations,
-                            root: Some(root),
-                            file: None,
-                            frame_idx: 0,
-                        },
-                        start_secs: kf as f32 / FEATURE_FPS,
-                        end_secs: kf as f32 / FEATURE_FPS,
-                        parts: vec![],
-                        cfg: None,
-                    });
                     let tf = (kf + 40).min(plain.frames() - 1);
                     let donor_wrist = frame_pose(&donor.motion, &sk, tf).positions[Effector::RightWrist.joint()];
                     // The body stands where the donor stood then, so the wrist can reach.
                     let donor_root = donor.motion.root_translation[tf];
                     let donor_yaw =
                         crate::body::rotation::yaw_of(donor.motion.local_rotations[tf * crate::body::JOINT_COUNT]);
-                    keyed.conditions.push(SceneCondition {
-                        kind: ConditionKind::Waypoint {
-                            position: [donor_root.x, donor_root.y],
-                            heading_deg: Some(donor_yaw.to_degrees()),
-                        },
-                        start_secs: tf as f32 / FEATURE_FPS,
-                        end_secs: tf as f32 / FEATURE_FPS,
+                    let at = |kind: ConditionKind, f: usize| SceneCondition {
+                        kind,
+                        start_secs: f as f32 / FEATURE_FPS,
+                        end_secs: f as f32 / FEATURE_FPS,
                         parts: vec![],
                         cfg: None,
+                    };
+                    let keyed_with = |key: ConditionKind| {
+                        let mut s = plain.clone();
+                        s.conditions.push(at(key, kf));
+                        s.conditions.push(at(
+                            ConditionKind::Waypoint {
+                                position: [donor_root.x, donor_root.y],
+                                heading_deg: Some(donor_yaw.to_degrees()),
+                            },
+                            tf,
+                        ));
+                        s.conditions.push(at(
+                            ConditionKind::Effector {
+                                joint: Effector::RightWrist,
+                                position: donor_wrist.to_array(),
+                            },
+                            tf,
+                        ));
+                        s
+                    };
+                    let by_rotations = keyed_with(ConditionKind::Pose {
+                        rotations,
+                        root: Some(root),
+                        positions: vec![],
+                        file: None,
+                        frame_idx: 0,
+                        pin: PosePin::Rotations,
                     });
-                    keyed.conditions.push(SceneCondition {
-                        kind: ConditionKind::Effector {
-                            joint: Effector::RightWrist,
-                            position: donor_wrist.to_array(),
-                        },
-                        start_secs: tf as f32 / FEATURE_FPS,
-                        end_secs: tf as f32 / FEATURE_FPS,
-                        parts: vec![],
-                        cfg: None,
+                    let by_positions = keyed_with(ConditionKind::Pose {
+                        rotations: vec![],
+                        root: None,
+                        positions,
+                        file: None,
+                        frame_idx: 0,
+                        pin: PosePin::Positions,
                     });
                     let g_plain = generate(&plain, &m, &mut |_, _| {}, &cancel)?;
-                    let g_key = generate(&keyed, &m, &mut |_, _| {}, &cancel)?;
-                    let pose = frame_pose(&g_key.motion, &sk, kf);
-                    let joint_err: Vec<f64> = (0..crate::body::BODY_JOINT_COUNT)
-                        .map(|j| (pose.positions[j] - donor_pose.positions[j]).length() as f64)
-                        .collect();
-                    let rot_err: Vec<f64> = (0..crate::body::BODY_JOINT_COUNT)
-                        .map(|j| {
-                            let (a, b) = (
-                                g_key.motion.local_rotations[kf * crate::body::JOINT_COUNT + j],
-                                donor.motion.local_rotations[kf * crate::body::JOINT_COUNT + j],
-                            );
-                            a.angle_between(b).to_degrees() as f64
-                        })
-                        .collect();
-                    let wrist = frame_pose(&g_key.motion, &sk, tf).positions[Effector::RightWrist.joint()];
-                    // Jitter within ±0.5 s of the key, keyed vs not.
-                    let window = |mo: &Motion| {
-                        let a = kf.saturating_sub(10);
-                        let b = (kf + 11).min(mo.frame_count());
+                    // Jitter within ±0.5 s of the key (and of the target).
+                    let window_at = |mo: &Motion, c: usize| {
+                        let a = c.saturating_sub(10);
+                        let b = (c + 11).min(mo.frame_count());
                         let body = encode_body_on_ground(&mo.slice(a..b), &sk, Some(0.0)).0;
                         jitter(&joints_of(&body), FEATURE_FPS).unwrap_or(0.0)
                     };
-                    let (jp, jk) = (window(&g_plain.motion), window(&g_key.motion));
-                    sums.rows.push(json!({
-                        "key_joint_error_max_m": joint_err.iter().copied().fold(0.0, f64::max),
-                        "key_joint_error_mean_m": mean(&joint_err),
-                        "key_rotation_error_max_deg": rot_err.iter().copied().fold(0.0, f64::max),
-                        "effector_error_m": (wrist - donor_wrist).length() as f64,
-                        "jitter_near_key": jk,
-                        "jitter_near_key_without": jp,
-                        "jitter_ratio": jk / jp.max(1e-9),
-                    }));
+                    let window = |mo: &Motion| window_at(mo, kf);
+                    let jp = window(&g_plain.motion);
+                    let jtp = window_at(&g_plain.motion, tf);
+                    let wrist_of = |mo: &Motion| frame_pose(mo, &sk, tf).positions[Effector::RightWrist.joint()];
+                    let mut row = serde_json::Map::new();
+                    row.insert("jitter_near_key_without".into(), json!(jp));
+                    row.insert(
+                        "effector_distance_unguided_m".into(),
+                        json!((wrist_of(&g_plain.motion) - donor_wrist).length() as f64),
+                    );
+                    let mut ik_only = by_positions.clone();
+                    ik_only.reach_guidance = false;
+                    for (name, scene) in [
+                        ("rotations", &by_rotations),
+                        ("positions", &by_positions),
+                        ("positions_ik_only", &ik_only),
+                    ] {
+                        let mut last = LastEstimate::default();
+                        let g = generate_observed(scene, &m, &mut last, &cancel)?;
+                        let pose = frame_pose(&g.motion, &sk, kf);
+                        let joint_err: Vec<f64> = (0..crate::body::BODY_JOINT_COUNT)
+                            .map(|j| (pose.positions[j] - donor_pose.positions[j]).length() as f64)
+                            .collect();
+                        let rot_err: Vec<f64> = (0..crate::body::BODY_JOINT_COUNT)
+                            .map(|j| {
+                                let (a, b) = (
+                                    g.motion.local_rotations[kf * crate::body::JOINT_COUNT + j],
+                                    donor.motion.local_rotations[kf * crate::body::JOINT_COUNT + j],
+                                );
+                                a.angle_between(b).to_degrees() as f64
+                            })
+                            .collect();
+                        // The sampled take before the final IK: what guidance brought it to.
+                        let Some(sampled) = last.motion else {
+                            bail!("keys: the sampler gave no estimate to measure");
+                        };
+                        let jk = window(&g.motion);
+                        let mut put = |k: &str, v: f64| {
+                            row.insert(format!("{name}_{k}"), json!(v));
+                        };
+                        put("key_joint_error_max_m", joint_err.iter().copied().fold(0.0, f64::max));
+                        put("key_joint_error_mean_m", mean(&joint_err));
+                        put(
+                            "key_rotation_error_max_deg",
+                            rot_err.iter().copied().fold(0.0, f64::max),
+                        );
+                        put("effector_error_m", (wrist_of(&g.motion) - donor_wrist).length() as f64);
+                        put(
+                            "effector_error_sampled_m",
+                            (wrist_of(&sampled) - donor_wrist).length() as f64,
+                        );
+                        put(
+                            "key_joint_error_sampled_max_m",
+                            (0..crate::body::BODY_JOINT_COUNT)
+                                .map(|j| {
+                                    (frame_pose(&sampled, &sk, kf).positions[j] - donor_pose.positions[j]).length()
+                                        as f64
+                                })
+                                .fold(0.0, f64::max),
+                        );
+                        put("jitter_near_key", jk);
+                        put("jitter_ratio", jk / jp.max(1e-9));
+                        put("jitter_ratio_near_target", window_at(&g.motion, tf) / jtp.max(1e-9));
+                    }
+                    sums.rows.push(Value::Object(row));
                 }
             }
             "speech" => {

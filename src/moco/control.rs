@@ -15,7 +15,7 @@ use super::MocoError;
 use crate::body::rotation::wrap_angle;
 use crate::body::Skeleton;
 use crate::motion::contact::{plant_feet, CleanupReport, ContactSettings};
-use crate::motion::features::{body_layout as layout, Placement, BODY_DIM};
+use crate::motion::features::{body_layout as layout, root_track, Placement, BODY_DIM};
 use crate::motion::stats::FeatureStats;
 use crate::motion::Motion;
 
@@ -93,6 +93,8 @@ pub struct Control {
     /// Paths: first frame and the floor point per frame.
     paths: Vec<(usize, Vec<Vec2>)>,
     guide_paths: bool,
+    /// Whether keys' positions and targets are reached on x̂0 at every step.
+    guide_reach: bool,
     /// Waypoints: frames, floor point, heading (our convention).
     waypoints: Vec<(usize, usize, Vec2, Option<f32>)>,
     pub keys: Vec<PoseKey>,
@@ -150,6 +152,7 @@ impl Control {
             placement,
             paths: paths.iter().map(|(a, _, p)| (*a, p.clone())).collect(),
             guide_paths: scene.trajectory_guidance,
+            guide_reach: scene.reach_guidance,
             waypoints,
             keys,
             targets,
@@ -171,11 +174,14 @@ impl Control {
         (self.guide_paths && !self.paths.is_empty())
             || !self.waypoints.is_empty()
             || !self.keys.is_empty()
+            || !self.targets.is_empty()
             || self.standing.iter().any(|&s| s)
     }
 
     /// One step's control on x̂0 (normalised body features, `frames × 205`, `stats` the
-    /// body normalisation): the root solve and the pose keys.
+    /// body normalisation): the root solve, the pose keys' rotations, then their world
+    /// positions and the effector targets reached on the solved root (the FK-gradient
+    /// guidance of [`crate::motion::reach`]).
     pub fn apply_step(&self, b0: &mut [f32], stats: &FeatureStats, skeleton: &Skeleton) {
         if !self.steers_sampling() {
             return;
@@ -185,6 +191,15 @@ impl Control {
         self.solve_root_of(&mut raw);
         for k in &self.keys {
             k.impose_on_features(&mut raw, skeleton);
+        }
+        if self.guide_reach && (!self.targets.is_empty() || self.keys.iter().any(|k| k.positions.is_some())) {
+            let track = root_track(&raw, self.placement);
+            for k in &self.keys {
+                k.guide(&mut raw, &track, &self.placement, skeleton);
+            }
+            for t in &self.targets {
+                t.guide(&mut raw, &track, &self.placement, skeleton);
+            }
         }
         stats.normalize(&mut raw);
         b0.copy_from_slice(&raw);
@@ -249,7 +264,7 @@ impl Control {
             .foot_cleanup
             .then(|| plant_feet(motion, skeleton, &ContactSettings::default()));
         for k in &self.keys {
-            k.apply_exact(motion);
+            k.apply_exact(motion, skeleton, &label(k.condition))?;
         }
         for t in &self.targets {
             t.apply_exact(motion, skeleton, &label(t.condition))?;

@@ -525,9 +525,17 @@ impl FloorTransform {
                 let q = self.point(Vec3::from(*position));
                 *position = q.to_array();
             }
-            ConditionKind::Pose { rotations, root, .. } => {
+            ConditionKind::Pose {
+                rotations,
+                root,
+                positions,
+                ..
+            } => {
                 if let Some(r) = root {
                     *r = self.point(Vec3::from(*r)).to_array();
+                }
+                for p in positions.iter_mut() {
+                    *p = self.point(Vec3::from(*p)).to_array();
                 }
                 if let Some(q) = rotations.first_mut() {
                     let turned = (rot_z(self.yaw) * Quat::from_array(*q)).normalize();

@@ -1,11 +1,13 @@
 //! Pose keys and effector targets: read from files, imposed on x̂0 at every denoising
-//! step (the keyed features written into the estimate around the key, so the next steps
-//! build the motion through it), and hit exactly at the end by rotations and two-bone IK
+//! step (keyed rotations written into the estimate around the key; keyed world
+//! positions and effector targets reached by the FK-gradient solve of
+//! [`crate::motion::reach`] on the estimate's pose, so the next steps build the motion
+//! through them), and hit exactly at the end (rotations, the same solve, two-bone IK)
 //! blended in and out over [`BLEND_FRAMES`].
 
 use std::path::Path;
 
-use glam::{Quat, Vec3};
+use glam::{Quat, Vec2, Vec3};
 
 use super::scene::{ConditionKind, Effector, Scene};
 use super::timeline::frame_span;
@@ -13,8 +15,10 @@ use super::MocoError;
 use crate::body::rotation::{quat_from_rot6d, remove_yaw, rot6d_from_quat, yaw_of};
 use crate::body::skeleton::SMPL24_JOINTS;
 use crate::body::{fk::fk_frame, BodyPart, Skeleton, BODY_JOINT_COUNT, JOINT_COUNT};
+use crate::motion::features::Placement;
 use crate::motion::features::{body_layout as layout, BODY_DIM};
 use crate::motion::ik::{falloff, frame_pose, solve_two_bone, Limb};
+use crate::motion::reach::{body_stiffness, chain_stiffness, reach_pose, JointGoal, Stiffness};
 use crate::motion::Motion;
 
 /// Frames over which a key's or target's correction fades in and out (0.5 s at 20 fps).
@@ -24,9 +28,14 @@ const IMPUTE_FRAMES: usize = 2;
 /// A target the limb misses by more than this after IK is reported unreachable (m).
 pub const REACH_TOLERANCE_M: f32 = 0.02;
 
-/// The 22 body-joint rotations (joint 0: the pelvis's world rotation) and the pelvis
-/// position of frame `frame_idx` of a BVH or BEAT2/SMPL-X npz file, on our skeleton.
-pub fn pose_from_file(path: &Path, frame_idx: usize) -> Result<(Vec<[f32; 4]>, [f32; 3]), String> {
+/// A pose read from a file: the 22 body-joint rotations, the pelvis position and the
+/// 22 joints' world positions.
+pub type FilePose = (Vec<[f32; 4]>, [f32; 3], Vec<[f32; 3]>);
+
+/// The 22 body-joint rotations (joint 0: the pelvis's world rotation), the pelvis
+/// position and the joints' world positions of frame `frame_idx` of a BVH or
+/// BEAT2/SMPL-X npz file, on our skeleton.
+pub fn pose_from_file(path: &Path, frame_idx: usize) -> Result<FilePose, String> {
     let sk = Skeleton::rest();
     let ext = path
         .extension()
@@ -45,7 +54,17 @@ pub fn pose_from_file(path: &Path, frame_idx: usize) -> Result<(Vec<[f32; 4]>, [
             motion.frame_count().saturating_sub(1)
         ));
     }
-    Ok(pose_of_frame(&motion, frame_idx))
+    let (r, t) = pose_of_frame(&motion, frame_idx);
+    Ok((r, t, positions_of_frame(&motion, &sk, frame_idx)))
+}
+
+/// The world positions of the 22 body joints at frame `frame_idx`.
+pub fn positions_of_frame(motion: &Motion, skeleton: &Skeleton, frame_idx: usize) -> Vec<[f32; 3]> {
+    let pose = frame_pose(motion, skeleton, frame_idx);
+    pose.positions[..BODY_JOINT_COUNT]
+        .iter()
+        .map(|p| p.to_array())
+        .collect()
 }
 
 /// A pose key captured from frame `frame_idx` of a motion.
@@ -60,12 +79,15 @@ pub fn pose_of_frame(motion: &Motion, frame_idx: usize) -> (Vec<[f32; 4]>, [f32;
 pub struct PoseKey {
     pub condition: usize,
     pub frame_idx: usize,
-    /// Parent-relative rotations of the 22 body joints (joint 0 in the world).
+    /// Parent-relative rotations of the 22 body joints (joint 0 in the world); empty
+    /// when the key pins positions only.
     pub rotations: Vec<Quat>,
-    /// Which of them are keyed.
+    /// Which joints are keyed (their rotations, positions, or both).
     pub keyed: [bool; BODY_JOINT_COUNT],
     /// The pelvis position, when the legs are keyed and the key has one.
     pub root: Option<Vec3>,
+    /// World positions of the 22 body joints, when the key pins positions.
+    pub positions: Option<Vec<Vec3>>,
 }
 
 /// An effector target as the sampler uses it.
@@ -86,7 +108,12 @@ pub fn collect(scene: &Scene) -> (Vec<PoseKey>, Vec<Target>) {
         let (a, _) = frame_span(c.start_secs, c.end_secs, frames);
         let a = a.min(frames.saturating_sub(1));
         match &c.kind {
-            ConditionKind::Pose { rotations, root, .. } => {
+            ConditionKind::Pose {
+                rotations,
+                root,
+                positions,
+                ..
+            } => {
                 let parts: Vec<BodyPart> = if c.parts.is_empty() {
                     BodyPart::ALL.to_vec()
                 } else {
@@ -100,12 +127,20 @@ pub fn collect(scene: &Scene) -> (Vec<PoseKey>, Vec<Target>) {
                         }
                     }
                 }
+                let positions: Option<Vec<Vec3>> =
+                    (positions.len() == BODY_JOINT_COUNT).then(|| positions.iter().map(|p| Vec3::from(*p)).collect());
+                // Positions alone place the pelvis where they put it.
+                let root = root
+                    .map(Vec3::from)
+                    .or_else(|| positions.as_ref().map(|p| p[0]))
+                    .filter(|_| keyed[0]);
                 keys.push(PoseKey {
                     condition: i,
                     frame_idx: a,
                     rotations: rotations.iter().map(|q| Quat::from_array(*q).normalize()).collect(),
                     keyed,
-                    root: root.filter(|_| keyed[0]).map(Vec3::from),
+                    root,
+                    positions,
                 });
             }
             ConditionKind::Effector { joint, position } => {
@@ -125,9 +160,36 @@ pub fn collect(scene: &Scene) -> (Vec<PoseKey>, Vec<Target>) {
 }
 
 impl PoseKey {
-    /// The pelvis heading of the key (our convention), when it places the root.
+    /// The pelvis heading of the key (our convention), when it places the root: the
+    /// pelvis rotation's, or with positions only the hips' (left hip along +X at rest).
     pub fn heading(&self) -> Option<f32> {
-        self.root.map(|_| yaw_of(self.rotations[0]))
+        self.root?;
+        if let Some(q) = self.rotations.first() {
+            return Some(yaw_of(*q));
+        }
+        let p = self.positions.as_ref()?;
+        use crate::body::joint::{LEFT_HIP, RIGHT_HIP};
+        let lateral = (p[LEFT_HIP] - p[RIGHT_HIP]).truncate();
+        (lateral.length() > 1e-4).then(|| lateral.y.atan2(lateral.x))
+    }
+
+    /// Whether joint `j`'s rotation is keyed.
+    fn rotation_keyed(&self, j: usize) -> bool {
+        self.keyed[j] && self.rotations.len() == BODY_JOINT_COUNT
+    }
+
+    /// The keyed joints' world positions as goals (the pelvis is the root's business).
+    fn position_goals(&self) -> Vec<JointGoal> {
+        let Some(p) = &self.positions else {
+            return Vec::new();
+        };
+        (1..BODY_JOINT_COUNT)
+            .filter(|&j| self.keyed[j])
+            .map(|j| JointGoal {
+                joint: j,
+                position: p[j],
+            })
+            .collect()
     }
 
     /// Writes the key into raw (denormalised) body features `body` (`frames × 205`)
@@ -143,7 +205,7 @@ impl PoseKey {
             let mut local = [Quat::IDENTITY; JOINT_COUNT];
             for (j, q) in local.iter_mut().enumerate().take(BODY_JOINT_COUNT) {
                 let o = layout::ROTATIONS.start + 6 * j;
-                *q = if self.keyed[j] {
+                *q = if self.rotation_keyed(j) {
                     if j == 0 {
                         remove_yaw(self.rotations[0])
                     } else {
@@ -161,7 +223,7 @@ impl PoseKey {
             let mix = |dst: &mut f32, v: f32| *dst = (1.0 - w) * *dst + w * v;
             mix(&mut row[layout::ROOT_HEIGHT.start], height);
             for j in 0..BODY_JOINT_COUNT {
-                if self.keyed[j] {
+                if self.rotation_keyed(j) {
                     let o = layout::ROTATIONS.start + 6 * j;
                     let r6 = rot6d_from_quat(local[j]);
                     for d in 0..6 {
@@ -179,16 +241,46 @@ impl PoseKey {
         }
     }
 
+    /// Reaches the key's world positions on this step's x̂0 (raw body features, `track`
+    /// the root's floor point and heading per frame after the root solve) around its
+    /// frame, pulled in by distance to the key over [`BLEND_FRAMES`].
+    pub fn guide(&self, body: &mut [f32], track: &[(Vec2, f32)], placement: &Placement, skeleton: &Skeleton) {
+        let goals = self.position_goals();
+        if goals.is_empty() {
+            return;
+        }
+        let frames = (body.len() / BODY_DIM).min(track.len());
+        // As wide as the final correction's fade: a pull over ±2 frames (as rotations
+        // are imposed) left 1.21× the unkeyed jitter around the key (worst 1.64×), ±10
+        // frames 1.13× (worst 1.48×) on `moco eval trajectory --suites keys`.
+        let lo = self.frame_idx.saturating_sub(BLEND_FRAMES);
+        for f in lo..(self.frame_idx + BLEND_FRAMES + 1).min(frames) {
+            let w = falloff((f as f32 - self.frame_idx as f32).abs(), (BLEND_FRAMES + 1) as f32);
+            let row = &mut body[f * BODY_DIM..(f + 1) * BODY_DIM];
+            reach_row(
+                row,
+                skeleton,
+                track[f],
+                placement.ground_z,
+                &goals,
+                w,
+                &body_stiffness(),
+            );
+        }
+    }
+
     /// Hits the key exactly at its frame: each keyed rotation (and the root) is turned
-    /// onto the key there, the same correction fading out over [`BLEND_FRAMES`].
-    pub fn apply_exact(&self, motion: &mut Motion) {
+    /// onto the key there, then the keyed world positions are reached; the same
+    /// corrections fade out over [`BLEND_FRAMES`]. An error names the condition and the
+    /// joint when a keyed position is out of the bones' reach.
+    pub fn apply_exact(&self, motion: &mut Motion, skeleton: &Skeleton, label: &str) -> Result<(), MocoError> {
         let n = motion.frame_count();
         if self.frame_idx >= n {
-            return;
+            return Ok(());
         }
         let k = self.frame_idx;
         for j in 0..BODY_JOINT_COUNT {
-            if !self.keyed[j] {
+            if !self.rotation_keyed(j) {
                 continue;
             }
             let current = motion.local_rotations[k * JOINT_COUNT + j];
@@ -217,10 +309,133 @@ impl PoseKey {
             }
             motion.root_translation[k] = root;
         }
+        let goals = self.position_goals();
+        if goals.is_empty() {
+            return Ok(());
+        }
+        let base = k * JOINT_COUNT;
+        let r = reach_pose(
+            skeleton,
+            &motion.local_rotations[base..base + BODY_JOINT_COUNT],
+            motion.root_translation[k],
+            &goals,
+            &body_stiffness(),
+        );
+        for f in k.saturating_sub(BLEND_FRAMES)..(k + BLEND_FRAMES + 1).min(n) {
+            let w = falloff((f as f32 - k as f32).abs(), (BLEND_FRAMES + 1) as f32);
+            for (j, d) in r.delta.iter().enumerate() {
+                if *d != Quat::IDENTITY {
+                    let q = &mut motion.local_rotations[f * JOINT_COUNT + j];
+                    *q = (Quat::IDENTITY.slerp(*d, w) * *q).normalize();
+                }
+            }
+        }
+        if r.worst_miss_m > REACH_TOLERANCE_M {
+            return Err(MocoError::Scene(format!(
+                "{label}: unreachable: the {} misses its keyed position by {:.2} m; the positions must fit this skeleton's bones (take them from a frame of a take or a BVH/npz file, `pin: \"positions\"`)",
+                crate::body::skeleton::JOINT_NAMES[r.worst_joint],
+                r.worst_miss_m
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Reaches world `goals` on one frame of raw body features (`floor`: the root's floor
+/// point and heading there), each goal pulled from where the frame has the joint by
+/// `w`; rewrites the turned joints' rotations and every joint position of the row.
+fn reach_row(
+    row: &mut [f32],
+    skeleton: &Skeleton,
+    floor: (Vec2, f32),
+    ground_z: f32,
+    goals: &[JointGoal],
+    w: f32,
+    stiffness: &Stiffness,
+) {
+    if w <= 0.0 {
+        return;
+    }
+    let mut local = [Quat::IDENTITY; JOINT_COUNT];
+    for (j, q) in local.iter_mut().enumerate().take(BODY_JOINT_COUNT) {
+        let o = layout::ROTATIONS.start + 6 * j;
+        *q = quat_from_rot6d(&row[o..o + 6]);
+    }
+    // The row is in the frame's heading frame, pelvis over the floor point.
+    let height = row[layout::ROOT_HEIGHT.start];
+    let root = Vec3::new(0.0, 0.0, height);
+    let heading_inv = crate::body::rotation::rot_z(-floor.1);
+    let pose = fk_frame(skeleton, &local, root);
+    let local_goals: Vec<JointGoal> = goals
+        .iter()
+        .map(|g| {
+            let here = heading_inv * (g.position - floor.0.extend(ground_z));
+            JointGoal {
+                joint: g.joint,
+                position: pose.positions[g.joint].lerp(here, w),
+            }
+        })
+        .collect();
+    let r = reach_pose(skeleton, &local, root, &local_goals, stiffness);
+    for (j, d) in r.delta.iter().enumerate() {
+        if *d == Quat::IDENTITY {
+            continue;
+        }
+        local[j] = (*d * local[j]).normalize();
+        if j == 0 {
+            // The pelvis feature carries no heading: the root's yaw rate does.
+            local[0] = remove_yaw(local[0]);
+        }
+        let o = layout::ROTATIONS.start + 6 * j;
+        row[o..o + 6].copy_from_slice(&rot6d_from_quat(local[j]));
+    }
+    let pose = fk_frame(skeleton, &local, root);
+    for (k, &j) in SMPL24_JOINTS[1..].iter().enumerate() {
+        let o = layout::POSITIONS.start + 3 * k;
+        row[o..o + 3].copy_from_slice(&pose.positions[j].to_array());
     }
 }
 
 impl Target {
+    /// Pulls the effector toward the target on this step's x̂0 (raw body features,
+    /// `track` as for [`PoseKey::guide`]) over its frames, fading in and out over
+    /// [`BLEND_FRAMES`] as [`Target::apply_exact`] does, by the FK-gradient solve on the
+    /// joints above it.
+    pub fn guide(&self, body: &mut [f32], track: &[(Vec2, f32)], placement: &Placement, skeleton: &Skeleton) {
+        let frames = (body.len() / BODY_DIM).min(track.len());
+        let (a, b) = (self.frames.0.min(frames), self.frames.1.min(frames));
+        let goal = [JointGoal {
+            joint: self.joint.joint(),
+            position: self.position,
+        }];
+        let stiffness = chain_stiffness(self.joint.joint());
+        for f in a.saturating_sub(BLEND_FRAMES)..(b + BLEND_FRAMES).min(frames) {
+            let row = &mut body[f * BODY_DIM..(f + 1) * BODY_DIM];
+            reach_row(
+                row,
+                skeleton,
+                track[f],
+                placement.ground_z,
+                &goal,
+                self.weight_at(f),
+                &stiffness,
+            );
+        }
+    }
+
+    /// 1 over the target's frames, fading to 0 over [`BLEND_FRAMES`] outside them.
+    fn weight_at(&self, f: usize) -> f32 {
+        let (a, b) = self.frames;
+        let d = if f < a {
+            (a - f) as f32
+        } else if f >= b {
+            (f + 1 - b) as f32
+        } else {
+            0.0
+        };
+        falloff(d, (BLEND_FRAMES + 1) as f32)
+    }
+
     /// Reaches the target with two-bone IK over its frames, fading in and out over
     /// [`BLEND_FRAMES`]; an error names the condition when the limb cannot reach it.
     pub fn apply_exact(&self, motion: &mut Motion, skeleton: &Skeleton, label: &str) -> Result<(), MocoError> {
@@ -230,14 +445,7 @@ impl Target {
         let limb = Limb::ending_at(end);
         let mut worst = (0.0f32, a);
         for f in a.saturating_sub(BLEND_FRAMES)..(b + BLEND_FRAMES).min(n) {
-            let d = if f < a {
-                (a - f) as f32
-            } else if f >= b {
-                (f + 1 - b) as f32
-            } else {
-                0.0
-            };
-            let w = falloff(d, (BLEND_FRAMES + 1) as f32);
+            let w = self.weight_at(f);
             let pose = frame_pose(motion, skeleton, f);
             let goal = pose.positions[end].lerp(self.position, w);
             let miss = solve_two_bone(motion, skeleton, &pose, f, limb, goal);

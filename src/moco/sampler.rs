@@ -71,6 +71,23 @@ impl Observer for ProgressOnly<'_> {
     }
 }
 
+/// Keeps the last step's x̂0 as a motion: the sampled take before the clean-up (for
+/// measuring what guidance did before IK finishes the job).
+#[derive(Default)]
+pub struct LastEstimate {
+    pub motion: Option<Motion>,
+}
+
+impl Observer for LastEstimate {
+    fn progress(&mut self, _step: usize, _total: usize) {}
+    fn wants_preview(&self) -> bool {
+        true
+    }
+    fn preview(&mut self, _step: usize, _total: usize, motion: Motion) {
+        self.motion = Some(motion);
+    }
+}
+
 /// Another observer's steps `offset + 1 ..` of `total` (passes run one after another).
 pub(crate) struct Offset<'a> {
     pub inner: &'a mut dyn Observer,

@@ -1,5 +1,5 @@
 //! A scene: conditions on a timeline and the sampler's settings, as JSON (schema
-//! version 2, documented in README.md; version 1 files read unchanged).
+//! version 3, documented in README.md; version 1 and 2 files read unchanged).
 //!
 //! Over 600 lines on purpose, one role: the scene format (its types, JSON defaults and
 //! validation) with its unit tests.
@@ -12,8 +12,28 @@ use super::MocoError;
 use crate::body::BodyPart;
 
 /// Current scene schema version (2 added waypoints, pose keys, effector targets and the
-/// foot clean-up switch; version 1 files mean the same as before).
-pub const SCENE_VERSION: u32 = 2;
+/// foot clean-up switch; 3 added pose keys on world joint positions; older files mean
+/// the same as before).
+pub const SCENE_VERSION: u32 = 3;
+
+/// What a pose key read from a file pins.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PosePin {
+    /// The joints' rotations (and the root).
+    #[default]
+    Rotations,
+    /// The joints' world positions: the body may reach them its own way.
+    Positions,
+    /// Both.
+    Both,
+}
+
+impl PosePin {
+    fn is_default(&self) -> bool {
+        *self == PosePin::Rotations
+    }
+}
 
 /// Largest floor coordinate a path, waypoint or target may have (metres): a scene is a
 /// stage, not a map, and the solve's arithmetic stays exact well inside it.
@@ -81,19 +101,25 @@ pub enum ConditionKind {
         heading_deg: Option<f32>,
     },
     /// A pose keyframe at `start_secs`: the parent-relative rotations (quaternions
-    /// x, y, z, w) of the 22 body joints, of which the condition's `parts` (all when
-    /// empty) are kept; `root` (pelvis world position, metres) places the body when the
-    /// legs are keyed. Either inline, or read from frame `frame_idx` of a BVH/npz `file`
-    /// (relative to the scene) when the scene is loaded.
+    /// x, y, z, w) of the 22 body joints and/or their world `positions` (metres), of
+    /// which the condition's `parts` (all when empty) are kept; `root` (pelvis world
+    /// position, metres) places the body when the legs are keyed (the pelvis's
+    /// position when only positions are given). Either inline, or read from frame
+    /// `frame_idx` of a BVH/npz `file` (relative to the scene) when the scene is
+    /// loaded, `pin` saying whether rotations, positions or both are taken from it.
     Pose {
         #[serde(default, skip_serializing_if = "Vec::is_empty")]
         rotations: Vec<[f32; 4]>,
         #[serde(default)]
         root: Option<[f32; 3]>,
+        #[serde(default, skip_serializing_if = "Vec::is_empty")]
+        positions: Vec<[f32; 3]>,
         #[serde(default, skip_serializing_if = "Option::is_none")]
         file: Option<PathBuf>,
         #[serde(default)]
         frame_idx: usize,
+        #[serde(default, skip_serializing_if = "PosePin::is_default")]
+        pin: PosePin,
     },
     /// A wrist or ankle at a world position (metres, Z up) from `start_secs` to
     /// `end_secs` (equal for one frame).
@@ -108,6 +134,10 @@ impl ConditionKind {
             ConditionKind::Waypoint { .. } | ConditionKind::Pose { .. } | ConditionKind::Effector { .. }
         )
     }
+}
+
+fn is_true(b: &bool) -> bool {
+    *b
 }
 
 fn one() -> f32 {
@@ -284,9 +314,14 @@ pub struct Scene {
     pub gamma: f32,
     #[serde(default)]
     pub cfg: CfgWeights,
-    /// L-BFGS trajectory guidance (eq. 12).
+    /// The world root solve's path terms (the paper's eq. 12 guidance; off: Table 4's
+    /// baseline).
     #[serde(default = "yes")]
     pub trajectory_guidance: bool,
+    /// Pose keys' world positions and effector targets reached on x̂0 at every step
+    /// (off: hit by IK at the end only, for measuring what the guidance buys).
+    #[serde(default = "yes", skip_serializing_if = "is_true")]
+    pub reach_guidance: bool,
     /// Cut-off of the zero-lag low-pass (Butterworth, forwards and backwards) run over
     /// the body and finger features of x̂0 at every denoising step (the face is left as
     /// sampled: lips move faster); 0 leaves x̂0 as the denoisers made it. 6 Hz is the
@@ -340,6 +375,7 @@ impl Scene {
             gamma: default_gamma(),
             cfg: CfgWeights::default(),
             trajectory_guidance: true,
+            reach_guidance: true,
             smoothing_hz: default_smoothing_hz(),
             foot_cleanup: true,
             looped: false,
@@ -376,14 +412,21 @@ impl Scene {
             if let ConditionKind::Pose {
                 rotations,
                 root,
+                positions,
                 file: file @ Some(_),
                 frame_idx,
+                pin,
             } = &mut c.kind
             {
                 let Some(src) = file.take() else { continue };
-                let (r, t) = super::keys::pose_from_file(&src, *frame_idx)
+                let (r, t, p) = super::keys::pose_from_file(&src, *frame_idx)
                     .map_err(|e| MocoError::Scene(format!("{}: {label}: {e}", path.display())))?;
-                *rotations = r;
+                if *pin != PosePin::Positions {
+                    *rotations = r;
+                }
+                if *pin != PosePin::Rotations {
+                    *positions = p;
+                }
                 if root.is_none() {
                     *root = Some(t);
                 }
@@ -523,12 +566,38 @@ impl Scene {
                         return Err(format!("{label}: a waypoint places the root; it takes no parts"));
                     }
                 }
-                ConditionKind::Pose { rotations, root, .. } => {
-                    if rotations.len() != crate::body::BODY_JOINT_COUNT {
+                ConditionKind::Pose {
+                    rotations,
+                    root,
+                    positions,
+                    ..
+                } => {
+                    let n = crate::body::BODY_JOINT_COUNT;
+                    if rotations.is_empty() && positions.is_empty() {
                         return Err(format!(
-                            "{label}: {} rotations; a pose key has one per body joint ({})",
-                            rotations.len(),
-                            crate::body::BODY_JOINT_COUNT
+                            "{label}: a pose key needs `rotations` or `positions` (one per body joint, {n}), or a `file` to read them from"
+                        ));
+                    }
+                    if !rotations.is_empty() && rotations.len() != n {
+                        return Err(format!(
+                            "{label}: {} rotations; a pose key has one per body joint ({n})",
+                            rotations.len()
+                        ));
+                    }
+                    if !positions.is_empty() && positions.len() != n {
+                        return Err(format!(
+                            "{label}: {} positions; a pose key has one per body joint ({n})",
+                            positions.len()
+                        ));
+                    }
+                    if let Some(j) = positions.iter().position(|p| {
+                        !(p.iter().all(|x| x.is_finite())
+                            && within_stage(&[p[0], p[1]])
+                            && (-10.0..=10.0).contains(&p[2]))
+                    }) {
+                        return Err(format!(
+                            "{label}: position {j} {:?} must be finite, within {MAX_COORDINATE_M} m of the origin and at most 10 m high",
+                            positions[j]
                         ));
                     }
                     if let Some(j) = rotations.iter().position(|q| {

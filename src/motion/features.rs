@@ -161,6 +161,21 @@ pub fn decode_body(features: &[f32], fps: f32, placement: Placement) -> Motion {
     }
 }
 
+/// The root's floor point and heading per frame of body features placed at
+/// `placement`, integrated as [`decode_body`] does.
+pub fn root_track(features: &[f32], placement: Placement) -> Vec<(Vec2, f32)> {
+    let (mut yaw, mut xy) = (placement.yaw, placement.xy);
+    features
+        .chunks_exact(BODY_DIM)
+        .map(|f| {
+            let here = (xy, yaw);
+            xy += (rot_z(yaw) * Vec3::new(f[1], f[2], 0.0)).truncate();
+            yaw += f[3];
+            here
+        })
+        .collect()
+}
+
 /// Joint positions straight from the position features (the 24 SMPL joints, pelvis
 /// first), integrated into the world like [`decode_body`]: what a model predicts,
 /// without FK.

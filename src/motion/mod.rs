@@ -9,6 +9,7 @@ pub mod filter;
 pub mod ik;
 pub mod npz;
 pub mod path;
+pub mod reach;
 pub mod retarget;
 pub mod seam;
 pub mod stats;

@@ -107,11 +107,16 @@ pub enum ClipContent {
         #[serde(default)]
         heading_deg: Option<f32>,
     },
-    /// A pinned pose: the 22 body joints' rotations (x, y, z, w) and the pelvis position.
+    /// A pinned pose: the 22 body joints' rotations (x, y, z, w), the pelvis position
+    /// and the joints' world positions (captured together; `pin` says which are kept).
     Pose {
         rotations: Vec<[f32; 4]>,
         #[serde(default)]
         root: Option<[f32; 3]>,
+        #[serde(default, skip_serializing_if = "Vec::is_empty")]
+        positions: Vec<[f32; 3]>,
+        #[serde(default)]
+        pin: crate::moco::scene::PosePin,
     },
     /// A wrist or ankle at a world position (metres, Z up).
     Effector {
@@ -150,12 +155,30 @@ impl ClipContent {
                 position: *position,
                 heading_deg: *heading_deg,
             },
-            ClipContent::Pose { rotations, root } => ConditionKind::Pose {
-                rotations: rotations.clone(),
-                root: *root,
-                file: None,
-                frame_idx: 0,
-            },
+            ClipContent::Pose {
+                rotations,
+                root,
+                positions,
+                pin,
+            } => {
+                use crate::moco::scene::PosePin;
+                ConditionKind::Pose {
+                    rotations: if *pin == PosePin::Positions {
+                        Vec::new()
+                    } else {
+                        rotations.clone()
+                    },
+                    root: *root,
+                    positions: if *pin == PosePin::Rotations {
+                        Vec::new()
+                    } else {
+                        positions.clone()
+                    },
+                    file: None,
+                    frame_idx: 0,
+                    pin: PosePin::default(),
+                }
+            }
             ClipContent::Effector { joint, position } => ConditionKind::Effector {
                 joint: *joint,
                 position: *position,
@@ -181,10 +204,24 @@ impl ClipContent {
                 position: *position,
                 heading_deg: *heading_deg,
             },
-            ConditionKind::Pose { rotations, root, .. } => ClipContent::Pose {
-                rotations: rotations.clone(),
-                root: *root,
-            },
+            ConditionKind::Pose {
+                rotations,
+                root,
+                positions,
+                ..
+            } => {
+                use crate::moco::scene::PosePin;
+                ClipContent::Pose {
+                    rotations: rotations.clone(),
+                    root: *root,
+                    positions: positions.clone(),
+                    pin: match (rotations.is_empty(), positions.is_empty()) {
+                        (false, false) => PosePin::Both,
+                        (true, false) => PosePin::Positions,
+                        _ => PosePin::Rotations,
+                    },
+                }
+            }
             ConditionKind::Effector { joint, position } => ClipContent::Effector {
                 joint: *joint,
                 position: *position,
@@ -454,9 +491,27 @@ impl Project {
                             check_range(&at("heading_deg"), *h, -3600.0, 3600.0, "°")?;
                         }
                     }
-                    ClipContent::Pose { rotations, root } => {
+                    ClipContent::Pose {
+                        rotations,
+                        root,
+                        positions,
+                        pin,
+                    } => {
+                        let n = crate::body::BODY_JOINT_COUNT;
+                        if *pin != crate::moco::scene::PosePin::Rotations && positions.len() != n {
+                            return Err(format!(
+                                "{} has {} joints; pinning positions needs one per body joint ({n}): pin the pose at the playhead again",
+                                at("positions"),
+                                positions.len()
+                            ));
+                        }
+                        for (i, p) in positions.iter().enumerate() {
+                            check_range(&at(&format!("positions[{i}][0]")), p[0], -MAX_COORD_M, MAX_COORD_M, "m")?;
+                            check_range(&at(&format!("positions[{i}][1]")), p[1], -MAX_COORD_M, MAX_COORD_M, "m")?;
+                            check_range(&at(&format!("positions[{i}][2]")), p[2], -10.0, 10.0, "m")?;
+                        }
                         // A key holds the body joints (the editor's keys and scenes' do).
-                        if rotations.len() != crate::body::BODY_JOINT_COUNT {
+                        if *pin != crate::moco::scene::PosePin::Positions && rotations.len() != n {
                             return Err(format!(
                                 "{} has {} joints; a pose key has one per body joint ({})",
                                 at("rotations"),
