@@ -714,3 +714,48 @@ fn regenerate_the_loop_region_keeps_the_rest_of_the_take_and_undo_restores_it() 
     assert_eq!(seeds.len(), 3);
     assert_ne!(variations[0].motion, variations[1].motion);
 }
+
+/// "Pin pose at playhead" captures rotations and world positions; the inspector's
+/// *Pins* makes the key hold the positions alone (what the worker's scene gets), and
+/// Ctrl+Z brings the rotations back.
+#[test]
+fn a_pinned_pose_can_hold_world_positions_and_undoes() {
+    use moco::moco::scene::{ConditionKind, PosePin};
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = harness(one_clip_editor(dir.path(), 4.0, 2));
+    h.step();
+    h.get_by_label("Generate").click();
+    h.step();
+    wait_for_worker(&mut h, Duration::from_secs(120));
+    assert!(h.state().doc.active_take().is_some(), "{:?}", h.state().messages);
+    h.state_mut().pin_pose_at(2.0, None);
+    h.run_steps(2);
+    assert!(!h.state().messages.iter().any(|m| m.error), "{:?}", h.state().messages);
+    let key = |h: &Harness<Editor>| {
+        let (scene, _) = h.state().doc.to_scene();
+        scene
+            .conditions
+            .iter()
+            .find_map(|c| match &c.kind {
+                ConditionKind::Pose {
+                    rotations, positions, ..
+                } => Some((rotations.len(), positions.len())),
+                _ => None,
+            })
+            .expect("a pose key in the scene")
+    };
+    assert_eq!(key(&h), (22, 0), "a pinned pose holds rotations by default");
+    let clip = h.state().selected_clips()[0].clone();
+    let ClipContent::Pose { positions, pin, .. } = &clip.content else {
+        panic!("the pinned clip is selected");
+    };
+    assert_eq!((positions.len(), *pin), (22, PosePin::Rotations));
+    h.get_by_label("Pins").click();
+    h.run_steps(2);
+    h.get_by_label("world positions").click();
+    h.run_steps(2);
+    assert_eq!(key(&h), (0, 22), "Pins: world positions");
+    h.key_press_modifiers(Modifiers::COMMAND, egui::Key::Z);
+    h.run_steps(2);
+    assert_eq!(key(&h), (22, 0), "undone");
+}

@@ -89,7 +89,10 @@ fn check_clip(clip: &Clip) -> Result<(), ProjectError> {
             clip.start_secs
         )));
     }
-    if clip.duration_secs() < MIN_CLIP_SECS - 1e-6 {
+    // Waypoints, keys and targets may be one instant (start = end), as scenes have them.
+    if clip.duration_secs() < -1e-6
+        || (!clip.content.track_kind().is_constraint() && clip.duration_secs() < MIN_CLIP_SECS - 1e-6)
+    {
         return Err(ProjectError::Edit(format!(
             "a clip must last at least one frame ({MIN_CLIP_SECS} s)"
         )));
