@@ -9,6 +9,7 @@ use super::scene::Transition;
 use super::timeline::Owner;
 use super::MocoError;
 use crate::model::checkpoint::Checkpoint;
+use crate::model::denoiser::CondCache;
 use crate::model::diffusion::guided;
 
 /// Longest crop a denoiser sees (its training windows); longer spans are split.
@@ -219,88 +220,176 @@ pub(super) fn build_crops(
     crops
 }
 
-/// Predicts x̂0 for every crop of one model in one batched forward pass (conditional and
-/// unconditional rows for CFG). `x` is the full noisy sequence (`frames × dim`).
-pub(super) fn predict_crops(
-    ck: &Checkpoint,
-    crops: &[&Crop],
-    x: &[f32],
+/// How a crop's x̂0 comes out of its batch's rows.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Combine {
+    /// One row as predicted: an unconditional crop, a student with the guidance folded
+    /// in, or guidance weight 1, where u + 1·(c − u) is c and the unconditional row
+    /// would only add rounding.
+    Row(usize),
+    /// Classifier-free guidance u + w·(c − u) of the conditional row and the
+    /// unconditional one after it.
+    Guided(usize, f32),
+    /// The conditional row of a pair at guidance weight 1: the reference the skip is
+    /// tested against (both rows run, the unconditional one unused).
+    #[cfg(test)]
+    Paired(usize),
+}
+
+#[cfg(test)]
+thread_local! {
+    /// Tests: crops of guidance weight 1 keep their unconditional row ([`Combine::Paired`]).
+    static UNIT_GUIDANCE_ROWS: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// One denoiser's crops as one batch, made once per generation: the rows (one per crop,
+/// two where classifier-free guidance needs an unconditional row), their frame masks
+/// and conditions, and what of the forward pass depends on those alone (the
+/// condition's projections, the cross-attention keys and values: [`CondCache`]). Every
+/// denoising step then fills in x_t and runs one forward pass.
+pub(super) struct CropBatch<'a> {
+    ck: &'a Checkpoint,
+    /// Frames `[a, b)` of the sequence that each row sees.
+    spans: Vec<(usize, usize)>,
+    combine: Vec<Combine>,
     dim: usize,
-    timestep: u32,
-) -> Result<Vec<Vec<f32>>, MocoError> {
-    if crops.is_empty() {
-        return Ok(Vec::new());
+    t_max: usize,
+    cache: Option<CondCache>,
+}
+
+impl<'a> CropBatch<'a> {
+    /// The batch of `crops` (of a `dim`-wide sequence) for checkpoint `ck`.
+    pub(super) fn new(ck: &'a Checkpoint, crops: &[&Crop], dim: usize) -> Result<CropBatch<'a>, MocoError> {
+        #[cfg(test)]
+        let unit_rows = UNIT_GUIDANCE_ROWS.get();
+        #[cfg(not(test))]
+        let unit_rows = false;
+        Self::with_unit_guidance_rows(ck, crops, dim, unit_rows)
     }
-    let dev = Device::Cpu;
-    let cfg = &ck.model.config;
-    let token = cfg.cond_kind == crate::model::denoiser::CondKind::Token;
-    let t_max = crops.iter().map(|c| c.b - c.a).max().unwrap_or(1);
-    let mut rows: Vec<(usize, bool)> = Vec::new();
-    // A distilled student has the guidance folded in: one conditional row, no CFG.
-    let folded = ck.meta.distilled.as_ref().is_some_and(|d| d.guidance_folded.is_some());
-    for (i, c) in crops.iter().enumerate() {
-        match c.cond {
-            CropCond::None => rows.push((i, false)),
-            _ if folded => rows.push((i, true)),
-            _ => {
-                rows.push((i, true));
-                rows.push((i, false));
+
+    /// [`CropBatch::new`]; with `unit_rows`, crops of guidance weight 1 get their
+    /// unconditional row too (the reference the skip is tested against).
+    fn with_unit_guidance_rows(
+        ck: &'a Checkpoint,
+        crops: &[&Crop],
+        dim: usize,
+        unit_rows: bool,
+    ) -> Result<CropBatch<'a>, MocoError> {
+        let cfg = &ck.model.config;
+        let token = cfg.cond_kind == crate::model::denoiser::CondKind::Token;
+        let t_max = crops.iter().map(|c| c.b - c.a).max().unwrap_or(1);
+        // A distilled student has the guidance folded in: one conditional row, no CFG.
+        let folded = ck.meta.distilled.as_ref().is_some_and(|d| d.guidance_folded.is_some());
+        let mut rows: Vec<(usize, bool)> = Vec::new();
+        let mut combine = Vec::with_capacity(crops.len());
+        for (i, c) in crops.iter().enumerate() {
+            combine.push(match c.cond {
+                CropCond::None => Combine::Row(rows.len()),
+                _ if folded || (c.cfg == 1.0 && !unit_rows) => Combine::Row(rows.len()),
+                #[cfg(test)]
+                _ if c.cfg == 1.0 => Combine::Paired(rows.len()),
+                _ => Combine::Guided(rows.len(), c.cfg),
+            });
+            match (&c.cond, combine[i]) {
+                (CropCond::None, _) => rows.push((i, false)),
+                (_, Combine::Row(_)) => rows.push((i, true)),
+                _ => {
+                    rows.push((i, true));
+                    rows.push((i, false));
+                }
             }
         }
-    }
-    let r = rows.len();
-    let cd = cfg.cond_dim;
-    let mut xs = vec![0.0f32; r * t_max * dim];
-    let mut mask = vec![0.0f32; r * t_max];
-    let mut cond = vec![0.0f32; if token { r * cd } else { r * t_max * cd }];
-    let mut keep = vec![0.0f32; r];
-    for (row, &(ci, k)) in rows.iter().enumerate() {
-        let c = &crops[ci];
-        let len = c.b - c.a;
-        xs[row * t_max * dim..row * t_max * dim + len * dim].copy_from_slice(&x[c.a * dim..c.b * dim]);
-        mask[row * t_max..row * t_max + len].fill(1.0);
-        keep[row] = if k { 1.0 } else { 0.0 };
-        match &c.cond {
-            CropCond::Token(e) if token => cond[row * cd..(row + 1) * cd].copy_from_slice(e),
-            CropCond::Sequence(s) if !token => {
-                let mut s = s.clone();
-                ck.cond_stats.normalize(&mut s);
-                cond[row * t_max * cd..row * t_max * cd + len * cd].copy_from_slice(&s);
-            }
-            _ => {}
+        let spans: Vec<(usize, usize)> = rows.iter().map(|&(ci, _)| (crops[ci].a, crops[ci].b)).collect();
+        if rows.is_empty() {
+            return Ok(CropBatch {
+                ck,
+                spans,
+                combine,
+                dim,
+                t_max,
+                cache: None,
+            });
         }
-    }
-    let xs = Tensor::from_vec(xs, (r, t_max, dim), &dev)?;
-    let mask = Tensor::from_vec(mask, (r, t_max), &dev)?;
-    let cond = if token {
-        Tensor::from_vec(cond, (r, cd), &dev)?
-    } else {
-        Tensor::from_vec(cond, (r, t_max, cd), &dev)?
-    };
-    let keep = Tensor::from_vec(keep, r, &dev)?;
-    let ts = vec![timestep; r];
-    let pred = ck.model.predict(&xs, &ts, &mask, &cond, &keep, false)?;
-    let mut out = Vec::with_capacity(crops.len());
-    let mut row = 0;
-    for c in crops {
-        let len = c.b - c.a;
-        let p = match c.cond {
-            CropCond::None => {
-                row += 1;
-                pred.narrow(0, row - 1, 1)?
+        let r = rows.len();
+        let cd = cfg.cond_dim;
+        let mut mask = vec![0.0f32; r * t_max];
+        let mut cond = vec![0.0f32; if token { r * cd } else { r * t_max * cd }];
+        let mut keep = vec![0.0f32; r];
+        for (row, &(ci, k)) in rows.iter().enumerate() {
+            let c = &crops[ci];
+            let len = c.b - c.a;
+            mask[row * t_max..row * t_max + len].fill(1.0);
+            keep[row] = if k { 1.0 } else { 0.0 };
+            match &c.cond {
+                CropCond::Token(e) if token => cond[row * cd..(row + 1) * cd].copy_from_slice(e),
+                CropCond::Sequence(s) if !token => {
+                    let mut s = s.clone();
+                    ck.cond_stats.normalize(&mut s);
+                    cond[row * t_max * cd..row * t_max * cd + len * cd].copy_from_slice(&s);
+                }
+                _ => {}
             }
-            _ if folded => {
-                row += 1;
-                pred.narrow(0, row - 1, 1)?
-            }
-            _ => {
-                row += 2;
-                guided(&pred.narrow(0, row - 2, 2)?, c.cfg as f64)?
-            }
+        }
+        let dev = Device::Cpu;
+        let mask = Tensor::from_vec(mask, (r, t_max), &dev)?;
+        let cond = if token {
+            Tensor::from_vec(cond, (r, cd), &dev)?
+        } else {
+            Tensor::from_vec(cond, (r, t_max, cd), &dev)?
         };
-        out.push(p.narrow(1, 0, len)?.flatten_all()?.to_vec1::<f32>()?);
+        let keep = Tensor::from_vec(keep, r, &dev)?;
+        let cache = ck.model.prepare_tensor(&cond, &mask, &keep)?;
+        Ok(CropBatch {
+            ck,
+            spans,
+            combine,
+            dim,
+            t_max,
+            cache: Some(cache),
+        })
     }
-    Ok(out)
+
+    /// Rows of the forward pass (conditional and unconditional together).
+    #[cfg(test)]
+    fn rows(&self) -> usize {
+        self.spans.len()
+    }
+
+    /// Every row's x̂0 `(rows, t_max, dim)` at `timestep` from `x`, the whole noisy
+    /// sequence (`frames × dim`); `None` without crops.
+    fn forward(&self, x: &[f32], timestep: u32) -> Result<Option<Tensor>, MocoError> {
+        let Some(cache) = &self.cache else {
+            return Ok(None);
+        };
+        let (r, t_max, dim) = (self.spans.len(), self.t_max, self.dim);
+        let mut xs = vec![0.0f32; r * t_max * dim];
+        for (row, &(a, b)) in self.spans.iter().enumerate() {
+            xs[row * t_max * dim..row * t_max * dim + (b - a) * dim].copy_from_slice(&x[a * dim..b * dim]);
+        }
+        let xs = Tensor::from_vec(xs, (r, t_max, dim), &Device::Cpu)?;
+        let ts = vec![timestep; r];
+        Ok(Some(self.ck.model.forward_prepared(&xs, &ts, cache, false)?))
+    }
+
+    /// x̂0 of every crop at `timestep`, in one batched forward pass over `x`, the whole
+    /// noisy sequence (`frames × dim`).
+    pub(super) fn predict(&self, x: &[f32], timestep: u32) -> Result<Vec<Vec<f32>>, MocoError> {
+        let Some(pred) = self.forward(x, timestep)? else {
+            return Ok(Vec::new());
+        };
+        let mut out = Vec::with_capacity(self.combine.len());
+        for &c in &self.combine {
+            let (p, row) = match c {
+                Combine::Row(row) => (pred.narrow(0, row, 1)?, row),
+                #[cfg(test)]
+                Combine::Paired(row) => (pred.narrow(0, row, 1)?, row),
+                Combine::Guided(row, w) => (guided(&pred.narrow(0, row, 2)?, w as f64)?, row),
+            };
+            let (a, b) = self.spans[row];
+            out.push(p.narrow(1, 0, b - a)?.flatten_all()?.to_vec1::<f32>()?);
+        }
+        Ok(out)
+    }
 }
 
 /// Σ w·x̂ / Σ w per frame and part (parts' dims from `part_dims`).
@@ -331,4 +420,152 @@ pub(super) fn assemble(
         .zip(&den)
         .map(|(n, d)| if d.abs() > 1e-6 { n / d } else { 0.0 })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+    use std::sync::atomic::AtomicBool;
+
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, StandardNormal};
+
+    use super::super::prepare::{plan, prepare};
+    use super::super::sampler::{generate, Models};
+    use super::super::scene::{CfgWeights, Scene};
+    use super::*;
+
+    fn shipped_models() -> Models {
+        Models::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("models"))
+    }
+
+    /// The 16 s, four-clip scene of docs/scenes (text, path, speech, text) at 10 steps.
+    fn three_tracks(cfg: CfgWeights, speech_cfg: Option<f32>) -> Scene {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/scenes/three_tracks.scene.json");
+        let mut s = Scene::load(&p).unwrap();
+        s.steps = 10;
+        s.cfg = cfg;
+        s.conditions[2].cfg = speech_cfg;
+        s
+    }
+
+    fn randn(n: usize, seed: u64) -> Vec<f32> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        (0..n).map(|_| StandardNormal.sample(&mut rng)).collect()
+    }
+
+    /// Every denoiser of a scene whose crops mix guidance 1 (text, details, one speech
+    /// clip's own weight) and 2.5 (path, the other speech): the batch without the
+    /// unconditional rows of weight 1 gives every crop the same bits as the batch with
+    /// them, each weight-1 crop exactly its conditional row; the old combine
+    /// u + 1·(c − u) is that up to rounding.
+    #[test]
+    fn crops_of_guidance_one_skip_their_unconditional_row_and_keep_their_bits() {
+        let models = shipped_models();
+        let cfg = CfgWeights {
+            text: 1.0,
+            audio: 2.5,
+            trajectory: 2.5,
+            details: 1.0,
+        };
+        let scene = three_tracks(cfg, Some(1.0));
+        let frames = scene.frames();
+        let prep = prepare(&scene, &models, frames).unwrap();
+        let plan = plan(&scene, &models, &prep, frames).unwrap();
+        let t2m = models.t2m.get().unwrap();
+        let jobs = [
+            ("t2m", t2m, &plan.t2m_crops, crate::motion::features::BODY_DIM),
+            (
+                "s2g",
+                plan.s2g.unwrap(),
+                &plan.s2g_crops,
+                crate::motion::features::BODY_DIM,
+            ),
+            (
+                "s2d",
+                plan.s2d.unwrap(),
+                &plan.detail_crops,
+                crate::motion::features::DETAIL_DIM,
+            ),
+            ("t2v", plan.t2v.unwrap(), &plan.t2v_crops, 3),
+        ];
+        let mut skipped_rows = 0;
+        let mut worst_old = 0f32;
+        for (name, ck, crops, dim) in jobs {
+            let crops: Vec<&Crop> = crops.iter().collect();
+            let unit = crops
+                .iter()
+                .filter(|c| c.cfg == 1.0 && !matches!(c.cond, CropCond::None))
+                .count();
+            let fast = CropBatch::new(ck, &crops, dim).unwrap();
+            let reference = CropBatch::with_unit_guidance_rows(ck, &crops, dim, true).unwrap();
+            assert_eq!(fast.rows() + unit, reference.rows(), "{name}");
+            skipped_rows += unit;
+            let x = randn(frames * dim, 7);
+            for ts in [90u32, 40, 0] {
+                let a = fast.predict(&x, ts).unwrap();
+                let b = reference.predict(&x, ts).unwrap();
+                assert_eq!(a.len(), crops.len());
+                for (k, (pa, pb)) in a.iter().zip(&b).enumerate() {
+                    let same = pa.len() == pb.len() && pa.iter().zip(pb).all(|(u, v)| u.to_bits() == v.to_bits());
+                    assert!(same, "{name} crop {k} (cfg {}) at t={ts}: bits differ", crops[k].cfg);
+                }
+                // The old combine at weight 1, from the reference's two rows.
+                let rows = reference.forward(&x, ts).unwrap().unwrap();
+                for (k, c) in reference.combine.iter().enumerate() {
+                    let Combine::Paired(row) = *c else { continue };
+                    let len = crops[k].b - crops[k].a;
+                    let pair = rows.narrow(0, row, 2).unwrap().narrow(1, 0, len).unwrap();
+                    let old = guided(&pair, 1.0)
+                        .unwrap()
+                        .flatten_all()
+                        .unwrap()
+                        .to_vec1::<f32>()
+                        .unwrap();
+                    let d = old.iter().zip(&a[k]).map(|(u, v)| (u - v).abs()).fold(0f32, f32::max);
+                    worst_old = worst_old.max(d);
+                }
+            }
+        }
+        assert!(skipped_rows >= 3, "only {skipped_rows} rows skipped");
+        // Rounding of u + (c − u) only (|x̂0| of a few units: a few ulps).
+        assert!(
+            worst_old > 0.0 && worst_old < 1e-5,
+            "old combine differs by {worst_old}"
+        );
+        eprintln!("rows skipped: {skipped_rows}; old combine u + (c − u) vs c: max |Δ| {worst_old:e}");
+    }
+
+    /// A whole scene at guidance 1 everywhere gives the same bytes with and without the
+    /// unconditional rows (their conditional rows used).
+    #[test]
+    fn a_guidance_one_scene_gives_the_same_bytes_without_its_unconditional_rows() {
+        let models = shipped_models();
+        let cfg = CfgWeights {
+            text: 1.0,
+            audio: 1.0,
+            trajectory: 1.0,
+            details: 1.0,
+        };
+        let scene = three_tracks(cfg, None);
+        let cancel = AtomicBool::new(false);
+        let fast = generate(&scene, &models, &mut |_, _| {}, &cancel).unwrap();
+        UNIT_GUIDANCE_ROWS.set(true);
+        let reference = generate(&scene, &models, &mut |_, _| {}, &cancel);
+        UNIT_GUIDANCE_ROWS.set(false);
+        let reference = reference.unwrap();
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert!(!fast.details.is_empty());
+        assert_eq!(bits(&fast.body), bits(&reference.body));
+        assert_eq!(bits(&fast.details), bits(&reference.details));
+        // And the rows matter: at weight 2.5 the take is another.
+        let guided = generate(
+            &three_tracks(CfgWeights::default(), None),
+            &models,
+            &mut |_, _| {},
+            &cancel,
+        )
+        .unwrap();
+        assert_ne!(bits(&fast.body), bits(&guided.body));
+    }
 }

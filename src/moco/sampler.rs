@@ -15,7 +15,7 @@ use rand_distr::{Distribution, StandardNormal};
 use super::baselines::combine_last;
 use super::control::Control;
 pub use super::crops::MAX_CROP_FRAMES;
-use super::crops::{assemble, predict_crops, Crop};
+use super::crops::{assemble, Crop, CropBatch};
 pub use super::models::Models;
 use super::prepare::{plan, prepare, Plan, Prepared};
 use super::scene::{Sampler, Scene, StepRule, Variant};
@@ -282,17 +282,24 @@ fn sample(
     let s2g_crops: Vec<&Crop> = plan.s2g_crops.iter().collect();
     let body_crops: Vec<&Crop> = t2m_crops.iter().chain(s2g_crops.iter()).copied().collect();
     let detail_crops: Vec<&Crop> = plan.detail_crops.iter().collect();
+    // Each denoiser's rows, conditions and the condition's projections, once for every
+    // step.
+    let t2m_batch = CropBatch::new(t2m, &t2m_crops, BODY_DIM)?;
+    let s2g_batch = plan.s2g.map(|m| CropBatch::new(m, &s2g_crops, BODY_DIM)).transpose()?;
+    let s2d_batch = s2d.map(|m| CropBatch::new(m, &detail_crops, DETAIL_DIM)).transpose()?;
+    let t2v_crops: Vec<&Crop> = plan.t2v_crops.iter().collect();
+    let t2v_batch = plan.t2v.map(|m| CropBatch::new(m, &t2v_crops, 3)).transpose()?;
     for i in (0..n_steps).rev() {
         if cancel.load(Ordering::Relaxed) {
             return Err(MocoError::Cancelled);
         }
         let ts = sched.model_timesteps[i];
         let tick = std::time::Instant::now();
-        let p_t2m = predict_crops(t2m, &t2m_crops, &b_t, BODY_DIM, ts)?;
+        let p_t2m = t2m_batch.predict(&b_t, ts)?;
         clock[0] += tick.elapsed().as_secs_f64();
         let tick = std::time::Instant::now();
-        let p_s2g = match plan.s2g {
-            Some(m) => predict_crops(m, &s2g_crops, &b_t, BODY_DIM, ts)?,
+        let p_s2g = match &s2g_batch {
+            Some(batch) => batch.predict(&b_t, ts)?,
             None => Vec::new(),
         };
         clock[1] += tick.elapsed().as_secs_f64();
@@ -306,7 +313,7 @@ fn sample(
         // on them for the root to stay on the path.
         lowpass_zero_lag(&mut b0, BODY_DIM, 0..BODY_DIM, scene.smoothing_hz, FEATURE_FPS);
         let tick = std::time::Instant::now();
-        steer_root(scene, plan, &b_t, &mut b0, ts, frames)?;
+        steer_root(scene, plan, t2v_batch.as_ref(), &b_t, &mut b0, ts, frames)?;
         // The whole take's root in the world (paths where drawn, waypoints, standing
         // still where nothing says move) and the pose keys, on this step's x̂0.
         control.apply_step(&mut b0, &t2m.stats, &skeleton);
@@ -315,8 +322,8 @@ fn sample(
         }
         clock[2] += tick.elapsed().as_secs_f64();
         let tick = std::time::Instant::now();
-        if let Some(s2d) = s2d {
-            let p = predict_crops(s2d, &detail_crops, &d_t, DETAIL_DIM, ts)?;
+        if let Some(batch) = &s2d_batch {
+            let p = batch.predict(&d_t, ts)?;
             let prefs: Vec<&Vec<f32>> = p.iter().collect();
             d0 = assemble(frames, DETAIL_DIM, &detail_crops, &prefs, &all_details);
             if let (Some(k), Some((_, kd))) = (known, &kept_norm) {
@@ -382,16 +389,19 @@ fn sample(
 fn steer_root(
     scene: &Scene,
     plan: &Plan,
+    t2v_batch: Option<&CropBatch>,
     b_t: &[f32],
     b0: &mut [f32],
     ts: u32,
     frames: usize,
 ) -> Result<(), MocoError> {
-    let Some(t2v) = plan.t2v else { return Ok(()) };
+    let (Some(t2v), Some(batch)) = (plan.t2v, t2v_batch) else {
+        return Ok(());
+    };
     let vel_x: Vec<f32> = (0..frames)
         .flat_map(|f| b_t[f * BODY_DIM + 1..f * BODY_DIM + 4].to_vec())
         .collect();
-    let preds = predict_crops(t2v, &plan.t2v_crops.iter().collect::<Vec<_>>(), &vel_x, 3, ts)?;
+    let preds = batch.predict(&vel_x, ts)?;
     let mut num = vec![0.0f32; frames * 3];
     let mut den = vec![0.0f32; frames];
     for (c, p) in plan.traj_crops.iter().zip(preds) {

@@ -180,30 +180,37 @@ impl Attention {
         self.o.forward(&out)
     }
 
+    /// `x (B, T, k)` by the given projections side by side: `(B, T, n·d)`, biases added
+    /// in place.
+    fn project(x: &Tensor, ls: &[&Linear]) -> Result<Tensor> {
+        let (b, t, k) = x.dims3()?;
+        let w = Tensor::cat(&ls.iter().map(|l| l.weight()).collect::<Vec<_>>(), 0)?;
+        let bias = Tensor::cat(&ls.iter().map(|l| bias_of(l)).collect::<Result<Vec<_>>>()?, 0)?;
+        let n = w.dim(0)?;
+        // Transposed to row-major once: gemm packs that operand by plain copies.
+        let y = x.contiguous()?.reshape((b * t, k))?.matmul(&w.t()?.contiguous()?)?;
+        fused::add_bias_(&y, &bias)?;
+        y.reshape((b, t, n))
+    }
+
+    /// Keys and values of a cross-attention context `(B, Tk, d)`, side by side
+    /// `(B, Tk, 2d)`: they depend on the context alone, so a sampler computes them once
+    /// per generation ([`Denoiser::prepare`]).
+    fn cross_kv(&self, ctx: &Tensor) -> Result<Tensor> {
+        Self::project(ctx, &[&self.k, &self.v])
+    }
+
     /// [`Attention::forward`] for inference, same bits: q, k and v of self-attention in
-    /// one product (k and v together for cross-attention), heads split by one copy,
-    /// scale, key mask and softmax in one in-place sweep, biases added in place.
-    fn forward_fused(&self, x: &Tensor, ctx: Option<&Tensor>, key_bias: &Tensor) -> Result<Tensor> {
+    /// one product (for cross-attention, k and v of the context precomputed by
+    /// [`Attention::cross_kv`]), heads split by one copy, scale, key mask and softmax in
+    /// one in-place sweep, biases added in place.
+    fn forward_fused(&self, x: &Tensor, cross_kv: Option<&Tensor>, key_bias: &Tensor) -> Result<Tensor> {
         let (b, tq, d) = x.dims3()?;
         let (h, dh) = (self.heads, d / self.heads);
-        let bias_of = |l: &Linear| {
-            l.bias()
-                .cloned()
-                .ok_or_else(|| candle_core::Error::Msg("attention without bias".into()))
-        };
-        let project = |x: &Tensor, ls: &[&Linear]| -> Result<Tensor> {
-            let (b, t, k) = x.dims3()?;
-            let w = Tensor::cat(&ls.iter().map(|l| l.weight()).collect::<Vec<_>>(), 0)?;
-            let bias = Tensor::cat(&ls.iter().map(|l| bias_of(l)).collect::<Result<Vec<_>>>()?, 0)?;
-            // Transposed to row-major once: gemm packs that operand by plain copies.
-            let y = x.contiguous()?.reshape((b * t, k))?.matmul(&w.t()?.contiguous()?)?;
-            fused::add_bias_(&y, &bias)?;
-            y.reshape((b, t, ls.len() * d))
-        };
         let heads = |proj, col| fused::Heads { proj, col };
-        let out = match ctx {
+        let out = match cross_kv {
             None => {
-                let qkv = project(x, &[&self.q, &self.k, &self.v])?;
+                let qkv = Self::project(x, &[&self.q, &self.k, &self.v])?;
                 fused::attention(
                     heads(&qkv, 0),
                     heads(&qkv, d),
@@ -214,13 +221,12 @@ impl Attention {
                     1.0 / (dh as f64).sqrt(),
                 )?
             }
-            Some(ctx) => {
-                let q = project(x, &[&self.q])?;
-                let kv = project(ctx, &[&self.k, &self.v])?;
+            Some(kv) => {
+                let q = Self::project(x, &[&self.q])?;
                 fused::attention(
                     heads(&q, 0),
-                    heads(&kv, 0),
-                    heads(&kv, d),
+                    heads(kv, 0),
+                    heads(kv, d),
                     h,
                     dh,
                     &key_bias.contiguous()?,
@@ -232,6 +238,13 @@ impl Attention {
         fused::add_bias_(&y, &bias_of(&self.o)?)?;
         y.reshape((b, tq, d))
     }
+}
+
+/// A projection's bias (every attention projection here has one).
+fn bias_of(l: &Linear) -> Result<Tensor> {
+    l.bias()
+        .cloned()
+        .ok_or_else(|| candle_core::Error::Msg("attention without bias".into()))
 }
 
 /// Pre-LN block: self-attention, optional cross-attention, feed-forward.
@@ -291,13 +304,21 @@ impl Block {
         &x + dropout(&h, p, train)?
     }
 
+    /// Keys and values of this block's cross-attention over the context `ctx`; `None`
+    /// for a block without cross-attention.
+    fn cross_kv(&self, ctx: &Tensor) -> Result<Option<Tensor>> {
+        self.cross.as_ref().map(|(_, attn)| attn.cross_kv(ctx)).transpose()
+    }
+
     /// [`Block::forward`] for inference with the in-place kernels of [`fused`]: the same
-    /// operations in the same order, without a fresh tensor per elementwise op.
+    /// operations in the same order, without a fresh tensor per elementwise op. `cross`:
+    /// this block's cross-attention keys and values ([`Block::cross_kv`]) and their key
+    /// mask.
     fn forward_fused(
         &self,
         x: &Tensor,
         self_bias: &Tensor,
-        cond: Option<(&Tensor, &Tensor)>,
+        cross: Option<(&Tensor, &Tensor)>,
         film: Option<&[Tensor; 4]>,
     ) -> Result<Tensor> {
         let modulate = |h: &Tensor, scale: usize| -> Result<()> {
@@ -314,8 +335,8 @@ impl Block {
             fused::add_(&y, x)?;
             y
         };
-        if let (Some((ln2, cross)), Some((ctx, ctx_bias))) = (&self.cross, cond) {
-            let y = cross.forward_fused(&ln2.forward(&x)?, Some(ctx), ctx_bias)?;
+        if let (Some((ln2, attn)), Some((kv, kv_bias))) = (&self.cross, cross) {
+            let y = attn.forward_fused(&ln2.forward(&x)?, Some(kv), kv_bias)?;
             fused::add_(&y, &x)?;
             x = y;
         }
@@ -381,18 +402,23 @@ impl Film {
         })
     }
 
-    /// Per block, the four `(B, 1, d)` modulations for condition `c` `(B, cond_dim)`,
-    /// kept per row by `keep` `(B, 1, 1)`, at timestep embedding `temb` `(B, 1, d)`.
-    fn modulations(&self, c: &Tensor, keep: &Tensor, temb: &Tensor) -> Result<Vec<[Tensor; 4]>> {
+    /// The condition's part of the modulation: the projection of `c` `(B, cond_dim)`,
+    /// kept per row by `keep` `(B, 1, 1)` (the null embedding where dropped), `(B, 1, d)`.
+    fn condition(&self, c: &Tensor, keep: &Tensor) -> Result<Tensor> {
         let d = self.null.dim(0)?;
         // Sentence embeddings are unit vectors (entries ~1/√dim): scale them to unit
         // entries so the fresh projection sees differences between prompts.
         let scale = (c.dim(D::Minus1)? as f64).sqrt();
         let proj = self.cond_in.forward(&(c * scale)?)?.unsqueeze(1)?;
         let null = self.null.reshape((1, 1, d))?;
-        let blended = proj
-            .broadcast_mul(keep)?
-            .broadcast_add(&null.broadcast_mul(&(1.0 - keep)?)?)?;
+        proj.broadcast_mul(keep)?
+            .broadcast_add(&null.broadcast_mul(&(1.0 - keep)?)?)
+    }
+
+    /// Per block, the four `(B, 1, d)` modulations for the condition's part `blended`
+    /// ([`Film::condition`]) at timestep embedding `temb` `(B, 1, d)`.
+    fn modulations(&self, blended: &Tensor, temb: &Tensor) -> Result<Vec<[Tensor; 4]>> {
+        let d = self.null.dim(0)?;
         let m = (blended + temb)?.silu()?;
         self.per_block
             .iter()
@@ -406,6 +432,43 @@ impl Film {
                 ])
             })
             .collect()
+    }
+}
+
+/// What of a forward pass depends only on the condition, the frame mask and the keep
+/// flags, not on x_t or the timestep: the positional embedding, the condition's
+/// projections (T2M's text token and its adaLN projection; a sequence model's per-frame
+/// context, its per-frame addition and every block's cross-attention keys and values),
+/// the registers and the key masks. A sampler makes it once per generation
+/// ([`Denoiser::prepare`]) and runs every denoising step on it
+/// ([`Denoiser::forward_prepared`]); [`Denoiser::forward`] makes one per call. The
+/// same operations on the same values either way, so the same bits.
+pub struct CondCache {
+    rows: usize,
+    frames: usize,
+    /// Frame positions `(T, d)`.
+    pe: Tensor,
+    /// T2M's text token `(B, 1, d)`, blended with the null embedding by `keep`.
+    token: Option<Tensor>,
+    /// T2M's adaLN projection of the text `(B, 1, d)` ([`Film::condition`]).
+    film: Option<Tensor>,
+    /// A sequence model's per-frame addition to the frame tokens `(B, T, d)`.
+    frame_add: Option<Tensor>,
+    /// A sequence model's cross-attention context `(B, T, d)`.
+    context: Option<Tensor>,
+    /// Per block, the cross-attention keys and values of `context` `(B, T, 2d)`; empty
+    /// for the training path (which projects them in its own ops).
+    cross_kv: Vec<Tensor>,
+    registers: Option<Tensor>,
+    /// Additive key masks: of the frames `(B, T)`, and of every token `(B, prefix + T)`.
+    frame_bias: Tensor,
+    self_bias: Tensor,
+}
+
+impl CondCache {
+    /// Rows of the batch it was made for.
+    pub fn rows(&self) -> usize {
+        self.rows
     }
 }
 
@@ -479,63 +542,147 @@ impl Denoiser {
 
     /// Predicts x̂0 `(B, T, input_dim)`.
     pub fn forward(&self, batch: &Batch, train: bool) -> Result<Tensor> {
+        let cache = self.prepare_for(&batch.cond, batch.frame_mask, batch.cond_keep, self.fused && !train)?;
+        self.forward_prepared(batch.x_t, batch.timesteps, &cache, train)
+    }
+
+    /// The parts of a forward pass that stay the same at every denoising step of a
+    /// generation ([`CondCache`]), for `frame_mask` `(B, T)` and `cond_keep` `(B,)`.
+    pub fn prepare(&self, cond: &Condition, frame_mask: &Tensor, cond_keep: &Tensor) -> Result<CondCache> {
+        self.prepare_for(cond, frame_mask, cond_keep, self.fused)
+    }
+
+    /// [`Denoiser::prepare`]; with `cross_kv`, every block's cross-attention keys and
+    /// values too (the fused inference path's).
+    fn prepare_for(
+        &self,
+        cond: &Condition,
+        frame_mask: &Tensor,
+        cond_keep: &Tensor,
+        cross_kv: bool,
+    ) -> Result<CondCache> {
         let cfg = &self.config;
-        let (b, t, _) = batch.x_t.dims3()?;
+        let (b, t) = frame_mask.dims2()?;
         let d = cfg.latent;
         let dev = &self.device;
         let frames: Vec<f32> = (0..t).map(|i| i as f32).collect();
         let pe = sinusoidal(&frames, d, dev)?;
-        let mut x = self.input.forward(batch.x_t)?.broadcast_add(&pe)?;
-        let ts: Vec<f32> = batch.timesteps.iter().map(|&s| s as f32).collect();
+        let keep = cond_keep.to_dtype(DType::F32)?.reshape((b, 1, 1))?;
+        let null = self.cond_null.reshape((1, 1, d))?;
+        // Blend by the keep flag: rows with keep = 0 see only the null embedding.
+        let blend = |proj: &Tensor| -> Result<Tensor> {
+            proj.broadcast_mul(&keep)?
+                .broadcast_add(&null.broadcast_mul(&(1.0 - &keep)?)?)
+        };
+        let film = match (&self.film, cond) {
+            (Some(f), Condition::Token(c)) => Some(f.condition(c, &keep)?),
+            _ => None,
+        };
+        let (mut token, mut context, mut frame_add) = (None, None, None);
+        match cond {
+            Condition::Token(c) => token = Some(blend(&self.cond_proj.forward(c)?.unsqueeze(1)?)?),
+            Condition::Sequence(c) => {
+                let proj = self.cond_proj.forward(c)?.broadcast_add(&pe)?;
+                context = Some(blend(&proj)?);
+                if let Some(add) = &self.frame_add {
+                    // Dropped rows get nothing added: zero is this path's null.
+                    frame_add = Some(add.forward(c)?.broadcast_mul(&keep)?);
+                }
+            }
+        }
+        let cross_kv = match (&context, cross_kv) {
+            (Some(ctx), true) => self
+                .blocks
+                .iter()
+                .filter_map(|blk| blk.cross_kv(ctx).transpose())
+                .collect::<Result<Vec<_>>>()?,
+            _ => Vec::new(),
+        };
+        let registers = match &self.registers {
+            Some(r) => Some(r.unsqueeze(0)?.broadcast_as((b, cfg.registers, d))?.contiguous()?),
+            None => None,
+        };
+        let n_prefix = 1 + usize::from(token.is_some()) + if registers.is_some() { cfg.registers } else { 0 };
+        // Additive key masks: prefix tokens always visible, padded frames never.
+        let frame_bias = ((frame_mask.to_dtype(DType::F32)? - 1.0)? * 1e9)?;
+        let self_bias = Tensor::cat(&[Tensor::zeros((b, n_prefix), DType::F32, dev)?, frame_bias.clone()], 1)?;
+        Ok(CondCache {
+            rows: b,
+            frames: t,
+            pe,
+            token,
+            film,
+            frame_add,
+            context,
+            cross_kv,
+            registers,
+            frame_bias,
+            self_bias,
+        })
+    }
+
+    /// Predicts x̂0 `(B, T, input_dim)` from `x_t` at `timesteps` with the condition
+    /// parts of `cache` ([`Denoiser::prepare`], made for the same rows and frames).
+    pub fn forward_prepared(&self, x_t: &Tensor, timesteps: &[u32], cache: &CondCache, train: bool) -> Result<Tensor> {
+        let cfg = &self.config;
+        let (b, t, _) = x_t.dims3()?;
+        if (b, t) != (cache.rows, cache.frames) || timesteps.len() != b {
+            candle_core::bail!(
+                "forward_prepared: x_t is {b} × {t} with {} timesteps, but the condition was prepared for {} × {}",
+                timesteps.len(),
+                cache.rows,
+                cache.frames
+            );
+        }
+        let d = cfg.latent;
+        let dev = &self.device;
+        let mut x = self.input.forward(x_t)?.broadcast_add(&cache.pe)?;
+        let ts: Vec<f32> = timesteps.iter().map(|&s| s as f32).collect();
         let temb = self
             .time2
             .forward(&self.time1.forward(&sinusoidal(&ts, d, dev)?)?.silu()?)?
             .unsqueeze(1)?;
-        let keep = batch.cond_keep.to_dtype(DType::F32)?;
-        let null = self.cond_null.reshape((1, 1, d))?;
-        // Blend by the keep flag: rows with keep = 0 see only the null embedding.
-        let blend = |proj: &Tensor| -> Result<Tensor> {
-            let k = keep.reshape((b, 1, 1))?;
-            proj.broadcast_mul(&k)?
-                .broadcast_add(&null.broadcast_mul(&(1.0 - &k)?)?)
-        };
-        let film = match (&self.film, &batch.cond) {
-            (Some(f), Condition::Token(c)) => Some(f.modulations(c, &keep.reshape((b, 1, 1))?, &temb)?),
+        let film = match (&self.film, &cache.film) {
+            (Some(f), Some(blended)) => Some(f.modulations(blended, &temb)?),
             _ => None,
         };
+        if let Some(add) = &cache.frame_add {
+            x = (x + add)?;
+        }
         let mut prefix = vec![temb];
-        let mut seq_cond = None;
-        match batch.cond {
-            Condition::Token(c) => prefix.push(blend(&self.cond_proj.forward(c)?.unsqueeze(1)?)?),
-            Condition::Sequence(c) => {
-                let proj = self.cond_proj.forward(c)?.broadcast_add(&pe)?;
-                seq_cond = Some(blend(&proj)?);
-                if let Some(add) = &self.frame_add {
-                    // Dropped rows get nothing added: zero is this path's null.
-                    x = (x + add.forward(c)?.broadcast_mul(&keep.reshape((b, 1, 1))?)?)?;
-                }
-            }
-        }
-        if let Some(r) = &self.registers {
-            prefix.push(r.unsqueeze(0)?.broadcast_as((b, cfg.registers, d))?.contiguous()?);
-        }
-        let n_prefix: usize = prefix.iter().map(|p| p.dim(1)).sum::<Result<usize>>()?;
+        prefix.extend(cache.token.iter().cloned());
+        prefix.extend(cache.registers.iter().cloned());
+        let n_prefix = prefix.iter().map(|p| p.dim(1)).sum::<Result<usize>>()?;
         prefix.push(x);
         let mut h = Tensor::cat(&prefix, 1)?;
-        // Additive key masks: prefix tokens always visible, padded frames never.
-        let frame_bias = ((batch.frame_mask.to_dtype(DType::F32)? - 1.0)? * 1e9)?;
-        let self_bias = Tensor::cat(&[Tensor::zeros((b, n_prefix), DType::F32, dev)?, frame_bias.clone()], 1)?;
-        let cond = seq_cond.as_ref().map(|c| (c, &frame_bias));
         for (i, block) in self.blocks.iter().enumerate() {
             let f = film.as_ref().map(|f| &f[i]);
             h = if train || !self.fused {
-                block.forward(&h, &self_bias, cond, f, cfg.dropout, train)?
+                let cond = cache.context.as_ref().map(|c| (c, &cache.frame_bias));
+                block.forward(&h, &cache.self_bias, cond, f, cfg.dropout, train)?
             } else {
-                block.forward_fused(&h, &self_bias, cond, f)?
+                // Keys and values from the cache; projected here when it was made for
+                // the training path.
+                let kv = match (cache.cross_kv.get(i), &cache.context) {
+                    (Some(kv), _) => Some(kv.clone()),
+                    (None, Some(ctx)) => block.cross_kv(ctx)?,
+                    (None, None) => None,
+                };
+                block.forward_fused(&h, &cache.self_bias, kv.as_ref().map(|kv| (kv, &cache.frame_bias)), f)?
             };
         }
         let h = self.ln_out.forward(&h.narrow(1, n_prefix, t)?)?;
         self.output.forward(&h)
+    }
+
+    /// [`Denoiser::prepare`] with the condition tensor read as this model's kind of
+    /// condition (as [`Denoiser::predict`]).
+    pub fn prepare_tensor(&self, cond: &Tensor, frame_mask: &Tensor, cond_keep: &Tensor) -> Result<CondCache> {
+        let cond = match self.config.cond_kind {
+            CondKind::Token => Condition::Token(cond),
+            CondKind::Sequence => Condition::Sequence(cond),
+        };
+        self.prepare(&cond, frame_mask, cond_keep)
     }
 
     /// [`Denoiser::forward`] with the condition tensor read as this model's kind of
