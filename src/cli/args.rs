@@ -347,6 +347,10 @@ pub enum BenchCommand {
         /// Step counts of the DPM-Solver++ sampler.
         #[arg(long, value_delimiter = ',', default_values_t = vec![5usize])]
         fast_steps: Vec<usize>,
+        /// One guidance weight for every kind of condition (default: the scene's own,
+        /// 2.5 and 2; at 1 no unconditional rows are run).
+        #[arg(long)]
+        cfg: Option<f32>,
     },
 }
 

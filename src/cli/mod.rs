@@ -501,11 +501,12 @@ pub fn run(cli: Cli) -> Result<()> {
                     audio,
                     steps,
                     fast_steps,
+                    cfg,
                 } => {
                     for &s in steps.iter().chain(&fast_steps) {
                         check_steps("--steps/--fast-steps", s)?;
                     }
-                    crate::eval::bench::bench_generate(&models_or_default(models), &audio, &steps, &fast_steps)?
+                    crate::eval::bench::bench_generate(&models_or_default(models), &audio, &steps, &fast_steps, cfg)?
                 }
             };
             println!("{}", serde_json::to_string_pretty(&v)?);

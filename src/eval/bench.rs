@@ -13,7 +13,7 @@ use crate::encode::audio::{analyze, load_audio, AudioClip};
 use crate::encode::text::TextEncoder;
 use crate::encode::vad::{default_weights, SileroVad};
 use crate::moco::sampler::{generate, Models};
-use crate::moco::scene::{ConditionKind, Sampler, Scene, SceneCondition};
+use crate::moco::scene::{CfgWeights, ConditionKind, Sampler, Scene, SceneCondition};
 use crate::model::checkpoint::{save_checkpoint, CheckpointMeta};
 use crate::model::denoiser::{CondKind, Config, Denoiser, ModelKind};
 use crate::model::train::dims_of;
@@ -321,7 +321,14 @@ fn bench_models(models: &Path, scratch: &Path) -> Result<(Models, Vec<Value>)> {
 }
 
 /// Whole-scene generation time and peak memory for the 54 s, 9-clip scene.
-pub fn bench_generate(models: &Path, audio: &Path, steps: &[usize], fast_steps: &[usize]) -> Result<Value> {
+/// `cfg`: one guidance weight for every condition instead of the scene's defaults.
+pub fn bench_generate(
+    models: &Path,
+    audio: &Path,
+    steps: &[usize],
+    fast_steps: &[usize],
+    cfg: Option<f32>,
+) -> Result<Value> {
     let scratch = tempfile_dir()?;
     let t = Instant::now();
     let (m, notes) = bench_models(models, &scratch)?;
@@ -335,6 +342,14 @@ pub fn bench_generate(models: &Path, audio: &Path, steps: &[usize], fast_steps: 
         let mut scene = demo_54s_scene(audio);
         scene.steps = n;
         scene.sampler = sampler;
+        if let Some(w) = cfg {
+            scene.cfg = CfgWeights {
+                text: w,
+                audio: w,
+                trajectory: w,
+                details: w,
+            };
+        }
         let cancel = AtomicBool::new(false);
         let t = Instant::now();
         let g = generate(&scene, &m, &mut |_, _| {}, &cancel)?;
@@ -357,6 +372,7 @@ pub fn bench_generate(models: &Path, audio: &Path, steps: &[usize], fast_steps: 
         "model_load_secs": load_secs,
         "models": notes,
         "threads": candle_core::utils::get_num_threads(),
+        "cfg": cfg.map_or(json!("the scene's (text 2.5, audio 2.5, trajectory 2.5, details 2)"), |w| json!(w)),
         "runs": runs,
     }))
 }
