@@ -23,9 +23,17 @@ use rand_chacha::ChaCha8Rng;
 use super::loss::{collate, randn, velocity_mse, TensorBatch, ValShape};
 use super::set::{Example, TrainSet};
 use crate::model::checkpoint::{Checkpoint, DistillCard};
-use crate::model::denoiser::{masked_mse, Denoiser, ModelKind};
+use crate::model::denoiser::{masked_mse, CondCache, Denoiser, ModelKind};
 use crate::model::diffusion::Schedule;
 use crate::model::ModelError;
+
+/// The teacher's batch rows ([`Distiller::teacher_rows`]).
+struct TeacherRows {
+    /// Batch row of each teacher row.
+    pick: Vec<u32>,
+    pick_t: Tensor,
+    cache: CondCache,
+}
 
 /// Validation windows of a distillation run (their inputs and targets are fixed, so
 /// the teacher runs on them once).
@@ -119,16 +127,10 @@ impl Distiller {
         &self.student
     }
 
-    /// The teacher's x̂0 for rows `x` (`rows × frames·dim`) at teacher levels `idx`:
-    /// guided where the row keeps its condition, unconditional where not.
-    fn teacher_x0(
-        &self,
-        x: &[Vec<f32>],
-        idx: &[usize],
-        batch: &TensorBatch,
-        keep: &[f32],
-    ) -> Result<Vec<Vec<f32>>, ModelError> {
-        let (b, t, d) = batch.x0.dims3()?;
+    /// The teacher's rows for `batch`: each row once, and once more without its
+    /// condition where it keeps one (for the guidance), with what of the teacher's
+    /// forward depends on the condition alone, made once for all its substeps.
+    fn teacher_rows(&self, batch: &TensorBatch, keep: &[f32]) -> Result<TeacherRows, ModelError> {
         let dev = batch.x0.device();
         let mut pick: Vec<u32> = Vec::new();
         let mut row_keep: Vec<f32> = Vec::new();
@@ -141,16 +143,33 @@ impl Distiller {
             }
         }
         let pick_t = Tensor::from_vec(pick.clone(), pick.len(), dev)?;
-        let xs = Tensor::from_vec(x.concat(), (b, t, d), dev)?.index_select(&pick_t, 0)?;
         let mask = batch.mask.index_select(&pick_t, 0)?;
         let cond = batch.cond.index_select(&pick_t, 0)?;
-        let n = pick.len();
-        let keep_t = Tensor::from_vec(row_keep, n, dev)?;
-        let ts: Vec<u32> = pick
+        let keep_t = Tensor::from_vec(row_keep, pick.len(), dev)?;
+        let cache = self.teacher.model.prepare_tensor(&cond, &mask, &keep_t)?;
+        Ok(TeacherRows { pick, pick_t, cache })
+    }
+
+    /// The teacher's x̂0 for rows `x` (`rows × frames·dim`) at teacher levels `idx`:
+    /// guided where the row keeps its condition, unconditional where not.
+    fn teacher_x0(
+        &self,
+        x: &[Vec<f32>],
+        idx: &[usize],
+        batch: &TensorBatch,
+        keep: &[f32],
+        rows: &TeacherRows,
+    ) -> Result<Vec<Vec<f32>>, ModelError> {
+        let (b, t, d) = batch.x0.dims3()?;
+        let dev = batch.x0.device();
+        let xs = Tensor::from_vec(x.concat(), (b, t, d), dev)?.index_select(&rows.pick_t, 0)?;
+        let n = rows.pick.len();
+        let ts: Vec<u32> = rows
+            .pick
             .iter()
             .map(|&r| self.fine.model_timesteps[idx[r as usize]])
             .collect();
-        let pred = self.teacher.model.predict(&xs, &ts, &mask, &cond, &keep_t, false)?;
+        let pred = self.teacher.model.forward_prepared(&xs, &ts, &rows.cache, false)?;
         let pred = pred.reshape((n, t * d))?.to_vec2::<f32>()?;
         let w = self.guidance as f32;
         let mut out = Vec::with_capacity(b);
@@ -179,9 +198,10 @@ impl Distiller {
         let keep = batch.keep.to_vec1::<f32>()?;
         let mut x = start.clone();
         let mut prev: Vec<Option<Vec<f32>>> = vec![None; b];
+        let rows = self.teacher_rows(batch, &keep)?;
         for j in 0..m {
             let idx: Vec<usize> = top.iter().map(|&l| l - j).collect();
-            let x0 = self.teacher_x0(&x, &idx, batch, &keep)?;
+            let x0 = self.teacher_x0(&x, &idx, batch, &keep, &rows)?;
             for (r, x0) in x0.into_iter().enumerate() {
                 // A fresh multistep per segment: the first update is first order.
                 if idx[r] > 0 {
