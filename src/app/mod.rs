@@ -283,7 +283,10 @@ pub fn run_editor(open: Option<PathBuf>, generate: bool, shots: Shots, bench: Op
             .with_inner_size([1400.0, 900.0])
             .with_title("MOCO Studio")
             .with_drag_and_drop(true),
-        depth_buffer: 24,
+        // No depth buffer for the window: the 3D view renders offscreen with its own
+        // (render::targets), and egui needs none; on a software rasteriser it was one
+        // more full-window attachment cleared every frame.
+        depth_buffer: 0,
         ..Default::default()
     };
     let editor_options = EditorOptions::standard(open);

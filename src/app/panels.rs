@@ -19,24 +19,31 @@ impl Editor {
         self.shortcuts_ui(ui);
         self.dropped_files_ui(ui);
 
-        egui::Panel::top("menu").show(ui, |ui| self.menu_ui(ui));
-        egui::Panel::top("toolbar").show(ui, |ui| self.toolbar_ui(ui));
+        // No panel fills its own background: the window is cleared to the panel colour
+        // (`EditorApp::clear_color`) and the panels do not overlap, so the picture is the
+        // same, and a software rasteriser (llvmpipe) pays for every layer of pixels: the
+        // fills were a third of each frame's fragments at 1400×900.
+        let side = egui::Frame::side_top_panel(ui.style()).fill(egui::Color32::TRANSPARENT);
+        egui::Panel::top("menu").frame(side).show(ui, |ui| self.menu_ui(ui));
+        egui::Panel::top("toolbar")
+            .frame(side)
+            .show(ui, |ui| self.toolbar_ui(ui));
         egui::Panel::bottom("messages")
+            .frame(side)
             .resizable(false)
             .show(ui, |ui| self.status_ui(ui));
         egui::Panel::bottom("timeline")
+            .frame(side)
             .resizable(true)
             .default_size(300.0)
             .show(ui, |ui| self.bottom_ui(ui));
         egui::Panel::right("inspector")
+            .frame(side)
             .resizable(true)
             .default_size(290.0)
             .show(ui, |ui| {
                 egui::ScrollArea::vertical().show(ui, |ui| self.inspector_ui(ui));
             });
-        // No fill of its own: the 3D view covers it, and a software rasteriser pays for
-        // every layer of pixels; the window is cleared to the panel colour instead
-        // (`EditorApp::clear_color`).
         let central = egui::Frame::central_panel(ui.style()).fill(egui::Color32::TRANSPARENT);
         egui::CentralPanel::default_margins()
             .frame(central)
