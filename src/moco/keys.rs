@@ -249,24 +249,20 @@ impl PoseKey {
         if goals.is_empty() {
             return;
         }
-        let frames = (body.len() / BODY_DIM).min(track.len());
         // As wide as the final correction's fade: a pull over ±2 frames (as rotations
         // are imposed) left 1.21× the unkeyed jitter around the key (worst 1.64×), ±10
         // frames 1.13× (worst 1.48×) on `moco eval trajectory --suites keys`.
-        let lo = self.frame_idx.saturating_sub(BLEND_FRAMES);
-        for f in lo..(self.frame_idx + BLEND_FRAMES + 1).min(frames) {
-            let w = falloff((f as f32 - self.frame_idx as f32).abs(), (BLEND_FRAMES + 1) as f32);
-            let row = &mut body[f * BODY_DIM..(f + 1) * BODY_DIM];
-            reach_row(
-                row,
-                skeleton,
-                track[f],
-                placement.ground_z,
-                &goals,
-                w,
-                &body_stiffness(),
-            );
-        }
+        let k = self.frame_idx;
+        reach_rows(
+            body,
+            track,
+            placement.ground_z,
+            skeleton,
+            &goals,
+            &body_stiffness(),
+            k.saturating_sub(BLEND_FRAMES)..k + BLEND_FRAMES + 1,
+            |f| falloff((f as f32 - k as f32).abs(), (BLEND_FRAMES + 1) as f32),
+        );
     }
 
     /// Hits the key exactly at its frame: each keyed rotation (and the root) is turned
@@ -341,9 +337,29 @@ impl PoseKey {
     }
 }
 
-/// Reaches world `goals` on one frame of raw body features (`floor`: the root's floor
-/// point and heading there), each goal pulled from where the frame has the joint by
-/// `w`; rewrites the turned joints' rotations and every joint position of the row.
+/// Reaches world `goals` on the frames `span` of raw body features (`track`: the
+/// root's floor point and heading per frame), each goal pulled from where the frame has
+/// the joint by `weight(frame)`; rewrites the turned joints' rotations and every joint
+/// position of those rows.
+#[allow(clippy::too_many_arguments)]
+fn reach_rows(
+    body: &mut [f32],
+    track: &[(Vec2, f32)],
+    ground_z: f32,
+    skeleton: &Skeleton,
+    goals: &[JointGoal],
+    stiffness: &Stiffness,
+    span: std::ops::Range<usize>,
+    weight: impl Fn(usize) -> f32,
+) {
+    let frames = (body.len() / BODY_DIM).min(track.len());
+    for f in span.start.min(frames)..span.end.min(frames) {
+        let row = &mut body[f * BODY_DIM..(f + 1) * BODY_DIM];
+        reach_row(row, skeleton, track[f], ground_z, goals, weight(f), stiffness);
+    }
+}
+
+/// [`reach_rows`] on one row, `floor` its root's floor point and heading.
 fn reach_row(
     row: &mut [f32],
     skeleton: &Skeleton,
@@ -402,25 +418,21 @@ impl Target {
     /// [`BLEND_FRAMES`] as [`Target::apply_exact`] does, by the FK-gradient solve on the
     /// joints above it.
     pub fn guide(&self, body: &mut [f32], track: &[(Vec2, f32)], placement: &Placement, skeleton: &Skeleton) {
-        let frames = (body.len() / BODY_DIM).min(track.len());
-        let (a, b) = (self.frames.0.min(frames), self.frames.1.min(frames));
+        let (a, b) = self.frames;
         let goal = [JointGoal {
             joint: self.joint.joint(),
             position: self.position,
         }];
-        let stiffness = chain_stiffness(self.joint.joint());
-        for f in a.saturating_sub(BLEND_FRAMES)..(b + BLEND_FRAMES).min(frames) {
-            let row = &mut body[f * BODY_DIM..(f + 1) * BODY_DIM];
-            reach_row(
-                row,
-                skeleton,
-                track[f],
-                placement.ground_z,
-                &goal,
-                self.weight_at(f),
-                &stiffness,
-            );
-        }
+        reach_rows(
+            body,
+            track,
+            placement.ground_z,
+            skeleton,
+            &goal,
+            &chain_stiffness(self.joint.joint()),
+            a.saturating_sub(BLEND_FRAMES)..b + BLEND_FRAMES,
+            |f| self.weight_at(f),
+        );
     }
 
     /// 1 over the target's frames, fading to 0 over [`BLEND_FRAMES`] outside them.
