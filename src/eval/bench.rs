@@ -125,17 +125,27 @@ pub fn bench_denoiser(models: &Path, frames: usize) -> Result<Value> {
             // The training path's candle ops (before) and the fused kernels (after),
             // alternated in the same run so a busy machine slows both alike; the best
             // of the repeats, as a shared machine only ever adds time.
+            // A step's forward on a condition prepared once, as the sampler runs it
+            // (`prepare` once per generation, timed on its own).
             let mut secs = [f64::INFINITY; 2];
+            let mut prepare_secs = f64::INFINITY;
             let mut outs: Vec<Tensor> = Vec::new();
+            let mut caches = Vec::new();
             for fused in [false, true] {
                 model.set_fused(fused);
-                outs.push(model.predict(&x, &ts, &mask, &cond, &keep, false)?);
+                let t = Instant::now();
+                let cache = model.prepare_tensor(&cond, &mask, &keep)?;
+                if fused {
+                    prepare_secs = t.elapsed().as_secs_f64();
+                }
+                outs.push(model.forward_prepared(&x, &ts, &cache, false)?);
+                caches.push(cache);
             }
             for _ in 0..reps {
                 for (k, fused) in [false, true].into_iter().enumerate() {
                     model.set_fused(fused);
                     let t = Instant::now();
-                    model.predict(&x, &ts, &mask, &cond, &keep, false)?;
+                    model.forward_prepared(&x, &ts, &caches[k], false)?;
                     secs[k] = secs[k].min(t.elapsed().as_secs_f64());
                 }
             }
@@ -153,6 +163,7 @@ pub fn bench_denoiser(models: &Path, frames: usize) -> Result<Value> {
                 "batch": batch,
                 "ms_per_frame_with_cfg": secs[1] * 1e3 / (batch * frames) as f64,
                 "forward_secs": secs[1],
+                "prepare_secs_once_per_generation": prepare_secs,
                 "gflops": gflops(secs[1]),
                 "share_of_matmul_peak": gflops(secs[1]) / peak,
                 "unfused_forward_secs": secs[0],

@@ -180,71 +180,88 @@ impl Attention {
         self.o.forward(&out)
     }
 
-    /// `x (B, T, k)` by the given projections side by side: `(B, T, n·d)`, biases added
-    /// in place.
-    fn project(x: &Tensor, ls: &[&Linear]) -> Result<Tensor> {
-        let (b, t, k) = x.dims3()?;
-        let w = Tensor::cat(&ls.iter().map(|l| l.weight()).collect::<Vec<_>>(), 0)?;
-        let bias = Tensor::cat(&ls.iter().map(|l| bias_of(l)).collect::<Result<Vec<_>>>()?, 0)?;
-        let n = w.dim(0)?;
-        // Transposed to row-major once: gemm packs that operand by plain copies.
-        let y = x.contiguous()?.reshape((b * t, k))?.matmul(&w.t()?.contiguous()?)?;
-        fused::add_bias_(&y, &bias)?;
-        y.reshape((b, t, n))
-    }
-
     /// Keys and values of a cross-attention context `(B, Tk, d)`, side by side
     /// `(B, Tk, 2d)`: they depend on the context alone, so a sampler computes them once
     /// per generation ([`Denoiser::prepare`]).
     fn cross_kv(&self, ctx: &Tensor) -> Result<Tensor> {
-        Self::project(ctx, &[&self.k, &self.v])
+        RowMajor::of(&[&self.k, &self.v])?.forward(ctx, None)
     }
 
-    /// [`Attention::forward`] for inference, same bits: q, k and v of self-attention in
-    /// one product (for cross-attention, k and v of the context precomputed by
-    /// [`Attention::cross_kv`]), heads split by one copy, scale, key mask and softmax in
-    /// one in-place sweep, biases added in place.
-    fn forward_fused(&self, x: &Tensor, cross_kv: Option<&Tensor>, key_bias: &Tensor) -> Result<Tensor> {
+    /// `residual + Attention::forward(x, …)` for inference, the same operations: q, k
+    /// and v of self-attention in one product `qkv` (for cross-attention, `qkv` is q
+    /// alone and k and v of the context come precomputed from
+    /// [`Attention::cross_kv`]), heads read in place, scale, key mask and softmax in one
+    /// sweep, the output projection's bias and the residual added as its rows are made.
+    fn forward_fused(
+        &self,
+        x: &Tensor,
+        (qkv, o): (&RowMajor, &RowMajor),
+        cross_kv: Option<&Tensor>,
+        key_bias: &Tensor,
+        residual: &Tensor,
+    ) -> Result<Tensor> {
         let (b, tq, d) = x.dims3()?;
         let (h, dh) = (self.heads, d / self.heads);
         let heads = |proj, col| fused::Heads { proj, col };
-        let out = match cross_kv {
-            None => {
-                let qkv = Self::project(x, &[&self.q, &self.k, &self.v])?;
-                fused::attention(
-                    heads(&qkv, 0),
-                    heads(&qkv, d),
-                    heads(&qkv, 2 * d),
-                    h,
-                    dh,
-                    &key_bias.contiguous()?,
-                    1.0 / (dh as f64).sqrt(),
-                )?
-            }
-            Some(kv) => {
-                let q = Self::project(x, &[&self.q])?;
-                fused::attention(
-                    heads(&q, 0),
-                    heads(kv, 0),
-                    heads(kv, d),
-                    h,
-                    dh,
-                    &key_bias.contiguous()?,
-                    1.0 / (dh as f64).sqrt(),
-                )?
-            }
+        let proj = qkv.forward(x, None)?;
+        let (q, k, v) = match cross_kv {
+            None => (heads(&proj, 0), heads(&proj, d), heads(&proj, 2 * d)),
+            Some(kv) => (heads(&proj, 0), heads(kv, 0), heads(kv, d)),
         };
-        let y = out.reshape((b * tq, d))?.matmul(&self.o.weight().t()?.contiguous()?)?;
-        fused::add_bias_(&y, &bias_of(&self.o)?)?;
-        y.reshape((b, tq, d))
+        let out = fused::attention(q, k, v, h, dh, &key_bias.contiguous()?, 1.0 / (dh as f64).sqrt())?;
+        o.forward(&out.reshape((b, tq, d))?, Some(residual))
     }
 }
 
-/// A projection's bias (every attention projection here has one).
+/// A `Linear` for the fused inference path: its weight transposed to row-major
+/// `(in, out)` (gemm packs a row-major right operand with plain copies) and its bias;
+/// several side by side `(in, n·out)` (q, k and v in one product). Made once per
+/// generation ([`CondCache`]), not per step.
+struct RowMajor {
+    w_t: Tensor,
+    bias: Tensor,
+}
+
+impl RowMajor {
+    fn of(ls: &[&Linear]) -> Result<RowMajor> {
+        let w = Tensor::cat(&ls.iter().map(|l| l.weight()).collect::<Vec<_>>(), 0)?;
+        let bias = Tensor::cat(&ls.iter().map(|l| bias_of(l)).collect::<Result<Vec<_>>>()?, 0)?;
+        Ok(RowMajor {
+            w_t: w.t()?.contiguous()?,
+            bias,
+        })
+    }
+
+    /// `x · w_t + bias (+ residual)`.
+    fn forward(&self, x: &Tensor, residual: Option<&Tensor>) -> Result<Tensor> {
+        fused::linear(x, &self.w_t, &self.bias, residual)
+    }
+}
+
+/// The fused path's weights ([`RowMajor`]) of the whole denoiser, and the frame
+/// positions repeated for every row (the input projection's residual).
+struct FusedWeights {
+    input: RowMajor,
+    blocks: Vec<BlockWeights>,
+    output: RowMajor,
+    pe_rows: Tensor,
+}
+
+/// One block's [`RowMajor`] weights.
+struct BlockWeights {
+    qkv: RowMajor,
+    o: RowMajor,
+    /// Cross-attention's query and output projections.
+    cross: Option<(RowMajor, RowMajor)>,
+    ff1: RowMajor,
+    ff2: RowMajor,
+}
+
+/// A layer's bias (every attention and feed-forward projection here has one).
 fn bias_of(l: &Linear) -> Result<Tensor> {
     l.bias()
         .cloned()
-        .ok_or_else(|| candle_core::Error::Msg("attention without bias".into()))
+        .ok_or_else(|| candle_core::Error::Msg("a denoiser projection without bias".into()))
 }
 
 /// Pre-LN block: self-attention, optional cross-attention, feed-forward.
@@ -310,13 +327,30 @@ impl Block {
         self.cross.as_ref().map(|(_, attn)| attn.cross_kv(ctx)).transpose()
     }
 
-    /// [`Block::forward`] for inference with the in-place kernels of [`fused`]: the same
-    /// operations in the same order, without a fresh tensor per elementwise op. `cross`:
-    /// this block's cross-attention keys and values ([`Block::cross_kv`]) and their key
-    /// mask.
+    /// This block's weights for the fused path.
+    fn weights(&self) -> Result<BlockWeights> {
+        let cross = match &self.cross {
+            Some((_, a)) => Some((RowMajor::of(&[&a.q])?, RowMajor::of(&[&a.o])?)),
+            None => None,
+        };
+        let a = &self.attn;
+        Ok(BlockWeights {
+            qkv: RowMajor::of(&[&a.q, &a.k, &a.v])?,
+            o: RowMajor::of(&[&a.o])?,
+            cross,
+            ff1: RowMajor::of(&[&self.ff1])?,
+            ff2: RowMajor::of(&[&self.ff2])?,
+        })
+    }
+
+    /// [`Block::forward`] for inference with the kernels of [`fused`] and this block's
+    /// [`BlockWeights`]: the same operations in the same order, without a fresh tensor
+    /// per elementwise op. `cross`: this block's cross-attention keys and values
+    /// ([`Block::cross_kv`]) and their key mask.
     fn forward_fused(
         &self,
         x: &Tensor,
+        w: &BlockWeights,
         self_bias: &Tensor,
         cross: Option<(&Tensor, &Tensor)>,
         film: Option<&[Tensor; 4]>,
@@ -329,26 +363,13 @@ impl Block {
         };
         let h = self.ln1.forward(x)?;
         modulate(&h, 0)?;
-        // Residuals are added into the branch's fresh output (x + y = y + x bitwise).
-        let mut x = {
-            let y = self.attn.forward_fused(&h, None, self_bias)?;
-            fused::add_(&y, x)?;
-            y
-        };
-        if let (Some((ln2, attn)), Some((kv, kv_bias))) = (&self.cross, cross) {
-            let y = attn.forward_fused(&ln2.forward(&x)?, Some(kv), kv_bias)?;
-            fused::add_(&y, &x)?;
-            x = y;
+        let mut x = self.attn.forward_fused(&h, (&w.qkv, &w.o), None, self_bias, x)?;
+        if let (Some((ln2, attn)), Some((kv, kv_bias)), Some((q, o))) = (&self.cross, cross, &w.cross) {
+            x = attn.forward_fused(&ln2.forward(&x)?, (q, o), Some(kv), kv_bias, &x)?;
         }
         let h = self.ln3.forward(&x)?;
         modulate(&h, 2)?;
-        let bias = |l: &Linear| {
-            l.bias()
-                .cloned()
-                .ok_or_else(|| candle_core::Error::Msg("feed-forward without bias".into()))
-        };
-        let (ff1, ff2) = (&self.ff1, &self.ff2);
-        fused::feed_forward(&h, ff1.weight(), &bias(ff1)?, ff2.weight(), &bias(ff2)?, &x)
+        fused::feed_forward(&h, &w.ff1.w_t, &w.ff1.bias, &w.ff2.w_t, &w.ff2.bias, &x)
     }
 }
 
@@ -459,6 +480,8 @@ pub struct CondCache {
     /// Per block, the cross-attention keys and values of `context` `(B, T, 2d)`; empty
     /// for the training path (which projects them in its own ops).
     cross_kv: Vec<Tensor>,
+    /// The fused path's weights; `None` for the training path.
+    weights: Option<FusedWeights>,
     registers: Option<Tensor>,
     /// Additive key masks: of the frames `(B, T)`, and of every token `(B, prefix + T)`.
     frame_bias: Tensor,
@@ -552,15 +575,9 @@ impl Denoiser {
         self.prepare_for(cond, frame_mask, cond_keep, self.fused)
     }
 
-    /// [`Denoiser::prepare`]; with `cross_kv`, every block's cross-attention keys and
-    /// values too (the fused inference path's).
-    fn prepare_for(
-        &self,
-        cond: &Condition,
-        frame_mask: &Tensor,
-        cond_keep: &Tensor,
-        cross_kv: bool,
-    ) -> Result<CondCache> {
+    /// [`Denoiser::prepare`]; with `fused`, every block's cross-attention keys and
+    /// values and its [`BlockWeights`] too (the fused inference path's).
+    fn prepare_for(&self, cond: &Condition, frame_mask: &Tensor, cond_keep: &Tensor, fused: bool) -> Result<CondCache> {
         let cfg = &self.config;
         let (b, t) = frame_mask.dims2()?;
         let d = cfg.latent;
@@ -590,7 +607,11 @@ impl Denoiser {
                 }
             }
         }
-        let cross_kv = match (&context, cross_kv) {
+        let weights = match fused {
+            true => Some(self.fused_weights(&pe, b)?),
+            false => None,
+        };
+        let cross_kv = match (&context, fused) {
             (Some(ctx), true) => self
                 .blocks
                 .iter()
@@ -615,6 +636,7 @@ impl Denoiser {
             frame_add,
             context,
             cross_kv,
+            weights,
             registers,
             frame_bias,
             self_bias,
@@ -636,7 +658,22 @@ impl Denoiser {
         }
         let d = cfg.latent;
         let dev = &self.device;
-        let mut x = self.input.forward(x_t)?.broadcast_add(&cache.pe)?;
+        let fused = !train && self.fused;
+        // The fused path's weights from the cache; made here when it was made for the
+        // training path.
+        let made;
+        let weights = match (&cache.weights, fused) {
+            (_, false) => None,
+            (Some(w), true) => Some(w),
+            (None, true) => {
+                made = self.fused_weights(&cache.pe, b)?;
+                Some(&made)
+            }
+        };
+        let mut x = match weights {
+            Some(w) => w.input.forward(x_t, Some(&w.pe_rows))?,
+            None => self.input.forward(x_t)?.broadcast_add(&cache.pe)?,
+        };
         let ts: Vec<f32> = timesteps.iter().map(|&s| s as f32).collect();
         let temb = self
             .time2
@@ -657,22 +694,40 @@ impl Denoiser {
         let mut h = Tensor::cat(&prefix, 1)?;
         for (i, block) in self.blocks.iter().enumerate() {
             let f = film.as_ref().map(|f| &f[i]);
-            h = if train || !self.fused {
-                let cond = cache.context.as_ref().map(|c| (c, &cache.frame_bias));
-                block.forward(&h, &cache.self_bias, cond, f, cfg.dropout, train)?
-            } else {
-                // Keys and values from the cache; projected here when it was made for
-                // the training path.
-                let kv = match (cache.cross_kv.get(i), &cache.context) {
-                    (Some(kv), _) => Some(kv.clone()),
-                    (None, Some(ctx)) => block.cross_kv(ctx)?,
-                    (None, None) => None,
-                };
-                block.forward_fused(&h, &cache.self_bias, kv.as_ref().map(|kv| (kv, &cache.frame_bias)), f)?
+            h = match weights.and_then(|w| w.blocks.get(i)) {
+                None => {
+                    let cond = cache.context.as_ref().map(|c| (c, &cache.frame_bias));
+                    block.forward(&h, &cache.self_bias, cond, f, cfg.dropout, train)?
+                }
+                Some(w) => {
+                    // Keys and values from the cache; projected here when it was made
+                    // for the training path.
+                    let kv = match (cache.cross_kv.get(i), &cache.context) {
+                        (Some(kv), _) => Some(kv.clone()),
+                        (None, Some(ctx)) => block.cross_kv(ctx)?,
+                        (None, None) => None,
+                    };
+                    let cross = kv.as_ref().map(|kv| (kv, &cache.frame_bias));
+                    block.forward_fused(&h, w, &cache.self_bias, cross, f)?
+                }
             };
         }
         let h = self.ln_out.forward(&h.narrow(1, n_prefix, t)?)?;
-        self.output.forward(&h)
+        match weights {
+            Some(w) => w.output.forward(&h, None),
+            None => self.output.forward(&h),
+        }
+    }
+
+    /// The fused path's weights for `rows` rows of frames at positions `pe (T, d)`.
+    fn fused_weights(&self, pe: &Tensor, rows: usize) -> Result<FusedWeights> {
+        let (t, d) = pe.dims2()?;
+        Ok(FusedWeights {
+            input: RowMajor::of(&[&self.input])?,
+            blocks: self.blocks.iter().map(Block::weights).collect::<Result<_>>()?,
+            output: RowMajor::of(&[&self.output])?,
+            pe_rows: pe.unsqueeze(0)?.broadcast_as((rows, t, d))?.contiguous()?,
+        })
     }
 
     /// [`Denoiser::prepare`] with the condition tensor read as this model's kind of

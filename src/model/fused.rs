@@ -408,66 +408,144 @@ pub fn attention(
     Tensor::from_vec(out, (b, tq, d), &candle_core::Device::Cpu)
 }
 
-/// Rows per task of [`feed_forward`]: its `rows × ff` hidden block stays in the core's
-/// L2 cache between the two products instead of going to memory and back.
+/// Rows per task of [`feed_forward`] and [`linear`]: a task's rows of the input, its
+/// output and (for the feed-forward) its `rows × ff` hidden block stay in the core's L2
+/// cache between the products instead of going to memory and back.
 const FF_ROWS: usize = 256;
 
-/// The pre-LN block's feed-forward with its residual, for inference:
-/// `x + (GELU(h·w1ᵀ + b1)·w2ᵀ + b2)`, `h` and `x` `(B, T, d)`, `w1 (ff, d)`, `w2 (d, ff)`
-/// (`Linear` weights; transposed once here, as gemm packs a row-major right operand
-/// with plain copies and a transposed one element by element, in every task). Row
-/// block by row block, one rayon task each: the hidden
-/// activations never exist as a whole tensor. The same products, bias, GELU and
-/// residual as the training path's `Linear`s, `gelu_erf` and add, with
-/// [`erf_approx`] for erf.
-pub fn feed_forward(h: &Tensor, w1: &Tensor, b1: &Tensor, w2: &Tensor, b2: &Tensor, x: &Tensor) -> Result<Tensor> {
-    let (b, t, d) = h.dims3()?;
-    let (ff, d1) = w1.dims2()?;
-    let (h, x) = (h.contiguous()?, x.contiguous()?);
-    let (w1t, w2t) = (w1.t()?.contiguous()?, w2.t()?.contiguous()?);
-    let tensors = [&h, &w1t, b1, &w2t, b2, &x];
-    let guards: Vec<_> = tensors.iter().map(|t| t.storage_and_layout()).collect();
-    let names = ["h", "w1", "b1", "w2", "b2", "x"];
-    let mut s = Vec::with_capacity(6);
-    for ((st, l), name) in guards.iter().zip(names) {
-        s.push(slice_of(st, l, name)?);
+/// Rows per task for `rows` rows: [`FF_ROWS`], but small batches (a single crop's
+/// conditional and unconditional rows) split into at least four tasks so both cores
+/// work. A function of the row count alone, so the same products on any machine.
+fn rows_per_block(rows: usize) -> usize {
+    rows.div_ceil(4).next_multiple_of(8).clamp(16, FF_ROWS)
+}
+
+/// The contiguous f32 slices of the storages `guards` hold, checked, named for errors.
+fn slices<'a, G: std::ops::Deref<Target = candle_core::Storage>, const N: usize>(
+    guards: &'a [(G, &'a Layout); N],
+    names: [&str; N],
+) -> Result<[&'a [f32]; N]> {
+    let mut out = [&[][..]; N];
+    for (i, ((st, l), name)) in guards.iter().zip(names).enumerate() {
+        out[i] = slice_of(st, l, name)?;
     }
-    let (hd, w1d, b1d, w2d, b2d, xd) = (s[0], s[1], s[2], s[3], s[4], s[5]);
+    Ok(out)
+}
+
+/// A fresh `len`-value buffer the rayon tasks fill through [`OutPtr`]: not zeroed first,
+/// as every product here overwrites its destination (`read_dst` false).
+fn uninit_buffer(len: usize) -> (Vec<f32>, OutPtr) {
+    let mut v: Vec<f32> = Vec::with_capacity(len);
+    let ptr = OutPtr(v.as_mut_ptr());
+    (v, ptr)
+}
+
+/// A linear layer for inference: `x (…, k)` · `w_t (k, n)` + `bias (n)`, plus
+/// `residual (…, n)` when given (added after the bias, as the training path's
+/// `x + Linear(h)`), in row blocks of [`FF_ROWS`], one single-threaded product per rayon
+/// task: on two cores that scales better than one product split inside gemm, and the
+/// bias and residual are added while the block is still in cache.
+pub fn linear(x: &Tensor, w_t: &Tensor, bias: &Tensor, residual: Option<&Tensor>) -> Result<Tensor> {
+    let dims = x.dims().to_vec();
+    let Some((&k, lead)) = dims.split_last() else {
+        bail!("linear: x must have at least one dimension");
+    };
+    let (k1, n) = w_t.dims2()?;
+    let rows: usize = lead.iter().product();
+    let x = x.contiguous()?;
+    let residual = match residual {
+        Some(r) => r.contiguous()?,
+        // An empty stand-in keeps one code path for the guards; never read.
+        None => Tensor::zeros(0, candle_core::DType::F32, &candle_core::Device::Cpu)?,
+    };
+    let guards = [
+        x.storage_and_layout(),
+        w_t.storage_and_layout(),
+        bias.storage_and_layout(),
+        residual.storage_and_layout(),
+    ];
+    let [xd, wd, bd, rd] = slices(&guards, ["x", "w_t", "bias", "residual"])?;
+    let with_residual = !rd.is_empty();
+    if k1 != k || wd.len() != k * n || bd.len() != n || (with_residual && rd.len() != rows * n) {
+        bail!("linear: x (…, {k}), the weight ({k1} × {n}), the bias and the residual disagree");
+    }
+    let (mut out, dst) = uninit_buffer(rows * n);
+    let per = rows_per_block(rows);
+    (0..rows.div_ceil(per)).into_par_iter().for_each(|blk| {
+        let r0 = blk * per;
+        let m = per.min(rows - r0);
+        // SAFETY: this task alone writes rows r0..r0 + m of the output, which has
+        // rows × n values of capacity; x has rows × k values.
+        let o = unsafe {
+            let at = dst.get().add(r0 * n);
+            product(m, n, k, at, n, (xd[r0 * k..].as_ptr(), k, 1), (wd.as_ptr(), n, 1));
+            std::slice::from_raw_parts_mut(at, m * n)
+        };
+        if with_residual {
+            bias_residual_rows(o, bd, &rd[r0 * n..(r0 + m) * n]);
+        } else {
+            bias_rows(o, bd, false);
+        }
+    });
+    // SAFETY: the tasks above wrote every one of the rows × n values.
+    unsafe { out.set_len(rows * n) };
+    let mut shape = lead.to_vec();
+    shape.push(n);
+    Tensor::from_vec(out, shape, &candle_core::Device::Cpu)
+}
+
+/// The pre-LN block's feed-forward with its residual, for inference:
+/// `x + (GELU(h·w1t + b1)·w2t + b2)`, `h` and `x` `(B, T, d)`, `w1t (d, ff)`, `w2t (ff, d)`
+/// (`Linear` weights transposed to row-major, once per generation: gemm packs a
+/// row-major right operand with plain copies and a transposed one element by element,
+/// in every task). Row block by row block, one rayon task each: the hidden activations
+/// never exist as a whole tensor. The same products, bias, GELU and residual as the
+/// training path's `Linear`s, `gelu_erf` and add, with [`erf_approx`] for erf.
+pub fn feed_forward(h: &Tensor, w1t: &Tensor, b1: &Tensor, w2t: &Tensor, b2: &Tensor, x: &Tensor) -> Result<Tensor> {
+    let (b, t, d) = h.dims3()?;
+    let (d1, ff) = w1t.dims2()?;
+    let (h, x) = (h.contiguous()?, x.contiguous()?);
+    let guards = [
+        h.storage_and_layout(),
+        w1t.storage_and_layout(),
+        b1.storage_and_layout(),
+        w2t.storage_and_layout(),
+        b2.storage_and_layout(),
+        x.storage_and_layout(),
+    ];
+    let [hd, w1d, b1d, w2d, b2d, xd] = slices(&guards, ["h", "w1", "b1", "w2", "b2", "x"])?;
     if d1 != d || w2d.len() != d * ff || b1d.len() != ff || b2d.len() != d || xd.len() != hd.len() {
         bail!("feed_forward: shapes of h, the weights and the residual disagree");
     }
-    let mut out = vec![0f32; b * t * d];
-    out.par_chunks_mut(FF_ROWS * d).enumerate().for_each(|(blk, o)| {
-        let rows = o.len() / d;
-        let r0 = blk * FF_ROWS;
-        let mut mid = vec![0f32; rows * ff];
-        // SAFETY: `rows` rows of h from r0 by w1ᵀ (d × ff), into `mid` (rows × ff).
-        unsafe {
+    let rows = b * t;
+    let (mut out, dst) = uninit_buffer(rows * d);
+    let per = rows_per_block(rows);
+    (0..rows.div_ceil(per)).into_par_iter().for_each(|blk| {
+        let r0 = blk * per;
+        let m = per.min(rows - r0);
+        let (mut mid, mid_ptr) = uninit_buffer(m * ff);
+        // SAFETY: m rows of h from r0 by w1t (d × ff), into `mid` (m × ff of capacity);
+        // then `mid` by w2t (ff × d) into this task's own rows of the output.
+        let o = unsafe {
             product(
-                rows,
+                m,
                 ff,
                 d,
-                mid.as_mut_ptr(),
+                mid_ptr.get(),
                 ff,
                 (hd[r0 * d..].as_ptr(), d, 1),
                 (w1d.as_ptr(), ff, 1),
-            )
+            );
+            mid.set_len(m * ff);
+            bias_rows(&mut mid, b1d, true);
+            let at = dst.get().add(r0 * d);
+            product(m, d, ff, at, d, (mid.as_ptr(), ff, 1), (w2d.as_ptr(), d, 1));
+            std::slice::from_raw_parts_mut(at, m * d)
         };
-        bias_rows(&mut mid, b1d, true);
-        // SAFETY: `mid` (rows × ff) by w2ᵀ (ff × d), into this task's rows.
-        unsafe {
-            product(
-                rows,
-                d,
-                ff,
-                o.as_mut_ptr(),
-                d,
-                (mid.as_ptr(), ff, 1),
-                (w2d.as_ptr(), d, 1),
-            )
-        };
-        bias_residual_rows(o, b2d, &xd[r0 * d..r0 * d + rows * d]);
+        bias_residual_rows(o, b2d, &xd[r0 * d..(r0 + m) * d]);
     });
+    // SAFETY: the tasks above wrote every one of the rows × d values.
+    unsafe { out.set_len(rows * d) };
     Tensor::from_vec(out, (b, t, d), &candle_core::Device::Cpu)
 }
 
