@@ -270,3 +270,67 @@ fn smoothing_takes_the_jerk_out_of_every_step() {
     let e = s.validate().unwrap_err();
     assert!(e.contains("smoothing_hz 12"), "{e}");
 }
+
+/// A few-step T2M in `t2m_fast/` runs DPM-Solver++ scenes at exactly the steps it was
+/// distilled for (one row per crop: its guidance is folded in), every other scene runs
+/// the teacher, and a student trained on another normalisation is refused by name.
+#[test]
+fn a_distilled_t2m_runs_the_fast_scenes_it_was_made_for_and_nothing_else() {
+    use moco::model::checkpoint::DistillCard;
+    use moco::motion::stats::FeatureStats;
+    let dir = tempfile::tempdir().unwrap();
+    common::write_tiny_models(dir.path());
+    let teacher_only = Models::load(dir.path());
+    // A "student": the tiny T2M's weights with a distillation card for 4 steps.
+    let fast = dir.path().join("t2m_fast");
+    std::fs::create_dir_all(&fast).unwrap();
+    for f in ["model.safetensors", "stats.safetensors"] {
+        std::fs::copy(dir.path().join("t2m").join(f), fast.join(f)).unwrap();
+    }
+    let mut card: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("t2m/config.json")).unwrap()).unwrap();
+    card["distilled"] = serde_json::to_value(DistillCard {
+        teacher: "t2m".into(),
+        teacher_trained_steps: 0,
+        method: "test".into(),
+        sampler: "dpmpp".into(),
+        sampler_steps: 4,
+        teacher_steps: 16,
+        guidance_folded: Some(2.5),
+    })
+    .unwrap();
+    std::fs::write(fast.join("config.json"), card.to_string()).unwrap();
+    let m = Models::load(dir.path());
+    assert!(m.t2m_fast.get().is_some(), "{:?}", m.t2m_fast.broken());
+    assert!(std::ptr::eq(m.t2m_for(Sampler::Dpmpp, 4), &m.t2m_fast));
+    assert!(std::ptr::eq(m.t2m_for(Sampler::Dpmpp, 5), &m.t2m));
+    assert!(std::ptr::eq(m.t2m_for(Sampler::Full, 4), &m.t2m));
+    let never = AtomicBool::new(false);
+    let mut s = mixed_scene();
+    s.sampler = Sampler::Dpmpp;
+    s.steps = 4;
+    // Same weights, but folded guidance (no unconditional rows): another motion.
+    let with_student = generate(&s, &m, &mut |_, _| {}, &never).unwrap();
+    let with_teacher = generate(&s, &teacher_only, &mut |_, _| {}, &never).unwrap();
+    assert_ne!(with_student.body, with_teacher.body);
+    assert_eq!(
+        generate(&s, &m, &mut |_, _| {}, &never).unwrap().body,
+        with_student.body
+    );
+    // At 5 steps the student is not used: the teacher's result, bit for bit.
+    s.steps = 5;
+    assert_eq!(
+        generate(&s, &m, &mut |_, _| {}, &never).unwrap().body,
+        generate(&s, &teacher_only, &mut |_, _| {}, &never).unwrap().body
+    );
+    // Another normalisation: refused, naming the folder.
+    let path = fast.join("stats.safetensors");
+    let mut stats = FeatureStats::load(&path, "", 205).unwrap();
+    let cond = FeatureStats::load(&path, "cond_", 384).unwrap();
+    stats.mean[0] += 1.0;
+    FeatureStats::save_many(&[("", &stats), ("cond_", &cond)], &path).unwrap();
+    let m = Models::load(dir.path());
+    let e = m.check_shared_stats().unwrap_err().to_string();
+    assert!(e.contains("t2m_fast") && e.contains("normalisation"), "{e}");
+    assert!(std::ptr::eq(m.t2m_for(Sampler::Dpmpp, 4), &m.t2m));
+}

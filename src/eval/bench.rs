@@ -328,6 +328,16 @@ fn bench_models(models: &Path, scratch: &Path) -> Result<(Models, Vec<Value>)> {
         save_checkpoint(&dst, &meta, &weights, &stats, &cond)?;
         notes.push(json!({"model": kind.name(), "weights": "random (untrained), default size"}));
     }
+    // The few-step T2M when there is one (the fast sampler's T2M).
+    let fast = models.join("t2m_fast");
+    if fast.join("model.safetensors").exists() {
+        let dst = scratch.join("t2m_fast");
+        std::fs::create_dir_all(&dst)?;
+        for f in ["config.json", "model.safetensors", "stats.safetensors"] {
+            std::fs::copy(fast.join(f), dst.join(f)).with_context(|| format!("copying {}", fast.join(f).display()))?;
+        }
+        notes.push(json!({"model": "t2m_fast", "weights": "trained (distilled)"}));
+    }
     Ok((Models::load(scratch), notes))
 }
 
@@ -365,10 +375,20 @@ pub fn bench_generate(
         let t = Instant::now();
         let g = generate(&scene, &m, &mut |_, _| {}, &cancel)?;
         let secs = t.elapsed().as_secs_f64();
+        let t2m = match m.t2m_for(sampler, n).get().and_then(|c| c.meta.distilled.as_ref()) {
+            Some(d) => format!("few-step student (t2m_fast, distilled for {} steps)", d.sampler_steps),
+            None => "teacher (t2m)".to_string(),
+        };
+        let vs_first = runs
+            .first()
+            .and_then(|r: &Value| r["wall_secs"].as_f64())
+            .map(|w| w / secs);
         runs.push(json!({
             "sampler": sampler.name(),
             "steps": n,
+            "t2m": t2m,
             "wall_secs": secs,
+            "speedup_vs_first_run": vs_first,
             "motion_secs": g.motion.duration_secs(),
             "secs_per_motion_second": secs / g.motion.duration_secs() as f64,
             "per_denoiser_secs": g.timings.iter().map(|(k, v)| (k.to_string(), json!(v))).collect::<serde_json::Map<_, _>>(),

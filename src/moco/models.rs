@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 
 use candle_core::Device;
 
+use super::scene::Sampler;
 use super::MocoError;
 use crate::encode::text::TextEncoder;
 use crate::encode::vad::SileroVad;
@@ -16,6 +17,10 @@ use crate::motion::features::body_layout;
 /// until a scene that needs it reports that.
 pub struct Models {
     pub t2m: Slot,
+    /// A few-step T2M distilled from `t2m` (`moco train --distill`), in `t2m_fast/`:
+    /// DPM-Solver++ scenes at the steps it was distilled for run it instead of the
+    /// teacher ([`Models::t2m_for`]); absent, they run the teacher.
+    pub t2m_fast: Slot,
     pub s2g: Slot,
     pub t2v: Slot,
     pub s2d: Slot,
@@ -35,6 +40,7 @@ impl Models {
             .ok();
         let mut m = Models {
             t2m: Slot::load(&dir.join("t2m"), &dev),
+            t2m_fast: Slot::load(&dir.join("t2m_fast"), &dev),
             s2g: Slot::load(&dir.join("s2g"), &dev),
             t2v: Slot::load(&dir.join("t2v"), &dev),
             s2d: Slot::load(&dir.join("s2d"), &dev),
@@ -42,20 +48,28 @@ impl Models {
             vad,
             dir: dir.to_path_buf(),
         };
-        let (s2g, t2v) = m.stats_mismatches();
+        let (s2g, t2v, fast) = m.stats_mismatches();
         if let Some(e) = s2g {
             m.s2g = Slot::Broken(e);
         }
         if let Some(e) = t2v {
             m.t2v = Slot::Broken(e);
         }
+        if let Some(e) = fast {
+            m.t2m_fast = Slot::Broken(e);
+        }
+        if let Some(e) = m.t2m_fast.broken() {
+            tracing::warn!("{e}; DPM-Solver++ scenes run the full T2M");
+        }
         m
     }
 
-    /// S2G's and T2V's disagreement with T2M's normalisation: the body models denoise
-    /// one shared sequence (T2V the root-motion dims of it).
-    fn stats_mismatches(&self) -> (Option<ModelError>, Option<ModelError>) {
-        let Some(t2m) = self.t2m.get() else { return (None, None) };
+    /// S2G's, T2V's and the few-step T2M's disagreement with T2M's normalisation: the
+    /// body models denoise one shared sequence (T2V the root-motion dims of it).
+    fn stats_mismatches(&self) -> (Option<ModelError>, Option<ModelError>, Option<ModelError>) {
+        let Some(t2m) = self.t2m.get() else {
+            return (None, None, None);
+        };
         let close = |a: &[f32], b: &[f32]| {
             a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-4 * (1.0 + x.abs()))
         };
@@ -82,13 +96,27 @@ impl Models {
                     || !close(&t.stats.std, &t2m.stats.std[root.clone()])
             })
             .map(|t| differs(t, "T2V"));
-        (s2g, t2v)
+        let fast = self
+            .t2m_fast
+            .get()
+            .filter(|s| !close(&s.stats.mean, &t2m.stats.mean) || !close(&s.stats.std, &t2m.stats.std))
+            .map(|s| differs(s, "the few-step T2M (`moco train --distill`)"));
+        (s2g, t2v, fast)
+    }
+
+    /// The T2M a scene samples with: the few-step student ([`Models::t2m_fast`]) for a
+    /// DPM-Solver++ scene at the steps it was distilled for, else the teacher.
+    pub fn t2m_for(&self, sampler: Sampler, steps: usize) -> &Slot {
+        match self.t2m_fast.get().and_then(|c| c.meta.distilled.as_ref()) {
+            Some(d) if sampler == Sampler::Dpmpp && d.sampler_steps == steps => &self.t2m_fast,
+            _ => &self.t2m,
+        }
     }
 
     /// The first broken checkpoint's error (normalisation mismatches included), for
     /// runs that should stop before they start.
     pub fn check_shared_stats(&self) -> Result<(), MocoError> {
-        for slot in [&self.t2m, &self.s2g, &self.t2v, &self.s2d] {
+        for slot in [&self.t2m, &self.t2m_fast, &self.s2g, &self.t2v, &self.s2d] {
             if let Slot::Broken(e) = slot {
                 return Err(MocoError::Scene(format!("{e}")));
             }

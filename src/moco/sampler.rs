@@ -234,7 +234,11 @@ pub(crate) fn generate_known(
     let implied = super::control::with_implied_walks(scene);
     let scene = &implied;
     let frames = scene.frames();
-    let t2m = models.need(&models.t2m, "T2M", "every scene (its unconditional branch fills gaps)")?;
+    let t2m = models.need(
+        models.t2m_for(scene.sampler, scene.steps),
+        "T2M",
+        "every scene (its unconditional branch fills gaps)",
+    )?;
     let prep = prepare(scene, models, frames)?;
     let plan = plan(scene, models, &prep, frames)?;
     sample(scene, t2m, &plan, &prep, known, observer, cancel)
