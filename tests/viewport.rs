@@ -396,6 +396,44 @@ mod panel {
         assert_eq!(h.state().panel.renders(), sharp);
     }
 
+    /// Orbiting (a left-drag in the view) is a moving picture: reduced resolution on a
+    /// software adapter (lavapipe here, so this checks the reduction itself), full on a
+    /// GPU; a frame held sharp for a screenshot is full resolution mid-drag; once the
+    /// drag ends the still picture is sharp again.
+    #[test]
+    fn dragging_reduces_the_view_on_a_software_adapter_and_a_held_frame_is_sharp() {
+        let mut h = harness();
+        h.run_steps(2);
+        let software = h.state().panel.software();
+        assert!(!h.state().panel.reduced(), "a still picture is sharp");
+        let rect = h.state().panel.view_rect().unwrap();
+        let mut at = rect.center();
+        button(&mut h, at, true);
+        for _ in 0..3 {
+            at.x += 15.0;
+            h.event(Event::PointerMoved(at));
+            h.step();
+        }
+        let yaw_moved = h.state().panel.camera().yaw_rad;
+        assert_eq!(h.state().panel.reduced(), software, "mid-drag");
+        h.state_mut().panel.hold_sharp();
+        at.x += 15.0;
+        h.event(Event::PointerMoved(at));
+        h.step();
+        assert!(!h.state().panel.reduced(), "a frame held sharp is full resolution");
+        assert_ne!(h.state().panel.camera().yaw_rad, yaw_moved, "the drag still orbits");
+        h.render().unwrap();
+        at.x += 15.0;
+        h.event(Event::PointerMoved(at));
+        h.step();
+        assert_eq!(h.state().panel.reduced(), software, "the hold lasts one frame");
+        button(&mut h, at, false);
+        h.step();
+        h.step();
+        assert!(!h.state().panel.reduced(), "still again after the drag");
+        h.render().unwrap();
+    }
+
     #[test]
     fn panel_draws_a_path_edits_it_and_keeps_the_character_on_a_bad_file() {
         let mut h = harness();

@@ -150,7 +150,7 @@ impl Editor {
             selection: BTreeSet::new(),
             playhead_secs: 0.0,
             timeline: TimelineState::default(),
-            worker: Worker::new(options.models_dir.clone()),
+            worker: Worker::new(options.models_dir.clone()).in_background(),
             playback,
             audio: AudioCache::default(),
             mix_revision: None,

@@ -41,7 +41,25 @@ pub struct FrameBench {
     first_preview_shown_secs: Option<f64>,
     /// 3D renders (not reused frames) at the start of each phase.
     renders_at: [usize; 2],
+    /// The process's CPU seconds (all its threads: UI, rasteriser, worker) when idle
+    /// timing began, when it ended, and when the generating frames ended.
+    cpu_secs_at: [Option<f64>; 3],
     pub out: PathBuf,
+}
+
+/// CPU seconds this process has used so far, all threads (Linux: /proc/self/stat).
+fn process_cpu_secs() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised name: state is field 3, utime 14, stime 15.
+    let rest = stat.get(stat.rfind(')')? + 2..)?;
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
+    #[cfg(target_os = "linux")]
+    // SAFETY: sysconf reads a constant of the C library.
+    let per_sec = unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64;
+    #[cfg(not(target_os = "linux"))]
+    let per_sec = 100.0;
+    (per_sec > 0.0).then(|| ticks / per_sec)
 }
 
 impl FrameBench {
@@ -54,6 +72,7 @@ impl FrameBench {
             generate_pressed: None,
             first_preview_shown_secs: None,
             renders_at: [0; 2],
+            cpu_secs_at: [None; 3],
             out,
         }
     }
@@ -106,6 +125,18 @@ impl EditorApp {
         }
     }
 
+    /// Whether the 3D view was last drawn at reduced resolution (a moving picture on a
+    /// software adapter): then the next frame is held sharp and the screenshot waits for it.
+    fn sharpen_first(&mut self) -> bool {
+        match self.editor.viewport.as_mut() {
+            Some(v) if v.reduced() => {
+                v.hold_sharp();
+                true
+            }
+            _ => false,
+        }
+    }
+
     fn shots_frame(&mut self, ui: &egui::Ui) {
         if self.shots.pending.is_empty() && self.shots.in_flight.is_none() && self.shots.forming.is_empty() {
             return;
@@ -115,6 +146,9 @@ impl EditorApp {
             let step = self.editor.worker.progress().map_or(0, |p| p.step);
             let due = self.shots.forming.first().is_some_and(|(s, _)| step >= *s);
             if due && self.editor.worker.preview().is_some() {
+                if self.sharpen_first() {
+                    return;
+                }
                 let (_, path) = self.shots.forming.remove(0);
                 ui.ctx()
                     .request_screenshot(move |img: std::sync::Arc<egui::ColorImage>| save_png(&img, &path));
@@ -150,6 +184,9 @@ impl EditorApp {
             self.shots.wait_frames -= 1;
             return;
         }
+        if self.sharpen_first() {
+            return;
+        }
         let (tx, rx) = std::sync::mpsc::channel();
         self.shots.in_flight = Some(rx);
         ui.ctx()
@@ -170,8 +207,12 @@ impl EditorApp {
         if let Some(last) = b.last {
             let sample = ((now - last).as_secs_f64(), ui_secs);
             if b.idle.len() < b.frames {
+                if b.idle.is_empty() {
+                    b.cpu_secs_at[0] = process_cpu_secs();
+                }
                 b.idle.push(sample);
                 if b.idle.len() == b.frames {
+                    b.cpu_secs_at[1] = process_cpu_secs();
                     b.renders_at = [renders, renders];
                     self.editor.generate();
                     b.generate_pressed = Some(now);
@@ -185,10 +226,19 @@ impl EditorApp {
                     b.first_preview_shown_secs = b.generate_pressed.map(|t| (now - t).as_secs_f64());
                 }
             } else {
+                b.cpu_secs_at[2] = process_cpu_secs();
+                let per_frame_ms =
+                    |a: Option<f64>, z: Option<f64>, n: usize| a.zip(z).map(|(a, z)| (z - a) * 1e3 / n.max(1) as f64);
+                let mut idle = stats(&b.idle);
+                idle["cpu_ms_per_frame"] =
+                    serde_json::json!(per_frame_ms(b.cpu_secs_at[0], b.cpu_secs_at[1], b.idle.len()));
+                let mut generating = stats(&b.generating);
+                generating["cpu_ms_per_frame"] =
+                    serde_json::json!(per_frame_ms(b.cpu_secs_at[1], b.cpu_secs_at[2], b.generating.len()));
                 let progress = self.editor.worker.progress();
                 let json = serde_json::json!({
-                    "idle": stats(&b.idle),
-                    "generating": stats(&b.generating),
+                    "idle": idle,
+                    "generating": generating,
                     "frames_each": b.frames,
                     "renders_3d_idle": b.renders_at[0],
                     "renders_3d_generating": renders - b.renders_at[1],
@@ -399,6 +449,7 @@ pub fn bench_editor(audio: &std::path::Path, frames: usize) -> Result<serde_json
         load_before.trim(),
         std::fs::read_to_string("/proc/loadavg").unwrap_or_default().trim()
     ]);
-    json["what_is_timed"] = serde_json::json!("wall time between consecutive frames with a repaint forced every frame: the editor's UI, egui tessellation, wgpu paint of the whole window and present; the 3D view is redrawn only when its picture changed (else its texture is reused), at reduced resolution on a software adapter while a take forms");
+    json["what_is_timed"] = serde_json::json!("frame_ms_*: wall time between consecutive frames with a repaint forced every frame (the editor itself paints only when something changed): the editor's UI, egui tessellation, wgpu paint of the whole window (the 3D view's image copied in by an opaque blit) and present; the 3D view is redrawn only when its picture changed (else its texture is reused), at reduced resolution on a software adapter while it moves (a take forming); while generating, the worker's threads run background_nice_steps below the window. cpu_ms_per_frame: this process's CPU time (all threads: UI, rasteriser, and while generating the worker) over the phase, per frame; the X server's share is not in it");
+    json["background_nice_steps"] = serde_json::json!(worker::BACKGROUND_NICE_STEPS);
     Ok(json)
 }

@@ -37,7 +37,8 @@
 //! egui's custom 3D pattern: the [`SceneRenderer`] lives in the egui renderer's
 //! `callback_resources`; a paint callback's `prepare` renders the frame offscreen (own
 //! colour + depth + MSAA targets, so it does not depend on the window's depth or MSAA
-//! settings) into a texture that egui draws as an image in the same frame.
+//! settings) when its picture changed, and its `paint` copies that image into egui's
+//! pass with an opaque blit ([`ViewBlit`]), not through egui's blended image pipeline.
 //!
 //! Over 600 lines on purpose, one role: the viewport panel (its input, camera, drawing
 //! tools and what it hands the renderer); the GPU side is in render/.
@@ -53,6 +54,7 @@ use crate::body::character::{world_from_joint, Character};
 use crate::body::{Skeleton, JOINT_COUNT};
 use crate::motion::{Motion, EXPRESSION_COUNT};
 use crate::project::ClipId;
+use crate::render::blit::{PassFormat, ViewBlit};
 use crate::render::camera::Camera;
 use crate::render::scene::{FloorPath, Ghost, SceneFrame, SceneRenderer, MAX_GHOSTS};
 use crate::render::stroke::{floor_path_from_stroke, path_length, PATH_SPACING_M};
@@ -161,11 +163,16 @@ struct ViewportResources {
     shown: Option<SceneFrame>,
     /// 3D frames rendered (not reused) so far.
     renders: usize,
+    /// Copies the offscreen image into egui's pass.
+    blit: ViewBlit,
 }
 
-/// The per-frame paint callback: renders `frame` into the viewport texture in `prepare`.
+/// The per-frame paint callback: renders `frame` into the viewport texture in `prepare`
+/// (unless it shows what the texture holds), blits the texture in `paint`.
 struct ViewportCallback {
     frame: SceneFrame,
+    /// The texture is smaller than the view: filter it up.
+    reduced: bool,
 }
 
 impl egui_wgpu::CallbackTrait for ViewportCallback {
@@ -190,10 +197,12 @@ impl egui_wgpu::CallbackTrait for ViewportCallback {
     fn paint(
         &self,
         _info: egui::PaintCallbackInfo,
-        _pass: &mut wgpu::RenderPass<'static>,
-        _resources: &egui_wgpu::CallbackResources,
+        pass: &mut wgpu::RenderPass<'static>,
+        resources: &egui_wgpu::CallbackResources,
     ) {
-        // The image shape shows the texture `prepare` rendered.
+        if let Some(r) = resources.get::<ViewportResources>() {
+            r.blit.draw(pass, self.reduced);
+        }
     }
 }
 
@@ -210,7 +219,6 @@ const HANDLE_GRAB_PX: f32 = 10.0;
 /// The viewport panel's state (camera, modes, the path being drawn or edited).
 pub struct ViewportPanel {
     render_state: egui_wgpu::RenderState,
-    texture: Option<egui::TextureId>,
     default_character: Character,
     character_name: String,
     /// The shown character's skeleton and its standing pelvis height relative to ours
@@ -247,6 +255,8 @@ pub struct ViewportPanel {
     last_time_secs: Option<f32>,
     /// Whether the last frame was drawn at reduced resolution.
     reduced: bool,
+    /// The next frame is drawn sharp even if its picture moves ([`Self::hold_sharp`]).
+    sharp_next: bool,
 }
 
 impl ViewportPanel {
@@ -260,18 +270,25 @@ impl ViewportPanel {
         // frame more at 1280×800 on it (`moco bench viewport`).
         let cpu = render_state.adapter.get_info().device_type == wgpu::DeviceType::Cpu;
         let renderer = SceneRenderer::new(&render_state.device, &character, if cpu { 1 } else { 4 });
-        render_state
-            .renderer
-            .write()
-            .callback_resources
-            .insert(ViewportResources {
-                renderer,
-                shown: None,
-                renders: 0,
-            });
+        let mut egui_renderer = render_state.renderer.write();
+        let options = *egui_renderer.options();
+        let blit = ViewBlit::new(
+            &render_state.device,
+            PassFormat {
+                color: render_state.target_format,
+                sample_count: options.msaa_samples,
+                depth: options.depth_stencil_format,
+            },
+        );
+        egui_renderer.callback_resources.insert(ViewportResources {
+            renderer,
+            shown: None,
+            renders: 0,
+            blit,
+        });
+        drop(egui_renderer);
         let mut panel = ViewportPanel {
             render_state: render_state.clone(),
-            texture: None,
             character_name: character.name.clone(),
             skeleton: character.skeleton.clone(),
             pelvis_lift_m: 0.0,
@@ -297,6 +314,7 @@ impl ViewportPanel {
             software: cpu,
             last_time_secs: None,
             reduced: false,
+            sharp_next: false,
         };
         panel.pelvis_lift_m = panel.skeleton.rest_pelvis_height() - Skeleton::rest().rest_pelvis_height();
         Ok(panel)
@@ -332,6 +350,12 @@ impl ViewportPanel {
     /// adapter while the picture moves).
     pub fn reduced(&self) -> bool {
         self.reduced
+    }
+
+    /// The next frame draws the 3D view at full resolution whatever moves (a screenshot
+    /// is taken of it: reduced resolution is never what a screenshot shows).
+    pub fn hold_sharp(&mut self) {
+        self.sharp_next = true;
     }
 
     /// Whether the adapter rasterises on the CPU (the view then drops resolution while
@@ -563,7 +587,8 @@ impl ViewportPanel {
         // one sharp: the frame after the last moving one asks for a repaint to sharpen.
         let moving = response.dragged() || input.forming.is_some() || self.last_time_secs != Some(input.time_secs);
         self.last_time_secs = Some(input.time_secs);
-        let scale = if self.software && moving {
+        let sharp = std::mem::take(&mut self.sharp_next);
+        let scale = if self.software && moving && !sharp {
             SOFTWARE_MOVING_SCALE
         } else {
             1.0
@@ -583,16 +608,11 @@ impl ViewportPanel {
         let painter = ui.painter_at(rect);
         painter.add(egui_wgpu::Callback::new_paint_callback(
             rect,
-            ViewportCallback { frame },
+            ViewportCallback {
+                frame,
+                reduced: self.reduced,
+            },
         ));
-        if let Some(tex) = self.texture {
-            painter.image(
-                tex,
-                rect,
-                Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0)),
-                Color32::WHITE,
-            );
-        }
         self.overlay_ui(&painter, rect, input);
         events
     }
@@ -760,20 +780,10 @@ impl ViewportPanel {
         let Some(res) = egui_renderer.callback_resources.get_mut::<ViewportResources>() else {
             return;
         };
-        let changed = res.renderer.ensure_size(device, px);
-        if changed {
+        if res.renderer.ensure_size(device, px) {
             res.shown = None;
-        }
-        let Some(view) = res.renderer.output_view().cloned() else {
-            return;
-        };
-        match self.texture {
-            Some(id) if changed => {
-                egui_renderer.update_egui_texture_from_wgpu_texture(device, &view, wgpu::FilterMode::Linear, id)
-            }
-            Some(_) => {}
-            None => {
-                self.texture = Some(egui_renderer.register_native_texture(device, &view, wgpu::FilterMode::Linear));
+            if let Some(view) = res.renderer.output_view() {
+                res.blit.set_image(device, view);
             }
         }
     }

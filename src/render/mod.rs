@@ -2,6 +2,7 @@
 //! stick figures for checking motion by eye.
 
 pub mod bench;
+pub mod blit;
 pub mod camera;
 mod gpu_character;
 pub mod morph;

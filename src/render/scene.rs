@@ -5,8 +5,8 @@
 //!
 //! The output is an `Rgba8Unorm` texture holding sRGB-encoded bytes (the shaders light
 //! in linear space and encode; that is what egui expects of its textures, and needs no
-//! sRGB view reinterpretation, which GL lacks): the editor shows it as an egui image,
-//! tests and benchmarks read its pixels back ([`SceneRenderer::read_rgba`]). Rendering
+//! sRGB view reinterpretation, which GL lacks): the editor copies it into egui's pass
+//! ([`super::blit::ViewBlit`]), tests and benchmarks read its pixels back ([`SceneRenderer::read_rgba`]). Rendering
 //! offscreen keeps the renderer independent of the egui pass's MSAA and depth settings.
 
 use eframe::wgpu;
