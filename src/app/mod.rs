@@ -126,15 +126,16 @@ impl EditorApp {
     }
 
     /// Whether the 3D view was last drawn at reduced resolution (a moving picture on a
-    /// software adapter): then the next frame is held sharp and the screenshot waits for it.
+    /// software adapter): then the next frame is held sharp and the screenshot waits for
+    /// it. Otherwise the next frame is held sharp too: eframe captures the frame painted
+    /// after the one that asked.
     fn sharpen_first(&mut self) -> bool {
-        match self.editor.viewport.as_mut() {
-            Some(v) if v.reduced() => {
-                v.hold_sharp();
-                true
-            }
-            _ => false,
-        }
+        let Some(v) = self.editor.viewport.as_mut() else {
+            return false;
+        };
+        let reduced = v.reduced();
+        v.hold_sharp();
+        reduced
     }
 
     fn shots_frame(&mut self, ui: &egui::Ui) {
