@@ -150,7 +150,7 @@ impl Editor {
             selection: BTreeSet::new(),
             playhead_secs: 0.0,
             timeline: TimelineState::default(),
-            worker: Worker::new(options.models_dir.clone()).in_background(),
+            worker: Worker::new(options.models_dir.clone()),
             playback,
             audio: AudioCache::default(),
             mix_revision: None,

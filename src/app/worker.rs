@@ -115,48 +115,6 @@ pub struct Worker {
     models_dir: PathBuf,
     models: Arc<Mutex<Option<Arc<Models>>>>,
     job: Option<Job>,
-    /// Generate below the window's priority ([`Worker::in_background`]).
-    background: bool,
-}
-
-/// How many nice steps below the editor's window its generation threads run: the UI,
-/// and on a software adapter the rasteriser's threads, are served first, the take forms
-/// with the rest of the CPU (on 2 cores the two compute threads otherwise take a frame's
-/// time slices from the rasteriser while a take forms).
-pub const BACKGROUND_NICE_STEPS: i32 = 10;
-
-/// Lowers the calling thread and candle's compute pool (`candle-bp-*`, made by whichever
-/// thread first computed) to [`BACKGROUND_NICE_STEPS`] below the process's main thread.
-/// Linux nice values are per thread and inherited by threads spawned later; setting the
-/// same target again changes nothing. Returns how many threads it lowered.
-#[cfg(target_os = "linux")]
-pub fn lower_compute_priority() -> usize {
-    // SAFETY: plain syscalls on this process's own threads; no memory is shared.
-    let tid = |t: libc::pid_t| t as libc::id_t;
-    let own = unsafe { libc::syscall(libc::SYS_gettid) } as libc::pid_t;
-    let base = unsafe { libc::getpriority(libc::PRIO_PROCESS, tid(libc::getpid())) };
-    let target = (base + BACKGROUND_NICE_STEPS).min(19);
-    let mut threads = vec![own];
-    if let Ok(dir) = std::fs::read_dir("/proc/self/task") {
-        for entry in dir.flatten() {
-            let comm = std::fs::read_to_string(entry.path().join("comm")).unwrap_or_default();
-            if comm.starts_with("candle-bp") {
-                if let Some(t) = entry.file_name().to_str().and_then(|s| s.parse().ok()) {
-                    threads.push(t);
-                }
-            }
-        }
-    }
-    threads
-        .into_iter()
-        .filter(|&t| unsafe { libc::setpriority(libc::PRIO_PROCESS, tid(t), target) } == 0)
-        .count()
-}
-
-/// Elsewhere the generation runs at the window's priority.
-#[cfg(not(target_os = "linux"))]
-pub fn lower_compute_priority() -> usize {
-    0
 }
 
 /// Where a running job is.
@@ -181,14 +139,7 @@ impl Worker {
             models_dir,
             models: Arc::new(Mutex::new(None)),
             job: None,
-            background: false,
         }
-    }
-
-    /// The editor's worker: its jobs run [`BACKGROUND_NICE_STEPS`] below the window.
-    pub fn in_background(mut self) -> Worker {
-        self.background = true;
-        self
     }
 
     pub fn models_dir(&self) -> &std::path::Path {
@@ -225,20 +176,12 @@ impl Worker {
         let models = self.models.clone();
         let dir = self.models_dir.clone();
         let job_scene = scene.clone();
-        let background = self.background;
         std::thread::spawn(move || {
-            if background {
-                lower_compute_priority();
-            }
             let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                 let loaded = {
                     let mut slot = models.lock().map_err(|_| WorkerError::Poisoned)?;
                     slot.get_or_insert_with(|| Arc::new(Models::load(&dir))).clone()
                 };
-                if background {
-                    // Loading may have started candle's pool from this thread already.
-                    lower_compute_priority();
-                }
                 let _ = tx.send(Msg::Loaded);
                 let made = match &job_kind {
                     JobKind::Generate => {
