@@ -125,17 +125,27 @@ pub fn bench_denoiser(models: &Path, frames: usize) -> Result<Value> {
             // The training path's candle ops (before) and the fused kernels (after),
             // alternated in the same run so a busy machine slows both alike; the best
             // of the repeats, as a shared machine only ever adds time.
+            // A step's forward on a condition prepared once, as the sampler runs it
+            // (`prepare` once per generation, timed on its own).
             let mut secs = [f64::INFINITY; 2];
+            let mut prepare_secs = f64::INFINITY;
             let mut outs: Vec<Tensor> = Vec::new();
+            let mut caches = Vec::new();
             for fused in [false, true] {
                 model.set_fused(fused);
-                outs.push(model.predict(&x, &ts, &mask, &cond, &keep, false)?);
+                let t = Instant::now();
+                let cache = model.prepare_tensor(&cond, &mask, &keep)?;
+                if fused {
+                    prepare_secs = t.elapsed().as_secs_f64();
+                }
+                outs.push(model.forward_prepared(&x, &ts, &cache, false)?);
+                caches.push(cache);
             }
             for _ in 0..reps {
                 for (k, fused) in [false, true].into_iter().enumerate() {
                     model.set_fused(fused);
                     let t = Instant::now();
-                    model.predict(&x, &ts, &mask, &cond, &keep, false)?;
+                    model.forward_prepared(&x, &ts, &caches[k], false)?;
                     secs[k] = secs[k].min(t.elapsed().as_secs_f64());
                 }
             }
@@ -153,6 +163,7 @@ pub fn bench_denoiser(models: &Path, frames: usize) -> Result<Value> {
                 "batch": batch,
                 "ms_per_frame_with_cfg": secs[1] * 1e3 / (batch * frames) as f64,
                 "forward_secs": secs[1],
+                "prepare_secs_once_per_generation": prepare_secs,
                 "gflops": gflops(secs[1]),
                 "share_of_matmul_peak": gflops(secs[1]) / peak,
                 "unfused_forward_secs": secs[0],
@@ -317,6 +328,16 @@ fn bench_models(models: &Path, scratch: &Path) -> Result<(Models, Vec<Value>)> {
         save_checkpoint(&dst, &meta, &weights, &stats, &cond)?;
         notes.push(json!({"model": kind.name(), "weights": "random (untrained), default size"}));
     }
+    // The few-step T2M when there is one (the fast sampler's T2M).
+    let fast = models.join("t2m_fast");
+    if fast.join("model.safetensors").exists() {
+        let dst = scratch.join("t2m_fast");
+        std::fs::create_dir_all(&dst)?;
+        for f in ["config.json", "model.safetensors", "stats.safetensors"] {
+            std::fs::copy(fast.join(f), dst.join(f)).with_context(|| format!("copying {}", fast.join(f).display()))?;
+        }
+        notes.push(json!({"model": "t2m_fast", "weights": "trained (distilled)"}));
+    }
     Ok((Models::load(scratch), notes))
 }
 
@@ -354,10 +375,20 @@ pub fn bench_generate(
         let t = Instant::now();
         let g = generate(&scene, &m, &mut |_, _| {}, &cancel)?;
         let secs = t.elapsed().as_secs_f64();
+        let t2m = match m.t2m_for(sampler, n).get().and_then(|c| c.meta.distilled.as_ref()) {
+            Some(d) => format!("few-step student (t2m_fast, distilled for {} steps)", d.sampler_steps),
+            None => "teacher (t2m)".to_string(),
+        };
+        let vs_first = runs
+            .first()
+            .and_then(|r: &Value| r["wall_secs"].as_f64())
+            .map(|w| w / secs);
         runs.push(json!({
             "sampler": sampler.name(),
             "steps": n,
+            "t2m": t2m,
             "wall_secs": secs,
+            "speedup_vs_first_run": vs_first,
             "motion_secs": g.motion.duration_secs(),
             "secs_per_motion_second": secs / g.motion.duration_secs() as f64,
             "per_denoiser_secs": g.timings.iter().map(|(k, v)| (k.to_string(), json!(v))).collect::<serde_json::Map<_, _>>(),
