@@ -277,6 +277,19 @@ pub fn demo_54s_scene(audio: &Path) -> Scene {
     s
 }
 
+/// The keys of [`crate::moco::sampler::Generated::timings`] that are denoisers' own
+/// time (the rest is the work around them).
+const DENOISERS: [&str; 4] = ["t2m", "s2g", "t2v", "s2d"];
+
+/// A checkpoint's three files copied into `dst` (created).
+fn copy_checkpoint(src: &Path, dst: &Path) -> Result<()> {
+    std::fs::create_dir_all(dst).with_context(|| format!("creating {}", dst.display()))?;
+    for f in ["config.json", "model.safetensors", "stats.safetensors"] {
+        std::fs::copy(src.join(f), dst.join(f)).with_context(|| format!("copying {}", src.join(f).display()))?;
+    }
+    Ok(())
+}
+
 /// Models for benchmarking: the trained ones where present, random weights of the
 /// default sizes elsewhere (speed does not depend on the weights).
 fn bench_models(models: &Path, scratch: &Path) -> Result<(Models, Vec<Value>)> {
@@ -286,11 +299,7 @@ fn bench_models(models: &Path, scratch: &Path) -> Result<(Models, Vec<Value>)> {
         let src = models.join(kind.name());
         let dst = scratch.join(kind.name());
         if src.join("model.safetensors").exists() {
-            std::fs::create_dir_all(&dst)?;
-            for f in ["config.json", "model.safetensors", "stats.safetensors"] {
-                std::fs::copy(src.join(f), dst.join(f))
-                    .with_context(|| format!("copying {}", src.join(f).display()))?;
-            }
+            copy_checkpoint(&src, &dst)?;
             notes.push(json!({"model": kind.name(), "weights": "trained"}));
             continue;
         }
@@ -331,11 +340,7 @@ fn bench_models(models: &Path, scratch: &Path) -> Result<(Models, Vec<Value>)> {
     // The few-step T2M when there is one (the fast sampler's T2M).
     let fast = models.join("t2m_fast");
     if fast.join("model.safetensors").exists() {
-        let dst = scratch.join("t2m_fast");
-        std::fs::create_dir_all(&dst)?;
-        for f in ["config.json", "model.safetensors", "stats.safetensors"] {
-            std::fs::copy(fast.join(f), dst.join(f)).with_context(|| format!("copying {}", fast.join(f).display()))?;
-        }
+        copy_checkpoint(&fast, &scratch.join("t2m_fast"))?;
         notes.push(json!({"model": "t2m_fast", "weights": "trained (distilled)"}));
     }
     Ok((Models::load(scratch), notes))
@@ -391,7 +396,8 @@ pub fn bench_generate(
             "speedup_vs_first_run": vs_first,
             "motion_secs": g.motion.duration_secs(),
             "secs_per_motion_second": secs / g.motion.duration_secs() as f64,
-            "per_denoiser_secs": g.timings.iter().map(|(k, v)| (k.to_string(), json!(v))).collect::<serde_json::Map<_, _>>(),
+            "per_denoiser_secs": g.timings.iter().filter(|(k, _)| DENOISERS.contains(k)).map(|(k, v)| (k.to_string(), json!(v))).collect::<serde_json::Map<_, _>>(),
+            "around_denoisers_secs": g.timings.iter().filter(|(k, _)| !DENOISERS.contains(k)).map(|(k, v)| (k.to_string(), json!(v))).collect::<serde_json::Map<_, _>>(),
             "peak_memory_mib_so_far": peak_memory_mib(),
         }));
     }
@@ -438,6 +444,7 @@ pub fn bench_regenerate(models: &Path, steps: usize) -> Result<Value> {
     let timings = |g: &crate::moco::sampler::Generated| {
         g.timings
             .iter()
+            .filter(|(k, _)| DENOISERS.contains(k))
             .map(|(k, v)| (k.to_string(), json!(v)))
             .collect::<serde_json::Map<_, _>>()
     };

@@ -73,6 +73,7 @@ impl Models {
         let close = |a: &[f32], b: &[f32]| {
             a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-4 * (1.0 + x.abs()))
         };
+        let same_stats = |c: &&Checkpoint| close(&c.stats.mean, &t2m.stats.mean) && close(&c.stats.std, &t2m.stats.std);
         let differs = |c: &Checkpoint, name: &str| {
             ModelError::file(
                 &c.dir,
@@ -82,11 +83,7 @@ impl Models {
                 ),
             )
         };
-        let s2g = self
-            .s2g
-            .get()
-            .filter(|s| !close(&s.stats.mean, &t2m.stats.mean) || !close(&s.stats.std, &t2m.stats.std))
-            .map(|s| differs(s, "S2G"));
+        let s2g = self.s2g.get().filter(|s| !same_stats(s)).map(|s| differs(s, "S2G"));
         let root = body_layout::ROOT_MOTION;
         let t2v = self
             .t2v
@@ -99,7 +96,7 @@ impl Models {
         let fast = self
             .t2m_fast
             .get()
-            .filter(|s| !close(&s.stats.mean, &t2m.stats.mean) || !close(&s.stats.std, &t2m.stats.std))
+            .filter(|s| !same_stats(s))
             .map(|s| differs(s, "the few-step T2M (`moco train --distill`)"));
         (s2g, t2v, fast)
     }

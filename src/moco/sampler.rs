@@ -33,7 +33,11 @@ use crate::motion::Motion;
 
 /// The result of sampling.
 pub struct Generated {
-    /// Seconds spent in each denoiser's forward passes (and L-BFGS for T2V).
+    /// Seconds spent in each denoiser's forward passes (`t2m`, `s2g`, `s2d`; `t2v` with
+    /// the root solve and world controls), then in the work around them: `prepare`
+    /// (conditions encoded, crops planned, each denoiser's condition projected once),
+    /// `between` (assembly, low-pass and solver steps) and `finish` (decode, planted
+    /// feet, keys and targets).
     pub timings: Vec<(&'static str, f64)>,
     pub motion: Motion,
     pub assignment: Assignment,
@@ -239,9 +243,15 @@ pub(crate) fn generate_known(
         "T2M",
         "every scene (its unconditional branch fills gaps)",
     )?;
+    let tick = std::time::Instant::now();
     let prep = prepare(scene, models, frames)?;
     let plan = plan(scene, models, &prep, frames)?;
-    sample(scene, t2m, &plan, &prep, known, observer, cancel)
+    let prepare_secs = tick.elapsed().as_secs_f64();
+    let mut g = sample(scene, t2m, &plan, &prep, known, observer, cancel)?;
+    if let Some(t) = g.timings.iter_mut().find(|(k, _)| *k == "prepare") {
+        t.1 += prepare_secs;
+    }
+    Ok(g)
 }
 
 /// The step levels of the chosen sampler over the denoisers' training schedule.
@@ -266,6 +276,7 @@ fn sample(
     observer: &mut dyn Observer,
     cancel: &AtomicBool,
 ) -> Result<Generated, MocoError> {
+    let started = std::time::Instant::now();
     let frames = scene.frames();
     let s2d = plan.s2d;
     let skeleton = Skeleton::rest();
@@ -310,6 +321,7 @@ fn sample(
     let s2d_batch = s2d.map(|m| CropBatch::new(m, &detail_crops, DETAIL_DIM)).transpose()?;
     let t2v_crops: Vec<&Crop> = plan.t2v_crops.iter().collect();
     let t2v_batch = plan.t2v.map(|m| CropBatch::new(m, &t2v_crops, 3)).transpose()?;
+    let prepare_secs = started.elapsed().as_secs_f64();
     for i in (0..n_steps).rev() {
         if cancel.load(Ordering::Relaxed) {
             return Err(MocoError::Cancelled);
@@ -395,12 +407,17 @@ fn sample(
         }
         observer.progress(n_steps - i, n_steps);
     }
+    let finish_started = std::time::Instant::now();
+    let loop_secs = (finish_started - started).as_secs_f64() - prepare_secs;
     let mut g = finish(scene, t2m, s2d, b0, d0, &control, frames, plan.resolved.clone())?;
     g.timings = vec![
         ("t2m", clock[0]),
         ("s2g", clock[1]),
         ("t2v", clock[2]),
         ("s2d", clock[3]),
+        ("prepare", prepare_secs),
+        ("between", (loop_secs - clock.iter().sum::<f64>()).max(0.0)),
+        ("finish", finish_started.elapsed().as_secs_f64()),
     ];
     Ok(g)
 }

@@ -29,6 +29,12 @@ pub struct ContactSettings {
     /// height): generated swing feet drag a few centimetres over the floor where real
     /// walks lift them 5–10 cm.
     pub swing_clearance_m: f32,
+    /// Share of the swing at each end over which the clearance ramps in and out.
+    /// Defaults measured on 24 generated text-only takes per model (teacher at 20
+    /// steps, the 5-step student): this ramp, 0.4 / 0.8 m/s and 1.5 Hz speed
+    /// smoothing roughly halve the skating frames left (0.086 → 0.045 and 0.105 →
+    /// 0.054) at equal jitter; see models/README.md.
+    pub swing_ramp_share: f32,
     /// Smoothing of the toe's track through its locks: the least-jerk fit behaves as a
     /// zero-lag low-pass with this cut-off away from the locks (Hz; 0 = the locks' hard
     /// offsets, unsmoothed).
@@ -53,15 +59,16 @@ impl Default for ContactSettings {
     fn default() -> Self {
         ContactSettings {
             on_height_m: 0.03,
-            on_speed_mps: 0.3,
+            on_speed_mps: 0.4,
             off_height_m: 0.05,
-            off_speed_mps: 0.6,
+            off_speed_mps: 0.8,
             on_share_of_root: 0.75,
             off_share_of_root: 1.1,
             swing_clearance_m: 0.07,
+            swing_ramp_share: 0.15,
             target_smoothing_hz: 6.0,
             max_pelvis_drop_m: 0.03,
-            speed_smoothing_hz: 2.0,
+            speed_smoothing_hz: 1.5,
             min_frames: 3,
             max_gap_frames: 2,
             blend_frames: 4,
@@ -270,7 +277,9 @@ fn lock_offsets(track: &[Vec3], flags: &[bool], blend: usize) -> Vec<Vec3> {
 
 /// Lifts the foot between two plants so its toe clears `clearance_m` above its
 /// standing height `toe_h` through the swing (nothing where it does already).
-fn add_swing_clearance(correction: &mut [Vec3], toe: &[Vec3], planted: &[bool], toe_h: f32, clearance_m: f32) {
+fn add_swing_clearance(correction: &mut [Vec3], toe: &[Vec3], planted: &[bool], toe_h: f32, s: &ContactSettings) {
+    let clearance_m = s.swing_clearance_m;
+    let ramp = s.swing_ramp_share.clamp(0.01, 0.5);
     let plants = segments(planted);
     for w in plants.windows(2) {
         let (a, b) = (w[0].1, w[1].0);
@@ -278,11 +287,12 @@ fn add_swing_clearance(correction: &mut [Vec3], toe: &[Vec3], planted: &[bool], 
             continue;
         }
         let len = (b - a) as f32;
-        // A plateau with smooth ramps over the swing's first and last quarter: real
-        // toes leave the floor within a frame or two of push-off.
+        // A plateau with smooth ramps over the swing's first and last `ramp` share: real
+        // toes leave the floor within a frame or two of push-off, and a toe skimming the
+        // floor over a longer ramp reads (and measures) as a skate.
         let shape = |f: usize| {
             let u = ((f - a) as f32 + 0.5) / len;
-            let x = (u.min(1.0 - u) / 0.25).clamp(0.0, 1.0);
+            let x = (u.min(1.0 - u) / ramp).clamp(0.0, 1.0);
             x * x * (3.0 - 2.0 * x)
         };
         let need = (a..b)
@@ -413,7 +423,7 @@ pub fn plant_feet(motion: &mut Motion, skeleton: &Skeleton, s: &ContactSettings)
         // Swing clearance: between two plants, lift the foot so its toe clears
         // `swing_clearance_m` through the swing (nothing where it does already).
         if s.swing_clearance_m > 0.0 {
-            add_swing_clearance(&mut correction[side], &toe, &planted, toe_h, s.swing_clearance_m);
+            add_swing_clearance(&mut correction[side], &toe, &planted, toe_h, s);
         }
         if s.target_smoothing_hz > 0.0 {
             smooth_through_locks(&mut correction[side], &toe, &planted, toe_h, s, motion.fps);
