@@ -272,21 +272,46 @@ fn generate_with_tiny_models_keep_the_take_and_cancel_a_long_run() {
     assert!(h.state().messages.iter().any(|m| m.text.contains("cancelled")));
 }
 
-/// Repaint only when something changes: idle, the editor asks for a frame only now and
-/// then; generating, at the worker's polling rate (egui settles between polls instead of
-/// painting every frame); playing, every frame.
+/// Repaint only when something changes: idle, the editor asks for a frame only when
+/// something is due (the autosave of unsaved changes, an information line to take
+/// down) and never when nothing is; generating, at the worker's polling rate (egui
+/// settles between polls instead of painting every frame); playing, every frame.
 #[test]
 fn the_editor_repaints_only_when_something_changes() {
-    use moco::app::editor::{IDLE_REPAINT_EVERY, WORKER_POLL_EVERY};
+    use moco::app::editor::{INFO_SHOWN_FOR, NOTHING_DUE, WORKER_POLL_EVERY};
     let dir = tempfile::tempdir().unwrap();
     let mut h = harness(one_clip_editor(dir.path(), 60.0, 1000));
-    // Idle: `run` settles (it panics when every frame asks for the next at once).
+    let autosave_every = h.state().options.autosave_every;
+    let delay = |h: &Harness<Editor>| h.output().viewport_output[&egui::ViewportId::ROOT].repaint_delay;
+    // Idle with changes the recovery file lacks: the next frame is the autosave's.
+    // `run` settles (it panics when every frame asks for the next at once).
+    h.state_mut().messages.clear();
     h.run();
-    assert_eq!(h.state().repaint_after(), IDLE_REPAINT_EVERY);
-    assert_eq!(
-        h.output().viewport_output[&egui::ViewportId::ROOT].repaint_delay,
-        IDLE_REPAINT_EVERY
+    assert!(h.state().is_dirty());
+    let due = h.state().repaint_after();
+    assert!(
+        due <= autosave_every && due > autosave_every - Duration::from_secs(10),
+        "{due:?}"
     );
+    assert!(delay(&h) <= autosave_every && delay(&h) > autosave_every - Duration::from_secs(10));
+    // Autosaved: nothing is due, no frame is asked for until input comes.
+    h.state_mut().autosave(true);
+    h.run();
+    assert_eq!(h.state().repaint_after(), NOTHING_DUE);
+    assert_eq!(delay(&h), NOTHING_DUE);
+    // An information line: a frame when it is to go, and it goes.
+    h.state_mut().info("hello");
+    h.run();
+    let due = h.state().repaint_after();
+    assert!(due <= INFO_SHOWN_FOR && due > Duration::ZERO, "{due:?}");
+    assert!(delay(&h) <= INFO_SHOWN_FOR);
+    for m in &mut h.state_mut().messages {
+        m.at -= INFO_SHOWN_FOR;
+    }
+    assert_eq!(h.state().repaint_after(), Duration::ZERO);
+    h.step();
+    assert!(h.state().messages.is_empty());
+    assert_eq!(h.state().repaint_after(), NOTHING_DUE);
     h.get_by_label("Generate").click();
     h.step();
     assert!(h.state().worker.is_busy());
@@ -311,7 +336,54 @@ fn the_editor_repaints_only_when_something_changes() {
     h.state_mut().toggle_play();
     assert_eq!(h.state().repaint_after(), Duration::ZERO);
     h.state_mut().toggle_play();
-    assert_eq!(h.state().repaint_after(), IDLE_REPAINT_EVERY);
+    h.state_mut().messages.clear();
+    assert_eq!(h.state().repaint_after(), NOTHING_DUE);
+}
+
+/// Nice values of this process's threads whose name starts with `prefix` (Linux).
+#[cfg(target_os = "linux")]
+fn thread_nices(prefix: &str) -> Vec<i32> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc/self/task").unwrap().flatten() {
+        let comm = std::fs::read_to_string(e.path().join("comm")).unwrap_or_default();
+        if !comm.starts_with(prefix) {
+            continue;
+        }
+        let stat = std::fs::read_to_string(e.path().join("stat")).unwrap();
+        // After the parenthesised name: state is field 3, nice field 19.
+        let rest = &stat[stat.rfind(')').unwrap() + 2..];
+        out.push(rest.split_whitespace().nth(16).unwrap().parse().unwrap());
+    }
+    out
+}
+
+/// The editor's generation runs below the window: its compute threads (the worker's
+/// rayon pool, where the denoiser's work lands) are niced under the process's own
+/// priority while a take forms, so the UI and the rasteriser are served first.
+#[cfg(target_os = "linux")]
+#[test]
+fn the_editor_generates_below_the_window_priority() {
+    use moco::app::worker::BACKGROUND_NICE_STEPS;
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = harness(one_clip_editor(dir.path(), 60.0, 1000));
+    h.get_by_label("Generate").click();
+    h.step();
+    let start = Instant::now();
+    while h.state().worker.progress().is_none_or(|p| p.step < 1) {
+        assert!(start.elapsed() < Duration::from_secs(60));
+        std::thread::sleep(Duration::from_millis(20));
+        h.step();
+    }
+    // SAFETY: getpriority reads this process's nice value.
+    let own = unsafe { libc::getpriority(libc::PRIO_PROCESS, 0) };
+    let expected = (own + BACKGROUND_NICE_STEPS).min(19);
+    assert!(expected > own || own == 19);
+    let pool = thread_nices("moco-gen");
+    assert_eq!(pool.len(), candle_core::utils::get_num_threads(), "{pool:?}");
+    assert!(pool.iter().all(|&n| n == expected), "{pool:?} not at {expected}");
+    assert!(thread_nices("candle-bp").iter().all(|&n| n == expected));
+    h.state_mut().cancel_generation();
+    wait_for_worker(&mut h, Duration::from_secs(30));
 }
 
 /// The Smoothing switch in the scene inspector: clicking it turns the low-pass off in

@@ -19,8 +19,11 @@ use crate::project::{Clip, ClipId, Command, History, Project, TrackId, TrackKind
 pub const AUTOSAVE_EVERY: Duration = Duration::from_secs(30);
 /// How often a busy worker is polled for progress and the forming take.
 pub const WORKER_POLL_EVERY: Duration = Duration::from_millis(100);
-/// How often an idle editor paints anyway (autosave, messages timing out).
-pub const IDLE_REPAINT_EVERY: Duration = Duration::from_secs(1);
+/// How long an information line stays on the message bar (errors stay until dismissed).
+pub const INFO_SHOWN_FOR: Duration = Duration::from_secs(6);
+/// What [`Editor::repaint_after`] answers when nothing is due: no frame until input
+/// comes (egui's own "no repaint requested").
+pub const NOTHING_DUE: Duration = Duration::MAX;
 /// The prompt a new text clip starts with.
 pub const DEFAULT_PROMPT: &str = "a person walks forward";
 
@@ -150,7 +153,7 @@ impl Editor {
             selection: BTreeSet::new(),
             playhead_secs: 0.0,
             timeline: TimelineState::default(),
-            worker: Worker::new(options.models_dir.clone()),
+            worker: Worker::new(options.models_dir.clone()).in_background(),
             playback,
             audio: AudioCache::default(),
             mix_revision: None,
@@ -355,15 +358,34 @@ impl Editor {
 
     /// How soon the editor wants its next frame when no input comes: at once while
     /// playing or dragging (the picture moves every frame), at the worker's polling rate
-    /// while generating (a step takes far longer than a frame), else now and then.
+    /// while generating (a step takes far longer than a frame), else when something is
+    /// due (an information line to take down, an autosave of changes the recovery file
+    /// lacks), and never when nothing is.
     pub fn repaint_after(&self) -> Duration {
         if self.playback.is_playing() || self.timeline.is_dragging() {
-            Duration::ZERO
-        } else if self.worker.is_busy() {
-            WORKER_POLL_EVERY
-        } else {
-            IDLE_REPAINT_EVERY
+            return Duration::ZERO;
         }
+        if self.worker.is_busy() {
+            return WORKER_POLL_EVERY;
+        }
+        let now = Instant::now();
+        let until = |at: Instant, after: Duration| at.checked_add(after).map(|t| t.saturating_duration_since(now));
+        let fades = self
+            .messages
+            .iter()
+            .filter(|m| !m.error)
+            .filter_map(|m| until(m.at, INFO_SHOWN_FOR));
+        let autosave = self
+            .autosave_due()
+            .then(|| until(self.last_autosave, self.options.autosave_every))
+            .flatten();
+        fades.chain(autosave).min().unwrap_or(NOTHING_DUE)
+    }
+
+    /// Whether the next autosave would write: changes the recovery file lacks, and no
+    /// earlier session's recovery waiting for an answer.
+    pub(super) fn autosave_due(&self) -> bool {
+        !self.recovery_pending && self.autosave_revision != self.history.revision && self.is_dirty()
     }
 
     /// Records one frame's UI time.

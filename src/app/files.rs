@@ -104,10 +104,7 @@ impl Editor {
             return;
         }
         self.last_autosave = Instant::now();
-        if self.recovery_pending {
-            return;
-        }
-        if self.autosave_revision == self.history.revision || !self.is_dirty() {
+        if !self.autosave_due() {
             return;
         }
         match file::write_recovery(&self.doc, &self.options.state_dir, self.path.as_deref()) {

@@ -44,6 +44,10 @@ pub struct FrameBench {
     /// The process's CPU seconds (all its threads: UI, rasteriser, worker) when idle
     /// timing began, when it ended, and when the generating frames ended.
     cpu_secs_at: [Option<f64>; 3],
+    /// After the timed frames: the measurement so far, the job being cancelled, then a
+    /// whole generation at the editor's own pace (no repaint forced).
+    result: Option<serde_json::Value>,
+    unforced: Option<(std::time::Instant, Option<f64>)>,
     pub out: PathBuf,
 }
 
@@ -73,6 +77,8 @@ impl FrameBench {
             first_preview_shown_secs: None,
             renders_at: [0; 2],
             cpu_secs_at: [None; 3],
+            result: None,
+            unforced: None,
             out,
         }
     }
@@ -226,7 +232,7 @@ impl EditorApp {
                 if b.first_preview_shown_secs.is_none() && self.editor.worker.preview().is_some() {
                     b.first_preview_shown_secs = b.generate_pressed.map(|t| (now - t).as_secs_f64());
                 }
-            } else {
+            } else if b.result.is_none() {
                 b.cpu_secs_at[2] = process_cpu_secs();
                 let per_frame_ms =
                     |a: Option<f64>, z: Option<f64>, n: usize| a.zip(z).map(|(a, z)| (z - a) * 1e3 / n.max(1) as f64);
@@ -237,7 +243,7 @@ impl EditorApp {
                 generating["cpu_ms_per_frame"] =
                     serde_json::json!(per_frame_ms(b.cpu_secs_at[1], b.cpu_secs_at[2], b.generating.len()));
                 let progress = self.editor.worker.progress();
-                let json = serde_json::json!({
+                b.result = Some(serde_json::json!({
                     "idle": idle,
                     "generating": generating,
                     "frames_each": b.frames,
@@ -250,14 +256,32 @@ impl EditorApp {
                     "software_adapter_reduced_scale": viewport::SOFTWARE_MOVING_SCALE,
                     "scene_secs": self.editor.doc.settings.duration_secs,
                     "clips": self.editor.doc.tracks.iter().map(|t| t.clips.len()).sum::<usize>(),
+                }));
+                self.editor.cancel_generation();
+            } else if let Some((started, cpu_at_start)) = b.unforced {
+                // The editor paints at its own pace now (it polls the worker).
+                if self.editor.worker.is_busy() {
+                    return;
+                }
+                let mut json = b.result.take().unwrap_or_default();
+                json["generate_unforced"] = serde_json::json!({
+                    "wall_secs": (now - started).as_secs_f64(),
+                    "cpu_secs": cpu_at_start.zip(process_cpu_secs()).map(|(a, z)| z - a),
+                    "takes": self.editor.doc.takes.len(),
+                    "what": "the same scene generated whole with the editor open at its own repaint pace (no repaint forced): seconds from Generate to the frame that showed the take, and this process's CPU seconds over it",
                 });
                 let text = serde_json::to_string_pretty(&json).unwrap_or_default();
                 if let Err(e) = crate::fsio::write_atomic(&b.out, text.as_bytes()) {
                     eprintln!("{e}");
                 }
-                self.editor.cancel_generation();
                 self.editor.quit_confirmed = true;
                 ui.ctx().send_viewport_cmd(egui::ViewportCommand::Close);
+                return;
+            } else if !self.editor.worker.is_busy() {
+                // The timed job is cancelled: now a whole one, unforced.
+                self.editor.generate();
+                b.unforced = Some((now, process_cpu_secs()));
+                return;
             }
         }
         b.last = Some(now);
@@ -351,6 +375,11 @@ pub fn run_editor(open: Option<PathBuf>, generate: bool, shots: Shots, bench: Op
                 editor.attach_viewport(rs);
                 if let Some(v) = editor.viewport.as_mut() {
                     v.face_cam = FACE_CAM_AT_START.load(std::sync::atomic::Ordering::Relaxed);
+                    // A software rasteriser pays for every triangle: egui's anti-aliasing
+                    // fringe (a one-pixel feathered ring around every shape) roughly
+                    // doubles them. GPUs keep it.
+                    let feather = !v.software();
+                    cc.egui_ctx.tessellation_options_mut(|o| o.feathering = feather);
                 }
             }
             if generate {

@@ -4,8 +4,9 @@ use super::editor::{AfterUnsaved, Editor, Modal};
 
 impl Editor {
     pub(super) fn status_ui(&mut self, ui: &mut egui::Ui) {
-        // Errors stay until dismissed; information fades after six seconds.
-        self.messages.retain(|m| m.error || m.at.elapsed().as_secs_f32() < 6.0);
+        // Errors stay until dismissed; information fades after a few seconds.
+        self.messages
+            .retain(|m| m.error || m.at.elapsed() < super::editor::INFO_SHOWN_FOR);
         let mut dismiss = None;
         ui.horizontal_wrapped(|ui| {
             if self.messages.is_empty() {

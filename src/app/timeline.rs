@@ -859,7 +859,15 @@ fn draw_waveform(
     let x_from = body.left().max(state.x_of(rect, start_secs)) as i32;
     let x_to = body.right().min(state.x_of(rect, end_secs)) as i32;
     let env = &data.envelope;
-    let mut shapes = Vec::new();
+    // One 1-point-wide bar per column of the clip (the loudest 10 ms under it), all in
+    // one mesh: two triangles a column with no anti-aliasing fringe, where a stroked
+    // line per column was a feathered strip of four, the most of the timeline's
+    // triangles on a software rasteriser. The onset ticks go into the same mesh.
+    let columns = (x_to - x_from).max(0) as usize;
+    let mut mesh = egui::Mesh::default();
+    mesh.reserve_vertices(4 * columns);
+    mesh.reserve_triangles(2 * columns);
+    let bar = Color32::from_white_alpha(110);
     for x in x_from..x_to {
         let t0 = state.secs_of(rect, x as f32) - start_secs + in_secs;
         let t1 = state.secs_of(rect, x as f32 + 1.0) - start_secs + in_secs;
@@ -872,25 +880,30 @@ fn draw_waveform(
             .map(|s| s.iter().fold(0.0f32, |m, v| m.max(*v)))
             .unwrap_or(0.0);
         let h = (peak.sqrt() * half).max(0.5);
-        shapes.push(egui::Shape::line_segment(
-            [Pos2::new(x as f32, mid - h), Pos2::new(x as f32, mid + h)],
-            Stroke::new(1.0, Color32::from_white_alpha(110)),
-        ));
+        let x = x as f32;
+        mesh.add_colored_rect(
+            Rect::from_min_max(Pos2::new(x, mid - h), Pos2::new(x + 1.0, mid + h)),
+            bar,
+        );
     }
+    let tick = Color32::from_rgb(255, 240, 120);
     for &onset in &data.features.onsets_secs {
         let t = onset - in_secs + start_secs;
         if t < start_secs || t > end_secs {
             continue;
         }
-        let x = state.x_of(rect, t);
-        if x >= body.left() && x <= body.right() {
-            shapes.push(egui::Shape::line_segment(
-                [Pos2::new(x, body.bottom() - 6.0), Pos2::new(x, body.bottom() - 1.0)],
-                Stroke::new(1.0, Color32::from_rgb(255, 240, 120)),
-            ));
+        let x = state.x_of(rect, t).floor();
+        if x >= body.left() && x < body.right() {
+            mesh.add_colored_rect(
+                Rect::from_min_max(
+                    Pos2::new(x, body.bottom() - 6.0),
+                    Pos2::new(x + 1.0, body.bottom() - 1.0),
+                ),
+                tick,
+            );
         }
     }
-    painter.extend(shapes);
+    painter.add(egui::Shape::mesh(mesh));
 }
 
 fn draw_path_thumbnail(painter: &egui::Painter, body: Rect, points: &[[f32; 2]]) {

@@ -115,6 +115,76 @@ pub struct Worker {
     models_dir: PathBuf,
     models: Arc<Mutex<Option<Arc<Models>>>>,
     job: Option<Job>,
+    /// Generate below the window's priority ([`Worker::in_background`]).
+    background: bool,
+}
+
+/// How many nice steps below the editor's window its generation threads run, so that on
+/// a few cores the UI and a software rasteriser's threads are served first when a frame
+/// is due and the take forms with the rest of the CPU.
+pub const BACKGROUND_NICE_STEPS: i32 = 10;
+
+/// The nice value [`BACKGROUND_NICE_STEPS`] below the process's own (at most 19).
+#[cfg(target_os = "linux")]
+fn background_nice() -> libc::c_int {
+    // SAFETY: getpid and getpriority read this process's own state.
+    let base = unsafe { libc::getpriority(libc::PRIO_PROCESS, libc::getpid() as libc::id_t) };
+    (base + BACKGROUND_NICE_STEPS).min(19)
+}
+
+/// Lowers the calling thread to the background nice value (Linux nice values are per
+/// thread, and threads it spawns later inherit them). Returns whether it did.
+#[cfg(target_os = "linux")]
+fn lower_own_priority() -> bool {
+    // SAFETY: gettid has no arguments; setpriority changes this thread's nice only.
+    let own = unsafe { libc::syscall(libc::SYS_gettid) } as libc::id_t;
+    unsafe { libc::setpriority(libc::PRIO_PROCESS, own, background_nice()) == 0 }
+}
+
+/// Lowers candle's element-wise pool (`candle-bp-*`, spawned by whichever thread first
+/// computed, maybe not this one). Returns how many of its threads it lowered.
+#[cfg(target_os = "linux")]
+fn lower_candle_pool_priority() -> usize {
+    let target = background_nice();
+    let Ok(dir) = std::fs::read_dir("/proc/self/task") else {
+        return 0;
+    };
+    dir.flatten()
+        .filter(|e| std::fs::read_to_string(e.path().join("comm")).is_ok_and(|c| c.starts_with("candle-bp")))
+        .filter_map(|e| e.file_name().to_str().and_then(|s| s.parse::<libc::id_t>().ok()))
+        // SAFETY: setpriority changes the nice value of one of this process's threads.
+        .filter(|&t| unsafe { libc::setpriority(libc::PRIO_PROCESS, t, target) } == 0)
+        .count()
+}
+
+#[cfg(not(target_os = "linux"))]
+fn lower_own_priority() -> bool {
+    false
+}
+
+#[cfg(not(target_os = "linux"))]
+fn lower_candle_pool_priority() -> usize {
+    0
+}
+
+/// The background jobs' compute threads: a rayon pool as wide as candle's (so the work
+/// is split as it is elsewhere and the takes are the same), each thread lowered as it
+/// starts. Jobs run inside it, so the fused kernels' and candle's matrix products'
+/// rayon work lands on these threads rather than on the global pool. None when the
+/// pool cannot be built (the job then runs on the global pool, at full priority).
+fn background_pool() -> Option<&'static rayon::ThreadPool> {
+    static POOL: std::sync::OnceLock<Option<rayon::ThreadPool>> = std::sync::OnceLock::new();
+    POOL.get_or_init(|| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(candle_core::utils::get_num_threads())
+            .thread_name(|i| format!("moco-gen-{i}"))
+            .start_handler(|_| {
+                lower_own_priority();
+            })
+            .build()
+            .ok()
+    })
+    .as_ref()
 }
 
 /// Where a running job is.
@@ -139,7 +209,14 @@ impl Worker {
             models_dir,
             models: Arc::new(Mutex::new(None)),
             job: None,
+            background: false,
         }
+    }
+
+    /// The editor's worker: its jobs run [`BACKGROUND_NICE_STEPS`] below the window.
+    pub fn in_background(mut self) -> Worker {
+        self.background = true;
+        self
     }
 
     pub fn models_dir(&self) -> &std::path::Path {
@@ -176,8 +253,16 @@ impl Worker {
         let models = self.models.clone();
         let dir = self.models_dir.clone();
         let job_scene = scene.clone();
+        let background = self.background;
         std::thread::spawn(move || {
-            let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            let pool = if background {
+                lower_own_priority();
+                lower_candle_pool_priority();
+                background_pool()
+            } else {
+                None
+            };
+            let job = || {
                 let loaded = {
                     let mut slot = models.lock().map_err(|_| WorkerError::Poisoned)?;
                     slot.get_or_insert_with(|| Arc::new(Models::load(&dir))).clone()
@@ -219,6 +304,10 @@ impl Worker {
                     }
                 };
                 made.map_err(WorkerError::from)
+            };
+            let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| match pool {
+                Some(p) => p.install(job),
+                None => job(),
             }));
             let msg = match result {
                 Ok(r) => r,
