@@ -479,6 +479,7 @@ pub fn bench_editor(audio: &std::path::Path, frames: usize) -> Result<serde_json
         load_before.trim(),
         std::fs::read_to_string("/proc/loadavg").unwrap_or_default().trim()
     ]);
-    json["what_is_timed"] = serde_json::json!("frame_ms_*: wall time between consecutive frames with a repaint forced every frame (the editor itself paints only when something changed): the editor's UI, egui tessellation, wgpu paint of the whole window (the 3D view's image copied in by an opaque blit) and present; the 3D view is redrawn only when its picture changed (else its texture is reused), at reduced resolution on a software adapter while it moves (a take forming); cpu_ms_per_frame: this process's CPU time (all threads: UI, rasteriser, and while generating the worker) over the phase, per frame; the X server's share is not in it");
+    json["what_is_timed"] = serde_json::json!("frame_ms_*: wall time between consecutive frames with a repaint forced every frame (the editor itself paints only when something changed): the editor's UI, egui tessellation, wgpu paint of the whole window (the 3D view's image copied in by an opaque blit) and present; the 3D view is redrawn only when its picture changed (else its texture is reused), at reduced resolution on a software adapter while it moves (a take forming); while generating, the worker's threads run background_nice_steps below the window. cpu_ms_per_frame: this process's CPU time (all threads: UI, rasteriser, and while generating the worker) over the phase, per frame; the X server's share is not in it");
+    json["background_nice_steps"] = serde_json::json!(worker::BACKGROUND_NICE_STEPS);
     Ok(json)
 }
