@@ -281,6 +281,16 @@ pub fn demo_54s_scene(audio: &Path) -> Scene {
 /// time (the rest is the work around them).
 const DENOISERS: [&str; 4] = ["t2m", "s2g", "t2v", "s2d"];
 
+/// A generation's timings as JSON: the denoisers' own (`denoisers`) or the work around
+/// them.
+fn timings_json(g: &crate::moco::sampler::Generated, denoisers: bool) -> serde_json::Map<String, Value> {
+    g.timings
+        .iter()
+        .filter(|(k, _)| DENOISERS.contains(k) == denoisers)
+        .map(|(k, v)| (k.to_string(), json!(v)))
+        .collect()
+}
+
 /// A checkpoint's three files copied into `dst` (created).
 fn copy_checkpoint(src: &Path, dst: &Path) -> Result<()> {
     std::fs::create_dir_all(dst).with_context(|| format!("creating {}", dst.display()))?;
@@ -396,8 +406,8 @@ pub fn bench_generate(
             "speedup_vs_first_run": vs_first,
             "motion_secs": g.motion.duration_secs(),
             "secs_per_motion_second": secs / g.motion.duration_secs() as f64,
-            "per_denoiser_secs": g.timings.iter().filter(|(k, _)| DENOISERS.contains(k)).map(|(k, v)| (k.to_string(), json!(v))).collect::<serde_json::Map<_, _>>(),
-            "around_denoisers_secs": g.timings.iter().filter(|(k, _)| !DENOISERS.contains(k)).map(|(k, v)| (k.to_string(), json!(v))).collect::<serde_json::Map<_, _>>(),
+            "per_denoiser_secs": timings_json(&g, true),
+            "around_denoisers_secs": timings_json(&g, false),
             "peak_memory_mib_so_far": peak_memory_mib(),
         }));
     }
@@ -441,13 +451,6 @@ pub fn bench_regenerate(models: &Path, steps: usize) -> Result<Value> {
         v.sort_by(f64::total_cmp);
         v[v.len() / 2]
     };
-    let timings = |g: &crate::moco::sampler::Generated| {
-        g.timings
-            .iter()
-            .filter(|(k, _)| DENOISERS.contains(k))
-            .map(|(k, v)| (k.to_string(), json!(v)))
-            .collect::<serde_json::Map<_, _>>()
-    };
     let mut whole = Vec::new();
     let mut kept = None;
     let mut whole_timings = serde_json::Map::new();
@@ -455,7 +458,7 @@ pub fn bench_regenerate(models: &Path, steps: usize) -> Result<Value> {
         let t = Instant::now();
         let g = generate(&scene, &m, &mut |_, _| {}, &cancel)?;
         whole.push(t.elapsed().as_secs_f64());
-        whole_timings = timings(&g);
+        whole_timings = timings_json(&g, true);
         kept = Some(g.motion);
     }
     whole.remove(0);
@@ -469,7 +472,7 @@ pub fn bench_regenerate(models: &Path, steps: usize) -> Result<Value> {
         let t = Instant::now();
         let g = generate_inpainted(&again, &m, &inpaint, &mut |_, _| {}, &cancel)?;
         region.push(t.elapsed().as_secs_f64());
-        region_timings = timings(&g);
+        region_timings = timings_json(&g, true);
     }
     region.remove(0);
     let _ = std::fs::remove_dir_all(&scratch);

@@ -33,7 +33,7 @@ pub struct ContactSettings {
     /// Defaults measured on 24 generated text-only takes per model (teacher at 20
     /// steps, the 5-step student): this ramp, 0.4 / 0.8 m/s and 1.5 Hz speed
     /// smoothing roughly halve the skating frames left (0.086 → 0.045 and 0.105 →
-    /// 0.054) at equal jitter; see models/README.md.
+    /// 0.054) at equal jitter; see README.md, "Planted feet".
     pub swing_ramp_share: f32,
     /// Smoothing of the toe's track through its locks: the least-jerk fit behaves as a
     /// zero-lag low-pass with this cut-off away from the locks (Hz; 0 = the locks' hard
@@ -275,8 +275,9 @@ fn lock_offsets(track: &[Vec3], flags: &[bool], blend: usize) -> Vec<Vec3> {
     offset
 }
 
-/// Lifts the foot between two plants so its toe clears `clearance_m` above its
-/// standing height `toe_h` through the swing (nothing where it does already).
+/// Lifts the foot between two plants so its toe clears `s.swing_clearance_m` above its
+/// standing height `toe_h` through the swing, ramping over `s.swing_ramp_share` of it at
+/// each end (nothing where it clears already).
 fn add_swing_clearance(correction: &mut [Vec3], toe: &[Vec3], planted: &[bool], toe_h: f32, s: &ContactSettings) {
     let clearance_m = s.swing_clearance_m;
     let ramp = s.swing_ramp_share.clamp(0.01, 0.5);
