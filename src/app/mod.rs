@@ -148,11 +148,14 @@ impl EditorApp {
         if self.shots.pending.is_empty() && self.shots.in_flight.is_none() && self.shots.forming.is_empty() {
             return;
         }
-        ui.ctx().request_repaint();
         if self.editor.worker.is_busy() {
+            // No forced repaints while the take forms: the editor's own polling paces
+            // the frames, as it does for a user, so the worker (below the window's
+            // priority) is not starved of CPU when another process holds a core.
             let step = self.editor.worker.progress().map_or(0, |p| p.step);
             let due = self.shots.forming.first().is_some_and(|(s, _)| step >= *s);
             if due && self.editor.worker.preview().is_some() {
+                ui.ctx().request_repaint();
                 if self.sharpen_first() {
                     return;
                 }
@@ -162,6 +165,7 @@ impl EditorApp {
             }
             return;
         }
+        ui.ctx().request_repaint();
         if let Some(rx) = &self.shots.in_flight {
             if rx.try_recv().is_err() {
                 return;
