@@ -276,30 +276,11 @@ fn smoothing_takes_the_jerk_out_of_every_step() {
 /// the teacher, and a student trained on another normalisation is refused by name.
 #[test]
 fn a_distilled_t2m_runs_the_fast_scenes_it_was_made_for_and_nothing_else() {
-    use moco::model::checkpoint::DistillCard;
     use moco::motion::stats::FeatureStats;
     let dir = tempfile::tempdir().unwrap();
     common::write_tiny_models(dir.path());
     let teacher_only = Models::load(dir.path());
-    // A "student": the tiny T2M's weights with a distillation card for 4 steps.
-    let fast = dir.path().join("t2m_fast");
-    std::fs::create_dir_all(&fast).unwrap();
-    for f in ["model.safetensors", "stats.safetensors"] {
-        std::fs::copy(dir.path().join("t2m").join(f), fast.join(f)).unwrap();
-    }
-    let mut card: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join("t2m/config.json")).unwrap()).unwrap();
-    card["distilled"] = serde_json::to_value(DistillCard {
-        teacher: "t2m".into(),
-        teacher_trained_steps: 0,
-        method: "test".into(),
-        sampler: "dpmpp".into(),
-        sampler_steps: 4,
-        teacher_steps: 16,
-        guidance_folded: Some(2.5),
-    })
-    .unwrap();
-    std::fs::write(fast.join("config.json"), card.to_string()).unwrap();
+    let fast = make_student(dir.path(), "t2m", 4);
     let m = Models::load(dir.path());
     assert!(m.t2m_fast.get().is_some(), "{:?}", m.t2m_fast.broken());
     assert!(std::ptr::eq(m.t2m_for(Sampler::Dpmpp, 4), &m.t2m_fast));
@@ -333,4 +314,79 @@ fn a_distilled_t2m_runs_the_fast_scenes_it_was_made_for_and_nothing_else() {
     let e = m.check_shared_stats().unwrap_err().to_string();
     assert!(e.contains("t2m_fast") && e.contains("normalisation"), "{e}");
     assert!(std::ptr::eq(m.t2m_for(Sampler::Dpmpp, 4), &m.t2m));
+}
+
+/// A "student" of `kind` in `dir/{kind}_fast`: the tiny teacher's weights with a
+/// distillation card for `steps` DPM-Solver++ steps (guidance folded in).
+fn make_student(dir: &std::path::Path, kind: &str, steps: usize) -> std::path::PathBuf {
+    use moco::model::checkpoint::DistillCard;
+    let fast = dir.join(format!("{kind}_fast"));
+    std::fs::create_dir_all(&fast).unwrap();
+    for f in ["model.safetensors", "stats.safetensors"] {
+        std::fs::copy(dir.join(kind).join(f), fast.join(f)).unwrap();
+    }
+    let mut card: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join(kind).join("config.json")).unwrap()).unwrap();
+    card["distilled"] = serde_json::to_value(DistillCard {
+        teacher: kind.into(),
+        teacher_trained_steps: 0,
+        method: "test".into(),
+        sampler: "dpmpp".into(),
+        sampler_steps: steps,
+        teacher_steps: 4 * steps,
+        guidance_folded: Some(2.5),
+    })
+    .unwrap();
+    std::fs::write(fast.join("config.json"), card.to_string()).unwrap();
+    fast
+}
+
+/// Few-step S2G and S2D students are chosen as the T2M's is: at their steps they change
+/// the speech scene's take (deterministically), at other steps the teacher's take comes
+/// back bit for bit, and an S2D student on another normalisation is refused by name.
+#[test]
+fn distilled_speech_models_run_the_fast_scenes_they_were_made_for() {
+    use moco::motion::stats::FeatureStats;
+    let dir = tempfile::tempdir().unwrap();
+    common::write_tiny_models(dir.path());
+    let teacher_only = Models::load(dir.path());
+    make_student(dir.path(), "s2g", 4);
+    let s2d_fast = make_student(dir.path(), "s2d", 4);
+    let m = Models::load(dir.path());
+    for (slot, name) in [(&m.s2g_fast, "s2g_fast"), (&m.s2d_fast, "s2d_fast")] {
+        assert!(slot.get().is_some(), "{name}: {:?}", slot.broken());
+    }
+    assert!(std::ptr::eq(m.s2g_for(Sampler::Dpmpp, 4), &m.s2g_fast));
+    assert!(std::ptr::eq(m.s2d_for(Sampler::Dpmpp, 4), &m.s2d_fast));
+    assert!(std::ptr::eq(m.s2g_for(Sampler::Dpmpp, 5), &m.s2g));
+    assert!(std::ptr::eq(m.s2d_for(Sampler::Full, 4), &m.s2d));
+    let never = AtomicBool::new(false);
+    let mut s = mixed_scene();
+    s.sampler = Sampler::Dpmpp;
+    s.steps = 4;
+    let with_students = generate(&s, &m, &mut |_, _| {}, &never).unwrap();
+    let with_teachers = generate(&s, &teacher_only, &mut |_, _| {}, &never).unwrap();
+    assert_ne!(with_students.body, with_teachers.body);
+    assert_ne!(with_students.details, with_teachers.details);
+    let again = generate(&s, &m, &mut |_, _| {}, &never).unwrap();
+    assert_eq!(
+        (&again.body, &again.details),
+        (&with_students.body, &with_students.details)
+    );
+    s.steps = 5;
+    let at5 = generate(&s, &m, &mut |_, _| {}, &never).unwrap();
+    let teacher5 = generate(&s, &teacher_only, &mut |_, _| {}, &never).unwrap();
+    assert_eq!((&at5.body, &at5.details), (&teacher5.body, &teacher5.details));
+    // S2D's student must share S2D's own normalisation.
+    let path = s2d_fast.join("stats.safetensors");
+    let dim = m.s2d.get().unwrap().stats.mean.len();
+    let cond_dim = m.s2d.get().unwrap().model.config.cond_dim;
+    let mut stats = FeatureStats::load(&path, "", dim).unwrap();
+    let cond = FeatureStats::load(&path, "cond_", cond_dim).unwrap();
+    stats.std[0] *= 2.0;
+    FeatureStats::save_many(&[("", &stats), ("cond_", &cond)], &path).unwrap();
+    let m = Models::load(dir.path());
+    let e = m.check_shared_stats().unwrap_err().to_string();
+    assert!(e.contains("s2d_fast") && e.contains("normalisation"), "{e}");
+    assert!(std::ptr::eq(m.s2d_for(Sampler::Dpmpp, 4), &m.s2d));
 }

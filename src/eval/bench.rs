@@ -347,11 +347,13 @@ fn bench_models(models: &Path, scratch: &Path) -> Result<(Models, Vec<Value>)> {
         save_checkpoint(&dst, &meta, &weights, &stats, &cond)?;
         notes.push(json!({"model": kind.name(), "weights": "random (untrained), default size"}));
     }
-    // The few-step T2M when there is one (the fast sampler's T2M).
-    let fast = models.join("t2m_fast");
-    if fast.join("model.safetensors").exists() {
-        copy_checkpoint(&fast, &scratch.join("t2m_fast"))?;
-        notes.push(json!({"model": "t2m_fast", "weights": "trained (distilled)"}));
+    // The few-step students there are (the fast sampler's denoisers).
+    for name in ["t2m_fast", "s2g_fast", "s2d_fast"] {
+        let fast = models.join(name);
+        if fast.join("model.safetensors").exists() {
+            copy_checkpoint(&fast, &scratch.join(name))?;
+            notes.push(json!({"model": name, "weights": "trained (distilled)"}));
+        }
     }
     Ok((Models::load(scratch), notes))
 }
@@ -390,10 +392,21 @@ pub fn bench_generate(
         let t = Instant::now();
         let g = generate(&scene, &m, &mut |_, _| {}, &cancel)?;
         let secs = t.elapsed().as_secs_f64();
-        let t2m = match m.t2m_for(sampler, n).get().and_then(|c| c.meta.distilled.as_ref()) {
-            Some(d) => format!("few-step student (t2m_fast, distilled for {} steps)", d.sampler_steps),
-            None => "teacher (t2m)".to_string(),
+        let which = |slot: &crate::model::checkpoint::Slot, kind: &str| match slot
+            .get()
+            .and_then(|c| c.meta.distilled.as_ref())
+        {
+            Some(d) => format!(
+                "few-step student ({kind}_fast, distilled for {} steps)",
+                d.sampler_steps
+            ),
+            None => format!("teacher ({kind})"),
         };
+        let denoisers = json!({
+            "t2m": which(m.t2m_for(sampler, n), "t2m"),
+            "s2g": which(m.s2g_for(sampler, n), "s2g"),
+            "s2d": which(m.s2d_for(sampler, n), "s2d"),
+        });
         let vs_first = runs
             .first()
             .and_then(|r: &Value| r["wall_secs"].as_f64())
@@ -401,7 +414,7 @@ pub fn bench_generate(
         runs.push(json!({
             "sampler": sampler.name(),
             "steps": n,
-            "t2m": t2m,
+            "denoisers": denoisers,
             "wall_secs": secs,
             "speedup_vs_first_run": vs_first,
             "motion_secs": g.motion.duration_secs(),

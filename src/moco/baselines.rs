@@ -56,7 +56,7 @@ pub(super) fn combine_last(
     t2m.stats.normalize(&mut normed);
     let prep = prepare(scene, models, frames)?;
     let mut details = audio.details.clone();
-    let s2d = models.s2d()?;
+    let s2d = models.s2d(scene.sampler, scene.steps)?;
     if let Some(s2d) = s2d {
         s2d.stats.normalize(&mut details);
     }

@@ -22,8 +22,12 @@ pub struct Models {
     /// teacher ([`Models::t2m_for`]); absent, they run the teacher.
     pub t2m_fast: Slot,
     pub s2g: Slot,
+    /// A few-step S2G distilled from `s2g`, in `s2g_fast/` ([`Models::s2g_for`]).
+    pub s2g_fast: Slot,
     pub t2v: Slot,
     pub s2d: Slot,
+    /// A few-step S2D distilled from `s2d`, in `s2d_fast/` ([`Models::s2d_for`]).
+    pub s2d_fast: Slot,
     pub text: Result<TextEncoder, crate::encode::EncodeError>,
     /// Absent: the energy VAD stands in (logged).
     pub vad: Option<SileroVad>,
@@ -42,8 +46,10 @@ impl Models {
             t2m: Slot::load(&dir.join("t2m"), &dev),
             t2m_fast: Slot::load(&dir.join("t2m_fast"), &dev),
             s2g: Slot::load(&dir.join("s2g"), &dev),
+            s2g_fast: Slot::load(&dir.join("s2g_fast"), &dev),
             t2v: Slot::load(&dir.join("t2v"), &dev),
             s2d: Slot::load(&dir.join("s2d"), &dev),
+            s2d_fast: Slot::load(&dir.join("s2d_fast"), &dev),
             text: TextEncoder::load_default(),
             vad,
             dir: dir.to_path_buf(),
@@ -58,8 +64,27 @@ impl Models {
         if let Some(e) = fast {
             m.t2m_fast = Slot::Broken(e);
         }
-        if let Some(e) = m.t2m_fast.broken() {
-            tracing::warn!("{e}; DPM-Solver++ scenes run the full T2M");
+        // A student denoises in its teacher's normalisation: S2G's is T2M's (checked
+        // above), S2D's its own.
+        for (student, teacher, name) in [(&mut m.s2g_fast, &m.s2g, "S2G"), (&mut m.s2d_fast, &m.s2d, "S2D")] {
+            if let (Some(st), Some(te)) = (student.get(), teacher.get()) {
+                if !same_normalisation(st, te) {
+                    *student = Slot::Broken(ModelError::file(
+                        &st.dir,
+                        format!(
+                            "trained on a different normalisation than its teacher {}: distil it again from that {name} (`moco train --model {} --distill {}`)",
+                            te.dir.display(),
+                            name.to_lowercase(),
+                            te.dir.display()
+                        ),
+                    ));
+                }
+            }
+        }
+        for (slot, name) in [(&m.t2m_fast, "T2M"), (&m.s2g_fast, "S2G"), (&m.s2d_fast, "S2D")] {
+            if let Some(e) = slot.broken() {
+                tracing::warn!("{e}; DPM-Solver++ scenes run the full {name}");
+            }
         }
         m
     }
@@ -73,7 +98,7 @@ impl Models {
         let close = |a: &[f32], b: &[f32]| {
             a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-4 * (1.0 + x.abs()))
         };
-        let same_stats = |c: &&Checkpoint| close(&c.stats.mean, &t2m.stats.mean) && close(&c.stats.std, &t2m.stats.std);
+        let same_stats = |c: &&Checkpoint| same_normalisation(c, t2m);
         let differs = |c: &Checkpoint, name: &str| {
             ModelError::file(
                 &c.dir,
@@ -104,16 +129,31 @@ impl Models {
     /// The T2M a scene samples with: the few-step student ([`Models::t2m_fast`]) for a
     /// DPM-Solver++ scene at the steps it was distilled for, else the teacher.
     pub fn t2m_for(&self, sampler: Sampler, steps: usize) -> &Slot {
-        match self.t2m_fast.get().and_then(|c| c.meta.distilled.as_ref()) {
-            Some(d) if sampler == Sampler::Dpmpp && d.sampler_steps == steps => &self.t2m_fast,
-            _ => &self.t2m,
-        }
+        student_or_teacher(&self.t2m_fast, &self.t2m, sampler, steps)
+    }
+
+    /// The S2G a scene samples with, chosen as [`Models::t2m_for`] chooses.
+    pub fn s2g_for(&self, sampler: Sampler, steps: usize) -> &Slot {
+        student_or_teacher(&self.s2g_fast, &self.s2g, sampler, steps)
+    }
+
+    /// The S2D a scene samples with, chosen as [`Models::t2m_for`] chooses.
+    pub fn s2d_for(&self, sampler: Sampler, steps: usize) -> &Slot {
+        student_or_teacher(&self.s2d_fast, &self.s2d, sampler, steps)
     }
 
     /// The first broken checkpoint's error (normalisation mismatches included), for
     /// runs that should stop before they start.
     pub fn check_shared_stats(&self) -> Result<(), MocoError> {
-        for slot in [&self.t2m, &self.t2m_fast, &self.s2g, &self.t2v, &self.s2d] {
+        for slot in [
+            &self.t2m,
+            &self.t2m_fast,
+            &self.s2g,
+            &self.s2g_fast,
+            &self.t2v,
+            &self.s2d,
+            &self.s2d_fast,
+        ] {
             if let Slot::Broken(e) = slot {
                 return Err(MocoError::Scene(format!("{e}")));
             }
@@ -150,8 +190,8 @@ impl Models {
 
     /// S2D when loaded; a broken S2D is an error (hands and face would silently stay at
     /// rest), an absent one is not (logged).
-    pub(super) fn s2d(&self) -> Result<Option<&Checkpoint>, MocoError> {
-        match &self.s2d {
+    pub(super) fn s2d(&self, sampler: Sampler, steps: usize) -> Result<Option<&Checkpoint>, MocoError> {
+        match self.s2d_for(sampler, steps) {
             Slot::Broken(e) => Err(MocoError::Scene(format!(
                 "the S2D model (hands and face) cannot be used: {e}; reinstall it (`bash scripts/setup`, then `bash scripts/install PREFIX` for an installed copy), retrain it with `moco train --model s2d --out {dir}`, or remove {dir} to generate without hands and face",
                 dir = self.dir.join("s2d").display()
@@ -159,4 +199,21 @@ impl Models {
             slot => Ok(slot.get()),
         }
     }
+}
+
+/// A DPM-Solver++ scene at exactly the steps the student was distilled for runs the
+/// student; every other scene (and a missing or broken student) runs the teacher.
+fn student_or_teacher<'a>(student: &'a Slot, teacher: &'a Slot, sampler: Sampler, steps: usize) -> &'a Slot {
+    match student.get().and_then(|c| c.meta.distilled.as_ref()) {
+        Some(d) if sampler == Sampler::Dpmpp && d.sampler_steps == steps => student,
+        _ => teacher,
+    }
+}
+
+/// Whether two checkpoints normalise their features alike.
+fn same_normalisation(a: &Checkpoint, b: &Checkpoint) -> bool {
+    let close = |x: &[f32], y: &[f32]| {
+        x.len() == y.len() && x.iter().zip(y).all(|(p, q)| (p - q).abs() <= 1e-4 * (1.0 + p.abs()))
+    };
+    close(&a.stats.mean, &b.stats.mean) && close(&a.stats.std, &b.stats.std)
 }

@@ -133,12 +133,12 @@ pub(super) fn plan<'a>(
     let cond_of = |o: Owner, a: usize, b: usize| crop_cond(scene, prep, frames, o, a, b);
     let body_crops = body_crops(scene, modalities, ext, &cond_of);
     let s2g = if body_crops.iter().any(|(a, _)| *a) {
-        Some(models.need(&models.s2g, "S2G", "speech conditions")?)
+        Some(models.need(models.s2g_for(scene.sampler, scene.steps), "S2G", "speech conditions")?)
     } else {
         None
     };
     let resolved = resolve(scene, Modalities::All);
-    let s2d = models.s2d()?;
+    let s2d = models.s2d(scene.sampler, scene.steps)?;
     let detail_crops: Vec<Crop> = match s2d {
         Some(_) => detail_crops(scene, &resolved, ext, &cond_of),
         None => Vec::new(),

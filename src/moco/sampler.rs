@@ -382,10 +382,17 @@ fn sample(
             }
             // The last level's x̂0 is the result: the solver's final jump to σ = 0.
             Sampler::Dpmpp if i > 0 => {
-                // A distilled T2M is trained for first-order steps: no multistep memory.
+                // A distilled student is trained for first-order steps: no multistep
+                // memory for the features it predicts (the body's T2M and S2G, the
+                // details' S2D).
+                let distilled = |c: Option<&Checkpoint>| c.is_some_and(|c| c.meta.distilled.is_some());
+                let body_first_order = t2m.meta.distilled.is_some() || distilled(plan.s2g);
                 let (pb, pd) = match &prev {
-                    Some((pb, pd)) if t2m.meta.distilled.is_none() => (Some(pb.as_slice()), Some(pd.as_slice())),
-                    _ => (None, None),
+                    Some((pb, pd)) => (
+                        (!body_first_order).then_some(pb.as_slice()),
+                        (!distilled(s2d)).then_some(pd.as_slice()),
+                    ),
+                    None => (None, None),
                 };
                 b_t = sched.dpmpp_2m_step(&b_t, &b0, pb, i);
                 d_t = sched.dpmpp_2m_step(&d_t, &d0, pd, i);
