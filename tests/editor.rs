@@ -14,6 +14,7 @@ use egui_kittest::Harness;
 use moco::app::playback::Playback;
 use moco::app::timeline::{RULER_HEIGHT, TRACK_HEIGHT};
 use moco::app::{Editor, EditorOptions};
+use moco::moco::scene::Sampler;
 use moco::project::{ClipContent, Command, TrackKind};
 
 fn fixture(name: &str) -> PathBuf {
@@ -387,31 +388,37 @@ fn the_editor_generates_below_the_window_priority() {
 }
 
 /// The Smoothing switch in the scene inspector: clicking it turns the low-pass off in
-/// the scene the worker gets, Ctrl+Z turns it back on at 6 Hz, and a project saved
-/// before the setting existed opens with it on.
+/// the scene the worker gets, Ctrl+Z turns it back on at the sampler's cut-off (which
+/// follows the sampler: 4 Hz few-step), and a project saved before the setting existed
+/// opens with it on.
 #[test]
 fn the_smoothing_switch_reaches_the_scene_and_undoes() {
     let dir = tempfile::tempdir().unwrap();
     let mut h = harness(Editor::new(options(dir.path()), Playback::silent()));
     h.run_steps(3);
-    assert_eq!(h.state().doc.to_scene().0.smoothing_hz, 6.0);
+    let sampler = h.state().doc.settings.sampler;
+    assert_eq!(
+        h.state().doc.to_scene().0.smoothing_hz(),
+        sampler.default_smoothing_hz()
+    );
     h.get_by_label("Smoothing").click();
     h.run_steps(2);
-    assert_eq!(h.state().doc.settings.smoothing_hz, 0.0);
-    assert_eq!(h.state().doc.to_scene().0.smoothing_hz, 0.0);
+    assert_eq!(h.state().doc.settings.smoothing_hz, Some(0.0));
+    assert_eq!(h.state().doc.to_scene().0.smoothing_hz(), 0.0);
     h.key_press_modifiers(Modifiers::COMMAND, egui::Key::Z);
     h.run_steps(2);
-    assert_eq!(h.state().doc.to_scene().0.smoothing_hz, 6.0);
+    assert_eq!(h.state().doc.settings.smoothing_hz, None);
+    for (s, hz) in [(Sampler::Full, 6.0), (Sampler::Dpmpp, 4.0)] {
+        h.state_mut().doc.settings.sampler = s;
+        assert_eq!(h.state().doc.to_scene().0.smoothing_hz(), hz);
+    }
+    h.state_mut().doc.settings.sampler = sampler;
 
     // The same project written without the field, as an older build did.
     let path = dir.path().join("old.moco");
     assert!(h.state_mut().save_as(&path));
     let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-    json["settings"]
-        .as_object_mut()
-        .unwrap()
-        .remove("smoothing_hz")
-        .unwrap();
+    json["settings"].as_object_mut().unwrap().remove("smoothing_hz");
     std::fs::write(&path, serde_json::to_string(&json).unwrap()).unwrap();
     let mut other = Editor::new(options(dir.path()), Playback::silent());
     other.open_path(&path);
@@ -421,7 +428,8 @@ fn the_smoothing_switch_reaches_the_scene_and_undoes() {
         "{:?}",
         other.messages.last()
     );
-    assert_eq!(other.doc.settings.smoothing_hz, 6.0);
+    assert_eq!(other.doc.settings.smoothing_hz, None);
+    assert_eq!(other.doc.to_scene().0.smoothing_hz(), sampler.default_smoothing_hz());
 }
 
 #[test]

@@ -254,9 +254,9 @@ fn smoothing_takes_the_jerk_out_of_every_step() {
     // (see the guidance test), and this is about what the denoisers make.
     s.conditions
         .retain(|c| !matches!(c.kind, ConditionKind::Trajectory { .. }));
-    s.smoothing_hz = 0.0;
+    s.smoothing_hz = Some(0.0);
     let raw = generate(&s, &m, &mut |_, _| {}, &never).unwrap();
-    s.smoothing_hz = 6.0;
+    s.smoothing_hz = Some(6.0);
     let smooth = generate(&s, &m, &mut |_, _| {}, &never).unwrap();
     assert_eq!(raw.body.len(), smooth.body.len());
     assert_eq!(smooth.motion.frame_count(), s.frames());
@@ -266,9 +266,40 @@ fn smoothing_takes_the_jerk_out_of_every_step() {
     );
     eprintln!("jitter raw {a:.0} m/s³, smoothed {b:.0}");
     assert!(b < 0.5 * a, "raw {a} smoothed {b}");
-    s.smoothing_hz = 12.0;
+    s.smoothing_hz = Some(12.0);
     let e = s.validate().unwrap_err();
     assert!(e.contains("smoothing_hz 12"), "{e}");
+}
+
+/// A scene that sets no cut-off gets its sampler's (6 Hz full, 4 Hz few-step), in
+/// memory and from a file; one it sets is kept whatever the sampler, and written back.
+#[test]
+fn the_smoothing_default_follows_the_sampler_unless_the_scene_sets_one() {
+    let mut s = Scene::new(4.0);
+    assert_eq!(s.smoothing_hz(), 6.0);
+    s.sampler = Sampler::Dpmpp;
+    assert_eq!(s.smoothing_hz(), 4.0);
+    let json = serde_json::to_value(&s).unwrap();
+    assert!(json.get("smoothing_hz").is_none(), "{json}");
+    let back: Scene = serde_json::from_value(json).unwrap();
+    assert_eq!(back.smoothing_hz(), 4.0);
+    s.smoothing_hz = Some(6.0);
+    let back: Scene = serde_json::from_str(&serde_json::to_string(&s).unwrap()).unwrap();
+    assert_eq!((back.smoothing_hz, back.smoothing_hz()), (Some(6.0), 6.0));
+    // And the cut-off changes the take: the same few-step scene at 4 Hz and at 6 Hz.
+    let dir = tempfile::tempdir().unwrap();
+    common::write_tiny_models(dir.path());
+    let m = Models::load(dir.path());
+    let never = AtomicBool::new(false);
+    let mut scene = mixed_scene();
+    scene.sampler = Sampler::Dpmpp;
+    let auto = generate(&scene, &m, &mut |_, _| {}, &never).unwrap();
+    scene.smoothing_hz = Some(4.0);
+    let four = generate(&scene, &m, &mut |_, _| {}, &never).unwrap();
+    scene.smoothing_hz = Some(6.0);
+    let six = generate(&scene, &m, &mut |_, _| {}, &never).unwrap();
+    assert_eq!(auto.body, four.body);
+    assert_ne!(auto.body, six.body);
 }
 
 /// A few-step T2M in `t2m_fast/` runs DPM-Solver++ scenes at exactly the steps it was

@@ -297,25 +297,29 @@ impl Editor {
             ui.end_row();
             let l = ui.label("Smoothing");
             ui.horizontal(|ui| {
-                let mut on = s.smoothing_hz > 0.0;
+                let sampler_hz = s.sampler.default_smoothing_hz();
+                let mut hz = s.smoothing_hz.unwrap_or(sampler_hz);
+                let mut on = hz > 0.0;
                 if ui.checkbox(&mut on, "").labelled_by(l.id).changed() {
-                    s.smoothing_hz = if on {
-                        crate::moco::scene::default_smoothing_hz()
-                    } else {
-                        0.0
-                    };
+                    // On again: the sampler's cut-off, following it from then on.
+                    s.smoothing_hz = if on { None } else { Some(0.0) };
                     finished = true;
                 }
                 if on {
                     let r = ui
-                        .add(
-                            egui::DragValue::new(&mut s.smoothing_hz)
-                                .speed(0.05)
-                                .range(1.0..=9.5)
-                                .suffix(" Hz"),
-                        )
-                        .on_hover_text("Zero-lag low-pass of the body and fingers at every denoising step");
+                        .add(egui::DragValue::new(&mut hz).speed(0.05).range(1.0..=9.5).suffix(" Hz"))
+                        .on_hover_text(format!(
+                            "Zero-lag low-pass of the body and fingers at every denoising step ({sampler_hz} Hz unless set: the {} sampler's)",
+                            sampler_name(s.sampler)
+                        ));
+                    if r.changed() {
+                        s.smoothing_hz = Some(hz);
+                    }
                     finished |= r.drag_stopped() || r.lost_focus();
+                    if s.smoothing_hz.is_some() && ui.small_button("Auto").on_hover_text("Follow the sampler's cut-off").clicked() {
+                        s.smoothing_hz = None;
+                        finished = true;
+                    }
                 }
             });
             ui.end_row();

@@ -82,7 +82,7 @@ pub enum Command {
         #[arg(long, value_enum)]
         variant: Option<crate::moco::scene::Variant>,
         /// Cut-off of the low-pass run over x̂0 (body and fingers) at every step, in Hz (0: off; default: the
-        /// scene's, 6 unless it says otherwise).
+        /// scene's, else its sampler's: 6 full, 4 dpmpp).
         #[arg(long)]
         smoothing_hz: Option<f32>,
         /// Leave the feet as sampled (the scene's `foot_cleanup: false`).

@@ -316,7 +316,7 @@ pub fn run(cli: Cli) -> Result<()> {
                 sc.variant = v;
             }
             if let Some(hz) = smoothing_hz {
-                sc.smoothing_hz = hz;
+                sc.smoothing_hz = Some(hz);
                 sc.validate().map_err(|e| anyhow::anyhow!("--smoothing-hz: {e}"))?;
             }
             if no_foot_cleanup {

@@ -344,7 +344,7 @@ fn sample(
         // normalisation is affine, so filtering normalised features is the same. The
         // path's root velocities are smoothed before L-BFGS, which must have the last word
         // on them for the root to stay on the path.
-        lowpass_zero_lag(&mut b0, BODY_DIM, 0..BODY_DIM, scene.smoothing_hz, FEATURE_FPS);
+        lowpass_zero_lag(&mut b0, BODY_DIM, 0..BODY_DIM, scene.smoothing_hz(), FEATURE_FPS);
         let tick = std::time::Instant::now();
         steer_root(scene, plan, t2v_batch.as_ref(), &b_t, &mut b0, ts, frames)?;
         // The whole take's root in the world (paths where drawn, waypoints, standing
@@ -371,7 +371,7 @@ fn sample(
                 &mut d0,
                 DETAIL_DIM,
                 detail_layout::FINGERS,
-                scene.smoothing_hz,
+                scene.smoothing_hz(),
                 FEATURE_FPS,
             );
         }
@@ -452,7 +452,7 @@ fn steer_root(
     for (c, p) in plan.traj_crops.iter().zip(preds) {
         let mut v = p.clone();
         t2v.stats.denormalize(&mut v);
-        lowpass_zero_lag(&mut v, 3, 0..3, scene.smoothing_hz, FEATURE_FPS);
+        lowpass_zero_lag(&mut v, 3, 0..3, scene.smoothing_hz(), FEATURE_FPS);
         t2v.stats.normalize(&mut v);
         for (k, f) in (c.a..c.b).enumerate() {
             for d in 0..3 {

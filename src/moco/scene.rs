@@ -255,6 +255,17 @@ impl Sampler {
             Sampler::Dpmpp => "dpmpp",
         }
     }
+
+    /// The low-pass cut-off a scene gets unless it sets its own: 6 Hz (the usual for
+    /// cleaning captured body motion) for the full sampler; 4 Hz for the few-step one,
+    /// whose first-order steps leave more frame-to-frame noise (the step-950 student:
+    /// jitter 551 m/s³ at 6 Hz, 183 at 4 Hz, the teacher 289 at 6 Hz; 24 items).
+    pub fn default_smoothing_hz(self) -> f32 {
+        match self {
+            Sampler::Full => 6.0,
+            Sampler::Dpmpp => 4.0,
+        }
+    }
 }
 
 /// How crops meet at seams.
@@ -325,9 +336,11 @@ pub struct Scene {
     /// Cut-off of the zero-lag low-pass (Butterworth, forwards and backwards) run over
     /// the body and finger features of x̂0 at every denoising step (the face is left as
     /// sampled: lips move faster); 0 leaves x̂0 as the denoisers made it. 6 Hz is the
-    /// usual cut-off for cleaning captured body motion.
-    #[serde(default = "default_smoothing_hz")]
-    pub smoothing_hz: f32,
+    /// usual cut-off for cleaning captured body motion. None (left out of the file):
+    /// the sampler's own ([`Sampler::default_smoothing_hz`]), read by
+    /// [`Scene::smoothing_hz`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub smoothing_hz: Option<f32>,
     /// Plant the feet after sampling: contacts detected, each planted foot locked where
     /// it landed and the legs solved with two-bone IK (on unless switched off).
     #[serde(default = "yes")]
@@ -348,9 +361,6 @@ fn default_overlap() -> f32 {
 fn default_gamma() -> f32 {
     0.5
 }
-pub(crate) fn default_smoothing_hz() -> f32 {
-    6.0
-}
 pub(crate) fn yes() -> bool {
     true
 }
@@ -360,6 +370,11 @@ fn within_stage(p: &[f32; 2]) -> bool {
 }
 
 impl Scene {
+    /// The low-pass cut-off this scene samples with: its own, or its sampler's.
+    pub fn smoothing_hz(&self) -> f32 {
+        self.smoothing_hz.unwrap_or_else(|| self.sampler.default_smoothing_hz())
+    }
+
     /// An empty scene of `duration_secs`.
     pub fn new(duration_secs: f32) -> Scene {
         Scene {
@@ -376,7 +391,7 @@ impl Scene {
             cfg: CfgWeights::default(),
             trajectory_guidance: true,
             reach_guidance: true,
-            smoothing_hz: default_smoothing_hz(),
+            smoothing_hz: None,
             foot_cleanup: true,
             looped: false,
             conditions: Vec::new(),
@@ -456,11 +471,11 @@ impl Scene {
             return Err(format!("steps {} must be between 1 and 1000", self.steps));
         }
         let nyquist = 0.5 * crate::motion::features::FEATURE_FPS;
-        if !(self.smoothing_hz.is_finite() && (self.smoothing_hz == 0.0 || (1.0..nyquist).contains(&self.smoothing_hz)))
-        {
+        let hz = self.smoothing_hz();
+        if !(hz.is_finite() && (hz == 0.0 || (1.0..nyquist).contains(&hz))) {
             return Err(format!(
                 "smoothing_hz {} must be 0 (off) or between 1 and {nyquist} (half the {} fps feature rate)",
-                self.smoothing_hz,
+                hz,
                 crate::motion::features::FEATURE_FPS
             ));
         }

@@ -299,9 +299,10 @@ pub struct Settings {
     pub gamma: f32,
     pub cfg: CfgWeights,
     pub trajectory_guidance: bool,
-    /// Projects saved before smoothing existed get the scene default.
-    #[serde(default = "crate::moco::scene::default_smoothing_hz")]
-    pub smoothing_hz: f32,
+    /// None (left out of the file, as in projects saved before smoothing existed): the
+    /// sampler's own cut-off, following it when the sampler is switched.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub smoothing_hz: Option<f32>,
     /// Planted feet after sampling; projects saved before it existed get it on.
     #[serde(default = "crate::moco::scene::yes")]
     pub foot_cleanup: bool,
@@ -346,7 +347,7 @@ impl Settings {
         ] {
             check_range(&format!("settings.cfg.{name}"), w, 0.0, MAX_CFG, "")?;
         }
-        let hz = self.smoothing_hz;
+        let hz = self.smoothing_hz.unwrap_or_else(|| self.sampler.default_smoothing_hz());
         if !(hz == 0.0 || (hz.is_finite() && (MIN_SMOOTHING_HZ..MAX_SMOOTHING_HZ_EXCLUSIVE).contains(&hz))) {
             return Err(format!(
                 "settings.smoothing_hz is {}; allowed: 0 (off) or {MIN_SMOOTHING_HZ} to below {MAX_SMOOTHING_HZ_EXCLUSIVE} Hz",

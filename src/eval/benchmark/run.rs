@@ -479,7 +479,7 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
         "motion_secs_per_variant": items.iter().map(|i| i.duration_secs as f64).sum::<f64>() * args.seeds as f64,
         "steps": args.steps,
         "sampler": args.sampler.name(),
-        "smoothing_hz": args.smoothing_hz.map_or_else(|| "each scene's (default 6)".to_string(), |hz| hz.to_string()),
+        "smoothing_hz": args.smoothing_hz.map_or_else(|| "each scene's (default: the sampler's, full 6, dpmpp 4)".to_string(), |hz| hz.to_string()),
         "foot_cleanup": !args.no_foot_cleanup,
         "vad": manifest.vad,
         "model_trained_steps": model_steps,
@@ -516,7 +516,7 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
                 scene.variant = variant;
                 scene.seed = seed_of(scene.seed, k);
                 if let Some(hz) = args.smoothing_hz {
-                    scene.smoothing_hz = hz;
+                    scene.smoothing_hz = Some(hz);
                     scene.validate().map_err(|e| anyhow::anyhow!("--smoothing-hz: {e}"))?;
                 }
                 if args.no_foot_cleanup {
