@@ -175,4 +175,42 @@ fn distillation_lowers_its_loss_resumes_from_its_step_and_samples_in_place_of_th
     assert_eq!(a.body, b.body);
     assert!(a.body.iter().all(|x| x.is_finite()));
     assert_ne!(a.body, t.body);
+
+    // Packed for shipping (`moco pack`): f16 weights, half the bytes, its card kept, and
+    // in the fast slot beside the teacher it samples the same motion to f16 precision.
+    let packed = models.join("t2m_fast");
+    let status = Command::new(env!("CARGO_BIN_EXE_moco"))
+        .arg("pack")
+        .arg(&out)
+        .arg("--out")
+        .arg(&packed)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let size = |p: &Path| std::fs::metadata(p.join("model.safetensors")).unwrap().len() as f64;
+    let ratio = size(&packed) / size(&out);
+    assert!((0.45..0.55).contains(&ratio), "{ratio}");
+    assert!(!packed.join("train_state.safetensors").exists());
+    let m_packed = Models::load(&models);
+    let card_back = m_packed.t2m_fast.get().unwrap().meta.distilled.clone().unwrap();
+    assert_eq!(card_back, card);
+    let p = generate(&scene, &m_packed, &mut |_, _| {}, &never).unwrap();
+    let n = a.body.len() as f32;
+    let mean_diff = p.body.iter().zip(&a.body).map(|(x, y)| (x - y).abs()).sum::<f32>() / n;
+    let mean_abs = a.body.iter().map(|x| x.abs()).sum::<f32>() / n;
+    assert!(
+        mean_diff > 0.0 && mean_diff < 0.01 * mean_abs,
+        "mean |difference| {mean_diff} of {mean_abs}"
+    );
+    // A folder that is not a checkpoint: an error naming it, nothing written.
+    let bad = Command::new(env!("CARGO_BIN_EXE_moco"))
+        .arg("pack")
+        .arg(dir.path())
+        .arg("--out")
+        .arg(dir.path().join("nowhere"))
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("config.json"));
+    assert!(!dir.path().join("nowhere").exists());
 }

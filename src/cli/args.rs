@@ -57,6 +57,16 @@ pub enum Command {
     },
     /// Train a denoiser on dataset shards (resumes an existing --out).
     Train(crate::model::train::TrainArgs),
+    /// Copy a trained checkpoint for shipping (e.g. a distilled student into
+    /// models/t2m_fast): weights as f16, half the size, read back as f32; config,
+    /// normalisation and loss curve; no optimiser state.
+    Pack {
+        /// The checkpoint folder (config.json, model.safetensors, stats.safetensors).
+        checkpoint: PathBuf,
+        /// The folder to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Run a condition encoder on an input and print what it made.
     Encode {
         #[command(subcommand)]

@@ -184,6 +184,17 @@ pub fn run(cli: Cli) -> Result<()> {
             println!("{}", summary.report());
             Ok(())
         }
+        Some(Command::Pack { checkpoint, out }) => {
+            let (before, after) = crate::model::checkpoint::pack_half(&checkpoint, &out)?;
+            println!(
+                "packed {} into {}: weights {:.1} MB -> {:.1} MB (f16)",
+                checkpoint.display(),
+                out.display(),
+                before as f64 / 1e6,
+                after as f64 / 1e6
+            );
+            Ok(())
+        }
         Some(Command::Train(mut args)) => {
             if args.distill.is_some() && args.distill_cfg.is_none() {
                 // A student folds in the guidance scenes sample its kind with.

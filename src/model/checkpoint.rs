@@ -157,6 +157,37 @@ pub fn save_checkpoint(
     crate::fsio::write_atomic(&cfg_path, json.as_bytes()).map_err(|e| ModelError::file(&cfg_path, e.message))
 }
 
+/// Copies the checkpoint in `src` to `dst` for shipping: its weights stored as f16 (half
+/// the bytes; [`Checkpoint::load`] reads them back as f32), its config, normalisation
+/// and loss curve; no optimiser state, so it is not resumed from. The config is checked
+/// by loading `src` first. Returns the weights' bytes before and after.
+pub fn pack_half(src: &Path, dst: &Path) -> Result<(u64, u64), ModelError> {
+    let ck = Checkpoint::load(src, &Device::Cpu)?;
+    let weights = src.join("model.safetensors");
+    let tensors = candle_core::safetensors::load(&weights, &Device::Cpu)
+        .map_err(|e| ModelError::file(&weights, format!("not a safetensors file: {e}")))?;
+    let half = tensors
+        .into_iter()
+        .map(|(name, t)| Ok((name, t.to_dtype(DType::F16)?)))
+        .collect::<Result<std::collections::HashMap<_, _>, candle_core::Error>>()?;
+    std::fs::create_dir_all(dst).map_err(|e| ModelError::file(dst, e.to_string()))?;
+    let out = dst.join("model.safetensors");
+    save_tensors(&half, &out)?;
+    let mut copied = vec!["config.json".to_string(), ck.meta.stats.clone()];
+    copied.extend(
+        ["loss.csv", "loss.png"]
+            .into_iter()
+            .map(String::from)
+            .filter(|f| src.join(f).exists()),
+    );
+    for f in copied {
+        let bytes = std::fs::read(src.join(&f)).map_err(|e| ModelError::file(&src.join(&f), e.to_string()))?;
+        crate::fsio::write_atomic(&dst.join(&f), &bytes).map_err(|e| ModelError::file(&dst.join(&f), e.message))?;
+    }
+    let size = |p: &Path| std::fs::metadata(p).map(|m| m.len()).unwrap_or(0);
+    Ok((size(&weights), size(&out)))
+}
+
 impl Checkpoint {
     /// Loads `dir` (config.json, model.safetensors, stats.safetensors).
     pub fn load(dir: &Path, device: &Device) -> Result<Checkpoint, ModelError> {
