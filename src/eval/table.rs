@@ -157,10 +157,10 @@ pub fn markdown_table(rows: &[Row], meta: &Value, paired: &[Paired], groups: &[(
         g("steps"),
         g("sampler").as_str().unwrap_or("full"),
         g("threads"),
-        steps["t2m"],
-        steps["s2g"],
-        steps["t2v"],
-        steps["s2d"],
+        plain(&steps["t2m"]),
+        plain(&steps["s2g"]),
+        plain(&steps["t2v"]),
+        plain(&steps["s2d"]),
         ev["trained_steps"],
         cell(ev["val_r1"].as_f64().map(|x| 100.0 * x), 1),
         cell(ev["val_r3"].as_f64().map(|x| 100.0 * x), 1),
@@ -224,4 +224,9 @@ pub fn markdown_table(rows: &[Row], meta: &Value, paired: &[Paired], groups: &[(
         }
     }
     s
+}
+
+/// A JSON value as a table shows it: strings without their quotes.
+fn plain(v: &Value) -> String {
+    v.as_str().map_or_else(|| v.to_string(), str::to_string)
 }

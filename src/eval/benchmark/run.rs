@@ -240,19 +240,22 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
     let eval = Evaluator::load(&ev_dir)?;
     let models = Models::load(&args.models.clone().unwrap_or_else(crate::resources::models_dir));
     models.check_shared_stats()?;
-    // The steps of the weights actually loaded (T2M may be training meanwhile).
+    // The steps of the weights actually sampled with (T2M may be training meanwhile;
+    // few-step scenes may run the distilled students).
+    let (sampler, steps) = (args.sampler, args.steps);
     let model_steps: serde_json::Map<String, Value> = [
-        ("t2m", &models.t2m),
-        ("s2g", &models.s2g),
+        ("t2m", models.t2m_for(sampler, steps)),
+        ("s2g", models.s2g_for(sampler, steps)),
         ("t2v", &models.t2v),
-        ("s2d", &models.s2d),
+        ("s2d", models.s2d_for(sampler, steps)),
     ]
     .iter()
     .map(|(n, c)| {
-        (
-            n.to_string(),
-            c.get().map_or(Value::Null, |c| json!(c.meta.trained_steps)),
-        )
+        let v = c.get().map_or(Value::Null, |c| match c.meta.distilled {
+            Some(_) => json!(format!("{} (student {n}_fast)", c.meta.trained_steps)),
+            None => json!(c.meta.trained_steps),
+        });
+        (n.to_string(), v)
     })
     .collect();
     let text_enc = models
