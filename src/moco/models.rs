@@ -95,9 +95,6 @@ impl Models {
         let Some(t2m) = self.t2m.get() else {
             return (None, None, None);
         };
-        let close = |a: &[f32], b: &[f32]| {
-            a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-4 * (1.0 + x.abs()))
-        };
         let same_stats = |c: &&Checkpoint| same_normalisation(c, t2m);
         let differs = |c: &Checkpoint, name: &str| {
             ModelError::file(
@@ -212,8 +209,11 @@ fn student_or_teacher<'a>(student: &'a Slot, teacher: &'a Slot, sampler: Sampler
 
 /// Whether two checkpoints normalise their features alike.
 fn same_normalisation(a: &Checkpoint, b: &Checkpoint) -> bool {
-    let close = |x: &[f32], y: &[f32]| {
-        x.len() == y.len() && x.iter().zip(y).all(|(p, q)| (p - q).abs() <= 1e-4 * (1.0 + p.abs()))
-    };
     close(&a.stats.mean, &b.stats.mean) && close(&a.stats.std, &b.stats.std)
+}
+
+/// Equal lengths and every value within 1e-4 (relative): normalisations written by the
+/// same `moco dataset build`.
+fn close(x: &[f32], y: &[f32]) -> bool {
+    x.len() == y.len() && x.iter().zip(y).all(|(p, q)| (p - q).abs() <= 1e-4 * (1.0 + p.abs()))
 }
