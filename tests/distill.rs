@@ -74,9 +74,10 @@ fn write_shard(path: &Path) {
     std::fs::write(path, safetensors::serialize(views, Some(meta)).unwrap()).unwrap();
 }
 
-fn distill(teacher: &Path, data: &Path, out: &Path, steps: usize) {
+fn distill(teacher: &Path, data: &Path, out: &Path, steps: usize, extra: &[&str]) {
     let status = Command::new(env!("CARGO_BIN_EXE_moco"))
         .args(["train", "--model", "t2m", "--quiet", "--threads", "2"])
+        .args(extra)
         .arg("--distill")
         .arg(teacher)
         .arg("--data")
@@ -126,15 +127,16 @@ fn distillation_lowers_its_loss_resumes_from_its_step_and_samples_in_place_of_th
     write_shard(&data.join("bandai-train.safetensors"));
     write_shard(&data.join("bandai-val.safetensors"));
 
-    distill(&models.join("t2m"), &data, &out, 20);
+    distill(&models.join("t2m"), &data, &out, 20, &[]);
     let rows = val_rows(&out);
     assert_eq!(rows.iter().map(|r| r.0).collect::<Vec<_>>(), vec![10, 20]);
     // Against the fixed validation targets, with and without the condition.
     let (_, val20, null20) = rows[1];
     assert!(val20 < rows[0].1 && null20 < rows[0].2, "{rows:?}");
 
-    // Resume: the next run continues at step 20 and appends 30 and 40.
-    distill(&models.join("t2m"), &data, &out, 40);
+    // Resume: the next run continues at step 20 and appends 30 and 40, now with the
+    // root-motion dims weighted (validation stays the plain loss, so it still falls).
+    distill(&models.join("t2m"), &data, &out, 40, &["--distill-root-weight", "8"]);
     let rows = val_rows(&out);
     assert_eq!(rows.iter().map(|r| r.0).collect::<Vec<_>>(), vec![10, 20, 30, 40]);
     let state: serde_json::Value =
@@ -147,6 +149,7 @@ fn distillation_lowers_its_loss_resumes_from_its_step_and_samples_in_place_of_th
     let card = student.meta.distilled.clone().unwrap();
     assert_eq!((card.sampler_steps, card.teacher_steps), (5, 20));
     assert_eq!(card.guidance_folded, Some(2.5));
+    assert!(card.method.contains("root-motion error weighted 8"), "{}", card.method);
     assert_eq!(student.meta.trained_steps, 40);
     assert_eq!(
         student.model.config,
@@ -202,6 +205,33 @@ fn distillation_lowers_its_loss_resumes_from_its_step_and_samples_in_place_of_th
         mean_diff > 0.0 && mean_diff < 0.01 * mean_abs,
         "mean |difference| {mean_diff} of {mean_abs}"
     );
+    // The root weight is refused out of range and for a model without root motion.
+    for (model, w) in [("t2m", "nan"), ("t2m", "1e9"), ("s2d", "4")] {
+        let out = Command::new(env!("CARGO_BIN_EXE_moco"))
+            .args([
+                "train",
+                "--model",
+                model,
+                "--quiet",
+                "--steps",
+                "1",
+                "--distill-root-weight",
+                w,
+            ])
+            .arg("--distill")
+            .arg(models.join(model))
+            .arg("--data")
+            .arg(&data)
+            .arg("--out")
+            .arg(dir.path().join("refused"))
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{model} {w}");
+        assert!(
+            String::from_utf8_lossy(&out.stderr).contains("--distill-root-weight"),
+            "{model} {w}"
+        );
+    }
     // A folder that is not a checkpoint: an error naming it, nothing written.
     let bad = Command::new(env!("CARGO_BIN_EXE_moco"))
         .arg("pack")

@@ -58,6 +58,8 @@ pub(super) struct Distiller {
     guidance: f64,
     pub(super) card: DistillCard,
     val: Vec<(f32, Targets)>,
+    /// Extra weight on the root-motion dims' error in training (`--distill-root-weight`).
+    pub(super) root_weight: f64,
 }
 
 impl Distiller {
@@ -119,6 +121,7 @@ impl Distiller {
             guidance,
             card,
             val: Vec::new(),
+            root_weight: 0.0,
         })
     }
 
@@ -249,7 +252,13 @@ impl Distiller {
     ) -> Result<(Tensor, Option<Tensor>), ModelError> {
         let noise = randn(batch.x0.dims(), rng, batch.x0.device())?;
         let tg = self.targets(batch, ks, &noise)?;
-        student_loss(model, &tg, true, velocity_weight)
+        let body = matches!(self.teacher.model.config.kind, ModelKind::T2m | ModelKind::S2g);
+        let (plain, velocity, root) = student_loss(model, &tg, true, velocity_weight, body && self.root_weight > 0.0)?;
+        let plain = match root {
+            Some(r) => (plain + (r * self.root_weight)?)?,
+            None => plain,
+        };
+        Ok((plain, velocity))
     }
 
     /// Fixes the validation batches (up to 64 windows at levels cycling through the
@@ -290,7 +299,7 @@ impl Distiller {
     pub(super) fn validate(&self, model: &Denoiser) -> Result<(f64, f64), ModelError> {
         let mut sums = [(0.0f64, 0usize); 2];
         for (keep, tg) in &self.val {
-            let (loss, _) = student_loss(model, tg, false, 0.0)?;
+            let (loss, _, _) = student_loss(model, tg, false, 0.0, false)?;
             let rows = tg.timesteps.len();
             let s = &mut sums[usize::from(*keep < 0.5)];
             s.0 += loss.to_scalar::<f32>()? as f64 * rows as f64;
@@ -301,16 +310,29 @@ impl Distiller {
     }
 }
 
+/// The plain x̂0 error, the velocity term (when weighted) and the error of the root-motion
+/// dims alone (when `root`: a body model's root velocity is 3 of its 205 dims, so the
+/// plain loss barely sees a student that walks where its teacher stands).
 fn student_loss(
     model: &Denoiser,
     tg: &Targets,
     train: bool,
     velocity_weight: f64,
-) -> Result<(Tensor, Option<Tensor>), ModelError> {
+    root: bool,
+) -> Result<(Tensor, Option<Tensor>, Option<Tensor>), ModelError> {
     let pred = model.predict(&tg.x_t, &tg.timesteps, &tg.mask, &tg.cond, &tg.keep, train)?;
     let plain = masked_mse(&pred, &tg.target, &tg.mask)?;
-    if velocity_weight <= 0.0 {
-        return Ok((plain, None));
-    }
-    Ok((plain, Some(velocity_mse(&pred, &tg.target, &tg.mask)?)))
+    let velocity = if velocity_weight > 0.0 {
+        Some(velocity_mse(&pred, &tg.target, &tg.mask)?)
+    } else {
+        None
+    };
+    let dims = crate::motion::features::body_layout::ROOT_MOTION;
+    let root = if root {
+        let part = |x: &Tensor| x.narrow(2, dims.start, dims.len());
+        Some(masked_mse(&part(&pred)?, &part(&tg.target)?, &tg.mask)?)
+    } else {
+        None
+    };
+    Ok((plain, velocity, root))
 }

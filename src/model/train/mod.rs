@@ -124,6 +124,11 @@ pub struct TrainArgs {
     /// Guidance weight folded into the student (default: the scene's for the kind).
     #[arg(long)]
     pub distill_cfg: Option<f64>,
+    /// Extra weight on the error of the root-motion dims (root velocity and turning) in
+    /// a distillation's training loss, so a student that walks where its teacher stands
+    /// pays for it (0: the plain loss; body models only; validation stays plain).
+    #[arg(long, default_value_t = 0.0)]
+    pub distill_root_weight: f64,
 }
 
 /// What the run did.
@@ -186,13 +191,19 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
             let w = args.distill_cfg.ok_or_else(|| {
                 ModelError::Invalid("--distill needs the guidance weight to fold in (--distill-cfg)".into())
             })?;
-            Some(distill::Distiller::load(
-                dir,
-                model_kind,
-                args.distill_steps,
-                args.distill_substeps,
-                w,
-            )?)
+            let root_weight = args.distill_root_weight;
+            let body = matches!(model_kind, ModelKind::T2m | ModelKind::S2g);
+            if !(root_weight.is_finite() && (0.0..=1e3).contains(&root_weight)) || (root_weight > 0.0 && !body) {
+                return Err(ModelError::Invalid(format!(
+                    "--distill-root-weight {root_weight}: must be 0 to 1000, and above 0 only for a body model (t2m, s2g)"
+                )));
+            }
+            let mut d = distill::Distiller::load(dir, model_kind, args.distill_steps, args.distill_substeps, w)?;
+            d.root_weight = root_weight;
+            if root_weight > 0.0 {
+                d.card.method += &format!("; root-motion error weighted {root_weight} in training");
+            }
+            Some(d)
         }
         None => None,
     };
