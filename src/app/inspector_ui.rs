@@ -298,7 +298,7 @@ impl Editor {
             let l = ui.label("Smoothing");
             ui.horizontal(|ui| {
                 let sampler_hz = s.sampler.default_smoothing_hz();
-                let mut hz = s.smoothing_hz.unwrap_or(sampler_hz);
+                let mut hz = s.smoothing_hz();
                 let mut on = hz > 0.0;
                 if ui.checkbox(&mut on, "").labelled_by(l.id).changed() {
                     // On again: the sampler's cut-off, following it from then on.

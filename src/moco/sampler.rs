@@ -310,6 +310,11 @@ fn sample(
     let mut d0 = vec![0.0f32; frames * DETAIL_DIM];
     // The multistep solver's memory: the previous level's composed x̂0.
     let mut prev: Option<(Vec<f32>, Vec<f32>)> = None;
+    // A distilled student is trained for first-order steps: no multistep memory for
+    // the features it predicts (the body's T2M and S2G, the details' S2D).
+    let distilled = |c: Option<&Checkpoint>| c.is_some_and(|c| c.meta.distilled.is_some());
+    let body_first_order = distilled(Some(t2m)) || distilled(plan.s2g);
+    let details_first_order = distilled(s2d);
     let t2m_crops: Vec<&Crop> = plan.t2m_crops.iter().collect();
     let s2g_crops: Vec<&Crop> = plan.s2g_crops.iter().collect();
     let body_crops: Vec<&Crop> = t2m_crops.iter().chain(s2g_crops.iter()).copied().collect();
@@ -382,15 +387,10 @@ fn sample(
             }
             // The last level's x̂0 is the result: the solver's final jump to σ = 0.
             Sampler::Dpmpp if i > 0 => {
-                // A distilled student is trained for first-order steps: no multistep
-                // memory for the features it predicts (the body's T2M and S2G, the
-                // details' S2D).
-                let distilled = |c: Option<&Checkpoint>| c.is_some_and(|c| c.meta.distilled.is_some());
-                let body_first_order = t2m.meta.distilled.is_some() || distilled(plan.s2g);
                 let (pb, pd) = match &prev {
                     Some((pb, pd)) => (
                         (!body_first_order).then_some(pb.as_slice()),
-                        (!distilled(s2d)).then_some(pd.as_slice()),
+                        (!details_first_order).then_some(pd.as_slice()),
                     ),
                     None => (None, None),
                 };

@@ -347,7 +347,7 @@ impl Settings {
         ] {
             check_range(&format!("settings.cfg.{name}"), w, 0.0, MAX_CFG, "")?;
         }
-        let hz = self.smoothing_hz.unwrap_or_else(|| self.sampler.default_smoothing_hz());
+        let hz = self.smoothing_hz();
         if !(hz == 0.0 || (hz.is_finite() && (MIN_SMOOTHING_HZ..MAX_SMOOTHING_HZ_EXCLUSIVE).contains(&hz))) {
             return Err(format!(
                 "settings.smoothing_hz is {}; allowed: 0 (off) or {MIN_SMOOTHING_HZ} to below {MAX_SMOOTHING_HZ_EXCLUSIVE} Hz",
@@ -355,6 +355,12 @@ impl Settings {
             ));
         }
         Ok(())
+    }
+
+    /// The low-pass cut-off generation uses: the project's own, or its sampler's (as
+    /// [`Scene::smoothing_hz`]).
+    pub fn smoothing_hz(&self) -> f32 {
+        self.smoothing_hz.unwrap_or_else(|| self.sampler.default_smoothing_hz())
     }
 
     fn from_scene(s: &Scene) -> Settings {

@@ -58,7 +58,8 @@ pub(super) struct Distiller {
     guidance: f64,
     pub(super) card: DistillCard,
     val: Vec<(f32, Targets)>,
-    /// Extra weight on the root-motion dims' error in training (`--distill-root-weight`).
+    /// Extra weight on the root-motion dims' error in training (`--distill-root-weight`;
+    /// `train` allows it above 0 for body models only).
     pub(super) root_weight: f64,
 }
 
@@ -252,8 +253,7 @@ impl Distiller {
     ) -> Result<(Tensor, Option<Tensor>), ModelError> {
         let noise = randn(batch.x0.dims(), rng, batch.x0.device())?;
         let tg = self.targets(batch, ks, &noise)?;
-        let body = matches!(self.teacher.model.config.kind, ModelKind::T2m | ModelKind::S2g);
-        let (plain, velocity, root) = student_loss(model, &tg, true, velocity_weight, body && self.root_weight > 0.0)?;
+        let (plain, velocity, root) = student_loss(model, &tg, true, velocity_weight, self.root_weight > 0.0)?;
         let plain = match root {
             Some(r) => (plain + (r * self.root_weight)?)?,
             None => plain,

@@ -126,7 +126,9 @@ pub struct TrainArgs {
     pub distill_cfg: Option<f64>,
     /// Extra weight on the error of the root-motion dims (root velocity and turning) in
     /// a distillation's training loss, so a student that walks where its teacher stands
-    /// pays for it (0: the plain loss; body models only; validation stays plain).
+    /// pays for it (0: the plain loss; body models only; validation stays plain). The
+    /// term is W × the mean error of those 3 dims, so each of them then weighs about
+    /// 1 + 68·W times one of the 205 body dims.
     #[arg(long, default_value_t = 0.0)]
     pub distill_root_weight: f64,
 }
