@@ -452,3 +452,95 @@ fn planting_the_feet_removes_the_skate_of_a_sliding_walk() {
         .fold(f32::MAX, f32::min);
     assert!(lowest > -0.01, "{lowest}");
 }
+
+/// A toe that moves over the floor lifts: on generated walks (the shipped fast sampler,
+/// feet left as sampled), the frames with a toe within the skating metric's 5 cm and
+/// faster than its 0.5 m/s are at most half as many when the lift follows the distance
+/// travelled from the plant (the default) as by the swing's time alone, and the swing is
+/// not raised for it by more than a couple of centimetres.
+#[test]
+fn a_toe_leaves_the_floor_before_it_sweeps_forward() {
+    let sk = Skeleton::rest();
+    let m = shipped_models();
+    let by_time = ContactSettings {
+        swing_lift_distance_m: 0.0,
+        ..ContactSettings::default()
+    };
+    let measure = |walk: &Motion, s: &ContactSettings| {
+        let mut m = walk.clone();
+        plant_feet(&mut m, &sk, s);
+        let j = joints_of(&encode_body_on_ground(&m, &sk, Some(0.0)).0);
+        let mut dragged = 0;
+        let mut peak = 0.0f32;
+        for w in j.windows(2) {
+            for toe in [joint::LEFT_FOOT, joint::RIGHT_FOOT] {
+                let (a, b) = (w[0][toe], w[1][toe]);
+                if a.z < 0.05 && b.z < 0.05 && (b - a).truncate().length() * FPS > 0.5 {
+                    dragged += 1;
+                }
+                peak = peak.max(b.z);
+            }
+        }
+        (dragged, peak)
+    };
+    let (mut d_dist, mut d_time, mut p_dist, mut p_time) = (0, 0, 0.0f32, 0.0f32);
+    for seed in 0..2 {
+        let mut s = Scene::new(6.0);
+        s.seed = seed;
+        s.foot_cleanup = false;
+        s.conditions = vec![walk(0.0, 6.0)];
+        let walk = run(&s, &m).unwrap().motion;
+        let ((a, pa), (b, pb)) = (measure(&walk, &ContactSettings::default()), measure(&walk, &by_time));
+        (d_dist, d_time, p_dist, p_time) = (d_dist + a, d_time + b, p_dist.max(pa), p_time.max(pb));
+    }
+    eprintln!(
+        "toe frames low and fast: {d_dist} lifted by distance, {d_time} by time; peaks {p_dist:.3} / {p_time:.3} m"
+    );
+    assert!(d_dist * 2 <= d_time && d_time > 0, "{d_dist} vs {d_time}");
+    assert!(p_dist < p_time + 0.03, "{p_dist} vs {p_time}");
+}
+
+/// The denoisers' first and last frames are their noisiest; smoothed with kept ends they
+/// popped (a toe sliding 10–20 cm in the first frame, twice the take's own speed). Four
+/// seeds of a short scene on the shipped fast sampler, standing at both ends: the ends
+/// move no faster than the middle, and with the feet planted no toe skates there.
+#[test]
+fn a_take_starts_and_ends_without_a_pop() {
+    let m = shipped_models();
+    let mut edge = Vec::new();
+    let mut skated = 0;
+    for seed in 0..4 {
+        let mut s = Scene::new(6.0);
+        s.sampler = moco::moco::scene::Sampler::Dpmpp;
+        s.steps = moco::moco::scene::FAST_STEPS;
+        s.seed = seed;
+        s.conditions = vec![cond(
+            ConditionKind::Text {
+                prompt: "a person waves the right hand".into(),
+            },
+            1.0,
+            5.0,
+        )];
+        for cleanup in [false, true] {
+            s.foot_cleanup = cleanup;
+            let g = run(&s, &m).unwrap();
+            let j = joints_of(&g.body);
+            let n = j.len();
+            let toe_speed = |f: usize, toe: usize| (j[f + 1][toe] - j[f][toe]).truncate().length() * FPS;
+            let low = |f: usize, toe: usize| j[f][toe].z < 0.05 && j[f + 1][toe].z < 0.05;
+            let ends = [0, 1, 2, n - 4, n - 3, n - 2];
+            for toe in [joint::LEFT_FOOT, joint::RIGHT_FOOT] {
+                if cleanup {
+                    skated += ends.iter().filter(|&&f| low(f, toe) && toe_speed(f, toe) > 0.5).count();
+                } else {
+                    edge.push(toe_speed(0, toe).max(toe_speed(n - 2, toe)));
+                }
+            }
+        }
+    }
+    edge.sort_by(f32::total_cmp);
+    let median = 0.5 * (edge[3] + edge[4]);
+    eprintln!("edge toe speeds {edge:?} (median {median:.2} m/s); skating edge frames planted: {skated} of 48");
+    assert!(median < 0.8, "{edge:?}");
+    assert!(skated <= 4, "{skated}");
+}

@@ -432,6 +432,47 @@ fn the_smoothing_switch_reaches_the_scene_and_undoes() {
     assert_eq!(other.doc.to_scene().0.smoothing_hz(), sampler.default_smoothing_hz());
 }
 
+/// New projects sample fast (the distilled students' DPM-Solver++ at 5 steps); the full
+/// sampler is one switch away, with its own 50 steps, and the switch undoes. A project
+/// saved before the sampler existed opens on the full sampler it was made with.
+#[test]
+fn new_projects_sample_fast_and_the_full_sampler_is_one_switch_away() {
+    use moco::moco::scene::{FAST_STEPS, FULL_STEPS};
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = harness(Editor::new(options(dir.path()), Playback::silent()));
+    h.run_steps(3);
+    let fast = (Sampler::Dpmpp, FAST_STEPS);
+    let now = |h: &Harness<Editor>| (h.state().doc.settings.sampler, h.state().doc.settings.steps);
+    assert_eq!(now(&h), fast);
+    h.get_by_label("Sampler").click();
+    h.run_steps(2);
+    h.get_by_label("full (reference)").click();
+    h.run_steps(3);
+    assert_eq!(now(&h), (Sampler::Full, FULL_STEPS));
+    h.key_press_modifiers(Modifiers::COMMAND, egui::Key::Z);
+    h.run_steps(2);
+    assert_eq!(now(&h), fast);
+
+    let path = dir.path().join("old.moco");
+    assert!(h.state_mut().save_as(&path));
+    let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    json["settings"].as_object_mut().unwrap().remove("sampler");
+    json["settings"]["steps"] = serde_json::json!(50);
+    std::fs::write(&path, serde_json::to_string(&json).unwrap()).unwrap();
+    let mut other = Editor::new(options(dir.path()), Playback::silent());
+    other.open_path(&path);
+    assert_eq!(
+        other.path.as_deref(),
+        Some(path.as_path()),
+        "{:?}",
+        other.messages.last()
+    );
+    assert_eq!(
+        (other.doc.settings.sampler, other.doc.settings.steps),
+        (Sampler::Full, 50)
+    );
+}
+
 #[test]
 fn corrupt_and_newer_project_files_are_reported_and_left_untouched() {
     let dir = tempfile::tempdir().unwrap();

@@ -26,6 +26,8 @@ fn cond(kind: ConditionKind, a: f32, b: f32) -> SceneCondition {
 
 fn mixed_scene() -> Scene {
     let mut s = Scene::new(12.0);
+    // The reference sampler unless a test switches it (new scenes default to the fast one).
+    s.sampler = Sampler::Full;
     s.steps = 4;
     s.seed = 11;
     s.conditions = vec![
@@ -276,6 +278,8 @@ fn smoothing_takes_the_jerk_out_of_every_step() {
 #[test]
 fn the_smoothing_default_follows_the_sampler_unless_the_scene_sets_one() {
     let mut s = Scene::new(4.0);
+    assert_eq!(s.smoothing_hz(), 4.0, "a new scene samples fast");
+    s.sampler = Sampler::Full;
     assert_eq!(s.smoothing_hz(), 6.0);
     s.sampler = Sampler::Dpmpp;
     assert_eq!(s.smoothing_hz(), 4.0);

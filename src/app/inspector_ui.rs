@@ -226,8 +226,17 @@ impl Editor {
                     }
                 })
                 .response
-                .on_hover_text("DPM-Solver++ takes a few steps (4–8); the full sampler is the reference (20–50)")
+                .on_hover_text(
+                    "fast: DPM-Solver++ with the distilled students at 5 steps (the default); \
+                     full: the reference sampler, 50 steps. Switching sets the sampler's own steps",
+                )
                 .labelled_by(l.id);
+            // One switch each way: the students run only at the steps they were
+            // distilled for, and the full sampler at 5 steps is not the reference.
+            if s.sampler != before.sampler {
+                s.steps = s.sampler.default_steps();
+                finished = true;
+            }
             ui.end_row();
             let l = ui.label("Step rule");
             egui::ComboBox::from_id_salt("step_rule")

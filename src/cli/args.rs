@@ -82,11 +82,12 @@ pub enum Command {
         out: PathBuf,
         #[arg(long)]
         seed: Option<u64>,
-        /// Denoising steps of the chosen sampler (default: the scene's).
+        /// Denoising steps of the chosen sampler (default: the scene's, or with
+        /// --sampler naming another, that sampler's own: 5 dpmpp, 50 full).
         #[arg(long)]
         steps: Option<usize>,
-        /// `full` (the reference ancestral sampler) or `dpmpp` (DPM-Solver++(2M), a few
-        /// steps); default: the scene's `sampler`.
+        /// `full` (the reference ancestral sampler) or `dpmpp` (DPM-Solver++(2M) with
+        /// the distilled students at 5 steps); default: the scene's `sampler`.
         #[arg(long, value_enum)]
         sampler: Option<crate::moco::scene::Sampler>,
         #[arg(long, value_enum)]

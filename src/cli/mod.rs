@@ -321,6 +321,10 @@ pub fn run(cli: Cli) -> Result<()> {
                 sc.steps = s;
             }
             if let Some(s) = sampler {
+                // Another sampler without --steps: that sampler's own step count.
+                if steps.is_none() && s != sc.sampler {
+                    sc.steps = s.default_steps();
+                }
                 sc.sampler = s;
             }
             if let Some(v) = variant {

@@ -12,7 +12,7 @@ use super::metrics::trajectory_errors;
 use crate::body::BodyPart;
 use crate::encode::audio::load_audio;
 use crate::moco::sampler::{generate, Models};
-use crate::moco::scene::{ConditionKind, Scene, SceneCondition, Variant};
+use crate::moco::scene::{ConditionKind, Sampler, Scene, SceneCondition, Variant};
 use crate::motion::features::{body_part_dims, BODY_DIM};
 use crate::motion::path::{canonical_path, resample_path};
 
@@ -29,6 +29,7 @@ pub fn eval_trajectory(models: &Path, paths: usize, steps: usize, seed: u64) -> 
             let pts = super::control::random_path(&mut r, secs, [0.0, 0.0]);
             let mut s = Scene::new(secs);
             s.steps = steps;
+            s.sampler = Sampler::Full;
             s.seed = seed + i as u64;
             s.trajectory_guidance = guided;
             s.conditions = vec![SceneCondition {
@@ -154,6 +155,7 @@ pub fn eval_compose(models: &Path, audio: &Path, secs: f32, steps: usize, seeds:
     for seed in 0..seeds {
         let mut s = Scene::new(secs);
         s.steps = steps;
+        s.sampler = Sampler::Full;
         s.seed = seed;
         s.conditions = vec![
             SceneCondition::text("a person walks forward", 0.0, secs),

@@ -17,7 +17,7 @@ use super::metrics::{foot_skating_ratio, jitter, joints_of};
 use crate::body::Skeleton;
 use crate::moco::keys::{pose_of_frame, positions_of_frame};
 use crate::moco::sampler::{generate, generate_observed, Generated, LastEstimate, Models};
-use crate::moco::scene::{ConditionKind, Effector, PosePin, Scene, SceneCondition};
+use crate::moco::scene::{ConditionKind, Effector, PosePin, Sampler, Scene, SceneCondition};
 use crate::motion::contact::{plant_feet, ContactSettings};
 use crate::motion::features::{encode_body_on_ground, FEATURE_FPS};
 use crate::motion::ik::frame_pose;
@@ -195,6 +195,7 @@ pub fn eval_control(
                     let pts = random_path(&mut rng, secs, [0.0, 0.0]);
                     let mut s = Scene::new(secs);
                     s.steps = steps;
+                    s.sampler = Sampler::Full;
                     s.seed = seed + i as u64;
                     s.conditions = vec![path_condition(pts.clone(), 0.0, secs)];
                     sums.rows.push(run_path_scene(&s, &m, 0, &pts, s.frames())?);
@@ -208,6 +209,7 @@ pub fn eval_control(
                     let pts = random_path(&mut rng, 4.0, [r * a.cos(), r * a.sin()]);
                     let mut s = Scene::new(10.0);
                     s.steps = steps;
+                    s.sampler = Sampler::Full;
                     s.seed = seed + i as u64;
                     s.conditions = vec![
                         SceneCondition::text("a person walks forward", 0.0, 10.0),
@@ -232,6 +234,7 @@ pub fn eval_control(
                 for i in 0..paths.min(4) {
                     let mut s = Scene::new(secs);
                     s.steps = steps;
+                    s.sampler = Sampler::Full;
                     s.seed = seed + i as u64;
                     s.conditions = vec![path_condition(pts.clone(), 0.0, secs)];
                     sums.rows.push(run_path_scene(&s, &m, 0, &pts, s.frames())?);
@@ -241,6 +244,7 @@ pub fn eval_control(
                 for i in 0..paths {
                     let mut s = Scene::new(10.0);
                     s.steps = steps;
+                    s.sampler = Sampler::Full;
                     s.seed = seed + i as u64;
                     s.conditions = vec![SceneCondition::text("a person walks forward", 0.0, 10.0)];
                     let mut wps = Vec::new();
@@ -289,6 +293,7 @@ pub fn eval_control(
                 for i in 0..paths {
                     let mut base = Scene::new(8.0);
                     base.steps = steps;
+                    base.sampler = Sampler::Full;
                     base.seed = seed + 1000 + i as u64;
                     base.conditions = vec![SceneCondition::text("a person walks forward and waves", 0.0, 8.0)];
                     let cancel = AtomicBool::new(false);
@@ -427,6 +432,7 @@ pub fn eval_control(
                 for i in 0..paths.min(4) {
                     let mut s = Scene::new(12.0);
                     s.steps = steps;
+                    s.sampler = Sampler::Full;
                     s.seed = seed + i as u64;
                     s.conditions = vec![SceneCondition::speech(audio, 0.0, 0.0, 12.0)];
                     let (g, cleaned) = generate_both(&s, &m)?;

@@ -15,7 +15,7 @@ use super::bootstrap::{self, paired_difference, percentile_interval, pooled_mean
 use super::metrics::{arm_speech_correlation, gesture_speeds, joints_of, local_joints_of, BcSettings, FPS, WRISTS};
 use crate::encode::audio::{analyze, load_audio};
 use crate::moco::sampler::{generate, Models};
-use crate::moco::scene::{ConditionKind, Scene, SceneCondition};
+use crate::moco::scene::{ConditionKind, Sampler, Scene, SceneCondition};
 
 /// One take's measures.
 struct Take {
@@ -69,6 +69,7 @@ pub fn eval_voices(
             let take = |gain: f32| -> Result<Take> {
                 let mut s = Scene::new(secs);
                 s.steps = steps;
+                s.sampler = Sampler::Full;
                 s.seed = seed;
                 let mut c = SceneCondition::speech(path, 0.0, 0.0, secs);
                 if let ConditionKind::Audio { gain: g, .. } = &mut c.kind {

@@ -28,7 +28,7 @@ use crate::model::diffusion::Schedule;
 use crate::motion::features::{
     apply_details, body_part_dims, decode_body, detail_layout, encode_body_on_ground, BODY_DIM, DETAIL_DIM, FEATURE_FPS,
 };
-use crate::motion::filter::lowpass_zero_lag;
+use crate::motion::filter::{lowpass_zero_lag, lowpass_zero_lag_ends, Ends};
 use crate::motion::Motion;
 
 /// The result of sampling.
@@ -349,7 +349,16 @@ fn sample(
         // normalisation is affine, so filtering normalised features is the same. The
         // path's root velocities are smoothed before L-BFGS, which must have the last word
         // on them for the root to stay on the path.
-        lowpass_zero_lag(&mut b0, BODY_DIM, 0..BODY_DIM, scene.smoothing_hz(), FEATURE_FPS);
+        // The ends are filtered too: the denoisers' first and last frames are their
+        // noisiest, and kept they pop (feet sliding 20 cm in the first frame).
+        lowpass_zero_lag_ends(
+            &mut b0,
+            BODY_DIM,
+            0..BODY_DIM,
+            scene.smoothing_hz(),
+            FEATURE_FPS,
+            Ends::Filtered,
+        );
         let tick = std::time::Instant::now();
         steer_root(scene, plan, t2v_batch.as_ref(), &b_t, &mut b0, ts, frames)?;
         // The whole take's root in the world (paths where drawn, waypoints, standing
@@ -372,12 +381,13 @@ fn sample(
         }
         clock[3] += tick.elapsed().as_secs_f64();
         if s2d.is_some() {
-            lowpass_zero_lag(
+            lowpass_zero_lag_ends(
                 &mut d0,
                 DETAIL_DIM,
                 detail_layout::FINGERS,
                 scene.smoothing_hz(),
                 FEATURE_FPS,
+                Ends::Filtered,
             );
         }
         match scene.sampler {

@@ -1,5 +1,5 @@
 //! A scene: conditions on a timeline and the sampler's settings, as JSON (schema
-//! version 3, documented in README.md; version 1 and 2 files read unchanged).
+//! version 4, documented in README.md; version 1–3 files read unchanged).
 //!
 //! Over 600 lines on purpose, one role: the scene format (its types, JSON defaults and
 //! validation) with its unit tests.
@@ -12,9 +12,16 @@ use super::MocoError;
 use crate::body::BodyPart;
 
 /// Current scene schema version (2 added waypoints, pose keys, effector targets and the
-/// foot clean-up switch; 3 added pose keys on world joint positions; older files mean
-/// the same as before).
-pub const SCENE_VERSION: u32 = 3;
+/// foot clean-up switch; 3 added pose keys on world joint positions; 4 made the
+/// few-step sampler the default: a file that leaves out `sampler` or `steps` gets
+/// DPM-Solver++ at [`FAST_STEPS`], where older files keep the full sampler at
+/// [`FULL_STEPS`]; older files mean the same as before).
+pub const SCENE_VERSION: u32 = 4;
+
+/// Steps of the few-step sampler by default: what the shipped students are distilled for.
+pub const FAST_STEPS: usize = 5;
+/// Steps of the full (reference) sampler by default.
+pub const FULL_STEPS: usize = 50;
 
 /// What a pose key read from a file pins.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -241,10 +248,11 @@ pub enum StepRule {
 #[serde(rename_all = "kebab-case")]
 pub enum Sampler {
     /// The reference: `steps` evenly respaced ancestral steps by the step rule.
-    #[default]
     Full,
     /// DPM-Solver++(2M) on the composed x̂0: a few steps (4–8), deterministic after the
-    /// first noise; the step rule does not apply.
+    /// first noise; the step rule does not apply. With the shipped few-step students at
+    /// their [`FAST_STEPS`]: the default.
+    #[default]
     Dpmpp,
 }
 
@@ -254,6 +262,21 @@ impl Sampler {
             Sampler::Full => "full",
             Sampler::Dpmpp => "dpmpp",
         }
+    }
+
+    /// The steps a scene gets with this sampler unless it sets its own (and what
+    /// switching to it sets).
+    pub fn default_steps(self) -> usize {
+        match self {
+            Sampler::Full => FULL_STEPS,
+            Sampler::Dpmpp => FAST_STEPS,
+        }
+    }
+
+    /// What files written before the few-step sampler was the default mean by leaving
+    /// `sampler` out.
+    pub fn legacy() -> Sampler {
+        Sampler::Full
     }
 
     /// The low-pass cut-off a scene gets unless it sets its own: 6 Hz (the usual for
@@ -353,7 +376,7 @@ pub struct Scene {
 }
 
 fn default_steps() -> usize {
-    50
+    Sampler::default().default_steps()
 }
 fn default_overlap() -> f32 {
     0.5
@@ -411,6 +434,7 @@ impl Scene {
     pub fn parse(text: &str, path: &Path) -> Result<Scene, MocoError> {
         let mut scene: Scene =
             serde_json::from_str(text).map_err(|e| MocoError::Scene(format!("{}: {e}", path.display())))?;
+        scene.read_legacy_defaults(text);
         let base = path.parent().unwrap_or(Path::new("."));
         for c in &mut scene.conditions {
             match &mut c.kind {
@@ -451,6 +475,28 @@ impl Scene {
             .validate()
             .map_err(|e| MocoError::Scene(format!("{}: {e}", path.display())))?;
         Ok(scene)
+    }
+
+    /// A file of version 1–3 that leaves out `sampler` or `steps` meant the full
+    /// sampler at 50 steps, the defaults of its time.
+    fn read_legacy_defaults(&mut self, text: &str) {
+        if self.version >= 4 {
+            return;
+        }
+        #[derive(Deserialize)]
+        struct Written {
+            sampler: Option<serde::de::IgnoredAny>,
+            steps: Option<serde::de::IgnoredAny>,
+        }
+        let Ok(w) = serde_json::from_str::<Written>(text) else {
+            return;
+        };
+        if w.sampler.is_none() {
+            self.sampler = Sampler::legacy();
+        }
+        if w.steps.is_none() {
+            self.steps = FULL_STEPS;
+        }
     }
 
     /// Checks every field; the message names the condition at fault.
@@ -708,5 +754,37 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("tail"), "{e}");
+    }
+
+    #[test]
+    fn new_scenes_sample_fast_and_older_files_keep_the_full_sampler() {
+        let at = Path::new("/tmp/x.scene.json");
+        let body =
+            r#""duration_secs":5,"conditions":[{"kind":"text","prompt":"a person walks","start_secs":0,"end_secs":5}]"#;
+        let v = |json: String| Scene::parse(&json, at).unwrap();
+        // Version 4 without `sampler`/`steps`: the distilled students' sampler.
+        let new = v(format!("{{\"version\":4,{body}}}"));
+        assert_eq!((new.sampler, new.steps), (Sampler::Dpmpp, FAST_STEPS));
+        assert_eq!(
+            (Scene::new(5.0).sampler, Scene::new(5.0).steps),
+            (Sampler::Dpmpp, FAST_STEPS)
+        );
+        // Versions 1–3 mean what they meant: full at 50.
+        for version in 1..=3 {
+            let old = v(format!("{{\"version\":{version},{body}}}"));
+            assert_eq!(
+                (old.sampler, old.steps),
+                (Sampler::Full, FULL_STEPS),
+                "version {version}"
+            );
+        }
+        // What a file says is kept, whatever its version.
+        let said = v(format!("{{\"version\":3,\"sampler\":\"dpmpp\",\"steps\":8,{body}}}"));
+        assert_eq!((said.sampler, said.steps), (Sampler::Dpmpp, 8));
+        let said = v(format!("{{\"version\":4,\"sampler\":\"full\",\"steps\":20,{body}}}"));
+        assert_eq!((said.sampler, said.steps), (Sampler::Full, 20));
+        // A saved scene reads back as it was.
+        let back = v(serde_json::to_string(&Scene::parse(&format!("{{\"version\":2,{body}}}"), at).unwrap()).unwrap());
+        assert_eq!((back.sampler, back.steps), (Sampler::Full, FULL_STEPS));
     }
 }

@@ -35,6 +35,14 @@ pub struct ContactSettings {
     /// smoothing roughly halve the skating frames left (0.086 → 0.045 and 0.105 →
     /// 0.054) at equal jitter; see README.md, "Planted feet".
     pub swing_ramp_share: f32,
+    /// The toe is lifted at least in proportion to how far it has moved over the floor
+    /// from the plant it left (or is still short of the next): clear once it has
+    /// travelled this far (m; 0 = by time alone). Real feet leave the floor before they
+    /// move forward and land before they stop; a toe that sweeps forward at floor level
+    /// is the drag an animator sees. 2 cm: on 120 generated text-only takes per model
+    /// it takes the skating frames left from 0.030 to 0.012 (teacher) and 0.035 to 0.010
+    /// (5-step student), jitter unchanged; README.md, "Planted feet".
+    pub swing_lift_distance_m: f32,
     /// Smoothing of the toe's track through its locks: the least-jerk fit behaves as a
     /// zero-lag low-pass with this cut-off away from the locks (Hz; 0 = the locks' hard
     /// offsets, unsmoothed).
@@ -66,6 +74,7 @@ impl Default for ContactSettings {
             off_share_of_root: 1.1,
             swing_clearance_m: 0.07,
             swing_ramp_share: 0.15,
+            swing_lift_distance_m: 0.02,
             target_smoothing_hz: 6.0,
             max_pelvis_drop_m: 0.03,
             speed_smoothing_hz: 1.5,
@@ -178,7 +187,17 @@ pub fn detect_contacts(motion: &Motion, skeleton: &Skeleton, s: &ContactSettings
         .iter()
         .map(|&j| {
             let mut rows: Vec<f32> = poses.iter().flat_map(|p| p.positions[j].to_array()).collect();
-            crate::motion::filter::lowpass_zero_lag(&mut rows, 3, 0..2, s.speed_smoothing_hz, motion.fps);
+            // Ends filtered like the middle: a take's first frames are judged by their
+            // neighbours, not by the drift an odd reflection would carry through them
+            // (generated takes start still, and a foot left unplanted there slides).
+            crate::motion::filter::lowpass_zero_lag_ends(
+                &mut rows,
+                3,
+                0..2,
+                s.speed_smoothing_hz,
+                motion.fps,
+                crate::motion::filter::Ends::Filtered,
+            );
             speed_of(&|f| Vec3::from_slice(&rows[f * 3..f * 3 + 3]))
         })
         .collect();
@@ -277,7 +296,8 @@ fn lock_offsets(track: &[Vec3], flags: &[bool], blend: usize) -> Vec<Vec3> {
 
 /// Lifts the foot between two plants so its toe clears `s.swing_clearance_m` above its
 /// standing height `toe_h` through the swing, ramping over `s.swing_ramp_share` of it at
-/// each end (nothing where it clears already).
+/// each end, or sooner once the toe is `s.swing_lift_distance_m` over the floor from
+/// either plant; frames that clear already are left as they are.
 fn add_swing_clearance(correction: &mut [Vec3], toe: &[Vec3], planted: &[bool], toe_h: f32, s: &ContactSettings) {
     let clearance_m = s.swing_clearance_m;
     let ramp = s.swing_ramp_share.clamp(0.01, 0.5);
@@ -288,21 +308,29 @@ fn add_swing_clearance(correction: &mut [Vec3], toe: &[Vec3], planted: &[bool], 
             continue;
         }
         let len = (b - a) as f32;
+        // Where the toe is over the floor (with the locks' offsets), and the two plants'.
+        let xy = |f: usize| (toe[f] + correction[f]).truncate();
+        let (from, to) = (xy(a - 1), xy(b));
         // A plateau with smooth ramps over the swing's first and last `ramp` share: real
         // toes leave the floor within a frame or two of push-off, and a toe skimming the
         // floor over a longer ramp reads (and measures) as a skate.
-        let shape = |f: usize| {
-            let u = ((f - a) as f32 + 0.5) / len;
-            let x = (u.min(1.0 - u) / ramp).clamp(0.0, 1.0);
-            x * x * (3.0 - 2.0 * x)
-        };
-        let need = (a..b)
-            .map(|f| (toe_h + clearance_m) * shape(f) - (toe[f].z + correction[f].z))
-            .fold(0.0f32, f32::max);
-        if need > 0.0 {
-            for f in a..b {
-                correction[f].z += need * shape(f);
-            }
+        let shape: Vec<f32> = (a..b)
+            .map(|f| {
+                let u = ((f - a) as f32 + 0.5) / len;
+                let mut x = (u.min(1.0 - u) / ramp).clamp(0.0, 1.0);
+                if s.swing_lift_distance_m > 0.0 {
+                    let d = (xy(f) - from).length().min((xy(f) - to).length());
+                    x = x.max((d / s.swing_lift_distance_m).clamp(0.0, 1.0));
+                }
+                x * x * (3.0 - 2.0 * x)
+            })
+            .collect();
+        // Only where the toe is below the clearance, by what it lacks: lifting the whole
+        // swing by its worst frame's shortfall put the swing's peak at 18 cm (median, 120
+        // generated takes) against real walks' 11; this way 12.
+        for (f, &k) in (a..b).zip(&shape) {
+            let lack = (toe_h + clearance_m) * k - (toe[f].z + correction[f].z);
+            correction[f].z += lack.max(0.0);
         }
     }
 }

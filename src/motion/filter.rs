@@ -44,14 +44,37 @@ impl Biquad {
     }
 }
 
+/// How [`lowpass_zero_lag`] pads a signal's ends.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Ends {
+    /// Odd reflection about the end values (as `scipy.signal.filtfilt` does): the first
+    /// and last values are kept and a steady drift continues through the edges. For
+    /// measured signals, whose ends are as good as their middle.
+    Kept,
+    /// Even (mirror) reflection: the ends are filtered like the interior. For estimates
+    /// whose ends are their noisiest part (a denoiser's x̂0 at the first and last frames
+    /// of a take): kept, such an end is a pop in the first or last frame.
+    Filtered,
+}
+
 /// Low-passes each of `dims` (columns of a row-major `frames × dim` array) at
-/// `cutoff_hz`, zero-lag. Edges are padded with the signal's odd reflection about its
-/// end values (as `scipy.signal.filtfilt` does), so a motion's first and last poses
-/// are kept and a steady drift continues through the edges.
+/// `cutoff_hz`, zero-lag, its ends padded as `ends` says.
 ///
 /// Does nothing when `cutoff_hz` is not positive or not below the Nyquist rate, or
 /// when there are fewer than 3 frames.
 pub fn lowpass_zero_lag(data: &mut [f32], dim: usize, dims: std::ops::Range<usize>, cutoff_hz: f32, fps: f32) {
+    lowpass_zero_lag_ends(data, dim, dims, cutoff_hz, fps, Ends::Kept);
+}
+
+/// [`lowpass_zero_lag`] with the ends padded as `ends` says.
+pub fn lowpass_zero_lag_ends(
+    data: &mut [f32],
+    dim: usize,
+    dims: std::ops::Range<usize>,
+    cutoff_hz: f32,
+    fps: f32,
+    ends: Ends,
+) {
     if dim == 0 || !(cutoff_hz > 0.0 && fps > 0.0 && cutoff_hz < 0.5 * fps) {
         return;
     }
@@ -67,8 +90,11 @@ pub fn lowpass_zero_lag(data: &mut [f32], dim: usize, dims: std::ops::Range<usiz
         let at = |f: usize| data[f * dim + d] as f64;
         let (first, last) = (at(0), at(frames - 1));
         for k in 0..pad {
-            column[pad - 1 - k] = 2.0 * first - at(k + 1);
-            column[pad + frames + k] = 2.0 * last - at(frames - 2 - k);
+            let (before, after) = (at(k + 1), at(frames - 2 - k));
+            (column[pad - 1 - k], column[pad + frames + k]) = match ends {
+                Ends::Kept => (2.0 * first - before, 2.0 * last - after),
+                Ends::Filtered => (before, after),
+            };
         }
         for f in 0..frames {
             column[pad + f] = at(f);
@@ -213,6 +239,42 @@ mod tests {
         let mut off = before.clone();
         lowpass_zero_lag(&mut off, 2, 0..2, 0.0, 20.0);
         assert_eq!(off, before);
+    }
+
+    #[test]
+    fn filtered_ends_take_a_noisy_first_frame_off_where_kept_ends_hold_it() {
+        // A standing pose (constant) whose first and last estimates are off by 2, as a
+        // denoiser's edge frames are: kept, the pop stays; filtered, it is mostly gone.
+        let frames = 60;
+        let mut data = vec![1.0f32; frames];
+        data[0] = 3.0;
+        data[frames - 1] = -1.0;
+        let mut kept = data.clone();
+        lowpass_zero_lag_ends(&mut kept, 1, 0..1, 4.0, 20.0, Ends::Kept);
+        let mut filtered = data.clone();
+        lowpass_zero_lag_ends(&mut filtered, 1, 0..1, 4.0, 20.0, Ends::Filtered);
+        assert!((kept[0] - 3.0).abs() < 1e-4 && (kept[frames - 1] + 1.0).abs() < 1e-4);
+        // The first frame-to-frame jump: 2 kept, a fraction of it filtered.
+        let jump = |x: &[f32], a: usize, b: usize| (x[a] - x[b]).abs();
+        assert!(jump(&kept, 0, 1) > 1.0, "{kept:?}");
+        assert!(
+            jump(&filtered, 0, 1) < 0.3 && jump(&filtered, frames - 1, frames - 2) < 0.3,
+            "{filtered:?}"
+        );
+        // Less than half of the pop is left at the end frames themselves.
+        assert!(
+            (filtered[0] - 1.0).abs() < 0.9 && (filtered[frames - 1] - 1.0).abs() < 0.9,
+            "{filtered:?}"
+        );
+        assert!((filtered[30] - 1.0).abs() < 1e-4);
+        // A constant stays constant, and a slow swing passes in the middle as before.
+        let mut flat = vec![0.5f32; frames];
+        lowpass_zero_lag_ends(&mut flat, 1, 0..1, 4.0, 20.0, Ends::Filtered);
+        assert!(flat.iter().all(|v| (v - 0.5).abs() < 1e-5), "{flat:?}");
+        let slow = sine(200, 1.0, 20.0);
+        let mut swing = slow.clone();
+        lowpass_zero_lag_ends(&mut swing, 1, 0..1, 6.0, 20.0, Ends::Filtered);
+        assert!((20..180).all(|f| (swing[f] - slow[f]).abs() < 0.01));
     }
 
     /// Dense normal equations, solved by Gaussian elimination: the reference.

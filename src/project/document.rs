@@ -291,8 +291,8 @@ pub struct Settings {
     pub steps: usize,
     pub variant: Variant,
     pub step_rule: StepRule,
-    /// Projects saved before the few-step sampler existed get the scene default.
-    #[serde(default)]
+    /// Projects saved before the few-step sampler existed meant the full one.
+    #[serde(default = "Sampler::legacy")]
     pub sampler: Sampler,
     pub transition: Transition,
     pub transition_secs: f32,
@@ -789,6 +789,10 @@ mod tests {
         want.sort_by(|a, b| a.start_secs.total_cmp(&b.start_secs));
         assert_eq!(back.conditions, want);
         assert_eq!(back.seed, 7);
-        assert_eq!(back.steps, 50);
+        // The demo is a version-4 scene: the fast sampler at its own steps.
+        assert_eq!(
+            (back.sampler, back.steps),
+            (crate::moco::scene::Sampler::Dpmpp, crate::moco::scene::FAST_STEPS)
+        );
     }
 }
