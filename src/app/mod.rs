@@ -405,6 +405,9 @@ pub fn bench_scene(audio: &std::path::Path) -> crate::moco::scene::Scene {
     use crate::moco::scene::SceneCondition;
     let mut s = crate::eval::bench::demo_54s_scene(audio);
     s.duration_secs = 60.0;
+    // The full sampler at 20 steps, as measured before fast became the default: a take
+    // that forms long enough to time frames while it does.
+    s.sampler = crate::moco::scene::Sampler::Full;
     s.steps = 20;
     let text = SceneCondition::text;
     s.conditions.push(text("a person jumps", 46.0, 50.0));

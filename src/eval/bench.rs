@@ -453,6 +453,7 @@ pub fn bench_regenerate(models: &Path, steps: usize) -> Result<Value> {
         "a person turns around and walks back",
     ];
     let mut scene = Scene::new(60.0);
+    scene.sampler = Sampler::Full;
     scene.steps = steps;
     for (k, p) in prompts.iter().enumerate() {
         scene
