@@ -391,6 +391,29 @@ fn the_editor_generates_below_the_window_priority() {
 /// the scene the worker gets, Ctrl+Z turns it back on at the sampler's cut-off (which
 /// follows the sampler: 4 Hz few-step), and a project saved before the setting existed
 /// opens with it on.
+/// Saves the open project, edits its `settings` as an older build would have written
+/// them, and opens the result in a fresh editor (which must take it).
+fn reopened_as_an_older_build_wrote_it(
+    h: &mut Harness<Editor>,
+    dir: &Path,
+    edit: impl FnOnce(&mut serde_json::Value),
+) -> Editor {
+    let path = dir.join("old.moco");
+    assert!(h.state_mut().save_as(&path));
+    let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    edit(&mut json["settings"]);
+    std::fs::write(&path, serde_json::to_string(&json).unwrap()).unwrap();
+    let mut other = Editor::new(options(dir), Playback::silent());
+    other.open_path(&path);
+    assert_eq!(
+        other.path.as_deref(),
+        Some(path.as_path()),
+        "{:?}",
+        other.messages.last()
+    );
+    other
+}
+
 #[test]
 fn the_smoothing_switch_reaches_the_scene_and_undoes() {
     let dir = tempfile::tempdir().unwrap();
@@ -415,19 +438,9 @@ fn the_smoothing_switch_reaches_the_scene_and_undoes() {
     h.state_mut().doc.settings.sampler = sampler;
 
     // The same project written without the field, as an older build did.
-    let path = dir.path().join("old.moco");
-    assert!(h.state_mut().save_as(&path));
-    let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-    json["settings"].as_object_mut().unwrap().remove("smoothing_hz");
-    std::fs::write(&path, serde_json::to_string(&json).unwrap()).unwrap();
-    let mut other = Editor::new(options(dir.path()), Playback::silent());
-    other.open_path(&path);
-    assert_eq!(
-        other.path.as_deref(),
-        Some(path.as_path()),
-        "{:?}",
-        other.messages.last()
-    );
+    let other = reopened_as_an_older_build_wrote_it(&mut h, dir.path(), |settings| {
+        settings.as_object_mut().unwrap().remove("smoothing_hz");
+    });
     assert_eq!(other.doc.settings.smoothing_hz, None);
     assert_eq!(other.doc.to_scene().0.smoothing_hz(), sampler.default_smoothing_hz());
 }
@@ -453,20 +466,10 @@ fn new_projects_sample_fast_and_the_full_sampler_is_one_switch_away() {
     h.run_steps(2);
     assert_eq!(now(&h), fast);
 
-    let path = dir.path().join("old.moco");
-    assert!(h.state_mut().save_as(&path));
-    let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-    json["settings"].as_object_mut().unwrap().remove("sampler");
-    json["settings"]["steps"] = serde_json::json!(50);
-    std::fs::write(&path, serde_json::to_string(&json).unwrap()).unwrap();
-    let mut other = Editor::new(options(dir.path()), Playback::silent());
-    other.open_path(&path);
-    assert_eq!(
-        other.path.as_deref(),
-        Some(path.as_path()),
-        "{:?}",
-        other.messages.last()
-    );
+    let other = reopened_as_an_older_build_wrote_it(&mut h, dir.path(), |settings| {
+        settings.as_object_mut().unwrap().remove("sampler");
+        settings["steps"] = serde_json::json!(50);
+    });
     assert_eq!(
         (other.doc.settings.sampler, other.doc.settings.steps),
         (Sampler::Full, 50)
