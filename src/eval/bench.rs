@@ -452,9 +452,7 @@ pub fn bench_regenerate(models: &Path, steps: usize) -> Result<Value> {
         "a person jogs forward",
         "a person turns around and walks back",
     ];
-    let mut scene = Scene::new(60.0);
-    scene.sampler = Sampler::Full;
-    scene.steps = steps;
+    let mut scene = Scene::with_sampler(60.0, Sampler::Full, steps);
     for (k, p) in prompts.iter().enumerate() {
         scene
             .conditions

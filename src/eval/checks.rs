@@ -27,9 +27,7 @@ pub fn eval_trajectory(models: &Path, paths: usize, steps: usize, seed: u64) -> 
         let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         for i in 0..paths {
             let pts = super::control::random_path(&mut r, secs, [0.0, 0.0]);
-            let mut s = Scene::new(secs);
-            s.steps = steps;
-            s.sampler = Sampler::Full;
+            let mut s = Scene::with_sampler(secs, Sampler::Full, steps);
             s.seed = seed + i as u64;
             s.trajectory_guidance = guided;
             s.conditions = vec![SceneCondition {
@@ -153,9 +151,7 @@ pub fn eval_compose(models: &Path, audio: &Path, secs: f32, steps: usize, seeds:
     let (mut to_text, mut to_audio, mut corr_moco, mut corr_text) = (0.0, 0.0, 0.0, 0.0);
     let (mut env_moco, mut env_text) = (0.0, 0.0);
     for seed in 0..seeds {
-        let mut s = Scene::new(secs);
-        s.steps = steps;
-        s.sampler = Sampler::Full;
+        let mut s = Scene::with_sampler(secs, Sampler::Full, steps);
         s.seed = seed;
         s.conditions = vec![
             SceneCondition::text("a person walks forward", 0.0, secs),

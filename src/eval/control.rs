@@ -193,9 +193,7 @@ pub fn eval_control(
                 let secs: f32 = suite[5..].parse().unwrap_or(6.0);
                 for i in 0..paths {
                     let pts = random_path(&mut rng, secs, [0.0, 0.0]);
-                    let mut s = Scene::new(secs);
-                    s.steps = steps;
-                    s.sampler = Sampler::Full;
+                    let mut s = Scene::with_sampler(secs, Sampler::Full, steps);
                     s.seed = seed + i as u64;
                     s.conditions = vec![path_condition(pts.clone(), 0.0, secs)];
                     sums.rows.push(run_path_scene(&s, &m, 0, &pts, s.frames())?);
@@ -207,9 +205,7 @@ pub fn eval_control(
                     let r = rng.random_range(3.0..6.0f32);
                     let a = rng.random_range(-3.1..3.1f32);
                     let pts = random_path(&mut rng, 4.0, [r * a.cos(), r * a.sin()]);
-                    let mut s = Scene::new(10.0);
-                    s.steps = steps;
-                    s.sampler = Sampler::Full;
+                    let mut s = Scene::with_sampler(10.0, Sampler::Full, steps);
                     s.seed = seed + i as u64;
                     s.conditions = vec![
                         SceneCondition::text("a person walks forward", 0.0, 10.0),
@@ -232,9 +228,7 @@ pub fn eval_control(
                     })
                     .collect();
                 for i in 0..paths.min(4) {
-                    let mut s = Scene::new(secs);
-                    s.steps = steps;
-                    s.sampler = Sampler::Full;
+                    let mut s = Scene::with_sampler(secs, Sampler::Full, steps);
                     s.seed = seed + i as u64;
                     s.conditions = vec![path_condition(pts.clone(), 0.0, secs)];
                     sums.rows.push(run_path_scene(&s, &m, 0, &pts, s.frames())?);
@@ -242,9 +236,7 @@ pub fn eval_control(
             }
             "waypoints" => {
                 for i in 0..paths {
-                    let mut s = Scene::new(10.0);
-                    s.steps = steps;
-                    s.sampler = Sampler::Full;
+                    let mut s = Scene::with_sampler(10.0, Sampler::Full, steps);
                     s.seed = seed + i as u64;
                     s.conditions = vec![SceneCondition::text("a person walks forward", 0.0, 10.0)];
                     let mut wps = Vec::new();
@@ -291,9 +283,7 @@ pub fn eval_control(
                 // joints' world positions alone; a wrist target from that take too.
                 let sk = Skeleton::rest();
                 for i in 0..paths {
-                    let mut base = Scene::new(8.0);
-                    base.steps = steps;
-                    base.sampler = Sampler::Full;
+                    let mut base = Scene::with_sampler(8.0, Sampler::Full, steps);
                     base.seed = seed + 1000 + i as u64;
                     base.conditions = vec![SceneCondition::text("a person walks forward and waves", 0.0, 8.0)];
                     let cancel = AtomicBool::new(false);
@@ -430,9 +420,7 @@ pub fn eval_control(
             }
             "speech" => {
                 for i in 0..paths.min(4) {
-                    let mut s = Scene::new(12.0);
-                    s.steps = steps;
-                    s.sampler = Sampler::Full;
+                    let mut s = Scene::with_sampler(12.0, Sampler::Full, steps);
                     s.seed = seed + i as u64;
                     s.conditions = vec![SceneCondition::speech(audio, 0.0, 0.0, 12.0)];
                     let (g, cleaned) = generate_both(&s, &m)?;

@@ -67,9 +67,7 @@ pub fn eval_voices(
         }
         for seed in 0..seeds {
             let take = |gain: f32| -> Result<Take> {
-                let mut s = Scene::new(secs);
-                s.steps = steps;
-                s.sampler = Sampler::Full;
+                let mut s = Scene::with_sampler(secs, Sampler::Full, steps);
                 s.seed = seed;
                 let mut c = SceneCondition::speech(path, 0.0, 0.0, secs);
                 if let ConditionKind::Audio { gain: g, .. } = &mut c.kind {

@@ -398,6 +398,16 @@ impl Scene {
         self.smoothing_hz.unwrap_or_else(|| self.sampler.default_smoothing_hz())
     }
 
+    /// An empty scene of `duration_secs` sampled by `sampler` at `steps` (a measurement
+    /// that must mean what it meant whatever the default sampler is).
+    pub fn with_sampler(duration_secs: f32, sampler: Sampler, steps: usize) -> Scene {
+        Scene {
+            sampler,
+            steps,
+            ..Scene::new(duration_secs)
+        }
+    }
+
     /// An empty scene of `duration_secs`.
     pub fn new(duration_secs: f32) -> Scene {
         Scene {

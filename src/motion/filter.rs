@@ -58,7 +58,7 @@ pub enum Ends {
 }
 
 /// Low-passes each of `dims` (columns of a row-major `frames × dim` array) at
-/// `cutoff_hz`, zero-lag, its ends padded as `ends` says.
+/// `cutoff_hz`, zero-lag, its ends kept ([`Ends::Kept`]).
 ///
 /// Does nothing when `cutoff_hz` is not positive or not below the Nyquist rate, or
 /// when there are fewer than 3 frames.
