@@ -267,6 +267,34 @@ pub enum EvalCommand {
         #[arg(long, default_value_t = 3)]
         seeds: u64,
     },
+    /// Text-only takes of 47 action prompts, each judged by a kinematic test (pelvis
+    /// height, hands on the floor, flight, heading, travel, …) that `--check-real` shows
+    /// to pass on a real CMU trial of the action and fail on a walk.
+    Vocabulary {
+        /// Default: the data root's models/.
+        #[arg(long)]
+        models: Option<PathBuf>,
+        #[arg(long, value_enum, default_value = "dpmpp")]
+        sampler: crate::moco::scene::Sampler,
+        /// Default: the sampler's own (5 for dpmpp, 50 for full).
+        #[arg(long)]
+        steps: Option<usize>,
+        #[arg(long, default_value_t = 2)]
+        seeds: u64,
+        /// Only the prompts containing this text (or of this action).
+        #[arg(long)]
+        only: Option<String>,
+        /// Run the tests on real CMU trials instead (committed cuts, else the unpacked
+        /// database of `moco dataset build`).
+        #[arg(long)]
+        check_real: bool,
+        /// With --check-real: print, per check, the first span of at most this many
+        /// seconds of its trial that passes (how the committed cuts were chosen).
+        #[arg(long)]
+        find_spans: Option<f32>,
+        #[arg(long, default_value = "tests/fixtures/cmu_vocab")]
+        fixtures: PathBuf,
+    },
     /// Speech-only scenes on voices not in the data vs the same scenes with silence:
     /// arm speed vs speech envelope, with bootstrap intervals.
     Voices {

@@ -451,6 +451,37 @@ pub fn run(cli: Cli) -> Result<()> {
                         _ => serde_json::Value::Object(out),
                     }
                 }
+                EvalCommand::Vocabulary {
+                    models,
+                    sampler,
+                    steps,
+                    seeds,
+                    only,
+                    check_real,
+                    find_spans,
+                    fixtures,
+                } => {
+                    if let Some(secs) = find_spans {
+                        crate::limits::check_range("--find-spans", secs, 1.0, 60.0, "s")
+                            .map_err(|e| anyhow::anyhow!("{e}"))?;
+                        crate::eval::vocabulary::find_spans(secs)?
+                    } else if check_real {
+                        crate::eval::vocabulary::check_real(&fixtures)?
+                    } else {
+                        let steps = steps.unwrap_or(sampler.default_steps());
+                        check_steps("--steps", steps)?;
+                        if !(1..=crate::limits::MAX_BENCHMARK_SEEDS as u64).contains(&seeds) {
+                            anyhow::bail!("--seeds must be 1–{}", crate::limits::MAX_BENCHMARK_SEEDS);
+                        }
+                        crate::eval::vocabulary::eval_vocabulary(
+                            &models_or_default(models),
+                            sampler,
+                            steps,
+                            seeds,
+                            only.as_deref(),
+                        )?
+                    }
+                }
                 EvalCommand::Voices {
                     models,
                     audio,

@@ -17,7 +17,7 @@ pub(super) struct Processed {
     pub(super) details: Option<Vec<f32>>,
     pub(super) trajectory: Vec<f32>,
     pub(super) audio: Option<Vec<f32>>,
-    pub(super) val: bool,
+    pub(super) split: super::cmu::Split,
 }
 
 /// Unpacks a `.tar.xz` into `dest` once; a marker records which archive it came from.
@@ -76,7 +76,7 @@ pub(super) struct RawClip {
     pub(super) captions: Vec<String>,
     pub(super) motion: Motion,
     pub(super) audio: Option<Vec<f32>>,
-    pub(super) val: bool,
+    pub(super) split: super::cmu::Split,
 }
 
 /// Features of a clip (and of its mirror image when `mirror`).
@@ -88,7 +88,7 @@ pub(super) fn process(raw: RawClip, mirror: bool, skeleton: &Skeleton) -> Vec<Pr
         captions,
         motion,
         audio,
-        val,
+        split,
     } = raw;
     let m = motion.resampled(FEATURE_FPS);
     let mut out = Vec::new();
@@ -124,7 +124,7 @@ pub(super) fn process(raw: RawClip, mirror: bool, skeleton: &Skeleton) -> Vec<Pr
             body,
             details,
             audio: audio.clone(),
-            val,
+            split,
         });
     }
     out

@@ -5,7 +5,7 @@ use std::collections::HashMap;
 use std::path::Path;
 
 /// FNV-1a, for a split that is stable across runs and machines.
-fn stable_hash(s: &str) -> u64 {
+pub(super) fn stable_hash(s: &str) -> u64 {
     s.bytes()
         .fold(0xcbf29ce484222325u64, |h, b| (h ^ b as u64).wrapping_mul(0x100000001b3))
 }

@@ -6,6 +6,7 @@
 //! speech is read by the same audio reader as the editor's and the sampler's.
 
 pub mod clips;
+pub mod cmu;
 pub mod labels;
 
 use std::collections::{BTreeMap, HashMap};
@@ -22,6 +23,7 @@ use crate::motion::features::{BODY_DIM, DETAIL_DIM, FEATURE_FPS, FEATURE_LAYOUT_
 use crate::motion::stats::{f32_bytes, FeatureStats, StatsAccumulator};
 use crate::motion::MotionError;
 use clips::{collect_files, process, unpack_once, Processed, RawClip};
+use cmu::Split;
 use labels::{bandai_captions, bandai_labels, cmu_captions, is_val, read_cmu_descriptions};
 
 #[derive(clap::Args, Debug, Clone)]
@@ -63,6 +65,12 @@ pub struct BuildSummary {
     pub windows_per_label: BTreeMap<String, usize>,
     pub train_windows: usize,
     pub val_windows: usize,
+    /// Windows of the test split (CMU trials held out for `moco eval vocabulary`).
+    #[serde(default)]
+    pub test_windows: usize,
+    /// CMU trials by what captions them: `kitml`, `label`, `label_segmented`, `no_text`.
+    #[serde(default)]
+    pub cmu_trials_by_text: BTreeMap<String, usize>,
     pub skipped: Vec<String>,
     pub shards: Vec<String>,
     pub wall_secs: f32,
@@ -79,9 +87,12 @@ impl BuildSummary {
             );
         }
         s += &format!(
-            "  windows: {} train, {} validation\n",
-            self.train_windows, self.val_windows
+            "  windows: {} train, {} validation, {} test\n",
+            self.train_windows, self.val_windows, self.test_windows
         );
+        if !self.cmu_trials_by_text.is_empty() {
+            s += &format!("  CMU trials by text: {:?}\n", self.cmu_trials_by_text);
+        }
         s += "  windows per label (mirrored included):\n";
         for (l, n) in &self.windows_per_label {
             s += &format!("    {l}: {n}\n");
@@ -123,25 +134,10 @@ pub fn build(args: &BuildArgs) -> Result<BuildSummary, MotionError> {
     if let Some(l) = args.limit {
         bandai_files.truncate(l);
     }
-    // CMU.
-    let cmu_archive = args.data.join("cmu/cmu-bvh-sample.tar.xz");
-    let mut cmu_files = Vec::new();
-    if cmu_archive.exists() {
-        unpack_once(&cmu_archive, &cache.join("cmu"))?;
-        collect_files(&cache.join("cmu"), "bvh", &mut cmu_files);
-    } else {
-        summary.skipped.push(format!("{}: not found", cmu_archive.display()));
-    }
-    if let Some(l) = args.limit {
-        cmu_files.truncate(l);
-    }
-    let cmu_desc = read_cmu_descriptions(&args.data.join("cmu/cmu_data.csv"));
+    // CMU: the whole database with its text when it is there, else the 58-trial sample.
+    let cmu_clips = build_cmu(args, &cache, &skeleton, mirror, &mut summary)?;
 
-    let bvh_jobs: Vec<(PathBuf, &'static str)> = bandai_files
-        .iter()
-        .map(|p| (p.clone(), "bandai"))
-        .chain(cmu_files.iter().map(|p| (p.clone(), "cmu")))
-        .collect();
+    let bvh_jobs: Vec<(PathBuf, &'static str)> = bandai_files.iter().map(|p| (p.clone(), "bandai")).collect();
     let results: Vec<Result<Vec<Processed>, String>> = bvh_jobs
         .par_iter()
         .map(|(path, source)| {
@@ -150,28 +146,22 @@ pub fn build(args: &BuildArgs) -> Result<BuildSummary, MotionError> {
             if (motion.duration_secs() * FEATURE_FPS) < args.min_frames as f32 {
                 return Err(format!("{}: shorter than {} frames", path.display(), args.min_frames));
             }
-            let (label, captions) = if *source == "bandai" {
-                let (content, style) = bandai_labels(&stem)
-                    .ok_or_else(|| format!("{}: file name has no content_style labels", path.display()))?;
-                (content.clone(), bandai_captions(&content, &style))
-            } else {
-                let desc = cmu_desc.get(&stem).cloned().unwrap_or_else(|| "a motion".into());
-                (desc.to_lowercase(), cmu_captions(&desc))
-            };
+            let (content, style) = bandai_labels(&stem)
+                .ok_or_else(|| format!("{}: file name has no content_style labels", path.display()))?;
             let val = is_val(&stem, args.val_fraction);
             let raw = RawClip {
                 name: stem,
                 source,
-                label,
-                captions,
+                label: content.clone(),
+                captions: bandai_captions(&content, &style),
                 motion,
                 audio: None,
-                val,
+                split: if val { Split::Val } else { Split::Train },
             };
             Ok(process(raw, mirror, &skeleton))
         })
         .collect();
-    let mut clips: Vec<Processed> = Vec::new();
+    let mut clips: Vec<Processed> = cmu_clips;
     for r in results {
         match r {
             Ok(p) => clips.extend(p),
@@ -223,7 +213,7 @@ pub fn build(args: &BuildArgs) -> Result<BuildSummary, MotionError> {
                 captions,
                 motion: seg,
                 audio: Some(a),
-                val,
+                split: if val { Split::Val } else { Split::Train },
             };
             clips.extend(process(raw, mirror, &skeleton));
         }
@@ -234,7 +224,7 @@ pub fn build(args: &BuildArgs) -> Result<BuildSummary, MotionError> {
     // that the retargeted mocap barely does, and all body models share one normalisation.
     let mut body_accs: BTreeMap<String, StatsAccumulator> = BTreeMap::new();
     let mut detail_acc = StatsAccumulator::new(DETAIL_DIM);
-    for c in clips.iter().filter(|c| !c.val) {
+    for c in clips.iter().filter(|c| c.split == Split::Train) {
         body_accs
             .entry(c.info.source.clone())
             .or_insert_with(|| StatsAccumulator::new(BODY_DIM))
@@ -257,20 +247,23 @@ pub fn build(args: &BuildArgs) -> Result<BuildSummary, MotionError> {
                 c.info.frames as f32 / FEATURE_FPS / 60.0;
         }
     }
-    let mut groups: BTreeMap<(String, bool), Vec<&Processed>> = BTreeMap::new();
+    let mut groups: BTreeMap<(String, &'static str), Vec<&Processed>> = BTreeMap::new();
     for c in &clips {
-        groups.entry((c.info.source.clone(), c.val)).or_default().push(c);
+        groups
+            .entry((c.info.source.clone(), c.split.name()))
+            .or_default()
+            .push(c);
     }
-    for ((source, val), group) in groups {
-        let name = format!("{source}-{}.safetensors", if val { "val" } else { "train" });
+    for ((source, split), group) in groups {
+        let name = format!("{source}-{split}.safetensors");
         let windows = write_shard(&out_dir.join(&name), &group, args)?;
         for (label, n) in windows.1 {
             *summary.windows_per_label.entry(label).or_default() += n;
         }
-        if val {
-            summary.val_windows += windows.0;
-        } else {
-            summary.train_windows += windows.0;
+        match split {
+            "val" => summary.val_windows += windows.0,
+            "test" => summary.test_windows += windows.0,
+            _ => summary.train_windows += windows.0,
         }
         summary.shards.push(name);
     }
@@ -282,6 +275,163 @@ pub fn build(args: &BuildArgs) -> Result<BuildSummary, MotionError> {
     crate::fsio::write_atomic(&index, json.as_bytes())
         .map_err(|e| MotionError::invalid(&index.display().to_string(), e.message))?;
     Ok(summary)
+}
+
+/// The CMU clips: the whole database (`text_motion/cmu/`) with time-matched captions
+/// when it is there, else the 58-trial sample (`cmu/`) with CMU's labels.
+fn build_cmu(
+    args: &BuildArgs,
+    cache: &Path,
+    skeleton: &Skeleton,
+    mirror: bool,
+    summary: &mut BuildSummary,
+) -> Result<Vec<Processed>, MotionError> {
+    let full_archive = args.data.join("text_motion/cmu/cmu_bvh24.tar.xz");
+    let index_path = args.data.join("text_motion/cmu/cmu_text_annotations.json");
+    let mut out = Vec::new();
+    if !(full_archive.exists() && index_path.exists()) {
+        let cmu_archive = args.data.join("cmu/cmu-bvh-sample.tar.xz");
+        let mut files = Vec::new();
+        if cmu_archive.exists() {
+            unpack_once(&cmu_archive, &cache.join("cmu"))?;
+            collect_files(&cache.join("cmu"), "bvh", &mut files);
+        } else {
+            summary.skipped.push(format!("{}: not found", cmu_archive.display()));
+        }
+        if let Some(l) = args.limit {
+            files.truncate(l);
+        }
+        let desc = read_cmu_descriptions(&args.data.join("cmu/cmu_data.csv"));
+        let results: Vec<Result<Vec<Processed>, String>> = files
+            .par_iter()
+            .map(|path| {
+                let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("").to_string();
+                let motion = crate::motion::retarget::load_bvh_motion(path, skeleton).map_err(|e| e.to_string())?;
+                if (motion.duration_secs() * FEATURE_FPS) < args.min_frames as f32 {
+                    return Err(format!("{}: shorter than {} frames", path.display(), args.min_frames));
+                }
+                let d = desc.get(&stem).cloned().unwrap_or_else(|| "a motion".into());
+                let val = is_val(&stem, args.val_fraction);
+                let raw = RawClip {
+                    name: stem,
+                    source: "cmu",
+                    label: d.to_lowercase(),
+                    captions: cmu_captions(&d),
+                    motion,
+                    audio: None,
+                    split: if val { Split::Val } else { Split::Train },
+                };
+                Ok(process(raw, mirror, skeleton))
+            })
+            .collect();
+        for r in results {
+            match r {
+                Ok(p) => out.extend(p),
+                Err(e) => summary.skipped.push(e),
+            }
+        }
+        return Ok(out);
+    }
+    let root = cache.join("cmu_full");
+    unpack_once(&full_archive, &root)?;
+    let index =
+        cmu::load_annotations(&index_path).map_err(|e| MotionError::invalid(&index_path.display().to_string(), e))?;
+    let mut trials: Vec<(&String, &cmu::CmuTrial)> = index.iter().filter(|(_, t)| t.bvh.is_some()).collect();
+    if let Some(l) = args.limit {
+        trials.truncate(l);
+    }
+    // Half the held-out share each to validation and test (CMU is the vocabulary's source).
+    let held = args.val_fraction / 2.0;
+    let results: Vec<Result<(Vec<Processed>, &'static str), String>> = trials
+        .par_iter()
+        .map(|(trial, info)| {
+            let rel = info.bvh.as_deref().unwrap_or_default();
+            let path = root.join(rel);
+            let text = cmu::trial_text(info);
+            let kind = match &text {
+                cmu::TrialText::None => return Ok((Vec::new(), "no_text")),
+                cmu::TrialText::Whole(_) if !info.kitml.is_empty() => "kitml",
+                cmu::TrialText::Whole(_) => "label",
+                cmu::TrialText::Sequence(_) => "label_segmented",
+            };
+            let motion =
+                crate::motion::retarget::load_bvh_motion(&path, skeleton).map_err(|e| format!("{e} (skipped)"))?;
+            if let Some(fps) = info.bvh_fps {
+                if (motion.fps - fps).abs() > 0.5 {
+                    return Err(format!(
+                        "{}: Frame Time gives {:.2} fps, the annotation index {fps} fps (skipped)",
+                        path.display(),
+                        motion.fps
+                    ));
+                }
+            }
+            if (motion.duration_secs() * FEATURE_FPS) < args.min_frames as f32 {
+                return Err(format!(
+                    "{}: shorter than {} frames (skipped)",
+                    path.display(),
+                    args.min_frames
+                ));
+            }
+            let split = cmu::split_of(trial, info, held);
+            let label = info.cmu_description.clone().unwrap_or_default().to_lowercase();
+            let mut clips = Vec::new();
+            match text {
+                cmu::TrialText::None => {}
+                cmu::TrialText::Whole(captions) => {
+                    let raw = RawClip {
+                        name: trial.to_string(),
+                        source: "cmu",
+                        label,
+                        captions,
+                        motion,
+                        audio: None,
+                        split,
+                    };
+                    clips.extend(process(raw, mirror, skeleton));
+                }
+                cmu::TrialText::Sequence(parts) => {
+                    let at20 = motion.resampled(FEATURE_FPS);
+                    let (body, _) = crate::motion::features::encode_body(&at20, skeleton);
+                    let segs = cmu::change_points(&body, parts.len(), args.min_frames);
+                    for (i, (seg, captions)) in segs.into_iter().zip(parts).enumerate() {
+                        let scale = motion.fps / FEATURE_FPS;
+                        let a = ((seg.start as f32 * scale).round() as usize).min(motion.frame_count());
+                        let b = ((seg.end as f32 * scale).round() as usize).min(motion.frame_count());
+                        if b <= a || ((b - a) as f32 / scale) < args.min_frames as f32 {
+                            continue;
+                        }
+                        let raw = RawClip {
+                            name: format!("{trial}@{i}"),
+                            source: "cmu",
+                            label: label.clone(),
+                            captions,
+                            motion: motion.slice(a..b),
+                            audio: None,
+                            split,
+                        };
+                        clips.extend(process(raw, mirror, skeleton));
+                    }
+                }
+            }
+            Ok((clips, kind))
+        })
+        .collect();
+    for r in results {
+        match r {
+            Ok((p, kind)) => {
+                *summary.cmu_trials_by_text.entry(kind.to_string()).or_default() += 1;
+                out.extend(p);
+            }
+            Err(e) => {
+                *summary
+                    .cmu_trials_by_text
+                    .entry("damaged_or_skipped".to_string())
+                    .or_default() += 1;
+                summary.skipped.push(e);
+            }
+        }
+    }
+    Ok(out)
 }
 
 /// Writes one shard; returns its window count and windows per label.

@@ -7,4 +7,5 @@ pub mod checks;
 pub mod control;
 pub mod metrics;
 pub mod table;
+pub mod vocabulary;
 pub mod voices;

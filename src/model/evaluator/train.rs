@@ -261,7 +261,9 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         crate::model::train::set_vars(&named, &t, &weights_path, "", &|_| false)?;
         state.step = meta.trained_steps;
         state.minutes = meta.trained_minutes;
-        opt.step = meta.trained_steps;
+        // Fresh moments need fresh bias correction: counting from the run's step would
+        // scale the first updates by up to 1/sqrt(1 - beta2) (about 3x).
+        opt.step = 0;
     }
     let queries = val_set.as_ref().map(|v| val_queries(v, &config));
     let csv_path = args.out.join("loss.csv");

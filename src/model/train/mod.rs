@@ -213,7 +213,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
     let (stats, cond_stats) = match &distiller {
         Some(d) => (d.teacher.stats.clone(), d.teacher.cond_stats.clone()),
         None => (
-            set::motion_stats(model_kind, &data)?,
+            resumed_stats(&args.out, input_dim)?.map_or_else(|| set::motion_stats(model_kind, &data), Ok)?,
             FeatureStats {
                 mean: vec![0.0; cond_dim],
                 std: vec![1.0; cond_dim],
@@ -387,6 +387,17 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         val_loss: state.last_val,
         out: args.out.clone(),
     })
+}
+
+/// The normalisation a resumed run was trained with (its `stats.safetensors`), kept so
+/// that fine-tuning on a rebuilt dataset (whose statistics moved) still composes with the
+/// other shipped models; `None` for a new run.
+fn resumed_stats(out: &std::path::Path, dim: usize) -> Result<Option<FeatureStats>, ModelError> {
+    let path = out.join("stats.safetensors");
+    if !(out.join("config.json").exists() && path.exists()) {
+        return Ok(None);
+    }
+    Ok(Some(FeatureStats::load(&path, "", dim)?))
 }
 
 /// The model's configuration: a resumed run's own (with `--film` added if asked), else

@@ -87,7 +87,9 @@ pub(super) fn resume(
         }
         state.step = meta.trained_steps;
         state.minutes = meta.trained_minutes;
-        opt.step = meta.trained_steps;
+        // Fresh moments need fresh bias correction: counting from the run's step would
+        // scale the first updates by up to 1/sqrt(1 - beta2) (about 3x).
+        opt.step = 0;
     }
     Ok(state)
 }
