@@ -883,3 +883,45 @@ fn a_pinned_pose_can_hold_world_positions_and_undoes() {
     h.run_steps(2);
     assert_eq!(key(&h), (22, 0), "undone");
 }
+
+/// The prompt field suggests phrases the text model knows, one click each (an undoable
+/// edit), and says quietly when a word of the prompt is rare in its training text.
+#[test]
+fn the_prompt_field_suggests_known_phrases_and_hints_at_rare_words() {
+    let dir = tempfile::tempdir().unwrap();
+    let book_src = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/t2m/phrases.json");
+    std::fs::create_dir_all(dir.path().join("models/t2m")).unwrap();
+    std::fs::copy(&book_src, dir.path().join("models/t2m/phrases.json")).unwrap();
+    let mut ed = Editor::new(options(dir.path()), Playback::silent());
+    assert!(ed.phrases.is_some(), "the shipped phrase book loads");
+    let text = ed.doc.tracks.iter().find(|t| t.kind == TrackKind::Text).unwrap().id;
+    ed.add_text_clip(text, 0.0, 4.0, "a person juggles flaming torches");
+    let clip = *ed.selection.iter().next().unwrap();
+    let mut h = harness(ed);
+    h.run_steps(3);
+    assert!(
+        h.query_by_label_contains("Few examples like this").is_some(),
+        "a prompt with words the data lacks gets the hint"
+    );
+    // A prompt of known words: no hint, and its suggestions are the book's.
+    let prompt = |h: &Harness<Editor>| match &h.state().doc.clip(clip).unwrap().1.content {
+        ClipContent::Text { prompt } => prompt.clone(),
+        _ => unreachable!(),
+    };
+    let mut c = h.state().doc.clip(clip).unwrap().1.clone();
+    c.content = ClipContent::Text {
+        prompt: "sit down on a chair".into(),
+    };
+    h.state_mut().apply(Command::SetClip(c), None);
+    h.run_steps(3);
+    assert!(h.query_by_label_contains("Few examples like this").is_none());
+    let advice = h.state().phrases.as_ref().unwrap().advise("sit down on a chair", 4);
+    assert!(!advice.suggestions.is_empty());
+    assert!(advice.suggestions[0].contains("sit"), "{:?}", advice.suggestions);
+    h.get_by_label(&advice.suggestions[0]).click();
+    h.run_steps(3);
+    assert_eq!(prompt(&h), advice.suggestions[0]);
+    h.key_press_modifiers(Modifiers::COMMAND, egui::Key::Z);
+    h.run_steps(2);
+    assert_eq!(prompt(&h), "sit down on a chair");
+}

@@ -98,22 +98,22 @@ fn the_cmu_build_captions_each_segment_and_names_damaged_files() {
     std::fs::create_dir_all(&cmu).unwrap();
     let read = |f: &str| std::fs::read(Path::new(FIXTURES).join(f)).unwrap();
     let sit = read("143_18_0_80.bvh");
-    let jacks = read("13_29_0_80.bvh");
-    let squats = read("13_29_260_340.bvh");
-    // Jumping jacks then squats in one trial, with a label listing both in order.
-    let mut two = String::from_utf8(jacks.clone()).unwrap();
-    let squat_frames: Vec<&str> = std::str::from_utf8(&squats)
+    // 8 s of crawling then 8 s of jumping in one trial, with a label listing both in order.
+    let crawl = read("111_03_0_80.bvh");
+    let jumps = read("49_02_0_80.bvh");
+    let mut two = String::from_utf8(crawl).unwrap();
+    let jump_frames: Vec<&str> = std::str::from_utf8(&jumps)
         .unwrap()
         .lines()
         .skip_while(|l| !l.starts_with("Frame Time"))
         .skip(2)
         .collect();
-    let n_jacks = two.lines().skip_while(|l| !l.starts_with("Frame Time")).skip(1).count();
+    let n_crawl = two.lines().skip_while(|l| !l.starts_with("Frame Time")).skip(1).count();
     two = two.replace(
-        &format!("Frames: {n_jacks}"),
-        &format!("Frames: {}", n_jacks + squat_frames.len()),
+        &format!("Frames: {n_crawl}"),
+        &format!("Frames: {}", n_crawl + jump_frames.len()),
     );
-    for l in &squat_frames {
+    for l in &jump_frames {
         two.push_str(l);
         two.push('\n');
     }
@@ -132,7 +132,7 @@ fn the_cmu_build_captions_each_segment_and_names_damaged_files() {
     let index = serde_json::json!({
         "143_18": {"bvh": "cmu_bvh24/143/143_18.bvh", "bvh_fps": 12.0, "cmu_description": "Sit Down And Get Up",
                    "kitml": [{"annotations": [{"text": "A person sits back in a chair, stands up, sits back again and stands up again."}]}]},
-        "13_29": {"bvh": "cmu_bvh24/13/13_29.bvh", "bvh_fps": 24.0, "cmu_description": "jumping jacks, squats"},
+        "13_29": {"bvh": "cmu_bvh24/13/13_29.bvh", "bvh_fps": 24.0, "cmu_description": "crawl, jump up and down"},
         "13_30": {"bvh": "cmu_bvh24/13/13_30.bvh", "bvh_fps": 24.0, "cmu_description": "walk"},
         "13_31": {"bvh": "cmu_bvh24/13/13_31.bvh", "bvh_fps": 24.0, "cmu_description": "Unknown"},
     });
@@ -169,11 +169,15 @@ fn the_cmu_build_captions_each_segment_and_names_damaged_files() {
     );
     let shard = moco::motion::dataset::Shard::load(&dir.path().join("shards/cmu-train.safetensors")).unwrap();
     let caps = |name: &str| shard.clips.iter().find(|c| c.name == name).map(|c| c.captions.clone());
-    assert_eq!(caps("13_29@0").unwrap()[0], "a person does jumping jacks");
-    assert_eq!(caps("13_29@1").unwrap()[0], "a person squats");
+    assert_eq!(caps("13_29@0").unwrap()[0], "a person crawls");
+    assert_eq!(caps("13_29@1").unwrap()[0], "a person jumps up and down");
     assert!(caps("143_18").unwrap()[0].starts_with("A person sits back in a chair"));
-    // The cut between the jumping jacks and the squats lands near where they meet.
+    // The cut between the crawl and the jumps lands where they meet, at 8 s.
     let seg0 = shard.clips.iter().find(|c| c.name == "13_29@0").unwrap();
     let secs = seg0.frames as f32 / 20.0;
-    assert!((6.5..=9.5).contains(&secs), "jumping jacks segment {secs} s of the 8 s");
+    let all: Vec<(String, usize)> = shard.clips.iter().map(|c| (c.name.clone(), c.frames)).collect();
+    assert!(
+        (7.0..=9.0).contains(&secs),
+        "crawling segment {secs} s of the 8 s: {all:?}"
+    );
 }

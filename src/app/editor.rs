@@ -130,6 +130,10 @@ pub struct Editor {
     pub regen_parts: Vec<crate::body::BodyPart>,
     /// How many variations "Variations" makes of the selected clip's span.
     pub variation_count: usize,
+    /// The phrases the text model knows (`MODELS/t2m/phrases.json`), for the prompt
+    /// field's suggestions; `None` where the file is absent or unreadable (no
+    /// suggestions, never an error: prompts work without it).
+    pub phrases: Option<crate::encode::phrases::PhraseBook>,
 }
 
 /// Variations made at once unless changed.
@@ -175,6 +179,7 @@ impl Editor {
             face: Default::default(),
             regen_parts: Vec::new(),
             variation_count: DEFAULT_VARIATIONS,
+            phrases: crate::encode::phrases::PhraseBook::load(&options.models_dir.join("t2m/phrases.json")).ok(),
         };
         if let Some(n) = ed.playback.notice.clone() {
             ed.info(n);

@@ -5,6 +5,38 @@ use crate::body::BodyPart;
 use crate::moco::scene::{Sampler, StepRule, Transition, Variant};
 use crate::project::{ClipContent, Command, TrackKind};
 
+/// What the text model knows near `prompt`: a quiet hint when a word of it is rare in
+/// the training text, and phrases it knows well, one click each to use. Returns whether
+/// a suggestion replaced the prompt (an edit to commit).
+fn prompt_advice_ui(ui: &mut egui::Ui, book: &crate::encode::phrases::PhraseBook, prompt: &mut String) -> bool {
+    let advice = book.advise(prompt, 4);
+    if advice.few_examples {
+        if let Some((word, n)) = &advice.rarest_word {
+            ui.weak(format!(
+                "Few examples like this: \"{word}\" is in {n} training clip{}; the motion may not follow it.",
+                if *n == 1 { "" } else { "s" }
+            ));
+        }
+    }
+    let mut picked = false;
+    if !advice.suggestions.is_empty() {
+        ui.weak(if prompt.trim().is_empty() {
+            "Phrases the model knows well:"
+        } else {
+            "Close phrases it knows well:"
+        });
+        ui.horizontal_wrapped(|ui| {
+            for s in &advice.suggestions {
+                if ui.small_button(s).on_hover_text("Use this prompt").clicked() {
+                    *prompt = s.clone();
+                    picked = true;
+                }
+            }
+        });
+    }
+    picked
+}
+
 impl Editor {
     pub(super) fn inspector_ui(&mut self, ui: &mut egui::Ui) {
         let selected: Vec<_> = self.selection.iter().copied().collect();
@@ -39,6 +71,9 @@ impl Editor {
                         finished |= r.lost_focus();
                         if prompt.trim().is_empty() {
                             ui.colored_label(ui.visuals().warn_fg_color, "An empty prompt cannot be generated.");
+                        }
+                        if let Some(book) = &self.phrases {
+                            finished |= prompt_advice_ui(ui, book, prompt);
                         }
                     }
                     ClipContent::Audio { file, in_secs, gain } => {

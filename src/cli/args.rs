@@ -364,6 +364,22 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 120)]
         frames: usize,
     },
+    /// A training step's seconds per stage (forward and loss, backward, AdamW, EMA),
+    /// steps per second, GFLOP/s and share of the matmul peak, for T2M's shape (the
+    /// shipped config) unless `--model`.
+    Train {
+        /// Default: the data root's models/.
+        #[arg(long)]
+        models: Option<PathBuf>,
+        #[arg(long, value_enum, default_value = "t2m")]
+        model: crate::model::train::TrainTarget,
+        #[arg(long, default_value_t = 32)]
+        batch: usize,
+        #[arg(long, default_value_t = 120)]
+        frames: usize,
+        #[arg(long, default_value_t = 5)]
+        steps: usize,
+    },
     /// Regenerating 5 s of a 60 s take vs generating the whole take.
     Regenerate {
         /// Default: the data root's models/.

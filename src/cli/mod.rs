@@ -525,6 +525,21 @@ pub fn run(cli: Cli) -> Result<()> {
                 BenchCommand::Load { models, repeats } => {
                     crate::eval::bench::bench_load(&models_or_default(models), repeats)?
                 }
+                BenchCommand::Train {
+                    models,
+                    model,
+                    batch,
+                    frames,
+                    steps,
+                } => {
+                    let kind = model
+                        .denoiser()
+                        .ok_or_else(|| anyhow::anyhow!("--model: bench train times a denoiser (t2m, s2g, t2v, s2d)"))?;
+                    if !(1..=256).contains(&batch) || !(2..=1200).contains(&frames) || !(1..=100).contains(&steps) {
+                        anyhow::bail!("--batch must be 1–256, --frames 2–1200 and --steps 1–100");
+                    }
+                    crate::eval::bench::bench_train(&models_or_default(models), kind, batch, frames, steps)?
+                }
                 BenchCommand::Denoiser { models, frames } => {
                     crate::eval::bench::bench_denoiser(&models_or_default(models), frames)?
                 }

@@ -214,8 +214,8 @@ fn gerund(verb: &str) -> String {
     let v = verb;
     let b = v.as_bytes();
     let vowel = |c: u8| b"aeiou".contains(&c);
-    if v.ends_with("ie") {
-        return format!("{}ying", &v[..v.len() - 2]);
+    if let Some(stem) = v.strip_suffix("ie") {
+        return format!("{stem}ying");
     }
     if v.ends_with('e') && !v.ends_with("ee") && v.len() > 2 {
         return format!("{}ing", &v[..v.len() - 1]);
@@ -481,9 +481,9 @@ pub fn trial_text(info: &CmuTrial) -> TrialText {
 }
 
 /// Frames of body features (`frames × 205`, 20 fps) cut into `k` segments in order, at
-/// the cuts that minimise the pose variance within segments (optimal segmentation by
-/// dynamic programming, on 5 fps pose descriptors: root-relative joint positions, root
-/// height and planar speed). Returns `k` frame ranges covering `0..frames`; each segment
+/// the cuts that minimise the variance within segments (optimal segmentation by dynamic
+/// programming) of 5 fps descriptors: the mean and spread over ±1 s of root-relative
+/// joint positions, root height and planar speed. Returns `k` frame ranges covering `0..frames`; each segment
 /// is at least `min_frames` long where the clip allows. Fewer frames than `k × min_frames`
 /// give equal parts.
 pub fn change_points(body: &[f32], k: usize, min_frames: usize) -> Vec<std::ops::Range<usize>> {
@@ -497,8 +497,10 @@ pub fn change_points(body: &[f32], k: usize, min_frames: usize) -> Vec<std::ops:
     if k == 1 || frames < k * min_frames.max(1) {
         return equal(frames);
     }
-    // Descriptors at 5 fps.
-    let desc: Vec<Vec<f32>> = (0..frames)
+    // Pose descriptors at 5 fps, then their mean and spread over ±1 s: a periodic
+    // action (jumping jacks, squats) is then steady within its span, and what changes
+    // at a cut is the action, not the phase of its cycle.
+    let pose: Vec<Vec<f32>> = (0..frames)
         .step_by(STEP)
         .map(|t| {
             let f = &body[t * BODY_DIM..(t + 1) * BODY_DIM];
@@ -506,6 +508,28 @@ pub fn change_points(body: &[f32], k: usize, min_frames: usize) -> Vec<std::ops:
             d.push(f[body_layout::ROOT_HEIGHT.start] * 2.0);
             d.push(f[1].hypot(f[2]) * crate::motion::features::FEATURE_FPS);
             d
+        })
+        .collect();
+    const HALF: usize = 5;
+    let desc: Vec<Vec<f32>> = (0..pose.len())
+        .map(|i| {
+            let span = &pose[i.saturating_sub(HALF)..(i + HALF + 1).min(pose.len())];
+            let dim = span[0].len();
+            let mut out = vec![0.0f32; 2 * dim];
+            for p in span {
+                for j in 0..dim {
+                    out[j] += p[j] / span.len() as f32;
+                }
+            }
+            for p in span {
+                for j in 0..dim {
+                    out[dim + j] += (p[j] - out[j]).powi(2) / span.len() as f32;
+                }
+            }
+            for v in &mut out[dim..] {
+                *v = v.sqrt();
+            }
+            out
         })
         .collect();
     let n = desc.len();

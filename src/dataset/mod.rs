@@ -135,7 +135,7 @@ pub fn build(args: &BuildArgs) -> Result<BuildSummary, MotionError> {
         bandai_files.truncate(l);
     }
     // CMU: the whole database with its text when it is there, else the 58-trial sample.
-    let cmu_clips = build_cmu(args, &cache, &skeleton, mirror, &mut summary)?;
+    let (cmu_clips, kit_sentences) = build_cmu(args, &cache, &skeleton, mirror, &mut summary)?;
 
     let bvh_jobs: Vec<(PathBuf, &'static str)> = bandai_files.iter().map(|p| (p.clone(), "bandai")).collect();
     let results: Vec<Result<Vec<Processed>, String>> = bvh_jobs
@@ -267,6 +267,24 @@ pub fn build(args: &BuildArgs) -> Result<BuildSummary, MotionError> {
         }
         summary.shards.push(name);
     }
+    // The phrases the text model will know, for the editor's suggestions: our own
+    // captions only (KIT-ML's sentences count towards the word counts, not shown).
+    let train_caps: Vec<&[String]> = clips
+        .iter()
+        .filter(|c| c.split == Split::Train && !c.info.mirrored && c.info.source != "beat2")
+        .map(|c| c.info.captions.as_slice())
+        .collect();
+    let book = crate::encode::phrases::PhraseBook::from_clips(
+        train_caps,
+        "moco dataset build: Bandai captions and paraphrased CMU labels of the training split",
+        3000,
+        &|c| !kit_sentences.contains(c.trim()),
+    );
+    let phrases_path = out_dir.join("phrases.json");
+    let json = serde_json::to_string(&book)
+        .map_err(|e| MotionError::invalid(&phrases_path.display().to_string(), e.to_string()))?;
+    crate::fsio::write_atomic(&phrases_path, json.as_bytes())
+        .map_err(|e| MotionError::invalid(&phrases_path.display().to_string(), e.message))?;
     summary.wall_secs = started.elapsed().as_secs_f32();
     summary.peak_memory_mib = peak_memory_mib();
     let index = out_dir.join("index.json");
@@ -285,7 +303,7 @@ fn build_cmu(
     skeleton: &Skeleton,
     mirror: bool,
     summary: &mut BuildSummary,
-) -> Result<Vec<Processed>, MotionError> {
+) -> Result<(Vec<Processed>, std::collections::HashSet<String>), MotionError> {
     let full_archive = args.data.join("text_motion/cmu/cmu_bvh24.tar.xz");
     let index_path = args.data.join("text_motion/cmu/cmu_text_annotations.json");
     let mut out = Vec::new();
@@ -330,7 +348,7 @@ fn build_cmu(
                 Err(e) => summary.skipped.push(e),
             }
         }
-        return Ok(out);
+        return Ok((out, Default::default()));
     }
     let root = cache.join("cmu_full");
     unpack_once(&full_archive, &root)?;
@@ -431,7 +449,15 @@ fn build_cmu(
             }
         }
     }
-    Ok(out)
+    let kit = trials
+        .iter()
+        .flat_map(|(_, t)| {
+            t.kitml
+                .iter()
+                .flat_map(|k| k.annotations.iter().map(|a| a.text.trim().to_string()))
+        })
+        .collect();
+    Ok((out, kit))
 }
 
 /// Writes one shard; returns its window count and windows per label.

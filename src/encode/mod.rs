@@ -2,6 +2,7 @@
 
 pub mod audio;
 pub mod face;
+pub mod phrases;
 pub mod text;
 pub mod vad;
 

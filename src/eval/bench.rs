@@ -98,6 +98,24 @@ fn config_for(models: &Path, kind: ModelKind) -> (Config, bool) {
     }
 }
 
+/// `moco bench train`: one denoiser's training step per stage, for its shipped shape.
+pub fn bench_train(models: &Path, kind: ModelKind, batch: usize, frames: usize, steps: usize) -> Result<Value> {
+    let peak = matmul_gflops()?;
+    let (config, from_checkpoint) = config_for(models, kind);
+    // Before and after the allocator setting `moco train` makes (one process: the
+    // setting cannot be undone, so the default allocator runs first).
+    let before = crate::model::train::bench::bench_train_step(&config, batch, frames, steps, peak, false)?;
+    let mut v = crate::model::train::bench::bench_train_step(&config, batch, frames, steps, peak, true)?;
+    v["default_allocator"] = json!({"step_secs": before["step_secs"], "steps_per_sec": before["steps_per_sec"], "share_of_matmul_peak": before["share_of_matmul_peak"]});
+    v["speedup_over_default_allocator"] =
+        json!(before["step_secs"].as_f64().unwrap_or(0.0) / v["step_secs"].as_f64().unwrap_or(1.0));
+    v["benchmark"] = json!("train");
+    v["config_from"] = json!(if from_checkpoint { "checkpoint" } else { "defaults" });
+    v["matmul_gflops"] = json!(peak);
+    v["threads"] = json!(candle_core::utils::get_num_threads());
+    Ok(v)
+}
+
 /// Denoiser speed (Table 3 style): ms per frame with CFG at batch 1 and 32, the share
 /// of the matmul peak, and for T2M the same-shape PyTorch forward where torch is there.
 pub fn bench_denoiser(models: &Path, frames: usize) -> Result<Value> {

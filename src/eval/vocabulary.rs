@@ -528,14 +528,10 @@ pub fn judge(test: Test, joints: Vec<Joints>) -> Verdict {
             verdict(s >= min_mps, format!("mean root speed {s:.2} m/s"))
         }
         Test::BalanceOneLeg => {
-            let run = k
-                .longest(|t| k.foot_h(t, &L_FOOT) > 0.08 || k.foot_h(t, &R_FOOT) > 0.08)
-                .max(0);
             let l = k.longest(|t| k.foot_h(t, &L_FOOT) > 0.08);
             let r = k.longest(|t| k.foot_h(t, &R_FOOT) > 0.08);
             let one = l.max(r);
             let travel = k.max_dist_from_start();
-            let _ = run;
             verdict(
                 one >= k.frames(2.0) && travel < 0.5,
                 format!("one foot up for {:.2} s, travel {travel:.2} m", one as f32 / FPS),
@@ -610,10 +606,6 @@ pub fn judge(test: Test, joints: Vec<Joints>) -> Verdict {
             verdict(claps >= 2, format!("{claps} times the hands meet in front"))
         }
         Test::Dance => {
-            let wrist = (1..n)
-                .map(|t| 0.5 * (k.wrist_speed(t, L_WRIST) + k.wrist_speed(t, R_WRIST)))
-                .sum::<f32>()
-                / (n - 1) as f32;
             // Wrist speed relative to the body, so walking's own swing does not count.
             let rel = (1..n)
                 .map(|t| {
@@ -631,7 +623,6 @@ pub fn judge(test: Test, joints: Vec<Joints>) -> Verdict {
                 / (n - 1) as f32;
             let turning = k.abs_turning_deg();
             let travel = k.max_dist_from_start();
-            let _ = wrist;
             verdict(
                 (rel >= 1.0 || turning >= 270.0) && travel < 2.0 && k.mean_root_speed() < 0.9,
                 format!(

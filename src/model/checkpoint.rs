@@ -175,7 +175,7 @@ pub fn pack_half(src: &Path, dst: &Path) -> Result<(u64, u64), ModelError> {
     save_tensors(&half, &out)?;
     let mut copied = vec!["config.json".to_string(), ck.meta.stats.clone()];
     copied.extend(
-        ["loss.csv", "loss.png"]
+        ["loss.csv", "loss.png", "phrases.json", "train_state.json"]
             .into_iter()
             .map(String::from)
             .filter(|f| src.join(f).exists()),

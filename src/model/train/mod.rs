@@ -3,6 +3,7 @@
 //! resumable checkpoints; with `--distill TEACHER`, a few-step student of a trained
 //! denoiser (distill.rs), resumed and logged the same way.
 
+pub mod bench;
 mod distill;
 mod log;
 mod loss;
@@ -177,8 +178,22 @@ impl TrainTarget {
     }
 }
 
+/// Keeps freed memory in the heap instead of returning it to the system: a training step
+/// allocates and frees hundreds of tensors of a few MB, and glibc's defaults map each
+/// one afresh (page faults and zeroing), 18 % of a T2M step (`moco bench train`).
+pub fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes allocator thresholds; the values are within range.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+        libc::mallopt(libc::M_TOP_PAD, 256 << 20);
+    }
+}
+
 /// Trains (or resumes) a denoiser, or the evaluator.
 pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
+    keep_freed_memory();
     let Some(model_kind) = args.model.denoiser() else {
         return super::evaluator::train(args);
     };
@@ -220,6 +235,14 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
             },
         ),
     };
+    // The phrases of the captions it learns from travel with a text model (the editor's
+    // suggestions; `moco pack` ships them).
+    let phrases = data.join("phrases.json");
+    if model_kind == ModelKind::T2m && distiller.is_none() && phrases.exists() {
+        let bytes = std::fs::read(&phrases).map_err(|e| ModelError::file(&phrases, e.to_string()))?;
+        let dst = args.out.join("phrases.json");
+        crate::fsio::write_atomic(&dst, &bytes).map_err(|e| ModelError::file(&dst, e.message))?;
+    }
     let (text, vad) = set::condition_encoders(model_kind)?;
     let train_set = TrainSet::load(
         model_kind,

@@ -1,0 +1,332 @@
+//! The phrases a text model knows well: captions from its training data with how many
+//! training clips carry them (`models/t2m/phrases.json`, written by `moco phrases`).
+//! The editor suggests the ones that share words with a prompt, and says quietly when a
+//! prompt shares words with few training clips (the model has seen little like it).
+//!
+//! Word overlap rather than embedding distance: it is instant on the UI thread, needs no
+//! model, and names what matched. Words are lower-cased, stripped of "s"/"ing"/"ed"
+//! endings and of words that say nothing about motion ("a", "the", "person", …).
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::EncodeError;
+
+/// One known phrase.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Phrase {
+    pub text: String,
+    /// Training clips captioned with it (mirrored copies not counted).
+    pub clips: usize,
+}
+
+/// The file: its phrases, most frequent first.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct PhraseBook {
+    pub version: u32,
+    /// What the phrases were taken from.
+    pub source: String,
+    pub phrases: Vec<Phrase>,
+    /// Training clips whose captions hold each word stem.
+    #[serde(default)]
+    pub clips_per_word: BTreeMap<String, usize>,
+    /// Below this many training clips a word counts as rarely seen.
+    #[serde(default = "default_few_clips")]
+    pub few_clips: usize,
+}
+
+fn default_few_clips() -> usize {
+    FEW_CLIPS
+}
+
+/// What the book says of a prompt.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PromptAdvice {
+    /// Known phrases sharing the most words with the prompt, best first.
+    pub suggestions: Vec<String>,
+    /// Fewest training clips holding any one of the prompt's motion words: what the
+    /// model has seen of the rarest word the prompt uses (`None` without such words).
+    pub rarest_word: Option<(String, usize)>,
+    /// The prompt is far from the training text: some motion word of it is in fewer
+    /// than [`PhraseBook::few_clips`] training clips.
+    pub few_examples: bool,
+}
+
+/// The default of [`PhraseBook::few_clips`].
+pub const FEW_CLIPS: usize = 5;
+
+const STOP: &[&str] = &[
+    "a",
+    "an",
+    "the",
+    "person",
+    "someone",
+    "somebody",
+    "human",
+    "man",
+    "woman",
+    "he",
+    "she",
+    "his",
+    "her",
+    "they",
+    "their",
+    "is",
+    "are",
+    "and",
+    "then",
+    "with",
+    "of",
+    "to",
+    "in",
+    "on",
+    "at",
+    "up",
+    "down",
+    "it",
+    "its",
+    "by",
+    "for",
+    "from",
+    "as",
+    "like",
+    "while",
+    "way",
+    "does",
+    "do",
+    "doing",
+    "performs",
+    "perform",
+    "motion",
+    "something",
+    "some",
+    "that",
+    "this",
+    "be",
+    "being",
+    "very",
+    "again",
+    "also",
+    "over",
+    "into",
+    "out",
+    "off",
+    "s",
+];
+
+/// A word's stem: lower case, letters only, common endings dropped.
+fn stem(word: &str) -> String {
+    let w: String = word
+        .chars()
+        .filter(|c| c.is_alphabetic())
+        .flat_map(char::to_lowercase)
+        .collect();
+    for suffix in ["ing", "ed", "es", "s"] {
+        if let Some(b) = w.strip_suffix(suffix) {
+            if b.chars().count() >= 3 {
+                let b = b.to_string();
+                // "sitting" → "sitt" → "sit"; "jogged" → "jog".
+                let bytes = b.as_bytes();
+                if bytes.len() >= 2
+                    && bytes[bytes.len() - 1] == bytes[bytes.len() - 2]
+                    && !b.ends_with("ll")
+                    && !b.ends_with("ss")
+                {
+                    return b[..b.len() - 1].to_string();
+                }
+                return drop_e(b);
+            }
+        }
+    }
+    drop_e(w)
+}
+
+/// "dance", "dances", "dancing" and "danced" share one stem.
+fn drop_e(w: String) -> String {
+    match w.strip_suffix('e') {
+        Some(b) if b.chars().count() >= 3 => b.to_string(),
+        _ => w,
+    }
+}
+
+/// The motion words (stems) of a text.
+pub fn motion_words(text: &str) -> BTreeSet<String> {
+    text.split(|c: char| !c.is_alphanumeric())
+        .filter(|w| !w.is_empty() && !STOP.contains(&w.to_lowercase().as_str()))
+        .map(stem)
+        .filter(|s| s.len() >= 2 && !STOP.contains(&s.as_str()))
+        .collect()
+}
+
+impl PhraseBook {
+    /// Builds the book from captions, one list per training clip: every caption counts
+    /// towards the word counts, those `shown` allows become phrases.
+    pub fn from_clips<'a>(
+        clips: impl IntoIterator<Item = &'a [String]>,
+        source: &str,
+        keep: usize,
+        shown: &dyn Fn(&str) -> bool,
+    ) -> PhraseBook {
+        let mut counts: BTreeMap<String, usize> = BTreeMap::new();
+        let mut words: BTreeMap<String, usize> = BTreeMap::new();
+        for caps in clips {
+            let mut seen = BTreeSet::new();
+            for c in caps {
+                if shown(c) {
+                    *counts.entry(c.trim().to_string()).or_default() += 1;
+                }
+                seen.extend(motion_words(c));
+            }
+            for w in seen {
+                *words.entry(w).or_default() += 1;
+            }
+        }
+        let mut phrases: Vec<Phrase> = counts
+            .into_iter()
+            .filter(|(t, _)| !t.is_empty())
+            .map(|(text, clips)| Phrase { text, clips })
+            .collect();
+        // Most frequent first; ties by text, so the file is the same on every run.
+        phrases.sort_by(|a, b| b.clips.cmp(&a.clips).then_with(|| a.text.cmp(&b.text)));
+        phrases.truncate(keep);
+        PhraseBook {
+            version: 1,
+            source: source.to_string(),
+            phrases,
+            clips_per_word: words,
+            few_clips: FEW_CLIPS,
+        }
+    }
+
+    /// Reads `path`; a missing or damaged file is an error naming it.
+    pub fn load(path: &Path) -> Result<PhraseBook, EncodeError> {
+        let bad = |message: String| EncodeError::Model {
+            path: path.display().to_string(),
+            message,
+        };
+        let bytes = crate::fsio::read_limited(path, 64 << 20).map_err(|e| bad(e.message))?;
+        let book: PhraseBook = serde_json::from_slice(&bytes).map_err(|e| {
+            bad(format!(
+                "line {}: not a phrase book ({e}); run `moco phrases` to remake it",
+                e.line()
+            ))
+        })?;
+        if book.version != 1 {
+            return Err(bad(format!("version {} (this build reads 1)", book.version)));
+        }
+        Ok(book)
+    }
+
+    /// Suggestions and the few-examples flag for `prompt` (at most `n` suggestions).
+    pub fn advise(&self, prompt: &str, n: usize) -> PromptAdvice {
+        let words = motion_words(prompt);
+        if words.is_empty() {
+            let mut meanings: Vec<BTreeSet<String>> = Vec::new();
+            let mut suggestions = Vec::new();
+            for p in &self.phrases {
+                if suggestions.len() >= n {
+                    break;
+                }
+                let m = motion_words(&p.text);
+                if !meanings.contains(&m) {
+                    meanings.push(m);
+                    suggestions.push(p.text.clone());
+                }
+            }
+            return PromptAdvice {
+                suggestions,
+                rarest_word: None,
+                few_examples: false,
+            };
+        }
+        let rarest = words
+            .iter()
+            .map(|w| (w.clone(), self.clips_per_word.get(w).copied().unwrap_or(0)))
+            .min_by(|a, b| a.1.cmp(&b.1).then_with(|| a.0.cmp(&b.0)));
+        let mut scored: Vec<(usize, usize, &Phrase)> = self
+            .phrases
+            .iter()
+            .filter(|p| p.text.trim() != prompt.trim())
+            .map(|p| {
+                let pw = motion_words(&p.text);
+                let shared = words.intersection(&pw).count();
+                // Extra words the user did not ask for count against a phrase.
+                let extra = pw.len().saturating_sub(shared);
+                (shared, extra, p)
+            })
+            .filter(|(shared, _, _)| *shared > 0)
+            .collect();
+        scored.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.cmp(&b.1)).then(b.2.clips.cmp(&a.2.clips)));
+        // One phrasing per meaning: "a person sits", "someone sits" and "sitting" share
+        // their motion words, and only the most frequent is shown.
+        let mut suggestions: Vec<String> = Vec::new();
+        let mut meanings: Vec<BTreeSet<String>> = Vec::new();
+        for (_, _, p) in scored {
+            if suggestions.len() >= n {
+                break;
+            }
+            let m = motion_words(&p.text);
+            if !meanings.contains(&m) {
+                meanings.push(m);
+                suggestions.push(p.text.clone());
+            }
+        }
+        PromptAdvice {
+            few_examples: rarest.as_ref().is_some_and(|(_, c)| *c < self.few_clips),
+            rarest_word: rarest,
+            suggestions,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn book() -> PhraseBook {
+        let clips: Vec<Vec<String>> = vec![
+            vec!["a person sits down".into(), "sitting down".into()],
+            vec!["a person sits down".into()],
+            vec!["a person walks forward".into()],
+            vec!["a person walks forward".into()],
+            vec!["a person walks forward".into()],
+            vec!["a person walks forward happily".into()],
+            vec!["a person jumps".into()],
+        ];
+        let mut b = PhraseBook::from_clips(clips.iter().map(|c| c.as_slice()), "test", 100, &|c| {
+            c != "sitting down"
+        });
+        b.few_clips = 2;
+        b
+    }
+
+    #[test]
+    fn words_are_stemmed_and_stop_words_dropped() {
+        let w = motion_words("A person is sitting down on the chair, then walks");
+        assert_eq!(w.into_iter().collect::<Vec<_>>(), ["chair", "sit", "walk"]);
+        assert_eq!(stem("jumped"), "jump");
+        assert_eq!(stem("jogging"), "jog");
+        assert_eq!(stem("dances"), stem("dancing"));
+    }
+
+    #[test]
+    fn suggestions_share_words_and_unknown_words_are_flagged() {
+        let b = book();
+        assert_eq!(b.phrases[0].text, "a person walks forward");
+        assert!(!b.phrases.iter().any(|p| p.text == "sitting down"));
+        let a = b.advise("sit on a chair", 3);
+        assert_eq!(a.suggestions[0], "a person sits down");
+        assert!(a.few_examples, "{a:?}"); // "chair" is in no caption
+        assert_eq!(a.rarest_word, Some(("chair".into(), 0)));
+        let a = b.advise("walk forward", 3);
+        assert!(!a.few_examples && a.suggestions[0].starts_with("a person walks forward"));
+        // Emoji only, or nothing: the most frequent phrases, no flag.
+        let a = b.advise("🙂🙂", 2);
+        assert_eq!(a.suggestions.len(), 2);
+        assert!(!a.few_examples);
+        let long = "walk ".repeat(2000);
+        assert!(!b.advise(&long, 3).few_examples);
+    }
+}
