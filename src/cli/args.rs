@@ -288,6 +288,12 @@ pub enum EvalCommand {
         /// database of `moco dataset build`).
         #[arg(long)]
         check_real: bool,
+        /// Instead: how well the segmented CMU labels line up with their trials (each
+        /// phrase's segment judged by its action's test, against equal parts).
+        #[arg(long)]
+        captions: bool,
+        #[arg(long, default_value = "../shared/data")]
+        data: PathBuf,
         /// With --check-real: print, per check, the first span of at most this many
         /// seconds of its trial that passes (how the committed cuts were chosen).
         #[arg(long)]

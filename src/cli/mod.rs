@@ -459,9 +459,13 @@ pub fn run(cli: Cli) -> Result<()> {
                     only,
                     check_real,
                     find_spans,
+                    captions,
+                    data,
                     fixtures,
                 } => {
-                    if let Some(secs) = find_spans {
+                    if captions {
+                        crate::eval::vocabulary::eval_caption_alignment(&data)?
+                    } else if let Some(secs) = find_spans {
                         crate::limits::check_range("--find-spans", secs, 1.0, 60.0, "s")
                             .map_err(|e| anyhow::anyhow!("{e}"))?;
                         crate::eval::vocabulary::find_spans(secs)?

@@ -997,3 +997,105 @@ pub fn eval_vocabulary(
         "results": rows,
     }))
 }
+
+/// Phrase keywords whose action a kinematic test can see, for checking caption
+/// alignment ([`eval_caption_alignment`]).
+fn test_of_phrase(phrase: &str) -> Option<Test> {
+    let p = phrase.to_lowercase();
+    let has = |w: &str| p.split(|c: char| !c.is_alphanumeric()).any(|x| x == w) || (w.contains(' ') && p.contains(w));
+    Some(if has("jumping jacks") || has("jumping jack") {
+        Test::JumpingJacks
+    } else if has("squat") || has("squats") {
+        Test::PelvisLow {
+            drop_m: 0.25,
+            secs: 0.3,
+        }
+    } else if has("sit") || has("sits") || has("sitting") {
+        Test::PelvisLow {
+            drop_m: 0.25,
+            secs: 0.5,
+        }
+    } else if has("crawl") || has("crawls") || has("crawling") {
+        Test::Crawl
+    } else if has("kick") || has("kicks") {
+        Test::Kick
+    } else if has("punch") || has("punches") || has("boxing") {
+        Test::Punch
+    } else if has("jump") || has("jumps") || has("hop") || has("hops") {
+        Test::Flight { count: 1 }
+    } else if has("lie") || has("lay") || has("laying") || has("lying") {
+        Test::LieDown
+    } else if has("pick up") || has("scoop up") {
+        Test::PickUp
+    } else if has("bend over") {
+        Test::Bow
+    } else if has("climb") {
+        Test::Climb
+    } else if has("run") || has("jog") || has("running") || has("jogging") {
+        Test::Speed { min_mps: 1.5 }
+    } else if has("wave") {
+        Test::Wave
+    } else {
+        return None;
+    })
+}
+
+/// How well segmented CMU labels line up with their trials: for every phrase of a
+/// multi-action label whose action a kinematic test can see, does the segment it was
+/// given pass that test — against cutting the trial into equal parts, and against any
+/// segment of the trial passing (the test's reach)? Reads the unpacked database
+/// (`moco dataset build` first).
+pub fn eval_caption_alignment(data: &std::path::Path) -> anyhow::Result<serde_json::Value> {
+    use crate::dataset::cmu;
+    let index =
+        cmu::load_annotations(&data.join("text_motion/cmu/cmu_text_annotations.json")).map_err(anyhow::Error::msg)?;
+    let root = crate::motion::dataset::default_cache().join("cmu_full");
+    let skeleton = crate::body::Skeleton::rest();
+    let (mut ours, mut equal, mut reach, mut phrases_n) = (0usize, 0usize, 0usize, 0usize);
+    let mut rows = Vec::new();
+    for (trial, info) in &index {
+        let Some(rel) = &info.bvh else { continue };
+        let cmu::TrialText::Sequence(parts) = cmu::trial_text(info) else {
+            continue;
+        };
+        let tests: Vec<Option<Test>> = parts.iter().map(|p| p.last().and_then(|s| test_of_phrase(s))).collect();
+        if tests.iter().all(Option::is_none) {
+            continue;
+        }
+        let Ok(motion) = crate::motion::retarget::load_bvh_motion(&root.join(rel), &skeleton) else {
+            continue;
+        };
+        let (body, _) = crate::motion::features::encode_body(&motion.resampled(FPS), &skeleton);
+        let joints = super::metrics::joints_of(&body);
+        let n = joints.len();
+        let k = parts.len();
+        let segs = cmu::change_points(&body, k, 20);
+        let eq: Vec<std::ops::Range<usize>> = (0..k).map(|i| i * n / k..(i + 1) * n / k).collect();
+        let pass = |t: Test, r: &std::ops::Range<usize>| r.len() >= 10 && judge(t, joints[r.clone()].to_vec()).pass;
+        for (i, t) in tests.iter().enumerate() {
+            let Some(t) = *t else { continue };
+            let own = pass(t, &segs[i]);
+            let eq_own = pass(t, &eq[i]);
+            let any = (0..n).step_by(10).any(|s| pass(t, &(s..(s + 120).min(n))));
+            phrases_n += 1;
+            ours += own as usize;
+            equal += eq_own as usize;
+            reach += any as usize;
+            rows.push(serde_json::json!({"trial": trial, "phrase": parts[i].last(), "segment_passes": own, "equal_split_passes": eq_own, "some_6s_window_passes": any}));
+        }
+    }
+    let share = |x: usize| {
+        if phrases_n > 0 {
+            x as f64 / phrases_n as f64
+        } else {
+            0.0
+        }
+    };
+    Ok(serde_json::json!({
+        "phrases_checked": phrases_n,
+        "own_segment_passes": share(ours),
+        "equal_split_segment_passes": share(equal),
+        "some_window_of_the_trial_passes": share(reach),
+        "rows": rows,
+    }))
+}

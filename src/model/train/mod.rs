@@ -468,8 +468,27 @@ fn checkpoint_meta(config: &Config, kind: ModelKind, state: &TrainState, sources
         train_loss: state.last_train,
         val_loss: state.last_val,
         distilled: None,
-        data: format!("moco dataset build shards from {sources:?} (Bandai Namco CC BY-NC 4.0, BEAT2 non-commercial, CMU free): non-commercial"),
+        data: data_card(sources),
     }
+}
+
+/// What a model card says of its training data and their licences.
+pub fn data_card(sources: &[String]) -> String {
+    let mut licences = Vec::new();
+    for s in sources {
+        licences.push(match s.as_str() {
+            "bandai" => "Bandai Namco Research Motion Dataset: CC BY-NC 4.0",
+            "cmu" => "CMU Graphics Lab mocap (mocap.cs.cmu.edu): free for all uses; KIT-ML sentences (Plappert et al. 2016): research use with attribution",
+            "beat2" => "BEAT2: non-commercial research",
+            _ => "a user's own data: see its licence",
+        });
+    }
+    let nc = sources.iter().any(|s| s == "bandai" || s == "beat2");
+    format!(
+        "moco dataset build shards from {sources:?} ({}): {}",
+        licences.join("; "),
+        if nc { "non-commercial" } else { "as its data allow" }
+    )
 }
 
 /// One training batch: windows picked (speechless ones at their share), cropped, their
