@@ -142,10 +142,7 @@ pub fn build(args: &BuildArgs) -> Result<BuildSummary, MotionError> {
         .par_iter()
         .map(|(path, source)| {
             let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("").to_string();
-            let motion = crate::motion::retarget::load_bvh_motion(path, &skeleton).map_err(|e| e.to_string())?;
-            if (motion.duration_secs() * FEATURE_FPS) < args.min_frames as f32 {
-                return Err(format!("{}: shorter than {} frames", path.display(), args.min_frames));
-            }
+            let motion = load_long_enough(path, &skeleton, args.min_frames)?;
             let (content, style) = bandai_labels(&stem)
                 .ok_or_else(|| format!("{}: file name has no content_style labels", path.display()))?;
             let val = is_val(&stem, args.val_fraction);
@@ -295,6 +292,16 @@ pub fn build(args: &BuildArgs) -> Result<BuildSummary, MotionError> {
     Ok(summary)
 }
 
+/// A BVH clip retargeted onto `skeleton`, or why it is skipped (damaged, unknown
+/// skeleton, or under `min_frames` at 20 fps), naming the file.
+fn load_long_enough(path: &Path, skeleton: &Skeleton, min_frames: usize) -> Result<crate::motion::Motion, String> {
+    let motion = crate::motion::retarget::load_bvh_motion(path, skeleton).map_err(|e| e.to_string())?;
+    if (motion.duration_secs() * FEATURE_FPS) < min_frames as f32 {
+        return Err(format!("{}: shorter than {min_frames} frames", path.display()));
+    }
+    Ok(motion)
+}
+
 /// The CMU clips: the whole database (`text_motion/cmu/`) with time-matched captions
 /// when it is there, else the 58-trial sample (`cmu/`) with CMU's labels.
 fn build_cmu(
@@ -324,10 +331,7 @@ fn build_cmu(
             .par_iter()
             .map(|path| {
                 let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("").to_string();
-                let motion = crate::motion::retarget::load_bvh_motion(path, skeleton).map_err(|e| e.to_string())?;
-                if (motion.duration_secs() * FEATURE_FPS) < args.min_frames as f32 {
-                    return Err(format!("{}: shorter than {} frames", path.display(), args.min_frames));
-                }
+                let motion = load_long_enough(path, skeleton, args.min_frames)?;
                 let d = desc.get(&stem).cloned().unwrap_or_else(|| "a motion".into());
                 let val = is_val(&stem, args.val_fraction);
                 let raw = RawClip {
@@ -372,23 +376,15 @@ fn build_cmu(
                 cmu::TrialText::Whole(_) => "label",
                 cmu::TrialText::Sequence(_) => "label_segmented",
             };
-            let motion =
-                crate::motion::retarget::load_bvh_motion(&path, skeleton).map_err(|e| format!("{e} (skipped)"))?;
+            let motion = load_long_enough(&path, skeleton, args.min_frames)?;
             if let Some(fps) = info.bvh_fps {
                 if (motion.fps - fps).abs() > 0.5 {
                     return Err(format!(
-                        "{}: Frame Time gives {:.2} fps, the annotation index {fps} fps (skipped)",
+                        "{}: Frame Time gives {:.2} fps, the annotation index {fps} fps",
                         path.display(),
                         motion.fps
                     ));
                 }
-            }
-            if (motion.duration_secs() * FEATURE_FPS) < args.min_frames as f32 {
-                return Err(format!(
-                    "{}: shorter than {} frames (skipped)",
-                    path.display(),
-                    args.min_frames
-                ));
             }
             let split = cmu::split_of(trial, info, held);
             let label = info.cmu_description.clone().unwrap_or_default().to_lowercase();

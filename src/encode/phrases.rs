@@ -223,20 +223,8 @@ impl PhraseBook {
     pub fn advise(&self, prompt: &str, n: usize) -> PromptAdvice {
         let words = motion_words(prompt);
         if words.is_empty() {
-            let mut meanings: Vec<BTreeSet<String>> = Vec::new();
-            let mut suggestions = Vec::new();
-            for p in &self.phrases {
-                if suggestions.len() >= n {
-                    break;
-                }
-                let m = motion_words(&p.text);
-                if !meanings.contains(&m) {
-                    meanings.push(m);
-                    suggestions.push(p.text.clone());
-                }
-            }
             return PromptAdvice {
-                suggestions,
+                suggestions: one_per_meaning(self.phrases.iter(), n),
                 rarest_word: None,
                 few_examples: false,
             };
@@ -259,26 +247,31 @@ impl PhraseBook {
             .filter(|(shared, _, _)| *shared > 0)
             .collect();
         scored.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.cmp(&b.1)).then(b.2.clips.cmp(&a.2.clips)));
-        // One phrasing per meaning: "a person sits", "someone sits" and "sitting" share
-        // their motion words, and only the most frequent is shown.
-        let mut suggestions: Vec<String> = Vec::new();
-        let mut meanings: Vec<BTreeSet<String>> = Vec::new();
-        for (_, _, p) in scored {
-            if suggestions.len() >= n {
-                break;
-            }
-            let m = motion_words(&p.text);
-            if !meanings.contains(&m) {
-                meanings.push(m);
-                suggestions.push(p.text.clone());
-            }
-        }
+        let suggestions = one_per_meaning(scored.into_iter().map(|(_, _, p)| p), n);
         PromptAdvice {
             few_examples: rarest.as_ref().is_some_and(|(_, c)| *c < self.few_clips),
             rarest_word: rarest,
             suggestions,
         }
     }
+}
+
+/// The first `n` phrases with distinct motion words: "a person sits", "someone sits" and
+/// "sitting" mean one thing, and only the first of them is kept.
+fn one_per_meaning<'a>(phrases: impl Iterator<Item = &'a Phrase>, n: usize) -> Vec<String> {
+    let mut meanings: Vec<BTreeSet<String>> = Vec::new();
+    let mut out = Vec::new();
+    for p in phrases {
+        if out.len() >= n {
+            break;
+        }
+        let m = motion_words(&p.text);
+        if !meanings.contains(&m) {
+            meanings.push(m);
+            out.push(p.text.clone());
+        }
+    }
+    out
 }
 
 #[cfg(test)]
