@@ -903,6 +903,19 @@ fn the_prompt_field_suggests_known_phrases_and_hints_at_rare_words() {
         h.query_by_label_contains("Few examples like this").is_some(),
         "a prompt with words the data lacks gets the hint"
     );
+    assert!(
+        h.query_by_label_contains("\"flaming\" is in").is_some(),
+        "the hint names the word as written"
+    );
+    // The screen as a user sees it (docs/images/ with MOCO_UPDATE_DOCS=1).
+    let shot = |name: &str| {
+        if std::env::var_os("MOCO_UPDATE_DOCS").is_some() {
+            PathBuf::from("docs/images").join(name)
+        } else {
+            Path::new(env!("CARGO_TARGET_TMPDIR")).join(name)
+        }
+    };
+    h.render().unwrap().save(shot("editor_prompt_hint.png")).unwrap();
     // A prompt of known words: no hint, and its suggestions are the book's.
     let prompt = |h: &Harness<Editor>| match &h.state().doc.clip(clip).unwrap().1.content {
         ClipContent::Text { prompt } => prompt.clone(),
@@ -918,6 +931,7 @@ fn the_prompt_field_suggests_known_phrases_and_hints_at_rare_words() {
     let advice = h.state().phrases.as_ref().unwrap().advise("sit down on a chair", 4);
     assert!(!advice.suggestions.is_empty());
     assert!(advice.suggestions[0].contains("sit"), "{:?}", advice.suggestions);
+    h.render().unwrap().save(shot("editor_prompt_suggestions.png")).unwrap();
     h.get_by_label(&advice.suggestions[0]).click();
     h.run_steps(3);
     assert_eq!(prompt(&h), advice.suggestions[0]);

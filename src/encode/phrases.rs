@@ -46,8 +46,8 @@ fn default_few_clips() -> usize {
 pub struct PromptAdvice {
     /// Known phrases sharing the most words with the prompt, best first.
     pub suggestions: Vec<String>,
-    /// Fewest training clips holding any one of the prompt's motion words: what the
-    /// model has seen of the rarest word the prompt uses (`None` without such words).
+    /// The prompt's rarest motion word as written, with the training clips holding it:
+    /// what the model has seen of it (`None` without such words).
     pub rarest_word: Option<(String, usize)>,
     /// The prompt is far from the training text: some motion word of it is in fewer
     /// than [`PhraseBook::few_clips`] training clips.
@@ -153,11 +153,24 @@ fn drop_e(w: String) -> String {
 
 /// The motion words (stems) of a text.
 pub fn motion_words(text: &str) -> BTreeSet<String> {
-    text.split(|c: char| !c.is_alphanumeric())
-        .filter(|w| !w.is_empty() && !STOP.contains(&w.to_lowercase().as_str()))
-        .map(stem)
-        .filter(|s| s.len() >= 2 && !STOP.contains(&s.as_str()))
-        .collect()
+    words_as_written(text).into_keys().collect()
+}
+
+/// The motion words of a text by stem, each with the word as the text spells it (the
+/// first one, lower case), so a hint can name what the user wrote.
+fn words_as_written(text: &str) -> BTreeMap<String, String> {
+    let mut out = BTreeMap::new();
+    for w in text.split(|c: char| !c.is_alphanumeric()) {
+        let lower = w.to_lowercase();
+        if w.is_empty() || STOP.contains(&lower.as_str()) {
+            continue;
+        }
+        let s = stem(w);
+        if s.len() >= 2 && !STOP.contains(&s.as_str()) {
+            out.entry(s).or_insert(lower);
+        }
+    }
+    out
 }
 
 impl PhraseBook {
@@ -229,9 +242,10 @@ impl PhraseBook {
                 few_examples: false,
             };
         }
-        let rarest = words
+        let written = words_as_written(prompt);
+        let rarest = written
             .iter()
-            .map(|w| (w.clone(), self.clips_per_word.get(w).copied().unwrap_or(0)))
+            .map(|(stem, as_written)| (as_written.clone(), self.clips_per_word.get(stem).copied().unwrap_or(0)))
             .min_by(|a, b| a.1.cmp(&b.1).then_with(|| a.0.cmp(&b.0)));
         let mut scored: Vec<(usize, usize, &Phrase)> = self
             .phrases
@@ -309,10 +323,10 @@ mod tests {
         let b = book();
         assert_eq!(b.phrases[0].text, "a person walks forward");
         assert!(!b.phrases.iter().any(|p| p.text == "sitting down"));
-        let a = b.advise("sit on a chair", 3);
+        let a = b.advise("sit on a Chairs", 3);
         assert_eq!(a.suggestions[0], "a person sits down");
         assert!(a.few_examples, "{a:?}"); // "chair" is in no caption
-        assert_eq!(a.rarest_word, Some(("chair".into(), 0)));
+        assert_eq!(a.rarest_word, Some(("chairs".into(), 0)));
         let a = b.advise("walk forward", 3);
         assert!(!a.few_examples && a.suggestions[0].starts_with("a person walks forward"));
         // Emoji only, or nothing: the most frequent phrases, no flag.
