@@ -923,19 +923,19 @@ fn the_prompt_field_suggests_known_phrases_and_hints_at_rare_words() {
     };
     let mut c = h.state().doc.clip(clip).unwrap().1.clone();
     c.content = ClipContent::Text {
-        prompt: "sit down on a chair".into(),
+        prompt: "wave your right hand".into(),
     };
     h.state_mut().apply(Command::SetClip(c), None);
     h.run_steps(3);
     assert!(h.query_by_label_contains("Few examples like this").is_none());
-    let advice = h.state().phrases.as_ref().unwrap().advise("sit down on a chair", 4);
+    let advice = h.state().phrases.as_ref().unwrap().advise("wave your right hand", 4);
     assert!(!advice.suggestions.is_empty());
-    assert!(advice.suggestions[0].contains("sit"), "{:?}", advice.suggestions);
+    assert!(advice.suggestions[0].contains("right hand"), "{:?}", advice.suggestions);
     h.render().unwrap().save(shot("editor_prompt_suggestions.png")).unwrap();
     h.get_by_label(&advice.suggestions[0]).click();
     h.run_steps(3);
     assert_eq!(prompt(&h), advice.suggestions[0]);
     h.key_press_modifiers(Modifiers::COMMAND, egui::Key::Z);
     h.run_steps(2);
-    assert_eq!(prompt(&h), "sit down on a chair");
+    assert_eq!(prompt(&h), "wave your right hand");
 }
