@@ -267,7 +267,7 @@ pub enum EvalCommand {
         #[arg(long, default_value_t = 3)]
         seeds: u64,
     },
-    /// Text-only takes of 47 action prompts, each judged by a kinematic test (pelvis
+    /// Text-only takes of 46 action prompts, each judged by a kinematic test (pelvis
     /// height, hands on the floor, flight, heading, travel, …) that `--check-real` shows
     /// to pass on a real CMU trial of the action and fail on a walk.
     Vocabulary {

@@ -64,6 +64,15 @@ pub enum Split {
 }
 
 impl Split {
+    /// The two-way split of the sources held out by clip name or by time.
+    pub fn train_or_val(val: bool) -> Split {
+        if val {
+            Split::Val
+        } else {
+            Split::Train
+        }
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             Split::Train => "train",

@@ -137,10 +137,9 @@ pub fn build(args: &BuildArgs) -> Result<BuildSummary, MotionError> {
     // CMU: the whole database with its text when it is there, else the 58-trial sample.
     let (cmu_clips, kit_sentences) = build_cmu(args, &cache, &skeleton, mirror, &mut summary)?;
 
-    let bvh_jobs: Vec<(PathBuf, &'static str)> = bandai_files.iter().map(|p| (p.clone(), "bandai")).collect();
-    let results: Vec<Result<Vec<Processed>, String>> = bvh_jobs
+    let results: Vec<Result<Vec<Processed>, String>> = bandai_files
         .par_iter()
-        .map(|(path, source)| {
+        .map(|path| {
             let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("").to_string();
             let motion = load_long_enough(path, &skeleton, args.min_frames)?;
             let (content, style) = bandai_labels(&stem)
@@ -148,23 +147,18 @@ pub fn build(args: &BuildArgs) -> Result<BuildSummary, MotionError> {
             let val = is_val(&stem, args.val_fraction);
             let raw = RawClip {
                 name: stem,
-                source,
+                source: "bandai",
                 label: content.clone(),
                 captions: bandai_captions(&content, &style),
                 motion,
                 audio: None,
-                split: if val { Split::Val } else { Split::Train },
+                split: Split::train_or_val(val),
             };
             Ok(process(raw, mirror, &skeleton))
         })
         .collect();
     let mut clips: Vec<Processed> = cmu_clips;
-    for r in results {
-        match r {
-            Ok(p) => clips.extend(p),
-            Err(e) => summary.skipped.push(e),
-        }
-    }
+    keep_or_skip(results, &mut clips, &mut summary.skipped);
     // BEAT2: speech + motion pairs; split by time (last 15 % held out).
     let mut npz = Vec::new();
     collect_files(&args.data.join("beat2"), "npz", &mut npz);
@@ -210,7 +204,7 @@ pub fn build(args: &BuildArgs) -> Result<BuildSummary, MotionError> {
                 captions,
                 motion: seg,
                 audio: Some(a),
-                split: if val { Split::Val } else { Split::Train },
+                split: Split::train_or_val(val),
             };
             clips.extend(process(raw, mirror, &skeleton));
         }
@@ -292,6 +286,16 @@ pub fn build(args: &BuildArgs) -> Result<BuildSummary, MotionError> {
     Ok(summary)
 }
 
+/// The clips of every file that loaded, and the reason for each that did not.
+fn keep_or_skip(results: Vec<Result<Vec<Processed>, String>>, clips: &mut Vec<Processed>, skipped: &mut Vec<String>) {
+    for r in results {
+        match r {
+            Ok(p) => clips.extend(p),
+            Err(e) => skipped.push(e),
+        }
+    }
+}
+
 /// A BVH clip retargeted onto `skeleton`, or why it is skipped (damaged, unknown
 /// skeleton, or under `min_frames` at 20 fps), naming the file.
 fn load_long_enough(path: &Path, skeleton: &Skeleton, min_frames: usize) -> Result<crate::motion::Motion, String> {
@@ -341,17 +345,12 @@ fn build_cmu(
                     captions: cmu_captions(&d),
                     motion,
                     audio: None,
-                    split: if val { Split::Val } else { Split::Train },
+                    split: Split::train_or_val(val),
                 };
                 Ok(process(raw, mirror, skeleton))
             })
             .collect();
-        for r in results {
-            match r {
-                Ok(p) => out.extend(p),
-                Err(e) => summary.skipped.push(e),
-            }
-        }
+        keep_or_skip(results, &mut out, &mut summary.skipped);
         return Ok((out, Default::default()));
     }
     let root = cache.join("cmu_full");

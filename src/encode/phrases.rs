@@ -1,5 +1,6 @@
 //! The phrases a text model knows well: captions from its training data with how many
-//! training clips carry them (`models/t2m/phrases.json`, written by `moco phrases`).
+//! training clips carry them (`models/t2m/phrases.json`, written by `moco dataset build`,
+//! carried by `moco train` and `moco pack`).
 //! The editor suggests the ones that share words with a prompt, and says quietly when a
 //! prompt shares words with few training clips (the model has seen little like it).
 //!
@@ -20,6 +21,10 @@ pub struct Phrase {
     pub text: String,
     /// Training clips captioned with it (mirrored copies not counted).
     pub clips: usize,
+    /// Its motion words, found once when the book is made or read (the editor asks for
+    /// advice on every frame a text clip is selected).
+    #[serde(skip)]
+    pub words: BTreeSet<String>,
 }
 
 /// The file: its phrases, most frequent first.
@@ -219,7 +224,11 @@ impl PhraseBook {
         let mut phrases: Vec<Phrase> = counts
             .into_iter()
             .filter(|(t, _)| !t.is_empty())
-            .map(|(text, clips)| Phrase { text, clips })
+            .map(|(text, clips)| Phrase {
+                words: motion_words(&text),
+                text,
+                clips,
+            })
             .collect();
         // Most frequent first; ties by text, so the file is the same on every run.
         phrases.sort_by(|a, b| b.clips.cmp(&a.clips).then_with(|| a.text.cmp(&b.text)));
@@ -240,21 +249,25 @@ impl PhraseBook {
             message,
         };
         let bytes = crate::fsio::read_limited(path, 64 << 20).map_err(|e| bad(e.message))?;
-        let book: PhraseBook = serde_json::from_slice(&bytes).map_err(|e| {
+        let mut book: PhraseBook = serde_json::from_slice(&bytes).map_err(|e| {
             bad(format!(
-                "line {}: not a phrase book ({e}); run `moco phrases` to remake it",
+                "line {}: not a phrase book ({e}); `moco dataset build` writes one (shards/phrases.json)",
                 e.line()
             ))
         })?;
         if book.version != 1 {
             return Err(bad(format!("version {} (this build reads 1)", book.version)));
         }
+        for p in &mut book.phrases {
+            p.words = motion_words(&p.text);
+        }
         Ok(book)
     }
 
     /// Suggestions and the few-examples flag for `prompt` (at most `n` suggestions).
     pub fn advise(&self, prompt: &str, n: usize) -> PromptAdvice {
-        let words = motion_words(prompt);
+        let written = words_as_written(prompt);
+        let words: BTreeSet<String> = written.keys().cloned().collect();
         if words.is_empty() {
             return PromptAdvice {
                 suggestions: one_per_meaning(self.phrases.iter(), n),
@@ -262,7 +275,6 @@ impl PhraseBook {
                 few_examples: false,
             };
         }
-        let written = words_as_written(prompt);
         let rarest = written
             .iter()
             .map(|(stem, as_written)| (as_written.clone(), self.clips_per_word.get(stem).copied().unwrap_or(0)))
@@ -272,10 +284,9 @@ impl PhraseBook {
             .iter()
             .filter(|p| p.text.trim() != prompt.trim())
             .map(|p| {
-                let pw = motion_words(&p.text);
-                let shared = words.intersection(&pw).count();
+                let shared = words.intersection(&p.words).count();
                 // Extra words the user did not ask for count against a phrase.
-                let extra = pw.len().saturating_sub(shared);
+                let extra = p.words.len().saturating_sub(shared);
                 (shared, extra, p)
             })
             .filter(|(shared, _, _)| *shared > 0)
@@ -293,15 +304,14 @@ impl PhraseBook {
 /// The first `n` phrases with distinct motion words: "a person sits", "someone sits" and
 /// "sitting" mean one thing, and only the first of them is kept.
 fn one_per_meaning<'a>(phrases: impl Iterator<Item = &'a Phrase>, n: usize) -> Vec<String> {
-    let mut meanings: Vec<BTreeSet<String>> = Vec::new();
+    let mut meanings: Vec<&BTreeSet<String>> = Vec::new();
     let mut out = Vec::new();
     for p in phrases {
         if out.len() >= n {
             break;
         }
-        let m = motion_words(&p.text);
-        if !meanings.contains(&m) {
-            meanings.push(m);
+        if !meanings.contains(&&p.words) {
+            meanings.push(&p.words);
             out.push(p.text.clone());
         }
     }

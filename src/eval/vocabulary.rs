@@ -853,8 +853,14 @@ pub fn real_joints(path: &std::path::Path, start_secs: f32, end_secs: f32) -> an
         "{}: the span {start_secs}–{end_secs} s has under 10 frames",
         path.display()
     );
-    let (body, _) = crate::motion::features::encode_body(&m.slice(a..b), &skeleton);
-    Ok(super::metrics::joints_of(&body))
+    Ok(world_joints(&m.slice(a..b), &skeleton))
+}
+
+/// World joints of a motion at 20 fps, through the body features as every take is
+/// measured ([`super::metrics::joints_of`]).
+fn world_joints(motion_20fps: &crate::motion::Motion, skeleton: &crate::body::Skeleton) -> Vec<Joints> {
+    let (body, _) = crate::motion::features::encode_body(motion_20fps, skeleton);
+    super::metrics::joints_of(&body)
 }
 
 /// The committed cut of `trial`'s span: `ID_START_END.bvh`, in tenths of a second
@@ -957,6 +963,7 @@ pub fn eval_vocabulary(
     use crate::moco::scene::{Scene, SceneCondition};
     use anyhow::Context;
     let m = crate::moco::sampler::Models::load(models);
+    let skeleton = crate::body::Skeleton::rest();
     let cancel = std::sync::atomic::AtomicBool::new(false);
     let mut rows = Vec::new();
     let (mut passed, mut total) = (0usize, 0usize);
@@ -973,9 +980,7 @@ pub fn eval_vocabulary(
             s.conditions = vec![SceneCondition::text(p.prompt, 0.0, p.secs)];
             let g = crate::moco::sampler::generate(&s, &m, &mut |_, _| {}, &cancel)
                 .with_context(|| format!("prompt {:?}, seed {seed}", p.prompt))?;
-            let (body, _) =
-                crate::motion::features::encode_body(&g.motion.resampled(FPS), &crate::body::Skeleton::rest());
-            takes.push(judge(p.test, super::metrics::joints_of(&body)));
+            takes.push(judge(p.test, world_joints(&g.motion.resampled(FPS), &skeleton)));
         }
         let pass = takes.iter().any(|v| v.pass);
         passed += pass as usize;
