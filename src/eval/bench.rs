@@ -102,13 +102,14 @@ fn config_for(models: &Path, kind: ModelKind) -> (Config, bool) {
 pub fn bench_train(models: &Path, kind: ModelKind, batch: usize, frames: usize, steps: usize) -> Result<Value> {
     let peak = matmul_gflops()?;
     let (config, from_checkpoint) = config_for(models, kind);
-    // Before and after the allocator setting `moco train` makes (one process: the
-    // setting cannot be undone, so the default allocator runs first).
-    let before = crate::model::train::bench::bench_train_step(&config, batch, frames, steps, peak, false)?;
-    let mut v = crate::model::train::bench::bench_train_step(&config, batch, frames, steps, peak, true)?;
-    v["default_allocator"] = json!({"step_secs": before["step_secs"], "steps_per_sec": before["steps_per_sec"], "share_of_matmul_peak": before["share_of_matmul_peak"]});
-    v["speedup_over_default_allocator"] =
-        json!(before["step_secs"].as_f64().unwrap_or(0.0) / v["step_secs"].as_f64().unwrap_or(1.0));
+    // Candle's autograd through every op (the path before the hand-written blocks'
+    // backward, and still the one of sequence models), then the fused step, in one
+    // process with `moco train`'s allocator setting.
+    let autograd = crate::model::train::bench::bench_train_step(&config, batch, frames, steps, peak, true, false)?;
+    let mut v = crate::model::train::bench::bench_train_step(&config, batch, frames, steps, peak, true, true)?;
+    v["speedup_over_autograd"] =
+        json!(autograd["step_secs"].as_f64().unwrap_or(0.0) / v["step_secs"].as_f64().unwrap_or(1.0));
+    v["autograd"] = autograd;
     v["benchmark"] = json!("train");
     v["config_from"] = json!(if from_checkpoint { "checkpoint" } else { "defaults" });
     v["matmul_gflops"] = json!(peak);

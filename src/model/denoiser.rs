@@ -136,6 +136,30 @@ pub(crate) fn ln(dim: usize, vb: VarBuilder) -> Result<LayerNorm> {
     )
 }
 
+/// `ln(x)`, through ops that backpropagate in training. candle-nn's `LayerNorm` takes
+/// a fused op without a backward for contiguous rows (`apply_op3_no_bwd`), which made
+/// every layer norm inside the blocks a wall for the gradient: their weights never
+/// trained (the shipped models' are still exactly 1 and 0), and no block's branch
+/// passed gradient to the rows before it, only the residual stream did. Inference keeps
+/// the fused op (the same values).
+pub(crate) fn norm(ln: &LayerNorm, x: &Tensor, train: bool) -> Result<Tensor> {
+    match (train, ln.bias()) {
+        (true, Some(b)) => candle_nn::ops::layer_norm_slow(x, ln.weight(), b, 1e-5),
+        _ => ln.forward(x),
+    }
+}
+
+/// Softmax over the last dim, through ops that backpropagate in training: candle-nn's
+/// `softmax_last_dim` has no backward (`apply_op1_no_bwd`), so no gradient reached
+/// attention's queries and keys, and every model trained before the hand-written
+/// backward kept the random q and k projections it started with.
+pub(crate) fn softmax(x: &Tensor, train: bool) -> Result<Tensor> {
+    match train {
+        true => candle_nn::ops::softmax(x, D::Minus1),
+        false => candle_nn::ops::softmax_last_dim(x),
+    }
+}
+
 /// Dropout in training only.
 pub(crate) fn dropout(x: &Tensor, p: f32, train: bool) -> Result<Tensor> {
     if train && p > 0.0 {
@@ -165,7 +189,7 @@ impl Attention {
         })
     }
 
-    fn forward(&self, x: &Tensor, ctx: &Tensor, key_bias: &Tensor) -> Result<Tensor> {
+    fn forward(&self, x: &Tensor, ctx: &Tensor, key_bias: &Tensor, train: bool) -> Result<Tensor> {
         let (b, tq, d) = x.dims3()?;
         let tk = ctx.dim(1)?;
         let dh = d / self.heads;
@@ -175,7 +199,7 @@ impl Attention {
         let v = split(self.v.forward(ctx)?, tk)?;
         let att = (q.matmul(&k.t()?)? / (dh as f64).sqrt())?;
         let att = att.broadcast_add(&key_bias.reshape((b, 1, 1, tk))?)?;
-        let att = candle_nn::ops::softmax_last_dim(&att)?;
+        let att = softmax(&att, train)?;
         let out = att.matmul(&v)?.transpose(1, 2)?.reshape((b, tq, d))?;
         self.o.forward(&out)
     }
@@ -308,13 +332,13 @@ impl Block {
                 None => Ok(h),
             }
         };
-        let h = modulate(self.ln1.forward(x)?, 0)?;
-        let mut x = (x + dropout(&self.attn.forward(&h, &h, self_bias)?, p, train)?)?;
+        let h = modulate(norm(&self.ln1, x, train)?, 0)?;
+        let mut x = (x + dropout(&self.attn.forward(&h, &h, self_bias, train)?, p, train)?)?;
         if let (Some((ln2, cross)), Some((ctx, ctx_bias))) = (&self.cross, cond) {
-            let h = ln2.forward(&x)?;
-            x = (&x + dropout(&cross.forward(&h, ctx, ctx_bias)?, p, train)?)?;
+            let h = norm(ln2, &x, train)?;
+            x = (&x + dropout(&cross.forward(&h, ctx, ctx_bias, train)?, p, train)?)?;
         }
-        let h = modulate(self.ln3.forward(&x)?, 2)?;
+        let h = modulate(norm(&self.ln3, &x, train)?, 2)?;
         let h = self
             .ff2
             .forward(&dropout(&self.ff1.forward(&h)?.gelu_erf()?, p, train)?)?;
@@ -436,24 +460,24 @@ impl Film {
             .broadcast_add(&null.broadcast_mul(&(1.0 - keep)?)?)
     }
 
-    /// Per block, the four `(B, 1, d)` modulations for the condition's part `blended`
-    /// ([`Film::condition`]) at timestep embedding `temb` `(B, 1, d)`.
-    fn modulations(&self, blended: &Tensor, temb: &Tensor) -> Result<Vec<[Tensor; 4]>> {
-        let d = self.null.dim(0)?;
+    /// Per block, the `(B, 1, 4d)` modulation `[scale1, shift1, scale2, shift2]` for the
+    /// condition's part `blended` ([`Film::condition`]) at timestep embedding `temb`
+    /// `(B, 1, d)`.
+    fn modulations(&self, blended: &Tensor, temb: &Tensor) -> Result<Vec<Tensor>> {
         let m = (blended + temb)?.silu()?;
-        self.per_block
-            .iter()
-            .map(|l| {
-                let out = l.forward(&m)?;
-                Ok([
-                    out.narrow(D::Minus1, 0, d)?,
-                    out.narrow(D::Minus1, d, d)?,
-                    out.narrow(D::Minus1, 2 * d, d)?,
-                    out.narrow(D::Minus1, 3 * d, d)?,
-                ])
-            })
-            .collect()
+        self.per_block.iter().map(|l| l.forward(&m)).collect()
     }
+}
+
+/// A block's `(B, 1, 4d)` modulation as its four `(B, 1, d)` parts.
+fn split_modulation(out: &Tensor) -> Result<[Tensor; 4]> {
+    let d = out.dim(D::Minus1)? / 4;
+    Ok([
+        out.narrow(D::Minus1, 0, d)?,
+        out.narrow(D::Minus1, d, d)?,
+        out.narrow(D::Minus1, 2 * d, d)?,
+        out.narrow(D::Minus1, 3 * d, d)?,
+    ])
 }
 
 /// What of a forward pass depends only on the condition, the frame mask and the keep
@@ -493,6 +517,21 @@ impl CondCache {
     pub fn rows(&self) -> usize {
         self.rows
     }
+
+    /// The additive key mask of the self-attention `(B, prefix + T)`.
+    pub(crate) fn self_bias(&self) -> &Tensor {
+        &self.self_bias
+    }
+}
+
+/// A training forward up to the blocks ([`Denoiser::forward_head`]).
+pub(crate) struct Head {
+    /// The blocks' input `(B, prefix + T, d)`.
+    pub h: Tensor,
+    /// Per block, its adaLN modulation `(B, 1, 4d)`; `None` without FiLM.
+    pub modulations: Option<Vec<Tensor>>,
+    /// Tokens before the frames.
+    pub prefix: usize,
 }
 
 /// A MOCO denoiser.
@@ -656,8 +695,6 @@ impl Denoiser {
                 cache.frames
             );
         }
-        let d = cfg.latent;
-        let dev = &self.device;
         let fused = !train && self.fused;
         // The fused path's weights from the cache; made here when it was made for the
         // training path.
@@ -670,28 +707,12 @@ impl Denoiser {
                 Some(&made)
             }
         };
-        let mut x = match weights {
-            Some(w) => w.input.forward(x_t, Some(&w.pe_rows))?,
-            None => self.input.forward(x_t)?.broadcast_add(&cache.pe)?,
+        let head = self.head(x_t, timesteps, cache, weights)?;
+        let film = match &head.modulations {
+            Some(m) => Some(m.iter().map(split_modulation).collect::<Result<Vec<_>>>()?),
+            None => None,
         };
-        let ts: Vec<f32> = timesteps.iter().map(|&s| s as f32).collect();
-        let temb = self
-            .time2
-            .forward(&self.time1.forward(&sinusoidal(&ts, d, dev)?)?.silu()?)?
-            .unsqueeze(1)?;
-        let film = match (&self.film, &cache.film) {
-            (Some(f), Some(blended)) => Some(f.modulations(blended, &temb)?),
-            _ => None,
-        };
-        if let Some(add) = &cache.frame_add {
-            x = (x + add)?;
-        }
-        let mut prefix = vec![temb];
-        prefix.extend(cache.token.iter().cloned());
-        prefix.extend(cache.registers.iter().cloned());
-        let n_prefix = prefix.iter().map(|p| p.dim(1)).sum::<Result<usize>>()?;
-        prefix.push(x);
-        let mut h = Tensor::cat(&prefix, 1)?;
+        let mut h = head.h;
         for (i, block) in self.blocks.iter().enumerate() {
             let f = film.as_ref().map(|f| &f[i]);
             h = match weights.and_then(|w| w.blocks.get(i)) {
@@ -712,11 +733,106 @@ impl Denoiser {
                 }
             };
         }
-        let h = self.ln_out.forward(&h.narrow(1, n_prefix, t)?)?;
+        self.tail(&h, head.prefix, weights)
+    }
+
+    /// The forward up to the blocks: the frame tokens (input projection and positions,
+    /// a sequence model's per-frame condition), the timestep, text and register tokens
+    /// before them, and every block's FiLM modulation.
+    fn head(&self, x_t: &Tensor, timesteps: &[u32], cache: &CondCache, weights: Option<&FusedWeights>) -> Result<Head> {
+        let d = self.config.latent;
+        let mut x = match weights {
+            Some(w) => w.input.forward(x_t, Some(&w.pe_rows))?,
+            None => self.input.forward(x_t)?.broadcast_add(&cache.pe)?,
+        };
+        let ts: Vec<f32> = timesteps.iter().map(|&s| s as f32).collect();
+        let temb = self
+            .time2
+            .forward(&self.time1.forward(&sinusoidal(&ts, d, &self.device)?)?.silu()?)?
+            .unsqueeze(1)?;
+        let modulations = match (&self.film, &cache.film) {
+            (Some(f), Some(blended)) => Some(f.modulations(blended, &temb)?),
+            _ => None,
+        };
+        if let Some(add) = &cache.frame_add {
+            x = (x + add)?;
+        }
+        let mut prefix = vec![temb];
+        prefix.extend(cache.token.iter().cloned());
+        prefix.extend(cache.registers.iter().cloned());
+        let n_prefix = prefix.iter().map(|p| p.dim(1)).sum::<Result<usize>>()?;
+        prefix.push(x);
+        Ok(Head {
+            h: Tensor::cat(&prefix, 1)?,
+            modulations,
+            prefix: n_prefix,
+        })
+    }
+
+    /// The forward after the blocks: the frames' rows of `h`, normed and projected to x̂0.
+    fn tail(&self, h: &Tensor, prefix: usize, weights: Option<&FusedWeights>) -> Result<Tensor> {
+        let t = h.dim(1)? - prefix;
+        let h = norm(&self.ln_out, &h.narrow(1, prefix, t)?, weights.is_none())?;
         match weights {
             Some(w) => w.output.forward(&h, None),
             None => self.output.forward(&h),
         }
+    }
+
+    /// [`Denoiser::prepare`] for the training path (no fused inference weights).
+    pub(crate) fn prepare_training(&self, cond: &Tensor, frame_mask: &Tensor, cond_keep: &Tensor) -> Result<CondCache> {
+        let cond = match self.config.cond_kind {
+            CondKind::Token => Condition::Token(cond),
+            CondKind::Sequence => Condition::Sequence(cond),
+        };
+        self.prepare_for(&cond, frame_mask, cond_keep, false)
+    }
+
+    /// The training forward up to the blocks, for a hand-written block backward
+    /// ([`super::fused_train`]); `None` for a model whose blocks have cross-attention.
+    pub(crate) fn forward_head(&self, x_t: &Tensor, timesteps: &[u32], cache: &CondCache) -> Result<Option<Head>> {
+        if self.blocks.iter().any(|b| b.cross.is_some()) || timesteps.len() != cache.rows {
+            return Ok(None);
+        }
+        self.head(x_t, timesteps, cache, None).map(Some)
+    }
+
+    /// The training forward after the blocks, from their output `h (B, prefix + T, d)`.
+    pub(crate) fn forward_tail(&self, h: &Tensor, prefix: usize) -> Result<Tensor> {
+        self.tail(h, prefix, None)
+    }
+
+    /// Every block's parameters in a fixed order: ln1 weight, bias; attention q, k, v, o
+    /// weight and bias each; ln3 weight, bias; ff1, ff2 weight and bias. `None` for a
+    /// model with cross-attention or a layer norm without bias.
+    pub(crate) fn block_parameters(&self) -> Option<Vec<[&Tensor; 16]>> {
+        self.blocks
+            .iter()
+            .map(|b| {
+                if b.cross.is_some() {
+                    return None;
+                }
+                let a = &b.attn;
+                Some([
+                    b.ln1.weight(),
+                    b.ln1.bias()?,
+                    a.q.weight(),
+                    a.q.bias()?,
+                    a.k.weight(),
+                    a.k.bias()?,
+                    a.v.weight(),
+                    a.v.bias()?,
+                    a.o.weight(),
+                    a.o.bias()?,
+                    b.ln3.weight(),
+                    b.ln3.bias()?,
+                    b.ff1.weight(),
+                    b.ff1.bias()?,
+                    b.ff2.weight(),
+                    b.ff2.bias()?,
+                ])
+            })
+            .collect()
     }
 
     /// The fused path's weights for `rows` rows of frames at positions `pe (T, d)`.

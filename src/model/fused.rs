@@ -56,6 +56,7 @@ macro_rules! wide_fn {
         }
     };
 }
+pub(crate) use wide_fn;
 
 wide_fn! {
     /// Rows of `x` (each `bias.len()` long) ← x + bias, then GELU when `gelu`.
@@ -98,7 +99,7 @@ wide_fn! {
 /// erf as a rational function of x² (the approximation of Eigen and XLA), clamped to
 /// ±4 where erf is 1 to f32 precision: |error| ≤ 5e-7, no branches, so it vectorises.
 #[inline(always)]
-fn erf_approx(x: f32) -> f32 {
+pub(crate) fn erf_approx(x: f32) -> f32 {
     let x = x.clamp(-4.0, 4.0);
     let x2 = x * x;
     let mut p = -2.726_142_3e-10f32;
@@ -121,14 +122,14 @@ fn erf_approx(x: f32) -> f32 {
 
 /// GELU with erf, as candle's `gelu_erf` but with [`erf_approx`].
 #[inline(always)]
-fn gelu_erf(h: f32) -> f32 {
+pub(crate) fn gelu_erf(h: f32) -> f32 {
     (erf_approx(h * std::f32::consts::FRAC_1_SQRT_2) + 1.) * 0.5 * h
 }
 
 /// eˣ by Cephes' range reduction and polynomial (relative error ≤ 1e-7), branch-free;
 /// x below −87 (masked keys: −1e9) gives ~1e-38, where exact exp gives 0.
 #[inline(always)]
-fn exp_approx(x: f32) -> f32 {
+pub(crate) fn exp_approx(x: f32) -> f32 {
     const ROUND: f32 = 12_582_912.0; // 1.5·2²³: adding it rounds to an integer
     let x = x.clamp(-87.0, 88.0);
     let t = x * std::f32::consts::LOG2_E + ROUND;
@@ -145,7 +146,7 @@ fn exp_approx(x: f32) -> f32 {
 
 /// Sum or max of a row in eight interleaved lanes (vectorises), always in the same order.
 #[inline(always)]
-fn lanes(row: &[f32], init: f32, op: impl Fn(f32, f32) -> f32) -> f32 {
+pub(crate) fn lanes(row: &[f32], init: f32, op: impl Fn(f32, f32) -> f32) -> f32 {
     let mut acc = [init; 8];
     let mut chunks = row.chunks_exact(8);
     for c in &mut chunks {
@@ -162,7 +163,7 @@ fn lanes(row: &[f32], init: f32, op: impl Fn(f32, f32) -> f32) -> f32 {
 
 /// One attention row in place: scores · scale + key bias, then softmax.
 #[inline(always)]
-fn softmax_row(row: &mut [f32], key_bias: &[f32], scale: f32) {
+pub(crate) fn softmax_row(row: &mut [f32], key_bias: &[f32], scale: f32) {
     for (x, c) in row.iter_mut().zip(key_bias) {
         *x = *x * scale + c;
     }
@@ -263,14 +264,14 @@ pub fn add_(x: &Tensor, y: &Tensor) -> Result<()> {
 /// A raw pointer the rayon tasks of [`attention`] write through, each into its own
 /// disjoint rows and columns of the output.
 #[derive(Clone, Copy)]
-struct OutPtr(*mut f32);
+pub(crate) struct OutPtr(pub(crate) *mut f32);
 // SAFETY: every task writes a disjoint (batch, head) block; the buffer outlives them.
 unsafe impl Send for OutPtr {}
 unsafe impl Sync for OutPtr {}
 
 impl OutPtr {
     /// Through a method, so closures capture the whole `Send` wrapper, not the field.
-    fn get(self) -> *mut f32 {
+    pub(crate) fn get(self) -> *mut f32 {
         self.0
     }
 }

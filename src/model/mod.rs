@@ -5,6 +5,7 @@ pub mod denoiser;
 pub mod diffusion;
 pub mod evaluator;
 pub mod fused;
+pub mod fused_train;
 pub mod optim;
 pub mod plot;
 pub mod train;

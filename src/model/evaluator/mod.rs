@@ -23,7 +23,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::denoiser::{dropout, ln, sinusoidal};
+use super::denoiser::{dropout, ln, norm, sinusoidal, softmax};
 use super::ModelError;
 use crate::encode::text::{cosine, TEXT_DIM};
 use crate::motion::features::{BODY_DIM, FEATURE_LAYOUT_VERSION};
@@ -125,16 +125,16 @@ impl Block {
     fn forward(&self, x: &Tensor, key_bias: &Tensor, p: f32, train: bool) -> CResult<Tensor> {
         let (b, t, d) = x.dims3()?;
         let dh = d / self.heads;
-        let h = self.ln1.forward(x)?;
+        let h = norm(&self.ln1, x, train)?;
         let qkv = self.qkv.forward(&h)?.reshape((b, t, 3, self.heads, dh))?;
         let part = |i: usize| -> CResult<Tensor> { qkv.narrow(2, i, 1)?.squeeze(2)?.transpose(1, 2)?.contiguous() };
         let (q, k, v) = (part(0)?, part(1)?, part(2)?);
         let att = (q.matmul(&k.t()?)? / (dh as f64).sqrt())?;
         let att = att.broadcast_add(&key_bias.reshape((b, 1, 1, t))?)?;
-        let att = candle_nn::ops::softmax_last_dim(&att)?;
+        let att = softmax(&att, train)?;
         let o = att.matmul(&v)?.transpose(1, 2)?.reshape((b, t, d))?;
         let x = (x + dropout(&self.out.forward(&o)?, p, train)?)?;
-        let h = self.ln2.forward(&x)?;
+        let h = norm(&self.ln2, &x, train)?;
         let h = self
             .ff2
             .forward(&dropout(&self.ff1.forward(&h)?.gelu_erf()?, p, train)?)?;
@@ -208,7 +208,7 @@ impl EvaluatorNet {
         for block in &self.blocks {
             h = block.forward(&h, &bias, cfg.dropout, train)?;
         }
-        let summary = self.ln_out.forward(&h.narrow(1, 0, 1)?.squeeze(1)?)?;
+        let summary = norm(&self.ln_out, &h.narrow(1, 0, 1)?.squeeze(1)?, train)?;
         unit_rows(&self.motion_out.forward(&summary)?)
     }
 

@@ -20,6 +20,8 @@ use crate::model::ModelError;
 
 /// Seconds per stage of `steps` training steps (after one warm-up step) at `batch` ×
 /// `frames`, best and mean, with the step's FLOPs (forward ≈ 1, backward ≈ 2 passes).
+/// `fused`: the blocks' hand-written backward ([`super::fused_step`]; one stage for the
+/// forward and backward), else candle's autograd throughout.
 pub fn bench_train_step(
     config: &Config,
     batch: usize,
@@ -27,6 +29,7 @@ pub fn bench_train_step(
     steps: usize,
     matmul_gflops: f64,
     keep_freed: bool,
+    fused: bool,
 ) -> Result<serde_json::Value, ModelError> {
     if keep_freed {
         super::keep_freed_memory();
@@ -54,7 +57,10 @@ pub fn bench_train_step(
         keep: Tensor::ones(batch, DType::F32, &dev)?,
     };
     let ts: Vec<usize> = (0..batch).map(|i| (i * 7919) % sched.len()).collect();
-    let stages = ["forward_and_loss", "backward", "adamw", "ema"];
+    let stages: &[&str] = match fused {
+        true => &["forward_and_backward", "adamw", "ema"],
+        false => &["forward_and_loss", "backward", "adamw", "ema"],
+    };
     let mut secs: Vec<Vec<f64>> = vec![Vec::new(); stages.len()];
     for step in 0..=steps {
         let mut t = Instant::now();
@@ -64,23 +70,38 @@ pub fn bench_train_step(
             }
             *t = Instant::now();
         };
-        let (plain, velocity) = diffusion_loss(&model, &sched, &tb, &ts, &mut rng, true, 1.0)?;
-        let loss = match velocity {
-            Some(v) => (plain + v)?,
-            None => plain,
+        let fused_grads = match fused {
+            true => super::fused_step::loss_and_grads(&model, &sched, &tb, &ts, &mut rng, 1.0)?,
+            false => None,
         };
-        loss.to_scalar::<f32>()?;
-        lap(0, &mut t);
-        let grads = loss.backward()?;
-        lap(1, &mut t);
+        let grads = match fused_grads {
+            Some(g) => {
+                g.plain.to_scalar::<f32>()?;
+                lap(0, &mut t);
+                g.grads
+            }
+            None => {
+                let (plain, velocity) = diffusion_loss(&model, &sched, &tb, &ts, &mut rng, true, 1.0)?;
+                let loss = match velocity {
+                    Some(v) => (plain + v)?,
+                    None => plain,
+                };
+                loss.to_scalar::<f32>()?;
+                lap(0, &mut t);
+                let grads = loss.backward()?;
+                lap(1, &mut t);
+                grads
+            }
+        };
+        let k = stages.len() - 2;
         opt.step(&grads, 1e-4, 1.0)?;
-        lap(2, &mut t);
+        lap(k, &mut t);
         for (name, var) in &named {
             if let Some(e) = ema.get_mut(name) {
                 *e = ((&*e * 0.999)? + (var.as_tensor().detach() * 0.001)?)?.detach();
             }
         }
-        lap(3, &mut t);
+        lap(k + 1, &mut t);
     }
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
     let best = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
@@ -96,6 +117,7 @@ pub fn bench_train_step(
     }
     Ok(serde_json::json!({
         "model": config.kind.name(),
+        "backward": if fused { "fused (hand-written blocks)" } else { "candle autograd" },
         "latent": config.latent, "layers": config.layers, "ff": config.ff,
         "parameters": Denoiser::parameter_count(config),
         "batch": batch, "frames": frames, "steps_timed": steps,

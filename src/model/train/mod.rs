@@ -5,6 +5,7 @@
 
 pub mod bench;
 mod distill;
+pub mod fused_step;
 mod log;
 mod loss;
 mod schedule;
@@ -132,6 +133,11 @@ pub struct TrainArgs {
     /// 1 + 68·W times one of the 205 body dims.
     #[arg(long, default_value_t = 0.0)]
     pub distill_root_weight: f64,
+    /// Backpropagate through the transformer blocks with candle's autograd, as before
+    /// the hand-written backward (`src/model/fused_train.rs`; ~2.5× slower): the
+    /// reference path. Sequence models (cross-attention) and distillation always take it.
+    #[arg(long)]
+    pub autograd: bool,
 }
 
 /// What the run did.
@@ -360,15 +366,25 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
             break;
         }
         let (batch, ts) = draw_batch(&train_set, args, &config, &shape, &sched, &mut rng, &dev)?;
-        let (plain, velocity) = match &distiller {
-            Some(d) => d.loss(&model, &batch, &ts, &mut rng, args.velocity_loss)?,
-            None => diffusion_loss(&model, &sched, &batch, &ts, &mut rng, true, args.velocity_loss)?,
+        let fused = match (&distiller, args.autograd) {
+            (None, false) => fused_step::loss_and_grads(&model, &sched, &batch, &ts, &mut rng, args.velocity_loss)?,
+            _ => None,
         };
-        let loss = match &velocity {
-            Some(v) => (&plain + (v * args.velocity_loss)?)?,
-            None => plain.clone(),
+        let (plain, velocity, grads) = match fused {
+            Some(s) => (s.plain, s.velocity, s.grads),
+            None => {
+                let (plain, velocity) = match &distiller {
+                    Some(d) => d.loss(&model, &batch, &ts, &mut rng, args.velocity_loss)?,
+                    None => diffusion_loss(&model, &sched, &batch, &ts, &mut rng, true, args.velocity_loss)?,
+                };
+                let loss = match &velocity {
+                    Some(v) => (&plain + (v * args.velocity_loss)?)?,
+                    None => plain.clone(),
+                };
+                let grads = loss.backward()?;
+                (plain, velocity, grads)
+            }
         };
-        let grads = loss.backward()?;
         let lr = learning_rate(args, state.step);
         let grad_norm = opt.step(&grads, lr, 1.0)?;
         update_ema(&named, &mut ema, ema_decay(args, state.step))?;
