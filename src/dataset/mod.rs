@@ -456,6 +456,23 @@ fn build_cmu(
 }
 
 /// Writes one shard; returns its window count and windows per label.
+/// A safetensors file with its JSON header's keys in sorted order, padded to the same
+/// length: the crate writes the metadata from a `HashMap`, whose order changes from run
+/// to run, so the same data gave different bytes. `None` if the header does not parse.
+fn sorted_header(mut data: Vec<u8>) -> Option<Vec<u8>> {
+    let len = u64::from_le_bytes(data.get(..8)?.try_into().ok()?) as usize;
+    let header = data.get(8..8 + len)?;
+    // serde_json's maps are ordered by key (no `preserve_order` here).
+    let value: serde_json::Value = serde_json::from_slice(header).ok()?;
+    let mut sorted = serde_json::to_vec(&value).ok()?;
+    if sorted.len() > len {
+        return None;
+    }
+    sorted.resize(len, b' ');
+    data[8..8 + len].copy_from_slice(&sorted);
+    Some(data)
+}
+
 fn write_shard(
     path: &Path,
     clips: &[&Processed],
@@ -532,7 +549,34 @@ fn write_shard(
         "clips".to_string(),
         serde_json::to_string(&infos).map_err(|e| MotionError::invalid(&file, e.to_string()))?,
     );
-    let data = safetensors::serialize(views, Some(meta)).map_err(bad)?;
+    let data = sorted_header(safetensors::serialize(views, Some(meta)).map_err(bad)?)
+        .ok_or_else(|| MotionError::invalid(&file, "safetensors wrote a header it cannot read back"))?;
     crate::fsio::write_atomic(path, &data).map_err(|e| MotionError::invalid(&path.display().to_string(), e.message))?;
     Ok((n_windows, per_label))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_shard_header_is_written_in_one_order_and_still_reads() {
+        let bytes: Vec<u8> = [1f32, 2.0, 3.0].iter().flat_map(|v| v.to_le_bytes()).collect();
+        let write = || {
+            let view = TensorView::new(Dtype::F32, vec![3], &bytes).unwrap();
+            let meta: HashMap<String, String> = (0..12).map(|i| (format!("key{i}"), format!("\"v{i}\" é"))).collect();
+            sorted_header(safetensors::serialize(vec![("x".to_string(), view)], Some(meta)).unwrap()).unwrap()
+        };
+        let first = write();
+        // HashMaps of one process draw one seed each: several tries see other orders.
+        for _ in 0..8 {
+            assert_eq!(write(), first);
+        }
+        let (_, meta) = safetensors::SafeTensors::read_metadata(&first).unwrap();
+        let m = meta.metadata().as_ref().unwrap();
+        assert_eq!(m.get("key3").map(String::as_str), Some("\"v3\" é"));
+        let st = safetensors::SafeTensors::deserialize(&first).unwrap();
+        assert_eq!(st.tensor("x").unwrap().data(), &bytes[..]);
+        assert!(sorted_header(vec![1, 2, 3]).is_none());
+    }
 }

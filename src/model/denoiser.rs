@@ -522,6 +522,11 @@ impl CondCache {
     pub(crate) fn self_bias(&self) -> &Tensor {
         &self.self_bias
     }
+
+    /// A sequence model's cross-attention context `(B, T, d)` and its key mask `(B, T)`.
+    pub(crate) fn context(&self) -> Option<(&Tensor, &Tensor)> {
+        self.context.as_ref().map(|c| (c, &self.frame_bias))
+    }
 }
 
 /// A training forward up to the blocks ([`Denoiser::forward_head`]).
@@ -789,12 +794,9 @@ impl Denoiser {
     }
 
     /// The training forward up to the blocks, for a hand-written block backward
-    /// ([`super::fused_train`]); `None` for a model whose blocks have cross-attention.
-    pub(crate) fn forward_head(&self, x_t: &Tensor, timesteps: &[u32], cache: &CondCache) -> Result<Option<Head>> {
-        if self.blocks.iter().any(|b| b.cross.is_some()) || timesteps.len() != cache.rows {
-            return Ok(None);
-        }
-        self.head(x_t, timesteps, cache, None).map(Some)
+    /// ([`super::fused_train`]).
+    pub(crate) fn forward_head(&self, x_t: &Tensor, timesteps: &[u32], cache: &CondCache) -> Result<Head> {
+        self.head(x_t, timesteps, cache, None)
     }
 
     /// The training forward after the blocks, from their output `h (B, prefix + T, d)`.
@@ -803,34 +805,31 @@ impl Denoiser {
     }
 
     /// Every block's parameters in a fixed order: ln1 weight, bias; attention q, k, v, o
-    /// weight and bias each; ln3 weight, bias; ff1, ff2 weight and bias. `None` for a
-    /// model with cross-attention or a layer norm without bias.
-    pub(crate) fn block_parameters(&self) -> Option<Vec<[&Tensor; 16]>> {
+    /// weight and bias each; ln3 weight, bias; ff1, ff2 weight and bias; then, with
+    /// cross-attention, ln2 weight, bias and its q, k, v, o weight and bias each. `None`
+    /// for a layer norm or projection without bias.
+    pub(crate) fn block_parameters(&self) -> Option<Vec<Vec<&Tensor>>> {
+        fn lin(l: &Linear) -> Option<[&Tensor; 2]> {
+            Some([l.weight(), l.bias()?])
+        }
         self.blocks
             .iter()
             .map(|b| {
-                if b.cross.is_some() {
-                    return None;
-                }
                 let a = &b.attn;
-                Some([
-                    b.ln1.weight(),
-                    b.ln1.bias()?,
-                    a.q.weight(),
-                    a.q.bias()?,
-                    a.k.weight(),
-                    a.k.bias()?,
-                    a.v.weight(),
-                    a.v.bias()?,
-                    a.o.weight(),
-                    a.o.bias()?,
-                    b.ln3.weight(),
-                    b.ln3.bias()?,
-                    b.ff1.weight(),
-                    b.ff1.bias()?,
-                    b.ff2.weight(),
-                    b.ff2.bias()?,
-                ])
+                let mut p = vec![b.ln1.weight(), b.ln1.bias()?];
+                for l in [&a.q, &a.k, &a.v, &a.o] {
+                    p.extend(lin(l)?);
+                }
+                p.extend([b.ln3.weight(), b.ln3.bias()?]);
+                p.extend(lin(&b.ff1)?);
+                p.extend(lin(&b.ff2)?);
+                if let Some((ln2, c)) = &b.cross {
+                    p.extend([ln2.weight(), ln2.bias()?]);
+                    for l in [&c.q, &c.k, &c.v, &c.o] {
+                        p.extend(lin(l)?);
+                    }
+                }
+                Some(p)
             })
             .collect()
     }

@@ -10,9 +10,9 @@
 //! feed-forward's pre-activations.
 //!
 //! The block is the one of `denoiser.rs` (pre-LN; adaLN modulation `ln(x)·(1 + s) + t`
-//! before the self-attention and the feed-forward; dropout on the attention output, the
-//! hidden activations and the feed-forward output). Token-condition models only: the
-//! cross-attention of sequence models stays on the autograd path. Tested against
+//! before the self-attention and the feed-forward; a sequence model's cross-attention
+//! over its per-frame context between them; dropout on each attention's output, the
+//! hidden activations and the feed-forward output). Tested against
 //! candle's autograd by the tests of `train/fused_step.rs` (every gradient within 1e-4 of
 //! the largest of its tensor).
 //!
@@ -65,14 +65,41 @@ pub struct BlockWeights {
     pub ff1_b: Vec<f32>,
     pub ff2_w: Vec<f32>,
     pub ff2_b: Vec<f32>,
+    /// A sequence model's cross-attention.
+    pub cross: Option<CrossWeights>,
+}
+
+/// A block's cross-attention weights (or gradients): its layer norm, the query
+/// projection, k and v stacked `(2d, d)`, the output projection.
+#[derive(Clone, Debug, Default)]
+pub struct CrossWeights {
+    pub ln2_w: Vec<f32>,
+    pub ln2_b: Vec<f32>,
+    pub q_w: Vec<f32>,
+    pub q_b: Vec<f32>,
+    pub kv_w: Vec<f32>,
+    pub kv_b: Vec<f32>,
+    pub o_w: Vec<f32>,
+    pub o_b: Vec<f32>,
 }
 
 impl BlockWeights {
-    /// Zeros of the shapes of a block of `s`.
-    pub fn zeros(s: Shape) -> BlockWeights {
+    /// Zeros of the shapes of a block of `s`, with or without cross-attention.
+    pub fn zeros(s: Shape, cross: bool) -> BlockWeights {
         let (d, ff) = (s.latent, s.ff);
         let z = |n: usize| vec![0f32; n];
+        let cross = cross.then(|| CrossWeights {
+            ln2_w: z(d),
+            ln2_b: z(d),
+            q_w: z(d * d),
+            q_b: z(d),
+            kv_w: z(2 * d * d),
+            kv_b: z(2 * d),
+            o_w: z(d * d),
+            o_b: z(d),
+        });
         BlockWeights {
+            cross,
             ln1_w: z(d),
             ln1_b: z(d),
             qkv_w: z(3 * d * d),
@@ -90,8 +117,8 @@ impl BlockWeights {
 
     /// Checks every buffer's length against `s`.
     fn check(&self, s: Shape) -> Result<()> {
-        let z = BlockWeights::zeros(s);
-        let pairs = [
+        let z = BlockWeights::zeros(s, self.cross.is_some());
+        let mut pairs = vec![
             (&self.ln1_w, &z.ln1_w, "ln1.weight"),
             (&self.ln1_b, &z.ln1_b, "ln1.bias"),
             (&self.qkv_w, &z.qkv_w, "attn q/k/v weight"),
@@ -105,6 +132,18 @@ impl BlockWeights {
             (&self.ff2_w, &z.ff2_w, "ff2.weight"),
             (&self.ff2_b, &z.ff2_b, "ff2.bias"),
         ];
+        if let (Some(c), Some(zc)) = (&self.cross, &z.cross) {
+            pairs.extend([
+                (&c.ln2_w, &zc.ln2_w, "ln2.weight"),
+                (&c.ln2_b, &zc.ln2_b, "ln2.bias"),
+                (&c.q_w, &zc.q_w, "cross.q.weight"),
+                (&c.q_b, &zc.q_b, "cross.q.bias"),
+                (&c.kv_w, &zc.kv_w, "cross k/v weight"),
+                (&c.kv_b, &zc.kv_b, "cross k/v bias"),
+                (&c.o_w, &zc.o_w, "cross.o.weight"),
+                (&c.o_b, &zc.o_b, "cross.o.bias"),
+            ]);
+        }
         for (have, want, name) in pairs {
             if have.len() != want.len() {
                 bail!(
@@ -126,11 +165,11 @@ pub struct Dropout {
 }
 
 impl Dropout {
-    /// The seed of one dropout site (`site` 0–2) of block `block`.
+    /// The seed of one dropout site (`site` 0–3) of block `block`.
     fn site(self, block: usize, site: usize) -> Dropout {
         Dropout {
             p: self.p,
-            seed: hash32(self.seed ^ hash32((block * 3 + site) as u32 + 0x5bd1_e995)),
+            seed: hash32(self.seed ^ hash32((block * 4 + site) as u32 + 0x5bd1_e995)),
         }
     }
 }
@@ -519,92 +558,151 @@ wide_fn! {
     }
 }
 
-/// Self-attention of every (batch row, head) from the fused projection `qkv (R × 3d)`:
-/// probabilities into `p (B·heads × N × N)`, output into `o (R × d)`, heads side by side.
-fn attention_fwd(qkv: &[f32], key_bias: &[f32], s: Shape, p: &mut [f32], o: &mut [f32]) -> Result<()> {
-    let (n, d, h) = (s.tokens, s.latent, s.heads);
+/// Where an attention's queries, keys and values lie: each a buffer of `(batch × rows)`
+/// rows at a row stride, starting at its first column (the heads side by side from
+/// there): self-attention reads all three out of one `qkv (R × 3d)`, cross-attention its
+/// queries out of `q (R × d)` and keys and values out of `kv (B·T × 2d)`.
+#[derive(Clone, Copy)]
+struct Operands<'a> {
+    q: (&'a [f32], usize),
+    k: (&'a [f32], usize),
+    v: (&'a [f32], usize),
+    /// Query rows and key rows per batch row.
+    nq: usize,
+    nk: usize,
+}
+
+impl Operands<'_> {
+    /// Whether every batch row's heads lie inside the buffers.
+    fn fit(&self, batch: usize, d: usize) -> bool {
+        let ok = |(buf, rs): (&[f32], usize), rows: usize| {
+            rs >= d && (batch * rows == 0 || (batch * rows - 1) * rs + d <= buf.len())
+        };
+        ok(self.q, self.nq) && ok(self.k, self.nk) && ok(self.v, self.nk)
+    }
+}
+
+/// Head columns from `col` of an operand's rows from `row`, with its row stride.
+fn head_of((buf, rs): (&[f32], usize), row: usize, col: usize) -> (&[f32], usize) {
+    (&buf[(row * rs + col).min(buf.len())..], rs)
+}
+
+/// Multi-head attention of every (batch row, head), `heads` heads over `d` columns:
+/// probabilities into `p (B·heads × nq × nk)`, output into `o (B·nq × d)`, heads side
+/// by side; `key_bias (B × nk)` additive.
+fn attention_fwd(
+    x: Operands,
+    key_bias: &[f32],
+    (batch, d, h): (usize, usize, usize),
+    p: &mut [f32],
+    o: &mut [f32],
+) -> Result<()> {
+    let (nq, nk) = (x.nq, x.nk);
     let dh = d / h;
     let scale = 1.0 / (dh as f32).sqrt();
-    if qkv.len() != s.rows() * 3 * d
-        || p.len() != s.batch * h * n * n
-        || o.len() != s.rows() * d
-        || key_bias.len() != s.batch * n
-    {
+    if !x.fit(batch, d) || p.len() != batch * h * nq * nk || o.len() != batch * nq * d || key_bias.len() != batch * nk {
         bail!("fused training: attention buffers disagree with the batch shape");
     }
     let dst = OutPtr(o.as_mut_ptr());
-    p.par_chunks_mut(n * n).enumerate().try_for_each(|(bh, pb)| {
+    p.par_chunks_mut(nq * nk).enumerate().try_for_each(|(bh, pb)| {
         let (bi, hi) = (bh / h, bh % h);
-        let base = bi * n * 3 * d;
-        let q = mat(&qkv[base + hi * dh..], 3 * d, 1);
-        let kt = mat(&qkv[base + d + hi * dh..], 1, 3 * d);
-        mm(pb, n, (n, n, dh), q, kt, false)?;
-        let kb = &key_bias[bi * n..(bi + 1) * n];
-        for row in pb.chunks_exact_mut(n) {
+        let at = |op, rows| head_of(op, bi * rows, hi * dh);
+        let ((q, qs), (k, ks), (v, vs)) = (at(x.q, nq), at(x.k, nk), at(x.v, nk));
+        mm(pb, nk, (nq, nk, dh), mat(q, qs, 1), mat(k, 1, ks), false)?;
+        let kb = &key_bias[bi * nk..(bi + 1) * nk];
+        for row in pb.chunks_exact_mut(nk) {
             softmax_row(row, kb, scale);
         }
-        let v = mat(&qkv[base + 2 * d + hi * dh..], 3 * d, 1);
-        // SAFETY: this task alone writes rows bi·n..(bi+1)·n of columns
+        // SAFETY: this task alone writes rows bi·nq..(bi+1)·nq of columns
         // hi·dh..(hi+1)·dh of `o`, which outlives the tasks (shapes checked above).
         unsafe {
             mm_ptr(
-                dst.get().add(bi * n * d + hi * dh),
+                dst.get().add(bi * nq * d + hi * dh),
                 d,
-                (n, dh, n),
-                mat(pb, n, 1),
-                v,
+                (nq, dh, nk),
+                mat(pb, nk, 1),
+                mat(v, vs, 1),
                 false,
             )
         }
     })
 }
 
-/// Backward of [`attention_fwd`] for `d_o (R × d)`: `dqkv (R × 3d)` overwritten.
-fn attention_bwd(d_o: &[f32], qkv: &[f32], p: &[f32], s: Shape, dqkv: &mut [f32]) -> Result<()> {
-    let (n, d, h) = (s.tokens, s.latent, s.heads);
+/// Where an attention's gradients go: dQ, dK and dV as raw destinations with their row
+/// strides, at the first column of head 0 (as [`Operands`]).
+#[derive(Clone, Copy)]
+struct GradOut {
+    q: (OutPtr, usize),
+    k: (OutPtr, usize),
+    v: (OutPtr, usize),
+}
+
+/// Backward of [`attention_fwd`] for `d_o (B·nq × d)`: writes dQ, dK and dV (every
+/// value of every head of every row) through `out`.
+///
+/// # Safety
+/// `out`'s destinations must be valid for the writes of buffers of [`Operands::fit`]'s
+/// extent at their strides, and not be read or written by anything else meanwhile.
+unsafe fn attention_bwd(
+    d_o: &[f32],
+    x: Operands,
+    p: &[f32],
+    (batch, d, h): (usize, usize, usize),
+    out: GradOut,
+) -> Result<()> {
+    let (nq, nk) = (x.nq, x.nk);
     let dh = d / h;
     let scale = 1.0 / (dh as f32).sqrt();
-    if dqkv.len() != qkv.len() || d_o.len() != s.rows() * d || p.len() != s.batch * h * n * n {
+    if !x.fit(batch, d) || d_o.len() != batch * nq * d || p.len() != batch * h * nq * nk {
         bail!("fused training: attention gradient buffers disagree with the batch shape");
     }
-    let dst = OutPtr(dqkv.as_mut_ptr());
-    p.par_chunks(n * n).enumerate().try_for_each(|(bh, pb)| {
+    p.par_chunks(nq * nk).enumerate().try_for_each(|(bh, pb)| {
         let (bi, hi) = (bh / h, bh % h);
-        let base = bi * n * 3 * d;
-        let col = |c: usize| base + c + hi * dh;
-        let go = mat(&d_o[bi * n * d + hi * dh..], d, 1);
-        let out = |c: usize| dst.get().wrapping_add(col(c));
-        // SAFETY (the three writes below): this task alone writes rows bi·n..(bi+1)·n of
-        // the columns of head hi in the q, k and v thirds of `dqkv`, which outlives the
-        // tasks (shapes checked above).
+        let at = |op, rows| head_of(op, bi * rows, hi * dh);
+        let ((q, qs), (k, ks), (v, vs)) = (at(x.q, nq), at(x.k, nk), at(x.v, nk));
+        let dst = |(ptr, rs): (OutPtr, usize), rows: usize| (ptr.get().wrapping_add(bi * rows * rs + hi * dh), rs);
+        let ((dq, dqs), (dk, dks), (dv, dvs)) = (dst(out.q, nq), dst(out.k, nk), dst(out.v, nk));
+        let go = mat(&d_o[bi * nq * d + hi * dh..], d, 1);
+        // SAFETY (the three writes below): this task alone writes rows of batch row bi
+        // in the columns of head hi of dQ, dK and dV (the caller's promise for the rest).
         // dV = Pᵀ · dO.
-        unsafe { mm_ptr(out(2 * d), 3 * d, (n, dh, n), mat(pb, 1, n), go, false)? };
+        unsafe { mm_ptr(dv, dvs, (nk, dh, nq), mat(pb, 1, nk), go, false)? };
         // dP = dO · Vᵀ, then dS = P ⊙ (dP − rowsum(dP ⊙ P)) · scale.
-        let mut ds = vec![0f32; n * n];
-        mm(&mut ds, n, (n, n, dh), go, mat(&qkv[col(2 * d)..], 1, 3 * d), false)?;
-        for (row, pr) in ds.chunks_exact_mut(n).zip(pb.chunks_exact(n)) {
+        let mut ds = vec![0f32; nq * nk];
+        mm(&mut ds, nk, (nq, nk, dh), go, mat(v, 1, vs), false)?;
+        for (row, pr) in ds.chunks_exact_mut(nk).zip(pb.chunks_exact(nk)) {
             softmax_bwd_row(row, pr, scale);
         }
         // dQ = dS · K, dK = dSᵀ · Q.
         unsafe {
-            mm_ptr(
-                out(0),
-                3 * d,
-                (n, dh, n),
-                mat(&ds, n, 1),
-                mat(&qkv[col(d)..], 3 * d, 1),
-                false,
-            )?;
-            mm_ptr(
-                out(d),
-                3 * d,
-                (n, dh, n),
-                mat(&ds, 1, n),
-                mat(&qkv[col(0)..], 3 * d, 1),
-                false,
-            )
+            mm_ptr(dq, dqs, (nq, dh, nk), mat(&ds, nk, 1), mat(k, ks, 1), false)?;
+            mm_ptr(dk, dks, (nk, dh, nq), mat(&ds, 1, nk), mat(q, qs, 1), false)
         }
     })
+}
+
+/// [`Operands`] of self-attention over `qkv (R × 3d)`.
+fn self_operands(qkv: &[f32], s: Shape) -> Operands<'_> {
+    let d = s.latent;
+    Operands {
+        q: (qkv, 3 * d),
+        k: (&qkv[d.min(qkv.len())..], 3 * d),
+        v: (&qkv[(2 * d).min(qkv.len())..], 3 * d),
+        nq: s.tokens,
+        nk: s.tokens,
+    }
+}
+
+/// [`Operands`] of cross-attention: queries `q (R × d)`, keys and values `kv (B·T × 2d)`.
+fn cross_operands<'a>(q: &'a [f32], kv: &'a [f32], s: Shape, frames: usize) -> Operands<'a> {
+    let d = s.latent;
+    Operands {
+        q: (q, d),
+        k: (kv, 2 * d),
+        v: (&kv[d.min(kv.len())..], 2 * d),
+        nq: s.tokens,
+        nk: frames,
+    }
 }
 
 /// What a block's backward needs of its forward.
@@ -617,6 +715,7 @@ pub struct Saved {
     p: Vec<f32>,
     /// The attention output before its projection.
     o: Vec<f32>,
+    cross: Option<CrossSaved>,
     xhat3: Vec<f32>,
     rstd3: Vec<f32>,
     /// The modulated norm, the feed-forward's input.
@@ -627,37 +726,94 @@ pub struct Saved {
     gd: Vec<f32>,
 }
 
+/// What the cross-attention's backward needs.
+struct CrossSaved {
+    xhat2: Vec<f32>,
+    rstd2: Vec<f32>,
+    /// The norm, the query projection's input.
+    h2: Vec<f32>,
+    q: Vec<f32>,
+    kv: Vec<f32>,
+    p: Vec<f32>,
+    o: Vec<f32>,
+}
+
+/// A sequence model's cross-attention context: `(B·T × d)` rows and their additive key
+/// mask `(B × T)`.
+#[derive(Clone, Copy)]
+pub struct Context<'a> {
+    pub rows: &'a [f32],
+    pub key_bias: &'a [f32],
+    pub frames: usize,
+}
+
+/// `out ← x · wᵀ + b` for a fresh `out` of `rows × b.len()`.
+fn project(x: &[f32], k: usize, w: &[f32], b: &[f32]) -> Result<Vec<f32>> {
+    let mut out = vec![0f32; x.len() / k.max(1) * b.len()];
+    linear_fwd(x, k, &transpose(w, b.len(), k), b, &mut out)?;
+    Ok(out)
+}
+
 /// One block's forward in place on `x (R × d)`; `mods (B × 4d)` its adaLN modulation.
 fn block_fwd(
     x: &mut [f32],
     w: &BlockWeights,
     mods: Option<&[f32]>,
     s: Shape,
-    key_bias: &[f32],
-    drop: [Dropout; 3],
+    (key_bias, ctx): (&[f32], Option<Context>),
+    drop: [Dropout; 4],
 ) -> Result<Saved> {
     let (r, d, ff) = (s.rows(), s.latent, s.ff);
+    let dims = (s.batch, d, s.heads);
     let (mut xhat1, mut rstd1, mut a) = (vec![0f32; r * d], vec![0f32; r], vec![0f32; r * d]);
     ln_fwd(x, &w.ln1_w, &w.ln1_b, &mut xhat1, &mut rstd1, &mut a);
     if let Some(m) = mods {
         modulate_fwd(&mut a, m, s, 0);
     }
-    let mut qkv = vec![0f32; r * 3 * d];
-    linear_fwd(&a, d, &transpose(&w.qkv_w, 3 * d, d), &w.qkv_b, &mut qkv)?;
+    let qkv = project(&a, d, &w.qkv_w, &w.qkv_b)?;
     let mut p = vec![0f32; s.batch * s.heads * s.tokens * s.tokens];
     let mut o = vec![0f32; r * d];
-    attention_fwd(&qkv, key_bias, s, &mut p, &mut o)?;
-    let mut branch = vec![0f32; r * d];
-    linear_fwd(&o, d, &transpose(&w.o_w, d, d), &w.o_b, &mut branch)?;
+    attention_fwd(self_operands(&qkv, s), key_bias, dims, &mut p, &mut o)?;
+    let mut branch = project(&o, d, &w.o_w, &w.o_b)?;
     dropout_(&mut branch, drop[0]);
     add_(x, &branch);
+    let cross = match (&w.cross, ctx) {
+        (Some(c), Some(ctx)) => {
+            let (mut xhat2, mut rstd2, mut h2) = (vec![0f32; r * d], vec![0f32; r], vec![0f32; r * d]);
+            ln_fwd(x, &c.ln2_w, &c.ln2_b, &mut xhat2, &mut rstd2, &mut h2);
+            let q = project(&h2, d, &c.q_w, &c.q_b)?;
+            let kv = project(ctx.rows, d, &c.kv_w, &c.kv_b)?;
+            let mut p = vec![0f32; s.batch * s.heads * s.tokens * ctx.frames];
+            let mut o = vec![0f32; r * d];
+            attention_fwd(
+                cross_operands(&q, &kv, s, ctx.frames),
+                ctx.key_bias,
+                dims,
+                &mut p,
+                &mut o,
+            )?;
+            let mut branch = project(&o, d, &c.o_w, &c.o_b)?;
+            dropout_(&mut branch, drop[3]);
+            add_(x, &branch);
+            Some(CrossSaved {
+                xhat2,
+                rstd2,
+                h2,
+                q,
+                kv,
+                p,
+                o,
+            })
+        }
+        (None, None) => None,
+        _ => bail!("fused training: a block with cross-attention needs a context, and only it"),
+    };
     let (mut xhat3, mut rstd3, mut f) = (vec![0f32; r * d], vec![0f32; r], vec![0f32; r * d]);
     ln_fwd(x, &w.ln3_w, &w.ln3_b, &mut xhat3, &mut rstd3, &mut f);
     if let Some(m) = mods {
         modulate_fwd(&mut f, m, s, 2);
     }
-    let mut u = vec![0f32; r * ff];
-    linear_fwd(&f, d, &transpose(&w.ff1_w, ff, d), &w.ff1_b, &mut u)?;
+    let u = project(&f, d, &w.ff1_w, &w.ff1_b)?;
     let mut gd = vec![0f32; r * ff];
     gd.par_chunks_mut(ROWS * ff)
         .zip(u.par_chunks(ROWS * ff))
@@ -673,6 +829,7 @@ fn block_fwd(
         qkv,
         p,
         o,
+        cross,
         xhat3,
         rstd3,
         f,
@@ -690,18 +847,20 @@ fn add_(x: &mut [f32], y: &[f32]) {
 
 /// One block's backward: `dx` holds the gradient of its output and becomes that of its
 /// input; the weights' gradients go into `grads` (accumulated), the modulation's into
-/// `dmods (B × 4d)`.
+/// `dmods (B × 4d)`, the context's into `dctx (B·T × d)` (accumulated).
 #[allow(clippy::too_many_arguments)]
 fn block_bwd(
     dx: &mut [f32],
     w: &BlockWeights,
     saved: &Saved,
     mods: Option<(&[f32], &mut [f32])>,
+    ctx: Option<(Context, &mut [f32])>,
     s: Shape,
-    drop: [Dropout; 3],
+    drop: [Dropout; 4],
     grads: &mut BlockWeights,
 ) -> Result<()> {
     let (r, d, ff) = (s.rows(), s.latent, s.ff);
+    let dims = (s.batch, d, s.heads);
     let (mods, mut dmods) = match mods {
         Some((m, dm)) => (Some(m), Some(dm)),
         None => (None, None),
@@ -743,6 +902,33 @@ fn block_bwd(
         &mut grads.ln3_w,
         &mut grads.ln3_b,
     );
+    // Cross-attention branch.
+    match (&w.cross, &saved.cross, grads.cross.as_mut(), ctx) {
+        (Some(c), Some(sv), Some(g), Some((ctx, dctx))) => {
+            branch.copy_from_slice(dx);
+            dropout_(&mut branch, drop[3]);
+            let mut d_o = vec![0f32; r * d];
+            linear_bwd(&branch, &sv.o, &c.o_w, Some(&mut d_o), &mut g.o_w, &mut g.o_b)?;
+            let mut dq = vec![0f32; r * d];
+            let mut dkv = vec![0f32; sv.kv.len()];
+            let x = cross_operands(&sv.q, &sv.kv, s, ctx.frames);
+            let out = GradOut {
+                q: (OutPtr(dq.as_mut_ptr()), d),
+                k: (OutPtr(dkv.as_mut_ptr()), 2 * d),
+                v: (OutPtr(dkv.as_mut_ptr().wrapping_add(d)), 2 * d),
+            };
+            // SAFETY: dq is R × d, and dkv B·T × 2d with dK in its first d columns and
+            // dV in the next d: the extents of `x`, written by nothing else meanwhile.
+            unsafe { attention_bwd(&d_o, x, &sv.p, dims, out)? };
+            let mut dctx_here = vec![0f32; dctx.len()];
+            linear_bwd(&dkv, ctx.rows, &c.kv_w, Some(&mut dctx_here), &mut g.kv_w, &mut g.kv_b)?;
+            add_(dctx, &dctx_here);
+            linear_bwd(&dq, &sv.h2, &c.q_w, Some(&mut branch), &mut g.q_w, &mut g.q_b)?;
+            ln_bwd(&branch, &sv.xhat2, &sv.rstd2, &c.ln2_w, dx, &mut g.ln2_w, &mut g.ln2_b);
+        }
+        (None, None, None, None) => {}
+        _ => bail!("fused training: a block's cross-attention, its tape and its context disagree"),
+    }
     // Attention branch.
     branch.copy_from_slice(dx);
     dropout_(&mut branch, drop[0]);
@@ -756,7 +942,15 @@ fn block_bwd(
         &mut grads.o_b,
     )?;
     let mut dqkv = vec![0f32; r * 3 * d];
-    attention_bwd(&d_o, &saved.qkv, &saved.p, s, &mut dqkv)?;
+    let base = OutPtr(dqkv.as_mut_ptr());
+    let out = GradOut {
+        q: (base, 3 * d),
+        k: (OutPtr(base.get().wrapping_add(d)), 3 * d),
+        v: (OutPtr(base.get().wrapping_add(2 * d)), 3 * d),
+    };
+    // SAFETY: dqkv is R × 3d with dQ, dK and dV side by side, the extents of the
+    // self-attention's operands, written by nothing else meanwhile.
+    unsafe { attention_bwd(&d_o, self_operands(&saved.qkv, s), &saved.p, dims, out)? };
     linear_bwd(
         &dqkv,
         &saved.a,
@@ -780,8 +974,13 @@ fn block_bwd(
     Ok(())
 }
 
-/// Per block, its weights' gradients, and with FiLM its modulation's `(B × 4d)`.
-pub type BlockGrads = (Vec<BlockWeights>, Option<Vec<Vec<f32>>>);
+/// Per block, its weights' gradients, and with FiLM its modulation's `(B × 4d)`; and
+/// with a context, the context's `(B·T × d)`.
+pub struct BlockGrads {
+    pub blocks: Vec<BlockWeights>,
+    pub modulations: Option<Vec<Vec<f32>>>,
+    pub context: Option<Vec<f32>>,
+}
 
 /// The blocks' activations a backward needs, from [`forward`].
 pub struct Tape {
@@ -791,13 +990,14 @@ pub struct Tape {
 }
 
 /// Every block forward in place on `h (B·N × d)`; `mods[i] (B × 4d)` block i's adaLN
-/// modulation (`None` without FiLM), `key_bias (B × N)` the additive key mask.
+/// modulation (`None` without FiLM), `key_bias (B × N)` the additive key mask, `ctx`
+/// a sequence model's cross-attention context.
 pub fn forward(
     h: &mut [f32],
     blocks: &[BlockWeights],
     mods: Option<&[Vec<f32>]>,
     s: Shape,
-    key_bias: &[f32],
+    (key_bias, ctx): (&[f32], Option<Context>),
     drop: Dropout,
 ) -> Result<Tape> {
     if s.heads == 0 || !s.latent.is_multiple_of(s.heads) || h.len() != s.rows() * s.latent {
@@ -812,34 +1012,41 @@ pub fn forward(
     if mods.is_some_and(|m| m.len() != blocks.len() || m.iter().any(|v| v.len() != s.batch * 4 * s.latent)) {
         bail!("fused training: the modulations do not fit the blocks");
     }
+    if ctx.is_some_and(|c| c.rows.len() != s.batch * c.frames * s.latent || c.key_bias.len() != s.batch * c.frames) {
+        bail!("fused training: the cross-attention context does not fit the batch");
+    }
     let mut saved = Vec::with_capacity(blocks.len());
     for (i, w) in blocks.iter().enumerate() {
         w.check(s)?;
         let m = mods.map(|m| m[i].as_slice());
-        saved.push(block_fwd(h, w, m, s, key_bias, sites(drop, i))?);
+        saved.push(block_fwd(h, w, m, s, (key_bias, ctx), sites(drop, i))?);
     }
     Ok(Tape { saved, shape: s, drop })
 }
 
-fn sites(drop: Dropout, block: usize) -> [Dropout; 3] {
-    [drop.site(block, 0), drop.site(block, 1), drop.site(block, 2)]
+fn sites(drop: Dropout, block: usize) -> [Dropout; 4] {
+    [0, 1, 2, 3].map(|site| drop.site(block, site))
 }
 
 /// The backward of [`forward`]: `dh` the gradient of the last block's output, becomes
-/// that of the first block's input. Returns each block's weight gradients and, with
-/// modulations, each block's modulation gradient `(B × 4d)`.
+/// that of the first block's input.
 pub fn backward(
     dh: &mut [f32],
     blocks: &[BlockWeights],
     mods: Option<&[Vec<f32>]>,
+    ctx: Option<Context>,
     tape: Tape,
 ) -> Result<BlockGrads> {
     let s = tape.shape;
     if dh.len() != s.rows() * s.latent || tape.saved.len() != blocks.len() {
         bail!("fused training: the gradient does not fit the forward's tape");
     }
-    let mut grads: Vec<BlockWeights> = blocks.iter().map(|_| BlockWeights::zeros(s)).collect();
+    let mut grads: Vec<BlockWeights> = blocks
+        .iter()
+        .map(|w| BlockWeights::zeros(s, w.cross.is_some()))
+        .collect();
     let mut dmods: Option<Vec<Vec<f32>>> = mods.map(|m| m.iter().map(|v| vec![0f32; v.len()]).collect());
+    let mut dctx = ctx.map(|c| vec![0f32; c.rows.len()]);
     let mut saved = tape.saved;
     for i in (0..blocks.len()).rev() {
         let Some(sv) = saved.pop() else {
@@ -849,9 +1056,17 @@ pub fn backward(
             (Some(m), Some(dm)) => Some((m[i].as_slice(), dm[i].as_mut_slice())),
             _ => None,
         };
-        block_bwd(dh, &blocks[i], &sv, m, s, sites(tape.drop, i), &mut grads[i])?;
+        let c = match (ctx, dctx.as_mut()) {
+            (Some(c), Some(dc)) if blocks[i].cross.is_some() => Some((c, dc.as_mut_slice())),
+            _ => None,
+        };
+        block_bwd(dh, &blocks[i], &sv, m, c, s, sites(tape.drop, i), &mut grads[i])?;
     }
-    Ok((grads, dmods))
+    Ok(BlockGrads {
+        blocks: grads,
+        modulations: dmods,
+        context: dctx,
+    })
 }
 
 #[cfg(test)]

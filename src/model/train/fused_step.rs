@@ -16,7 +16,7 @@ use rand_chacha::ChaCha8Rng;
 use super::loss::{randn, velocity_mse, TensorBatch};
 use crate::model::denoiser::{masked_mse, Denoiser};
 use crate::model::diffusion::Schedule;
-use crate::model::fused_train::{self, BlockWeights, Dropout, Shape};
+use crate::model::fused_train::{self, BlockWeights, Context, CrossWeights, Dropout, Shape};
 
 /// What a fused step gives: the plain x̂0 loss, the velocity loss (when weighted) and
 /// the gradients of `plain + velocity_weight · velocity`.
@@ -30,18 +30,33 @@ fn values(t: &Tensor) -> candle_core::Result<Vec<f32>> {
     t.flatten_all()?.to_vec1::<f32>()
 }
 
-/// The blocks' weights as the kernels' buffers, from the model's 16 tensors per block.
-fn block_weights(params: &[[&Tensor; 16]]) -> candle_core::Result<Vec<BlockWeights>> {
+/// The blocks' weights as the kernels' buffers, from the model's tensors per block
+/// ([`Denoiser::block_parameters`]: 16, or 26 with cross-attention).
+fn block_weights(params: &[Vec<&Tensor>]) -> candle_core::Result<Vec<BlockWeights>> {
     params
         .iter()
         .map(|p| {
-            let qkv_w = [values(p[2])?, values(p[4])?, values(p[6])?].concat();
-            let qkv_b = [values(p[3])?, values(p[5])?, values(p[7])?].concat();
+            if p.len() != 16 && p.len() != 26 {
+                candle_core::bail!("fused training: a block of {} tensors", p.len());
+            }
+            let cross = match p.len() {
+                26 => Some(CrossWeights {
+                    ln2_w: values(p[16])?,
+                    ln2_b: values(p[17])?,
+                    q_w: values(p[18])?,
+                    q_b: values(p[19])?,
+                    kv_w: [values(p[20])?, values(p[22])?].concat(),
+                    kv_b: [values(p[21])?, values(p[23])?].concat(),
+                    o_w: values(p[24])?,
+                    o_b: values(p[25])?,
+                }),
+                _ => None,
+            };
             Ok(BlockWeights {
                 ln1_w: values(p[0])?,
                 ln1_b: values(p[1])?,
-                qkv_w,
-                qkv_b,
+                qkv_w: [values(p[2])?, values(p[4])?, values(p[6])?].concat(),
+                qkv_b: [values(p[3])?, values(p[5])?, values(p[7])?].concat(),
                 o_w: values(p[8])?,
                 o_b: values(p[9])?,
                 ln3_w: values(p[10])?,
@@ -50,43 +65,61 @@ fn block_weights(params: &[[&Tensor; 16]]) -> candle_core::Result<Vec<BlockWeigh
                 ff1_b: values(p[13])?,
                 ff2_w: values(p[14])?,
                 ff2_b: values(p[15])?,
+                cross,
             })
         })
         .collect()
 }
 
-/// Puts one block's gradients into `store` under its 16 tensors.
-fn insert_block_grads(store: &mut GradStore, p: &[&Tensor; 16], g: BlockWeights) -> candle_core::Result<()> {
+/// Puts one block's gradients into `store` under its tensors (the order of
+/// [`block_weights`]).
+fn insert_block_grads(store: &mut GradStore, p: &[&Tensor], g: BlockWeights) -> candle_core::Result<()> {
     let d = g.ln1_w.len();
-    let grad = |t: &Tensor, v: &[f32]| Tensor::from_slice(v, t.shape(), t.device());
-    let pieces: [(usize, &[f32]); 16] = [
-        (0, &g.ln1_w),
-        (1, &g.ln1_b),
-        (2, &g.qkv_w[..d * d]),
-        (3, &g.qkv_b[..d]),
-        (4, &g.qkv_w[d * d..2 * d * d]),
-        (5, &g.qkv_b[d..2 * d]),
-        (6, &g.qkv_w[2 * d * d..]),
-        (7, &g.qkv_b[2 * d..]),
-        (8, &g.o_w),
-        (9, &g.o_b),
-        (10, &g.ln3_w),
-        (11, &g.ln3_b),
-        (12, &g.ff1_w),
-        (13, &g.ff1_b),
-        (14, &g.ff2_w),
-        (15, &g.ff2_b),
+    let mut pieces: Vec<&[f32]> = vec![
+        &g.ln1_w,
+        &g.ln1_b,
+        &g.qkv_w[..d * d],
+        &g.qkv_b[..d],
+        &g.qkv_w[d * d..2 * d * d],
+        &g.qkv_b[d..2 * d],
+        &g.qkv_w[2 * d * d..],
+        &g.qkv_b[2 * d..],
+        &g.o_w,
+        &g.o_b,
+        &g.ln3_w,
+        &g.ln3_b,
+        &g.ff1_w,
+        &g.ff1_b,
+        &g.ff2_w,
+        &g.ff2_b,
     ];
-    for (i, v) in pieces {
-        store.insert(p[i], grad(p[i], v)?);
+    if let Some(c) = &g.cross {
+        pieces.extend([
+            &c.ln2_w[..],
+            &c.ln2_b,
+            &c.q_w,
+            &c.q_b,
+            &c.kv_w[..d * d],
+            &c.kv_b[..d],
+            &c.kv_w[d * d..],
+            &c.kv_b[d..],
+            &c.o_w,
+            &c.o_b,
+        ]);
+    }
+    if pieces.len() != p.len() {
+        candle_core::bail!("fused training: {} gradients for {} tensors", pieces.len(), p.len());
+    }
+    for (t, v) in p.iter().zip(pieces) {
+        store.insert(t, Tensor::from_slice(v, t.shape(), t.device())?);
     }
     Ok(())
 }
 
 /// [`super::loss::diffusion_loss`] in training mode and its backward, with the blocks'
-/// hand-written backward; `None` for a model it does not cover (cross-attention), which
-/// trains on the autograd path. Draws the same noise from `rng` as that path, then one
-/// number for the dropout masks.
+/// hand-written backward; `None` for a model it does not cover (a projection or norm
+/// without bias), which trains on the autograd path. Draws the same noise from `rng` as
+/// that path, then one number for the dropout masks.
 pub fn loss_and_grads(
     model: &Denoiser,
     sched: &Schedule,
@@ -102,9 +135,7 @@ pub fn loss_and_grads(
     let x_t = sched.q_sample(&batch.x0, ts, &noise)?;
     let timesteps: Vec<u32> = ts.iter().map(|&t| t as u32).collect();
     let cache = model.prepare_training(&batch.cond, &batch.mask, &batch.keep)?;
-    let Some(head) = model.forward_head(&x_t, &timesteps, &cache)? else {
-        return Ok(None);
-    };
+    let head = model.forward_head(&x_t, &timesteps, &cache)?;
     let cfg = &model.config;
     let (b, n, d) = head.h.dims3()?;
     let shape = Shape {
@@ -120,12 +151,21 @@ pub fn loss_and_grads(
         None => None,
     };
     let key_bias = values(cache.self_bias())?;
+    let context = match cache.context() {
+        Some((c, bias)) => Some((c.clone(), values(c)?, values(bias)?, c.dim(1)?)),
+        None => None,
+    };
+    let ctx = context.as_ref().map(|(_, rows, key_bias, frames)| Context {
+        rows,
+        key_bias,
+        frames: *frames,
+    });
     let drop = Dropout {
         p: cfg.dropout,
         seed: rng.next_u32(),
     };
     let mut h = values(&head.h)?;
-    let tape = fused_train::forward(&mut h, &weights, mods.as_deref(), shape, &key_bias, drop)?;
+    let tape = fused_train::forward(&mut h, &weights, mods.as_deref(), shape, (&key_bias, ctx), drop)?;
 
     // The loss from the blocks' output, a leaf.
     let out = Var::from_tensor(&Tensor::from_vec(h, (b, n, d), head.h.device())?)?;
@@ -144,19 +184,21 @@ pub fn loss_and_grads(
         candle_core::bail!("fused training: the loss does not depend on the blocks' output");
     };
     let mut dh = values(&d_out)?;
-    let (block_grads, dmods) = fused_train::backward(&mut dh, &weights, mods.as_deref(), tape)?;
+    let bg = fused_train::backward(&mut dh, &weights, mods.as_deref(), ctx, tape)?;
 
     // Through the parts before the blocks: d(Σ input · gradient)/dθ is their share.
-    let dh = Tensor::from_vec(dh, (b, n, d), head.h.device())?;
-    let mut carry = (&head.h * &dh)?.sum_all()?;
-    if let (Some(m), Some(dm)) = (&head.modulations, &dmods) {
+    let dev = head.h.device();
+    let mut carry = (&head.h * Tensor::from_vec(dh, (b, n, d), dev)?)?.sum_all()?;
+    if let (Some(m), Some(dm)) = (&head.modulations, &bg.modulations) {
         for (mt, g) in m.iter().zip(dm) {
-            let g = Tensor::from_slice(g, mt.shape(), mt.device())?;
-            carry = (carry + (mt * g)?.sum_all()?)?;
+            carry = (carry + (mt * Tensor::from_slice(g, mt.shape(), dev)?)?.sum_all()?)?;
         }
     }
+    if let (Some((c, ..)), Some(dc)) = (&context, &bg.context) {
+        carry = (carry + (c * Tensor::from_slice(dc, c.shape(), dev)?)?.sum_all()?)?;
+    }
     grads.extend(carry.backward()?)?;
-    for (p, g) in params.iter().zip(block_grads) {
+    for (p, g) in params.iter().zip(bg.blocks) {
         insert_block_grads(&mut grads, p, g)?;
     }
     Ok(Some(StepGrads { plain, velocity, grads }))
@@ -172,12 +214,12 @@ mod tests {
     use candle_nn::{VarBuilder, VarMap};
     use rand::SeedableRng;
 
-    /// A small T2M-shaped model with every weight drawn at random (FiLM's zero start
-    /// included, so its gradients are tested too), dropout off so both paths compute the
-    /// same function; the numbers are arithmetic inputs, not motion.
-    fn model(dropout: f32) -> (Denoiser, VarMap) {
+    /// A small model of `kind` with every weight drawn at random (FiLM's zero start
+    /// included, so its gradients are tested too); the numbers are arithmetic inputs,
+    /// not motion.
+    fn model(kind: ModelKind, dropout: f32) -> (Denoiser, VarMap) {
         let dev = Device::Cpu;
-        let mut cfg = Config::default_for(ModelKind::T2m, 16);
+        let mut cfg = Config::default_for(kind, 16);
         cfg.input_dim = 12;
         cfg.latent = 32;
         cfg.layers = 2;
@@ -194,24 +236,31 @@ mod tests {
         (m, vm)
     }
 
-    fn batch() -> TensorBatch {
+    /// Three rows of 10 frames, the last row's last 3 padding, the middle row's
+    /// condition dropped.
+    fn batch(cond: CondKind) -> TensorBatch {
         let dev = Device::Cpu;
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let mut mask = vec![1f32; 3 * 10];
         mask[27..].fill(0.0);
+        let cond = match cond {
+            CondKind::Token => randn(&[3, 16], &mut rng, &dev),
+            CondKind::Sequence => randn(&[3, 10, 16], &mut rng, &dev),
+        };
         TensorBatch {
             x0: randn(&[3, 10, 12], &mut rng, &dev).unwrap(),
-            cond: randn(&[3, 16], &mut rng, &dev).unwrap(),
+            cond: cond.unwrap(),
             mask: Tensor::from_vec(mask, (3, 10), &dev).unwrap(),
             keep: Tensor::from_vec(vec![1f32, 0.0, 1.0], 3, &dev).unwrap(),
         }
     }
 
-    #[test]
-    fn the_fused_step_gives_autograds_loss_and_gradients() {
-        let (m, vm) = model(0.0);
+    /// With dropout off both paths compute one function: the same loss, and every
+    /// parameter's gradient within 1e-4 of its largest.
+    fn matches_autograd(kind: ModelKind) {
+        let (m, vm) = model(kind, 0.0);
         let sched = Schedule::cosine(m.config.diffusion_steps);
-        let b = batch();
+        let b = batch(m.config.cond_kind);
         let ts = [3usize, 50, 97];
         let (plain, vel) = diffusion_loss(&m, &sched, &b, &ts, &mut ChaCha8Rng::seed_from_u64(9), true, 1.0).unwrap();
         let vel = vel.unwrap();
@@ -220,13 +269,6 @@ mod tests {
             .unwrap()
             .unwrap();
         let scalar = |t: &Tensor| t.to_scalar::<f32>().unwrap();
-        eprintln!(
-            "plain {} {} vel {} {}",
-            scalar(&plain),
-            scalar(&fused.plain),
-            scalar(&vel),
-            scalar(fused.velocity.as_ref().unwrap())
-        );
         assert!((scalar(&plain) - scalar(&fused.plain)).abs() < 1e-5 * scalar(&plain));
         assert!((scalar(&vel) - scalar(fused.velocity.as_ref().unwrap())).abs() < 1e-5 * scalar(&vel));
         let vars = named_vars(&vm).unwrap();
@@ -240,15 +282,16 @@ mod tests {
             let h = values(have).unwrap();
             // A key's bias shifts every score of a query's row alike, which softmax
             // ignores: its gradient is zero, and candle's autograd leaves it out.
-            let w = match reference.get(v.as_tensor()) {
-                Some(want) => values(want).unwrap(),
-                None if name.ends_with("attn.k.bias") => vec![0.0; h.len()],
-                None => panic!("{name}: no reference gradient"),
-            };
-            if name.ends_with("attn.k.bias") {
+            if name.ends_with(".k.bias") {
                 assert!(h.iter().all(|x| x.abs() < 1e-6), "{name}: {h:?}");
                 continue;
             }
+            let w = values(
+                reference
+                    .get(v.as_tensor())
+                    .unwrap_or_else(|| panic!("{name}: no reference gradient")),
+            )
+            .unwrap();
             let scale = w.iter().fold(0f32, |a, x| a.max(x.abs()));
             let err = w.iter().zip(&h).fold(0f32, |a, (x, y)| a.max((x - y).abs()));
             if !(scale > 0.0 && err <= 1e-4 * scale + 1e-7) {
@@ -259,10 +302,21 @@ mod tests {
     }
 
     #[test]
+    fn the_fused_step_gives_autograds_loss_and_gradients_for_a_text_model() {
+        matches_autograd(ModelKind::T2m);
+    }
+
+    #[test]
+    fn the_fused_step_gives_autograds_loss_and_gradients_for_a_speech_model() {
+        // Cross-attention over per-frame speech, and FiLM's per-frame addition.
+        matches_autograd(ModelKind::S2g);
+    }
+
+    #[test]
     fn dropout_changes_the_step_and_a_seed_repeats_it() {
-        let (m, _) = model(0.1);
+        let (m, _) = model(ModelKind::T2m, 0.1);
         let sched = Schedule::cosine(m.config.diffusion_steps);
-        let b = batch();
+        let b = batch(CondKind::Token);
         let ts = [3usize, 50, 97];
         let run = |seed| {
             let s = loss_and_grads(&m, &sched, &b, &ts, &mut ChaCha8Rng::seed_from_u64(seed), 0.0)
@@ -274,25 +328,5 @@ mod tests {
         assert_eq!(run(9), run(9));
         let (plain, _) = diffusion_loss(&m, &sched, &b, &ts, &mut ChaCha8Rng::seed_from_u64(9), false, 0.0).unwrap();
         assert_ne!(run(9), plain.to_scalar::<f32>().unwrap());
-    }
-
-    #[test]
-    fn a_cross_attention_model_stays_on_the_autograd_path() {
-        let dev = Device::Cpu;
-        let mut cfg = Config::default_for(ModelKind::T2v, 4);
-        cfg.cond_kind = CondKind::Sequence;
-        let vm = VarMap::new();
-        let m = Denoiser::new(cfg, VarBuilder::from_varmap(&vm, DType::F32, &dev)).unwrap();
-        let mut rng = ChaCha8Rng::seed_from_u64(1);
-        let b = TensorBatch {
-            x0: randn(&[2, 8, 3], &mut rng, &dev).unwrap(),
-            cond: randn(&[2, 8, 4], &mut rng, &dev).unwrap(),
-            mask: Tensor::ones((2, 8), DType::F32, &dev).unwrap(),
-            keep: Tensor::ones(2, DType::F32, &dev).unwrap(),
-        };
-        let sched = Schedule::cosine(m.config.diffusion_steps);
-        assert!(loss_and_grads(&m, &sched, &b, &[1, 2], &mut rng, 1.0)
-            .unwrap()
-            .is_none());
     }
 }
