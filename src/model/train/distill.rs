@@ -261,6 +261,44 @@ impl Distiller {
         Ok((plain, velocity))
     }
 
+    /// [`Distiller::loss`] and its gradients through the blocks' hand-written backward
+    /// ([`super::fused_step::grads_of`]); `None` for a model it does not cover.
+    pub(super) fn fused_loss(
+        &self,
+        model: &Denoiser,
+        batch: &TensorBatch,
+        ks: &[usize],
+        rng: &mut ChaCha8Rng,
+        velocity_weight: f64,
+    ) -> Result<Option<super::fused_step::StepGrads>, ModelError> {
+        if model.block_parameters().is_none() {
+            return Ok(None);
+        }
+        let noise = randn(batch.x0.dims(), rng, batch.x0.device())?;
+        let tg = self.targets(batch, ks, &noise)?;
+        let input = super::fused_step::StepInput {
+            x_t: &tg.x_t,
+            timesteps: &tg.timesteps,
+            cond: &tg.cond,
+            mask: &tg.mask,
+            keep: &tg.keep,
+        };
+        let root_weight = self.root_weight;
+        let out = super::fused_step::grads_of(model, &input, rand::RngCore::next_u32(rng), |pred| {
+            let (plain, velocity, root) = losses_of(pred, &tg, velocity_weight, root_weight > 0.0)?;
+            let plain = match root {
+                Some(r) => (plain + (r * root_weight)?)?,
+                None => plain,
+            };
+            let total = match &velocity {
+                Some(v) => (&plain + (v * velocity_weight)?)?,
+                None => plain.clone(),
+            };
+            Ok((total, (plain, velocity)))
+        })?;
+        Ok(out.map(|((plain, velocity), grads)| super::fused_step::StepGrads { plain, velocity, grads }))
+    }
+
     /// Fixes the validation batches (up to 64 windows at levels cycling through the
     /// grid, seed 1234, with and without the condition) and their teacher targets.
     pub(super) fn prepare_validation(
@@ -321,16 +359,26 @@ fn student_loss(
     root: bool,
 ) -> Result<(Tensor, Option<Tensor>, Option<Tensor>), ModelError> {
     let pred = model.predict(&tg.x_t, &tg.timesteps, &tg.mask, &tg.cond, &tg.keep, train)?;
-    let plain = masked_mse(&pred, &tg.target, &tg.mask)?;
+    Ok(losses_of(&pred, tg, velocity_weight, root)?)
+}
+
+/// [`student_loss`]'s three terms for the student's prediction `pred`.
+fn losses_of(
+    pred: &Tensor,
+    tg: &Targets,
+    velocity_weight: f64,
+    root: bool,
+) -> candle_core::Result<(Tensor, Option<Tensor>, Option<Tensor>)> {
+    let plain = masked_mse(pred, &tg.target, &tg.mask)?;
     let velocity = if velocity_weight > 0.0 {
-        Some(velocity_mse(&pred, &tg.target, &tg.mask)?)
+        Some(velocity_mse(pred, &tg.target, &tg.mask)?)
     } else {
         None
     };
     let dims = crate::motion::features::body_layout::ROOT_MOTION;
     let root = if root {
         let part = |x: &Tensor| x.narrow(2, dims.start, dims.len());
-        Some(masked_mse(&part(&pred)?, &part(&tg.target)?, &tg.mask)?)
+        Some(masked_mse(&part(pred)?, &part(&tg.target)?, &tg.mask)?)
     } else {
         None
     };

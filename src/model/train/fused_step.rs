@@ -116,26 +116,31 @@ fn insert_block_grads(store: &mut GradStore, p: &[&Tensor], g: BlockWeights) -> 
     Ok(())
 }
 
-/// [`super::loss::diffusion_loss`] in training mode and its backward, with the blocks'
-/// hand-written backward; `None` for a model it does not cover (a projection or norm
-/// without bias), which trains on the autograd path. Draws the same noise from `rng` as
-/// that path, then one number for the dropout masks.
-pub fn loss_and_grads(
+/// The inputs of one training forward: noisy motion at its timesteps, and the batch's
+/// condition, frame mask and keep flags.
+pub struct StepInput<'a> {
+    pub x_t: &'a Tensor,
+    pub timesteps: &'a [u32],
+    pub cond: &'a Tensor,
+    pub mask: &'a Tensor,
+    pub keep: &'a Tensor,
+}
+
+/// The gradients of `loss(x̂0)` for the model's prediction x̂0 of `input` in training
+/// mode, through the blocks' hand-written backward: `loss` returns the loss to
+/// differentiate and what the caller keeps of it. `None` for a model it does not cover
+/// (a projection or norm without bias), which trains on the autograd path.
+pub fn grads_of<T>(
     model: &Denoiser,
-    sched: &Schedule,
-    batch: &TensorBatch,
-    ts: &[usize],
-    rng: &mut ChaCha8Rng,
-    velocity_weight: f64,
-) -> candle_core::Result<Option<StepGrads>> {
+    input: &StepInput,
+    dropout_seed: u32,
+    loss: impl FnOnce(&Tensor) -> candle_core::Result<(Tensor, T)>,
+) -> candle_core::Result<Option<(T, GradStore)>> {
     let Some(params) = model.block_parameters() else {
         return Ok(None);
     };
-    let noise = randn(batch.x0.dims(), rng, batch.x0.device())?;
-    let x_t = sched.q_sample(&batch.x0, ts, &noise)?;
-    let timesteps: Vec<u32> = ts.iter().map(|&t| t as u32).collect();
-    let cache = model.prepare_training(&batch.cond, &batch.mask, &batch.keep)?;
-    let head = model.forward_head(&x_t, &timesteps, &cache)?;
+    let cache = model.prepare_training(input.cond, input.mask, input.keep)?;
+    let head = model.forward_head(input.x_t, input.timesteps, &cache)?;
     let cfg = &model.config;
     let (b, n, d) = head.h.dims3()?;
     let shape = Shape {
@@ -162,7 +167,7 @@ pub fn loss_and_grads(
     });
     let drop = Dropout {
         p: cfg.dropout,
-        seed: rng.next_u32(),
+        seed: dropout_seed,
     };
     let mut h = values(&head.h)?;
     let tape = fused_train::forward(&mut h, &weights, mods.as_deref(), shape, (&key_bias, ctx), drop)?;
@@ -170,16 +175,8 @@ pub fn loss_and_grads(
     // The loss from the blocks' output, a leaf.
     let out = Var::from_tensor(&Tensor::from_vec(h, (b, n, d), head.h.device())?)?;
     let pred = model.forward_tail(out.as_tensor(), head.prefix)?;
-    let plain = masked_mse(&pred, &batch.x0, &batch.mask)?;
-    let velocity = match velocity_weight > 0.0 {
-        true => Some(velocity_mse(&pred, &batch.x0, &batch.mask)?),
-        false => None,
-    };
-    let loss = match &velocity {
-        Some(v) => (&plain + (v * velocity_weight)?)?,
-        None => plain.clone(),
-    };
-    let mut grads = loss.backward()?;
+    let (total, kept) = loss(&pred)?;
+    let mut grads = total.backward()?;
     let Some(d_out) = grads.remove(out.as_tensor()) else {
         candle_core::bail!("fused training: the loss does not depend on the blocks' output");
     };
@@ -201,7 +198,45 @@ pub fn loss_and_grads(
     for (p, g) in params.iter().zip(bg.blocks) {
         insert_block_grads(&mut grads, p, g)?;
     }
-    Ok(Some(StepGrads { plain, velocity, grads }))
+    Ok(Some((kept, grads)))
+}
+
+/// [`super::loss::diffusion_loss`] in training mode and its backward ([`grads_of`]).
+/// Draws the same noise from `rng` as that path, then one number for the dropout masks.
+pub fn loss_and_grads(
+    model: &Denoiser,
+    sched: &Schedule,
+    batch: &TensorBatch,
+    ts: &[usize],
+    rng: &mut ChaCha8Rng,
+    velocity_weight: f64,
+) -> candle_core::Result<Option<StepGrads>> {
+    if model.block_parameters().is_none() {
+        return Ok(None);
+    }
+    let noise = randn(batch.x0.dims(), rng, batch.x0.device())?;
+    let x_t = sched.q_sample(&batch.x0, ts, &noise)?;
+    let timesteps: Vec<u32> = ts.iter().map(|&t| t as u32).collect();
+    let input = StepInput {
+        x_t: &x_t,
+        timesteps: &timesteps,
+        cond: &batch.cond,
+        mask: &batch.mask,
+        keep: &batch.keep,
+    };
+    let out = grads_of(model, &input, rng.next_u32(), |pred| {
+        let plain = masked_mse(pred, &batch.x0, &batch.mask)?;
+        let velocity = match velocity_weight > 0.0 {
+            true => Some(velocity_mse(pred, &batch.x0, &batch.mask)?),
+            false => None,
+        };
+        let total = match &velocity {
+            Some(v) => (&plain + (v * velocity_weight)?)?,
+            None => plain.clone(),
+        };
+        Ok((total, (plain, velocity)))
+    })?;
+    Ok(out.map(|((plain, velocity), grads)| StepGrads { plain, velocity, grads }))
 }
 
 #[cfg(test)]

@@ -134,8 +134,8 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 0.0)]
     pub distill_root_weight: f64,
     /// Backpropagate through the transformer blocks with candle's autograd, as before
-    /// the hand-written backward (`src/model/fused_train.rs`; ~2.5× slower): the
-    /// reference path. Sequence models (cross-attention) and distillation always take it.
+    /// the hand-written backward (`src/model/fused_train.rs`; 2.6–5× slower): the
+    /// reference path.
     #[arg(long)]
     pub autograd: bool,
 }
@@ -367,8 +367,9 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         }
         let (batch, ts) = draw_batch(&train_set, args, &config, &shape, &sched, &mut rng, &dev)?;
         let fused = match (&distiller, args.autograd) {
+            (_, true) => None,
             (None, false) => fused_step::loss_and_grads(&model, &sched, &batch, &ts, &mut rng, args.velocity_loss)?,
-            _ => None,
+            (Some(d), false) => d.fused_loss(&model, &batch, &ts, &mut rng, args.velocity_loss)?,
         };
         let (plain, velocity, grads) = match fused {
             Some(s) => (s.plain, s.velocity, s.grads),
