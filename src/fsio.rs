@@ -51,21 +51,10 @@ pub fn write_atomic_with(
     path: &Path,
     write: impl FnOnce(&mut std::fs::File) -> std::io::Result<()>,
 ) -> Result<(), FsError> {
-    let target = through_link(path);
-    let path = target.as_path();
-    let dir = path
-        .parent()
-        .filter(|d| !d.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .ok_or_else(|| FsError::new(path, "not a file name"))?;
-    if path.is_dir() {
-        return Err(FsError::new(path, "is a folder; give a file name"));
-    }
+    let out = resolve_output(path)?;
+    let (path, dir) = (out.target.as_path(), out.dir.as_path());
     // Hidden and unique per process and call, so concurrent writers never share one.
-    let tmp = dir.join(format!(".{name}.{}.tmp", unique()));
+    let tmp = dir.join(temp_name("", &out.name, ".tmp"));
     let result = (|| {
         let mut f = std::fs::OpenOptions::new().write(true).create_new(true).open(&tmp)?;
         write(&mut f)?;
@@ -88,22 +77,94 @@ pub fn write_atomic_with(
     Ok(())
 }
 
+/// Where an atomic write goes: the file a symbolic link points to (written through,
+/// not replaced by a plain file), its folder and its name.
+struct Output {
+    target: PathBuf,
+    dir: PathBuf,
+    name: String,
+}
+
+/// Resolves `path` for an atomic write, refusing what a rename would destroy: a folder,
+/// a named pipe, a device or a socket (also behind a link). Renaming a temp file over
+/// `/dev/full` through a link replaced the device with a take.
+fn resolve_output(path: &Path) -> Result<Output, FsError> {
+    let target = through_link(path);
+    let name = target
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .ok_or_else(|| FsError::new(path, "not a file name"))?;
+    match std::fs::metadata(&target) {
+        Ok(m) if m.is_dir() => return Err(FsError::new(path, "is a folder; give a file name")),
+        Ok(m) if !m.is_file() => {
+            let what = special_kind(&m);
+            let shown = match target.as_path() == path {
+                true => String::new(),
+                false => format!(" (through the link, {})", target.display()),
+            };
+            return Err(FsError::new(
+                path,
+                format!("is {what}{shown}, not a regular file: nothing was written; give a file path"),
+            ));
+        }
+        _ => {}
+    }
+    let dir = target
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."))
+        .to_path_buf();
+    Ok(Output { target, dir, name })
+}
+
+/// What a file that is neither a regular file nor a folder is, in words.
+fn special_kind(m: &std::fs::Metadata) -> &'static str {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt;
+        let t = m.file_type();
+        if t.is_fifo() {
+            return "a named pipe";
+        }
+        if t.is_char_device() || t.is_block_device() {
+            return "a device";
+        }
+        if t.is_socket() {
+            return "a socket";
+        }
+    }
+    let _ = m;
+    "a special file"
+}
+
+/// Longest file name most file systems take (bytes).
+const NAME_MAX: usize = 255;
+
+/// A hidden temp name `.{prefix}{name}.{unique}{suffix}`-like, within [`NAME_MAX`]
+/// bytes: a legal 250-byte output name used to fail because its temp name did not fit.
+/// The name is shortened at a character boundary when needed.
+fn temp_name(prefix: &str, name: &str, suffix: &str) -> String {
+    let tag = unique();
+    let fixed = 1 + prefix.len() + 1 + tag.len() + suffix.len();
+    let mut keep = name.len().min(NAME_MAX.saturating_sub(fixed));
+    while !name.is_char_boundary(keep) {
+        keep -= 1;
+    }
+    format!(".{prefix}{}.{tag}{suffix}", &name[..keep])
+}
+
 /// [`write_atomic`] for writers that take a path (safetensors, PNG encoders): `write`
 /// fills a temporary path in the same folder, which is then synced and renamed over
 /// `path`; its error (a message) is reported with `path`.
 pub fn write_atomic_via(path: &Path, write: impl FnOnce(&Path) -> Result<(), String>) -> Result<(), FsError> {
-    let target = through_link(path);
-    let path = target.as_path();
-    let dir = path
-        .parent()
-        .filter(|d| !d.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .ok_or_else(|| FsError::new(path, "not a file name"))?;
+    let out = resolve_output(path)?;
+    let (path, dir) = (out.target.as_path(), out.dir.as_path());
     // Keeps the extension last: some writers pick the format by it.
-    let tmp = dir.join(format!(".{}.tmp.{name}", unique()));
+    let ext = match Path::new(&out.name).extension() {
+        Some(e) => format!(".{}", e.to_string_lossy()),
+        None => String::new(),
+    };
+    let tmp = dir.join(temp_name("tmp.", &out.name, &ext));
     let result = write(&tmp).and_then(|()| {
         let f = std::fs::OpenOptions::new()
             .write(true)
@@ -121,6 +182,46 @@ pub fn write_atomic_via(path: &Path, write: impl FnOnce(&Path) -> Result<(), Str
     }
     if let Ok(d) = std::fs::File::open(dir) {
         let _ = d.sync_all();
+    }
+    Ok(())
+}
+
+/// The file a path names, for telling whether two paths are one file: the canonical
+/// path of an existing file, else its canonical folder joined with its name.
+fn identity(path: &Path) -> PathBuf {
+    if let Ok(p) = std::fs::canonicalize(path) {
+        return p;
+    }
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    match (std::fs::canonicalize(dir), path.file_name()) {
+        (Ok(d), Some(n)) => d.join(n),
+        _ => path.to_path_buf(),
+    }
+}
+
+/// Refuses a command whose outputs would overwrite one of its inputs or each other
+/// (`--save-bone-map` naming the `--rig` turned a user's rig into a bone map), before
+/// any work: `outputs` and `inputs` as (flag, path).
+pub fn check_distinct(outputs: &[(&str, &Path)], inputs: &[(&str, &Path)]) -> Result<(), FsError> {
+    for (i, (flag, out)) in outputs.iter().enumerate() {
+        let id = identity(out);
+        let clash = inputs
+            .iter()
+            .map(|(f, p)| (f, p, "read"))
+            .chain(outputs[..i].iter().map(|(f, p)| (f, p, "written")))
+            .find(|(_, p, _)| identity(p) == id);
+        if let Some((other, p, how)) = clash {
+            return Err(FsError::new(
+                out,
+                format!(
+                    "{flag} is the file {other} {} names, which this command also {how}s; nothing was written: give {flag} another file name",
+                    p.display()
+                ),
+            ));
+        }
     }
     Ok(())
 }
@@ -145,13 +246,8 @@ pub fn save_png_atomic(img: &image::RgbImage, path: &Path) -> Result<(), image::
 /// exists and takes a new file (tried with a probe file, so read-only mounts and
 /// permissions both show).
 pub fn check_output_path(path: &Path) -> Result<(), FsError> {
-    if path.is_dir() {
-        return Err(FsError::new(path, "is a folder; give a file name"));
-    }
-    let dir = path
-        .parent()
-        .filter(|d| !d.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
+    let out = resolve_output(path)?;
+    let dir = out.dir.as_path();
     match std::fs::metadata(dir) {
         Err(_) => {
             return Err(FsError::new(
@@ -435,5 +531,87 @@ mod tests {
         std::fs::write(&big, vec![b'x'; 101]).unwrap();
         let e = read_limited(&big, 100).unwrap_err().to_string();
         assert!(e.contains("101 bytes") && e.contains("limit"), "{e}");
+    }
+
+    #[test]
+    fn a_write_through_a_link_never_replaces_a_pipe_or_device_and_keeps_the_link() {
+        let dir = tempfile::tempdir().unwrap();
+        let fifo = dir.path().join("pipe");
+        assert!(std::process::Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap()
+            .success());
+        let link = dir.path().join("take.glb");
+        std::os::unix::fs::symlink(&fifo, &link).unwrap();
+        for e in [
+            write_atomic(&link, b"x").unwrap_err().to_string(),
+            write_atomic_via(&link, |p| std::fs::write(p, b"x").map_err(|e| e.to_string()))
+                .unwrap_err()
+                .to_string(),
+            check_output_path(&link).unwrap_err().to_string(),
+        ] {
+            assert!(
+                e.contains("take.glb") && e.contains("named pipe") && e.contains("nothing was written"),
+                "{e}"
+            );
+        }
+        use std::os::unix::fs::FileTypeExt;
+        assert!(std::fs::metadata(&fifo).unwrap().file_type().is_fifo());
+        let dev = dir.path().join("full.glb");
+        std::os::unix::fs::symlink("/dev/null", &dev).unwrap();
+        let e = write_atomic(&dev, b"x").unwrap_err().to_string();
+        assert!(e.contains("a device"), "{e}");
+        // A link to a regular file is written through and stays a link.
+        let real = dir.path().join("real.glb");
+        std::fs::write(&real, b"old").unwrap();
+        let to_real = dir.path().join("link.glb");
+        std::os::unix::fs::symlink(&real, &to_real).unwrap();
+        write_atomic(&to_real, b"new").unwrap();
+        assert_eq!(std::fs::read(&real).unwrap(), b"new");
+        assert!(std::fs::symlink_metadata(&to_real).unwrap().file_type().is_symlink());
+        // Nothing left behind.
+        let left: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(left.len(), 5, "{left:?}");
+    }
+
+    #[test]
+    fn a_long_legal_name_gets_a_temp_name_that_fits() {
+        let dir = tempfile::tempdir().unwrap();
+        // 250 bytes, with multi-byte characters where the cut would fall.
+        let name = format!("{}.glb", "é".repeat(123));
+        assert_eq!(name.len(), 250);
+        let path = dir.path().join(&name);
+        write_atomic(&path, b"a").unwrap();
+        write_atomic_via(&path, |p| std::fs::write(p, b"b").map_err(|e| e.to_string())).unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"b");
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+        assert!(temp_name("tmp.", &name, ".glb").len() <= NAME_MAX);
+    }
+
+    #[test]
+    fn an_output_that_names_an_input_or_another_output_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let rig = dir.path().join("rig.glb");
+        std::fs::write(&rig, b"rig").unwrap();
+        let same = dir.path().join(".").join("rig.glb");
+        let out = dir.path().join("take.glb");
+        let e = check_distinct(&[("--out", &out), ("--save-bone-map", &same)], &[("--rig", &rig)])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("--save-bone-map") && e.contains("--rig") && e.contains("rig.glb"),
+            "{e}"
+        );
+        let e = check_distinct(&[("--out", &out), ("--save-bone-map", &out)], &[])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("--save-bone-map") && e.contains("--out"), "{e}");
+        let map = dir.path().join("map.json");
+        assert!(check_distinct(&[("--out", &out), ("--save-bone-map", &map)], &[("--rig", &rig)]).is_ok());
+        assert_eq!(std::fs::read(&rig).unwrap(), b"rig");
     }
 }

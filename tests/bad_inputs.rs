@@ -519,3 +519,45 @@ fn mutated_inputs_never_panic_the_readers() {
         });
     }
 }
+
+/// `--save-bone-map` naming the `--rig` (or `--out`) once turned a user's 584 KB rig into
+/// a 1 KB bone map; an `--out` linked to a named pipe had its pipe replaced by a file.
+/// Both are refused before any work, naming the flags, and nothing is touched.
+#[test]
+fn an_export_never_overwrites_its_rig_nor_replaces_a_pipe_behind_a_link() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let rig = dir.path().join("rig.glb");
+    std::fs::copy(root.join("tests/fixtures/rigs/RobotExpressive.glb"), &rig).unwrap();
+    let before = std::fs::read(&rig).unwrap();
+    let input = root.join("tests/fixtures/beat2_scott_3s.npz");
+    let (input, rig_s) = (input.to_str().unwrap(), rig.to_str().unwrap());
+    let out = dir.path().join("take.glb");
+    let out_s = out.to_str().unwrap();
+    for map in [rig_s, out_s] {
+        let r = moco_with_write_limit(
+            &["export", input, "--out", out_s, "--rig", rig_s, "--save-bone-map", map],
+            None,
+        );
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert!(!r.status.success() && err.contains("--save-bone-map"), "{err}");
+        assert_eq!(std::fs::read(&rig).unwrap(), before);
+        assert!(!out.exists());
+    }
+    let fifo = dir.path().join("pipe");
+    assert!(std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap()
+        .success());
+    let link = dir.path().join("linked.glb");
+    std::os::unix::fs::symlink(&fifo, &link).unwrap();
+    let r = moco_with_write_limit(
+        &["export", input, "--out", link.to_str().unwrap(), "--skeleton-only"],
+        None,
+    );
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(!r.status.success() && err.contains("named pipe"), "{err}");
+    use std::os::unix::fs::FileTypeExt;
+    assert!(std::fs::metadata(&fifo).unwrap().file_type().is_fifo());
+}

@@ -314,6 +314,14 @@ pub fn run(cli: Cli) -> Result<()> {
             }
             check_input(&scene)?;
             let mut sc = crate::moco::scene::Scene::load(&scene)?;
+            let mut outputs = vec![("--out", out.as_path())];
+            outputs.extend(stick.as_deref().map(|p| ("--stick", p)));
+            outputs.extend(face_curves.as_deref().map(|p| ("--face-curves", p)));
+            let mut inputs = vec![("the scene", scene.as_path())];
+            inputs.extend(from.as_deref().map(|p| ("--from", p)));
+            let audio: Vec<&Path> = sc.conditions.iter().filter_map(|c| c.kind.audio_file()).collect();
+            inputs.extend(audio.iter().map(|p| ("an audio clip", *p)));
+            crate::fsio::check_distinct(&outputs, &inputs)?;
             if let Some(s) = seed {
                 sc.seed = s;
             }
@@ -593,6 +601,12 @@ pub fn run(cli: Cli) -> Result<()> {
             if let Some(p) = &save_bone_map {
                 check_out("--save-bone-map", p)?;
             }
+            let mut outputs = vec![("--out", out.as_path())];
+            outputs.extend(save_bone_map.as_deref().map(|p| ("--save-bone-map", p)));
+            let mut inputs = vec![("the input", input.as_path())];
+            inputs.extend(rig.as_deref().map(|p| ("--rig", p)));
+            inputs.extend(bone_map.as_deref().map(|p| ("--bone-map", p)));
+            crate::fsio::check_distinct(&outputs, &inputs)?;
             let m = load_motion(&input, &skeleton)?;
             let format = crate::export::take::format_of(&out)?;
             if rig.is_some() && format != crate::project::ExportFormat::Glb {
@@ -642,6 +656,7 @@ pub fn run(cli: Cli) -> Result<()> {
                 bail!("--frames {frames}: allowed: 1 to 64 stick figures");
             }
             check_out("--out", &out)?;
+            crate::fsio::check_distinct(&[("--out", &out)], &[("the input", &input)])?;
             let mut m = load_motion(&input, &skeleton)?;
             if let Some(span) = span {
                 let a = ((span[0] * m.fps) as usize).min(m.frame_count().saturating_sub(1));

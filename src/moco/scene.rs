@@ -167,6 +167,16 @@ pub struct SceneCondition {
     pub cfg: Option<f32>,
 }
 
+impl ConditionKind {
+    /// The audio file of a speech condition.
+    pub fn audio_file(&self) -> Option<&Path> {
+        match self {
+            ConditionKind::Audio { file, .. } => Some(file),
+            _ => None,
+        }
+    }
+}
+
 impl SceneCondition {
     /// A condition of any kind from `start_secs` to `end_secs`, default parts and guidance.
     pub fn new(kind: ConditionKind, start_secs: f32, end_secs: f32) -> SceneCondition {

@@ -254,11 +254,7 @@ impl Distiller {
         let noise = randn(batch.x0.dims(), rng, batch.x0.device())?;
         let tg = self.targets(batch, ks, &noise)?;
         let (plain, velocity, root) = student_loss(model, &tg, true, velocity_weight, self.root_weight > 0.0)?;
-        let plain = match root {
-            Some(r) => (plain + (r * self.root_weight)?)?,
-            None => plain,
-        };
-        Ok((plain, velocity))
+        Ok((with_root(plain, root, self.root_weight)?, velocity))
     }
 
     /// [`Distiller::loss`] and its gradients through the blocks' hand-written backward
@@ -286,10 +282,7 @@ impl Distiller {
         let root_weight = self.root_weight;
         let out = super::fused_step::grads_of(model, &input, rand::RngCore::next_u32(rng), |pred| {
             let (plain, velocity, root) = losses_of(pred, &tg, velocity_weight, root_weight > 0.0)?;
-            let plain = match root {
-                Some(r) => (plain + (r * root_weight)?)?,
-                None => plain,
-            };
+            let plain = with_root(plain, root, root_weight)?;
             let total = match &velocity {
                 Some(v) => (&plain + (v * velocity_weight)?)?,
                 None => plain.clone(),
@@ -360,6 +353,14 @@ fn student_loss(
 ) -> Result<(Tensor, Option<Tensor>, Option<Tensor>), ModelError> {
     let pred = model.predict(&tg.x_t, &tg.timesteps, &tg.mask, &tg.cond, &tg.keep, train)?;
     Ok(losses_of(&pred, tg, velocity_weight, root)?)
+}
+
+/// The plain loss with the root-motion term's share added (when there is one).
+fn with_root(plain: Tensor, root: Option<Tensor>, weight: f64) -> candle_core::Result<Tensor> {
+    match root {
+        Some(r) => plain + (r * weight)?,
+        None => Ok(plain),
+    }
 }
 
 /// [`student_loss`]'s three terms for the student's prediction `pred`.
