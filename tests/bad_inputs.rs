@@ -561,3 +561,29 @@ fn an_export_never_overwrites_its_rig_nor_replaces_a_pipe_behind_a_link() {
     use std::os::unix::fs::FileTypeExt;
     assert!(std::fs::metadata(&fifo).unwrap().file_type().is_fifo());
 }
+
+/// A real CMU BVH saved as UTF-16 (as Windows tools do) or with a UTF-8 mark reads as
+/// the UTF-8 file does; UTF-16 without a mark is refused by name, not called truncated.
+#[test]
+fn a_utf16_bvh_reads_and_an_unmarked_one_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/cmu_vocab/01_02_0_80.bvh");
+    let text = std::fs::read_to_string(&src).unwrap();
+    let plain = moco::motion::bvh::Bvh::load(&src).unwrap();
+    let utf16 = dir.path().join("utf16.bvh");
+    let bytes: Vec<u8> = [0xFF, 0xFE]
+        .into_iter()
+        .chain(text.encode_utf16().flat_map(|u| u.to_le_bytes()))
+        .collect();
+    std::fs::write(&utf16, &bytes).unwrap();
+    let b = moco::motion::bvh::Bvh::load(&utf16).unwrap();
+    assert_eq!(b.values, plain.values);
+    assert_eq!(b.joints.len(), plain.joints.len());
+    let bare = dir.path().join("bare.bvh");
+    std::fs::write(&bare, &bytes[2..]).unwrap();
+    let e = moco::motion::bvh::Bvh::load(&bare).unwrap_err().to_string();
+    assert!(
+        e.contains("bare.bvh") && e.contains("UTF-16") && !e.contains("truncated"),
+        "{e}"
+    );
+}

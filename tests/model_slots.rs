@@ -108,3 +108,26 @@ fn the_normalisation_check_runs_on_every_load() {
     assert!(m.check_shared_stats().is_err());
     assert!(m.t2m.get().is_some() && m.s2g.get().is_some());
 }
+
+/// A model folder that is there without its model card, or empty, is damaged, not
+/// absent: a students' folder like that fell back to the teacher without a word.
+#[test]
+fn a_model_folder_without_its_card_is_reported_as_damaged() {
+    let dir = tempfile::tempdir().unwrap();
+    common::write_tiny_models(dir.path());
+    let fast = dir.path().join("t2m_fast");
+    std::fs::create_dir_all(&fast).unwrap();
+    let m = Models::load(dir.path());
+    let e = m.t2m_fast.broken().map(|e| e.to_string()).unwrap_or_default();
+    assert!(
+        e.contains("t2m_fast") && e.contains("is empty") && e.contains("git checkout"),
+        "{e}"
+    );
+    std::fs::write(fast.join("model.safetensors"), b"x").unwrap();
+    let m = Models::load(dir.path());
+    let e = m.t2m_fast.broken().map(|e| e.to_string()).unwrap_or_default();
+    assert!(e.contains("has no config.json"), "{e}");
+    // No folder at all is still just absent.
+    std::fs::remove_dir_all(&fast).unwrap();
+    assert!(matches!(Models::load(dir.path()).t2m_fast, Slot::Absent(_)));
+}

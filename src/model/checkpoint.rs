@@ -114,7 +114,21 @@ impl Slot {
     /// Loads `dir`; a folder without `config.json` is absent, any other failure broken.
     pub fn load(dir: &Path, device: &Device) -> Slot {
         if !dir.join("config.json").exists() {
-            return Slot::Absent(dir.to_path_buf());
+            // A folder that is there without its model card is damage, not absence: a
+            // missing `t2m_fast/config.json` fell back to the teacher without a word.
+            return match std::fs::read_dir(dir) {
+                Err(_) => Slot::Absent(dir.to_path_buf()),
+                Ok(entries) => {
+                    let what = match entries.count() {
+                        0 => "is empty",
+                        _ => "has no config.json",
+                    };
+                    Slot::Broken(ModelError::file(
+                        dir,
+                        format!("{what}: the model folder is damaged; restore it (`git checkout -- {}`) or remove the folder", dir.display()),
+                    ))
+                }
+            };
         }
         match Checkpoint::load(dir, device) {
             Ok(c) => Slot::Loaded(Box::new(c)),

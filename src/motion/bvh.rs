@@ -111,13 +111,42 @@ fn parse_number(t: &str) -> Option<f32> {
     t.parse::<f32>().ok().filter(|v| v.is_finite())
 }
 
+/// A BVH file's text: UTF-8 (a byte-order mark dropped), or UTF-16 with its mark, as
+/// some Windows tools save it (read as "no MOTION section: truncated" before).
+fn decode_text(bytes: &[u8]) -> Result<String, String> {
+    let utf16 = |be: bool| -> Result<String, String> {
+        let body = &bytes[2..];
+        if !body.len().is_multiple_of(2) {
+            return Err("UTF-16 text with an odd number of bytes: the file is truncated".into());
+        }
+        let units = body.chunks_exact(2).map(|c| match be {
+            true => u16::from_be_bytes([c[0], c[1]]),
+            false => u16::from_le_bytes([c[0], c[1]]),
+        });
+        char::decode_utf16(units)
+            .collect::<Result<String, _>>()
+            .map_err(|e| format!("UTF-16 text with a broken character ({e}): save the BVH as UTF-8"))
+    };
+    match bytes {
+        [0xEF, 0xBB, 0xBF, rest @ ..] => Ok(String::from_utf8_lossy(rest).into_owned()),
+        [0xFF, 0xFE, ..] => utf16(false),
+        [0xFE, 0xFF, ..] => utf16(true),
+        // UTF-16 without a mark: every other byte of ASCII text is zero.
+        [a, 0, b, 0, ..] | [0, a, 0, b, ..] if a.is_ascii() && b.is_ascii() => Err(
+            "looks like UTF-16 text without a byte-order mark: save the BVH as UTF-8 (or UTF-16 with its mark)".into(),
+        ),
+        _ => Ok(String::from_utf8_lossy(bytes).into_owned()),
+    }
+}
+
 impl Bvh {
     /// Reads and parses a BVH file.
     pub fn load(path: &Path) -> Result<Bvh, MotionError> {
         let bytes = crate::fsio::read_limited(path, crate::limits::MAX_BVH_BYTES)
             .map_err(|e| MotionError::invalid(&path.display().to_string(), e.message))?;
-        let text = String::from_utf8_lossy(&bytes);
-        Bvh::parse(&text, &path.display().to_string())
+        let file = path.display().to_string();
+        let text = decode_text(&bytes).map_err(|m| MotionError::invalid(&file, m))?;
+        Bvh::parse(&text, &file)
     }
 
     /// Parses BVH text; `file` names it in errors.
@@ -468,6 +497,28 @@ fn is_last_line(text: &str, line: &str) -> bool {
 
 #[cfg(test)]
 mod tests {
+    use super::decode_text;
+
+    #[test]
+    fn bvh_text_in_utf16_or_with_a_mark_reads_as_utf8_does() {
+        let text = "HIERARCHY\nROOT Hips\nMOTION\nFrames: 1\n";
+        let le: Vec<u8> = [0xFF, 0xFE]
+            .into_iter()
+            .chain(text.encode_utf16().flat_map(|u| u.to_le_bytes()))
+            .collect();
+        let be: Vec<u8> = [0xFE, 0xFF]
+            .into_iter()
+            .chain(text.encode_utf16().flat_map(|u| u.to_be_bytes()))
+            .collect();
+        let bom: Vec<u8> = [0xEF, 0xBB, 0xBF].into_iter().chain(text.bytes()).collect();
+        for b in [le, be, bom, text.as_bytes().to_vec()] {
+            assert_eq!(decode_text(&b).unwrap(), text);
+        }
+        let bare: Vec<u8> = text.encode_utf16().flat_map(|u| u.to_le_bytes()).collect();
+        assert!(decode_text(&bare).unwrap_err().contains("UTF-16"));
+        assert!(decode_text(&[0xFF, 0xFE, 0x41]).unwrap_err().contains("truncated"));
+    }
+
     use super::*;
 
     const TINY: &str = "HIERARCHY\nROOT hips\n{\n OFFSET 0 0 0\n CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n JOINT arm\n {\n  OFFSET 10 0 0\n  CHANNELS 3 Zrotation Xrotation Yrotation\n  End Site\n  {\n   OFFSET 5 0 0\n  }\n }\n}\nMOTION\nFrames: 2\nFrame Time: 0.5\n0 100 0 0 0 0 90 0 0\n1 100 0 0 0 0 0 0 90\n";
