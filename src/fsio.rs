@@ -74,7 +74,61 @@ pub fn write_atomic_with(
     if let Ok(d) = std::fs::File::open(dir) {
         let _ = d.sync_all();
     }
+    remove_stale_temps(dir);
     Ok(())
+}
+
+/// Removes the temp files of our own naming in `dir` that a killed write left behind
+/// (kill -9 mid-write left four 59 MB files in one folder for good): those whose
+/// process is gone and that are over a minute old. Returns how many; says so.
+pub fn remove_stale_temps(dir: &Path) -> usize {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return 0;
+    };
+    let mut removed = 0;
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(pid) = temp_owner(&name) else { continue };
+        let gone = !Path::new(&format!("/proc/{pid}")).exists();
+        let old = e
+            .metadata()
+            .ok()
+            .and_then(|m| m.modified().ok())
+            .and_then(|t| t.elapsed().ok())
+            .is_some_and(|age| age.as_secs() > 60);
+        if gone && old && e.file_type().is_ok_and(|t| t.is_file()) && std::fs::remove_file(e.path()).is_ok() {
+            removed += 1;
+        }
+    }
+    if removed > 0 {
+        tracing::warn!(
+            "removed {removed} temporary file(s) that interrupted writes left in {}",
+            dir.display()
+        );
+    }
+    removed
+}
+
+/// The process id in one of our temp names (`.NAME.PID-N-NANOS.tmp` or
+/// `.tmp.NAME.PID-N-NANOS.EXT`, [`unique`]), if it is one.
+fn temp_owner(name: &str) -> Option<u32> {
+    if !name.starts_with('.')
+        || !(name.ends_with(".tmp") || name.starts_with(".tmp.") || name.starts_with(".moco-write-probe-"))
+    {
+        return None;
+    }
+    name.split('.').find_map(|part| {
+        let mut it = part.split('-');
+        let pid = it.next()?.parse::<u32>().ok()?;
+        let n = it.next()?;
+        let nanos = it.next()?;
+        let ok = !n.is_empty()
+            && n.bytes().all(|b| b.is_ascii_digit())
+            && nanos.len() == 8
+            && nanos.bytes().all(|b| b.is_ascii_hexdigit())
+            && it.next().is_none();
+        ok.then_some(pid)
+    })
 }
 
 /// Where an atomic write goes: the file a symbolic link points to (written through,
@@ -183,6 +237,7 @@ pub fn write_atomic_via(path: &Path, write: impl FnOnce(&Path) -> Result<(), Str
     if let Ok(d) = std::fs::File::open(dir) {
         let _ = d.sync_all();
     }
+    remove_stale_temps(dir);
     Ok(())
 }
 
@@ -613,5 +668,35 @@ mod tests {
         let map = dir.path().join("map.json");
         assert!(check_distinct(&[("--out", &out), ("--save-bone-map", &map)], &[("--rig", &rig)]).is_ok());
         assert_eq!(std::fs::read(&rig).unwrap(), b"rig");
+    }
+
+    #[test]
+    fn temp_files_of_killed_writes_are_removed_on_the_next_write() {
+        let dir = tempfile::tempdir().unwrap();
+        // A process id that is not running: above the kernel's pid_max.
+        let dead = ".take.glb.4999999-3-0000abcd.tmp";
+        let dead_via = ".tmp.take.glb.4999999-4-0000abce.glb";
+        let live = format!(".take.glb.{}-5-0000abcf.tmp", std::process::id());
+        let user = ".take.glb.notes.tmp";
+        for n in [dead, dead_via, live.as_str(), user] {
+            std::fs::write(dir.path().join(n), b"partial").unwrap();
+        }
+        // A fresh leftover may still be written by a process we cannot see: kept.
+        write_atomic(&dir.path().join("a.glb"), b"x").unwrap();
+        assert!(dir.path().join(dead).exists());
+        let old = std::time::SystemTime::now() - std::time::Duration::from_secs(3600);
+        for n in [dead, dead_via, live.as_str(), user] {
+            std::fs::File::options()
+                .write(true)
+                .open(dir.path().join(n))
+                .unwrap()
+                .set_modified(old)
+                .unwrap();
+        }
+        write_atomic(&dir.path().join("a.glb"), b"y").unwrap();
+        assert!(!dir.path().join(dead).exists() && !dir.path().join(dead_via).exists());
+        // Our own process's, and a name of the user's that only looks alike, stay.
+        assert!(dir.path().join(&live).exists() && dir.path().join(user).exists());
+        assert_eq!(temp_owner(&temp_name("", "x.glb", ".tmp")), Some(std::process::id()));
     }
 }
