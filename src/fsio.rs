@@ -151,7 +151,7 @@ fn resolve_output(path: &Path) -> Result<Output, FsError> {
     match std::fs::metadata(&target) {
         Ok(m) if m.is_dir() => return Err(FsError::new(path, "is a folder; give a file name")),
         Ok(m) if !m.is_file() => {
-            let what = special_kind(&m);
+            let what = kind_of(&m);
             let shown = match target.as_path() == path {
                 true => String::new(),
                 false => format!(" (through the link, {})", target.display()),
@@ -169,26 +169,6 @@ fn resolve_output(path: &Path) -> Result<Output, FsError> {
         .unwrap_or(Path::new("."))
         .to_path_buf();
     Ok(Output { target, dir, name })
-}
-
-/// What a file that is neither a regular file nor a folder is, in words.
-fn special_kind(m: &std::fs::Metadata) -> &'static str {
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::FileTypeExt;
-        let t = m.file_type();
-        if t.is_fifo() {
-            return "a named pipe";
-        }
-        if t.is_char_device() || t.is_block_device() {
-            return "a device";
-        }
-        if t.is_socket() {
-            return "a socket";
-        }
-    }
-    let _ = m;
-    "a special file"
 }
 
 /// Longest file name most file systems take (bytes).

@@ -603,8 +603,15 @@ impl Scene {
                     offset_secs,
                     gain,
                 } => {
-                    if !file.exists() {
-                        return Err(format!("{label}: audio file not found"));
+                    if let Err(e) = std::fs::metadata(file) {
+                        // A link loop or a folder without permission is not "not found".
+                        return Err(match e.kind() {
+                            std::io::ErrorKind::NotFound => format!("{label}: audio file not found"),
+                            _ if e.raw_os_error() == Some(40) => {
+                                format!("{label}: the audio path is a loop of symbolic links; point it at the file")
+                            }
+                            _ => format!("{label}: the audio file cannot be read ({e})"),
+                        });
                     }
                     check_range("offset_secs", *offset_secs, 0.0, MAX_DURATION_SECS, "s")
                         .and_then(|()| check_range("gain", *gain, 0.0, MAX_GAIN, ""))
@@ -770,6 +777,17 @@ mod tests {
             .validate()
             .unwrap_err()
             .contains("condition 0 (audio /nonexistent.wav): audio file not found"));
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("a.wav"), dir.path().join("b.wav"));
+        std::os::unix::fs::symlink(&b, &a).unwrap();
+        std::os::unix::fs::symlink(&a, &b).unwrap();
+        s.conditions[0].kind = ConditionKind::Audio {
+            file: a,
+            offset_secs: 0.0,
+            gain: 1.0,
+        };
+        let e = s.validate().unwrap_err();
+        assert!(e.contains("a.wav") && e.contains("loop of symbolic links"), "{e}");
         let e = serde_json::from_str::<Scene>(r#"{"version":1,"duration_secs":5,"conditions":[{"kind":"text","prompt":"x","start_secs":0,"end_secs":1,"parts":["tail"]}]}"#)
             .unwrap_err()
             .to_string();
