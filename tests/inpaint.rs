@@ -251,6 +251,11 @@ fn bad_regions_takes_and_loops_are_named() {
     assert!(e.contains("region 3–6 s") && e.contains("0–4.00 s"), "{e}");
     let e = err(Inpaint::region_secs(kept.clone(), 2.0, 1.0, vec![]));
     assert!(e.contains("START < END"), "{e}");
+    // A 3 s scene exported at 30 fps is 89 frames: `--region 0 3` is all of it.
+    let at30 = Motion::rest(30.0, 89, &Skeleton::rest());
+    let whole = Inpaint::region_secs(at30.clone(), 0.0, 3.0, vec![]).unwrap();
+    assert_eq!(whole.region_frames, (0, 59));
+    assert!(err(Inpaint::region_secs(at30, 0.0, 3.1, vec![])).contains("0–2.97 s"));
     let run = |scene: &Scene, kept: Motion| {
         let ip = Inpaint::region_secs(kept, 1.0, 2.0, vec![]).unwrap();
         generate_inpainted(scene, &models, &ip, &mut |_, _| {}, &cancel)

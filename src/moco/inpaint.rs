@@ -91,9 +91,14 @@ impl Inpaint {
                 "region: start and end must be numbers of seconds".into(),
             ));
         }
-        if start_secs < 0.0 || end_secs > take_secs + 0.5 / kept.fps || start_secs >= end_secs {
+        // The take spans its frames' intervals (n frames at f fps: n/f s), within a
+        // frame of the coarser rate: a 3 s scene exported at 30 fps is 89 frames, whose
+        // last frame is at 2.93 s, and `--region 0 3` means all of it.
+        let span_secs = kept.frame_count() as f32 / kept.fps;
+        let slack = 1.0 / kept.fps.min(FEATURE_FPS) + 1e-4;
+        if start_secs < 0.0 || end_secs > span_secs + slack || start_secs >= end_secs {
             return Err(MocoError::Scene(format!(
-                "region {start_secs}–{end_secs} s is not a span inside the take's 0–{take_secs:.2} s: give START < END within it"
+                "region {start_secs}–{end_secs} s is not a span inside the take's 0–{span_secs:.2} s: give START < END within it"
             )));
         }
         let a = (start_secs * FEATURE_FPS).round() as usize;
