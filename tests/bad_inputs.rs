@@ -587,3 +587,34 @@ fn a_utf16_bvh_reads_and_an_unmarked_one_is_named() {
         "{e}"
     );
 }
+
+/// WAVs other players read and hound did not: an odd-sized LIST chunk before `fmt `
+/// without its pad byte, and ffmpeg's streamed sizes (0xFFFFFFFF for RIFF and data).
+/// Both decode to the samples of the plain file (a BEAT2 recording).
+#[test]
+fn a_wav_with_an_odd_chunk_or_streamed_sizes_decodes_like_the_plain_file() {
+    use moco::encode::audio::decode_audio_bytes;
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/beat2_scott_4s_44k_stereo.wav");
+    let plain = std::fs::read(&src).unwrap();
+    let want = decode_audio_bytes(plain.clone(), "wav", &src).unwrap().samples;
+    // RIFF, WAVE, then a 5-byte LIST chunk with no pad byte, then fmt and data.
+    let mut odd = plain[..12].to_vec();
+    odd.extend_from_slice(b"LIST\x05\x00\x00\x00INFOx");
+    odd.extend_from_slice(&plain[12..]);
+    let riff = (odd.len() - 8) as u32;
+    odd[4..8].copy_from_slice(&riff.to_le_bytes());
+    let mut streamed = plain.clone();
+    streamed[4..8].copy_from_slice(&u32::MAX.to_le_bytes());
+    let data_at = 12 + 8 + 16;
+    assert_eq!(&streamed[data_at..data_at + 4], b"data");
+    streamed[data_at + 4..data_at + 8].copy_from_slice(&u32::MAX.to_le_bytes());
+    for (name, bytes) in [("odd.wav", odd), ("streamed.wav", streamed)] {
+        let got = decode_audio_bytes(bytes, "wav", Path::new(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(got.samples, want, "{name}");
+    }
+    // Still a clear error for what is no WAV.
+    let e = decode_audio_bytes(b"RIFF\x04\x00\x00\x00WAVE".to_vec(), "wav", Path::new("empty.wav"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("empty.wav"), "{e}");
+}

@@ -74,7 +74,10 @@ pub fn load_audio(path: &Path) -> Result<AudioClip, EncodeError> {
         .to_ascii_lowercase();
     // The file checked above is the one decoded.
     let (interleaved, rate, channels) = if ext == "wav" {
-        read_wav(std::io::BufReader::new(f), path)?
+        let mut bytes = Vec::with_capacity(len as usize);
+        std::io::Read::read_to_end(&mut std::io::Read::take(f, crate::limits::MAX_AUDIO_BYTES), &mut bytes)
+            .map_err(|e| err(path, format!("cannot read: {e}")))?;
+        read_wav(std::io::Cursor::new(tidy_riff(&bytes).unwrap_or(bytes)), path)?
     } else {
         let gapless = if ext == "mp3" { lame_gapless(path) } else { None };
         read_symphonia_guarded(Box::new(f), &ext, gapless, path)?
@@ -87,7 +90,7 @@ pub fn load_audio(path: &Path) -> Result<AudioClip, EncodeError> {
 pub fn decode_audio_bytes(bytes: Vec<u8>, ext: &str, path: &Path) -> Result<AudioClip, EncodeError> {
     let ext = ext.to_ascii_lowercase();
     let (interleaved, rate, channels) = if ext == "wav" {
-        read_wav(std::io::Cursor::new(bytes), path)?
+        read_wav(std::io::Cursor::new(tidy_riff(&bytes).unwrap_or(bytes)), path)?
     } else {
         let gapless = if ext == "mp3" { lame_gapless_of(&bytes) } else { None };
         read_symphonia_guarded(Box::new(std::io::Cursor::new(bytes)), &ext, gapless, path)?
@@ -289,6 +292,63 @@ fn too_long(path: &Path, secs: f64) -> EncodeError {
             MAX_DURATION_SECS / 60.0
         ),
     )
+}
+
+/// A WAV file rebuilt as its `fmt ` and `data` chunks alone, for the WAVs hound
+/// refuses though other players read them: an odd-sized chunk without its pad byte
+/// (a LIST chunk before `fmt ` gave "Failed to read enough bytes"), and the sizes of
+/// 0xFFFFFFFF (or past the end) that ffmpeg writes when it streams to a pipe, where the
+/// data runs to the end of the file. `None` when it is no RIFF/WAVE or lacks either
+/// chunk: hound then reports on the original bytes.
+fn tidy_riff(bytes: &[u8]) -> Option<Vec<u8>> {
+    if bytes.len() < 12 || &bytes[..4] != b"RIFF" || &bytes[8..12] != b"WAVE" {
+        return None;
+    }
+    let looks_like_id = |at: usize| {
+        bytes
+            .get(at..at + 4)
+            .is_some_and(|id| id.iter().all(|b| (0x20..0x7f).contains(b)))
+    };
+    let (mut fmt, mut data) = (None, None);
+    let mut pos = 12;
+    while pos + 8 <= bytes.len() && data.is_none() {
+        let id = &bytes[pos..pos + 4];
+        let size = u32::from_le_bytes(bytes[pos + 4..pos + 8].try_into().ok()?) as usize;
+        let body = pos + 8;
+        let end = body.saturating_add(size).min(bytes.len());
+        match id {
+            b"fmt " => fmt = Some(&bytes[body..end]),
+            // A streamed size runs to the end of the file.
+            b"data" => data = Some(&bytes[body..end]),
+            _ => {}
+        }
+        pos = end;
+        // RIFF pads odd chunks to even sizes; some writers leave the pad byte out.
+        if size % 2 == 1 && !looks_like_id(pos) && looks_like_id(pos + 1) {
+            pos += 1;
+        }
+    }
+    let (fmt, data) = (fmt?, data?);
+    let block = match fmt.get(12..14) {
+        Some(b) => u16::from_le_bytes([b[0], b[1]]).max(1) as usize,
+        None => 1,
+    };
+    let data = &data[..data.len() / block * block];
+    let chunk = |id: &[u8], body: &[u8], out: &mut Vec<u8>| {
+        out.extend_from_slice(id);
+        out.extend_from_slice(&(body.len() as u32).to_le_bytes());
+        out.extend_from_slice(body);
+        if body.len() % 2 == 1 {
+            out.push(0);
+        }
+    };
+    let mut out = Vec::with_capacity(data.len() + fmt.len() + 28);
+    out.extend_from_slice(b"RIFF\0\0\0\0WAVE");
+    chunk(b"fmt ", fmt, &mut out);
+    chunk(b"data", data, &mut out);
+    let riff = (out.len() - 8) as u32;
+    out[4..8].copy_from_slice(&riff.to_le_bytes());
+    Some(out)
 }
 
 fn read_wav(source: impl std::io::Read + std::io::Seek, path: &Path) -> Result<(Vec<f32>, u32, u16), EncodeError> {
