@@ -281,6 +281,9 @@ pub enum EvalCommand {
         steps: Option<usize>,
         #[arg(long, default_value_t = 2)]
         seeds: u64,
+        /// Text guidance weight of every take (default: a scene's, 2.5).
+        #[arg(long)]
+        cfg_text: Option<f32>,
         /// Only the prompts containing this text (or of this action).
         #[arg(long)]
         only: Option<String>,

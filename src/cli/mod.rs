@@ -464,6 +464,7 @@ pub fn run(cli: Cli) -> Result<()> {
                     sampler,
                     steps,
                     seeds,
+                    cfg_text,
                     only,
                     check_real,
                     find_spans,
@@ -485,10 +486,13 @@ pub fn run(cli: Cli) -> Result<()> {
                         if !(1..=crate::limits::MAX_BENCHMARK_SEEDS as u64).contains(&seeds) {
                             anyhow::bail!("--seeds must be 1–{}", crate::limits::MAX_BENCHMARK_SEEDS);
                         }
+                        if let Some(w) = cfg_text {
+                            crate::limits::check_range("--cfg-text", w, 0.0, crate::limits::MAX_CFG, "")
+                                .map_err(|e| anyhow::anyhow!("{e}"))?;
+                        }
                         crate::eval::vocabulary::eval_vocabulary(
                             &models_or_default(models),
-                            sampler,
-                            steps,
+                            (sampler, steps, cfg_text),
                             seeds,
                             only.as_deref(),
                         )?

@@ -297,8 +297,9 @@ fn too_long(path: &Path, secs: f64) -> EncodeError {
 /// A WAV file rebuilt as its `fmt ` and `data` chunks alone, for the WAVs hound
 /// refuses though other players read them: an odd-sized chunk without its pad byte
 /// (a LIST chunk before `fmt ` gave "Failed to read enough bytes"), and the sizes of
-/// 0xFFFFFFFF (or past the end) that ffmpeg writes when it streams to a pipe, where the
-/// data runs to the end of the file. `None` when it is no RIFF/WAVE or lacks either
+/// 0xFFFFFFFF that ffmpeg writes when it streams to a pipe, where the data runs to the
+/// end of the file. A chunk that claims more than the file holds is left to hound's
+/// error (a truncated file). `None` when it is no RIFF/WAVE or lacks either
 /// chunk: hound then reports on the original bytes.
 fn tidy_riff(bytes: &[u8]) -> Option<Vec<u8>> {
     if bytes.len() < 12 || &bytes[..4] != b"RIFF" || &bytes[8..12] != b"WAVE" {
@@ -315,10 +316,15 @@ fn tidy_riff(bytes: &[u8]) -> Option<Vec<u8>> {
         let id = &bytes[pos..pos + 4];
         let size = u32::from_le_bytes(bytes[pos + 4..pos + 8].try_into().ok()?) as usize;
         let body = pos + 8;
+        let streamed = id == b"data" && size == u32::MAX as usize;
+        if !streamed && body.saturating_add(size) > bytes.len() {
+            // Truncated: hound names it (a header that claims hours it does not hold).
+            return None;
+        }
+        // A streamed size runs to the end of the file.
         let end = body.saturating_add(size).min(bytes.len());
         match id {
             b"fmt " => fmt = Some(&bytes[body..end]),
-            // A streamed size runs to the end of the file.
             b"data" => data = Some(&bytes[body..end]),
             _ => {}
         }

@@ -953,10 +953,11 @@ pub fn find_spans(max_secs: f32) -> anyhow::Result<serde_json::Value> {
 
 /// `moco eval vocabulary`: every prompt, text-only, at `seeds` seeds; a prompt passes
 /// when any seed's take passes its test.
+/// `(sampler, steps, cfg_text)`: the sampler and its steps, and the text guidance
+/// weight (`None`: a scene's default).
 pub fn eval_vocabulary(
     models: &std::path::Path,
-    sampler: crate::moco::scene::Sampler,
-    steps: usize,
+    (sampler, steps, cfg_text): (crate::moco::scene::Sampler, usize, Option<f32>),
     seeds: u64,
     filter: Option<&str>,
 ) -> anyhow::Result<serde_json::Value> {
@@ -977,6 +978,9 @@ pub fn eval_vocabulary(
         for seed in 0..seeds {
             let mut s = Scene::with_sampler(p.secs, sampler, steps);
             s.seed = seed;
+            if let Some(w) = cfg_text {
+                s.cfg.text = w;
+            }
             s.conditions = vec![SceneCondition::text(p.prompt, 0.0, p.secs)];
             let g = crate::moco::sampler::generate(&s, &m, &mut |_, _| {}, &cancel)
                 .with_context(|| format!("prompt {:?}, seed {seed}", p.prompt))?;
@@ -995,6 +999,7 @@ pub fn eval_vocabulary(
     }
     Ok(serde_json::json!({
         "sampler": sampler.name(), "steps": steps, "seeds": seeds,
+        "cfg_text": cfg_text.unwrap_or(crate::moco::scene::CfgWeights::default().text),
         "passed": passed, "prompts": total,
         "pass_rate": if total > 0 { passed as f64 / total as f64 } else { 0.0 },
         "per_action": per_action.iter().map(|(a, (p, n))| (a.to_string(), serde_json::json!(format!("{p}/{n}")))).collect::<serde_json::Map<_, _>>(),
