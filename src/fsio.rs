@@ -52,29 +52,35 @@ pub fn write_atomic_with(
     write: impl FnOnce(&mut std::fs::File) -> std::io::Result<()>,
 ) -> Result<(), FsError> {
     let out = resolve_output(path)?;
-    let (path, dir) = (out.target.as_path(), out.dir.as_path());
     // Hidden and unique per process and call, so concurrent writers never share one.
-    let tmp = dir.join(temp_name("", &out.name, ".tmp"));
+    let tmp = out.dir.join(temp_name("", &out.name, ".tmp"));
     let result = (|| {
         let mut f = std::fs::OpenOptions::new().write(true).create_new(true).open(&tmp)?;
         write(&mut f)?;
         f.flush()?;
-        f.sync_all()?;
-        drop(f);
-        std::fs::rename(&tmp, path)
-    })();
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
+        f.sync_all()
+    })()
+    .map_err(|e| e.to_string());
+    finish_temp(&tmp, &out, result)
+}
+
+/// The end of an atomic write whose temp file `tmp` was filled and synced (`filled`):
+/// renamed over the target, the folder's entry synced (the rename is durable only once
+/// it is on disk) and stale temps of earlier writes removed; on any error the temp file
+/// is removed and the target left as it was.
+fn finish_temp(tmp: &Path, out: &Output, filled: Result<(), String>) -> Result<(), FsError> {
+    let path = out.target.as_path();
+    if let Err(e) = filled.and_then(|()| std::fs::rename(tmp, path).map_err(|e| e.to_string())) {
+        let _ = std::fs::remove_file(tmp);
         return Err(FsError::new(
             path,
             format!("cannot write the file ({e}); any previous file there is unchanged"),
         ));
     }
-    // The rename is durable only once the folder's entry is on disk.
-    if let Ok(d) = std::fs::File::open(dir) {
+    if let Ok(d) = std::fs::File::open(&out.dir) {
         let _ = d.sync_all();
     }
-    remove_stale_temps(dir);
+    remove_stale_temps(&out.dir);
     Ok(())
 }
 
@@ -112,9 +118,7 @@ pub fn remove_stale_temps(dir: &Path) -> usize {
 /// The process id in one of our temp names (`.NAME.PID-N-NANOS.tmp` or
 /// `.tmp.NAME.PID-N-NANOS.EXT`, [`unique`]), if it is one.
 fn temp_owner(name: &str) -> Option<u32> {
-    if !name.starts_with('.')
-        || !(name.ends_with(".tmp") || name.starts_with(".tmp.") || name.starts_with(".moco-write-probe-"))
-    {
+    if !name.starts_with('.') || !(name.ends_with(".tmp") || name.starts_with(".tmp.")) {
         return None;
     }
     name.split('.').find_map(|part| {
@@ -192,33 +196,20 @@ fn temp_name(prefix: &str, name: &str, suffix: &str) -> String {
 /// `path`; its error (a message) is reported with `path`.
 pub fn write_atomic_via(path: &Path, write: impl FnOnce(&Path) -> Result<(), String>) -> Result<(), FsError> {
     let out = resolve_output(path)?;
-    let (path, dir) = (out.target.as_path(), out.dir.as_path());
     // Keeps the extension last: some writers pick the format by it.
     let ext = match Path::new(&out.name).extension() {
         Some(e) => format!(".{}", e.to_string_lossy()),
         None => String::new(),
     };
-    let tmp = dir.join(temp_name("tmp.", &out.name, &ext));
-    let result = write(&tmp).and_then(|()| {
+    let tmp = out.dir.join(temp_name("tmp.", &out.name, &ext));
+    let filled = write(&tmp).and_then(|()| {
         let f = std::fs::OpenOptions::new()
             .write(true)
             .open(&tmp)
             .map_err(|e| e.to_string())?;
-        f.sync_all().map_err(|e| e.to_string())?;
-        std::fs::rename(&tmp, path).map_err(|e| e.to_string())
+        f.sync_all().map_err(|e| e.to_string())
     });
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(FsError::new(
-            path,
-            format!("cannot write the file ({e}); any previous file there is unchanged"),
-        ));
-    }
-    if let Ok(d) = std::fs::File::open(dir) {
-        let _ = d.sync_all();
-    }
-    remove_stale_temps(dir);
-    Ok(())
+    finish_temp(&tmp, &out, filled)
 }
 
 /// The file a path names, for telling whether two paths are one file: the canonical
