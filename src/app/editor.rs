@@ -134,6 +134,11 @@ pub struct Editor {
     /// field's suggestions; `None` where the file is absent or unreadable (no
     /// suggestions, never an error: prompts work without it).
     pub phrases: Option<crate::encode::phrases::PhraseBook>,
+    /// What each text clip drew on from the motion library in the latest generation
+    /// (the clips as they were when it started).
+    pub drawn: std::collections::HashMap<ClipId, crate::moco::library::Drawn>,
+    /// The clip of each condition of the scene being generated.
+    pub(super) generating_ids: Vec<ClipId>,
 }
 
 /// Variations made at once unless changed.
@@ -170,6 +175,8 @@ impl Editor {
             recovery_pending: false,
             clipboard: Vec::new(),
             assignment: None,
+            drawn: Default::default(),
+            generating_ids: Vec::new(),
             frame_secs: Vec::new(),
             bottom_tab: BottomTab::Timeline,
             inspector_merge: 0,

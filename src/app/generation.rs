@@ -40,7 +40,8 @@ impl Editor {
     /// Starts generating the current scene.
     pub fn generate(&mut self) {
         match self.scene() {
-            Ok((scene, _)) => {
+            Ok((scene, ids)) => {
+                self.generating_ids = ids;
                 self.worker.start(scene);
             }
             Err(e) => self.error(format!("cannot generate: {e}")),
@@ -146,8 +147,16 @@ impl Editor {
     pub fn poll_worker(&mut self) {
         match self.worker.poll() {
             Some(WorkerEvent::Finished {
-                motion, scene, secs, ..
+                motion,
+                scene,
+                secs,
+                drawn,
+                ..
             }) => {
+                self.drawn = drawn
+                    .into_iter()
+                    .filter_map(|d| Some((*self.generating_ids.get(d.condition)?, d)))
+                    .collect();
                 let id = TakeId(self.doc.fresh_id());
                 let n = self.doc.takes.len() + 1;
                 let take = Take {

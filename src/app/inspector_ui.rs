@@ -75,6 +75,16 @@ impl Editor {
                         if let Some(book) = &self.phrases {
                             finished |= prompt_advice_ui(ui, book, prompt);
                         }
+                        if let Some(d) = self.drawn.get(&selected[0]) {
+                            ui.weak(format!(
+                                "Last take drew on a real capture: \"{}\" (trial {}{}, similarity {:.2})",
+                                d.caption,
+                                d.clip,
+                                if d.mirrored { ", mirrored" } else { "" },
+                                d.similarity
+                            ))
+                            .on_hover_text("The motion library's nearest capture shaped this clip's early denoising steps; set Captures to 0 in the scene settings to leave the prompt to the model alone");
+                        }
                     }
                     ClipContent::Audio { file, in_secs, gain } => {
                         ui.label(format!("File: {}", file.display()));
@@ -327,6 +337,15 @@ impl Editor {
                 finished |= r.drag_stopped() || r.lost_focus();
                 ui.end_row();
             }
+            let l = ui.label("Captures");
+            let r = ui
+                .add(egui::Slider::new(&mut s.retrieval, 0.0..=1.0))
+                .on_hover_text(
+                    "How closely text clips follow the nearest real capture of their prompt (the motion library): 1 follows it, 0 leaves the prompt to the model alone",
+                )
+                .labelled_by(l.id);
+            finished |= r.drag_stopped() || r.lost_focus();
+            ui.end_row();
             ui.label("Path guidance");
             ui.checkbox(&mut s.trajectory_guidance, "World root solve")
                 .on_hover_text("Walk the drawn paths where they are drawn, for as long as they last");

@@ -9,6 +9,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use crate::moco::inpaint::{generate_inpainted_observed, Inpaint};
+use crate::moco::library::Drawn;
 use crate::moco::sampler::{generate_observed, Models, Observer};
 use crate::moco::scene::Scene;
 use crate::moco::MocoError;
@@ -19,6 +20,8 @@ enum Msg {
     Progress(usize, usize),
     /// The take as it stands after a step (x̂0 decoded, no clean-up).
     Preview(Motion),
+    /// The captures the take's text clips drew on.
+    Drawn(Vec<Drawn>),
     Done(Result<Vec<(u64, Motion)>, WorkerError>),
 }
 
@@ -80,6 +83,8 @@ pub enum WorkerEvent {
         secs: f64,
         /// Previews the job streamed before it (one per denoising step).
         previews: usize,
+        /// The captures its text clips drew on (by condition of `scene`).
+        drawn: Vec<Drawn>,
     },
     /// Regenerated takes, one per seed, of `region_secs` of the active take.
     Regenerated {
@@ -108,6 +113,7 @@ struct Job {
     previews: usize,
     /// Seconds from the start to the first preview taken in by [`Worker::poll`].
     first_preview_secs: Option<f64>,
+    drawn: Vec<Drawn>,
 }
 
 /// The worker; models are loaded on the first job and kept.
@@ -275,8 +281,10 @@ impl Worker {
                             seed_index: 0,
                             seed_count: 1,
                         };
-                        generate_observed(&job_scene, &loaded, &mut stream, &flag)
-                            .map(|g| vec![(job_scene.seed, g.motion)])
+                        generate_observed(&job_scene, &loaded, &mut stream, &flag).map(|g| {
+                            let _ = tx.send(Msg::Drawn(g.references));
+                            vec![(job_scene.seed, g.motion)]
+                        })
                     }
                     JobKind::Regenerate { inpaint, seeds } => {
                         let mut out = Vec::new();
@@ -334,6 +342,7 @@ impl Worker {
             preview: None,
             previews: 0,
             first_preview_secs: None,
+            drawn: Vec::new(),
         });
     }
 
@@ -361,6 +370,7 @@ impl Worker {
                         job.first_preview_secs = Some(job.started.elapsed().as_secs_f64());
                     }
                 }
+                Ok(Msg::Drawn(d)) => job.drawn = d,
                 Ok(Msg::Done(r)) => {
                     let job = self.job.take()?;
                     let secs = job.started.elapsed().as_secs_f64();
@@ -370,6 +380,7 @@ impl Worker {
                             scene: job.scene,
                             secs,
                             previews: job.previews,
+                            drawn: job.drawn,
                         },
                         (Ok(takes), JobKind::Regenerate { inpaint, .. }) => {
                             let (a, b) = inpaint.region_frames;

@@ -284,6 +284,10 @@ pub enum EvalCommand {
         /// Text guidance weight of every take (default: a scene's, 2.5).
         #[arg(long)]
         cfg_text: Option<f32>,
+        /// Pull of the motion library's captures on every take, 0–1 (default: a
+        /// scene's, 1; 0: the model alone).
+        #[arg(long)]
+        retrieval: Option<f32>,
         /// Only the prompts containing this text (or of this action).
         #[arg(long)]
         only: Option<String>,
@@ -422,6 +426,9 @@ pub enum BenchCommand {
 pub enum DatasetCommand {
     /// Read the shared archives and write training shards.
     Build(crate::dataset::BuildArgs),
+    /// Build the motion library text clips draw on (`models/library`): the captured
+    /// clips of one source's train split, their captions embedded.
+    Library(crate::moco::library::LibraryArgs),
 }
 
 /// `--shot SECS=FILE.png`.

@@ -184,6 +184,19 @@ pub fn run(cli: Cli) -> Result<()> {
             println!("{}", summary.report());
             Ok(())
         }
+        Some(Command::Dataset {
+            command: DatasetCommand::Library(args),
+        }) => {
+            let text = crate::encode::text::TextEncoder::load_default()?;
+            if let Some(q) = &args.query {
+                let v = crate::moco::library::query_library(&args, q, &text)?;
+                println!("{}", serde_json::to_string_pretty(&v)?);
+                return Ok(());
+            }
+            let summary = crate::moco::library::build_library(&args, &text)?;
+            println!("{}", serde_json::to_string_pretty(&summary)?);
+            Ok(())
+        }
         Some(Command::Pack { checkpoint, out }) => {
             let (before, after) = crate::model::checkpoint::pack_half(&checkpoint, &out)?;
             println!(
@@ -395,6 +408,16 @@ pub fn run(cli: Cli) -> Result<()> {
                 t0.elapsed().as_secs_f32(),
                 out.display()
             );
+            for d in &g.references {
+                println!(
+                    "  {} drew on capture {}{} \"{}\" (similarity {:.2})",
+                    sc.conditions[d.condition].label(d.condition),
+                    d.clip,
+                    if d.mirrored { " (mirrored)" } else { "" },
+                    d.caption,
+                    d.similarity
+                );
+            }
             Ok(())
         }
         Some(Command::Eval { what, benchmark }) => {
@@ -465,6 +488,7 @@ pub fn run(cli: Cli) -> Result<()> {
                     steps,
                     seeds,
                     cfg_text,
+                    retrieval,
                     only,
                     check_real,
                     find_spans,
@@ -490,9 +514,13 @@ pub fn run(cli: Cli) -> Result<()> {
                             crate::limits::check_range("--cfg-text", w, 0.0, crate::limits::MAX_CFG, "")
                                 .map_err(|e| anyhow::anyhow!("{e}"))?;
                         }
+                        if let Some(r) = retrieval {
+                            crate::limits::check_range("--retrieval", r, 0.0, 1.0, "")
+                                .map_err(|e| anyhow::anyhow!("{e}"))?;
+                        }
                         crate::eval::vocabulary::eval_vocabulary(
                             &models_or_default(models),
-                            (sampler, steps, cfg_text),
+                            (sampler, steps, cfg_text, retrieval),
                             seeds,
                             only.as_deref(),
                         )?

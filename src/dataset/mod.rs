@@ -18,7 +18,9 @@ use safetensors::tensor::{Dtype, TensorView};
 use serde::{Deserialize, Serialize};
 
 use crate::body::Skeleton;
-use crate::motion::dataset::{default_cache, peak_memory_mib, window_starts, AUDIO_RATE, SAMPLES_PER_FRAME};
+use crate::motion::dataset::{
+    default_cache, peak_memory_mib, sorted_header, window_starts, AUDIO_RATE, SAMPLES_PER_FRAME,
+};
 use crate::motion::features::{BODY_DIM, DETAIL_DIM, FEATURE_FPS, FEATURE_LAYOUT_VERSION};
 use crate::motion::stats::{f32_bytes, FeatureStats, StatsAccumulator};
 use crate::motion::MotionError;
@@ -456,23 +458,6 @@ fn build_cmu(
 }
 
 /// Writes one shard; returns its window count and windows per label.
-/// A safetensors file with its JSON header's keys in sorted order, padded to the same
-/// length: the crate writes the metadata from a `HashMap`, whose order changes from run
-/// to run, so the same data gave different bytes. `None` if the header does not parse.
-fn sorted_header(mut data: Vec<u8>) -> Option<Vec<u8>> {
-    let len = u64::from_le_bytes(data.get(..8)?.try_into().ok()?) as usize;
-    let header = data.get(8..8 + len)?;
-    // serde_json's maps are ordered by key (no `preserve_order` here).
-    let value: serde_json::Value = serde_json::from_slice(header).ok()?;
-    let mut sorted = serde_json::to_vec(&value).ok()?;
-    if sorted.len() > len {
-        return None;
-    }
-    sorted.resize(len, b' ');
-    data[8..8 + len].copy_from_slice(&sorted);
-    Some(data)
-}
-
 fn write_shard(
     path: &Path,
     clips: &[&Processed],

@@ -953,11 +953,11 @@ pub fn find_spans(max_secs: f32) -> anyhow::Result<serde_json::Value> {
 
 /// `moco eval vocabulary`: every prompt, text-only, at `seeds` seeds; a prompt passes
 /// when any seed's take passes its test.
-/// `(sampler, steps, cfg_text)`: the sampler and its steps, and the text guidance
-/// weight (`None`: a scene's default).
+/// `(sampler, steps, cfg_text, retrieval)`: the sampler and its steps, the text
+/// guidance weight and the pull of the library's captures (`None`: a scene's default).
 pub fn eval_vocabulary(
     models: &std::path::Path,
-    (sampler, steps, cfg_text): (crate::moco::scene::Sampler, usize, Option<f32>),
+    (sampler, steps, cfg_text, retrieval): (crate::moco::scene::Sampler, usize, Option<f32>, Option<f32>),
     seeds: u64,
     filter: Option<&str>,
 ) -> anyhow::Result<serde_json::Value> {
@@ -981,12 +981,19 @@ pub fn eval_vocabulary(
             if let Some(w) = cfg_text {
                 s.cfg.text = w;
             }
+            if let Some(r) = retrieval {
+                s.retrieval = r;
+            }
             s.conditions = vec![SceneCondition::text(p.prompt, 0.0, p.secs)];
             let g = crate::moco::sampler::generate(&s, &m, &mut |_, _| {}, &cancel)
                 .with_context(|| format!("prompt {:?}, seed {seed}", p.prompt))?;
-            takes.push(judge(p.test, world_joints(&g.motion.resampled(FPS), &skeleton)));
+            let drew = g
+                .references
+                .first()
+                .map(|d| format!("{} {:?} ({:.2})", d.clip, d.caption, d.similarity));
+            takes.push((judge(p.test, world_joints(&g.motion.resampled(FPS), &skeleton)), drew));
         }
-        let pass = takes.iter().any(|v| v.pass);
+        let pass = takes.iter().any(|(v, _)| v.pass);
         passed += pass as usize;
         total += 1;
         let e = per_action.entry(p.action).or_default();
@@ -994,12 +1001,14 @@ pub fn eval_vocabulary(
         e.1 += 1;
         rows.push(serde_json::json!({
             "prompt": p.prompt, "action": p.action, "test": format!("{:?}", p.test), "pass": pass,
-            "seeds": takes.iter().map(|v| serde_json::json!({"pass": v.pass, "measured": v.measured})).collect::<Vec<_>>(),
+            "seeds": takes.iter().map(|(v, drew)| serde_json::json!({"pass": v.pass, "measured": v.measured, "drew_on": drew})).collect::<Vec<_>>(),
         }));
     }
     Ok(serde_json::json!({
         "sampler": sampler.name(), "steps": steps, "seeds": seeds,
         "cfg_text": cfg_text.unwrap_or(crate::moco::scene::CfgWeights::default().text),
+        "retrieval": retrieval.unwrap_or(1.0),
+        "library": m.library.as_ref().map(|l| format!("{} ({} captures)", l.path.display(), l.clips.len())),
         "passed": passed, "prompts": total,
         "pass_rate": if total > 0 { passed as f64 / total as f64 } else { 0.0 },
         "per_action": per_action.iter().map(|(a, (p, n))| (a.to_string(), serde_json::json!(format!("{p}/{n}")))).collect::<serde_json::Map<_, _>>(),

@@ -272,6 +272,7 @@ pub fn generate_inpainted_observed(
         motion: out,
         body,
         details,
+        references: g.references,
     })
 }
 
@@ -567,6 +568,9 @@ pub fn generate_loop(
     scene.validate().map_err(MocoError::Scene)?;
     let mut base = scene.clone();
     base.looped = false;
+    // A loop is the denoisers' own: a capture's excerpt is no cycle, and the bridge
+    // that joins its end to its start then jerks (tests/inpaint.rs: wrap jitter 4×).
+    base.retrieval = 0.0;
     let total = 2 * scene.steps;
     let mut first = Offset {
         inner: observer,
@@ -652,6 +656,7 @@ pub fn generate_loop(
         motion,
         body,
         details,
+        references: g.references,
     })
 }
 

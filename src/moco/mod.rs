@@ -7,6 +7,7 @@ mod crops;
 pub mod face;
 pub mod inpaint;
 pub mod keys;
+pub mod library;
 pub mod models;
 mod prepare;
 pub mod root_solve;

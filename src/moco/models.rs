@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 
 use candle_core::Device;
 
+use super::library::MotionLibrary;
 use super::scene::Sampler;
 use super::MocoError;
 use crate::encode::text::TextEncoder;
@@ -31,6 +32,9 @@ pub struct Models {
     pub text: Result<TextEncoder, crate::encode::EncodeError>,
     /// Absent: the energy VAD stands in (logged).
     pub vad: Option<SileroVad>,
+    /// Captured excerpts text clips draw on (`library/`); absent or broken (logged),
+    /// prompts are the model's alone.
+    pub library: Option<MotionLibrary>,
     pub dir: PathBuf,
 }
 
@@ -52,6 +56,10 @@ impl Models {
             s2d_fast: Slot::load(&dir.join("s2d_fast"), &dev),
             text: TextEncoder::load_default(),
             vad,
+            library: MotionLibrary::load(&dir.join("library"))
+                .map_err(|e| tracing::warn!("{e}; text clips draw on no captures"))
+                .ok()
+                .flatten(),
             dir: dir.to_path_buf(),
         };
         let (s2g, t2v, fast) = m.stats_mismatches();

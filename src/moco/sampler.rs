@@ -16,6 +16,7 @@ use super::baselines::combine_last;
 use super::control::Control;
 pub use super::crops::MAX_CROP_FRAMES;
 use super::crops::{assemble, Crop, CropBatch};
+use super::library::Drawn;
 pub use super::models::Models;
 use super::prepare::{plan, prepare, Plan, Prepared};
 use super::scene::{Sampler, Scene, StepRule, Variant};
@@ -45,6 +46,8 @@ pub struct Generated {
     pub body: Vec<f32>,
     /// Denormalised details, `frames × 286` (empty without S2D).
     pub details: Vec<f32>,
+    /// The captured excerpts text conditions drew on ([`super::library`]).
+    pub references: Vec<Drawn>,
 }
 
 fn randn(n: usize, rng: &mut ChaCha8Rng) -> Vec<f32> {
@@ -206,6 +209,96 @@ impl Known {
     }
 }
 
+/// Above this share of the training schedule's noise, x̂0 follows a text clip's captured
+/// excerpt fully (times the scene's `retrieval`); from there to the clean end the
+/// share falls linearly to [`RETRIEVAL_AT_END`]. High noise fixes the action's coarse
+/// shape (where the pelvis goes, when the feet leave the floor); the low-noise steps
+/// are half the model's: detail, style and the seams with what is around. Chosen with
+/// `moco eval vocabulary` on the fast sampler (46 prompts, 2 seeds; the pull ending at
+/// 0.4 passed 26, ending at 0.1 27, these 33, the capture alone 34): a few-step student
+/// that never saw an action pulls it back towards what it knows when let go early.
+pub const RETRIEVAL_FULL_ABOVE: f32 = 0.3;
+/// See [`RETRIEVAL_FULL_ABOVE`].
+pub const RETRIEVAL_AT_END: f32 = 0.5;
+/// Frames over which a capture's pull fades in and out at its clip's ends (where the
+/// neighbours' seams are).
+const RETRIEVAL_RAMP_FRAMES: usize = 10;
+
+/// The captures text conditions drew on, laid over the take (normalised features),
+/// each value weighted by whether that condition owns its part at that frame.
+struct Pull {
+    target: Vec<f32>,
+    weight: Vec<f32>,
+}
+
+impl Pull {
+    fn new(
+        scene: &Scene,
+        prep: &Prepared,
+        assignment: &Assignment,
+        stats: &crate::motion::stats::FeatureStats,
+        frames: usize,
+    ) -> Option<Pull> {
+        if prep.references.is_empty() || scene.retrieval <= 0.0 {
+            return None;
+        }
+        let part_dims: Vec<Vec<usize>> = BODY_PARTS.iter().map(|&p| body_part_dims(p)).collect();
+        let mut target = vec![0.0f32; frames * BODY_DIM];
+        let mut weight = vec![0.0f32; frames * BODY_DIM];
+        for (&i, r) in &prep.references {
+            let c = &scene.conditions[i];
+            let (a, b) = super::timeline::frame_span(c.start_secs, c.end_secs, frames);
+            let mut body = r.body.clone();
+            stats.normalize(&mut body);
+            let strength = r.strength();
+            // A capture longer than its clip gives its middle (as a caption describes
+            // the whole capture, not its start).
+            let have = body.len() / BODY_DIM;
+            let skip = have.saturating_sub(b - a) / 2;
+            let e = b.min(a + have - skip);
+            for f in a..e {
+                // Fade at an end that meets other frames, not at the take's own ends.
+                let ramp = RETRIEVAL_RAMP_FRAMES as f32;
+                let w_in = if a == 0 { 1.0 } else { (f - a + 1) as f32 / ramp };
+                let w_out = if e == frames { 1.0 } else { (e - f) as f32 / ramp };
+                let w = w_in.min(w_out).min(1.0) * strength;
+                let src = &body[(skip + f - a) * BODY_DIM..(skip + f - a + 1) * BODY_DIM];
+                for (p, dims) in part_dims.iter().enumerate() {
+                    if assignment.body[f][p] != super::timeline::Owner::Condition(i) {
+                        continue;
+                    }
+                    for &d in dims {
+                        target[f * BODY_DIM + d] = src[d];
+                        weight[f * BODY_DIM + d] = w;
+                    }
+                }
+            }
+        }
+        Some(Pull { target, weight })
+    }
+
+    /// x̂0 moved `lambda` of the way to the captures, where they apply.
+    fn apply(&self, b0: &mut [f32], lambda: f32) {
+        if lambda <= 0.0 {
+            return;
+        }
+        for ((x, t), w) in b0.iter_mut().zip(&self.target).zip(&self.weight) {
+            *x += lambda * w * (t - *x);
+        }
+    }
+}
+
+/// The share of x̂0 taken from the captures at model timestep `ts` of `t_max`.
+fn retrieval_lambda(scene: &Scene, ts: u32, t_max: usize) -> f32 {
+    let tau = ts as f32 / t_max.max(1) as f32;
+    let ramp = if tau >= RETRIEVAL_FULL_ABOVE {
+        1.0
+    } else {
+        RETRIEVAL_AT_END + (1.0 - RETRIEVAL_AT_END) * tau.max(0.0) / RETRIEVAL_FULL_ABOVE
+    };
+    scene.retrieval * ramp
+}
+
 /// x_t where the take is kept: the kept take noised to this level (q_sample), blended by
 /// the weights in the margin.
 fn impose_noisy(x_t: &mut [f32], kept_norm: &[f32], weight: &[f32], alpha_bar: f64, rng: &mut ChaCha8Rng) {
@@ -326,6 +419,12 @@ fn sample(
     let s2d_batch = s2d.map(|m| CropBatch::new(m, &detail_crops, DETAIL_DIM)).transpose()?;
     let t2v_crops: Vec<&Crop> = plan.t2v_crops.iter().collect();
     let t2v_batch = plan.t2v.map(|m| CropBatch::new(m, &t2v_crops, 3)).transpose()?;
+    // In-painting (a regenerated region, a loop's bridge) keeps the take around it,
+    // which already holds the capture: the region is the denoisers' own, joined to it.
+    let pull = match known {
+        None => Pull::new(scene, prep, &plan.resolved, &t2m.stats, frames),
+        Some(_) => None,
+    };
     let prepare_secs = started.elapsed().as_secs_f64();
     for i in (0..n_steps).rev() {
         if cancel.load(Ordering::Relaxed) {
@@ -343,6 +442,9 @@ fn sample(
         clock[1] += tick.elapsed().as_secs_f64();
         let preds: Vec<&Vec<f32>> = p_t2m.iter().chain(p_s2g.iter()).collect();
         b0 = assemble(frames, BODY_DIM, &body_crops, &preds, &body_dims);
+        if let Some(pull) = &pull {
+            pull.apply(&mut b0, retrieval_lambda(scene, ts, t2m.model.config.diffusion_steps));
+        }
         // x̂0 is an estimate of clean motion, so it has no business jerking from frame to
         // frame; taking that off at every step keeps the next steps from treating a
         // mid-noise estimate's wobble as signal and building on it. Per-dimension
@@ -427,6 +529,12 @@ fn sample(
     let finish_started = std::time::Instant::now();
     let loop_secs = (finish_started - started).as_secs_f64() - prepare_secs;
     let mut g = finish(scene, t2m, s2d, b0, d0, &control, frames, plan.resolved.clone())?;
+    let mut drawn: Vec<Drawn> = match pull {
+        Some(_) => prep.references.iter().map(|(&i, r)| r.drawn(i)).collect(),
+        None => Vec::new(),
+    };
+    drawn.sort_by_key(|d| d.condition);
+    g.references = drawn;
     g.timings = vec![
         ("t2m", clock[0]),
         ("s2g", clock[1]),
@@ -567,6 +675,7 @@ pub(super) fn finish(
         assignment,
         body,
         details,
+        references: Vec::new(),
     })
 }
 

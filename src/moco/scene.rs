@@ -151,6 +151,10 @@ fn one() -> f32 {
     1.0
 }
 
+fn is_one(v: &f32) -> bool {
+    *v == 1.0
+}
+
 /// One condition on the timeline.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SceneCondition {
@@ -382,6 +386,11 @@ pub struct Scene {
     /// the wrap, the root's offset kept so a walk cycle chains); at least 1 s long.
     #[serde(default, rename = "loop")]
     pub looped: bool,
+    /// How strongly each text clip draws on the nearest captured excerpt of the motion
+    /// library (`models/library`, [`super::library`]): 1 (the default) has the early,
+    /// high-noise steps follow the capture, 0 leaves prompts to the model alone.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub retrieval: f32,
     pub conditions: Vec<SceneCondition>,
 }
 
@@ -437,6 +446,7 @@ impl Scene {
             smoothing_hz: None,
             foot_cleanup: true,
             looped: false,
+            retrieval: 1.0,
             conditions: Vec::new(),
         }
     }
@@ -557,6 +567,7 @@ impl Scene {
         }
         use crate::limits::{check_range, MAX_CFG, MAX_DURATION_SECS, MAX_GAIN, MAX_TRANSITION_SECS};
         check_range("gamma", self.gamma, 0.0, 1.0, "")?;
+        check_range("retrieval", self.retrieval, 0.0, 1.0, "")?;
         check_range("transition_secs", self.transition_secs, 0.0, MAX_TRANSITION_SECS, "s")?;
         // Guidance weights scale the difference of two denoiser outputs: a huge one
         // turns the sample into NaN, which would then be blamed on the output file.

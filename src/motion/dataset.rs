@@ -200,6 +200,23 @@ impl Shard {
     }
 }
 
+/// A safetensors file with its JSON header's keys in sorted order, padded to the same
+/// length: the crate writes the metadata from a `HashMap`, whose order changes from run
+/// to run, so the same data gave different bytes. `None` if the header does not parse.
+pub fn sorted_header(mut data: Vec<u8>) -> Option<Vec<u8>> {
+    let len = u64::from_le_bytes(data.get(..8)?.try_into().ok()?) as usize;
+    let header = data.get(8..8 + len)?;
+    // serde_json's maps are ordered by key (no `preserve_order` here).
+    let value: serde_json::Value = serde_json::from_slice(header).ok()?;
+    let mut sorted = serde_json::to_vec(&value).ok()?;
+    if sorted.len() > len {
+        return None;
+    }
+    sorted.resize(len, b' ');
+    data[8..8 + len].copy_from_slice(&sorted);
+    Some(data)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -309,6 +309,14 @@ pub struct Settings {
     /// A seamless loop (the scene's `loop`); projects saved before it existed get off.
     #[serde(default, rename = "loop")]
     pub looped: bool,
+    /// Text clips' pull towards the motion library's nearest capture (the scene's
+    /// `retrieval`); projects saved before it existed get the default, 1.
+    #[serde(default = "default_retrieval")]
+    pub retrieval: f32,
+}
+
+fn default_retrieval() -> f32 {
+    1.0
 }
 
 impl Default for Settings {
@@ -338,6 +346,7 @@ impl Settings {
             "s",
         )?;
         check_range("settings.gamma", self.gamma, 0.0, 1.0, "")?;
+        check_range("settings.retrieval", self.retrieval, 0.0, 1.0, "")?;
         let c = &self.cfg;
         for (name, w) in [
             ("text", c.text),
@@ -379,6 +388,7 @@ impl Settings {
             smoothing_hz: s.smoothing_hz,
             foot_cleanup: s.foot_cleanup,
             looped: s.looped,
+            retrieval: s.retrieval,
         }
     }
 }
@@ -652,6 +662,7 @@ impl Project {
         scene.smoothing_hz = s.smoothing_hz;
         scene.foot_cleanup = s.foot_cleanup;
         scene.looped = s.looped;
+        scene.retrieval = s.retrieval;
         let mut clips: Vec<&Clip> = self
             .tracks
             .iter()

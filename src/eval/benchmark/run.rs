@@ -58,6 +58,9 @@ pub struct RunBenchmarkArgs {
     /// Score the samples without planted feet (the clean-up is on by default).
     #[arg(long)]
     pub no_foot_cleanup: bool,
+    /// Override the scenes' pull of the motion library's captures (0: the model alone).
+    #[arg(long)]
+    pub retrieval: Option<f32>,
     /// Seeds per item (each scene's seed, then + 1 000 003 per further seed); an
     /// item's intervals over all its seeds form one bootstrap unit.
     #[arg(long, default_value_t = 1)]
@@ -484,6 +487,7 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
         "sampler": args.sampler.name(),
         "smoothing_hz": args.smoothing_hz.map_or_else(|| "each scene's (default: the sampler's, full 6, dpmpp 4)".to_string(), |hz| hz.to_string()),
         "foot_cleanup": !args.no_foot_cleanup,
+        "retrieval": args.retrieval.map_or_else(|| "each scene's (default 1)".to_string(), |r| r.to_string()),
         "vad": manifest.vad,
         "model_trained_steps": model_steps,
         "evaluator": {
@@ -524,6 +528,10 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
                 }
                 if args.no_foot_cleanup {
                     scene.foot_cleanup = false;
+                }
+                if let Some(r) = args.retrieval {
+                    scene.retrieval = r;
+                    scene.validate().map_err(|e| anyhow::anyhow!("--retrieval: {e}"))?;
                 }
                 let frames = scene.frames();
                 let take = args.takes.as_ref().map(|d| {
