@@ -939,3 +939,51 @@ fn the_prompt_field_suggests_known_phrases_and_hints_at_rare_words() {
     h.run_steps(2);
     assert_eq!(prompt(&h), "wave your right hand");
 }
+
+/// A generated text clip says which real capture it drew on (the shipped motion library
+/// over tiny denoisers), and with Captures at 0 it draws on none.
+#[test]
+fn the_inspector_names_the_capture_a_text_clip_drew_on() {
+    let dir = tempfile::tempdir().unwrap();
+    common::write_tiny_models(&dir.path().join("models"));
+    let lib = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/library");
+    std::fs::create_dir_all(dir.path().join("models/library")).unwrap();
+    for f in ["library.safetensors", "README.md"] {
+        std::fs::copy(lib.join(f), dir.path().join("models/library").join(f)).unwrap();
+    }
+    let mut ed = Editor::new(options(dir.path()), Playback::silent());
+    let text = ed.doc.tracks.iter().find(|t| t.kind == TrackKind::Text).unwrap().id;
+    ed.add_text_clip(text, 0.0, 4.0, "crawls on hands and knees");
+    let clip = *ed.selection.iter().next().unwrap();
+    let mut s = ed.doc.settings.clone();
+    s.duration_secs = 6.0;
+    s.steps = 3;
+    ed.apply(Command::SetSettings(s.clone()), None);
+    let mut h = harness(ed);
+    h.step();
+    assert!(h.query_by_label_contains("drew on a real capture").is_none());
+    h.get_by_label("Generate").click();
+    h.step();
+    wait_for_worker(&mut h, Duration::from_secs(120));
+    assert!(h.state().doc.active_take().is_some());
+    h.state_mut().selection = [clip].into_iter().collect();
+    h.run_steps(3);
+    let drawn = h.state().drawn.get(&clip).cloned().expect("the clip drew on a capture");
+    assert!(drawn.caption.to_lowercase().contains("crawl"), "{drawn:?}");
+    assert!(
+        h.query_by_label_contains("drew on a real capture").is_some(),
+        "the inspector does not say what the clip drew on"
+    );
+    // Captures 0: the next take is the model's alone.
+    s.retrieval = 0.0;
+    h.state_mut().apply(Command::SetSettings(s), None);
+    h.state_mut().selection.clear();
+    h.step();
+    h.get_by_label("Generate").click();
+    h.step();
+    wait_for_worker(&mut h, Duration::from_secs(120));
+    h.state_mut().selection = [clip].into_iter().collect();
+    h.run_steps(3);
+    assert!(h.state().drawn.is_empty());
+    assert!(h.query_by_label_contains("drew on a real capture").is_none());
+}
