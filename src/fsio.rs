@@ -341,15 +341,51 @@ pub fn read_limited(path: &Path, max_bytes: u64) -> Result<Vec<u8>, FsError> {
     Ok(bytes)
 }
 
-/// [`read_limited`] as UTF-8 text.
+/// [`read_limited`] as text: UTF-8 (a byte-order mark dropped), or UTF-16 with its
+/// mark, as Windows Notepad saves a scene or project file.
 pub fn read_text_limited(path: &Path, max_bytes: u64) -> Result<String, FsError> {
     let bytes = read_limited(path, max_bytes)?;
-    String::from_utf8(bytes).map_err(|e| {
-        FsError::new(
-            path,
-            format!("is not UTF-8 text (byte {})", e.utf8_error().valid_up_to()),
-        )
-    })
+    decode_text(&bytes, "the file", false).map_err(|m| FsError::new(path, m))
+}
+
+/// Text in UTF-8 (a leading byte-order mark dropped) or UTF-16 with its mark; `what`
+/// names it in the advice of an error. `lossy` replaces bytes that are not UTF-8
+/// instead of refusing them.
+pub fn decode_text(bytes: &[u8], what: &str, lossy: bool) -> Result<String, String> {
+    let utf16 = |be: bool| -> Result<String, String> {
+        let body = &bytes[2..];
+        if !body.len().is_multiple_of(2) {
+            return Err("UTF-16 text with an odd number of bytes: the file is truncated".into());
+        }
+        let units = body.chunks_exact(2).map(|c| match be {
+            true => u16::from_be_bytes([c[0], c[1]]),
+            false => u16::from_le_bytes([c[0], c[1]]),
+        });
+        char::decode_utf16(units)
+            .collect::<Result<String, _>>()
+            .map_err(|e| format!("UTF-16 text with a broken character ({e}): save {what} as UTF-8"))
+    };
+    let utf8 = |b: &[u8]| -> Result<String, String> {
+        if lossy {
+            return Ok(String::from_utf8_lossy(b).into_owned());
+        }
+        String::from_utf8(b.to_vec()).map_err(|e| {
+            format!(
+                "is not UTF-8 text (byte {}): save {what} as UTF-8",
+                e.utf8_error().valid_up_to()
+            )
+        })
+    };
+    match bytes {
+        [0xEF, 0xBB, 0xBF, rest @ ..] => utf8(rest),
+        [0xFF, 0xFE, ..] => utf16(false),
+        [0xFE, 0xFF, ..] => utf16(true),
+        // UTF-16 without a mark: every other byte of ASCII text is zero.
+        [a, 0, b, 0, ..] | [0, a, 0, b, ..] if a.is_ascii() && b.is_ascii() => Err(format!(
+            "looks like UTF-16 text without a byte-order mark: save {what} as UTF-8 (or UTF-16 with its mark)"
+        )),
+        _ => utf8(bytes),
+    }
 }
 
 fn kind_of(meta: &std::fs::Metadata) -> &'static str {

@@ -618,3 +618,42 @@ fn a_wav_with_an_odd_chunk_or_streamed_sizes_decodes_like_the_plain_file() {
         .to_string();
     assert!(e.contains("empty.wav"), "{e}");
 }
+
+/// A scene saved by Windows Notepad (UTF-8 with a byte-order mark, or UTF-16 with its
+/// mark) reads like the plain file; UTF-16 without a mark and broken UTF-8 say how to
+/// save it.
+#[test]
+fn scenes_with_a_byte_order_mark_or_in_utf16_load() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = r#"{"version": 4, "duration_secs": 4, "conditions": [{"kind": "text", "prompt": "wave — hello", "start_secs": 0, "end_secs": 4}]}"#;
+    let plain = dir.path().join("plain.json");
+    std::fs::write(&plain, json).unwrap();
+    let want = moco::moco::scene::Scene::load(&plain).unwrap();
+    let utf16 = |be: bool| -> Vec<u8> {
+        let mut b = if be { vec![0xFE, 0xFF] } else { vec![0xFF, 0xFE] };
+        for u in json.encode_utf16() {
+            b.extend(if be { u.to_be_bytes() } else { u.to_le_bytes() });
+        }
+        b
+    };
+    let bom8 = [&[0xEF, 0xBB, 0xBF][..], json.as_bytes()].concat();
+    for (name, bytes) in [("bom8.json", bom8), ("le.json", utf16(false)), ("be.json", utf16(true))] {
+        let p = dir.path().join(name);
+        std::fs::write(&p, bytes).unwrap();
+        let got = moco::moco::scene::Scene::load(&p).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(got.conditions, want.conditions, "{name}");
+    }
+    let bare: Vec<u8> = json.encode_utf16().flat_map(u16::to_le_bytes).collect();
+    let p = dir.path().join("bare16.json");
+    std::fs::write(&p, bare).unwrap();
+    let e = moco::moco::scene::Scene::load(&p).unwrap_err().to_string();
+    assert!(e.contains("bare16.json") && e.contains("UTF-16"), "{e}");
+    let p = dir.path().join("latin1.json");
+    std::fs::write(
+        &p,
+        b"{\"version\": 4, \"duration_secs\": 4, \"conditions\": [], \"x\": \"caf\xe9\"}",
+    )
+    .unwrap();
+    let e = moco::moco::scene::Scene::load(&p).unwrap_err().to_string();
+    assert!(e.contains("latin1.json") && e.contains("UTF-8"), "{e}");
+}

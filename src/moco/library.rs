@@ -46,7 +46,8 @@ const MAX_CANDIDATES: usize = 8;
 /// describes the whole trial.
 const SEGMENT_PENALTY: f32 = 0.08;
 /// Taken off the similarity of a caption that names the other side than the prompt
-/// ("left" for "right"): the sentence embedding barely tells them apart.
+/// ("left" for "right", or one side for "both"): the sentence embedding barely tells
+/// them apart.
 const WRONG_SIDE_PENALTY: f32 = 0.15;
 /// The library file inside its folder.
 pub const LIBRARY_FILE: &str = "library.safetensors";
@@ -77,18 +78,38 @@ pub struct Reference {
     pub body: Vec<f32>,
 }
 
-/// Which side a text names: `Some(true)` left only, `Some(false)` right only.
-fn side_of(text: &str) -> Option<bool> {
+/// Which side of the body a text names.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Side {
+    Left,
+    Right,
+    /// "both" (hands, feet, legs): neither side alone.
+    Both,
+}
+
+fn side_of(text: &str) -> Option<Side> {
     let words: Vec<String> = text
         .split(|c: char| !c.is_alphanumeric())
         .map(str::to_lowercase)
         .collect();
     let has = |w: &str| words.iter().any(|x| x == w);
-    match (has("left"), has("right")) {
-        (true, false) => Some(true),
-        (false, true) => Some(false),
+    match (has("left"), has("right"), has("both")) {
+        (true, false, false) => Some(Side::Left),
+        (false, true, false) => Some(Side::Right),
+        (_, _, true) | (true, true, _) => Some(Side::Both),
         _ => None,
     }
+}
+
+/// Whether a caption naming `caption` contradicts a prompt naming `prompt`: the other
+/// side alone, or one side alone where both were asked for.
+fn sides_clash(prompt: Side, caption: Option<Side>) -> bool {
+    matches!(
+        (prompt, caption),
+        (Side::Left, Some(Side::Right))
+            | (Side::Right, Some(Side::Left))
+            | (Side::Both, Some(Side::Left | Side::Right))
+    )
 }
 
 impl Reference {
@@ -400,11 +421,11 @@ fn cosines(rows: &[f32], query: &[f32]) -> Vec<f32> {
         .collect()
 }
 
-/// Captions that name the other side than `prompt` lose [`WRONG_SIDE_PENALTY`].
+/// Captions whose side contradicts `prompt`'s lose [`WRONG_SIDE_PENALTY`].
 fn penalise_sides(prompt: &str, sims: &mut [f32], captions: &[String]) {
     if let Some(side) = side_of(prompt) {
         for (s, c) in sims.iter_mut().zip(captions) {
-            if side_of(c) == Some(!side) {
+            if sides_clash(side, side_of(c)) {
                 *s -= WRONG_SIDE_PENALTY;
             }
         }
@@ -681,4 +702,31 @@ pub fn library_bytes(
     let bytes = safetensors::serialize(tensors, Some(meta)).map_err(|e| MocoError::Scene(format!("library: {e}")))?;
     // The same captures give the same bytes (the metadata comes out of a HashMap).
     crate::motion::dataset::sorted_header(bytes).ok_or_else(|| MocoError::Scene("library: unreadable header".into()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sides_are_read_from_words_and_clash_only_when_they_contradict() {
+        assert_eq!(side_of("wave the LEFT hand"), Some(Side::Left));
+        assert_eq!(side_of("A person is waving the right hand."), Some(Side::Right));
+        assert_eq!(side_of("raise both hands"), Some(Side::Both));
+        assert_eq!(side_of("first left then right"), Some(Side::Both));
+        // Words, not substrings: "bright" and "leftover" name no side.
+        assert_eq!(side_of("a bright leftover walk"), None);
+        assert!(sides_clash(Side::Left, Some(Side::Right)));
+        assert!(sides_clash(Side::Both, Some(Side::Left)));
+        assert!(!sides_clash(Side::Left, Some(Side::Left)));
+        assert!(!sides_clash(Side::Left, Some(Side::Both)));
+        assert!(!sides_clash(Side::Right, None));
+    }
+
+    #[test]
+    fn the_pick_is_a_function_of_seed_and_salt() {
+        assert_eq!(splitmix(42), splitmix(42));
+        let picks: std::collections::HashSet<u64> = (0..64).map(|s| splitmix(s) % 6).collect();
+        assert_eq!(picks.len(), 6, "64 seeds reach every one of 6 candidates");
+    }
 }

@@ -111,32 +111,11 @@ fn parse_number(t: &str) -> Option<f32> {
     t.parse::<f32>().ok().filter(|v| v.is_finite())
 }
 
-/// A BVH file's text: UTF-8 (a byte-order mark dropped), or UTF-16 with its mark, as
-/// some Windows tools save it (read as "no MOTION section: truncated" before).
+/// A BVH file's text: UTF-8 (a byte-order mark dropped, bad bytes replaced), or UTF-16
+/// with its mark, as some Windows tools save it (read as "no MOTION section: truncated"
+/// before).
 fn decode_text(bytes: &[u8]) -> Result<String, String> {
-    let utf16 = |be: bool| -> Result<String, String> {
-        let body = &bytes[2..];
-        if !body.len().is_multiple_of(2) {
-            return Err("UTF-16 text with an odd number of bytes: the file is truncated".into());
-        }
-        let units = body.chunks_exact(2).map(|c| match be {
-            true => u16::from_be_bytes([c[0], c[1]]),
-            false => u16::from_le_bytes([c[0], c[1]]),
-        });
-        char::decode_utf16(units)
-            .collect::<Result<String, _>>()
-            .map_err(|e| format!("UTF-16 text with a broken character ({e}): save the BVH as UTF-8"))
-    };
-    match bytes {
-        [0xEF, 0xBB, 0xBF, rest @ ..] => Ok(String::from_utf8_lossy(rest).into_owned()),
-        [0xFF, 0xFE, ..] => utf16(false),
-        [0xFE, 0xFF, ..] => utf16(true),
-        // UTF-16 without a mark: every other byte of ASCII text is zero.
-        [a, 0, b, 0, ..] | [0, a, 0, b, ..] if a.is_ascii() && b.is_ascii() => Err(
-            "looks like UTF-16 text without a byte-order mark: save the BVH as UTF-8 (or UTF-16 with its mark)".into(),
-        ),
-        _ => Ok(String::from_utf8_lossy(bytes).into_owned()),
-    }
+    crate::fsio::decode_text(bytes, "the BVH", true)
 }
 
 impl Bvh {
