@@ -37,7 +37,7 @@ pub const MIN_SIMILARITY: f32 = 0.6;
 pub const FULL_SIMILARITY: f32 = 0.75;
 /// Captures whose caption is within this of the best similarity are equally good
 /// candidates; the seed picks among them (different seeds, different takes).
-const NEAR_MARGIN: f32 = 0.06;
+const NEAR_MARGIN: f32 = 0.1;
 /// At most this many candidates per prompt.
 const MAX_CANDIDATES: usize = 8;
 /// Taken off the similarity of a phrase of a segmented description (CMU clips named
