@@ -216,7 +216,7 @@ impl MotionLibrary {
         if !(1.0..=120.0).contains(&fps) {
             return Err(bad(format!("fps {fps} is outside 1–120")));
         }
-        let tensor = |name: &str, dtype: Dtype, shape: &[usize]| -> Result<Vec<u8>, MocoError> {
+        let tensor = |name: &str, dtype: Dtype, shape: &[usize]| -> Result<&[u8], MocoError> {
             let t = st.tensor(name).map_err(|_| bad(format!("no tensor `{name}`")))?;
             if t.dtype() != dtype || t.shape() != shape {
                 return Err(bad(format!(
@@ -225,14 +225,14 @@ impl MotionLibrary {
                     t.shape()
                 )));
             }
-            Ok(t.data().to_vec())
+            Ok(t.data())
         };
         let n_entries = st
             .tensor("entries")
             .map(|t| t.shape().first().copied().unwrap_or(0))
             .unwrap_or(0);
         let frames: usize = clips.iter().map(|c| c.frames).sum();
-        let f16s = |b: Vec<u8>| -> Vec<f32> {
+        let f16s = |b: &[u8]| -> Vec<f32> {
             b.chunks_exact(2)
                 .map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32())
                 .collect()
@@ -280,12 +280,9 @@ impl MotionLibrary {
                 }
             })
             .collect();
-        let root: Vec<Vec3> = tensor("root", Dtype::F32, &[frames, 3])?
-            .chunks_exact(12)
-            .map(|b| {
-                let v = |k: usize| f32::from_le_bytes([b[4 * k], b[4 * k + 1], b[4 * k + 2], b[4 * k + 3]]);
-                Vec3::new(v(0), v(1), v(2))
-            })
+        let root: Vec<Vec3> = crate::motion::dataset::f32_vec(tensor("root", Dtype::F32, &[frames, 3])?)
+            .chunks_exact(3)
+            .map(Vec3::from_slice)
             .collect();
         if embeddings.iter().chain(&known_embeddings).any(|v| !v.is_finite()) || root.iter().any(|v| !v.is_finite()) {
             return Err(bad("non-finite numbers".into()));

@@ -8,7 +8,6 @@ use std::path::PathBuf;
 use glam::Vec2;
 
 use super::crops::{build_crops, window_weight, windows, Crop, CropCond};
-use super::library::Reference;
 use super::models::Models;
 use super::scene::{ConditionKind, Scene, Transition, Variant};
 use super::timeline::{frame_span, resolve, Assignment, Modalities, Owner};
@@ -26,8 +25,6 @@ pub(super) struct Prepared {
     pub(super) audio: HashMap<usize, Vec<f32>>,
     /// Trajectory conditions: frame span and the path resampled over it (world metres).
     pub(super) paths: Vec<(usize, usize, Vec<Vec2>)>,
-    /// Text conditions' captured excerpts from the motion library, by condition.
-    pub(super) references: HashMap<usize, Reference>,
 }
 
 pub(super) fn prepare(scene: &Scene, models: &Models, frames: usize) -> Result<Prepared, MocoError> {
@@ -35,7 +32,6 @@ pub(super) fn prepare(scene: &Scene, models: &Models, frames: usize) -> Result<P
         text: HashMap::new(),
         audio: HashMap::new(),
         paths: Vec::new(),
-        references: HashMap::new(),
     };
     let mut clips: HashMap<PathBuf, AudioClip> = HashMap::new();
     for (i, c) in scene.conditions.iter().enumerate() {
@@ -46,16 +42,7 @@ pub(super) fn prepare(scene: &Scene, models: &Models, frames: usize) -> Result<P
                     .text
                     .as_ref()
                     .map_err(|e| MocoError::Scene(format!("{}: the text encoder cannot be loaded: {e}", c.label(i))))?;
-                let emb = enc.embed(prompt)?;
-                if let (Some(lib), true) = (&models.library, scene.retrieval > 0.0) {
-                    // Salted by the prompt and its start, not its index: inserting a
-                    // clip elsewhere leaves this one's capture as it was.
-                    let salt = crate::fsio::content_hash(prompt.as_bytes()) ^ a as u64;
-                    if let Some(r) = lib.draw(prompt, &emb, scene.seed, salt) {
-                        p.references.insert(i, r);
-                    }
-                }
-                p.text.insert(i, emb);
+                p.text.insert(i, enc.embed(prompt)?);
             }
             ConditionKind::Audio {
                 file,

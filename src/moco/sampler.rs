@@ -16,10 +16,10 @@ use super::baselines::combine_last;
 use super::control::Control;
 pub use super::crops::MAX_CROP_FRAMES;
 use super::crops::{assemble, Crop, CropBatch};
-use super::library::Drawn;
+use super::library::{Drawn, MotionLibrary};
 pub use super::models::Models;
 use super::prepare::{plan, prepare, Plan, Prepared};
-use super::scene::{Sampler, Scene, StepRule, Variant};
+use super::scene::{ConditionKind, Sampler, Scene, StepRule, Variant};
 use super::timeline::{resolve, Assignment, BODY_PARTS};
 use super::trajectory::integrate;
 use super::MocoError;
@@ -229,25 +229,38 @@ const RETRIEVAL_RAMP_FRAMES: usize = 10;
 struct Pull {
     target: Vec<f32>,
     weight: Vec<f32>,
+    /// Which capture each text condition drew on, in condition order.
+    drawn: Vec<Drawn>,
 }
 
 impl Pull {
+    /// Draws each text condition's capture from `library` (by its prompt's embedding in
+    /// `prep`) and lays them over the take; `None` when nothing is drawn.
     fn new(
         scene: &Scene,
+        library: Option<&MotionLibrary>,
         prep: &Prepared,
         assignment: &Assignment,
         stats: &crate::motion::stats::FeatureStats,
         frames: usize,
     ) -> Option<Pull> {
-        if prep.references.is_empty() || scene.retrieval <= 0.0 {
-            return None;
-        }
+        let library = library.filter(|_| scene.retrieval > 0.0)?;
         let part_dims: Vec<Vec<usize>> = BODY_PARTS.iter().map(|&p| body_part_dims(p)).collect();
         let mut target = vec![0.0f32; frames * BODY_DIM];
         let mut weight = vec![0.0f32; frames * BODY_DIM];
-        for (&i, r) in &prep.references {
-            let c = &scene.conditions[i];
+        let mut drawn = Vec::new();
+        for (i, c) in scene.conditions.iter().enumerate() {
+            let (ConditionKind::Text { prompt }, Some(emb)) = (&c.kind, prep.text.get(&i)) else {
+                continue;
+            };
             let (a, b) = super::timeline::frame_span(c.start_secs, c.end_secs, frames);
+            // Salted by the prompt and its start, not its index: inserting a clip
+            // elsewhere leaves this one's capture as it was.
+            let salt = crate::fsio::content_hash(prompt.as_bytes()) ^ a as u64;
+            let Some(r) = library.draw(prompt, emb, scene.seed, salt) else {
+                continue;
+            };
+            drawn.push(r.drawn(i));
             let mut body = r.body.clone();
             stats.normalize(&mut body);
             let strength = r.strength();
@@ -274,7 +287,7 @@ impl Pull {
                 }
             }
         }
-        Some(Pull { target, weight })
+        (!drawn.is_empty()).then_some(Pull { target, weight, drawn })
     }
 
     /// x̂0 moved `lambda` of the way to the captures, where they apply.
@@ -339,8 +352,21 @@ pub(crate) fn generate_known(
     let tick = std::time::Instant::now();
     let prep = prepare(scene, models, frames)?;
     let plan = plan(scene, models, &prep, frames)?;
+    // In-painting (a regenerated region, a loop's bridge) keeps the take around it,
+    // which already holds the capture: the region is the denoisers' own, joined to it.
+    let pull = match known {
+        None => Pull::new(
+            scene,
+            models.library.as_ref(),
+            &prep,
+            &plan.resolved,
+            &t2m.stats,
+            frames,
+        ),
+        Some(_) => None,
+    };
     let prepare_secs = tick.elapsed().as_secs_f64();
-    let mut g = sample(scene, t2m, &plan, &prep, known, observer, cancel)?;
+    let mut g = sample(scene, t2m, &plan, &prep, pull.as_ref(), known, observer, cancel)?;
     if let Some(t) = g.timings.iter_mut().find(|(k, _)| *k == "prepare") {
         t.1 += prepare_secs;
     }
@@ -365,6 +391,7 @@ fn sample(
     t2m: &Checkpoint,
     plan: &Plan,
     prep: &Prepared,
+    pull: Option<&Pull>,
     known: Option<&Known>,
     observer: &mut dyn Observer,
     cancel: &AtomicBool,
@@ -419,12 +446,6 @@ fn sample(
     let s2d_batch = s2d.map(|m| CropBatch::new(m, &detail_crops, DETAIL_DIM)).transpose()?;
     let t2v_crops: Vec<&Crop> = plan.t2v_crops.iter().collect();
     let t2v_batch = plan.t2v.map(|m| CropBatch::new(m, &t2v_crops, 3)).transpose()?;
-    // In-painting (a regenerated region, a loop's bridge) keeps the take around it,
-    // which already holds the capture: the region is the denoisers' own, joined to it.
-    let pull = match known {
-        None => Pull::new(scene, prep, &plan.resolved, &t2m.stats, frames),
-        Some(_) => None,
-    };
     let prepare_secs = started.elapsed().as_secs_f64();
     for i in (0..n_steps).rev() {
         if cancel.load(Ordering::Relaxed) {
@@ -442,7 +463,7 @@ fn sample(
         clock[1] += tick.elapsed().as_secs_f64();
         let preds: Vec<&Vec<f32>> = p_t2m.iter().chain(p_s2g.iter()).collect();
         b0 = assemble(frames, BODY_DIM, &body_crops, &preds, &body_dims);
-        if let Some(pull) = &pull {
+        if let Some(pull) = pull {
             pull.apply(&mut b0, retrieval_lambda(scene, ts, t2m.model.config.diffusion_steps));
         }
         // x̂0 is an estimate of clean motion, so it has no business jerking from frame to
@@ -529,12 +550,7 @@ fn sample(
     let finish_started = std::time::Instant::now();
     let loop_secs = (finish_started - started).as_secs_f64() - prepare_secs;
     let mut g = finish(scene, t2m, s2d, b0, d0, &control, frames, plan.resolved.clone())?;
-    let mut drawn: Vec<Drawn> = match pull {
-        Some(_) => prep.references.iter().map(|(&i, r)| r.drawn(i)).collect(),
-        None => Vec::new(),
-    };
-    drawn.sort_by_key(|d| d.condition);
-    g.references = drawn;
+    g.references = pull.map(|p| p.drawn.clone()).unwrap_or_default();
     g.timings = vec![
         ("t2m", clock[0]),
         ("s2g", clock[1]),

@@ -92,7 +92,8 @@ pub struct Shard {
     pub windows: Vec<(usize, usize, usize)>,
 }
 
-fn f32_vec(data: &[u8]) -> Vec<f32> {
+/// Little-endian f32 values of a tensor's bytes.
+pub(crate) fn f32_vec(data: &[u8]) -> Vec<f32> {
     data.chunks_exact(4)
         .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
         .collect()

@@ -311,12 +311,8 @@ pub struct Settings {
     pub looped: bool,
     /// Text clips' pull towards the motion library's nearest capture (the scene's
     /// `retrieval`); projects saved before it existed get the default, 1.
-    #[serde(default = "default_retrieval")]
+    #[serde(default = "one")]
     pub retrieval: f32,
-}
-
-fn default_retrieval() -> f32 {
-    1.0
 }
 
 impl Default for Settings {
