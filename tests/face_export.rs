@@ -135,3 +135,83 @@ fn curves_alone_as_csv_and_json() {
     assert_eq!(j["fps"], 30.0);
     assert_eq!(j["frames"].as_array().unwrap().len(), 300);
 }
+
+/// The jawOpen weights of a GLB's animation, frame by frame.
+fn jaw_open_of(path: &Path) -> Vec<f32> {
+    let (doc, buffers, _) = gltf::import(path).unwrap();
+    let anim = doc.animations().next().unwrap();
+    let ch = anim
+        .channels()
+        .find(|c| c.target().property() == gltf::animation::Property::MorphTargetWeights)
+        .expect("a weights channel");
+    let reader = ch.reader(|b| Some(&buffers[b.index()]));
+    let gltf::animation::util::ReadOutputs::MorphTargetWeights(w) = reader.read_outputs().unwrap() else {
+        panic!("weights output")
+    };
+    let w: Vec<f32> = w.into_f32().collect();
+    w.chunks(FACE_SHAPE_NAMES.len()).map(|r| r[0]).collect()
+}
+
+#[test]
+fn a_take_saved_as_npz_keeps_its_lip_sync_through_moco_export() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let scene = dir.path().join("speech.scene.json");
+    let wav = root.join("assets/speech/beat2_scott_0_2_2_10s.wav");
+    std::fs::write(
+        &scene,
+        serde_json::json!({
+            "version": 4, "duration_secs": 4, "seed": 3,
+            "conditions": [
+                {"kind": "text", "prompt": "a person stands still", "start_secs": 0, "end_secs": 4},
+                {"kind": "audio", "file": wav, "offset_secs": 1, "start_secs": 0, "end_secs": 4}
+            ]
+        })
+        .to_string(),
+    )
+    .unwrap();
+    let moco = |args: &[&std::ffi::OsStr]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_moco")).args(args).output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stdout).to_string()
+    };
+    let (npz, direct, via) = (
+        dir.path().join("take.npz"),
+        dir.path().join("direct.glb"),
+        dir.path().join("via.glb"),
+    );
+    moco(&[
+        "generate".as_ref(),
+        scene.as_os_str(),
+        "--out".as_ref(),
+        npz.as_os_str(),
+    ]);
+    moco(&[
+        "generate".as_ref(),
+        scene.as_os_str(),
+        "--out".as_ref(),
+        direct.as_os_str(),
+    ]);
+    let said = moco(&["export".as_ref(), npz.as_os_str(), "--out".as_ref(), via.as_os_str()]);
+    assert!(!said.contains("no face curves"), "{said}");
+    let (a, b) = (jaw_open_of(&direct), jaw_open_of(&via));
+    assert_eq!(a.len(), b.len());
+    let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+    assert!(worst <= 0.01, "jawOpen differs by up to {worst}");
+    // The mouth moves with the speech, not stuck shut.
+    let peak = b.iter().copied().fold(0.0f32, f32::max);
+    assert!(peak > 0.2, "jawOpen peaks at {peak}");
+    validate_clean(&via);
+
+    // A take without face curves (another tool's npz) exports, and says so.
+    let plain = dir.path().join("plain.npz");
+    let m = moco::motion::npz::load_take(&npz).unwrap();
+    moco::export::npz::write_npz(&m, None, &plain).unwrap();
+    let said = moco(&[
+        "export".as_ref(),
+        plain.as_os_str(),
+        "--out".as_ref(),
+        dir.path().join("plain.glb").as_os_str(),
+    ]);
+    assert!(said.contains("no face curves"), "{said}");
+}

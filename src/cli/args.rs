@@ -291,6 +291,10 @@ pub enum EvalCommand {
         /// Only the prompts containing this text (or of this action).
         #[arg(long)]
         only: Option<String>,
+        /// Other prompts to judge instead of the built-in 46: one per line, `action<TAB>prompt`,
+        /// each judged by the built-in test of its action (`#` starts a comment).
+        #[arg(long)]
+        prompts: Option<PathBuf>,
         /// Run the tests on real CMU trials instead (committed cuts, else the unpacked
         /// database of `moco dataset build`).
         #[arg(long)]

@@ -490,6 +490,7 @@ pub fn run(cli: Cli) -> Result<()> {
                     cfg_text,
                     retrieval,
                     only,
+                    prompts,
                     check_real,
                     find_spans,
                     captions,
@@ -518,10 +519,15 @@ pub fn run(cli: Cli) -> Result<()> {
                             crate::limits::check_range("--retrieval", r, 0.0, 1.0, "")
                                 .map_err(|e| anyhow::anyhow!("{e}"))?;
                         }
+                        let list = match &prompts {
+                            Some(path) => crate::eval::vocabulary::read_prompts(path)?,
+                            None => crate::eval::vocabulary::prompts(),
+                        };
                         crate::eval::vocabulary::eval_vocabulary(
                             &models_or_default(models),
                             (sampler, steps, cfg_text, retrieval),
                             seeds,
+                            &list,
                             only.as_deref(),
                         )?
                     }
@@ -655,7 +661,31 @@ pub fn run(cli: Cli) -> Result<()> {
                 },
                 rig: rig.clone(),
             };
-            let done = crate::export::take::export_take(&out, &m, &settings, Default::default(), ANIMATION_NAME)?;
+            // A take of ours keeps its lip-sync: its npz carries the face curves.
+            let is_npz = input
+                .extension()
+                .and_then(|e| e.to_str())
+                .is_some_and(|e| e.eq_ignore_ascii_case("npz"));
+            let face = if is_npz {
+                crate::export::npz::read_face_curves(&input)?
+            } else {
+                None
+            };
+            let face = face.map(|c| {
+                let frames = ((m.duration_secs() * fps).round() as usize).max(1);
+                c.resampled(fps, frames)
+            });
+            if face.is_none() && format != crate::project::ExportFormat::Bvh && !skeleton_only {
+                println!(
+                    "{}: no face curves in this take (another tool's file, or one written before takes carried them): the mouth follows the jaw joint only. `moco generate SCENE --out take.npz` keeps the lip-sync.",
+                    input.display()
+                );
+            }
+            let loaded = crate::export::take::Loaded {
+                face_curves: face.as_ref(),
+                ..Default::default()
+            };
+            let done = crate::export::take::export_take(&out, &m, &settings, loaded, ANIMATION_NAME)?;
             if let (Some(map), Some(rig_path)) = (&done.bone_map, &rig) {
                 if let Some(p) = &save_bone_map {
                     map.save(p)?;

@@ -137,6 +137,22 @@ impl FaceCurves {
             .collect()
     }
 
+    /// The curves at `fps` over `frames` frames, each frame the nearest in time (curves
+    /// are sampled at 20–120 fps, finer than a mouth shape changes).
+    pub fn resampled(&self, fps: f32, frames: usize) -> FaceCurves {
+        let n = self.frame_count();
+        let mut weights = Vec::with_capacity(frames * FACE_CURVE_COUNT);
+        for f in 0..frames {
+            if n == 0 {
+                weights.extend([0.0; FACE_CURVE_COUNT]);
+                continue;
+            }
+            let src = ((f as f64 * self.fps as f64 / fps.max(1e-3) as f64).round() as usize).min(n - 1);
+            weights.extend_from_slice(self.frame(src));
+        }
+        FaceCurves { fps, weights }
+    }
+
     /// Zero weights (the face muted).
     pub fn neutral(fps: f32, frames: usize) -> FaceCurves {
         FaceCurves {

@@ -110,7 +110,7 @@ pub enum Test {
 /// One prompt of the benchmark.
 #[derive(Clone, Debug)]
 pub struct VocabularyPrompt {
-    pub prompt: &'static str,
+    pub prompt: std::borrow::Cow<'static, str>,
     pub action: &'static str,
     pub test: Test,
     pub secs: f32,
@@ -634,12 +634,50 @@ pub fn judge(test: Test, joints: Vec<Joints>) -> Verdict {
     }
 }
 
+/// Prompts of a file, one per line as `action<TAB>prompt`, each judged by the built-in
+/// test of its action: how other phrasings than the built-in ones are checked.
+pub fn read_prompts(path: &std::path::Path) -> anyhow::Result<Vec<VocabularyPrompt>> {
+    let text = crate::fsio::read_text_limited(path, 1 << 20).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let builtin = prompts();
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let Some((action, prompt)) = line.split_once('\t') else {
+            anyhow::bail!("{}:{}: write `action<TAB>prompt`", path.display(), i + 1);
+        };
+        let Some(b) = builtin.iter().find(|b| b.action == action.trim()) else {
+            let mut actions: Vec<&str> = builtin.iter().map(|b| b.action).collect();
+            actions.dedup();
+            anyhow::bail!(
+                "{}:{}: unknown action {:?}; known: {}",
+                path.display(),
+                i + 1,
+                action.trim(),
+                actions.join(", ")
+            );
+        };
+        out.push(VocabularyPrompt {
+            prompt: prompt.trim().to_string().into(),
+            action: b.action,
+            test: b.test,
+            secs: b.secs,
+        });
+    }
+    if out.is_empty() {
+        anyhow::bail!("{}: no prompts (one per line: `action<TAB>prompt`)", path.display());
+    }
+    Ok(out)
+}
+
 /// The prompts, as a new user writes them.
 pub fn prompts() -> Vec<VocabularyPrompt> {
     use Direction as D;
     use Test as T;
     let p = |prompt: &'static str, action: &'static str, test: Test| VocabularyPrompt {
-        prompt,
+        prompt: prompt.into(),
         action,
         test,
         secs: 6.0,
@@ -959,6 +997,7 @@ pub fn eval_vocabulary(
     models: &std::path::Path,
     (sampler, steps, cfg_text, retrieval): (crate::moco::scene::Sampler, usize, Option<f32>, Option<f32>),
     seeds: u64,
+    list: &[VocabularyPrompt],
     filter: Option<&str>,
 ) -> anyhow::Result<serde_json::Value> {
     use crate::moco::scene::{Scene, SceneCondition};
@@ -970,7 +1009,7 @@ pub fn eval_vocabulary(
     let (mut passed, mut total) = (0usize, 0usize);
     let mut per_action: std::collections::BTreeMap<&str, (usize, usize)> = Default::default();
     let started = std::time::Instant::now();
-    for p in prompts() {
+    for p in list {
         if filter.is_some_and(|f| !p.prompt.contains(f) && p.action != f) {
             continue;
         }
@@ -984,7 +1023,7 @@ pub fn eval_vocabulary(
             if let Some(r) = retrieval {
                 s.retrieval = r;
             }
-            s.conditions = vec![SceneCondition::text(p.prompt, 0.0, p.secs)];
+            s.conditions = vec![SceneCondition::text(&p.prompt, 0.0, p.secs)];
             let g = crate::moco::sampler::generate(&s, &m, &mut |_, _| {}, &cancel)
                 .with_context(|| format!("prompt {:?}, seed {seed}", p.prompt))?;
             let drew = g

@@ -1,18 +1,28 @@
 //! SMPL-X-style `.npz` of a take (the BEAT2/BEATX layout: `poses` frames × 165
 //! axis-angle, `trans`, `expressions` frames × 100, `mocap_frame_rate`), Y up like
-//! SMPL-X, so SMPL-X tools and our own importer read it.
+//! SMPL-X, so SMPL-X tools and our own importer read it. A take made with speech also
+//! carries its ARKit face curves (`face_curves` frames × 10 at the take's rate, named in
+//! `face_curve_names`), so `moco export take.npz` and region regeneration keep the
+//! lip-sync: the SMPL-X expression space has no mapping from ARKit shapes, so
+//! `expressions` stays the take's own.
 
 use std::io::Write;
 use std::path::Path;
 
 use super::ExportError;
+use crate::body::face::FACE_SHAPE_NAMES;
 use crate::body::rotation::axis_angle_from_quat;
 use crate::body::JOINT_COUNT;
+use crate::encode::face::{FaceCurves, FACE_CURVE_COUNT};
 use crate::motion::npz::{write_npy as npy, z_up_from_y_up};
 use crate::motion::{Motion, EXPRESSION_COUNT};
 
-/// Writes `motion` as an SMPL-X npz.
-pub fn write_npz(motion: &Motion, path: &Path) -> Result<(), ExportError> {
+/// Characters of each name in `face_curve_names` (numpy `<U24`).
+const NAME_CHARS: usize = 24;
+
+/// Writes `motion` as an SMPL-X npz, with `face` (resampled to the take's frames) when
+/// given.
+pub fn write_npz(motion: &Motion, face: Option<&FaceCurves>, path: &Path) -> Result<(), ExportError> {
     let n = motion.frame_count();
     let c = z_up_from_y_up().conjugate();
     let mut poses = Vec::with_capacity(n * JOINT_COUNT * 3 * 4);
@@ -37,16 +47,68 @@ pub fn write_npz(motion: &Motion, path: &Path) -> Result<(), ExportError> {
     // Built in memory, then written by the one atomic writer.
     let mut zip = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
     let opts = zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Stored);
-    let entries: [(&str, Vec<u8>); 4] = [
+    let mut entries: Vec<(&str, Vec<u8>)> = vec![
         ("poses.npy", npy("<f4", &[n, JOINT_COUNT * 3], &poses)),
         ("trans.npy", npy("<f8", &[n, 3], &trans)),
         ("expressions.npy", npy("<f8", &[n, EXPRESSION_COUNT], &expr)),
         ("mocap_frame_rate.npy", npy("<i4", &[], &fps)),
     ];
+    if let Some(face) = face {
+        let curves = face.resampled(motion.fps, n);
+        let w: Vec<u8> = curves.weights.iter().flat_map(|v| v.to_le_bytes()).collect();
+        entries.push(("face_curves.npy", npy("<f4", &[n, FACE_CURVE_COUNT], &w)));
+        let names: Vec<u8> = FACE_SHAPE_NAMES
+            .iter()
+            .flat_map(|name| {
+                let mut chars: Vec<u32> = name.chars().map(|c| c as u32).take(NAME_CHARS).collect();
+                chars.resize(NAME_CHARS, 0);
+                chars.into_iter().flat_map(u32::to_le_bytes)
+            })
+            .collect();
+        entries.push((
+            "face_curve_names.npy",
+            npy(&format!("<U{NAME_CHARS}"), &[FACE_CURVE_COUNT], &names),
+        ));
+    }
     for (name, bytes) in entries {
         zip.start_file(name, opts).map_err(|e| ExportError::write(path, e))?;
         zip.write_all(&bytes).map_err(|e| ExportError::write(path, e))?;
     }
     let bytes = zip.finish().map_err(|e| ExportError::write(path, e))?.into_inner();
     super::gltf::write_file(path, &bytes)
+}
+
+/// The face curves of a take written by [`write_npz`] (at the take's own rate); `None`
+/// when it has none (an older take, or another tool's npz).
+pub fn read_face_curves(path: &Path) -> Result<Option<FaceCurves>, ExportError> {
+    let invalid = |message: String| ExportError::Invalid {
+        path: path.display().to_string(),
+        message,
+    };
+    let arrays =
+        crate::motion::npz::read_npz(path, &["face_curves", "mocap_frame_rate"]).map_err(|e| invalid(e.to_string()))?;
+    let get = |name: &str| arrays.iter().find(|(n, _)| n == name).map(|(_, a)| a);
+    let Some(curves) = get("face_curves") else {
+        return Ok(None);
+    };
+    if curves.shape.len() != 2 || curves.shape[1] != FACE_CURVE_COUNT {
+        return Err(invalid(format!(
+            "`face_curves` has shape {:?}, expected [frames, {FACE_CURVE_COUNT}] ({})",
+            curves.shape,
+            FACE_SHAPE_NAMES.join(", ")
+        )));
+    }
+    let fps = get("mocap_frame_rate")
+        .and_then(|a| a.data.first().copied())
+        .ok_or_else(|| invalid("`face_curves` without `mocap_frame_rate`".into()))?;
+    if !(fps.is_finite() && (1.0..=1000.0).contains(&fps)) {
+        return Err(invalid(format!("`mocap_frame_rate` {fps} is outside 1–1000")));
+    }
+    if curves.data.iter().any(|v| !v.is_finite()) {
+        return Err(invalid("`face_curves` holds non-finite numbers".into()));
+    }
+    Ok(Some(FaceCurves {
+        fps: fps as f32,
+        weights: curves.data.iter().map(|&v| (v as f32).clamp(0.0, 1.0)).collect(),
+    }))
 }

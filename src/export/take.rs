@@ -40,7 +40,7 @@ pub fn write_take(
                 let skeleton = character.map(|c| c.skeleton.clone()).unwrap_or_else(Skeleton::rest);
                 super::bvh::write_bvh(&take, &skeleton, options.fps, path)?;
             } else {
-                super::npz::write_npz(&take, path)?;
+                super::npz::write_npz(&take, options.face_curves.as_ref(), path)?;
             }
         }
     }

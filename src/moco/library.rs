@@ -54,6 +54,15 @@ pub const LIBRARY_FILE: &str = "library.safetensors";
 const FORMAT_VERSION: &str = "1";
 /// Largest library file read (the shipped one is ~15 MB).
 const MAX_LIBRARY_BYTES: u64 = 1 << 30;
+/// The library's own text–motion model (an evaluator trained apart from the benchmarks'
+/// judge), in this subfolder: it finds where in a capture its caption happens.
+pub const ALIGNER_DIR: &str = "aligner";
+/// Windows of a capture are tried every this many frames at [`FEATURE_FPS`] (0.5 s).
+const ALIGN_STRIDE: usize = 10;
+/// Captures whose best window matches the prompt this much worse (cosine in the
+/// aligner's space) than the best capture's are not drawn: their caption is near the
+/// prompt but their motion is not.
+const ALIGN_MARGIN: f32 = 0.15;
 
 /// One capture excerpt.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -74,7 +83,10 @@ pub struct Reference {
     /// The capture mirrored left–right (its caption's left/right swapped).
     pub mirrored: bool,
     pub similarity: f32,
-    /// Raw body features at [`FEATURE_FPS`], `frames × 205`.
+    /// Where the excerpt drawn starts in the capture, seconds.
+    pub from_secs: f32,
+    /// Raw body features at [`FEATURE_FPS`], `frames × 205`: the window of the capture
+    /// that was drawn, at most as long as the clip that asked.
     pub body: Vec<f32>,
 }
 
@@ -129,6 +141,7 @@ impl Reference {
             clip: self.clip.clone(),
             mirrored: self.mirrored,
             similarity: self.similarity,
+            from_secs: self.from_secs,
         }
     }
 }
@@ -142,6 +155,9 @@ pub struct Drawn {
     pub clip: String,
     pub mirrored: bool,
     pub similarity: f32,
+    /// Where the excerpt starts in the capture, seconds.
+    #[serde(default)]
+    pub from_secs: f32,
 }
 
 /// Captions, their embeddings and the captured motions they describe.
@@ -167,6 +183,9 @@ pub struct MotionLibrary {
     /// the model's own to make (its styles, its actions).
     pub known_captions: Vec<String>,
     known_embeddings: Vec<f32>,
+    /// Text–motion model choosing among captures and their windows ([`ALIGNER_DIR`]);
+    /// without it a capture's middle is drawn.
+    pub aligner: Option<crate::model::evaluator::Evaluator>,
 }
 
 fn invalid(path: &Path, message: impl std::fmt::Display) -> MocoError {
@@ -185,7 +204,17 @@ impl MotionLibrary {
             return Ok(None);
         }
         let bytes = crate::fsio::read_limited(&path, MAX_LIBRARY_BYTES).map_err(|e| MocoError::Scene(e.to_string()))?;
-        Self::parse(&bytes, &path).map(Some)
+        let mut lib = Self::parse(&bytes, &path)?;
+        let aligner = dir.join(ALIGNER_DIR);
+        if aligner.exists() {
+            lib.aligner = Some(crate::model::evaluator::Evaluator::load(&aligner).map_err(|e| {
+                MocoError::Scene(format!(
+                    "{e} (the motion library's aligner; remove {} to draw captures' middles instead)",
+                    aligner.display()
+                ))
+            })?);
+        }
+        Ok(Some(lib))
     }
 
     fn parse(bytes: &[u8], path: &Path) -> Result<MotionLibrary, MocoError> {
@@ -299,13 +328,14 @@ impl MotionLibrary {
             source,
             known_captions,
             known_embeddings,
+            aligner: None,
         })
     }
 
     /// Captions and their similarity to `query` (a unit text embedding), best first.
-    pub fn nearest_captions(&self, query: &[f32], n: usize) -> Vec<(f32, &str)> {
+    pub fn nearest_captions(&self, queries: &[Vec<f32>], n: usize) -> Vec<(f32, &str)> {
         let mut v: Vec<(f32, &str)> = self
-            .similarities(query)
+            .similarities(queries)
             .into_iter()
             .zip(&self.captions)
             .map(|(s, c)| (s, c.as_str()))
@@ -315,14 +345,14 @@ impl MotionLibrary {
         v
     }
 
-    fn similarities(&self, query: &[f32]) -> Vec<f32> {
-        cosines(&self.embeddings, query)
+    fn similarities(&self, queries: &[Vec<f32>]) -> Vec<f32> {
+        max_cosines(&self.embeddings, queries)
     }
 
     /// The caption the model knows best near `prompt` (its text and embedding), with the
     /// similarity the draw compares (sides penalised alike).
-    pub fn nearest_known(&self, prompt: &str, query: &[f32]) -> Option<(f32, &str)> {
-        let mut sims = cosines(&self.known_embeddings, query);
+    pub fn nearest_known(&self, prompt: &str, queries: &[Vec<f32>]) -> Option<(f32, &str)> {
+        let mut sims = max_cosines(&self.known_embeddings, queries);
         penalise_sides(prompt, &mut sims, &self.known_captions);
         sims.iter()
             .zip(&self.known_captions)
@@ -330,16 +360,19 @@ impl MotionLibrary {
             .map(|(s, c)| (*s, c.as_str()))
     }
 
-    /// The capture a prompt (its text and unit embedding) draws on, the seed and `salt`
-    /// choosing among the equally near; `None` when no caption is near enough.
-    pub fn draw(&self, prompt: &str, query: &[f32], seed: u64, salt: u64) -> Option<Reference> {
-        let mut sims = self.similarities(query);
+    /// The capture a prompt draws on for a clip of `frames` frames at [`FEATURE_FPS`],
+    /// the seed and `salt` choosing among the equally near; `None` when no caption is
+    /// near enough. `queries`: the unit embeddings of the prompt's [`query_variants`],
+    /// the prompt's own first; a caption's similarity is its best over them.
+    pub fn draw(&self, prompt: &str, queries: &[Vec<f32>], seed: u64, salt: u64, frames: usize) -> Option<Reference> {
+        let query = queries.first()?;
+        let mut sims = self.similarities(queries);
         penalise_sides(prompt, &mut sims, &self.captions);
         let best = sims.iter().copied().fold(f32::NEG_INFINITY, f32::max);
         if best.is_nan() || best < MIN_SIMILARITY {
             return None;
         }
-        if self.nearest_known(prompt, query).is_some_and(|(k, _)| k > best) {
+        if self.nearest_known(prompt, queries).is_some_and(|(k, _)| k > best) {
             return None;
         }
         let score = |c: usize, k: usize| {
@@ -366,16 +399,108 @@ impl MotionLibrary {
         let mut seen = std::collections::HashSet::new();
         cands.retain(|&(_, _, k, m)| seen.insert((k, m)));
         cands.truncate(MAX_CANDIDATES);
+        let frames = frames.max(1);
+        let mut windows: Vec<(usize, Vec<f32>)> = cands
+            .iter()
+            .map(|&(_, _, k, m)| {
+                let body = self.body_features(k, m);
+                let have = body.len() / BODY_DIM;
+                ((have.saturating_sub(frames)) / 2, body)
+            })
+            .collect();
+        if let Some(fit) = self
+            .aligner
+            .as_ref()
+            .and_then(|a| self.align(a, query, &windows, frames))
+        {
+            let best_fit = fit.iter().map(|f| f.1).fold(f32::NEG_INFINITY, f32::max);
+            let keep: Vec<bool> = fit.iter().map(|f| f.1 >= best_fit - ALIGN_MARGIN).collect();
+            let mut i = 0;
+            cands.retain(|_| {
+                i += 1;
+                keep[i - 1]
+            });
+            windows = windows
+                .into_iter()
+                .zip(fit)
+                .zip(&keep)
+                .filter(|(_, &k)| k)
+                .map(|(((_, body), (start, _)), _)| (start, body))
+                .collect();
+        }
+        if cands.is_empty() {
+            return None;
+        }
         let pick = (splitmix(seed ^ splitmix(salt.wrapping_add(0x5eed))) % cands.len() as u64) as usize;
         let (_, c, k, mirrored) = cands[pick];
-        let similarity = sims[c];
+        let (start, body) = windows.swap_remove(pick);
+        let have = body.len() / BODY_DIM;
+        let len = frames.min(have);
         Some(Reference {
             caption: self.captions[c].clone(),
             clip: self.clips[k].name.clone(),
             mirrored,
-            similarity,
-            body: self.body_features(k, mirrored),
+            similarity: sims[c],
+            from_secs: start as f32 / FEATURE_FPS,
+            body: body[start * BODY_DIM..(start + len) * BODY_DIM].to_vec(),
         })
+    }
+
+    /// Per candidate (its body features), the start of its window of `frames` that the
+    /// aligner finds nearest the prompt, and that window's cosine; `None` if the aligner
+    /// fails (its error goes to the log: the draw then falls back to middles).
+    fn align(
+        &self,
+        aligner: &crate::model::evaluator::Evaluator,
+        query: &[f32],
+        cands: &[(usize, Vec<f32>)],
+        frames: usize,
+    ) -> Option<Vec<(usize, f32)>> {
+        let text = match aligner.embed_texts(&[query.to_vec()]) {
+            Ok(mut t) => t.pop()?,
+            Err(e) => {
+                tracing::warn!("motion library aligner: {e}");
+                return None;
+            }
+        };
+        let min = aligner.net.config.min_frames.max(1);
+        let mut starts: Vec<(usize, usize)> = Vec::new();
+        let mut crops: Vec<&[f32]> = Vec::new();
+        for (i, (_, body)) in cands.iter().enumerate() {
+            let have = body.len() / BODY_DIM;
+            let len = frames.min(have);
+            if len < min {
+                // Too short to judge: its whole self, scored alike.
+                starts.push((i, 0));
+                crops.push(body);
+                continue;
+            }
+            let last = have - len;
+            let mut s = 0;
+            loop {
+                starts.push((i, s));
+                crops.push(&body[s * BODY_DIM..(s + len) * BODY_DIM]);
+                if s == last {
+                    break;
+                }
+                s = (s + ALIGN_STRIDE).min(last);
+            }
+        }
+        let embs = match aligner.embed_motions(&crops) {
+            Ok(e) => e,
+            Err(e) => {
+                tracing::warn!("motion library aligner: {e}");
+                return None;
+            }
+        };
+        let mut fit = vec![(0usize, f32::NEG_INFINITY); cands.len()];
+        for (&(i, s), e) in starts.iter().zip(&embs) {
+            let cos: f32 = e.iter().zip(&text).map(|(a, b)| a * b).sum();
+            if cos > fit[i].1 {
+                fit[i] = (s, cos);
+            }
+        }
+        Some(fit)
     }
 
     /// The motion of clip `k` at the library's rate (pelvis at its captured place).
@@ -405,6 +530,74 @@ impl MotionLibrary {
         let m = self.motion(k, mirrored).resampled(FEATURE_FPS);
         encode_body_on_ground(&m, &Skeleton::rest(), Some(0.0)).0
     }
+}
+
+/// Per row of `rows`, its best cosine similarity over `queries`.
+fn max_cosines(rows: &[f32], queries: &[Vec<f32>]) -> Vec<f32> {
+    let mut best = vec![f32::NEG_INFINITY; rows.len() / TEXT_DIM];
+    for q in queries {
+        for (b, c) in best.iter_mut().zip(cosines(rows, q)) {
+            *b = b.max(c);
+        }
+    }
+    best
+}
+
+/// Subjects a prompt may open with ("the man", "she", "an old woman"): captions say "a
+/// person" or nothing, and MiniLM weighs the subject words about as much as the action
+/// ("the man takes a seat" is 0.58 from "a person sits", "a person takes a seat" 0.78).
+const SUBJECT_NOUNS: &[&str] = &[
+    "man",
+    "woman",
+    "person",
+    "guy",
+    "girl",
+    "boy",
+    "human",
+    "character",
+    "actor",
+    "actress",
+    "figure",
+    "child",
+    "kid",
+    "lady",
+    "gentleman",
+    "dancer",
+    "athlete",
+    "player",
+    "subject",
+    "people",
+    "men",
+    "women",
+    "soldier",
+];
+const SUBJECT_PRONOUNS: &[&str] = &["he", "she", "they", "someone", "somebody", "it", "i", "you"];
+
+/// The texts a prompt is matched to captions by: itself, and its action after "a
+/// person" in place of whatever subject it names (or none).
+pub fn query_variants(prompt: &str) -> Vec<String> {
+    let own = prompt.trim().to_string();
+    let lower = own.to_lowercase();
+    let words: Vec<&str> = lower.split_whitespace().collect();
+    let rest_from = match words.as_slice() {
+        [w, ..] if SUBJECT_PRONOUNS.contains(&w.trim_matches(|c: char| !c.is_alphanumeric())) => 1,
+        [d, rest @ ..] if ["the", "a", "an", "this", "that", "our", "my"].contains(d) => rest
+            .iter()
+            .take(3)
+            .position(|w| SUBJECT_NOUNS.contains(&w.trim_matches(|c: char| !c.is_alphanumeric())))
+            .map_or(0, |i| i + 2),
+        [n, ..] if SUBJECT_NOUNS.contains(n) => 1,
+        _ => 0,
+    };
+    let rest = words[rest_from.min(words.len())..].join(" ");
+    let mut out = vec![own];
+    if !rest.is_empty() {
+        let v = format!("a person {rest}");
+        if v != out[0].to_lowercase() {
+            out.push(v);
+        }
+    }
+    out
 }
 
 /// Cosine similarity of `query` to each row of `rows` (unit rows, `n × 384`).
@@ -472,11 +665,12 @@ pub fn query_library(args: &LibraryArgs, query: &Path, text: &TextEncoder) -> Re
     let prompts = crate::fsio::read_text_limited(query, 1 << 20).map_err(|e| MocoError::Scene(e.to_string()))?;
     let mut rows = Vec::new();
     for p in prompts.lines().map(str::trim).filter(|l| !l.is_empty()) {
-        let e = text.embed(p)?;
-        let drawn = lib.draw(p, &e, 0, 0);
+        let variants = query_variants(p);
+        let e = text.embed_batch(&variants.iter().map(String::as_str).collect::<Vec<_>>())?;
+        let drawn = lib.draw(p, &e, 0, 0, (6.0 * FEATURE_FPS) as usize);
         rows.push(serde_json::json!({
             "prompt": p,
-            "draws": drawn.map(|r| serde_json::json!({"clip": r.clip, "caption": r.caption, "similarity": r.similarity, "mirrored": r.mirrored})),
+            "draws": drawn.map(|r| serde_json::json!({"clip": r.clip, "caption": r.caption, "similarity": r.similarity, "mirrored": r.mirrored, "from_secs": r.from_secs})),
             "model_knows": lib.nearest_known(p, &e).map(|(s, c)| serde_json::json!([c, s])),
             "nearest": lib.nearest_captions(&e, 5).iter().map(|(s, c)| serde_json::json!([c, s])).collect::<Vec<_>>(),
         }));

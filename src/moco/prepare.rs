@@ -21,6 +21,9 @@ use crate::motion::features::FEATURE_FPS;
 /// Per-condition inputs prepared once.
 pub(super) struct Prepared {
     pub(super) text: HashMap<usize, Vec<f32>>,
+    /// Text conditions' prompts as the motion library matches them: the embeddings of
+    /// their [`super::library::query_variants`] (only with a library and retrieval on).
+    pub(super) retrieval: HashMap<usize, Vec<Vec<f32>>>,
     /// Audio features over each audio condition's span.
     pub(super) audio: HashMap<usize, Vec<f32>>,
     /// Trajectory conditions: frame span and the path resampled over it (world metres).
@@ -30,6 +33,7 @@ pub(super) struct Prepared {
 pub(super) fn prepare(scene: &Scene, models: &Models, frames: usize) -> Result<Prepared, MocoError> {
     let mut p = Prepared {
         text: HashMap::new(),
+        retrieval: HashMap::new(),
         audio: HashMap::new(),
         paths: Vec::new(),
     };
@@ -42,7 +46,16 @@ pub(super) fn prepare(scene: &Scene, models: &Models, frames: usize) -> Result<P
                     .text
                     .as_ref()
                     .map_err(|e| MocoError::Scene(format!("{}: the text encoder cannot be loaded: {e}", c.label(i))))?;
-                p.text.insert(i, enc.embed(prompt)?);
+                let own = enc.embed(prompt)?;
+                if models.library.is_some() && scene.retrieval > 0.0 {
+                    let variants = super::library::query_variants(prompt);
+                    let mut e = vec![own.clone()];
+                    if variants.len() > 1 {
+                        e.extend(enc.embed_batch(&variants[1..].iter().map(String::as_str).collect::<Vec<_>>())?);
+                    }
+                    p.retrieval.insert(i, e);
+                }
+                p.text.insert(i, own);
             }
             ConditionKind::Audio {
                 file,

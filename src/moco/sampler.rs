@@ -250,14 +250,14 @@ impl Pull {
         let mut weight = vec![0.0f32; frames * BODY_DIM];
         let mut drawn = Vec::new();
         for (i, c) in scene.conditions.iter().enumerate() {
-            let (ConditionKind::Text { prompt }, Some(emb)) = (&c.kind, prep.text.get(&i)) else {
+            let (ConditionKind::Text { prompt }, Some(emb)) = (&c.kind, prep.retrieval.get(&i)) else {
                 continue;
             };
             let (a, b) = super::timeline::frame_span(c.start_secs, c.end_secs, frames);
             // Salted by the prompt and its start, not its index: inserting a clip
             // elsewhere leaves this one's capture as it was.
             let salt = crate::fsio::content_hash(prompt.as_bytes()) ^ a as u64;
-            let Some(r) = library.draw(prompt, emb, scene.seed, salt) else {
+            let Some(r) = library.draw(prompt, emb, scene.seed, salt, b - a) else {
                 continue;
             };
             drawn.push(r.drawn(i));
