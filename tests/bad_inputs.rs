@@ -657,3 +657,184 @@ fn scenes_with_a_byte_order_mark_or_in_utf16_load() {
     let e = moco::moco::scene::Scene::load(&p).unwrap_err().to_string();
     assert!(e.contains("latin1.json") && e.contains("UTF-8"), "{e}");
 }
+
+/// RobotExpressive's GLB with its JSON chunk edited by `edit` (and its binary chunk by
+/// `edit_bin`): the hostile rigs users' tools write.
+fn mutated_robot(
+    edit: impl Fn(&mut serde_json::Value),
+    edit_bin: impl Fn(&serde_json::Value, &mut Vec<u8>),
+) -> Vec<u8> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let b = std::fs::read(root.join("tests/fixtures/rigs/RobotExpressive.glb")).unwrap();
+    let json_len = u32::from_le_bytes(b[12..16].try_into().unwrap()) as usize;
+    let mut json: serde_json::Value = serde_json::from_slice(&b[20..20 + json_len]).unwrap();
+    let bin_at = 20 + json_len;
+    let bin_len = u32::from_le_bytes(b[bin_at..bin_at + 4].try_into().unwrap()) as usize;
+    let mut bin = b[bin_at + 8..bin_at + 8 + bin_len].to_vec();
+    edit(&mut json);
+    edit_bin(&json, &mut bin);
+    let mut text = serde_json::to_vec(&json).unwrap();
+    while !text.len().is_multiple_of(4) {
+        text.push(b' ');
+    }
+    let mut out = Vec::new();
+    out.extend(b"glTF");
+    out.extend(2u32.to_le_bytes());
+    out.extend(((12 + 8 + text.len() + 8 + bin.len()) as u32).to_le_bytes());
+    out.extend((text.len() as u32).to_le_bytes());
+    out.extend(b"JSON");
+    out.extend(&text);
+    out.extend((bin.len() as u32).to_le_bytes());
+    out.extend(b"BIN\0");
+    out.extend(&bin);
+    out
+}
+
+#[test]
+fn hostile_rigs_are_refused_by_name_and_never_become_broken_glbs() {
+    use moco::export::rig::{BoneMap, Rig};
+    type Edit = Box<dyn Fn(&mut serde_json::Value)>;
+    let hips = 55usize; // RobotExpressive's Hips node
+    let no_bin = |_: &serde_json::Value, _: &mut Vec<u8>| {};
+    let cases: Vec<(&str, Edit, &str)> = vec![
+        (
+            "scale 0 on Hips",
+            Box::new(move |j| j["nodes"][hips]["scale"] = serde_json::json!([0.0, 0.0, 0.0])),
+            "`scale`",
+        ),
+        (
+            "scale 1e30 on Hips",
+            Box::new(move |j| j["nodes"][hips]["scale"] = serde_json::json!([1e30, 1e30, 1e30])),
+            "`scale`",
+        ),
+        (
+            "translation 1e38",
+            Box::new(move |j| j["nodes"][hips]["translation"] = serde_json::json!([1e38, 0.0, 0.0])),
+            "`translation`",
+        ),
+        (
+            "zero quaternion",
+            Box::new(move |j| j["nodes"][hips]["rotation"] = serde_json::json!([0.0, 0.0, 0.0, 0.0])),
+            "`rotation`",
+        ),
+        (
+            "own child",
+            Box::new(move |j| j["nodes"][hips]["children"] = serde_json::json!([54, hips])),
+            "own child",
+        ),
+        (
+            "two parents",
+            Box::new(|j| j["nodes"][66]["children"] = serde_json::json!([54])),
+            "child of both",
+        ),
+        (
+            "a joint twice",
+            Box::new(|j| {
+                let first = j["skins"][0]["joints"][0].clone();
+                j["skins"][0]["joints"][1] = first;
+            }),
+            "twice",
+        ),
+        (
+            "external buffer",
+            Box::new(|j| {
+                j["buffers"]
+                    .as_array_mut()
+                    .unwrap()
+                    .push(serde_json::json!({"byteLength": 16, "uri": "missing.bin"}))
+            }),
+            "missing.bin",
+        ),
+        (
+            "inverse binds short of the joints",
+            Box::new(|j| {
+                let acc = j["skins"][0]["inverseBindMatrices"].as_u64().unwrap() as usize;
+                j["accessors"][acc]["count"] = serde_json::json!(10);
+            }),
+            "inverseBindMatrices",
+        ),
+    ];
+    for (what, edit, says) in cases {
+        let bytes = mutated_robot(edit, no_bin);
+        let err = Rig::from_glb_bytes(&bytes, "robot.glb")
+            .err()
+            .unwrap_or_else(|| panic!("{what}: loaded"));
+        let msg = err.to_string();
+        assert!(msg.contains("robot.glb") && msg.contains(says), "{what}: {msg}");
+    }
+    // Joint indices beyond the skin, written into the first skinned primitive's JOINTS_0.
+    let bytes = mutated_robot(
+        |_| {},
+        |j, bin| {
+            let acc = &j["accessors"][54];
+            let view = &j["bufferViews"][acc["bufferView"].as_u64().unwrap() as usize];
+            let at = view["byteOffset"].as_u64().unwrap() as usize;
+            bin[at..at + 2].copy_from_slice(&500u16.to_le_bytes());
+        },
+    );
+    let Err(e) = Rig::from_glb_bytes(&bytes, "robot.glb") else {
+        panic!("JOINTS_0 500 loaded")
+    };
+    let msg = e.to_string();
+    assert!(msg.contains("JOINTS_0") && msg.contains("500"), "{msg}");
+    // An unnormalised rotation is normalised, and the export is still valid glTF.
+    let bytes = mutated_robot(
+        move |j| {
+            let r: Vec<f64> = j["nodes"][hips]["rotation"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap() * 2.0)
+                .collect();
+            j["nodes"][hips]["rotation"] = serde_json::json!(r);
+        },
+        no_bin,
+    );
+    let rig = Rig::from_glb_bytes(&bytes, "robot.glb").unwrap();
+    let map = BoneMap::auto(&rig).unwrap();
+    let take = moco::motion::retarget::load_bvh_motion(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/bandai_walk_normal.bvh"),
+        &moco::body::Skeleton::rest(),
+    )
+    .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("robot_walk.glb");
+    moco::export::rig::write_retargeted_glb(&out, &rig, &map, &take, &Default::default()).unwrap();
+    let (doc, buffers, _) = gltf::import(&out).unwrap();
+    let anim = doc.animations().next().unwrap();
+    for ch in anim.channels() {
+        let reader = ch.reader(|b| Some(&buffers[b.index()]));
+        if let Some(gltf::animation::util::ReadOutputs::Rotations(r)) = reader.read_outputs() {
+            assert!(r.into_f32().all(|q| q.iter().all(|v| v.is_finite())));
+        }
+    }
+}
+
+#[test]
+fn a_rig_of_a_hundred_thousand_nodes_loads() {
+    // A chain and a fan of empty nodes under RobotExpressive's scene root: the parent
+    // ordering used to be quadratic in them (16–20 s for 10⁵ nodes).
+    let bytes = mutated_robot(
+        |j| {
+            let nodes = j["nodes"].as_array_mut().unwrap();
+            let first = nodes.len();
+            for k in 0..100_000usize {
+                let mut n = serde_json::json!({"name": format!("extra_{k}")});
+                if k % 2 == 0 && k + 2 < 100_000 {
+                    n["children"] = serde_json::json!([first + k + 2]);
+                }
+                nodes.push(n);
+            }
+            let scene = j["scenes"][0]["nodes"].as_array_mut().unwrap();
+            scene.push(serde_json::json!(first));
+            scene.push(serde_json::json!(first + 1));
+        },
+        |_, _| {},
+    );
+    let t = std::time::Instant::now();
+    let rig = moco::export::rig::Rig::from_glb_bytes(&bytes, "robot.glb").unwrap();
+    assert_eq!(rig.nodes.len(), 84 + 100_000);
+    assert!(rig.bone_names().contains(&"Hips"));
+    // The time is a benchmark's figure, not a test's: printed for the record.
+    eprintln!("10⁵-node rig loaded in {:.2} s", t.elapsed().as_secs_f32());
+}

@@ -747,3 +747,97 @@ fn a_walk_loop_chains_three_times_in_blender_without_a_pop() {
     let inside = r["inside_p99_accel_m_per_frame2"].as_f64().unwrap();
     assert!(join < inside, "{join} vs {inside}");
 }
+
+/// The same loop imported by Godot 3 (Debian's `godot3`, under Xvfb): the clip is named
+/// `take_loop`, which Godot's importer loops, the GLB's extras say so, and the first and
+/// last keys of every body track hold the same pose (with root motion the pelvis may
+/// turn over a cycle; written in place it may not either).
+#[test]
+fn a_looped_take_imports_into_godot_as_a_looping_animation() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let scene = root.join("docs/scenes/loop_walk.scene.json");
+    // godot3 --version prints its version and exits 255, so being found is the test.
+    let have = |cmd: &str| Command::new(cmd).arg("--version").output().is_ok();
+    let godot = have("godot3");
+    if !godot {
+        eprintln!("SKIPPED: godot3 is not installed (scripts/setup installs it: apt-get install godot3)");
+    }
+    for in_place in [false, true] {
+        let dir = tempfile::tempdir().unwrap();
+        let project = dir.path().join("project");
+        std::fs::create_dir(&project).unwrap();
+        let glb = project.join("take.glb");
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_moco"));
+        cmd.arg("generate").arg(&scene).arg("--out").arg(&glb);
+        if in_place {
+            cmd.arg("--in-place");
+        }
+        let out = cmd.output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let doc = gltf::Gltf::open(&glb).unwrap();
+        let anim = doc.animations().next().unwrap();
+        assert_eq!(anim.name(), Some("take_loop"));
+        let extras: serde_json::Value = serde_json::from_str(anim.extras().as_ref().unwrap().get()).unwrap();
+        assert_eq!(extras["moco"]["loop"], true);
+        assert_eq!(extras["moco"]["root_motion"], !in_place);
+        if !godot {
+            continue;
+        }
+        std::fs::write(
+            project.join("project.godot"),
+            "config_version=4\n\n[application]\nconfig/name=\"moco_loop_check\"\n",
+        )
+        .unwrap();
+        // The editor imports the GLB; Godot 3.2 then aborts while quitting and, without a
+        // terminal, hangs there. The import it wrote is what counts: wait for it (its
+        // .md5 is written last), then stop the editor.
+        let mut editor = Command::new("xvfb-run")
+            .args(["-a", "godot3", "--path"])
+            .arg(&project)
+            .args(["--editor", "--quit"])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        let imported = || {
+            std::fs::read_dir(project.join(".import"))
+                .map(|d| d.flatten().any(|e| e.file_name().to_string_lossy().ends_with(".md5")))
+                .unwrap_or(false)
+        };
+        let started = std::time::Instant::now();
+        while !imported() && started.elapsed().as_secs() < 300 && editor.try_wait().unwrap().is_none() {
+            std::thread::sleep(std::time::Duration::from_millis(250));
+        }
+        std::thread::sleep(std::time::Duration::from_millis(500));
+        let _ = Command::new("pkill").arg("-f").arg(project.as_os_str()).status();
+        let _ = editor.kill();
+        let _ = editor.wait();
+        assert!(imported(), "Godot did not import {} in 300 s", glb.display());
+        let out = Command::new("timeout")
+            .args(["300", "xvfb-run", "-a", "godot3", "--no-window", "--path"])
+            .arg(&project)
+            .arg("-s")
+            .arg(root.join("scripts/godot_loop_check.gd"))
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        let line = stdout
+            .lines()
+            .find_map(|l| l.strip_prefix("GODOT_LOOP "))
+            .unwrap_or_else(|| panic!("no GODOT_LOOP line: {stdout}"));
+        eprintln!("in place {in_place}: {line}");
+        let v: serde_json::Value = serde_json::from_str(line).unwrap();
+        let a = &v["animations"][0];
+        assert_eq!(a["name"], "take_loop", "{line}");
+        assert_eq!(a["loop"], true, "{line}");
+        let gaps = a["rotation_gaps"].as_object().unwrap();
+        assert!(gaps.len() >= 22, "{line}");
+        for (track, gap) in gaps {
+            let gap = gap.as_f64().unwrap();
+            if track.ends_with(":pelvis") && !in_place {
+                continue;
+            }
+            assert!(gap < 0.02, "{track}: first and last keys {gap} rad apart");
+        }
+    }
+}

@@ -206,7 +206,7 @@ fn a_take_saved_as_npz_keeps_its_lip_sync_through_moco_export() {
     // A take without face curves (another tool's npz) exports, and says so.
     let plain = dir.path().join("plain.npz");
     let m = moco::motion::npz::load_take(&npz).unwrap();
-    moco::export::npz::write_npz(&m, None, &plain).unwrap();
+    moco::export::npz::write_npz(&m, None, false, &plain).unwrap();
     let said = moco(&[
         "export".as_ref(),
         plain.as_os_str(),

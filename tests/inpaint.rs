@@ -380,7 +380,7 @@ fn cli_regenerates_a_region_of_an_npz_take_and_names_bad_flags() {
     let mut short = moco::motion::npz::load_take(&take).unwrap().slice(0..60);
     short.fps = 20.0;
     let short_path = dir.join("short.npz");
-    moco::export::npz::write_npz(&short, None, &short_path).unwrap();
+    moco::export::npz::write_npz(&short, None, false, &short_path).unwrap();
     let (ok, err) = run(&["--from", &p(&short_path), "--region", "1", "2", "--out", &p(&new)]);
     assert!(!ok && err.contains("60 frames") && err.contains("100"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);

@@ -10,7 +10,7 @@ use moco::body::Skeleton;
 use moco::encode::text::TextEncoder;
 use moco::eval::metrics::joints_of;
 use moco::eval::vocabulary::{judge, Test};
-use moco::moco::library::{library_bytes, LibraryItem, MotionLibrary, LIBRARY_FILE, MIN_SIMILARITY};
+use moco::moco::library::{library_bytes, query_embeddings, LibraryItem, MotionLibrary, LIBRARY_FILE, MIN_SIMILARITY};
 use moco::moco::sampler::{generate, Models};
 use moco::moco::scene::{Scene, SceneCondition};
 use moco::motion::features::{encode_body, FEATURE_FPS};
@@ -114,7 +114,9 @@ fn prompts_as_users_write_them_draw_captures_of_their_action() {
         ("climbs up a ladder", &["climb"]),
     ] {
         for seed in 0..3 {
-            let r = lib.draw(prompt, &text.embed(prompt).unwrap(), seed, 7).unwrap();
+            let r = lib
+                .draw(prompt, &query_embeddings(&text, prompt).unwrap(), seed, 7, 120)
+                .unwrap();
             let caption = r.caption.to_lowercase();
             assert!(
                 words.iter().any(|w| caption.contains(w)),
@@ -130,28 +132,28 @@ fn prompts_as_users_write_them_draw_captures_of_their_action() {
     // embedding puts "hopping on right foot" within 0.03 of "left").
     for p in ["hop on the left leg", "kick with the left foot"] {
         for seed in 0..6 {
-            let r = lib.draw(p, &text.embed(p).unwrap(), seed, 0).unwrap();
+            let r = lib.draw(p, &query_embeddings(&text, p).unwrap(), seed, 0, 120).unwrap();
             let c = r.caption.to_lowercase();
             assert!(!c.contains("right") || c.contains("left"), "{p:?} drew {c:?}");
         }
     }
     // Nearer a caption the shipped T2M learned (Bandai's styled actions): its own.
     for p in ["a person walks forward energetically", "a person bows like a giant"] {
-        let e = text.embed(p).unwrap();
+        let e = query_embeddings(&text, p).unwrap();
         assert!(lib.nearest_known(p, &e).is_some());
-        assert!(lib.draw(p, &e, 0, 0).is_none(), "{p:?} drew a capture");
+        assert!(lib.draw(p, &e, 0, 0, 120).is_none(), "{p:?} drew a capture");
     }
     // Far from every caption: nothing drawn, the prompt is the model's.
     for p in ["🙂🙂🙂", "the quarterly tax report of a shipping company"] {
         assert!(
-            lib.draw(p, &text.embed(p).unwrap(), 0, 0).is_none(),
+            lib.draw(p, &query_embeddings(&text, p).unwrap(), 0, 0, 120).is_none(),
             "{p:?} drew a capture"
         );
     }
     // Same seed and clip, same capture; the library holds no held-out trial.
     let p = "a person jumps up and down";
-    let e = text.embed(p).unwrap();
-    assert_eq!(lib.draw(p, &e, 3, 1), lib.draw(p, &e, 3, 1));
+    let e = query_embeddings(&text, p).unwrap();
+    assert_eq!(lib.draw(p, &e, 3, 1, 120), lib.draw(p, &e, 3, 1, 120));
     assert!(lib.clips.len() > 2000, "{} captures", lib.clips.len());
 }
 

@@ -88,9 +88,9 @@ fn same_scene_and_seed_give_the_same_bytes_for_every_variant() {
         assert!(calls >= s.steps, "{v:?}: {calls} progress calls");
         assert!(a.body.iter().all(|x| x.is_finite()));
         let out = dir.path().join(format!("{v:?}.npz"));
-        moco::export::npz::write_npz(&a.motion, None, &out).unwrap();
+        moco::export::npz::write_npz(&a.motion, None, false, &out).unwrap();
         let out2 = dir.path().join(format!("{v:?}-2.npz"));
-        moco::export::npz::write_npz(&b.motion, None, &out2).unwrap();
+        moco::export::npz::write_npz(&b.motion, None, false, &out2).unwrap();
         assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&out2).unwrap());
     }
     // The few-step sampler: the same bytes for the same scene and seed, and not the
@@ -103,8 +103,8 @@ fn same_scene_and_seed_give_the_same_bytes_for_every_variant() {
         let b = generate(&s, &m, &mut |_, _| {}, &never).unwrap();
         assert_eq!(calls, s.steps, "{sampler:?}");
         let (pa, pb) = (dir.path().join("a.npz"), dir.path().join("b.npz"));
-        moco::export::npz::write_npz(&a.motion, None, &pa).unwrap();
-        moco::export::npz::write_npz(&b.motion, None, &pb).unwrap();
+        moco::export::npz::write_npz(&a.motion, None, false, &pa).unwrap();
+        moco::export::npz::write_npz(&b.motion, None, false, &pb).unwrap();
         assert_eq!(std::fs::read(&pa).unwrap(), std::fs::read(&pb).unwrap(), "{sampler:?}");
         assert!(a.body.iter().all(|x| x.is_finite()));
     }

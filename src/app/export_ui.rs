@@ -219,14 +219,16 @@ impl Editor {
             None
         };
         // The face from the speech under the take (the energy VAD, as the editor draws it).
-        let face = character.as_ref().filter(|c| c.face.is_some()).and_then(|_| {
-            let (scene, _) = self.doc.to_scene();
-            crate::moco::face::scene_face_curves(&scene, &motion, None, s.fps).ok()
-        });
+        let (scene, _) = self.doc.to_scene();
+        let face = character
+            .as_ref()
+            .filter(|c| c.face.is_some())
+            .and_then(|_| crate::moco::face::scene_face_curves(&scene, &motion, None, s.fps).ok());
         let loaded = Loaded {
             rig: rig.as_deref(),
             character: character.as_deref(),
             face_curves: face.as_ref(),
+            looped: scene.looped,
         };
         let name = path
             .file_stem()

@@ -109,6 +109,11 @@ pub enum Command {
         /// eyeBlinkLeft, …) per frame at 30 fps: .csv or .json.
         #[arg(long)]
         face_curves: Option<PathBuf>,
+        /// Write the take on the spot (glTF, BVH, npz): the pelvis's travel removed, and
+        /// a loop's turn per cycle too, for engines whose character controller moves the
+        /// character (default: root motion).
+        #[arg(long)]
+        in_place: bool,
         /// Regenerate only part of this take (.npz of this scene, as `moco generate`
         /// writes it); everything outside --region stays as it is.
         #[arg(long, requires = "region")]

@@ -308,6 +308,7 @@ pub fn run(cli: Cli) -> Result<()> {
             models,
             stick,
             face_curves,
+            in_place,
             from,
             region,
             parts,
@@ -380,7 +381,10 @@ pub fn run(cli: Cli) -> Result<()> {
                 _ => crate::moco::sampler::generate(&sc, &m, &mut progress, &cancel)?,
             };
             bar.finish_and_clear();
-            let settings = crate::project::ExportSettings::default();
+            let settings = crate::project::ExportSettings {
+                in_place,
+                ..Default::default()
+            };
             let face = crate::moco::face::scene_face_curves(&sc, &g.motion, m.vad.as_ref(), settings.fps)?;
             if let Some(path) = &face_curves {
                 let bytes = match path.extension().and_then(|e| e.to_str()) {
@@ -393,6 +397,7 @@ pub fn run(cli: Cli) -> Result<()> {
             }
             let loaded = crate::export::take::Loaded {
                 face_curves: Some(&face),
+                looped: sc.looped,
                 ..Default::default()
             };
             crate::export::take::export_take(&out, &g.motion, &settings, loaded, ANIMATION_NAME)?;
@@ -683,6 +688,7 @@ pub fn run(cli: Cli) -> Result<()> {
             }
             let loaded = crate::export::take::Loaded {
                 face_curves: face.as_ref(),
+                looped: is_npz && crate::export::npz::read_looped(&input)?,
                 ..Default::default()
             };
             let done = crate::export::take::export_take(&out, &m, &settings, loaded, ANIMATION_NAME)?;

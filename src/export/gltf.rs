@@ -47,6 +47,31 @@ pub struct GltfOptions {
     /// Weights of the default human's ARKit face shapes per frame (`moco generate` makes
     /// them from the scene's speech); None: from the take alone (jaw joint and blinks).
     pub face_curves: Option<crate::encode::face::FaceCurves>,
+    /// The take is a seamless loop (its scene's `loop`): the clip is named with the
+    /// engines' loop suffix and its extras say so ([`GltfOptions::clip_name`]).
+    pub looped: bool,
+}
+
+/// The suffix Godot's importer loops a clip by (`_loop` or `-loop`); Unity and Unreal
+/// users tick Loop Time / Looping themselves, guided by the clip's extras.
+pub const LOOP_SUFFIX: &str = "_loop";
+
+impl GltfOptions {
+    /// The animation's name: `animation_name`, with [`LOOP_SUFFIX`] when looped.
+    pub fn clip_name(&self) -> String {
+        let lower = self.animation_name.to_lowercase();
+        if self.looped && !(lower.ends_with("_loop") || lower.ends_with("-loop")) {
+            format!("{}{LOOP_SUFFIX}", self.animation_name)
+        } else {
+            self.animation_name.clone()
+        }
+    }
+
+    /// The animation's extras: whether it loops and whether the root moves, for engine
+    /// import scripts (`{"moco": {"loop", "root_motion", "fps"}}`).
+    pub fn clip_extras(&self) -> serde_json::Value {
+        serde_json::json!({ "moco": { "loop": self.looped, "root_motion": !self.in_place, "fps": self.fps } })
+    }
 }
 
 impl Default for GltfOptions {
@@ -57,6 +82,7 @@ impl Default for GltfOptions {
             in_place: false,
             animation_name: "take".to_string(),
             face_curves: None,
+            looped: false,
         }
     }
 }
@@ -553,6 +579,24 @@ pub fn prepared_take(motion: &Motion, fps: f32, in_place: bool, what: &str) -> R
     Ok(m)
 }
 
+/// [`prepared_take`] as `options` ask: a looped take written in place also loses the
+/// heading it gains over one cycle (spread evenly over its frames), so its last key is
+/// its first and an engine's loop does not snap round at the wrap; with root motion
+/// the turn is the engine's to accumulate, as the travel is.
+pub fn prepared_for(motion: &Motion, options: &GltfOptions, what: &str) -> Result<Motion, ExportError> {
+    let mut m = prepared_take(motion, options.fps, options.in_place, what)?;
+    let n = m.frame_count();
+    if options.in_place && options.looped && n > 1 {
+        use crate::body::rotation::{rot_z, wrap_angle, yaw_of};
+        let drift = wrap_angle(yaw_of(m.frame_rotations(n - 1)[0]) - yaw_of(m.frame_rotations(0)[0]));
+        for f in 0..n {
+            let q = &mut m.local_rotations[f * crate::body::JOINT_COUNT];
+            *q = (rot_z(-drift * f as f32 / (n - 1) as f32) * *q).normalize();
+        }
+    }
+    Ok(m)
+}
+
 /// The glTF document and its binary buffer.
 fn build(
     motion: &Motion,
@@ -560,7 +604,7 @@ fn build(
     options: &GltfOptions,
     what: &str,
 ) -> Result<(json::Root, Vec<u8>), ExportError> {
-    let take = prepared_take(motion, options.fps, options.in_place, what)?;
+    let take = prepared_for(motion, options, what)?;
     if let Some(ch) = character {
         check_character(ch, what)?;
     }
@@ -768,9 +812,9 @@ fn build(
     };
     let mut animation = json::Animation {
         extensions: None,
-        extras: Default::default(),
+        extras: serde_json::value::to_raw_value(&options.clip_extras()).ok(),
         channels: Vec::new(),
-        name: Some(options.animation_name.clone()),
+        name: Some(options.clip_name()),
         samplers: Vec::new(),
     };
     for j in 0..JOINT_COUNT {

@@ -21,8 +21,8 @@ use crate::motion::{Motion, EXPRESSION_COUNT};
 const NAME_CHARS: usize = 24;
 
 /// Writes `motion` as an SMPL-X npz, with `face` (resampled to the take's frames) when
-/// given.
-pub fn write_npz(motion: &Motion, face: Option<&FaceCurves>, path: &Path) -> Result<(), ExportError> {
+/// given, and `loop` (an int 1) when the take is a seamless loop.
+pub fn write_npz(motion: &Motion, face: Option<&FaceCurves>, looped: bool, path: &Path) -> Result<(), ExportError> {
     let n = motion.frame_count();
     let c = z_up_from_y_up().conjugate();
     let mut poses = Vec::with_capacity(n * JOINT_COUNT * 3 * 4);
@@ -53,6 +53,9 @@ pub fn write_npz(motion: &Motion, face: Option<&FaceCurves>, path: &Path) -> Res
         ("expressions.npy", npy("<f8", &[n, EXPRESSION_COUNT], &expr)),
         ("mocap_frame_rate.npy", npy("<i4", &[], &fps)),
     ];
+    if looped {
+        entries.push(("loop.npy", npy("<i4", &[], &1i32.to_le_bytes())));
+    }
     if let Some(face) = face {
         let curves = face.resampled(motion.fps, n);
         let w: Vec<u8> = curves.weights.iter().flat_map(|v| v.to_le_bytes()).collect();
@@ -111,4 +114,15 @@ pub fn read_face_curves(path: &Path) -> Result<Option<FaceCurves>, ExportError> 
         fps: fps as f32,
         weights: curves.data.iter().map(|&v| (v as f32).clamp(0.0, 1.0)).collect(),
     }))
+}
+
+/// Whether a take written by [`write_npz`] is marked as a seamless loop.
+pub fn read_looped(path: &Path) -> Result<bool, ExportError> {
+    let arrays = crate::motion::npz::read_npz(path, &["loop"]).map_err(|e| ExportError::Invalid {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    })?;
+    Ok(arrays
+        .iter()
+        .any(|(n, a)| n == "loop" && a.data.first().is_some_and(|&v| v == 1.0)))
 }

@@ -35,12 +35,12 @@ pub fn write_take(
         ExportFormat::Glb => super::gltf::write_glb(path, motion, character, options)?,
         ExportFormat::Gltf => super::gltf::write_gltf(path, motion, character, options, BufferPlacement::Paired)?,
         ExportFormat::Bvh | ExportFormat::Npz => {
-            let take = super::gltf::prepared_take(motion, options.fps, options.in_place, &path.display().to_string())?;
+            let take = super::gltf::prepared_for(motion, options, &path.display().to_string())?;
             if format == ExportFormat::Bvh {
                 let skeleton = character.map(|c| c.skeleton.clone()).unwrap_or_else(Skeleton::rest);
                 super::bvh::write_bvh(&take, &skeleton, options.fps, path)?;
             } else {
-                super::npz::write_npz(&take, options.face_curves.as_ref(), path)?;
+                super::npz::write_npz(&take, options.face_curves.as_ref(), options.looped, path)?;
             }
         }
     }
@@ -57,6 +57,8 @@ pub struct Loaded<'a> {
     pub character: Option<&'a Character>,
     /// Its face curves over the take (None: from the take alone).
     pub face_curves: Option<&'a crate::encode::face::FaceCurves>,
+    /// The take is a seamless loop (its scene's `loop`): engines are told to loop it.
+    pub looped: bool,
 }
 
 /// What [`export_take`] wrote.
@@ -106,6 +108,7 @@ pub fn export_take(
         in_place: settings.in_place,
         animation_name: animation_name.to_string(),
         face_curves: loaded.face_curves.cloned(),
+        looped: loaded.looped,
     };
     if let Some(rig_path) = settings.rig_for(format) {
         let read;

@@ -391,7 +391,7 @@ impl MotionLibrary {
         let mut cands: Vec<(f32, usize, usize, bool)> = self
             .entries
             .iter()
-            .filter(|&&(c, k, _)| score(c, k) >= top - NEAR_MARGIN)
+            .filter(|&&(c, k, _)| score(c, k) >= top - tmp_env("MOCO_NEAR", NEAR_MARGIN))
             .map(|&(c, k, m)| (score(c, k), c, k, m))
             .collect();
         cands.sort_by(|a, b| b.0.total_cmp(&a.0).then((a.2, a.3, a.1).cmp(&(b.2, b.3, b.1))));
@@ -414,7 +414,10 @@ impl MotionLibrary {
             .and_then(|a| self.align(a, query, &windows, frames))
         {
             let best_fit = fit.iter().map(|f| f.1).fold(f32::NEG_INFINITY, f32::max);
-            let keep: Vec<bool> = fit.iter().map(|f| f.1 >= best_fit - ALIGN_MARGIN).collect();
+            let keep: Vec<bool> = fit
+                .iter()
+                .map(|f| f.1 >= best_fit - tmp_env("MOCO_ALIGN", ALIGN_MARGIN))
+                .collect();
             let mut i = 0;
             cands.retain(|_| {
                 i += 1;
@@ -532,6 +535,10 @@ impl MotionLibrary {
     }
 }
 
+fn tmp_env(k: &str, d: f32) -> f32 {
+    std::env::var(k).ok().and_then(|v| v.parse().ok()).unwrap_or(d)
+}
+
 /// Per row of `rows`, its best cosine similarity over `queries`.
 fn max_cosines(rows: &[f32], queries: &[Vec<f32>]) -> Vec<f32> {
     let mut best = vec![f32::NEG_INFINITY; rows.len() / TEXT_DIM];
@@ -591,13 +598,22 @@ pub fn query_variants(prompt: &str) -> Vec<String> {
     };
     let rest = words[rest_from.min(words.len())..].join(" ");
     let mut out = vec![own];
-    if !rest.is_empty() {
+    // Words to say of a person: "a person" before emoji or digits alone would match
+    // every "a person …" caption on its own.
+    if rest.split_whitespace().any(|w| w.chars().filter(|c| c.is_alphabetic()).count() >= 2) {
         let v = format!("a person {rest}");
         if v != out[0].to_lowercase() {
             out.push(v);
         }
     }
     out
+}
+
+/// The unit embeddings of `prompt`'s [`query_variants`], its own first: what
+/// [`MotionLibrary::draw`] matches captions against.
+pub fn query_embeddings(text: &TextEncoder, prompt: &str) -> Result<Vec<Vec<f32>>, crate::encode::EncodeError> {
+    let variants = query_variants(prompt);
+    text.embed_batch(&variants.iter().map(String::as_str).collect::<Vec<_>>())
 }
 
 /// Cosine similarity of `query` to each row of `rows` (unit rows, `n × 384`).
@@ -665,8 +681,7 @@ pub fn query_library(args: &LibraryArgs, query: &Path, text: &TextEncoder) -> Re
     let prompts = crate::fsio::read_text_limited(query, 1 << 20).map_err(|e| MocoError::Scene(e.to_string()))?;
     let mut rows = Vec::new();
     for p in prompts.lines().map(str::trim).filter(|l| !l.is_empty()) {
-        let variants = query_variants(p);
-        let e = text.embed_batch(&variants.iter().map(String::as_str).collect::<Vec<_>>())?;
+        let e = query_embeddings(text, p)?;
         let drawn = lib.draw(p, &e, 0, 0, (6.0 * FEATURE_FPS) as usize);
         rows.push(serde_json::json!({
             "prompt": p,

@@ -46,16 +46,10 @@ pub(super) fn prepare(scene: &Scene, models: &Models, frames: usize) -> Result<P
                     .text
                     .as_ref()
                     .map_err(|e| MocoError::Scene(format!("{}: the text encoder cannot be loaded: {e}", c.label(i))))?;
-                let own = enc.embed(prompt)?;
+                p.text.insert(i, enc.embed(prompt)?);
                 if models.library.is_some() && scene.retrieval > 0.0 {
-                    let variants = super::library::query_variants(prompt);
-                    let mut e = vec![own.clone()];
-                    if variants.len() > 1 {
-                        e.extend(enc.embed_batch(&variants[1..].iter().map(String::as_str).collect::<Vec<_>>())?);
-                    }
-                    p.retrieval.insert(i, e);
+                    p.retrieval.insert(i, super::library::query_embeddings(enc, prompt)?);
                 }
-                p.text.insert(i, own);
             }
             ConditionKind::Audio {
                 file,

@@ -20,6 +20,7 @@ pub fn retargeted_glb_bytes(
     options: &GltfOptions,
 ) -> Result<Vec<u8>, ExportError> {
     let anim = retarget(rig, map, motion, options)?;
+    check_finite(rig, &anim)?;
     let mut json = rig.json.clone();
     let mut bin = rig.bin.clone();
     strip_animations(&mut json, &mut bin);
@@ -32,7 +33,7 @@ pub fn retargeted_glb_bytes(
     {
         trs_instead_of_matrix(&mut json, n);
     }
-    append_animation(&mut json, &mut bin, &anim, &options.animation_name);
+    append_animation(&mut json, &mut bin, &anim, options);
     // Serialised as read (not through gltf-json's types), so extras and extensions survive.
     let text =
         serde_json::to_vec(&json).map_err(|e| rig_err(&rig.path, format!("cannot serialise the glTF JSON: {e}")))?;
@@ -315,7 +316,7 @@ fn trs_instead_of_matrix(json: &mut Value, n: usize) {
 }
 
 /// Appends the take's keys to the buffer and one animation to the document.
-fn append_animation(json: &mut Value, bin: &mut Vec<u8>, anim: &RigAnimation, name: &str) {
+fn append_animation(json: &mut Value, bin: &mut Vec<u8>, anim: &RigAnimation, options: &GltfOptions) {
     if json
         .get("buffers")
         .and_then(|b| b.as_array())
@@ -378,5 +379,35 @@ fn append_animation(json: &mut Value, bin: &mut Vec<u8>, anim: &RigAnimation, na
         bin.push(0);
     }
     json["buffers"][0]["byteLength"] = Value::from(bin.len());
-    json["animations"] = serde_json::json!([{ "name": name, "channels": channels, "samplers": samplers }]);
+    json["animations"] = serde_json::json!([{
+        "name": options.clip_name(),
+        "channels": channels,
+        "samplers": samplers,
+        "extras": options.clip_extras(),
+    }]);
+}
+
+/// The animation about to be written holds only finite numbers: a rig that passed its
+/// checks but still drives a bone to infinity is refused before anything is written.
+fn check_finite(rig: &Rig, anim: &RigAnimation) -> Result<(), ExportError> {
+    let bad = |node: usize, frame: usize, what: &str| {
+        rig_err(
+            &rig.path,
+            format!(
+                "the retargeted {what} of node {node} `{}` is not finite at frame {frame}; nothing was written (check that bone's scale and rest pose)",
+                rig.nodes.get(node).map_or("", |n| n.name.as_str())
+            ),
+        )
+    };
+    for (node, track) in &anim.rotations {
+        if let Some(f) = track.iter().position(|q| !q.is_finite()) {
+            return Err(bad(*node, f, "rotation"));
+        }
+    }
+    for (node, track) in &anim.translations {
+        if let Some(f) = track.iter().position(|t| !t.is_finite()) {
+            return Err(bad(*node, f, "translation"));
+        }
+    }
+    Ok(())
 }

@@ -16,6 +16,7 @@ mod bone_map;
 mod glb_edit;
 mod retarget;
 mod soles;
+mod validate;
 
 pub use bone_map::BoneMap;
 pub use glb_edit::{retargeted_glb_bytes, write_retargeted_glb};
@@ -103,33 +104,26 @@ impl Rig {
                 }
             })
             .collect();
-        for n in doc.nodes() {
-            for c in n.children() {
-                nodes[c.index()].parent = Some(n.index());
-            }
-        }
         if doc.skins().len() == 0 {
             return Err(rig_err(
                 what,
                 "the file has no skin (no bones bound to a mesh); export a skinned humanoid",
             ));
         }
+        let (parents, warnings) = validate::check_rig(&doc, &bin, what)?;
+        for w in warnings.0 {
+            tracing::warn!("{what}: {w}");
+        }
+        for (n, p) in nodes.iter_mut().zip(&parents) {
+            n.parent = *p;
+        }
         for s in doc.skins() {
             for j in s.joints() {
                 nodes[j.index()].is_joint = true;
             }
         }
-        // Parents first: breadth first from the nodes without a parent.
-        let mut order: Vec<usize> = (0..nodes.len()).filter(|&i| nodes[i].parent.is_none()).collect();
-        let mut k = 0;
-        while k < order.len() {
-            let n = order[k];
-            order.extend((0..nodes.len()).filter(|&c| nodes[c].parent == Some(n)));
-            k += 1;
-        }
-        if order.len() != nodes.len() {
-            return Err(rig_err(what, "the node hierarchy has a cycle"));
-        }
+        let order = validate::parents_first(&parents)
+            .ok_or_else(|| rig_err(what, "the node hierarchy has a cycle (a node is its own ancestor)"))?;
         let parents: Vec<Option<usize>> = nodes.iter().map(|n| n.parent).collect();
         let joints: Vec<bool> = nodes.iter().map(|n| n.is_joint).collect();
         let mut rig = Rig {

@@ -12,7 +12,7 @@ use crate::body::joint::*;
 use crate::body::rotation::{rotation_between_frames, swing};
 use crate::body::skeleton::FINGER_JOINTS;
 use crate::body::{Skeleton, JOINT_COUNT, PARENTS};
-use crate::export::gltf::{continuous, gltf_from_moco, prepared_take, GltfOptions};
+use crate::export::gltf::{continuous, gltf_from_moco, prepared_for, GltfOptions};
 use crate::export::ExportError;
 use crate::motion::ik::{frame_pose, solve_two_bone, Limb};
 use crate::motion::Motion;
@@ -70,7 +70,7 @@ pub struct RigAnimation {
 pub fn retarget(rig: &Rig, map: &BoneMap, motion: &Motion, options: &GltfOptions) -> Result<RigAnimation, ExportError> {
     let what = rig.path.clone();
     let bones = map.resolve(rig, &what)?;
-    let mut take = prepared_take(motion, options.fps, options.in_place, &what)?;
+    let mut take = prepared_for(motion, options, &what)?;
     let skeleton = Skeleton::rest();
     for _ in 0..LIFT_PASSES {
         let (anim, below) = retarget_take(rig, &bones, &take, options);

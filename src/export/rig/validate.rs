@@ -1,0 +1,258 @@
+//! A user's rig checked before it is used: every problem that would turn into a broken
+//! or NaN export is named here (the node, skin or accessor, and what is wrong), instead
+//! of surfacing as a glTF validator's hundred errors in our output.
+
+use glam::Mat4;
+
+use super::rig_err;
+use crate::export::ExportError;
+
+/// Largest translation a node may have, in the rig's units (100 km in metres, 1 km in
+/// centimetres: far beyond any character, far below where f32 products overflow).
+pub(super) const MAX_TRANSLATION: f32 = 1.0e5;
+/// A node's scale per axis must lie within these (a zero scale collapses its subtree;
+/// a huge one overflows the bone chain's products).
+pub(super) const MIN_SCALE: f32 = 1.0e-4;
+pub(super) const MAX_SCALE: f32 = 1.0e4;
+/// A stored rotation further than this from unit length is normalised with a warning.
+const ROTATION_TOLERANCE: f32 = 1.0e-3;
+
+/// What the checks found that the rig can live with (normalised rotations).
+#[derive(Debug, Default)]
+pub(super) struct Warnings(pub Vec<String>);
+
+fn node_name(doc: &gltf::Gltf, i: usize) -> String {
+    match doc.nodes().nth(i).and_then(|n| n.name().map(str::to_string)) {
+        Some(name) if !name.is_empty() => format!("node {i} `{name}`"),
+        _ => format!("node {i}"),
+    }
+}
+
+/// Checks the node transforms, the hierarchy, the skins and the skinned meshes of `doc`
+/// (with `bin`, the GLB's binary chunk). Returns each node's parent.
+pub(super) fn check_rig(
+    doc: &gltf::Gltf,
+    bin: &[u8],
+    what: &str,
+) -> Result<(Vec<Option<usize>>, Warnings), ExportError> {
+    let mut warnings = Warnings::default();
+    let n_nodes = doc.nodes().len();
+    let name = |i: usize| node_name(doc, i);
+    for node in doc.nodes() {
+        let i = node.index();
+        match node.transform() {
+            gltf::scene::Transform::Matrix { matrix } => {
+                if matrix.iter().flatten().any(|v| !v.is_finite()) {
+                    return Err(rig_err(
+                        what,
+                        format!("{}: its `matrix` holds non-finite numbers", name(i)),
+                    ));
+                }
+                let m = Mat4::from_cols_array_2d(&matrix);
+                if m.determinant().abs() < MIN_SCALE.powi(3) {
+                    return Err(rig_err(
+                        what,
+                        format!(
+                            "{}: its `matrix` is singular (a zero scale); fix the bone's scale in your tool",
+                            name(i)
+                        ),
+                    ));
+                }
+            }
+            gltf::scene::Transform::Decomposed {
+                translation,
+                rotation,
+                scale,
+            } => {
+                if translation.iter().any(|v| !v.is_finite() || v.abs() > MAX_TRANSLATION) {
+                    return Err(rig_err(
+                        what,
+                        format!(
+                            "{}: `translation` {translation:?} is not a finite number within ±{MAX_TRANSLATION}",
+                            name(i)
+                        ),
+                    ));
+                }
+                if scale
+                    .iter()
+                    .any(|v| !v.is_finite() || v.abs() < MIN_SCALE || v.abs() > MAX_SCALE)
+                {
+                    return Err(rig_err(
+                        what,
+                        format!(
+                            "{}: `scale` {scale:?} is outside {MIN_SCALE}–{MAX_SCALE} per axis; apply the scale in your tool (Blender: Apply → Scale)",
+                            name(i)
+                        ),
+                    ));
+                }
+                let len = rotation.iter().map(|v| v * v).sum::<f32>().sqrt();
+                if !len.is_finite() || len < 1e-6 {
+                    return Err(rig_err(
+                        what,
+                        format!(
+                            "{}: `rotation` {rotation:?} is not a rotation (zero or non-finite quaternion)",
+                            name(i)
+                        ),
+                    ));
+                }
+                if (len - 1.0).abs() > ROTATION_TOLERANCE {
+                    warnings.0.push(format!(
+                        "{}: `rotation` has length {len:.4}, normalised to a unit quaternion",
+                        name(i)
+                    ));
+                }
+            }
+        }
+    }
+    // One parent per node, and no node its own ancestor.
+    let mut parent: Vec<Option<usize>> = vec![None; n_nodes];
+    for node in doc.nodes() {
+        for c in node.children() {
+            let (p, c) = (node.index(), c.index());
+            if p == c {
+                return Err(rig_err(what, format!("{} lists itself as its own child", name(p))));
+            }
+            if let Some(other) = parent[c] {
+                return Err(rig_err(
+                    what,
+                    format!(
+                        "{} is a child of both {} and {}; a node has one parent",
+                        name(c),
+                        name(other),
+                        name(p)
+                    ),
+                ));
+            }
+            parent[c] = Some(p);
+        }
+    }
+    // Skins: joints that exist, once each; inverse binds that match and invert.
+    let buffer = |b: gltf::Buffer| match b.source() {
+        gltf::buffer::Source::Bin => Some(bin),
+        gltf::buffer::Source::Uri(_) => None,
+    };
+    for buf in doc.buffers() {
+        if let gltf::buffer::Source::Uri(uri) = buf.source() {
+            return Err(rig_err(
+                what,
+                format!(
+                    "buffer {} is the external file `{uri}`, which a .glb rig cannot carry; export the rig as one self-contained .glb",
+                    buf.index()
+                ),
+            ));
+        }
+        if buf.length() > bin.len() {
+            return Err(rig_err(
+                what,
+                format!(
+                    "buffer {} declares {} bytes but the file's binary chunk holds {}; the file is truncated — export it again",
+                    buf.index(),
+                    buf.length(),
+                    bin.len()
+                ),
+            ));
+        }
+    }
+    for skin in doc.skins() {
+        let s = skin.index();
+        let joints: Vec<usize> = skin.joints().map(|j| j.index()).collect();
+        if joints.is_empty() {
+            return Err(rig_err(what, format!("skin {s} has no joints")));
+        }
+        let mut seen = std::collections::HashSet::new();
+        for &j in &joints {
+            if !seen.insert(j) {
+                return Err(rig_err(
+                    what,
+                    format!("skin {s} lists {} twice among its joints", name(j)),
+                ));
+            }
+        }
+        if let Some(acc) = skin.inverse_bind_matrices() {
+            if acc.count() != joints.len() {
+                return Err(rig_err(
+                    what,
+                    format!(
+                        "skin {s}: its inverseBindMatrices (accessor {}) has {} matrices for {} joints",
+                        acc.index(),
+                        acc.count(),
+                        joints.len()
+                    ),
+                ));
+            }
+            let ibms: Vec<Mat4> = skin
+                .reader(buffer)
+                .read_inverse_bind_matrices()
+                .map(|it| it.map(|m| Mat4::from_cols_array_2d(&m)).collect())
+                .ok_or_else(|| {
+                    rig_err(
+                        what,
+                        format!(
+                            "skin {s}: its inverseBindMatrices (accessor {}) cannot be read",
+                            acc.index()
+                        ),
+                    )
+                })?;
+            for (k, m) in ibms.iter().enumerate() {
+                if !m.is_finite() || m.determinant().abs() < 1e-12 {
+                    return Err(rig_err(
+                        what,
+                        format!(
+                            "skin {s}: the inverse bind matrix of joint {k} ({}) is {} (accessor {})",
+                            name(joints[k]),
+                            if m.is_finite() { "singular" } else { "not finite" },
+                            acc.index()
+                        ),
+                    ));
+                }
+            }
+        }
+    }
+    // Skinned meshes: every vertex's joint indices within its skin.
+    for node in doc.nodes() {
+        let (Some(mesh), Some(skin)) = (node.mesh(), node.skin()) else {
+            continue;
+        };
+        let count = skin.joints().len();
+        for prim in mesh.primitives() {
+            let reader = prim.reader(buffer);
+            let mut set = 0;
+            while let Some(joints) = reader.read_joints(set) {
+                if let Some(bad) = joints.into_u16().flatten().find(|&j| j as usize >= count) {
+                    return Err(rig_err(
+                        what,
+                        format!(
+                            "mesh {} `{}` (primitive {}): JOINTS_{set} names joint {bad}, but skin {} has {count} joints",
+                            mesh.index(),
+                            mesh.name().unwrap_or(""),
+                            prim.index(),
+                            skin.index()
+                        ),
+                    ));
+                }
+                set += 1;
+            }
+        }
+    }
+    Ok((parent, warnings))
+}
+
+/// Nodes parents-first (breadth first from the roots), in time linear in the nodes;
+/// `None` when some node is its own ancestor.
+pub(super) fn parents_first(parent: &[Option<usize>]) -> Option<Vec<usize>> {
+    let n = parent.len();
+    let mut children: Vec<Vec<usize>> = vec![Vec::new(); n];
+    for (c, p) in parent.iter().enumerate() {
+        if let Some(p) = *p {
+            children[p].push(c);
+        }
+    }
+    let mut order: Vec<usize> = (0..n).filter(|&i| parent[i].is_none()).collect();
+    let mut k = 0;
+    while k < order.len() {
+        let node = order[k];
+        order.extend_from_slice(&children[node]);
+        k += 1;
+    }
+    (order.len() == n).then_some(order)
+}
