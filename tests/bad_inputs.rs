@@ -838,3 +838,72 @@ fn a_rig_of_a_hundred_thousand_nodes_loads() {
     // The time is a benchmark's figure, not a test's: printed for the record.
     eprintln!("10⁵-node rig loaded in {:.2} s", t.elapsed().as_secs_f32());
 }
+
+#[test]
+fn conditions_that_cannot_all_hold_are_named_together() {
+    use moco::moco::scene::Scene;
+    let scene = |conditions: serde_json::Value| -> Result<(), String> {
+        let s: Scene =
+            serde_json::from_value(serde_json::json!({"version": 4, "duration_secs": 4, "conditions": conditions}))
+                .unwrap();
+        s.validate()
+    };
+    let identity: Vec<[f32; 4]> = vec![[0.0, 0.0, 0.0, 1.0]; 22];
+    let turned: Vec<[f32; 4]> = vec![[0.0, 0.0, 1.0, 0.0]; 22];
+    let cases = [
+        (
+            "two waypoints 4 m apart at 1.5 s",
+            serde_json::json!([
+                {"kind": "waypoint", "position": [0.0, 0.0], "start_secs": 1.5, "end_secs": 1.5},
+                {"kind": "waypoint", "position": [4.0, 0.0], "start_secs": 1.5, "end_secs": 1.5}
+            ]),
+            ["condition 0", "condition 1", "4.00 m"],
+        ),
+        (
+            "a waypoint off a path",
+            serde_json::json!([
+                {"kind": "trajectory", "points": [[0.0, 0.0], [3.0, 0.0]], "start_secs": 0, "end_secs": 3},
+                {"kind": "waypoint", "position": [1.5, 8.0], "start_secs": 1.5, "end_secs": 1.5}
+            ]),
+            ["condition 1", "condition 0", "from the waypoint"],
+        ),
+        (
+            "an identity and a 180° key at 1.5 s",
+            serde_json::json!([
+                {"kind": "pose", "rotations": identity, "start_secs": 1.5, "end_secs": 1.5},
+                {"kind": "pose", "rotations": turned, "start_secs": 1.5, "end_secs": 1.5}
+            ]),
+            ["condition 0", "condition 1", "180°"],
+        ),
+    ];
+    for (what, conditions, says) in cases {
+        let err = scene(conditions).expect_err(what);
+        for s in says {
+            assert!(err.contains(s), "{what}: {err}");
+        }
+        assert!(err.contains("conflict"), "{what}: {err}");
+    }
+    // What can hold is accepted: waypoints a walk apart, a waypoint on its path, the
+    // same key twice, and keys of different parts.
+    let fine = [
+        serde_json::json!([
+            {"kind": "waypoint", "position": [0.0, 0.0], "start_secs": 1.0, "end_secs": 1.0},
+            {"kind": "waypoint", "position": [2.0, 0.0], "start_secs": 2.0, "end_secs": 2.0}
+        ]),
+        serde_json::json!([
+            {"kind": "trajectory", "points": [[0.0, 0.0], [3.0, 0.0]], "start_secs": 0, "end_secs": 3},
+            {"kind": "waypoint", "position": [1.5, 0.05], "start_secs": 1.5, "end_secs": 1.5}
+        ]),
+        serde_json::json!([
+            {"kind": "pose", "rotations": identity, "start_secs": 1.5, "end_secs": 1.5},
+            {"kind": "pose", "rotations": identity, "start_secs": 1.5, "end_secs": 1.5}
+        ]),
+        serde_json::json!([
+            {"kind": "pose", "rotations": identity, "parts": ["legs"], "start_secs": 1.5, "end_secs": 1.5},
+            {"kind": "pose", "rotations": turned, "parts": ["right_arm"], "start_secs": 1.5, "end_secs": 1.5}
+        ]),
+    ];
+    for c in fine {
+        scene(c.clone()).unwrap_or_else(|e| panic!("{c}: {e}"));
+    }
+}

@@ -415,10 +415,11 @@ pub fn run(cli: Cli) -> Result<()> {
             );
             for d in &g.references {
                 println!(
-                    "  {} drew on capture {}{} \"{}\" (similarity {:.2})",
+                    "  {} drew on capture {}{} from {:.1} s, \"{}\" (similarity {:.2})",
                     sc.conditions[d.condition].label(d.condition),
                     d.clip,
                     if d.mirrored { " (mirrored)" } else { "" },
+                    d.from_secs,
                     d.caption,
                     d.similarity
                 );

@@ -27,8 +27,9 @@ use crate::motion::{Motion, EXPRESSION_COUNT};
 
 /// Frame rate the shipped library stores its motions at (`--fps`).
 pub const LIBRARY_FPS: f32 = 10.0;
-/// Longest excerpt kept of a capture (its middle), in seconds.
-pub const MAX_EXCERPT_SECS: f32 = 8.0;
+/// Longest excerpt kept of a capture (its middle), in seconds: long enough that the
+/// aligner can find where in a whole-trial capture its caption happens.
+pub const MAX_EXCERPT_SECS: f32 = 20.0;
 /// Below this cosine similarity between prompt and the nearest caption, nothing is
 /// drawn on: the prompt is the model's alone.
 pub const MIN_SIMILARITY: f32 = 0.6;
@@ -391,7 +392,7 @@ impl MotionLibrary {
         let mut cands: Vec<(f32, usize, usize, bool)> = self
             .entries
             .iter()
-            .filter(|&&(c, k, _)| score(c, k) >= top - tmp_env("MOCO_NEAR", NEAR_MARGIN))
+            .filter(|&&(c, k, _)| score(c, k) >= top - NEAR_MARGIN)
             .map(|&(c, k, m)| (score(c, k), c, k, m))
             .collect();
         cands.sort_by(|a, b| b.0.total_cmp(&a.0).then((a.2, a.3, a.1).cmp(&(b.2, b.3, b.1))));
@@ -416,7 +417,7 @@ impl MotionLibrary {
             let best_fit = fit.iter().map(|f| f.1).fold(f32::NEG_INFINITY, f32::max);
             let keep: Vec<bool> = fit
                 .iter()
-                .map(|f| f.1 >= best_fit - tmp_env("MOCO_ALIGN", ALIGN_MARGIN))
+                .map(|f| f.1 >= best_fit - ALIGN_MARGIN)
                 .collect();
             let mut i = 0;
             cands.retain(|_| {
@@ -533,10 +534,6 @@ impl MotionLibrary {
         let m = self.motion(k, mirrored).resampled(FEATURE_FPS);
         encode_body_on_ground(&m, &Skeleton::rest(), Some(0.0)).0
     }
-}
-
-fn tmp_env(k: &str, d: f32) -> f32 {
-    std::env::var(k).ok().and_then(|v| v.parse().ok()).unwrap_or(d)
 }
 
 /// Per row of `rows`, its best cosine similarity over `queries`.

@@ -11,6 +11,47 @@ use serde::{Deserialize, Serialize};
 use super::MocoError;
 use crate::body::BodyPart;
 
+/// Fastest a body's root can cover the floor between two waypoints (a sprint), m/s.
+const MAX_ROOT_SPEED_MPS: f32 = 10.0;
+/// Waypoints this close at one instant are the same place, metres.
+const WAYPOINT_TOLERANCE_M: f32 = 0.05;
+/// A waypoint further than this from a path at an instant both apply conflicts with it,
+/// metres (paths are followed to the centimetre).
+const PATH_TOLERANCE_M: f32 = 0.25;
+/// Two pose keys on one frame that turn a shared joint further apart than this, degrees.
+const KEY_CONFLICT_DEG: f32 = 15.0;
+
+/// Where a waypoint condition `w` (at `position`) and a path condition (its `points`)
+/// both apply and the path is more than [`PATH_TOLERANCE_M`] away: the first such
+/// instant and the distance. The path is laid over its span as the sampler lays it.
+fn waypoint_off_path(
+    w: &SceneCondition,
+    path: &SceneCondition,
+    position: [f32; 2],
+    points: &[[f32; 2]],
+) -> Option<(f32, f32)> {
+    let fps = crate::motion::features::FEATURE_FPS;
+    let (s, e) = (path.start_secs.max(w.start_secs), path.end_secs.min(w.end_secs));
+    if s > e || points.len() < 2 {
+        return None;
+    }
+    let frames = (((path.end_secs - path.start_secs) * fps).round() as usize).clamp(2, 1 << 20);
+    let laid = crate::motion::path::resample_path(points, frames);
+    let mut t = s;
+    loop {
+        let f = (((t - path.start_secs) * fps).round() as usize).min(frames - 1);
+        let p = laid[f];
+        let d = ((p.x - position[0]).powi(2) + (p.y - position[1]).powi(2)).sqrt();
+        if d > PATH_TOLERANCE_M {
+            return Some((t, d));
+        }
+        if t >= e {
+            return None;
+        }
+        t = (t + 1.0 / fps).min(e);
+    }
+}
+
 /// Current scene schema version (2 added waypoints, pose keys, effector targets and the
 /// foot clean-up switch; 3 added pose keys on world joint positions; 4 made the
 /// few-step sampler the default: a file that leaves out `sampler` or `steps` gets
@@ -732,6 +773,82 @@ impl Scene {
                     }
                 }
                 _ => {}
+            }
+        }
+        self.check_conflicts()
+    }
+
+    /// Conditions that cannot all hold at one instant, named together: two waypoints
+    /// farther apart than a body can run in the time between them, a waypoint off a
+    /// path at the instant both apply, and two pose keys on the same frame that turn a
+    /// joint both of them key more than [`KEY_CONFLICT_DEG`] apart. Resolving any of
+    /// these silently (the later one winning) would leave the user's other condition
+    /// quietly broken.
+    fn check_conflicts(&self) -> Result<(), String> {
+        let frame_secs = 1.0 / crate::motion::features::FEATURE_FPS;
+        let conds: Vec<(usize, &SceneCondition)> = self.conditions.iter().enumerate().collect();
+        for (ai, (i, a)) in conds.iter().enumerate() {
+            for (j, b) in conds.iter().skip(ai + 1) {
+                // The time between the two spans (0 when they overlap).
+                let gap = (b.start_secs - a.end_secs).max(a.start_secs - b.end_secs).max(0.0);
+                let at = a.start_secs.max(b.start_secs).min(a.end_secs.max(b.end_secs));
+                match (&a.kind, &b.kind) {
+                    (ConditionKind::Waypoint { position: p, .. }, ConditionKind::Waypoint { position: q, .. }) => {
+                        let d = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt();
+                        if d > WAYPOINT_TOLERANCE_M + MAX_ROOT_SPEED_MPS * gap {
+                            return Err(format!(
+                                "{} and {} conflict: {d:.2} m apart {}, farther than a body runs ({MAX_ROOT_SPEED_MPS} m/s); move one or give the body time between them",
+                                a.label(*i),
+                                b.label(*j),
+                                if gap < frame_secs {
+                                    format!("at {at:.2} s")
+                                } else {
+                                    format!("{gap:.2} s apart")
+                                }
+                            ));
+                        }
+                    }
+                    (ConditionKind::Waypoint { position, .. }, ConditionKind::Trajectory { points })
+                    | (ConditionKind::Trajectory { points }, ConditionKind::Waypoint { position, .. }) => {
+                        let ((wi, w), (pi, path)) = if matches!(a.kind, ConditionKind::Waypoint { .. }) {
+                            ((*i, a), (*j, b))
+                        } else {
+                            ((*j, b), (*i, a))
+                        };
+                        if let Some((t, d)) = waypoint_off_path(w, path, *position, points) {
+                            return Err(format!(
+                                "{} and {} conflict: at {t:.2} s the path is {d:.2} m from the waypoint; move the waypoint onto the path, or end the path before it",
+                                w.label(wi),
+                                path.label(pi)
+                            ));
+                        }
+                    }
+                    (ConditionKind::Pose { rotations: r, .. }, ConditionKind::Pose { rotations: q, .. })
+                        if gap < frame_secs && !r.is_empty() && !q.is_empty() =>
+                    {
+                        let parts = |c: &SceneCondition| -> Vec<usize> {
+                            if c.parts.is_empty() {
+                                (0..crate::body::BODY_JOINT_COUNT).collect()
+                            } else {
+                                c.parts.iter().flat_map(|p| p.joints().iter().copied()).collect()
+                            }
+                        };
+                        let (pa, pb) = (parts(a), parts(b));
+                        for &k in pa.iter().filter(|k| pb.contains(k) && **k < r.len().min(q.len())) {
+                            let dot: f32 = r[k].iter().zip(&q[k]).map(|(x, y)| x * y).sum::<f32>().abs();
+                            let deg = 2.0 * dot.min(1.0).acos().to_degrees();
+                            if deg > KEY_CONFLICT_DEG {
+                                return Err(format!(
+                                    "{} and {} conflict: at {at:.2} s they key {} {deg:.0}° apart; remove one, move it to another frame, or key different parts",
+                                    a.label(*i),
+                                    b.label(*j),
+                                    crate::body::skeleton::JOINT_NAMES.get(k).copied().unwrap_or("a joint")
+                                ));
+                            }
+                        }
+                    }
+                    _ => {}
+                }
             }
         }
         Ok(())
