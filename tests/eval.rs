@@ -293,3 +293,29 @@ fn evaluator_load_errors_name_the_file_and_the_fix() {
     let e = Evaluator::load(dir.path()).err().unwrap().to_string();
     assert!(e.contains("model.safetensors") && e.contains("missing"), "{e}");
 }
+
+#[test]
+fn grounded_share_is_high_for_real_walks_lower_for_a_run_and_low_for_a_floating_walk() {
+    use moco::eval::metrics::{grounded_share, rest_foot_heights};
+    let rest = rest_foot_heights(&Skeleton::rest());
+    let share = |joints: &[Joints]| grounded_share(joints, rest).unwrap();
+    let walk = joints_of(&fixture_body("bandai_walk_normal.bvh"));
+    let run = joints_of(&fixture_body("bandai_run_normal.bvh"));
+    let (w, r) = (share(&walk), share(&run));
+    // The same walk 4 cm up in the air: what foot skating cannot see.
+    let lifted: Vec<Joints> = walk
+        .iter()
+        .map(|f| {
+            let mut f = *f;
+            for p in f.iter_mut() {
+                p.z += 0.04;
+            }
+            f
+        })
+        .collect();
+    let l = share(&lifted);
+    eprintln!("grounded: real walk {w:.3}, real run {r:.3}, the walk 4 cm up {l:.3}");
+    assert!(w >= 0.95, "real walk {w}");
+    assert!(r < w - 0.1, "a run has flight phases: {r} vs the walk's {w}");
+    assert!(l < 0.2, "floating walk {l}");
+}

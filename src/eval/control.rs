@@ -13,7 +13,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::{json, Value};
 
-use super::metrics::{foot_skating_ratio, jitter, joints_of};
+use super::metrics::{foot_skating_ratio, grounded_share, jitter, joints_of, rest_foot_heights};
 use crate::body::Skeleton;
 use crate::moco::keys::{pose_of_frame, positions_of_frame};
 use crate::moco::sampler::{generate, generate_observed, Generated, LastEstimate, Models};
@@ -73,6 +73,12 @@ fn feet_and_jitter(motion: &Motion, skeleton: &Skeleton) -> (f64, f64) {
         foot_skating_ratio(&joints, FEATURE_FPS).unwrap_or(0.0),
         jitter(&joints, FEATURE_FPS).unwrap_or(0.0),
     )
+}
+
+/// Share of frames with a foot on the floor ([`grounded_share`]) of a motion's FK.
+fn grounded_of(motion: &Motion, skeleton: &Skeleton) -> f64 {
+    let body = encode_body_on_ground(motion, skeleton, Some(0.0)).0;
+    grounded_share(&joints_of(&body), rest_foot_heights(skeleton)).unwrap_or(0.0)
 }
 
 /// Generates with the clean-up off, then cleans the same sample: (raw, cleaned).
@@ -155,10 +161,12 @@ fn run_path_scene(scene: &Scene, models: &Models, a: usize, points: &[[f32; 2]],
     row["foot_skating"] = json!(skate);
     row["jitter_raw"] = json!(jitter_raw);
     row["jitter"] = json!(jit);
+    row["grounded_raw"] = json!(grounded_of(&g.motion, &sk));
+    row["grounded"] = json!(grounded_of(&cleaned, &sk));
     Ok(row)
 }
 
-const PATH_KEYS: [&str; 9] = [
+const PATH_KEYS: [&str; 11] = [
     "mean_distance_m",
     "max_distance_m",
     "goal_error_m",
@@ -168,6 +176,8 @@ const PATH_KEYS: [&str; 9] = [
     "foot_skating",
     "jitter_raw",
     "jitter",
+    "grounded_raw",
+    "grounded",
 ];
 
 /// Runs the chosen suites; `paths` scenes per random suite.

@@ -442,6 +442,41 @@ pub fn foot_skating_ratio(joints: &[Joints], fps: f32) -> Option<f64> {
     Some(skating as f64 / (joints.len() - 1) as f64)
 }
 
+/// A foot joint within this of its standing height counts as on the floor (m).
+pub const GROUNDED_TOLERANCE_M: f32 = 0.02;
+
+/// Each foot joint's ([`FOOT_JOINTS`]) height above the floor when `skeleton` stands
+/// flat in its rest pose (the toe joints [`crate::body::Skeleton::FOOT_JOINT_HEIGHT`]
+/// above the sole): a joint this high has its part of the sole on the floor.
+pub fn rest_foot_heights(skeleton: &crate::body::Skeleton) -> [f32; 4] {
+    let rest = skeleton.rest_positions();
+    let z = FOOT_JOINTS.map(|j| rest.get(j).map_or(0.0, |p| p.z));
+    let floor = z.iter().copied().fold(f32::INFINITY, f32::min) - crate::body::Skeleton::FOOT_JOINT_HEIGHT;
+    z.map(|h| h - floor)
+}
+
+/// Grounded share (0–1, higher is better for walks): the share of frames in which the
+/// lowest foot's sole is within [`GROUNDED_TOLERANCE_M`] of the floor — some foot joint
+/// within that of its standing height (`rest_heights`, [`rest_foot_heights`]) above the ground z = 0. A
+/// walk keeps a foot down except in a run's or a jump's flight; a take floating above
+/// the floor scores low where foot skating (a foot in the air does not skate) cannot see
+/// it. World positions ([`joints_of`]).
+pub fn grounded_share(joints: &[Joints], rest_heights: [f32; 4]) -> Option<f64> {
+    if joints.is_empty() {
+        return None;
+    }
+    let down = joints
+        .iter()
+        .filter(|f| {
+            FOOT_JOINTS
+                .iter()
+                .zip(rest_heights)
+                .any(|(&j, h)| f[j].z - h <= GROUNDED_TOLERANCE_M)
+        })
+        .count();
+    Some(down as f64 / joints.len() as f64)
+}
+
 /// Jitter (m/s³, lower is smoother): the mean over frames and joints of the magnitude of
 /// the third finite difference of world joint positions, times fps³.
 pub fn jitter(joints: &[Joints], fps: f32) -> Option<f64> {

@@ -31,6 +31,9 @@ pub struct Row {
     pub mtd: Option<f64>,
     /// Foot-skating ratio (0–1).
     pub foot_skating: Option<f64>,
+    /// Share of frames with a foot on the floor (0–1, [`crate::eval::metrics::grounded_share`]).
+    #[serde(default)]
+    pub grounded: Option<f64>,
     /// Mean joint jerk (m/s³).
     pub jitter: Option<f64>,
     /// Generation time over the benchmark (s), per second of motion and per item (all seeds).
@@ -83,7 +86,7 @@ fn diff(i: Option<&Interval>, digits: usize) -> String {
 }
 
 /// Metric keys, headers and digits of the main and paired tables.
-const COLUMNS: [(&str, &str, usize); 10] = [
+const COLUMNS: [(&str, &str, usize); 11] = [
     ("r1", "R1 ↑", 1),
     ("r3", "R3 ↑", 1),
     ("fid", "FID ↓", 3),
@@ -93,6 +96,7 @@ const COLUMNS: [(&str, &str, usize); 10] = [
     ("l1div", "L1div ↑", 3),
     ("mtd", "MTD ↓", 2),
     ("foot_skating", "Foot skate ↓", 3),
+    ("grounded", "Grounded", 3),
     ("jitter", "Jitter ↓", 1),
 ];
 
@@ -107,6 +111,7 @@ fn row_value(r: &Row, key: &str) -> Option<f64> {
         "l1div" => r.l1div,
         "mtd" => r.mtd,
         "foot_skating" => r.foot_skating,
+        "grounded" => r.grounded,
         "jitter" => r.jitter,
         _ => None,
     }

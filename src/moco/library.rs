@@ -415,10 +415,7 @@ impl MotionLibrary {
             .and_then(|a| self.align(a, query, &windows, frames))
         {
             let best_fit = fit.iter().map(|f| f.1).fold(f32::NEG_INFINITY, f32::max);
-            let keep: Vec<bool> = fit
-                .iter()
-                .map(|f| f.1 >= best_fit - ALIGN_MARGIN)
-                .collect();
+            let keep: Vec<bool> = fit.iter().map(|f| f.1 >= best_fit - ALIGN_MARGIN).collect();
             let mut i = 0;
             cands.retain(|_| {
                 i += 1;
@@ -597,7 +594,10 @@ pub fn query_variants(prompt: &str) -> Vec<String> {
     let mut out = vec![own];
     // Words to say of a person: "a person" before emoji or digits alone would match
     // every "a person …" caption on its own.
-    if rest.split_whitespace().any(|w| w.chars().filter(|c| c.is_alphabetic()).count() >= 2) {
+    if rest
+        .split_whitespace()
+        .any(|w| w.chars().filter(|c| c.is_alphabetic()).count() >= 2)
+    {
         let v = format!("a person {rest}");
         if v != out[0].to_lowercase() {
             out.push(v);

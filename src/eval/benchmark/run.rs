@@ -15,7 +15,8 @@ use crate::encode::audio::{analyze, load_audio, AudioClip, AudioFeatures};
 use crate::encode::vad::SileroVad;
 use crate::eval::bootstrap::{resample_indices, DEFAULT_RESAMPLES};
 use crate::eval::metrics::{
-    foot_skating_ratio, jitter, joints_of, local_joints_of, max_transition_distance, mean_joint_speed, Joints, FPS,
+    foot_skating_ratio, grounded_share, jitter, joints_of, local_joints_of, max_transition_distance, mean_joint_speed,
+    rest_foot_heights, Joints, FPS,
 };
 use crate::eval::table::{markdown_table, Row};
 use crate::moco::sampler::{generate, Models};
@@ -381,6 +382,7 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
         v
     };
     let mtd_window = 5; // ±0.25 s: half the 0.5 s transition on each side of a seam.
+    let rest_feet = rest_foot_heights(&crate::body::Skeleton::rest());
     let tags: Vec<Vec<TextTag>> = items.iter().map(|it| text_tags(it, &shards)).collect();
 
     // Ground truth: one unit per item (its two prompts' clips).
@@ -407,6 +409,7 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
             u.mtd
                 .extend(max_transition_distance(&local, &[local.len() / 2], mtd_window));
             u.skate.extend(foot_skating_ratio(&world, FPS));
+            u.grounded.extend(grounded_share(&world, rest_feet));
             u.jitter.extend(jitter(&world, FPS));
         }
         gt_text.push(u);
@@ -439,6 +442,7 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
                 u.mtd
                     .extend(max_transition_distance(&seg_local, &[seg_local.len() / 2], mtd_window));
                 u.skate.extend(foot_skating_ratio(seg_world, FPS));
+                u.grounded.extend(grounded_share(seg_world, rest_feet));
                 u.jitter.extend(jitter(seg_world, FPS));
                 u.speech.push((seg_local, f.onsets_secs, f.energy_db));
                 gt_speech.push(u);
@@ -579,6 +583,7 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
                 u.mtd
                     .extend(max_transition_distance(&local, &seams_of(it, frames), mtd_window));
                 u.skate.extend(foot_skating_ratio(&world, FPS));
+                u.grounded.extend(grounded_share(&world, rest_feet));
                 u.jitter.extend(jitter(&world, FPS));
             }
             item_secs.push(t_item.elapsed().as_secs_f64());

@@ -15,7 +15,7 @@ use crate::eval::table::Row;
 pub use crate::eval::table::{GroupCell, Paired};
 
 /// The metrics with intervals, in table order (keys of [`Row::intervals`]).
-pub const METRICS: [&str; 10] = [
+pub const METRICS: [&str; 11] = [
     "r1",
     "r3",
     "fid",
@@ -25,6 +25,7 @@ pub const METRICS: [&str; 10] = [
     "l1div",
     "mtd",
     "foot_skating",
+    "grounded",
     "jitter",
 ];
 
@@ -54,6 +55,8 @@ pub struct Unit {
     pub speech: Vec<(Vec<Joints>, Vec<f32>, Vec<f32>)>,
     pub mtd: Vec<f64>,
     pub skate: Vec<f64>,
+    /// Share of frames with a foot on the floor ([`crate::eval::metrics::grounded_share`]).
+    pub grounded: Vec<f64>,
     pub jitter: Vec<f64>,
 }
 
@@ -73,6 +76,7 @@ pub struct Scored {
     pub l1_frames: usize,
     pub mtd: Vec<f64>,
     pub skate: Vec<f64>,
+    pub grounded: Vec<f64>,
     pub jitter: Vec<f64>,
 }
 
@@ -82,6 +86,7 @@ impl Scored {
         let mut s = Scored {
             mtd: u.mtd.clone(),
             skate: u.skate.clone(),
+            grounded: u.grounded.clone(),
             jitter: u.jitter.clone(),
             ..Scored::default()
         };
@@ -158,6 +163,7 @@ pub fn statistic(metric: &str, units: &[Scored], sample: &[usize], reference: &[
         }
         "mtd" => pooled(&|s| &s.mtd),
         "foot_skating" => pooled(&|s| &s.skate),
+        "grounded" => pooled(&|s| &s.grounded),
         "jitter" => pooled(&|s| &s.jitter),
         _ => None,
     }
@@ -250,6 +256,7 @@ pub fn row_of(name: &str, st: &MethodStats, wall_secs: f64, motion_secs: f64, it
         l1div: v("l1div"),
         mtd: v("mtd"),
         foot_skating: v("foot_skating"),
+        grounded: v("grounded"),
         jitter: v("jitter"),
         wall_secs: (wall_secs > 0.0).then_some(wall_secs),
         secs_per_motion_sec: (wall_secs > 0.0).then(|| wall_secs / motion_secs.max(1e-9)),
