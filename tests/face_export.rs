@@ -52,23 +52,13 @@ fn glb_has_arkit_morph_targets_animated_and_passes_the_validator_and_blender() {
     let path = dir.path().join("face.glb");
     gx::write_glb(&path, &m, Some(&human), &opts).unwrap();
     validate_clean(&path);
-    let (doc, buffers, _) = gltf::import(&path).unwrap();
+    let (doc, _, _) = gltf::import(&path).unwrap();
     let mesh = doc.meshes().next().unwrap();
     let prim = mesh.primitives().next().unwrap();
     assert_eq!(prim.morph_targets().count(), FACE_SHAPE_NAMES.len());
     let extras: serde_json::Value = serde_json::from_str(mesh.extras().as_ref().unwrap().get()).unwrap();
     assert_eq!(extras["targetNames"], serde_json::json!(FACE_SHAPE_NAMES));
-    let anim = doc.animations().next().unwrap();
-    let ch = anim
-        .channels()
-        .find(|c| c.target().property() == gltf::animation::Property::MorphTargetWeights)
-        .expect("a weights channel");
-    let reader = ch.reader(|b| Some(&buffers[b.index()]));
-    let gltf::animation::util::ReadOutputs::MorphTargetWeights(w) = reader.read_outputs().unwrap() else {
-        panic!("weights output")
-    };
-    let w: Vec<f32> = w.into_f32().collect();
-    let frames = reader.read_inputs().unwrap().count();
+    let (w, frames) = morph_weights_of(&path);
     assert_eq!(w.len(), frames * FACE_SHAPE_NAMES.len());
     // The jawOpen column is the curve written.
     let jaw: Vec<f32> = (0..frames).map(|f| w[f * FACE_SHAPE_NAMES.len()]).collect();
@@ -136,8 +126,8 @@ fn curves_alone_as_csv_and_json() {
     assert_eq!(j["frames"].as_array().unwrap().len(), 300);
 }
 
-/// The jawOpen weights of a GLB's animation, frame by frame.
-fn jaw_open_of(path: &Path) -> Vec<f32> {
+/// A GLB's morph-target weights animation: the weights (frames × targets) and frames.
+fn morph_weights_of(path: &Path) -> (Vec<f32>, usize) {
     let (doc, buffers, _) = gltf::import(path).unwrap();
     let anim = doc.animations().next().unwrap();
     let ch = anim
@@ -148,7 +138,12 @@ fn jaw_open_of(path: &Path) -> Vec<f32> {
     let gltf::animation::util::ReadOutputs::MorphTargetWeights(w) = reader.read_outputs().unwrap() else {
         panic!("weights output")
     };
-    let w: Vec<f32> = w.into_f32().collect();
+    (w.into_f32().collect(), reader.read_inputs().unwrap().count())
+}
+
+/// The jawOpen weights of a GLB's animation, frame by frame.
+fn jaw_open_of(path: &Path) -> Vec<f32> {
+    let (w, _) = morph_weights_of(path);
     w.chunks(FACE_SHAPE_NAMES.len()).map(|r| r[0]).collect()
 }
 
