@@ -672,12 +672,12 @@ pub fn run(cli: Cli) -> Result<()> {
                 .extension()
                 .and_then(|e| e.to_str())
                 .is_some_and(|e| e.eq_ignore_ascii_case("npz"));
-            let face = if is_npz {
-                crate::export::npz::read_face_curves(&input)?
+            let extras = if is_npz {
+                crate::export::npz::read_take_extras(&input)?
             } else {
-                None
+                Default::default()
             };
-            let face = face.map(|c| {
+            let face = extras.face.map(|c| {
                 let frames = ((m.duration_secs() * fps).round() as usize).max(1);
                 c.resampled(fps, frames)
             });
@@ -689,7 +689,7 @@ pub fn run(cli: Cli) -> Result<()> {
             }
             let loaded = crate::export::take::Loaded {
                 face_curves: face.as_ref(),
-                looped: is_npz && crate::export::npz::read_looped(&input)?,
+                looped: extras.looped,
                 ..Default::default()
             };
             let done = crate::export::take::export_take(&out, &m, &settings, loaded, ANIMATION_NAME)?;

@@ -81,18 +81,28 @@ pub fn write_npz(motion: &Motion, face: Option<&FaceCurves>, looped: bool, path:
     super::gltf::write_file(path, &bytes)
 }
 
-/// The face curves of a take written by [`write_npz`] (at the take's own rate); `None`
-/// when it has none (an older take, or another tool's npz).
-pub fn read_face_curves(path: &Path) -> Result<Option<FaceCurves>, ExportError> {
+/// What a take written by [`write_npz`] carries beside its motion.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TakeExtras {
+    /// Its face curves at the take's own rate; `None` when it has none (an older take,
+    /// or another tool's npz).
+    pub face: Option<FaceCurves>,
+    /// Marked as a seamless loop.
+    pub looped: bool,
+}
+
+/// The face curves and loop flag of a take written by [`write_npz`], in one read.
+pub fn read_take_extras(path: &Path) -> Result<TakeExtras, ExportError> {
     let invalid = |message: String| ExportError::Invalid {
         path: path.display().to_string(),
         message,
     };
-    let arrays =
-        crate::motion::npz::read_npz(path, &["face_curves", "mocap_frame_rate"]).map_err(|e| invalid(e.to_string()))?;
+    let arrays = crate::motion::npz::read_npz(path, &["face_curves", "mocap_frame_rate", "loop"])
+        .map_err(|e| invalid(e.to_string()))?;
     let get = |name: &str| arrays.iter().find(|(n, _)| n == name).map(|(_, a)| a);
+    let looped = get("loop").is_some_and(|a| a.data.first().is_some_and(|&v| v == 1.0));
     let Some(curves) = get("face_curves") else {
-        return Ok(None);
+        return Ok(TakeExtras { face: None, looped });
     };
     if curves.shape.len() != 2 || curves.shape[1] != FACE_CURVE_COUNT {
         return Err(invalid(format!(
@@ -110,19 +120,11 @@ pub fn read_face_curves(path: &Path) -> Result<Option<FaceCurves>, ExportError> 
     if curves.data.iter().any(|v| !v.is_finite()) {
         return Err(invalid("`face_curves` holds non-finite numbers".into()));
     }
-    Ok(Some(FaceCurves {
-        fps: fps as f32,
-        weights: curves.data.iter().map(|&v| (v as f32).clamp(0.0, 1.0)).collect(),
-    }))
-}
-
-/// Whether a take written by [`write_npz`] is marked as a seamless loop.
-pub fn read_looped(path: &Path) -> Result<bool, ExportError> {
-    let arrays = crate::motion::npz::read_npz(path, &["loop"]).map_err(|e| ExportError::Invalid {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    })?;
-    Ok(arrays
-        .iter()
-        .any(|(n, a)| n == "loop" && a.data.first().is_some_and(|&v| v == 1.0)))
+    Ok(TakeExtras {
+        face: Some(FaceCurves {
+            fps: fps as f32,
+            weights: curves.data.iter().map(|&v| (v as f32).clamp(0.0, 1.0)).collect(),
+        }),
+        looped,
+    })
 }

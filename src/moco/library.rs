@@ -401,42 +401,30 @@ impl MotionLibrary {
         cands.retain(|&(_, _, k, m)| seen.insert((k, m)));
         cands.truncate(MAX_CANDIDATES);
         let frames = frames.max(1);
-        let mut windows: Vec<(usize, Vec<f32>)> = cands
+        let bodies: Vec<Vec<f32>> = cands.iter().map(|&(_, _, k, m)| self.body_features(k, m)).collect();
+        // Without the aligner, each capture's middle; with it, its best window, and only
+        // the captures whose best window is near the best capture's.
+        let mut starts: Vec<usize> = bodies
             .iter()
-            .map(|&(_, _, k, m)| {
-                let body = self.body_features(k, m);
-                let have = body.len() / BODY_DIM;
-                ((have.saturating_sub(frames)) / 2, body)
-            })
+            .map(|b| (b.len() / BODY_DIM).saturating_sub(frames) / 2)
             .collect();
+        let mut kept: Vec<usize> = (0..cands.len()).collect();
         if let Some(fit) = self
             .aligner
             .as_ref()
-            .and_then(|a| self.align(a, query, &windows, frames))
+            .and_then(|a| self.align(a, query, &bodies, frames))
         {
             let best_fit = fit.iter().map(|f| f.1).fold(f32::NEG_INFINITY, f32::max);
-            let keep: Vec<bool> = fit.iter().map(|f| f.1 >= best_fit - ALIGN_MARGIN).collect();
-            let mut i = 0;
-            cands.retain(|_| {
-                i += 1;
-                keep[i - 1]
-            });
-            windows = windows
-                .into_iter()
-                .zip(fit)
-                .zip(&keep)
-                .filter(|(_, &k)| k)
-                .map(|(((_, body), (start, _)), _)| (start, body))
-                .collect();
+            starts = fit.iter().map(|f| f.0).collect();
+            kept.retain(|&i| fit[i].1 >= best_fit - ALIGN_MARGIN);
         }
-        if cands.is_empty() {
+        if kept.is_empty() {
             return None;
         }
-        let pick = (splitmix(seed ^ splitmix(salt.wrapping_add(0x5eed))) % cands.len() as u64) as usize;
+        let pick = kept[(splitmix(seed ^ splitmix(salt.wrapping_add(0x5eed))) % kept.len() as u64) as usize];
         let (_, c, k, mirrored) = cands[pick];
-        let (start, body) = windows.swap_remove(pick);
-        let have = body.len() / BODY_DIM;
-        let len = frames.min(have);
+        let (start, body) = (starts[pick], &bodies[pick]);
+        let len = frames.min(body.len() / BODY_DIM);
         Some(Reference {
             caption: self.captions[c].clone(),
             clip: self.clips[k].name.clone(),
@@ -454,7 +442,7 @@ impl MotionLibrary {
         &self,
         aligner: &crate::model::evaluator::Evaluator,
         query: &[f32],
-        cands: &[(usize, Vec<f32>)],
+        cands: &[Vec<f32>],
         frames: usize,
     ) -> Option<Vec<(usize, f32)>> {
         let text = match aligner.embed_texts(&[query.to_vec()]) {
@@ -467,7 +455,7 @@ impl MotionLibrary {
         let min = aligner.net.config.min_frames.max(1);
         let mut starts: Vec<(usize, usize)> = Vec::new();
         let mut crops: Vec<&[f32]> = Vec::new();
-        for (i, (_, body)) in cands.iter().enumerate() {
+        for (i, body) in cands.iter().enumerate() {
             let have = body.len() / BODY_DIM;
             let len = frames.min(have);
             if len < min {

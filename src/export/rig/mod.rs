@@ -111,7 +111,7 @@ impl Rig {
             ));
         }
         let (parents, warnings) = validate::check_rig(&doc, &bin, what)?;
-        for w in warnings.0 {
+        for w in warnings {
             tracing::warn!("{what}: {w}");
         }
         for (n, p) in nodes.iter_mut().zip(&parents) {
@@ -124,7 +124,6 @@ impl Rig {
         }
         let order = validate::parents_first(&parents)
             .ok_or_else(|| rig_err(what, "the node hierarchy has a cycle (a node is its own ancestor)"))?;
-        let parents: Vec<Option<usize>> = nodes.iter().map(|n| n.parent).collect();
         let joints: Vec<bool> = nodes.iter().map(|n| n.is_joint).collect();
         let mut rig = Rig {
             path: what.to_string(),

@@ -17,10 +17,6 @@ pub(super) const MAX_SCALE: f32 = 1.0e4;
 /// A stored rotation further than this from unit length is normalised with a warning.
 const ROTATION_TOLERANCE: f32 = 1.0e-3;
 
-/// What the checks found that the rig can live with (normalised rotations).
-#[derive(Debug, Default)]
-pub(super) struct Warnings(pub Vec<String>);
-
 fn node_name(doc: &gltf::Gltf, i: usize) -> String {
     match doc.nodes().nth(i).and_then(|n| n.name().map(str::to_string)) {
         Some(name) if !name.is_empty() => format!("node {i} `{name}`"),
@@ -29,13 +25,14 @@ fn node_name(doc: &gltf::Gltf, i: usize) -> String {
 }
 
 /// Checks the node transforms, the hierarchy, the skins and the skinned meshes of `doc`
-/// (with `bin`, the GLB's binary chunk). Returns each node's parent.
+/// (with `bin`, the GLB's binary chunk). Returns each node's parent, and what the rig
+/// can live with (rotations normalised) as warnings.
 pub(super) fn check_rig(
     doc: &gltf::Gltf,
     bin: &[u8],
     what: &str,
-) -> Result<(Vec<Option<usize>>, Warnings), ExportError> {
-    let mut warnings = Warnings::default();
+) -> Result<(Vec<Option<usize>>, Vec<String>), ExportError> {
+    let mut warnings = Vec::new();
     let n_nodes = doc.nodes().len();
     let name = |i: usize| node_name(doc, i);
     for node in doc.nodes() {
@@ -96,7 +93,7 @@ pub(super) fn check_rig(
                     ));
                 }
                 if (len - 1.0).abs() > ROTATION_TOLERANCE {
-                    warnings.0.push(format!(
+                    warnings.push(format!(
                         "{}: `rotation` has length {len:.4}, normalised to a unit quaternion",
                         name(i)
                     ));
