@@ -101,7 +101,7 @@ fn a_late_path_is_walked_where_it_was_drawn_and_a_long_one_to_its_end() {
 }
 
 #[test]
-fn waypoints_are_hit_and_speech_alone_stands_still() {
+fn waypoints_are_hit_and_speech_alone_sways_where_it_stands() {
     let m = shipped_models();
     let mut s = Scene::new(8.0);
     s.steps = 4;
@@ -139,8 +139,18 @@ fn waypoints_are_hit_and_speech_alone_stands_still() {
         .iter()
         .map(|p| (p.truncate() - start).length())
         .fold(0.0, f32::max);
-    eprintln!("speech alone: root travel {travel:.4} m");
+    // Alive, not frozen: the pelvis sways as real speakers' do (ZEGGS 12 s windows:
+    // 0.03-0.34 m boxes, BEAT2 0.78 m while pacing; `moco eval gesture-sync`), yet the
+    // speaker stays where they stand.
+    let xy: Vec<[f32; 2]> = g.motion.root_translation.iter().map(|p| [p.x, p.y]).collect();
+    let fps = g.motion.fps;
+    let at_20: Vec<[f32; 2]> = (0..(xy.len() as f32 * 20.0 / fps) as usize)
+        .map(|f| xy[((f as f32 * fps / 20.0) as usize).min(xy.len() - 1)])
+        .collect();
+    let [range, end_travel, speed] = moco::eval::gesture::root_sway(&at_20).unwrap();
+    eprintln!("speech alone: root travel {travel:.4} m, sway box {range:.3} m, end {end_travel:.3} m, {speed:.3} m/s");
     assert!(travel < 0.3, "{travel}");
+    assert!((0.02..0.8).contains(&range), "sway box {range}");
 }
 
 #[test]

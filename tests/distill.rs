@@ -46,6 +46,7 @@ fn write_shard(path: &Path) {
             captions: vec![caption.to_string()],
             frame_offset: offset,
             frames,
+            body_dims: None,
         });
         body.extend(b);
     }

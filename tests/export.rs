@@ -511,6 +511,31 @@ fn bvh_of_a_real_take_reparses_to_the_same_world_positions() {
     }
 }
 
+/// Our own BVH read back as a capture (`moco stick`, pose keys from a file): SMPL-X's
+/// names mean other bones than Mixamo's (`left_shoulder` is the upper arm, `left_foot`
+/// the toes), and the retargeted take puts the wrists and ankles where ours were.
+#[test]
+fn our_bvh_retargets_back_onto_our_skeleton() {
+    let s = Skeleton::rest();
+    let m = walk();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("take.bvh");
+    moco::export::bvh::write_bvh(&m, &s, 30.0, &path).unwrap();
+    let back = moco::motion::load_motion_file(&path, &s).unwrap();
+    let expected = gx::prepared_take(&m, 30.0, false, "take").unwrap().grounded(&s);
+    assert_eq!(back.frame_count(), expected.frame_count());
+    let (a, b) = (back.poses(&s), expected.poses(&s));
+    let mut worst = 0f32;
+    for (pa, pb) in a.iter().zip(&b) {
+        for j in [7, 8, 18, 19, 20, 21, 15] {
+            let (da, db) = (pa.positions[j] - pa.positions[0], pb.positions[j] - pb.positions[0]);
+            worst = worst.max((da - db).length());
+        }
+    }
+    eprintln!("our BVH retargeted back: worst limb-end error {worst:.4} m");
+    assert!(worst < 0.02, "{worst}");
+}
+
 #[test]
 fn bad_inputs_give_clear_errors() {
     let dir = tempfile::tempdir().unwrap();

@@ -131,3 +131,51 @@ fn a_model_folder_without_its_card_is_reported_as_damaged() {
     std::fs::remove_dir_all(&fast).unwrap();
     assert!(matches!(Models::load(dir.path()).t2m_fast, Slot::Absent(_)));
 }
+
+/// A scene's own speech model (`speech_model`, `moco generate --speech-model`): a folder
+/// that is not a speech model, or is missing, is refused by name; one that is loads and
+/// drives the speech; models loaded without it refuse the scene instead of quietly
+/// using the shipped S2G.
+#[test]
+fn a_scene_picks_its_own_speech_model_or_says_why_not() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let models = root.join("models");
+    let dir = tempfile::tempdir().unwrap();
+    let scene_path = dir.path().join("speech.json");
+    let own = dir.path().join("my_s2g");
+    std::fs::create_dir_all(&own).unwrap();
+    for f in ["config.json", "model.safetensors", "stats.safetensors"] {
+        std::fs::copy(models.join("s2g").join(f), own.join(f)).unwrap();
+    }
+    let wav = root.join("tests/fixtures/beat2_scott_20s.wav");
+    let json = format!(
+        r#"{{"version": 4, "duration_secs": 4, "steps": 5, "speech_model": "my_s2g",
+            "conditions": [{{"kind": "audio", "file": "{}", "start_secs": 0, "end_secs": 4}}]}}"#,
+        wav.display()
+    );
+    std::fs::write(&scene_path, json).unwrap();
+    let scene = Scene::load(&scene_path).unwrap();
+    // Relative to the scene file.
+    assert_eq!(scene.speech_model.as_deref(), Some(own.as_path()));
+    let m = Models::for_scene(&models, &scene).unwrap();
+    let never = AtomicBool::new(false);
+    let g = generate(&scene, &m, &mut |_, _| {}, &never).unwrap();
+    assert_eq!(g.motion.frame_count(), 80);
+    // The shipped models alone refuse it.
+    let plain = Models::load(&models);
+    let e = generate(&scene, &plain, &mut |_, _| {}, &never)
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(e.contains("my_s2g") && e.contains("speech_model"), "{e}");
+    // Not a speech model, or no model at all.
+    for (bad, why) in [
+        (models.join("t2v"), "not a speech-to-gesture"),
+        (dir.path().join("nothing"), "no config.json"),
+    ] {
+        let mut s = scene.clone();
+        s.speech_model = Some(bad.clone());
+        let e = Models::for_scene(&models, &s).err().expect("refused").to_string();
+        assert!(e.contains(&bad.display().to_string()) && e.contains(why), "{e}");
+    }
+}

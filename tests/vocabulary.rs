@@ -148,6 +148,8 @@ fn the_cmu_build_captions_each_segment_and_names_damaged_files() {
         val_fraction: 0.0,
         no_mirror: true,
         limit: None,
+        speech: None,
+        hold_out: Vec::new(),
     };
     let summary = moco::dataset::build(&args).unwrap();
     assert_eq!(summary.cmu_trials_by_text.get("kitml"), Some(&1), "{summary:?}");

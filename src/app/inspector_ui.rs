@@ -346,6 +346,32 @@ impl Editor {
                 .labelled_by(l.id);
             finished |= r.drag_stopped() || r.lost_focus();
             ui.end_row();
+            let l = ui.label("Speech model");
+            ui.horizontal(|ui| {
+                let shown = match &s.speech_model {
+                    Some(dir) => dir
+                        .file_name()
+                        .map(|n| n.to_string_lossy().to_string())
+                        .unwrap_or_else(|| dir.display().to_string()),
+                    None => "shipped".to_string(),
+                };
+                let hover = match &s.speech_model {
+                    Some(dir) => format!("Speech drives the body with {} (trained with `moco train --model s2g`)", dir.display()),
+                    None => "Speech drives the body with the shipped speech model; choose a folder from `moco train --model s2g --out DIR` to use your own".to_string(),
+                };
+                let r = ui.button(shown).on_hover_text(hover).labelled_by(l.id);
+                if r.clicked() {
+                    if let Some(dir) = rfd::FileDialog::new().set_title("Speech model folder").pick_folder() {
+                        s.speech_model = Some(dir);
+                        finished = true;
+                    }
+                }
+                if s.speech_model.is_some() && ui.small_button("Shipped").on_hover_text("Back to the shipped speech model").clicked() {
+                    s.speech_model = None;
+                    finished = true;
+                }
+            });
+            ui.end_row();
             ui.label("Path guidance");
             ui.checkbox(&mut s.trajectory_guidance, "World root solve")
                 .on_hover_text("Walk the drawn paths where they are drawn, for as long as they last");

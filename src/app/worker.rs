@@ -116,10 +116,16 @@ struct Job {
     drawn: Vec<Drawn>,
 }
 
+/// Models with a user's speech model, keyed by its folder.
+type SpeechModels = Arc<Mutex<Option<(PathBuf, Arc<Models>)>>>;
+
 /// The worker; models are loaded on the first job and kept.
 pub struct Worker {
     models_dir: PathBuf,
     models: Arc<Mutex<Option<Arc<Models>>>>,
+    /// The models with a scene's own speech model (`speech_model`), for the last folder
+    /// asked for.
+    speech_models: SpeechModels,
     job: Option<Job>,
     /// Generate below the window's priority ([`Worker::in_background`]).
     background: bool,
@@ -214,6 +220,7 @@ impl Worker {
         Worker {
             models_dir,
             models: Arc::new(Mutex::new(None)),
+            speech_models: Arc::new(Mutex::new(None)),
             job: None,
             background: false,
         }
@@ -257,6 +264,7 @@ impl Worker {
         let cancel = Arc::new(AtomicBool::new(false));
         let flag = cancel.clone();
         let models = self.models.clone();
+        let speech_models = self.speech_models.clone();
         let dir = self.models_dir.clone();
         let job_scene = scene.clone();
         let background = self.background;
@@ -269,9 +277,22 @@ impl Worker {
                 None
             };
             let job = || {
-                let loaded = {
-                    let mut slot = models.lock().map_err(|_| WorkerError::Poisoned)?;
-                    slot.get_or_insert_with(|| Arc::new(Models::load(&dir))).clone()
+                let loaded = match &job_scene.speech_model {
+                    None => {
+                        let mut slot = models.lock().map_err(|_| WorkerError::Poisoned)?;
+                        slot.get_or_insert_with(|| Arc::new(Models::load(&dir))).clone()
+                    }
+                    Some(want) => {
+                        let mut slot = speech_models.lock().map_err(|_| WorkerError::Poisoned)?;
+                        match slot.as_ref() {
+                            Some((p, m)) if p == want => m.clone(),
+                            _ => {
+                                let m = Arc::new(Models::for_scene(&dir, &job_scene)?);
+                                *slot = Some((want.clone(), m.clone()));
+                                m
+                            }
+                        }
+                    }
                 };
                 let _ = tx.send(Msg::Loaded);
                 let made = match &job_kind {

@@ -99,6 +99,11 @@ pub enum Command {
         /// Leave the feet as sampled (the scene's `foot_cleanup: false`).
         #[arg(long)]
         no_foot_cleanup: bool,
+        /// A speech-to-gesture model of your own (a `moco train --model s2g --out DIR`
+        /// folder) to drive the speech instead of the shipped one (the scene's
+        /// `speech_model`).
+        #[arg(long, value_name = "DIR")]
+        speech_model: Option<PathBuf>,
         /// Folder with t2m/, s2g/, t2v/, s2d/ checkpoints (default: the data root's models/).
         #[arg(long)]
         models: Option<PathBuf>,
@@ -316,6 +321,53 @@ pub enum EvalCommand {
         find_spans: Option<f32>,
         #[arg(long, default_value = "tests/fixtures/cmu_vocab")]
         fixtures: PathBuf,
+    },
+    /// Gesture measures proven on real capture: real speech + mocap takes (every motion
+    /// file with a .wav of the same name in each folder) scored against their own audio,
+    /// the audio shifted by 10 s or more, and other takes' audio, with bootstrap intervals.
+    GestureSync {
+        #[arg(long, value_delimiter = ',', default_values = ["../shared/data/speech_motion/zeggs", "../shared/data/beat2"])]
+        speech: Vec<PathBuf>,
+        /// Length of the windows the takes are cut into (the bootstrap units).
+        #[arg(long, default_value_t = 10.0)]
+        window_secs: f32,
+        /// Circular shifts of the audio per window (spread over 10 s … length − 10 s).
+        #[arg(long, default_value_t = 8)]
+        shifts: usize,
+        #[arg(long, default_value_t = 1000)]
+        resamples: usize,
+    },
+    /// Speech models on one held-out recording: a speech-only scene per model against a
+    /// text-only scene and the recording's own capture (arm–speech r, gated BC, L1div in
+    /// windows, paired intervals against text-only).
+    SpeechModels {
+        /// Default: the data root's models/ (T2M, T2V, S2D and the shipped S2G).
+        #[arg(long)]
+        models: Option<PathBuf>,
+        #[arg(long, default_value = "../shared/data/speech_motion/zeggs/067_Speech_2_x_1_0.wav")]
+        audio: PathBuf,
+        /// The recording's own capture (any motion file `moco stick` reads), scored as
+        /// the reference row.
+        #[arg(long)]
+        motion: Option<PathBuf>,
+        /// Speech models to compare: `shipped`, a checkpoint folder, or `label=DIR`.
+        #[arg(long = "speech-model", default_value = "shipped")]
+        speech_models: Vec<String>,
+        #[arg(long, default_value_t = 60.0)]
+        secs: f32,
+        #[arg(long, default_value_t = 10.0)]
+        window_secs: f32,
+        #[arg(long, default_value_t = 2)]
+        seeds: u64,
+        #[arg(long, value_enum, default_value = "full")]
+        sampler: crate::moco::scene::Sampler,
+        #[arg(long, default_value_t = 20)]
+        steps: usize,
+        #[arg(long, default_value_t = 1000)]
+        resamples: usize,
+        /// Speech guidance weight of the speech scenes (default: a scene's, 2.5).
+        #[arg(long)]
+        cfg_audio: Option<f32>,
     },
     /// Speech-only scenes on voices not in the data vs the same scenes with silence:
     /// arm speed vs speech envelope, with bootstrap intervals.

@@ -16,16 +16,7 @@ const ANIMATION_NAME: &str = "take";
 
 /// Loads a motion file onto our skeleton, by extension.
 pub fn load_motion(path: &Path, skeleton: &Skeleton) -> Result<Motion> {
-    let ext = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .unwrap_or("")
-        .to_ascii_lowercase();
-    Ok(match ext.as_str() {
-        "bvh" => crate::motion::retarget::load_bvh_motion(path, skeleton)?,
-        "npz" => crate::motion::npz::load_beat2(path, skeleton)?,
-        _ => bail!("{}: unknown motion file type (expected .bvh or .npz)", path.display()),
-    })
+    Ok(crate::motion::load_motion_file(path, skeleton)?)
 }
 
 /// `--parts legs,right_arm`: body part names, each checked.
@@ -305,6 +296,7 @@ pub fn run(cli: Cli) -> Result<()> {
             variant,
             smoothing_hz,
             no_foot_cleanup,
+            speech_model,
             models,
             stick,
             face_curves,
@@ -359,8 +351,11 @@ pub fn run(cli: Cli) -> Result<()> {
             if no_foot_cleanup {
                 sc.foot_cleanup = false;
             }
+            if let Some(dir) = speech_model {
+                sc.speech_model = Some(dir);
+            }
             let t0 = std::time::Instant::now();
-            let m = crate::moco::sampler::Models::load(&models_or_default(models));
+            let m = crate::moco::sampler::Models::for_scene(&models_or_default(models), &sc)?;
             let bar = indicatif::ProgressBar::new(sc.steps as u64);
             bar.set_style(
                 indicatif::ProgressStyle::with_template(
@@ -414,9 +409,14 @@ pub fn run(cli: Cli) -> Result<()> {
                 out.display()
             );
             for d in &g.references {
+                // Conditions past the scene's own are the sampler's implied walks and stances.
+                let label = match sc.conditions.get(d.condition) {
+                    Some(c) => c.label(d.condition),
+                    None => "an implied walk or stance".to_string(),
+                };
                 println!(
                     "  {} drew on capture {}{} from {:.1} s, \"{}\" (similarity {:.2})",
-                    sc.conditions[d.condition].label(d.condition),
+                    label,
                     d.clip,
                     if d.mirrored { " (mirrored)" } else { "" },
                     d.from_secs,
@@ -559,6 +559,69 @@ pub fn run(cli: Cli) -> Result<()> {
                         );
                     }
                     crate::eval::voices::eval_voices(&models_or_default(models), &audio, secs, steps, seeds, resamples)?
+                }
+                EvalCommand::GestureSync {
+                    speech,
+                    window_secs,
+                    shifts,
+                    resamples,
+                } => {
+                    crate::limits::check_range("--window-secs", window_secs, 2.0, 60.0, "s")
+                        .map_err(|e| anyhow::anyhow!("{e}"))?;
+                    if !(1..=64).contains(&shifts)
+                        || !(10..=crate::limits::MAX_BOOTSTRAP_RESAMPLES).contains(&resamples)
+                    {
+                        anyhow::bail!(
+                            "--shifts must be 1–64 and --resamples 10–{}",
+                            crate::limits::MAX_BOOTSTRAP_RESAMPLES
+                        );
+                    }
+                    crate::eval::gesture::eval_gesture_sync(&speech, window_secs, shifts, resamples)?
+                }
+                EvalCommand::SpeechModels {
+                    models,
+                    audio,
+                    motion,
+                    speech_models,
+                    secs,
+                    window_secs,
+                    seeds,
+                    sampler,
+                    steps,
+                    resamples,
+                    cfg_audio,
+                } => {
+                    check_steps("--steps", steps)?;
+                    if let Some(w) = cfg_audio {
+                        crate::limits::check_range("--cfg-audio", w, 0.0, crate::limits::MAX_CFG, "")
+                            .map_err(|e| anyhow::anyhow!("{e}"))?;
+                    }
+                    crate::limits::check_range("--secs", secs, 1.0, crate::limits::MAX_DURATION_SECS, "s")
+                        .map_err(|e| anyhow::anyhow!("{e}"))?;
+                    crate::limits::check_range("--window-secs", window_secs, 2.0, 60.0, "s")
+                        .map_err(|e| anyhow::anyhow!("{e}"))?;
+                    if !(1..=crate::limits::MAX_BENCHMARK_SEEDS as u64).contains(&seeds)
+                        || !(10..=crate::limits::MAX_BOOTSTRAP_RESAMPLES).contains(&resamples)
+                    {
+                        anyhow::bail!(
+                            "--seeds must be 1–{} and --resamples 10–{}",
+                            crate::limits::MAX_BENCHMARK_SEEDS,
+                            crate::limits::MAX_BOOTSTRAP_RESAMPLES
+                        );
+                    }
+                    crate::eval::speech_models::eval_speech_models(&crate::eval::speech_models::SpeechModelsRun {
+                        audio: &audio,
+                        motion: motion.as_deref(),
+                        models: &models_or_default(models),
+                        speech_models: &speech_models,
+                        secs,
+                        window_secs,
+                        seeds,
+                        sampler,
+                        steps,
+                        resamples,
+                        cfg_audio,
+                    })?
                 }
                 EvalCommand::Compose {
                     models,

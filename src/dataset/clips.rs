@@ -120,6 +120,7 @@ pub(super) fn process(raw: RawClip, mirror: bool, skeleton: &Skeleton) -> Vec<Pr
                 captions: caps,
                 frame_offset: 0,
                 frames: m.frame_count(),
+                body_dims: None,
             },
             body,
             details,

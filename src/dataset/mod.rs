@@ -8,6 +8,7 @@
 pub mod clips;
 pub mod cmu;
 pub mod labels;
+pub mod speech;
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -57,6 +58,15 @@ pub struct BuildArgs {
     /// Use at most this many clips per source (quick runs).
     #[arg(long)]
     pub limit: Option<usize>,
+    /// Build speech shards (`speech-*.safetensors`) from this folder of paired captures
+    /// instead of the shared archives: each motion file (ZEGGS or BEAT v1 BVH, ZEGGS
+    /// 9-joint `.npy`, BEAT2 `.npz`) with a `.wav` of the same name. Train on them with
+    /// `moco train --model s2g --data OUT --sources speech`.
+    #[arg(long, value_name = "DIR")]
+    pub speech: Option<PathBuf>,
+    /// With --speech: a take (file stem) kept whole as the test split, never trained on.
+    #[arg(long, value_name = "STEM")]
+    pub hold_out: Vec<String>,
 }
 
 /// What `moco dataset build` did.
@@ -119,6 +129,23 @@ pub fn build(args: &BuildArgs) -> Result<BuildSummary, MotionError> {
     let started = Instant::now();
     let skeleton = Skeleton::rest();
     let cache = args.cache.clone().unwrap_or_else(default_cache);
+    if let Some(dir) = &args.speech {
+        let out_dir = args.out.clone().unwrap_or_else(|| cache.join("speech_shards"));
+        return speech::build_speech(
+            dir,
+            &out_dir,
+            &crate::resources::models_dir(),
+            &args.hold_out,
+            !args.no_mirror,
+            args,
+        );
+    }
+    if !args.hold_out.is_empty() {
+        return Err(MotionError::invalid(
+            "--hold-out",
+            "only with --speech (the shared archives have their own held-out splits)",
+        ));
+    }
     let out_dir = args.out.clone().unwrap_or_else(|| cache.join("shards"));
     std::fs::create_dir_all(&out_dir).map_err(|e| MotionError::io(&out_dir, e))?;
     let mut summary = BuildSummary::default();
@@ -458,7 +485,7 @@ fn build_cmu(
 }
 
 /// Writes one shard; returns its window count and windows per label.
-fn write_shard(
+pub(in crate::dataset) fn write_shard(
     path: &Path,
     clips: &[&Processed],
     args: &BuildArgs,

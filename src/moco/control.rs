@@ -13,11 +13,61 @@ use super::timeline::{frame_span, Assignment, Owner};
 use super::trajectory::canonical_path;
 use super::MocoError;
 use crate::body::rotation::wrap_angle;
-use crate::body::Skeleton;
+use crate::body::{BodyPart, Skeleton};
 use crate::motion::contact::{plant_feet, CleanupReport, ContactSettings};
 use crate::motion::features::{body_layout as layout, root_track, Placement, BODY_DIM};
 use crate::motion::stats::FeatureStats;
 use crate::motion::Motion;
+
+/// Longest sway period a standing speaker keeps, seconds: slower root motion is drift
+/// (walking off) and is taken out of the prior ([`sway_in_place`]).
+pub const SWAY_DETREND_SECS: f32 = 4.0;
+/// Fastest a standing speaker's pelvis moves, m/s (real speakers: means of 0.01–0.15).
+pub const MAX_SWAY_SPEED_MPS: f64 = 0.25;
+/// Fastest a standing speaker turns, degrees per second.
+pub const MAX_SWAY_TURN_DEG_PER_SEC: f64 = 45.0;
+
+/// The root velocity prior of standing frames (speech, or nothing, drives the legs and
+/// no path crosses): the denoisers' own velocity with its drift taken out (the mean over
+/// [`SWAY_DETREND_SECS`] around each frame subtracted, within each standing stretch) and
+/// its speed capped, so a speaker shifts weight and sways as real ones do but does not
+/// walk off; the turn rate likewise (turning to and fro, not spinning round).
+pub fn sway_in_place(prior: &mut [[f64; 3]], standing: &[bool]) {
+    let half = (SWAY_DETREND_SECS * crate::motion::features::FEATURE_FPS / 2.0) as usize;
+    let cap = MAX_SWAY_SPEED_MPS / crate::motion::features::FEATURE_FPS as f64;
+    let yaw_cap = MAX_SWAY_TURN_DEG_PER_SEC.to_radians() / crate::motion::features::FEATURE_FPS as f64;
+    let n = prior.len().min(standing.len());
+    let mut f = 0;
+    while f < n {
+        if !standing[f] {
+            f += 1;
+            continue;
+        }
+        let start = f;
+        while f < n && standing[f] {
+            f += 1;
+        }
+        let run: Vec<[f64; 3]> = prior[start..f].to_vec();
+        // Prefix sums for the centred moving mean.
+        let mut acc = vec![[0.0f64; 3]; run.len() + 1];
+        for (i, v) in run.iter().enumerate() {
+            acc[i + 1] = [acc[i][0] + v[0], acc[i][1] + v[1], acc[i][2] + v[2]];
+        }
+        for (i, v) in run.iter().enumerate() {
+            let (a, b) = (i.saturating_sub(half), (i + half + 1).min(run.len()));
+            let k = (b - a) as f64;
+            let mut d = [0.0; 3];
+            for (c, x) in d.iter_mut().enumerate() {
+                *x = v[c] - (acc[b][c] - acc[a][c]) / k;
+            }
+            let speed = d[0].hypot(d[1]);
+            if speed > cap {
+                d = [d[0] * cap / speed, d[1] * cap / speed, d[2]];
+            }
+            prior[start + i] = [d[0], d[1], d[2].clamp(-yaw_cap, yaw_cap)];
+        }
+    }
+}
 
 /// Prompt of the walk a path implies where no text drives the legs, and of the run for
 /// paths faster than [`RUN_SPEED_MPS`].
@@ -54,30 +104,71 @@ pub fn with_implied_walks(scene: &Scene) -> Scene {
         } else {
             IMPLIED_WALK
         };
-        // The path's span minus the text clips.
-        let mut free = vec![(c.start_secs, c.end_secs)];
-        for &(a, b) in &texts {
-            free = free
-                .into_iter()
-                .flat_map(|(x, y)| {
-                    let mut parts = Vec::new();
-                    if a > x {
-                        parts.push((x, a.min(y)));
-                    }
-                    if b < y {
-                        parts.push((b.max(x), y));
-                    }
-                    if b <= x || a >= y {
-                        parts = vec![(x, y)];
-                    }
-                    parts
-                })
-                .filter(|(x, y)| y - x > 1e-3)
-                .collect();
-        }
-        for (a, b) in free {
+        for (a, b) in minus_spans((c.start_secs, c.end_secs), &texts) {
             if b - a >= 0.5 {
                 out.conditions.push(super::scene::SceneCondition::text(prompt, a, b));
+            }
+        }
+    }
+    out
+}
+
+/// `span` (seconds) minus the `taken` spans.
+fn minus_spans(span: (f32, f32), taken: &[(f32, f32)]) -> Vec<(f32, f32)> {
+    let mut free = vec![span];
+    for &(a, b) in taken {
+        free = free
+            .into_iter()
+            .flat_map(|(x, y)| {
+                let mut parts = Vec::new();
+                if a > x {
+                    parts.push((x, a.min(y)));
+                }
+                if b < y {
+                    parts.push((b.max(x), y));
+                }
+                if b <= x || a >= y {
+                    parts = vec![(x, y)];
+                }
+                parts
+            })
+            .filter(|(x, y)| y - x > 1e-3)
+            .collect();
+    }
+    free
+}
+
+/// The prompt that stands a speaker whose speech model learned no legs.
+pub const IMPLIED_STAND: &str = "a person stands still";
+
+/// The scene with a standing prompt on the legs under every stretch of speech that no
+/// text clip covers, when the speech model learned only some parts (`s2g_parts`, from
+/// its model card: a model trained on upper-body captures has no legs worth using).
+/// Those frames still stand in place ([`Control`] treats the prompt as standing).
+pub fn with_implied_stance(scene: &Scene, s2g_parts: Option<&[BodyPart]>) -> Scene {
+    let mut out = scene.clone();
+    let Some(parts) = s2g_parts else {
+        return out;
+    };
+    if parts.contains(&BodyPart::Legs) || scene.variant == super::scene::Variant::AudioOnly {
+        return out;
+    }
+    let texts: Vec<(f32, f32)> = scene
+        .conditions
+        .iter()
+        .filter(|c| matches!(c.kind, ConditionKind::Text { .. }))
+        .map(|c| (c.start_secs, c.end_secs))
+        .collect();
+    for c in &scene.conditions {
+        let drives_legs = c.parts.is_empty() || c.parts.contains(&BodyPart::Legs);
+        if !matches!(c.kind, ConditionKind::Audio { .. }) || !drives_legs {
+            continue;
+        }
+        for (a, b) in minus_spans((c.start_secs, c.end_secs), &texts) {
+            if b - a >= 0.25 {
+                let mut stand = super::scene::SceneCondition::text(IMPLIED_STAND, a, b);
+                stand.parts = vec![BodyPart::Legs];
+                out.conditions.push(stand);
             }
         }
     }
@@ -129,7 +220,10 @@ impl Control {
             .map(|f| {
                 !on_path[f]
                     && match legs.body.get(f).map(|r| r[0]) {
-                        Some(Owner::Condition(i)) => !matches!(scene.conditions[i].kind, ConditionKind::Text { .. }),
+                        Some(Owner::Condition(i)) => match &scene.conditions[i].kind {
+                            ConditionKind::Text { prompt } => prompt == IMPLIED_STAND,
+                            _ => true,
+                        },
                         _ => true,
                     }
             })
@@ -208,18 +302,14 @@ impl Control {
     /// The root targets for raw body features.
     pub fn root_targets(&self, raw: &[f32]) -> RootTargets {
         let v = &layout::ROOT_VELOCITY;
-        let prior: Vec<[f64; 3]> = raw
+        let mut prior: Vec<[f64; 3]> = raw
             .chunks_exact(BODY_DIM)
-            .zip(&self.standing)
-            .map(|(f, &stand)| {
+            .map(|f| {
                 let yaw_rate = f[layout::YAW_VELOCITY.start] as f64;
-                if stand {
-                    [0.0, 0.0, yaw_rate]
-                } else {
-                    [f[v.start] as f64, f[v.start + 1] as f64, yaw_rate]
-                }
+                [f[v.start] as f64, f[v.start + 1] as f64, yaw_rate]
             })
             .collect();
+        sway_in_place(&mut prior, &self.standing);
         let p = self.placement;
         let mut t = RootTargets::new(prior, [p.xy.x as f64, p.xy.y as f64], p.yaw as f64);
         if self.guide_paths {
@@ -275,5 +365,53 @@ impl Control {
     /// Whether [`Control::finish`] changes the motion.
     pub fn edits_result(&self) -> bool {
         self.foot_cleanup || !self.keys.is_empty() || !self.targets.is_empty()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::moco::scene::SceneCondition;
+
+    #[test]
+    fn a_speech_model_without_legs_gets_a_standing_prompt_where_no_text_drives_them() {
+        let mut s = Scene::new(10.0);
+        s.conditions = vec![
+            SceneCondition::speech(std::path::Path::new("talk.wav"), 0.0, 0.0, 10.0),
+            SceneCondition::text("a person waves", 2.0, 4.0),
+        ];
+        assert_eq!(with_implied_stance(&s, None).conditions.len(), 2);
+        assert_eq!(with_implied_stance(&s, Some(&BodyPart::ALL)).conditions.len(), 2);
+        let upper = [BodyPart::Spine, BodyPart::LeftArm, BodyPart::RightArm];
+        let out = with_implied_stance(&s, Some(&upper));
+        let added: Vec<(f32, f32)> = out.conditions[2..].iter().map(|c| (c.start_secs, c.end_secs)).collect();
+        assert_eq!(added, vec![(0.0, 2.0), (4.0, 10.0)]);
+        assert!(out.conditions[2..].iter().all(|c| c.parts == vec![BodyPart::Legs]
+            && matches!(&c.kind, ConditionKind::Text { prompt } if prompt == IMPLIED_STAND)));
+    }
+
+    /// A standing stretch keeps the model's to-and-fro but not its drift: a steady walk
+    /// at 1 m/s with a 0.05 m/s sway on top leaves only the sway; frames that walk
+    /// (not standing) keep their velocity; a fast spin is capped.
+    #[test]
+    fn sway_keeps_the_to_and_fro_and_drops_the_drift() {
+        let fps = crate::motion::features::FEATURE_FPS as f64;
+        let n = 200;
+        let mut prior: Vec<[f64; 3]> = (0..n)
+            .map(|f| {
+                let sway = 0.05 * (f as f64 * 2.0 * std::f64::consts::PI / fps).sin();
+                [(1.0 + sway) / fps, 0.0, 3.0 / fps]
+            })
+            .collect();
+        let standing: Vec<bool> = (0..n).map(|f| f < 150).collect();
+        sway_in_place(&mut prior, &standing);
+        let mid: f64 = prior[40..110].iter().map(|p| p[0]).sum::<f64>() / 70.0;
+        assert!(mid.abs() * fps < 0.01, "drift {}", mid * fps);
+        let peak = prior[40..110].iter().map(|p| p[0].abs()).fold(0.0, f64::max) * fps;
+        assert!((0.03..0.07).contains(&peak), "sway {peak}");
+        assert!(prior[..150]
+            .iter()
+            .all(|p| p[2].abs() <= MAX_SWAY_TURN_DEG_PER_SEC.to_radians() / fps + 1e-12));
+        assert!((prior[160][0] * fps - 1.0).abs() < 0.06, "walking frames untouched");
     }
 }

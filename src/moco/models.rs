@@ -97,6 +97,65 @@ impl Models {
         m
     }
 
+    /// These models with the speech-to-gesture model from `dir` instead (one the user
+    /// trained, `moco train --model s2g`): its own folder, no few-step student, checked
+    /// against T2M's normalisation like the shipped one. A folder that is absent or
+    /// unusable is an error here, not a silent fall-back to the shipped model.
+    pub fn with_speech_model(mut self, dir: &Path) -> Result<Models, MocoError> {
+        let slot = Slot::load(dir, &Device::Cpu);
+        match &slot {
+            Slot::Loaded(c) if c.meta.model.kind != crate::model::denoiser::ModelKind::S2g => {
+                return Err(MocoError::Scene(format!(
+                    "{}: a {} checkpoint, not a speech-to-gesture (s2g) model",
+                    dir.display(),
+                    c.meta.model.kind.name()
+                )))
+            }
+            Slot::Loaded(_) => {}
+            Slot::Absent(_) => {
+                return Err(MocoError::Scene(format!(
+                    "{}: no config.json; point at a folder written by `moco train --model s2g --out DIR`",
+                    dir.display()
+                )))
+            }
+            Slot::Broken(e) => return Err(MocoError::Scene(e.to_string())),
+        }
+        self.s2g = slot;
+        self.s2g_fast = Slot::Absent(dir.join("no_student"));
+        if let (Some(e), _, _) = self.stats_mismatches() {
+            return Err(MocoError::Scene(e.to_string()));
+        }
+        Ok(self)
+    }
+
+    /// The models a scene needs: these, or with its own `speech_model` when it names one.
+    pub fn for_scene(dir: &Path, scene: &super::scene::Scene) -> Result<Models, MocoError> {
+        let m = Models::load(dir);
+        match &scene.speech_model {
+            Some(s2g) => m.with_speech_model(s2g),
+            None => Ok(m),
+        }
+    }
+
+    /// Refuses a scene whose `speech_model` is not the S2G loaded here (so a scene never
+    /// runs on the shipped model when it asked for the user's).
+    pub fn check_speech_model(&self, scene: &super::scene::Scene) -> Result<(), MocoError> {
+        let Some(want) = &scene.speech_model else {
+            return Ok(());
+        };
+        let same = |c: &Checkpoint| {
+            let canon = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
+            canon(&c.dir) == canon(want)
+        };
+        match self.s2g.get() {
+            Some(c) if same(c) => Ok(()),
+            _ => Err(MocoError::Scene(format!(
+                "speech_model {}: not the speech model these models were loaded with (load them with Models::for_scene)",
+                want.display()
+            ))),
+        }
+    }
+
     /// S2G's, T2V's and the few-step T2M's disagreement with T2M's normalisation: the
     /// body models denoise one shared sequence (T2V the root-motion dims of it).
     fn stats_mismatches(&self) -> (Option<ModelError>, Option<ModelError>, Option<ModelError>) {

@@ -333,6 +333,7 @@ pub(crate) fn generate_known(
     cancel: &AtomicBool,
 ) -> Result<Generated, MocoError> {
     scene.validate().map_err(MocoError::Scene)?;
+    models.check_speech_model(scene)?;
     if scene.variant == Variant::CombineLast {
         if known.is_some() {
             return Err(MocoError::Scene(
@@ -341,7 +342,11 @@ pub(crate) fn generate_known(
         }
         return combine_last(scene, models, observer, cancel);
     }
-    let implied = super::control::with_implied_walks(scene);
+    let s2g_parts = models
+        .s2g_for(scene.sampler, scene.steps)
+        .get()
+        .and_then(|c| c.meta.body_parts.clone());
+    let implied = super::control::with_implied_stance(&super::control::with_implied_walks(scene), s2g_parts.as_deref());
     let scene = &implied;
     let frames = scene.frames();
     let t2m = models.need(

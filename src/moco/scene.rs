@@ -432,6 +432,11 @@ pub struct Scene {
     /// high-noise steps follow the capture, 0 leaves prompts to the model alone.
     #[serde(default = "one", skip_serializing_if = "is_one")]
     pub retrieval: f32,
+    /// A speech-to-gesture checkpoint folder (`moco train --model s2g --out DIR`) that
+    /// drives this scene's speech instead of the shipped S2G; relative to the scene
+    /// file. None: the shipped model.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub speech_model: Option<PathBuf>,
     pub conditions: Vec<SceneCondition>,
 }
 
@@ -488,6 +493,7 @@ impl Scene {
             foot_cleanup: true,
             looped: false,
             retrieval: 1.0,
+            speech_model: None,
             conditions: Vec::new(),
         }
     }
@@ -507,6 +513,11 @@ impl Scene {
             serde_json::from_str(text).map_err(|e| MocoError::Scene(format!("{}: {e}", path.display())))?;
         scene.read_legacy_defaults(text);
         let base = path.parent().unwrap_or(Path::new("."));
+        if let Some(dir) = &mut scene.speech_model {
+            if dir.is_relative() {
+                *dir = base.join(&*dir);
+            }
+        }
         for c in &mut scene.conditions {
             match &mut c.kind {
                 ConditionKind::Audio { file, .. } | ConditionKind::Pose { file: Some(file), .. }

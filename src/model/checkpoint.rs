@@ -37,6 +37,11 @@ pub struct CheckpointMeta {
     /// which teacher, for which sampler and steps, with which guidance folded in.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub distilled: Option<DistillCard>,
+    /// The body parts its training data drove, when not all of them (a speech model
+    /// trained on upper-body captures: spine and arms). Scenes give the others to
+    /// another model ([`crate::moco::control::with_implied_stance`]). Absent: all.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub body_parts: Option<Vec<crate::body::BodyPart>>,
 }
 
 /// The model card of a distilled checkpoint.
@@ -83,6 +88,7 @@ impl CheckpointMeta {
             val_loss: None,
             data: data.into(),
             distilled: None,
+            body_parts: None,
         }
     }
 }

@@ -28,6 +28,10 @@ pub struct ClipInfo {
     pub captions: Vec<String>,
     pub frame_offset: usize,
     pub frames: usize,
+    /// The body-feature dims this clip's source really drives (an upper-body capture's
+    /// spine and arms); absent: all of them. Training scores only these.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub body_dims: Option<Vec<usize>>,
 }
 
 /// The default cache folder for unpacked archives.

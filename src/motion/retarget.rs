@@ -130,18 +130,26 @@ impl SourceMap {
                     0
                 })
             };
+            // SMPL(-X) names, as our own BVH export writes them, mean other bones by
+            // the same words: `shoulder` is the upper arm (Mixamo's is the collar)
+            // and `foot` the toes (elsewhere the ankle).
+            let smpl = find(&["{side}collar"], sd).is_some() && find(&["{side}ankle"], sd).is_some();
+            let pick = |smpl_name: &str, others: &[&str]| match smpl {
+                true => find(&[smpl_name], sd).or_else(|| find(others, sd)),
+                false => find(others, sd),
+            };
             let hip = need("hip/thigh", find(HIP, sd));
             let knee = need("knee/shin", find(KNEE, sd));
-            let ankle = need("ankle/foot", find(ANKLE, sd));
-            let shoulder = need("upper arm", find(SHOULDER, sd));
+            let ankle = need("ankle/foot", pick("{side}ankle", ANKLE));
+            let shoulder = need("upper arm", pick("{side}shoulder", SHOULDER));
             let elbow = need("forearm", find(ELBOW, sd));
             let wrist = need("hand/wrist", find(WRIST, sd));
-            let toe_joint = find(TOE, sd);
+            let toe_joint = pick("{side}foot", TOE).filter(|t| *t != ankle);
             let toe = match toe_joint {
                 Some(t) => Landmark::Joint(t),
                 None => Landmark::EndSite(ankle),
             };
-            let collar = find(COLLAR, sd).filter(|c| *c != shoulder);
+            let collar = pick("{side}collar", COLLAR).filter(|c| *c != shoulder);
             SideMap {
                 hip,
                 knee,

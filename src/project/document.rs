@@ -313,6 +313,10 @@ pub struct Settings {
     /// `retrieval`); projects saved before it existed get the default, 1.
     #[serde(default = "one")]
     pub retrieval: f32,
+    /// The scene's `speech_model`: a speech-to-gesture checkpoint of the user's own
+    /// instead of the shipped one (relative to the project file on disk).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub speech_model: Option<PathBuf>,
 }
 
 impl Default for Settings {
@@ -385,6 +389,7 @@ impl Settings {
             foot_cleanup: s.foot_cleanup,
             looped: s.looped,
             retrieval: s.retrieval,
+            speech_model: s.speech_model.clone(),
         }
     }
 }
@@ -659,6 +664,7 @@ impl Project {
         scene.foot_cleanup = s.foot_cleanup;
         scene.looped = s.looped;
         scene.retrieval = s.retrieval;
+        scene.speech_model = s.speech_model.clone();
         let mut clips: Vec<&Clip> = self
             .tracks
             .iter()
@@ -724,6 +730,11 @@ impl Project {
 
     /// Turns clip audio paths (and the export rig) into absolute ones, relative to `base`.
     pub fn absolutize_paths(&mut self, base: &Path) {
+        if let Some(dir) = &mut self.settings.speech_model {
+            if dir.is_relative() {
+                *dir = base.join(&*dir);
+            }
+        }
         if let Some(rig) = &mut self.export.rig {
             if rig.is_relative() {
                 *rig = base.join(&*rig);

@@ -103,10 +103,14 @@ pub fn to_json(project: &Project, path: &Path, recovery_of: Option<&Path>) -> Re
             }
         })
         .collect();
+    let mut settings = project.settings.clone();
+    if let (Some(dir), None) = (&mut settings.speech_model, recovery_of) {
+        *dir = relative_path(dir, &base);
+    }
     let file = FileProject {
         format: FORMAT.into(),
         version: PROJECT_VERSION,
-        settings: project.settings.clone(),
+        settings,
         tracks,
         takes,
         active_take: project.active_take,

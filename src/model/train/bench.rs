@@ -55,6 +55,7 @@ pub fn bench_train_step(
         cond,
         mask: Tensor::ones((batch, frames), DType::F32, &dev)?,
         keep: Tensor::ones(batch, DType::F32, &dev)?,
+        dims: None,
     };
     let ts: Vec<usize> = (0..batch).map(|i| (i * 7919) % sched.len()).collect();
     let stages: &[&str] = match fused {

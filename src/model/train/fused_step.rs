@@ -13,8 +13,8 @@ use candle_core::{Tensor, Var};
 use rand::RngCore;
 use rand_chacha::ChaCha8Rng;
 
-use super::loss::{randn, velocity_mse, TensorBatch};
-use crate::model::denoiser::{masked_mse, Denoiser};
+use super::loss::{batch_mse, batch_velocity_mse, randn, TensorBatch};
+use crate::model::denoiser::Denoiser;
 use crate::model::diffusion::Schedule;
 use crate::model::fused_train::{self, BlockWeights, Context, CrossWeights, Dropout, Shape};
 
@@ -225,9 +225,9 @@ pub fn loss_and_grads(
         keep: &batch.keep,
     };
     let out = grads_of(model, &input, rng.next_u32(), |pred| {
-        let plain = masked_mse(pred, &batch.x0, &batch.mask)?;
+        let plain = batch_mse(pred, batch)?;
         let velocity = match velocity_weight > 0.0 {
-            true => Some(velocity_mse(pred, &batch.x0, &batch.mask)?),
+            true => Some(batch_velocity_mse(pred, batch)?),
             false => None,
         };
         let total = match &velocity {
@@ -287,6 +287,7 @@ mod tests {
             cond: cond.unwrap(),
             mask: Tensor::from_vec(mask, (3, 10), &dev).unwrap(),
             keep: Tensor::from_vec(vec![1f32, 0.0, 1.0], 3, &dev).unwrap(),
+            dims: None,
         }
     }
 

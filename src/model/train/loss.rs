@@ -21,6 +21,9 @@ pub struct TensorBatch {
     pub cond: Tensor,
     pub mask: Tensor,
     pub keep: Tensor,
+    /// Per-example weights over the feature dims `(B × D)`, when some example's source
+    /// drives only part of the body (an upper-body capture); None: every dim counts.
+    pub dims: Option<Tensor>,
 }
 
 pub(super) fn collate(
@@ -50,12 +53,64 @@ pub(super) fn collate(
     } else {
         Tensor::from_vec(cond, (b, t, cond_dim), dev)?
     };
+    let dims = match examples.iter().any(|e| e.dims.is_some()) {
+        true => {
+            let w: Vec<f32> = examples
+                .iter()
+                .flat_map(|e| match &e.dims {
+                    Some(d) => d.clone(),
+                    None => vec![1.0; input_dim],
+                })
+                .collect();
+            Some(Tensor::from_vec(w, (b, input_dim), dev)?)
+        }
+        false => None,
+    };
     Ok(TensorBatch {
         x0: Tensor::from_vec(x, (b, t, input_dim), dev)?,
         cond,
         mask: Tensor::from_vec(mask, (b, t), dev)?,
         keep: Tensor::from_vec(keep.to_vec(), b, dev)?,
+        dims,
     })
+}
+
+/// [`masked_mse`] with per-example dim weights `(B × D)`: the mean squared error over
+/// the real frames and the dims each example's source drives.
+pub(super) fn weighted_mse(
+    pred: &Tensor,
+    target: &Tensor,
+    frame_mask: &Tensor,
+    dims: Option<&Tensor>,
+) -> candle_core::Result<Tensor> {
+    let Some(w) = dims else {
+        return masked_mse(pred, target, frame_mask);
+    };
+    let err = (pred - target)?
+        .sqr()?
+        .broadcast_mul(&w.unsqueeze(1)?)?
+        .sum(candle_core::D::Minus1)?;
+    let m = frame_mask.to_dtype(candle_core::DType::F32)?;
+    let total = (&err * &m)?.sum_all()?;
+    let count = m.broadcast_mul(&w.sum_keepdim(1)?)?.sum_all()?.to_scalar::<f32>()? as f64;
+    total / count.max(1.0)
+}
+
+/// The plain x̂0 loss of a batch (its frame mask and dim weights).
+pub(super) fn batch_mse(pred: &Tensor, batch: &TensorBatch) -> candle_core::Result<Tensor> {
+    weighted_mse(pred, &batch.x0, &batch.mask, batch.dims.as_ref())
+}
+
+/// The velocity loss of a batch (its frame mask and dim weights).
+pub(super) fn batch_velocity_mse(pred: &Tensor, batch: &TensorBatch) -> candle_core::Result<Tensor> {
+    let n = pred.dim(1)?;
+    if n < 2 {
+        return pred.zeros_like()?.sum_all();
+    }
+    let diff = |x: &Tensor| -> candle_core::Result<Tensor> { x.narrow(1, 1, n - 1)? - x.narrow(1, 0, n - 1)? };
+    let m = batch.mask.to_dtype(candle_core::DType::F32)?;
+    let pair_mask = (m.narrow(1, 1, n - 1)? * m.narrow(1, 0, n - 1)?)?;
+    weighted_mse(&diff(pred)?, &diff(&batch.x0)?, &pair_mask, batch.dims.as_ref())
 }
 
 pub(super) fn randn(shape: &[usize], rng: &mut ChaCha8Rng, dev: &Device) -> candle_core::Result<Tensor> {
@@ -80,11 +135,11 @@ pub(super) fn diffusion_loss(
     let x_t = sched.q_sample(&batch.x0, ts, &noise)?;
     let timesteps: Vec<u32> = ts.iter().map(|&t| t as u32).collect();
     let pred = model.predict(&x_t, &timesteps, &batch.mask, &batch.cond, &batch.keep, train)?;
-    let plain = masked_mse(&pred, &batch.x0, &batch.mask)?;
+    let plain = batch_mse(&pred, batch)?;
     if velocity_weight <= 0.0 {
         return Ok((plain, None));
     }
-    Ok((plain, Some(velocity_mse(&pred, &batch.x0, &batch.mask)?)))
+    Ok((plain, Some(batch_velocity_mse(&pred, batch)?)))
 }
 
 /// Squared error of the frame-to-frame differences of `pred` and `target`
@@ -219,5 +274,41 @@ mod tests {
         assert!(vel_offset.abs() < 1e-9, "{vel_offset}");
         // Each real pair of frames differs by 0.2 from the target's step: 0.04.
         assert!((vel_noisy - 0.04).abs() < 1e-6, "{vel_noisy}");
+    }
+
+    /// An upper-body example scores only its own dims: an error confined to the dims it
+    /// does not drive costs nothing, and one on its dims averages over those dims alone,
+    /// while a full-body example in the same batch still counts all of its dims.
+    #[test]
+    fn dim_weights_score_only_the_dims_a_source_drives() {
+        let dev = Device::Cpu;
+        let (b, t, d) = (2, 3, 4);
+        let target = Tensor::zeros((b, t, d), candle_core::DType::F32, &dev).unwrap();
+        // Example 0 drives dims 0 and 1; example 1 all four.
+        let dims = Tensor::from_vec(vec![1f32, 1.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0], (b, d), &dev).unwrap();
+        let mask = Tensor::ones((b, t), candle_core::DType::F32, &dev).unwrap();
+        let pred_of = |e0: [f32; 4], e1: [f32; 4]| {
+            let v: Vec<f32> = (0..t).flat_map(|_| e0).chain((0..t).flat_map(|_| e1)).collect();
+            Tensor::from_vec(v, (b, t, d), &dev).unwrap()
+        };
+        let loss = |p: &Tensor| {
+            weighted_mse(p, &target, &mask, Some(&dims))
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap()
+        };
+        assert_eq!(loss(&pred_of([0.0, 0.0, 5.0, 5.0], [0.0; 4])), 0.0);
+        // 3 frames × (1 + 1) over 3 × (2 + 4) weighted entries.
+        let l = loss(&pred_of([1.0, 1.0, 0.0, 0.0], [0.0; 4]));
+        assert!((l - 6.0 / 18.0).abs() < 1e-6, "{l}");
+        let l = loss(&pred_of([0.0; 4], [0.0, 0.0, 0.0, 3.0]));
+        assert!((l - 27.0 / 18.0).abs() < 1e-6, "{l}");
+        // Without weights it is the plain masked mean.
+        let p = pred_of([0.0, 0.0, 5.0, 5.0], [0.0; 4]);
+        let plain = weighted_mse(&p, &target, &mask, None)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!((plain - 150.0 / 24.0).abs() < 1e-5, "{plain}");
     }
 }

@@ -260,6 +260,15 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         vad.as_ref(),
     )?;
     let val_set = TrainSet::load(model_kind, &data, &sources, "val", &stats, text.as_ref(), vad.as_ref()).ok();
+    // A model that learned only some parts says which (an upper-body capture's).
+    let body_parts = train_set.body_parts();
+    if let Some(parts) = &body_parts {
+        let names: Vec<&str> = parts.iter().map(|p| p.name()).collect();
+        eprintln!(
+            "the training data drives only {}: the model card says so",
+            names.join(", ")
+        );
+    }
     if train_set.silent_len() > 0 {
         eprintln!(
             "{} of {} training windows have no speech (standing, from {sources:?}): {:.0} % of each batch, null condition",
@@ -343,6 +352,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         super::checkpoint::save_tensors(&all, &state_path)?;
         let mut meta = checkpoint_meta(&config, model_kind, state, &sources);
         meta.distilled = card.clone();
+        meta.body_parts = body_parts.clone();
         super::checkpoint::save_checkpoint(&args.out, &meta, ema, &stats, &cond_stats)?;
         let sj = serde_json::to_string(state).map_err(|e| ModelError::Invalid(e.to_string()))?;
         let state_json = args.out.join("train_state.json");
@@ -485,6 +495,7 @@ fn checkpoint_meta(config: &Config, kind: ModelKind, state: &TrainState, sources
         train_loss: state.last_train,
         val_loss: state.last_val,
         distilled: None,
+        body_parts: None,
         data: data_card(sources),
     }
 }

@@ -22,6 +22,8 @@ pub(super) struct Example {
     pub(super) x0: Vec<f32>,
     pub(super) cond: Vec<f32>,
     pub(super) len: usize,
+    /// Weights over the input dims when the source drives only some of them.
+    pub(super) dims: Option<Vec<f32>>,
 }
 
 /// Mean planar speed of the root over raw body features (`frames × 205`), in m/s.
@@ -49,6 +51,9 @@ pub struct TrainSet {
     /// Per-frame condition (sequence kinds) or per-clip text embeddings.
     pub(super) seq_cond: Vec<f32>,
     pub(super) clip_captions: Vec<Vec<usize>>,
+    /// Per clip: 0/1 weights over the input dims when its source drives only some of
+    /// them (`ClipInfo::body_dims`), else None.
+    pub(super) clip_dims: Vec<Option<Vec<f32>>>,
     pub(super) caption_embs: Vec<Vec<f32>>,
     pub(super) traj: Vec<f32>,
     /// Indices into `windows` of speechless S2G windows (standing upper-body actions of
@@ -70,6 +75,7 @@ impl TrainSet {
             targets: Vec::new(),
             seq_cond: Vec::new(),
             clip_captions: Vec::new(),
+            clip_dims: Vec::new(),
             caption_embs: Vec::new(),
             traj: Vec::new(),
             silent: Vec::new(),
@@ -150,6 +156,8 @@ impl TrainSet {
             for clip in &shard.clips {
                 set.clip_captions
                     .push(clip.captions.iter().map(|c| caption_index.id(c)).collect());
+                set.clip_dims
+                    .push(clip.body_dims.as_deref().and_then(|d| input_dim_weights(kind, d)));
             }
             let first = set.windows.len();
             set.windows
@@ -182,6 +190,27 @@ impl TrainSet {
 
     pub fn is_empty(&self) -> bool {
         self.windows.is_empty()
+    }
+
+    /// The body parts every clip drives, when some clip drives only some (None: all).
+    pub fn body_parts(&self) -> Option<Vec<crate::body::BodyPart>> {
+        if !matches!(self.kind, ModelKind::T2m | ModelKind::S2g) || self.clip_dims.iter().any(Option::is_none) {
+            return None;
+        }
+        let mut covered = vec![false; BODY_DIM];
+        for w in self.clip_dims.iter().flatten() {
+            for (c, &x) in covered.iter_mut().zip(w) {
+                *c |= x > 0.0;
+            }
+        }
+        Some(
+            crate::body::BodyPart::ALL
+                .iter()
+                .copied()
+                .filter(|&p| !crate::motion::features::body_part_dims(p).is_empty())
+                .filter(|&p| crate::motion::features::body_part_dims(p).iter().all(|&d| covered[d]))
+                .collect(),
+        )
     }
 
     /// Number of speechless (null-condition only) windows.
@@ -233,8 +262,29 @@ impl TrainSet {
             }
             ModelKind::S2g | ModelKind::S2d => self.seq_cond[s * self.cond_dim..(s + crop) * self.cond_dim].to_vec(),
         };
-        Example { x0, cond, len: crop }
+        let dims = self.clip_dims.get(clip).cloned().flatten();
+        Example {
+            x0,
+            cond,
+            len: crop,
+            dims,
+        }
     }
+}
+
+/// 0/1 weights over a `kind` model's input dims from the body dims a source drives
+/// (None for the details model, whose inputs are not body dims).
+fn input_dim_weights(kind: ModelKind, body_dims: &[usize]) -> Option<Vec<f32>> {
+    let range = match kind {
+        ModelKind::T2m | ModelKind::S2g => 0..BODY_DIM,
+        ModelKind::T2v => body_layout::ROOT_MOTION,
+        ModelKind::S2d => return None,
+    };
+    let mut w = vec![0.0f32; range.len()];
+    for &d in body_dims.iter().filter(|d| range.contains(d)) {
+        w[d - range.start] = 1.0;
+    }
+    Some(w)
 }
 
 /// Audio features of every clip of a speech shard, frame-aligned with its motion.
