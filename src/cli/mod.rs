@@ -19,6 +19,11 @@ pub fn load_motion(path: &Path, skeleton: &Skeleton) -> Result<Motion> {
     Ok(crate::motion::load_motion_file(path, skeleton)?)
 }
 
+/// `--window-secs` of the speech evaluations: the windows their takes are cut into.
+fn check_window_secs(window_secs: f32) -> Result<()> {
+    crate::limits::check_range("--window-secs", window_secs, 2.0, 60.0, "s").map_err(|e| anyhow::anyhow!("{e}"))
+}
+
 /// `--parts legs,right_arm`: body part names, each checked.
 fn parse_parts(names: &[String]) -> Result<Vec<crate::body::BodyPart>> {
     names
@@ -566,8 +571,7 @@ pub fn run(cli: Cli) -> Result<()> {
                     shifts,
                     resamples,
                 } => {
-                    crate::limits::check_range("--window-secs", window_secs, 2.0, 60.0, "s")
-                        .map_err(|e| anyhow::anyhow!("{e}"))?;
+                    check_window_secs(window_secs)?;
                     if !(1..=64).contains(&shifts)
                         || !(10..=crate::limits::MAX_BOOTSTRAP_RESAMPLES).contains(&resamples)
                     {
@@ -598,8 +602,7 @@ pub fn run(cli: Cli) -> Result<()> {
                     }
                     crate::limits::check_range("--secs", secs, 1.0, crate::limits::MAX_DURATION_SECS, "s")
                         .map_err(|e| anyhow::anyhow!("{e}"))?;
-                    crate::limits::check_range("--window-secs", window_secs, 2.0, 60.0, "s")
-                        .map_err(|e| anyhow::anyhow!("{e}"))?;
+                    check_window_secs(window_secs)?;
                     if !(1..=crate::limits::MAX_BENCHMARK_SEEDS as u64).contains(&seeds)
                         || !(10..=crate::limits::MAX_BOOTSTRAP_RESAMPLES).contains(&resamples)
                     {

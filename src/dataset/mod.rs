@@ -208,35 +208,12 @@ pub fn build(args: &BuildArgs) -> Result<BuildSummary, MotionError> {
                 continue;
             }
         };
-        let frames = motion.frame_count();
-        let cut = ((frames as f32) * 0.85) as usize;
-        for (part, range, val) in [("train", 0..cut, false), ("val", cut..frames, true)] {
-            let seg = motion.slice(range.clone());
-            let t0 = range.start as f32 / motion.fps;
-            let a0 = (t0 * AUDIO_RATE as f32) as usize;
-            let seg_frames = ((seg.frame_count() - 1) as f32 * FEATURE_FPS / seg.fps) as usize + 1;
-            let mut a: Vec<f32> = audio
-                .iter()
-                .skip(a0)
-                .take(seg_frames * SAMPLES_PER_FRAME)
-                .copied()
-                .collect();
-            a.resize(seg_frames * SAMPLES_PER_FRAME, 0.0);
-            let captions = vec![
-                "a person talks, gesturing with the hands".into(),
-                "someone speaks and gestures".into(),
-            ];
-            let raw = RawClip {
-                name: format!("{stem}@{part}"),
-                source: "beat2",
-                label: "speech".into(),
-                captions,
-                motion: seg,
-                audio: Some(a),
-                split: Split::train_or_val(val),
-            };
-            clips.extend(process(raw, mirror, &skeleton));
-        }
+        let loaded = speech::LoadedPair {
+            motion,
+            audio,
+            body_dims: None,
+        };
+        clips.extend(speech::pair_clips(&stem, "beat2", loaded, false, mirror, &skeleton));
     }
 
     // Stats over the training frames; windows; shards.

@@ -114,9 +114,17 @@ pub fn load_pair(pair: &SpeechPair, skeleton: &Skeleton) -> Result<LoadedPair, S
     })
 }
 
-/// The clips of a loaded pair: the whole take in `Split::Test` when held out, else its
-/// first 85 % for training and the rest for validation.
-fn pair_clips(stem: &str, loaded: LoadedPair, held_out: bool, mirror: bool, skeleton: &Skeleton) -> Vec<Processed> {
+/// The clips of a loaded pair from `source`: the whole take in `Split::Test` when held
+/// out, else its first 85 % for training and the rest for validation (never split by
+/// window). Also the shared archives' BEAT2 pairs.
+pub(super) fn pair_clips(
+    stem: &str,
+    source: &'static str,
+    loaded: LoadedPair,
+    held_out: bool,
+    mirror: bool,
+    skeleton: &Skeleton,
+) -> Vec<Processed> {
     let LoadedPair {
         motion,
         audio,
@@ -146,7 +154,7 @@ fn pair_clips(stem: &str, loaded: LoadedPair, held_out: bool, mirror: bool, skel
         a.resize(seg_frames * SAMPLES_PER_FRAME, 0.0);
         let raw = RawClip {
             name: format!("{stem}@{part}"),
-            source: "speech",
+            source,
             label: "speech".into(),
             captions: speech_captions(),
             motion: seg,
@@ -209,7 +217,7 @@ pub fn build_speech(
                 if held {
                     seen_held_out.push(stem.clone());
                 }
-                clips.extend(pair_clips(&stem, loaded, held, mirror, &skeleton));
+                clips.extend(pair_clips(&stem, "speech", loaded, held, mirror, &skeleton));
             }
             Err(e) => summary.skipped.push(e),
         }

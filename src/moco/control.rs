@@ -84,12 +84,7 @@ pub fn with_implied_walks(scene: &Scene) -> Scene {
     if scene.variant == super::scene::Variant::AudioOnly {
         return out;
     }
-    let texts: Vec<(f32, f32)> = scene
-        .conditions
-        .iter()
-        .filter(|c| matches!(c.kind, ConditionKind::Text { .. }))
-        .map(|c| (c.start_secs, c.end_secs))
-        .collect();
+    let texts = text_spans(scene);
     for c in &scene.conditions {
         let ConditionKind::Trajectory { points } = &c.kind else {
             continue;
@@ -111,6 +106,16 @@ pub fn with_implied_walks(scene: &Scene) -> Scene {
         }
     }
     out
+}
+
+/// The spans (seconds) of the scene's text clips.
+fn text_spans(scene: &Scene) -> Vec<(f32, f32)> {
+    scene
+        .conditions
+        .iter()
+        .filter(|c| matches!(c.kind, ConditionKind::Text { .. }))
+        .map(|c| (c.start_secs, c.end_secs))
+        .collect()
 }
 
 /// `span` (seconds) minus the `taken` spans.
@@ -153,12 +158,7 @@ pub fn with_implied_stance(scene: &Scene, s2g_parts: Option<&[BodyPart]>) -> Sce
     if parts.contains(&BodyPart::Legs) || scene.variant == super::scene::Variant::AudioOnly {
         return out;
     }
-    let texts: Vec<(f32, f32)> = scene
-        .conditions
-        .iter()
-        .filter(|c| matches!(c.kind, ConditionKind::Text { .. }))
-        .map(|c| (c.start_secs, c.end_secs))
-        .collect();
+    let texts = text_spans(scene);
     for c in &scene.conditions {
         let drives_legs = c.parts.is_empty() || c.parts.contains(&BodyPart::Legs);
         if !matches!(c.kind, ConditionKind::Audio { .. }) || !drives_legs {

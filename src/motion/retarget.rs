@@ -265,14 +265,7 @@ pub fn retarget_bvh(bvh: &Bvh, map: &SourceMap, skeleton: &Skeleton, up: UpAxis)
         for r in pose.rotations.iter_mut() {
             *r = to_ours * *r;
         }
-        let global = retarget_pose(&pose, map, &rest);
-        for j in 0..JOINT_COUNT {
-            let q = match PARENTS[j] {
-                -1 => global[0],
-                p => global[p as usize].conjugate() * global[j],
-            };
-            local_rotations.push(q.normalize());
-        }
+        push_local_rotations(&retarget_pose(&pose, map, &rest), &mut local_rotations);
         root_translation.push(pose.positions[map.pelvis] * scale);
     }
     let motion = Motion {
@@ -296,6 +289,25 @@ pub fn retarget_bvh(bvh: &Bvh, map: &SourceMap, skeleton: &Skeleton, up: UpAxis)
     Ok(motion.grounded(skeleton))
 }
 
+/// Aims joint `j` of world rotations `g` (child `c` in our tree) along `dir`, as the
+/// smallest turn from its parent's frame.
+pub(super) fn aim_joint(g: &mut [Quat; JOINT_COUNT], rest: &[Vec3; JOINT_COUNT], j: usize, c: usize, dir: Vec3) {
+    let parent = g[PARENTS[j] as usize];
+    let current = parent * (rest[c] - rest[j]);
+    g[j] = (swing(current, dir) * parent).normalize();
+}
+
+/// Appends the parent-relative rotations of one pose's world rotations.
+pub(super) fn push_local_rotations(global: &[Quat; JOINT_COUNT], out: &mut Vec<Quat>) {
+    for j in 0..JOINT_COUNT {
+        let q = match PARENTS[j] {
+            -1 => global[0],
+            p => global[p as usize].conjugate() * global[j],
+        };
+        out.push(q.normalize());
+    }
+}
+
 /// Arms straight out sideways and legs straight: our rest pose, give or take 25°.
 fn is_t_pose(local: &[Quat]) -> bool {
     [1, 2, 4, 5, 16, 17, 18, 19]
@@ -307,12 +319,7 @@ fn is_t_pose(local: &[Quat]) -> bool {
 fn retarget_pose(pose: &BvhPose, map: &SourceMap, rest: &[Vec3; JOINT_COUNT]) -> [Quat; JOINT_COUNT] {
     let p = |j: usize| pose.positions[j];
     let mut g = [Quat::IDENTITY; JOINT_COUNT];
-    // Aims joint `j` (child `c` in our tree) along `dir`, swinging from its parent.
-    let aim = |g: &mut [Quat; JOINT_COUNT], j: usize, c: usize, dir: Vec3| {
-        let parent = g[PARENTS[j] as usize];
-        let current = parent * (rest[c] - rest[j]);
-        g[j] = (swing(current, dir) * parent).normalize();
-    };
+    let aim = |g: &mut [Quat; JOINT_COUNT], j: usize, c: usize, dir: Vec3| aim_joint(g, rest, j, c, dir);
     // Keeps the source's rotation of `src` relative to `src_parent`, on our `parent`.
     let relative = |g: &mut [Quat; JOINT_COUNT], j: usize, src: usize, src_parent: usize| {
         let delta = pose.rotations[src] * pose.rotations[src_parent].conjugate();

@@ -4,15 +4,16 @@
 //! world quaternion x y z w; 60 fps; the actor's right side is −x).
 //!
 //! Only the pelvis, spine and arms are known, so the legs, neck and head rest on their
-//! parents and [`UPPER_BODY_DIMS`] names the body-feature dims that hold real motion:
+//! parents and [`upper_body_dims`] names the body-feature dims that hold real motion:
 //! training masks the rest (`moco dataset build --speech`).
 
 use std::path::Path;
 
 use glam::{Quat, Vec3};
 
+use super::retarget::{aim_joint, push_local_rotations};
 use super::{Motion, MotionError, EXPRESSION_COUNT};
-use crate::body::rotation::{rot_z, rotation_between_frames, swing, yaw_of};
+use crate::body::rotation::{rot_z, rotation_between_frames, yaw_of};
 use crate::body::skeleton::{joint, BodyPart};
 use crate::body::{Skeleton, JOINT_COUNT, PARENTS};
 use crate::motion::features::{body_layout, body_part_dims};
@@ -46,9 +47,6 @@ pub fn upper_body_dims() -> Vec<usize> {
     dims.dedup();
     dims
 }
-
-/// [`upper_body_dims`], computed once.
-pub static UPPER_BODY_DIMS: std::sync::LazyLock<Vec<usize>> = std::sync::LazyLock::new(upper_body_dims);
 
 /// One frame of the layout, in our axes (Z up).
 struct UpperPose {
@@ -121,14 +119,7 @@ pub fn load_upper_npy(path: &Path, skeleton: &Skeleton) -> Result<Motion, Motion
     let mut local_rotations = Vec::with_capacity(frames * JOINT_COUNT);
     let mut root_translation = Vec::with_capacity(frames);
     for pose in &poses {
-        let global = retarget_upper_pose(pose, &rest);
-        for j in 0..JOINT_COUNT {
-            let q = match PARENTS[j] {
-                -1 => global[0],
-                p => global[p as usize].conjugate() * global[j],
-            };
-            local_rotations.push(q.normalize());
-        }
+        push_local_rotations(&retarget_upper_pose(pose, &rest), &mut local_rotations);
         // The legs are ours and straight, so the pelvis keeps our standing height and
         // the capture's bob around its own median.
         let h = pose.positions[0];
@@ -154,11 +145,7 @@ fn median(mut v: Vec<f32>) -> f32 {
 fn retarget_upper_pose(pose: &UpperPose, rest: &[Vec3; JOINT_COUNT]) -> [Quat; JOINT_COUNT] {
     let p = |j: usize| pose.positions[j];
     let mut g = [Quat::IDENTITY; JOINT_COUNT];
-    let aim = |g: &mut [Quat; JOINT_COUNT], j: usize, c: usize, dir: Vec3| {
-        let parent = g[PARENTS[j] as usize];
-        let current = parent * (rest[c] - rest[j]);
-        g[j] = (swing(current, dir) * parent).normalize();
-    };
+    let aim = |g: &mut [Quat; JOINT_COUNT], j: usize, c: usize, dir: Vec3| aim_joint(g, rest, j, c, dir);
     // The source's left (+x in its rest frame) and up (+y, our +z after the axis change)
     // carried by a joint's world orientation.
     let frame_of = |q: Quat| (q * Vec3::X, q * Vec3::Z);
