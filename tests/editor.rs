@@ -987,3 +987,65 @@ fn the_inspector_names_the_capture_a_text_clip_drew_on() {
     assert!(h.state().drawn.is_empty());
     assert!(h.query_by_label_contains("drew on a real capture").is_none());
 }
+
+#[test]
+fn a_state_folder_that_is_a_file_is_named_once_and_never_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut opts = options(dir.path());
+    // As with MOCO_STUDIO_HOME pointing at a file.
+    opts.state_dir = dir.path().join("home-is-a-file");
+    std::fs::write(&opts.state_dir, b"user's own file").unwrap();
+    let mut ed = Editor::new(opts.clone(), Playback::silent());
+    let errors =
+        |ed: &Editor| -> Vec<String> { ed.messages.iter().filter(|m| m.error).map(|m| m.text.clone()).collect() };
+    let texts = errors(&ed);
+    assert_eq!(texts.len(), 1, "{texts:?}");
+    assert!(
+        texts[0].contains("home-is-a-file") && texts[0].contains("is a file, not a folder"),
+        "{texts:?}"
+    );
+    assert!(
+        !texts[0].contains("moved aside") && !texts[0].contains("damaged"),
+        "{texts:?}"
+    );
+    assert!(ed.modal.is_none(), "no recovery is offered");
+    let mut s = ed.doc.settings.clone();
+    s.seed += 1;
+    assert!(ed.apply(Command::SetSettings(s), None));
+    ed.autosave(true);
+    ed.autosave(true);
+    assert_eq!(errors(&ed), texts, "autosave stays quiet after the first message");
+    assert_eq!(std::fs::read(&opts.state_dir).unwrap(), b"user's own file");
+}
+
+#[test]
+fn the_editor_removes_temp_files_of_killed_writes_at_start_and_says_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let opts = options(dir.path());
+    std::fs::create_dir_all(&opts.state_dir).unwrap();
+    // A process id that is not running, in our temp naming (fsio::unique).
+    let pid = (4_000_000u32..)
+        .find(|p| !Path::new(&format!("/proc/{p}")).exists())
+        .unwrap();
+    let stale = opts.state_dir.join(format!(".recovery.moco.{pid}-0-0000abcd.tmp"));
+    std::fs::write(&stale, vec![0u8; 4096]).unwrap();
+    let old = std::time::SystemTime::now() - Duration::from_secs(600);
+    std::fs::File::options()
+        .write(true)
+        .open(&stale)
+        .unwrap()
+        .set_modified(old)
+        .unwrap();
+    let keep = opts.state_dir.join(".recovery.moco.notours.tmp");
+    std::fs::write(&keep, b"x").unwrap();
+    let ed = Editor::new(opts.clone(), Playback::silent());
+    let texts: Vec<String> = ed.messages.iter().map(|m| m.text.clone()).collect();
+    assert!(!stale.exists(), "the killed write's temp is gone");
+    assert!(keep.exists(), "a file not of our naming stays");
+    assert!(
+        texts
+            .iter()
+            .any(|t| t.contains("removed 1 temporary file") && t.contains("state")),
+        "{texts:?}"
+    );
+}

@@ -191,6 +191,7 @@ impl Editor {
         if let Some(n) = ed.playback.notice.clone() {
             ed.info(n);
         }
+        ed.sweep_temps(&options.state_dir);
         match file::read_recovery(&options.state_dir) {
             Ok(Some(r)) => {
                 ed.modal = Some(Modal::Recover(Box::new(r)));
@@ -208,6 +209,17 @@ impl Editor {
             }
         }
         ed
+    }
+
+    /// Removes the temp files that killed writes of ours left in `dir`, and says so.
+    pub(super) fn sweep_temps(&mut self, dir: &std::path::Path) {
+        let removed = crate::fsio::remove_stale_temps(dir);
+        if removed > 0 {
+            self.info(format!(
+                "removed {removed} temporary file(s) that interrupted writes left in {}",
+                dir.display()
+            ));
+        }
     }
 
     pub fn info(&mut self, text: impl Into<String>) {

@@ -43,6 +43,9 @@ impl Editor {
         match file::load(path) {
             Ok(doc) => {
                 self.replace_document(doc, Some(absolute(path)));
+                if let Some(dir) = absolute(path).parent() {
+                    self.sweep_temps(dir);
+                }
                 let _ = file::add_recent(&self.options.state_dir, path);
                 self.info(format!("opened {}", path.display()));
             }
@@ -105,6 +108,11 @@ impl Editor {
         }
         self.last_autosave = Instant::now();
         if !self.autosave_due() {
+            return;
+        }
+        // Said once at start (read_recovery); repeating it every interval would bury the
+        // other messages.
+        if file::check_state_dir(&self.options.state_dir).is_err() {
             return;
         }
         match file::write_recovery(&self.doc, &self.options.state_dir, self.path.as_deref()) {

@@ -373,6 +373,29 @@ pub fn state_dir() -> PathBuf {
     home.join(".local/state/moco-studio")
 }
 
+/// Refuses a state folder that exists but is not a folder (`MOCO_STUDIO_HOME` set to a
+/// file, say): reading or writing the autosave inside it would fail with messages about
+/// an autosave that does not exist.
+pub fn check_state_dir(state_dir: &Path) -> Result<(), ProjectError> {
+    match std::fs::metadata(state_dir) {
+        Ok(m) if !m.is_dir() => {
+            let from_env = std::env::var_os("MOCO_STUDIO_HOME").is_some_and(|d| Path::new(&d) == state_dir);
+            Err(ProjectError::Io {
+                path: state_dir.display().to_string(),
+                message: format!(
+                    "{} is a file, not a folder: autosave and recent files are off until it names a folder",
+                    if from_env {
+                        "MOCO_STUDIO_HOME"
+                    } else {
+                        "the state folder"
+                    }
+                ),
+            })
+        }
+        _ => Ok(()),
+    }
+}
+
 /// The autosave file of the running editor.
 pub fn recovery_path(state_dir: &Path) -> PathBuf {
     state_dir.join("recovery.moco")
@@ -380,6 +403,7 @@ pub fn recovery_path(state_dir: &Path) -> PathBuf {
 
 /// Autosaves to the recovery file (atomically); `of` is the project file it stands for.
 pub fn write_recovery(project: &Project, state_dir: &Path, of: Option<&Path>) -> Result<(), ProjectError> {
+    check_state_dir(state_dir)?;
     let path = recovery_path(state_dir);
     let marker = of.map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from(""));
     let json = to_json(project, &path, Some(&marker))?;
@@ -397,6 +421,7 @@ pub struct Recovery {
 /// Reads the recovery file if there is one. A damaged one is moved aside (see
 /// [`set_aside_recovery`]), never deleted, and reported.
 pub fn read_recovery(state_dir: &Path) -> Result<Option<Recovery>, ProjectError> {
+    check_state_dir(state_dir)?;
     let path = recovery_path(state_dir);
     match std::fs::symlink_metadata(&path) {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),

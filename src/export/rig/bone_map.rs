@@ -17,7 +17,33 @@ pub struct BoneMap {
     /// Format version (1).
     pub version: u32,
     /// Our SMPL-X joint name (`pelvis`, `left_hip`, …) → the rig's bone name.
+    #[serde(deserialize_with = "unique_keys")]
     pub bones: BTreeMap<String, String>,
+}
+
+/// A JSON object into a map, refusing a key given twice: serde's maps keep the last one,
+/// which would silently drop what the user wrote first. serde_json adds the line.
+fn unique_keys<'de, D: serde::Deserializer<'de>>(d: D) -> Result<BTreeMap<String, String>, D::Error> {
+    struct Unique;
+    impl<'de> serde::de::Visitor<'de> for Unique {
+        type Value = BTreeMap<String, String>;
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            f.write_str("an object of joint name → bone name")
+        }
+        fn visit_map<A: serde::de::MapAccess<'de>>(self, mut access: A) -> Result<Self::Value, A::Error> {
+            let mut out = BTreeMap::new();
+            while let Some((joint, bone)) = access.next_entry::<String, String>()? {
+                if let Some(first) = out.get(&joint) {
+                    return Err(serde::de::Error::custom(format!(
+                        "joint `{joint}` is mapped twice (to `{first}` and to `{bone}`); keep one"
+                    )));
+                }
+                out.insert(joint, bone);
+            }
+            Ok(out)
+        }
+    }
+    d.deserialize_map(Unique)
 }
 
 impl BoneMap {
@@ -151,14 +177,26 @@ impl BoneMap {
 
     /// Parses a bone map from JSON; `what` names the source in errors.
     pub fn from_json(text: &str, what: &str) -> Result<BoneMap, ExportError> {
-        let map: BoneMap = serde_json::from_str(text).map_err(|e| {
-            rig_err(
+        let map: BoneMap = serde_json::from_str(text).map_err(|e| match e.classify() {
+            // Well-formed JSON with a wrong entry (a key given twice, a number for a
+            // name): the message names it and its line.
+            serde_json::error::Category::Data => rig_err(what, format!("bone map: {e}")),
+            _ => rig_err(
                 what,
                 format!("not a bone map ({e}); expected {{\"version\": 1, \"bones\": {{\"pelvis\": \"Hips\", …}}}}"),
-            )
+            ),
         })?;
         if map.version != 1 {
             return Err(rig_err(what, format!("bone map version {} is not 1", map.version)));
+        }
+        // An empty map used to mean "match by name" without a word; a user who passed a
+        // file meant their own mapping.
+        if map.bones.is_empty() {
+            return Err(rig_err(
+                what,
+                "the bone map's `bones` is empty: name at least the hips (\"pelvis\": \"Hips\"), \
+                 or leave out --bone-map to match the rig's bones by name",
+            ));
         }
         Ok(map)
     }
