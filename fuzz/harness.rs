@@ -161,6 +161,9 @@ pub struct Target {
     pub text: bool,
     pub dict: &'static [&'static str],
     pub run: fn(&Ctx, &[u8]) -> Result<(), String>,
+    /// A mutator that knows the format (`rig_mutate`); `None` when it cannot mutate an
+    /// input, and for the other targets, which get the byte mutator.
+    pub structured: Option<fn(&[u8], &[u8], &mut Rng) -> Option<Vec<u8>>>,
 }
 
 macro_rules! invariant {
@@ -333,6 +336,58 @@ fn rig(cx: &Ctx, data: &[u8]) -> Result<(), String> {
     Ok(())
 }
 
+#[path = "rig_mutate.rs"]
+pub mod rig_mutate;
+
+/// The structured mutator of `rig_mutate` (a panic in it is the harness's, not the
+/// program's: such an input falls back to the byte mutator).
+fn rig_structured(base: &[u8], other: &[u8], rng: &mut Rng) -> Option<Vec<u8>> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        rig_mutate::mutate_rig(base, other, rng)
+    }))
+    .ok()
+    .flatten()
+}
+
+/// A rig after semantic mutations (see rig_mutate.rs), through what the program runs on
+/// it: load, automatic bone map, the retargeted export, and the export read back. A rig
+/// that was accepted must export to a GLB that passes the export's final check (finite
+/// accessor floats, indices in bounds, one parent per node), which the export runs on its
+/// own bytes, and that reads back as a rig with its nodes; the export refusing its own output (`CHECK_FAILED`) or making
+/// invalid glTF means the rig's checks let something through.
+fn rig_mutate(cx: &Ctx, data: &[u8]) -> Result<(), String> {
+    use moco::export::glb_check::CHECK_FAILED;
+    use moco::export::rig::{retargeted_glb_bytes, BoneMap, Rig};
+    let r = Rig::from_glb_bytes(data, "fuzz.glb").map_err(|e| e.to_string())?;
+    let _ = r.bone_names();
+    let map = BoneMap::auto(&r).map_err(|e| e.to_string())?;
+    let options = moco::export::gltf::GltfOptions::default();
+    let glb = match retargeted_glb_bytes(&r, &map, &cx.take, &options) {
+        Ok(g) => g,
+        Err(e) => {
+            let e = e.to_string();
+            invariant!(
+                !e.contains(CHECK_FAILED) && !e.contains("is not valid glTF"),
+                "an accepted rig exported to a broken GLB: {e}"
+            );
+            return Err(e);
+        }
+    };
+    // The export ran `check_glb` on these very bytes (finite floats, indices in bounds)
+    // and would have refused them with `CHECK_FAILED` (above) instead of returning them.
+    let back = Rig::from_glb_bytes(&glb, "exported.glb");
+    invariant!(back.is_ok(), "the exported rig does not read back: {:?}", back.err());
+    if let Ok(back) = back {
+        invariant!(
+            back.nodes.len() == r.nodes.len(),
+            "the export has {} nodes, the rig {}",
+            back.nodes.len(),
+            r.nodes.len()
+        );
+    }
+    Ok(())
+}
+
 fn bone_map(cx: &Ctx, data: &[u8]) -> Result<(), String> {
     use moco::export::rig::{retarget, BoneMap};
     let map = BoneMap::from_json(&text_of(data), "fuzz.bone_map.json").map_err(|e| e.to_string())?;
@@ -468,6 +523,7 @@ pub fn targets() -> Vec<Target> {
             text: true,
             dict: BVH_DICT,
             run: bvh,
+            structured: None,
         },
         Target {
             name: "npz",
@@ -475,6 +531,7 @@ pub fn targets() -> Vec<Target> {
             text: false,
             dict: BIN_DICT,
             run: npz,
+            structured: None,
         },
         Target {
             name: "npy",
@@ -482,6 +539,7 @@ pub fn targets() -> Vec<Target> {
             text: false,
             dict: BIN_DICT,
             run: npy,
+            structured: None,
         },
         Target {
             name: "audio",
@@ -489,6 +547,7 @@ pub fn targets() -> Vec<Target> {
             text: false,
             dict: BIN_DICT,
             run: audio,
+            structured: None,
         },
         Target {
             name: "scene",
@@ -496,6 +555,7 @@ pub fn targets() -> Vec<Target> {
             text: true,
             dict: SCENE_DICT,
             run: scene,
+            structured: None,
         },
         Target {
             name: "project",
@@ -503,6 +563,7 @@ pub fn targets() -> Vec<Target> {
             text: true,
             dict: PROJECT_DICT,
             run: project,
+            structured: None,
         },
         Target {
             name: "rig",
@@ -510,6 +571,7 @@ pub fn targets() -> Vec<Target> {
             text: false,
             dict: BIN_DICT,
             run: rig,
+            structured: None,
         },
         Target {
             name: "bone_map",
@@ -517,6 +579,15 @@ pub fn targets() -> Vec<Target> {
             text: true,
             dict: BONE_MAP_DICT,
             run: bone_map,
+            structured: None,
+        },
+        Target {
+            name: "rig_mutate",
+            ext: "glb",
+            text: false,
+            dict: BIN_DICT,
+            run: rig_mutate,
+            structured: Some(rig_structured),
         },
     ]
 }
@@ -862,8 +933,13 @@ fn mutate_once(d: &mut Vec<u8>, other: &[u8], t: &Target, rng: &mut Rng) {
     }
 }
 
-/// A mutant of `base`: one to sixteen stacked mutations.
+/// A mutant of `base`: one to sixteen stacked mutations (or the target's own mutator's).
 pub fn mutate(base: &[u8], other: &[u8], t: &Target, rng: &mut Rng) -> Vec<u8> {
+    if let Some(m) = t.structured {
+        if let Some(d) = m(base, other, rng) {
+            return d;
+        }
+    }
     let mut d = base.to_vec();
     let n = 1 + rng.below_either(4, 16, 3);
     for _ in 0..n {

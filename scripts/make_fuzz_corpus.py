@@ -361,11 +361,27 @@ def rig():
     anim["buffers"] = [{"byteLength": len(bin2) + (-len(bin2) % 4)}]
     out("rig", "seed-robot_one_animation.glb", glb(anim, bin2))
     copy_bad("rig", {".glb"})
+    # rig_mutate (mutated through its JSON, not its bytes): the same rigs without the
+    # exporter's per-node extras and with 6-digit node transforms, so each execution
+    # parses a third of the JSON.
+    def short(v):
+        if isinstance(v, float):
+            return float("%.6g" % v)
+        if isinstance(v, list):
+            return [short(x) for x in v]
+        if isinstance(v, dict):
+            return {k: short(x) for k, x in v.items()}
+        return v
+
+    for name, doc, data in [("seed-robot_skeleton.glb", small, bin_), ("seed-robot_one_animation.glb", anim, bin2)]:
+        lean = dict(doc)
+        lean["nodes"] = [short({k: v for k, v in n.items() if k != "extras"}) for n in doc["nodes"]]
+        out("rig_mutate", name, glb(lean, data))
 
 
 if __name__ == "__main__":
     # Seeds are rewritten; inputs the fuzzer added (named by their hash) stay.
-    for t in ["bvh", "npz", "npy", "audio", "rig"]:
+    for t in ["bvh", "npz", "npy", "audio", "rig", "rig_mutate"]:
         for f in (OUT / t).glob("*") if (OUT / t).exists() else []:
             if f.name.startswith(("seed-", "bad-")):
                 f.unlink()

@@ -907,3 +907,113 @@ fn conditions_that_cannot_all_hold_are_named_together() {
         scene(c.clone()).unwrap_or_else(|e| panic!("{c}: {e}"));
     }
 }
+
+#[test]
+fn the_last_check_before_writing_a_glb_names_what_is_broken() {
+    use moco::export::glb_check::{check_glb, CHECK_FAILED};
+    let no_bin = |_: &serde_json::Value, _: &mut Vec<u8>| {};
+    // The fixture rig as it ships, and the program's own exports, pass.
+    check_glb(&mutated_robot(|_| {}, no_bin), "robot.glb").unwrap();
+    let rig = moco::export::rig::Rig::load(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/rigs/RobotExpressive.glb"),
+    )
+    .unwrap();
+    let map = moco::export::rig::BoneMap::auto(&rig).unwrap();
+    let glb = moco::export::rig::retargeted_glb_bytes(&rig, &map, &rest_take(3, 30.0), &Default::default()).unwrap();
+    check_glb(&glb, "robot_walk.glb").unwrap();
+    let take = moco::export::gltf::glb_bytes(&rest_take(3, 30.0), None, &Default::default()).unwrap();
+    check_glb(&take, "take.glb").unwrap();
+    type Edit = Box<dyn Fn(&mut serde_json::Value)>;
+    type EditBin = Box<dyn Fn(&serde_json::Value, &mut Vec<u8>)>;
+    let ibm_at = |j: &serde_json::Value| {
+        let acc = &j["accessors"][j["skins"][0]["inverseBindMatrices"].as_u64().unwrap() as usize];
+        let view = &j["bufferViews"][acc["bufferView"].as_u64().unwrap() as usize];
+        (view["byteOffset"].as_u64().unwrap_or(0) + acc["byteOffset"].as_u64().unwrap_or(0)) as usize
+    };
+    let none: EditBin = Box::new(no_bin);
+    let cases: Vec<(&str, Edit, EditBin, &str)> = vec![
+        (
+            "a NaN inverse bind matrix",
+            Box::new(|_| {}),
+            Box::new(move |j, bin| {
+                let at = ibm_at(j) + 64 * 3 + 4;
+                bin[at..at + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+            }),
+            "element 3, component 1 is NaN",
+        ),
+        (
+            "JOINTS_0 of 500",
+            Box::new(|_| {}),
+            Box::new(|j, bin| {
+                let view = &j["bufferViews"][j["accessors"][54]["bufferView"].as_u64().unwrap() as usize];
+                let at = view["byteOffset"].as_u64().unwrap() as usize;
+                bin[at..at + 2].copy_from_slice(&500u16.to_le_bytes());
+            }),
+            "names joint 500",
+        ),
+        (
+            "a child out of range",
+            Box::new(|j| j["nodes"][55]["children"] = serde_json::json!([54, 100000])),
+            none,
+            "node 55 `Hips`: child: 100000 is out of range",
+        ),
+        (
+            "two parents",
+            Box::new(|j| j["nodes"][66]["children"] = serde_json::json!([54])),
+            Box::new(no_bin),
+            "a node has one parent",
+        ),
+        (
+            "a cycle",
+            Box::new(|j| {
+                // The root above Hips becomes Hips's child.
+                let parent_of = |j: &serde_json::Value, n: u64| {
+                    (0..j["nodes"].as_array().unwrap().len()).find(|&p| {
+                        j["nodes"][p]["children"]
+                            .as_array()
+                            .is_some_and(|c| c.contains(&n.into()))
+                    })
+                };
+                let mut root = 55;
+                while let Some(p) = parent_of(j, root as u64) {
+                    root = p;
+                }
+                j["nodes"][55]["children"].as_array_mut().unwrap().push(root.into());
+            }),
+            Box::new(no_bin),
+            "its own ancestor",
+        ),
+        (
+            "a view past the buffer",
+            Box::new(|j| j["bufferViews"][0]["byteOffset"] = serde_json::json!(1u64 << 32)),
+            Box::new(no_bin),
+            "bufferView 0: bytes 4294967296",
+        ),
+        (
+            "an accessor past its view",
+            Box::new(|j| j["accessors"][0]["count"] = serde_json::json!(1_000_000_000)),
+            Box::new(no_bin),
+            "needs bytes",
+        ),
+        (
+            "a skin joint out of range",
+            Box::new(|j| j["skins"][0]["joints"][0] = serde_json::json!(5000)),
+            Box::new(no_bin),
+            "skin 0: joint: 5000 is out of range",
+        ),
+    ];
+    for (what, edit, edit_bin, says) in cases {
+        let bytes = mutated_robot(edit, edit_bin);
+        let e = check_glb(&bytes, "robot_walk.glb")
+            .err()
+            .unwrap_or_else(|| panic!("{what}: passed"))
+            .to_string();
+        assert!(
+            e.starts_with("robot_walk.glb: ")
+                && e.contains(CHECK_FAILED)
+                && e.contains(says)
+                && e.contains("nothing was written"),
+            "{what}: {e}"
+        );
+    }
+}

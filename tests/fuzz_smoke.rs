@@ -1,5 +1,6 @@
 //! A short fuzz run of every reader of user files (fuzz/harness.rs; the long runs and
-//! their figures are in docs/fuzz.md): 2,000 mutants of the committed corpus each, with
+//! their figures are in docs/fuzz.md): 2,000 mutants of the committed corpus each (the rig
+//! also mutated through its glTF structure, `rig_mutate`), with
 //! no panic, broken invariant, allocation over 1 GiB or input over a second. Also that
 //! the harness finds what it is meant to find, and mutates deterministically.
 
@@ -81,6 +82,11 @@ fn bone_map_reader_survives_mutants() {
 }
 
 #[test]
+fn rigs_mutated_through_their_gltf_structure_load_or_are_refused_and_export_clean_glbs() {
+    smoke("rig_mutate");
+}
+
+#[test]
 fn every_seed_of_the_corpus_is_read_by_its_reader() {
     // The valid seeds load: a corpus of files every reader refuses would fuzz only
     // the first check.
@@ -130,6 +136,7 @@ fn the_harness_finds_planted_panics_and_oversized_allocations() {
         text: true,
         dict: &["BUG", "BIG"],
         run: planted,
+        structured: None,
     };
     let crashes: PathBuf = dir.path().join("crashes");
     let report = harness::run(
@@ -167,4 +174,17 @@ fn mutants_are_the_same_for_the_same_seed() {
     };
     assert_eq!(run(3), run(3));
     assert_ne!(run(3), run(4));
+    // The rig mutator too, and its mutants are GLBs.
+    let t = harness::target("rig_mutate").unwrap();
+    let seed = std::fs::read(harness::repo().join("fuzz/corpus/rig_mutate/seed-robot_skeleton.glb")).unwrap();
+    let run = |seed_n| {
+        let mut rng = harness::Rng::new(seed_n);
+        (0..50)
+            .map(|_| harness::mutate(&seed, &seed, &t, &mut rng))
+            .collect::<Vec<_>>()
+    };
+    let a = run(3);
+    assert_eq!(a, run(3));
+    assert_ne!(a, run(4));
+    assert!(a.iter().all(|m| m.starts_with(b"glTF") && m != &seed));
 }

@@ -307,7 +307,8 @@ pub(crate) fn glb_from_parts(root: &json::Root, bin: Vec<u8>, what: &str) -> Res
     glb_from_json(text, bin, what)
 }
 
-/// A GLB of serialised glTF JSON and its binary chunk.
+/// A GLB of serialised glTF JSON and its binary chunk, checked by
+/// [`check_glb`](super::glb_check::check_glb) (every GLB the program writes is made here).
 pub(crate) fn glb_from_json(text: Vec<u8>, mut bin: Vec<u8>, what: &str) -> Result<Vec<u8>, ExportError> {
     pad4(&mut bin);
     let glb = gltf::binary::Glb {
@@ -324,8 +325,12 @@ pub(crate) fn glb_from_json(text: Vec<u8>, mut bin: Vec<u8>, what: &str) -> Resu
             Some(std::borrow::Cow::Owned(bin))
         },
     };
-    glb.to_vec()
-        .map_err(|e| ExportError::write(Path::new(what), format!("cannot assemble the GLB: {e}")))
+    let bytes = glb
+        .to_vec()
+        .map_err(|e| ExportError::write(Path::new(what), format!("cannot assemble the GLB: {e}")))?;
+    // Finite floats and indices in bounds, before any file is touched.
+    super::glb_check::check_glb(&bytes, what)?;
+    Ok(bytes)
 }
 
 fn pad4(bin: &mut Vec<u8>) {

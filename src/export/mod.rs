@@ -2,6 +2,7 @@
 //! project's skeleton, SMPL-X-style `.npz`, and retargeting onto a user's own rig.
 
 pub mod bvh;
+pub mod glb_check;
 pub mod gltf;
 pub mod morph;
 pub mod npz;

@@ -111,6 +111,14 @@ impl Rig {
             ));
         }
         let (parents, warnings) = validate::check_rig(&doc, &bin, what)?;
+        // What the export checks before writing, checked on the way in (accessors inside
+        // their views, finite floats, indices in bounds), so an accepted rig exports clean.
+        crate::export::glb_check::check_document(&json, &bin).map_err(|e| {
+            rig_err(
+                what,
+                format!("{e}; fix it in your tool or export the rig again as .glb"),
+            )
+        })?;
         for w in warnings {
             tracing::warn!("{what}: {w}");
         }

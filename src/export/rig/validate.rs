@@ -46,6 +46,27 @@ pub(super) fn check_rig(
                     ));
                 }
                 let m = Mat4::from_cols_array_2d(&matrix);
+                // Held to the limits of a TRS node (the export turns an animated bone's
+                // matrix into its TRS).
+                let (s, _, t) = m.to_scale_rotation_translation();
+                if !t.is_finite() || t.abs().max_element() > MAX_TRANSLATION {
+                    return Err(rig_err(
+                        what,
+                        format!(
+                            "{}: its `matrix` translates by {t:?}, not a finite number within ±{MAX_TRANSLATION}",
+                            name(i)
+                        ),
+                    ));
+                }
+                if !s.is_finite() || s.abs().max_element() > MAX_SCALE {
+                    return Err(rig_err(
+                        what,
+                        format!(
+                            "{}: its `matrix` scales by {s:?}, outside {MIN_SCALE}–{MAX_SCALE} per axis; apply the scale in your tool (Blender: Apply → Scale)",
+                            name(i)
+                        ),
+                    ));
+                }
                 if m.determinant().abs() < MIN_SCALE.powi(3) {
                     return Err(rig_err(
                         what,
