@@ -163,8 +163,12 @@ pub struct Target {
     pub run: fn(&Ctx, &[u8]) -> Result<(), String>,
     /// A mutator that knows the format (`rig_mutate`); `None` when it cannot mutate an
     /// input, and for the other targets, which get the byte mutator.
-    pub structured: Option<fn(&[u8], &[u8], &mut Rng) -> Option<Vec<u8>>>,
+    pub structured: Option<Mutator>,
 }
+
+/// A target's own mutator: a mutant of the first input (the second is another corpus
+/// input to graft from), or `None` when it cannot read the first.
+pub type Mutator = fn(&[u8], &[u8], &mut Rng) -> Option<Vec<u8>>;
 
 macro_rules! invariant {
     ($cond:expr, $($msg:tt)*) => {
