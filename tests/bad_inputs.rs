@@ -325,6 +325,31 @@ fn a_re_export_onto_a_full_disk_leaves_the_previous_file_byte_identical() {
     }
 }
 
+/// #37: the editor opens a scene whose audio is missing (the clip offline); `moco
+/// generate` still refuses it, naming the file, and writes nothing.
+#[test]
+fn generate_refuses_a_scene_whose_audio_is_missing_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("copied.scene.json");
+    std::fs::copy(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/demo.scene.json"),
+        &scene,
+    )
+    .unwrap();
+    let out = dir.path().join("take.bvh");
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_moco"))
+        .args(["generate", scene.to_str().unwrap(), "--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("audio file not found") && stderr.contains("speech/beat2_scott_0_2_2_10s.wav"),
+        "{stderr}"
+    );
+    assert!(!out.exists());
+}
+
 #[test]
 fn cli_flags_and_output_folders_are_checked_before_any_work() {
     let dir = tempfile::tempdir().unwrap();

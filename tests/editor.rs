@@ -987,3 +987,142 @@ fn the_inspector_names_the_capture_a_text_clip_drew_on() {
     assert!(h.state().drawn.is_empty());
     assert!(h.query_by_label_contains("drew on a real capture").is_none());
 }
+
+/// #37: the demo scene copied to a folder without its audio opens with every clip and
+/// setting, the speech clip offline (hatched on the timeline, a Relink row in the
+/// inspector); generating leaves it out and says so; Find in folder relinks it to the
+/// file moved into a subfolder, and Ctrl+Z (or undo of the relink command the Relink…
+/// dialog sends) takes the relink back.
+#[test]
+fn a_scene_without_its_audio_opens_offline_and_relinks_with_undo() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("copied");
+    std::fs::create_dir_all(&root).unwrap();
+    let scene = root.join("copied.scene.json");
+    let assets = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets");
+    std::fs::copy(assets.join("demo.scene.json"), &scene).unwrap();
+    let missing = root.join("speech/beat2_scott_0_2_2_10s.wav");
+    let mut opts = options(dir.path());
+    opts.open = Some(scene.clone());
+    let mut ed = Editor::new(opts, Playback::silent());
+    let count = |ed: &Editor, kind: TrackKind| -> usize {
+        ed.doc
+            .tracks
+            .iter()
+            .filter(|t| t.kind == kind)
+            .map(|t| t.clips.len())
+            .sum()
+    };
+    assert_eq!((count(&ed, TrackKind::Text), count(&ed, TrackKind::Audio)), (3, 1));
+    assert_eq!(ed.doc.settings.seed, 7);
+    assert_eq!(ed.doc.settings.duration_secs, 20.0);
+    assert!(
+        ed.messages.iter().all(|m| !m.error),
+        "opening is no error: {:?}",
+        ed.messages
+    );
+    assert!(
+        ed.messages
+            .iter()
+            .any(|m| m.text.contains("offline") && m.text.contains("beat2_scott_0_2_2_10s.wav")),
+        "{:?}",
+        ed.messages
+    );
+    let speech = ed.doc.tracks.iter().find(|t| t.kind == TrackKind::Audio).unwrap().clips[0].id;
+    let file_of = |ed: &Editor| match &ed.doc.clip(speech).unwrap().1.content {
+        ClipContent::Audio { file, .. } => file.clone(),
+        _ => unreachable!(),
+    };
+    assert_eq!(file_of(&ed), missing);
+    assert_eq!(ed.offline_clip_ids(), [speech].into_iter().collect());
+    assert_eq!(
+        ed.selection,
+        [speech].into_iter().collect(),
+        "the offline clip is selected"
+    );
+    // Generation runs without it, and says so naming the file.
+    let (gen_scene, ids, left_out) = ed.generation_scene().unwrap();
+    assert_eq!((gen_scene.conditions.len(), ids.len()), (3, 3));
+    assert!(!ids.contains(&speech));
+    assert_eq!(left_out.len(), 1);
+    assert_eq!(left_out[0].path, missing);
+    let mut h = harness(ed);
+    h.run_steps(2);
+    // (No models in this folder: the job itself fails, after the message.)
+    h.state_mut().generate();
+    wait_for_worker(&mut h, Duration::from_secs(60));
+    assert!(
+        h.state().messages.iter().any(|m| m
+            .text
+            .starts_with("generating without the offline speech clip beat2_scott_0_2_2_10s.wav")),
+        "{:?}",
+        h.state().messages
+    );
+    // The screen as it opened: the opening's message only.
+    h.state_mut().messages.retain(|m| m.text.starts_with("offline"));
+    h.run_steps(3);
+    assert!(h.query_by_label("Relink…").is_some(), "the inspector offers Relink");
+    assert!(h.query_by_label_contains("Offline: file not found").is_some());
+    // The screen as a user sees it (docs/images/ with MOCO_UPDATE_DOCS=1).
+    let shot = if std::env::var_os("MOCO_UPDATE_DOCS").is_some() {
+        PathBuf::from("docs/images/editor_offline_audio_relink.png")
+    } else {
+        Path::new(env!("CARGO_TARGET_TMPDIR")).join("editor_offline_audio_relink.png")
+    };
+    h.render().unwrap().save(shot).unwrap();
+    // Nothing of that name under the folder yet: Find in folder says where it looked.
+    h.get_by_label("Find in folder").click();
+    h.run_steps(2);
+    assert_eq!(file_of(h.state()), missing);
+    let said = h.state().messages.last().cloned().unwrap();
+    assert!(
+        said.error && said.text.contains("no file named beat2_scott_0_2_2_10s.wav") && said.text.contains("copied"),
+        "{said:?}"
+    );
+    // The file moved into a subfolder: the search finds it and relinks.
+    let moved = root.join("media/takes/beat2_scott_0_2_2_10s.wav");
+    std::fs::create_dir_all(moved.parent().unwrap()).unwrap();
+    std::fs::copy(assets.join("speech/beat2_scott_0_2_2_10s.wav"), &moved).unwrap();
+    assert_eq!(moco::project::media::find_moved(&root, &missing), Some(moved.clone()));
+    h.get_by_label("Find in folder").click();
+    h.run_steps(3);
+    assert_eq!(file_of(h.state()), moved);
+    assert!(h.state_mut().offline_clip_ids().is_empty());
+    assert!(h.query_by_label("Relink…").is_none(), "online again: no Relink row");
+    assert_eq!(
+        h.state().scene().unwrap().0.conditions.len(),
+        4,
+        "generated with its speech"
+    );
+    // Ctrl+Z takes the relink back.
+    h.key_press_modifiers(Modifiers::COMMAND, egui::Key::Z);
+    h.run_steps(2);
+    assert_eq!(file_of(h.state()), missing);
+    assert_eq!(h.state_mut().offline_clip_ids(), [speech].into_iter().collect());
+    // The command the Relink… dialog sends, through the one handler, and its undo.
+    let relink = Command::RelinkMedia {
+        from: missing.clone(),
+        to: moved.clone(),
+    };
+    assert!(h.state_mut().apply(relink, None));
+    h.run_steps(2);
+    assert_eq!(file_of(h.state()), moved);
+    h.key_press_modifiers(Modifiers::COMMAND, egui::Key::Z);
+    h.run_steps(2);
+    assert_eq!(file_of(h.state()), missing);
+    // A relink onto a file that is not there either is refused, naming both.
+    let nowhere = root.join("nowhere.wav");
+    assert!(!h.state_mut().apply(
+        Command::RelinkMedia {
+            from: missing.clone(),
+            to: nowhere
+        },
+        None
+    ));
+    let said = h.state().messages.last().cloned().unwrap();
+    assert!(
+        said.text.contains("nowhere.wav") && said.text.contains("pick an existing file"),
+        "{said:?}"
+    );
+    assert_eq!(file_of(h.state()), missing);
+}

@@ -139,6 +139,11 @@ pub struct Editor {
     pub drawn: std::collections::HashMap<ClipId, crate::moco::library::Drawn>,
     /// The clip of each condition of the scene being generated.
     pub(super) generating_ids: Vec<ClipId>,
+    /// The folder of the scene or project opened last: where Relink searches for
+    /// moved media (else the project file's folder).
+    pub media_root: Option<PathBuf>,
+    /// The document's offline media at a revision (see [`Editor::offline_media`]).
+    pub(super) offline: Option<(u64, Vec<crate::project::media::OfflineMedia>)>,
 }
 
 /// Variations made at once unless changed.
@@ -177,6 +182,8 @@ impl Editor {
             assignment: None,
             drawn: Default::default(),
             generating_ids: Vec::new(),
+            media_root: None,
+            offline: None,
             frame_secs: Vec::new(),
             bottom_tab: BottomTab::Timeline,
             inspector_merge: 0,

@@ -28,6 +28,8 @@ impl Editor {
         self.seek(0.0);
         self.timeline = TimelineState::default();
         self.assignment = None;
+        self.offline = None;
+        self.media_root = None;
     }
 
     /// Opens a project (`.moco`) or imports a scene (`.json`). On error the current
@@ -43,27 +45,32 @@ impl Editor {
         match file::load(path) {
             Ok(doc) => {
                 self.replace_document(doc, Some(absolute(path)));
+                self.media_root = absolute(path).parent().map(Path::to_path_buf);
                 let _ = file::add_recent(&self.options.state_dir, path);
                 self.info(format!("opened {}", path.display()));
+                self.announce_offline();
             }
             Err(e) => self.error(e.to_string()),
         }
     }
 
-    /// Imports a scene file as a new untitled project.
+    /// Imports a scene file as a new untitled project. Audio it names that is not
+    /// there does not stop it: those clips open offline, to be relinked.
     pub fn import_scene(&mut self, path: &Path) {
         // A pipe picked in the file dialog would block the window for good.
         if let Err(e) = crate::fsio::open_regular(path) {
             return self.error(e.to_string());
         }
-        match Scene::load(path) {
-            Ok(scene) => {
+        match Scene::load_for_editor(path) {
+            Ok((scene, _missing)) => {
                 let doc = Project::from_scene(&scene);
                 // The scene's own check leaves some settings open (cfg, seams, gains).
                 if let Err(e) = doc.validate() {
                     return self.error(format!("{}: {e}", path.display()));
                 }
                 self.replace_document(doc, None);
+                self.media_root = absolute(path).parent().map(Path::to_path_buf);
+                self.announce_offline();
             }
             Err(e) => self.error(e.to_string()),
         }

@@ -11,14 +11,18 @@ use crate::moco::timeline::{resolve, Assignment, Modalities};
 use crate::project::{ClipId, Command, Take, TakeId};
 
 impl Editor {
-    /// The scene the worker would generate now, validated.
+    /// The scene the worker would generate now, validated: without the offline clips
+    /// (their media missing), and with the shipped speech model if the scene's own is
+    /// offline.
     pub fn scene(&self) -> Result<(Scene, Vec<ClipId>), String> {
-        let (scene, ids) = self.doc.to_scene();
-        scene.validate().map_err(|e| {
-            // Name the clip, not the condition index the user never sees.
-            e.to_string()
-        })?;
-        Ok((scene, ids))
+        self.generation_scene().map(|(scene, ids, _)| (scene, ids))
+    }
+
+    /// [`Editor::scene`], with the offline media it left out.
+    pub fn generation_scene(&self) -> Result<(Scene, Vec<ClipId>, Vec<crate::project::media::OfflineMedia>), String> {
+        let (scene, ids, left_out) = crate::project::media::scene_without_offline(&self.doc);
+        scene.validate()?;
+        Ok((scene, ids, left_out))
     }
 
     /// Which condition drives which part per frame, cached per document revision.
@@ -39,8 +43,15 @@ impl Editor {
 
     /// Starts generating the current scene.
     pub fn generate(&mut self) {
-        match self.scene() {
-            Ok((scene, ids)) => {
+        match self.generation_scene() {
+            Ok((scene, ids, left_out)) => {
+                if !left_out.is_empty() {
+                    let names: Vec<String> = left_out.iter().map(|m| m.describe()).collect();
+                    self.info(format!(
+                        "generating without the offline {}: the file is missing; relink it in the inspector to use it",
+                        names.join("; ")
+                    ));
+                }
                 self.generating_ids = ids;
                 self.worker.start(scene);
             }

@@ -88,6 +88,8 @@ impl Editor {
                     }
                     ClipContent::Audio { file, in_secs, gain } => {
                         ui.label(format!("File: {}", file.display()));
+                        let path = file.clone();
+                        self.offline_media_ui(ui, &path, ("Audio", &["wav", "mp3", "flac", "ogg"]));
                         ui.horizontal(|ui| {
                             let l = ui.label("In point");
                             let r = ui
@@ -365,6 +367,10 @@ impl Editor {
                         s.speech_model = Some(dir);
                         finished = true;
                     }
+                }
+                if s.speech_model.as_deref().is_some_and(|d| !crate::project::media::is_present(d)) {
+                    ui.colored_label(super::timeline::OFFLINE_TEXT_COLOR, "offline")
+                        .on_hover_text("This folder is not there: generating uses the shipped speech model until you choose it again");
                 }
                 if s.speech_model.is_some() && ui.small_button("Shipped").on_hover_text("Back to the shipped speech model").clicked() {
                     s.speech_model = None;

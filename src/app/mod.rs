@@ -15,6 +15,7 @@ pub mod panels;
 pub mod playback;
 pub mod plots;
 pub mod preview;
+pub mod relink;
 pub mod status_ui;
 pub mod timeline;
 pub mod toolbar_ui;

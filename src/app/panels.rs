@@ -95,7 +95,9 @@ impl Editor {
                         },
                         region_secs: p.region_secs,
                     });
+                    let offline = self.offline_clip_ids();
                     let input = TimelineInput {
+                        offline: &offline,
                         project: &self.doc,
                         selection: &self.selection,
                         playhead_secs: self.playhead_secs,

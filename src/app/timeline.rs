@@ -189,6 +189,8 @@ pub struct TimelineInput<'a> {
     pub assignment: Option<(&'a Assignment, &'a [ClipId])>,
     /// A generation in progress: a fill sweeps across every clip it generates.
     pub generating: Option<GenerationFill>,
+    /// Clips whose media file is not there (drawn hatched red, labelled "offline").
+    pub offline: &'a BTreeSet<ClipId>,
 }
 
 /// How far a running generation is, as the timeline shows it on the clips.
@@ -510,7 +512,8 @@ fn clip_ui(
         Pos2::new(x1, tr.bottom() - 3.0),
     );
     let selected = input.selection.contains(&clip.id);
-    draw_clip(pass, state, audio, track, clip, body, selected);
+    let offline = input.offline.contains(&clip.id);
+    draw_clip(pass, state, audio, track, clip, body, selected, offline);
     if let Some(g) = input.generating.filter(|_| !track.muted) {
         draw_generation_fill(pass, state, clip, body, g);
     }
@@ -576,15 +579,41 @@ fn clip_ui(
         ui.ctx().set_cursor_icon(CursorIcon::Grab);
     }
     body_resp.on_hover_text(format!(
-        "{:.2}–{:.2} s ({:.2} s). Drag to move, drag an edge to trim, double-click a track to add.",
+        "{}{:.2}–{:.2} s ({:.2} s). Drag to move, drag an edge to trim, double-click a track to add.",
+        if offline {
+            "Offline: its file is missing; select it and Relink… in the inspector. Generating leaves it out.\n"
+        } else {
+            ""
+        },
         clip.start_secs,
         clip.end_secs,
         clip.duration_secs()
     ));
 }
 
+/// The tint of an offline clip (its media file is missing).
+pub const OFFLINE_COLOR: Color32 = Color32::from_rgb(150, 40, 40);
+/// Text that says something is offline (the inspector's row), readable on dark panels.
+pub const OFFLINE_TEXT_COLOR: Color32 = Color32::from_rgb(240, 96, 96);
+
+/// Diagonal hatching over `body`: what marks an offline clip.
+fn draw_hatching(painter: &egui::Painter, body: Rect) {
+    let hatch = painter.with_clip_rect(body.intersect(painter.clip_rect()));
+    let stroke = Stroke::new(2.0, Color32::from_rgba_unmultiplied(255, 120, 120, 90));
+    let step = 10.0;
+    let mut x = body.left() - body.height();
+    while x < body.right() {
+        hatch.line_segment(
+            [Pos2::new(x, body.bottom()), Pos2::new(x + body.height(), body.top())],
+            stroke,
+        );
+        x += step;
+    }
+}
+
 /// A clip's body: its tint, waveform or path thumbnail, outline (white when selected)
-/// and label.
+/// and label; an offline one hatched red and labelled so instead of its waveform.
+#[allow(clippy::too_many_arguments)]
 fn draw_clip(
     pass: &Pass,
     state: &TimelineState,
@@ -593,12 +622,20 @@ fn draw_clip(
     clip: &Clip,
     body: Rect,
     selected: bool,
+    offline: bool,
 ) {
     let (rect, painter) = (pass.rect, pass.painter);
-    let color = clip_color(clip.id, track.kind);
+    let color = if offline {
+        OFFLINE_COLOR
+    } else {
+        clip_color(clip.id, track.kind)
+    };
     let fill = if track.muted { color.gamma_multiply(0.4) } else { color };
     painter.rect_filled(body, CornerRadius::same(4), fill.gamma_multiply(0.85));
-    if let ClipContent::Audio { file, in_secs, .. } = &clip.content {
+    if offline {
+        draw_hatching(painter, body);
+    }
+    if let (ClipContent::Audio { file, in_secs, .. }, false) = (&clip.content, offline) {
         draw_waveform(
             painter,
             state,
@@ -625,6 +662,9 @@ fn draw_clip(
         StrokeKind::Inside,
     );
     let mut label = clip.content.label();
+    if offline {
+        label = format!("OFFLINE · {label}");
+    }
     if !clip.parts.is_empty() {
         let parts: Vec<&str> = clip.parts.iter().map(|p| p.name()).collect();
         label = format!("{label}  [{}]", parts.join(", "));

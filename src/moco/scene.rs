@@ -453,6 +453,27 @@ pub(crate) fn yes() -> bool {
     true
 }
 
+/// Whether a scene check refuses unreadable audio (the CLI) or lists it (the editor).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum MediaCheck {
+    Refuse,
+    Offline,
+}
+
+/// Why an audio file cannot be used, or None when it is there: "audio file not found",
+/// a loop of symbolic links, or the system's reason. A link loop or a folder without
+/// permission is not "not found".
+pub fn audio_unreadable(file: &Path) -> Option<String> {
+    let e = std::fs::metadata(file).err()?;
+    Some(match e.kind() {
+        std::io::ErrorKind::NotFound => "audio file not found".to_string(),
+        _ if e.raw_os_error() == Some(40) => {
+            "the audio path is a loop of symbolic links; point it at the file".to_string()
+        }
+        _ => format!("the audio file cannot be read ({e})"),
+    })
+}
+
 fn within_stage(p: &[f32; 2]) -> bool {
     p[0].abs() <= MAX_COORDINATE_M && p[1].abs() <= MAX_COORDINATE_M
 }
@@ -506,9 +527,23 @@ impl Scene {
         Scene::parse(&text, path)
     }
 
+    /// Reads a scene file for the editor: every check of [`Scene::load`] but whether
+    /// its audio files are there, so a scene moved away from its media still opens
+    /// (those clips offline, to be relinked). Returns the audio files that cannot be
+    /// read, in condition order. The CLI keeps [`Scene::load`], which refuses them.
+    pub fn load_for_editor(path: &Path) -> Result<(Scene, Vec<PathBuf>), MocoError> {
+        let text = crate::fsio::read_text_limited(path, crate::limits::MAX_SCENE_BYTES)
+            .map_err(|e| MocoError::Scene(e.to_string()))?;
+        Scene::parse_with(&text, path, MediaCheck::Offline)
+    }
+
     /// Parses and validates scene JSON as [`Scene::load`] does; `path` names it in
     /// errors and audio paths are taken relative to its folder.
     pub fn parse(text: &str, path: &Path) -> Result<Scene, MocoError> {
+        Scene::parse_with(text, path, MediaCheck::Refuse).map(|(scene, _)| scene)
+    }
+
+    fn parse_with(text: &str, path: &Path, media: MediaCheck) -> Result<(Scene, Vec<PathBuf>), MocoError> {
         let mut scene: Scene =
             serde_json::from_str(text).map_err(|e| MocoError::Scene(format!("{}: {e}", path.display())))?;
         scene.read_legacy_defaults(text);
@@ -553,10 +588,10 @@ impl Scene {
                 }
             }
         }
-        scene
-            .validate()
+        let missing = scene
+            .check(media)
             .map_err(|e| MocoError::Scene(format!("{}: {e}", path.display())))?;
-        Ok(scene)
+        Ok((scene, missing))
     }
 
     /// A file of version 1–3 that leaves out `sampler` or `steps` meant the full
@@ -581,8 +616,21 @@ impl Scene {
         }
     }
 
-    /// Checks every field; the message names the condition at fault.
+    /// Checks every field; the message names the condition at fault. A missing or
+    /// unreadable audio file is an error (what `moco generate` needs).
     pub fn validate(&self) -> Result<(), String> {
+        self.check(MediaCheck::Refuse).map(|_| ())
+    }
+
+    /// Every check of [`Scene::validate`] but whether the audio files can be read: the
+    /// editor's, which opens such clips offline. Returns the unreadable audio files
+    /// (each once, in condition order).
+    pub fn validate_except_media(&self) -> Result<Vec<PathBuf>, String> {
+        self.check(MediaCheck::Offline)
+    }
+
+    fn check(&self, media: MediaCheck) -> Result<Vec<PathBuf>, String> {
+        let mut missing: Vec<PathBuf> = Vec::new();
         if self.version > SCENE_VERSION {
             return Err(format!(
                 "scene version {} is newer than this build reads ({SCENE_VERSION}): update MOCO Studio",
@@ -666,15 +714,13 @@ impl Scene {
                     offset_secs,
                     gain,
                 } => {
-                    if let Err(e) = std::fs::metadata(file) {
-                        // A link loop or a folder without permission is not "not found".
-                        return Err(match e.kind() {
-                            std::io::ErrorKind::NotFound => format!("{label}: audio file not found"),
-                            _ if e.raw_os_error() == Some(40) => {
-                                format!("{label}: the audio path is a loop of symbolic links; point it at the file")
-                            }
-                            _ => format!("{label}: the audio file cannot be read ({e})"),
-                        });
+                    if let Some(why) = audio_unreadable(file) {
+                        if media == MediaCheck::Refuse {
+                            return Err(format!("{label}: {why}"));
+                        }
+                        if !missing.contains(file) {
+                            missing.push(file.clone());
+                        }
                     }
                     check_range("offset_secs", *offset_secs, 0.0, MAX_DURATION_SECS, "s")
                         .and_then(|()| check_range("gain", *gain, 0.0, MAX_GAIN, ""))
@@ -786,7 +832,8 @@ impl Scene {
                 _ => {}
             }
         }
-        self.check_conflicts()
+        self.check_conflicts()?;
+        Ok(missing)
     }
 
     /// Conditions that cannot all hold at one instant, named together: two waypoints
@@ -931,6 +978,31 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("tail"), "{e}");
+    }
+
+    /// #37: the demo scene copied away from its audio. The CLI's check refuses it
+    /// naming the file; the editor's opens it whole and lists the file.
+    #[test]
+    fn the_editor_s_check_lists_missing_audio_where_the_cli_s_refuses_it() {
+        let demo = include_str!("../../assets/demo.scene.json");
+        let dir = tempfile::tempdir().unwrap();
+        let at = dir.path().join("copied.scene.json");
+        std::fs::write(&at, demo).unwrap();
+        let wav = dir.path().join("speech/beat2_scott_0_2_2_10s.wav");
+        let e = Scene::load(&at).unwrap_err().to_string();
+        assert!(
+            e.contains("audio file not found") && e.contains("beat2_scott_0_2_2_10s.wav"),
+            "{e}"
+        );
+        let (scene, missing) = Scene::load_for_editor(&at).unwrap();
+        assert_eq!(missing, vec![wav.clone()]);
+        assert_eq!((scene.conditions.len(), scene.seed, scene.duration_secs), (4, 7, 20.0));
+        assert_eq!(scene.validate_except_media().unwrap(), vec![wav]);
+        assert!(scene.validate().unwrap_err().contains("audio file not found"));
+        // Everything else is still checked.
+        let mut bad = scene.clone();
+        bad.duration_secs = -1.0;
+        assert!(bad.validate_except_media().unwrap_err().contains("duration_secs"));
     }
 
     #[test]

@@ -54,6 +54,12 @@ pub enum Command {
     KeepTake(TakeId),
     SetActiveTake(Option<TakeId>),
     SetExport(ExportSettings),
+    /// Points every reference to the offline file `from` (speech clips' audio, the
+    /// speech model, the export rig) at `to`, which must be there: a relink.
+    RelinkMedia {
+        from: std::path::PathBuf,
+        to: std::path::PathBuf,
+    },
 }
 
 impl Command {
@@ -345,6 +351,36 @@ impl Project {
                         .ok_or_else(|| ProjectError::Edit(format!("take {} is not in the project", id.0)))?;
                 }
                 self.active_take = *id;
+            }
+            Command::RelinkMedia { from, to } => {
+                if !super::media::is_present(to) {
+                    return Err(ProjectError::Edit(format!(
+                        "cannot relink {} to {}: that file is not there either; pick an existing file",
+                        from.display(),
+                        to.display()
+                    )));
+                }
+                let mut relinked = 0usize;
+                for c in self.tracks.iter_mut().flat_map(|t| t.clips.iter_mut()) {
+                    if let ClipContent::Audio { file, .. } = &mut c.content {
+                        if file == from {
+                            *file = to.clone();
+                            relinked += 1;
+                        }
+                    }
+                }
+                for slot in [&mut self.settings.speech_model, &mut self.export.rig] {
+                    if let Some(p) = slot.as_mut().filter(|p| p.as_path() == from.as_path()) {
+                        *p = to.clone();
+                        relinked += 1;
+                    }
+                }
+                if relinked == 0 {
+                    return Err(ProjectError::Edit(format!(
+                        "nothing in the project refers to {} (was the clip deleted?)",
+                        from.display()
+                    )));
+                }
             }
             Command::SetExport(e) => {
                 if !(e.fps.is_finite() && (1.0..=240.0).contains(&e.fps)) {
