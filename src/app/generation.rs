@@ -29,7 +29,8 @@ impl Editor {
     pub fn assignment(&mut self) -> Option<(&Assignment, &[ClipId])> {
         let rev = self.history.revision;
         if self.assignment.as_ref().is_none_or(|(r, _, _)| *r != rev) {
-            let (scene, ids) = self.doc.to_scene();
+            // As generation will run it: without the offline clips.
+            let (scene, ids, _) = crate::project::media::scene_without_offline(&self.doc);
             let modalities = match scene.variant {
                 Variant::TextOnly => Modalities::TextOnly,
                 Variant::AudioOnly => Modalities::AudioOnly,

@@ -102,14 +102,14 @@ impl Editor {
         }
     }
 
-    /// The inspector's row for an offline file: its path, "Relink…" (a file dialog) and
-    /// "Find in folder" (the search). Does nothing when `path` is there.
+    /// The inspector's row for an offline file (its path is on the line above): "Relink…"
+    /// (a file dialog) and "Find in folder" (the search). Does nothing when `path` is
+    /// there.
     pub(super) fn offline_media_ui(&mut self, ui: &mut egui::Ui, path: &Path, filter: (&str, &[&str])) {
         if media::is_present(path) {
             return;
         }
         ui.colored_label(super::timeline::OFFLINE_TEXT_COLOR, "Offline: file not found");
-        ui.add(egui::Label::new(egui::RichText::new(path.display().to_string()).monospace().small()).wrap());
         let mut ask = None;
         ui.horizontal(|ui| {
             if ui
