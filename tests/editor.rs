@@ -1048,6 +1048,7 @@ fn the_editor_removes_temp_files_of_killed_writes_at_start_and_says_so() {
             .any(|t| t.contains("removed 1 temporary file") && t.contains("state")),
         "{texts:?}"
     );
+}
 
 /// #37: the demo scene copied to a folder without its audio opens with every clip and
 /// setting, the speech clip offline (hatched on the timeline, a Relink row in the
