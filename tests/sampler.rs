@@ -425,3 +425,86 @@ fn distilled_speech_models_run_the_fast_scenes_they_were_made_for() {
     assert!(e.contains("s2d_fast") && e.contains("normalisation"), "{e}");
     assert!(std::ptr::eq(m.s2d_for(Sampler::Dpmpp, 4), &m.s2d));
 }
+
+/// `secs` of text clips (90 s each, eight prompts), a drawn path over the first
+/// `path_secs` and speech over the first 20 s.
+fn long_scene(secs: f32, path_secs: f32) -> Scene {
+    let prompts = [
+        "a person walks forward",
+        "a person jogs",
+        "a person waves",
+        "a person sits down",
+    ];
+    let mut s = Scene::new(secs);
+    s.sampler = Sampler::Full;
+    s.steps = 1;
+    let clips = (secs / 90.0).ceil() as usize;
+    s.conditions = (0..clips)
+        .map(|i| {
+            let a = i as f32 * 90.0;
+            cond(
+                ConditionKind::Text {
+                    prompt: prompts[i % prompts.len()].into(),
+                },
+                a,
+                (a + 90.0).min(secs),
+            )
+        })
+        .collect();
+    let legs = (path_secs / 10.0).ceil() as usize;
+    s.conditions.push(cond(
+        ConditionKind::Trajectory {
+            points: (0..=legs).map(|k| [12.0 * (k % 2) as f32, -12.0 * k as f32]).collect(),
+        },
+        0.0,
+        path_secs,
+    ));
+    s.conditions.push(cond(
+        ConditionKind::Audio {
+            file: speech(),
+            offset_secs: 0.0,
+            gain: 1.0,
+        },
+        0.0,
+        20.0,
+    ));
+    s
+}
+
+/// The longest timeline accepted (an hour, 72,000 frames: ~720 windows per denoiser)
+/// runs every denoiser in forward passes of at most `MAX_CROPS_PER_FORWARD` crops, so a
+/// pass's activations and attention are as large as for a ten-minute scene; a short
+/// scene keeps its single pass.
+#[test]
+fn an_hours_crops_go_through_forward_passes_of_bounded_size() {
+    use moco::moco::sampler::{forward_passes, MAX_CROPS_PER_FORWARD};
+    let dir = tempfile::tempdir().unwrap();
+    let m = tiny_models(dir.path());
+    let hour = forward_passes(&long_scene(moco::limits::MAX_DURATION_SECS, 600.0), &m).unwrap();
+    let ten_minutes = forward_passes(&long_scene(600.0, 600.0), &m).unwrap();
+    let short = forward_passes(&mixed_scene(), &m).unwrap();
+    let names = |v: &[moco::moco::sampler::ForwardPasses]| v.iter().map(|p| p.denoiser).collect::<Vec<_>>();
+    assert_eq!(names(&hour), ["t2m", "s2g", "s2d", "t2v"]);
+    assert_eq!(names(&short), names(&hour));
+    for p in &hour {
+        assert_eq!(p.passes, p.crops.div_ceil(MAX_CROPS_PER_FORWARD), "{p:?}");
+        assert!(p.max_crops_per_pass <= MAX_CROPS_PER_FORWARD, "{p:?}");
+        // A guided crop has two rows, nothing more.
+        assert!(p.max_rows_per_pass <= 2 * p.max_crops_per_pass, "{p:?}");
+        let ten = ten_minutes.iter().find(|q| q.denoiser == p.denoiser).unwrap();
+        assert!(
+            p.max_rows_per_pass <= ten.max_rows_per_pass.max(2 * MAX_CROPS_PER_FORWARD),
+            "{p:?} vs {ten:?}"
+        );
+    }
+    // T2M covers the whole hour (text clips, the unconditional prior between them), and
+    // S2D the whole take's hands; T2V the 600 s path.
+    let of = |n: &str| hour.iter().find(|p| p.denoiser == n).unwrap();
+    assert!(of("t2m").crops >= 700 && of("t2m").passes >= 11, "{:?}", of("t2m"));
+    assert!(of("s2d").crops >= 700 && of("s2d").passes >= 11, "{:?}", of("s2d"));
+    assert!(of("t2v").crops >= 100 && of("t2v").passes >= 2, "{:?}", of("t2v"));
+    assert!(of("t2m").rows > of("t2m").max_rows_per_pass * 10);
+    for p in &short {
+        assert_eq!(p.passes, 1, "a 12 s scene in more than one pass: {p:?}");
+    }
+}

@@ -462,6 +462,27 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 20)]
         steps: usize,
     },
+    /// The longest scenes: an hour (by default) of text clips, optionally with a drawn
+    /// path and a speech clip, generated and exported (npz, glb); seconds per minute of
+    /// motion and peak resident memory per stage.
+    Long {
+        /// Default: the data root's models/.
+        #[arg(long)]
+        models: Option<PathBuf>,
+        #[arg(long, default_value_t = crate::limits::MAX_DURATION_SECS)]
+        duration_secs: f32,
+        /// Text clips, back to back, cycling through 8 prompts.
+        #[arg(long, default_value_t = 40)]
+        clips: usize,
+        /// A drawn path over the first this many seconds (0: none).
+        #[arg(long, default_value_t = 0.0)]
+        path_secs: f32,
+        /// A speech clip over the first `--speech-secs` seconds.
+        #[arg(long)]
+        speech: Option<PathBuf>,
+        #[arg(long, default_value_t = 600.0)]
+        speech_secs: f32,
+    },
     /// Whole-scene generation of a 54 s, 9-clip scene: the full sampler at 20 steps and
     /// DPM-Solver++ at 5, in the same run.
     Generate {

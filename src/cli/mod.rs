@@ -373,7 +373,7 @@ pub fn run(cli: Cli) -> Result<()> {
                 bar.set_length(n as u64);
                 bar.set_position(k as u64);
             };
-            let g = match (from, region) {
+            let mut g = match (from, region) {
                 (Some(take), Some(region)) => {
                     let inpaint = kept_take(&take, &region, parts, &sc)?;
                     crate::moco::inpaint::generate_inpainted(&sc, &m, &inpaint, &mut progress, &cancel)?
@@ -381,6 +381,10 @@ pub fn run(cli: Cli) -> Result<()> {
                 _ => crate::moco::sampler::generate(&sc, &m, &mut progress, &cancel)?,
             };
             bar.finish_and_clear();
+            // The take's features are not exported; an hour's are ~140 MB, freed before
+            // the export's own buffers.
+            g.body = Vec::new();
+            g.details = Vec::new();
             let settings = crate::project::ExportSettings {
                 in_place,
                 ..Default::default()
@@ -678,6 +682,34 @@ pub fn run(cli: Cli) -> Result<()> {
                 BenchCommand::Regenerate { models, steps } => {
                     check_steps("--steps", steps)?;
                     crate::eval::bench::bench_regenerate(&models_or_default(models), steps)?
+                }
+                BenchCommand::Long {
+                    models,
+                    duration_secs,
+                    clips,
+                    path_secs,
+                    speech,
+                    speech_secs,
+                } => {
+                    if !(1..=10_000).contains(&clips) {
+                        anyhow::bail!("--clips must be 1–10000");
+                    }
+                    if let Some(p) = &speech {
+                        check_input(p).map_err(|e| anyhow::anyhow!("--speech: {e}"))?;
+                    }
+                    let long = crate::eval::bench::LongScene {
+                        duration_secs,
+                        clips,
+                        path_secs,
+                        speech,
+                        speech_secs,
+                    };
+                    // The command as typed, without the program's own path.
+                    let command = std::iter::once("moco".to_string())
+                        .chain(std::env::args().skip(1))
+                        .collect::<Vec<_>>()
+                        .join(" ");
+                    crate::eval::bench::bench_long(&models_or_default(models), &long, &command)?
                 }
                 BenchCommand::Generate {
                     models,

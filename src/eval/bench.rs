@@ -578,3 +578,190 @@ pub fn bench_load(models: &Path, repeats: usize) -> Result<Value> {
         "peak_memory_mib": peak_memory_mib(),
     }))
 }
+
+/// What `moco bench long` generates: an hour-long (by default) scene of text clips,
+/// optionally with a drawn path and a speech clip over long spans.
+#[derive(Clone, Debug)]
+pub struct LongScene {
+    pub duration_secs: f32,
+    pub clips: usize,
+    /// A drawn path (a zigzag walk) over the first this many seconds; 0: none.
+    pub path_secs: f32,
+    /// A speech clip over the first `speech_secs` seconds (silence past the file's end).
+    pub speech: Option<PathBuf>,
+    pub speech_secs: f32,
+}
+
+/// The prompts the long scene's clips cycle through.
+const LONG_PROMPTS: [&str; 8] = [
+    "a person walks forward",
+    "a person jogs",
+    "a person waves the right hand",
+    "a person sits down",
+    "a person jumps",
+    "a person turns around",
+    "a person stretches",
+    "a person dances",
+];
+
+impl LongScene {
+    /// The scene: `clips` text clips of equal length back to back, then the path and
+    /// the speech clip.
+    pub fn scene(&self) -> Scene {
+        let mut s = Scene::new(self.duration_secs);
+        s.seed = 1;
+        let clips = self.clips.max(1);
+        let clip_secs = self.duration_secs / clips as f32;
+        for k in 0..clips {
+            let prompt = LONG_PROMPTS[k % LONG_PROMPTS.len()];
+            s.conditions.push(SceneCondition::text(
+                prompt,
+                k as f32 * clip_secs,
+                (k + 1) as f32 * clip_secs,
+            ));
+        }
+        let path_secs = self.path_secs.min(self.duration_secs);
+        if path_secs > 0.0 {
+            // A zigzag at walking pace (1.2 m/s), a corner every 10 s.
+            let legs = (path_secs / 10.0).ceil().max(1.0) as usize;
+            let points = (0..=legs).map(|k| [12.0 * (k % 2) as f32, -12.0 * k as f32]).collect();
+            s.conditions.push(SceneCondition {
+                kind: ConditionKind::Trajectory { points },
+                start_secs: 0.0,
+                end_secs: path_secs,
+                parts: vec![],
+                cfg: None,
+            });
+        }
+        if let Some(audio) = &self.speech {
+            let secs = self.speech_secs.min(self.duration_secs);
+            s.conditions.push(SceneCondition::speech(audio, 0.0, 0.0, secs));
+        }
+        s
+    }
+}
+
+/// `YYYYmmdd-HHMMSS` as `YYYY-mm-dd HH:MM:SS UTC`.
+fn iso_utc(stamp: &str) -> String {
+    match (
+        stamp.get(0..4),
+        stamp.get(4..6),
+        stamp.get(6..8),
+        stamp.get(9..11),
+        stamp.get(11..13),
+        stamp.get(13..15),
+    ) {
+        (Some(y), Some(mo), Some(d), Some(h), Some(mi), Some(s)) => format!("{y}-{mo}-{d} {h}:{mi}:{s} UTC"),
+        _ => stamp.to_string(),
+    }
+}
+
+/// Resets the process's peak resident size (VmHWM) to its current size, so the next
+/// stage's peak is its own; false where the kernel does not allow it.
+fn reset_peak_memory() -> bool {
+    std::fs::write("/proc/self/clear_refs", "5").is_ok()
+}
+
+/// `moco bench long`: the longest scenes in bounded memory. Generates `long`'s scene as
+/// `moco generate` does and exports it (npz, then glb), reporting seconds and peak
+/// resident memory per stage and seconds per minute of motion.
+pub fn bench_long(models: &Path, long: &LongScene, command: &str) -> Result<Value> {
+    let scene = long.scene();
+    scene.validate().map_err(|e| anyhow::anyhow!("the long scene: {e}"))?;
+    let mut stages = Vec::new();
+    let mut stage = |name: &str, secs: f64, per_stage_peak: bool, extra: Value| {
+        let mut v = json!({
+            "stage": name,
+            "secs": secs,
+            "peak_rss_mb": peak_memory_mib(),
+            "peak_is_this_stage_own": per_stage_peak,
+        });
+        if let (Some(o), Value::Object(e)) = (v.as_object_mut(), extra) {
+            o.extend(e);
+        }
+        stages.push(v);
+        reset_peak_memory()
+    };
+    let started = Instant::now();
+    let t = Instant::now();
+    let m = Models::for_scene(models, &scene)?;
+    let mut own = stage("load models", t.elapsed().as_secs_f64(), false, json!({}));
+    let t = Instant::now();
+    let passes: Vec<Value> = crate::moco::sampler::forward_passes(&scene, &m)?
+        .iter()
+        .map(|p| {
+            json!({
+                "denoiser": p.denoiser,
+                "crops": p.crops,
+                "rows": p.rows,
+                "passes_per_step": p.passes,
+                "max_crops_per_pass": p.max_crops_per_pass,
+                "max_rows_per_pass": p.max_rows_per_pass,
+            })
+        })
+        .collect();
+    own = stage(
+        "plan (forward passes)",
+        t.elapsed().as_secs_f64(),
+        own,
+        json!({ "forward_passes": passes }),
+    );
+    let cancel = AtomicBool::new(false);
+    let t = Instant::now();
+    let g = generate(&scene, &m, &mut |_, _| {}, &cancel)?;
+    let generate_secs = t.elapsed().as_secs_f64();
+    let parts: serde_json::Map<String, Value> = g.timings.iter().map(|(k, v)| (k.to_string(), json!(v))).collect();
+    own = stage("generate", generate_secs, own, json!({ "parts_secs": parts }));
+    let settings = crate::project::ExportSettings::default();
+    let t = Instant::now();
+    let face = crate::moco::face::scene_face_curves(&scene, &g.motion, m.vad.as_ref(), settings.fps)?;
+    own = stage("face curves", t.elapsed().as_secs_f64(), own, json!({}));
+    let scratch = tempfile_dir()?;
+    let mut sizes = serde_json::Map::new();
+    for ext in ["npz", "glb"] {
+        let out = scratch.join(format!("long.{ext}"));
+        let loaded = crate::export::take::Loaded {
+            face_curves: Some(&face),
+            ..Default::default()
+        };
+        let t = Instant::now();
+        crate::export::take::export_take(&out, &g.motion, &settings, loaded, "take")?;
+        let secs = t.elapsed().as_secs_f64();
+        let bytes = std::fs::metadata(&out).map(|m| m.len()).unwrap_or(0);
+        sizes.insert(ext.to_string(), json!(bytes));
+        own = stage(&format!("export {ext}"), secs, own, json!({ "bytes": bytes }));
+    }
+    let _ = std::fs::remove_dir_all(&scratch);
+    let wall_secs = started.elapsed().as_secs_f64();
+    let motion_secs = g.motion.duration_secs() as f64;
+    let peak = stages
+        .iter()
+        .filter_map(|s| s["peak_rss_mb"].as_f64())
+        .fold(0.0f64, f64::max);
+    let minutes = (motion_secs / 60.0).max(1e-9);
+    Ok(json!({
+        "benchmark": "long",
+        "command": command,
+        "date": iso_utc(&crate::project::file::utc_stamp(std::time::SystemTime::now())),
+        "scene": {
+            "duration_secs": long.duration_secs,
+            "text_clips": long.clips,
+            "prompts": LONG_PROMPTS.len(),
+            "path_secs": long.path_secs,
+            "speech": long.speech.as_ref().map(|p| p.display().to_string()),
+            "speech_secs": long.speech.as_ref().map(|_| long.speech_secs),
+            "sampler": scene.sampler.name(),
+            "steps": scene.steps,
+        },
+        "frames": g.motion.frame_count(),
+        "motion_secs": motion_secs,
+        "wall_secs": wall_secs,
+        "secs_per_motion_minute": wall_secs / minutes,
+        "generate_secs_per_motion_minute": generate_secs / minutes,
+        "peak_rss_mb": peak,
+        "target": "peak RSS at most 1024 MB for the longest scene accepted (limits::MAX_DURATION_SECS)",
+        "max_crops_per_forward": crate::moco::sampler::MAX_CROPS_PER_FORWARD,
+        "stages": stages,
+        "threads": candle_core::utils::get_num_threads(),
+    }))
+}

@@ -242,19 +242,56 @@ thread_local! {
     static UNIT_GUIDANCE_ROWS: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
 }
 
+/// Most crops one forward pass takes. A scene's crops grow with its length (an hour
+/// at 20 fps is ~720 windows per denoiser), and a forward pass's activations and
+/// attention with its rows; past this the crops go through passes of this many each,
+/// so memory stays bounded whatever the length. Every scene of up to a few minutes has
+/// fewer and keeps its single pass (and its condition prepared once).
+pub const MAX_CROPS_PER_FORWARD: usize = 64;
+
+/// A chunk's condition: prepared once, or its inputs prepared again at every pass.
+enum ChunkCond {
+    /// The batch's only chunk: what the forward pass needs of the condition, made once
+    /// for every step.
+    Cached(CondCache),
+    /// One of several chunks: the condition's projections (cross-attention keys and
+    /// values per block, frame positions per row) are as large as the activations, so
+    /// a long scene keeps only their inputs and prepares one chunk at a time.
+    Inputs { cond: Tensor, mask: Tensor, keep: Tensor },
+}
+
+/// Rows and forward passes of a [`CropBatch`].
+pub(super) struct BatchShape {
+    pub(super) rows: usize,
+    pub(super) passes: usize,
+    pub(super) max_crops_per_pass: usize,
+    pub(super) max_rows_per_pass: usize,
+}
+
+/// At most [`MAX_CROPS_PER_FORWARD`] crops of a batch, run in one forward pass.
+struct Chunk {
+    /// Index of its first crop among the batch's crops.
+    first_crop: usize,
+    /// Frames `[a, b)` of the sequence that each row sees.
+    spans: Vec<(usize, usize)>,
+    /// Per crop of the chunk, its rows (indices within the chunk).
+    combine: Vec<Combine>,
+    cond: ChunkCond,
+}
+
 /// One denoiser's crops as one batch, made once per generation: the rows (one per crop,
 /// two where classifier-free guidance needs an unconditional row), their frame masks
 /// and conditions, and what of the forward pass depends on those alone (the
 /// condition's projections, the cross-attention keys and values: [`CondCache`]). Every
-/// denoising step then fills in x_t and runs one forward pass.
+/// denoising step then fills in x_t and runs one forward pass per chunk of at most
+/// [`MAX_CROPS_PER_FORWARD`] crops.
 pub(super) struct CropBatch<'a> {
     ck: &'a Checkpoint,
-    /// Frames `[a, b)` of the sequence that each row sees.
-    spans: Vec<(usize, usize)>,
-    combine: Vec<Combine>,
+    chunks: Vec<Chunk>,
     dim: usize,
+    /// Frames of every row (the longest crop's; shorter ones are masked padding), the
+    /// same in every chunk so that a crop's rows look the same whichever chunk holds it.
     t_max: usize,
-    cache: Option<CondCache>,
 }
 
 impl<'a> CropBatch<'a> {
@@ -264,20 +301,40 @@ impl<'a> CropBatch<'a> {
         let unit_rows = UNIT_GUIDANCE_ROWS.get();
         #[cfg(not(test))]
         let unit_rows = false;
-        Self::with_unit_guidance_rows(ck, crops, dim, unit_rows)
+        Self::with_options(ck, crops, dim, unit_rows, MAX_CROPS_PER_FORWARD)
     }
 
     /// [`CropBatch::new`]; with `unit_rows`, crops of guidance weight 1 get their
-    /// unconditional row too (the reference the skip is tested against).
-    fn with_unit_guidance_rows(
+    /// unconditional row too (the reference the skip is tested against); at most
+    /// `crops_per_forward` crops per forward pass.
+    fn with_options(
         ck: &'a Checkpoint,
         crops: &[&Crop],
         dim: usize,
         unit_rows: bool,
+        crops_per_forward: usize,
     ) -> Result<CropBatch<'a>, MocoError> {
+        let t_max = crops.iter().map(|c| c.b - c.a).max().unwrap_or(1);
+        let per_forward = crops_per_forward.max(1);
+        let single = crops.len() <= per_forward;
+        let mut chunks = Vec::with_capacity(crops.len().div_ceil(per_forward));
+        for (k, group) in crops.chunks(per_forward).enumerate() {
+            chunks.push(Self::chunk(ck, group, k * per_forward, t_max, unit_rows, single)?);
+        }
+        Ok(CropBatch { ck, chunks, dim, t_max })
+    }
+
+    /// The rows of `crops` (the batch's from `first_crop` on) and their condition.
+    fn chunk(
+        ck: &Checkpoint,
+        crops: &[&Crop],
+        first_crop: usize,
+        t_max: usize,
+        unit_rows: bool,
+        cached: bool,
+    ) -> Result<Chunk, MocoError> {
         let cfg = &ck.model.config;
         let token = cfg.cond_kind == crate::model::denoiser::CondKind::Token;
-        let t_max = crops.iter().map(|c| c.b - c.a).max().unwrap_or(1);
         // A distilled student has the guidance folded in: one conditional row, no CFG.
         let folded = ck.meta.distilled.as_ref().is_some_and(|d| d.guidance_folded.is_some());
         let mut rows: Vec<(usize, bool)> = Vec::new();
@@ -300,16 +357,6 @@ impl<'a> CropBatch<'a> {
             }
         }
         let spans: Vec<(usize, usize)> = rows.iter().map(|&(ci, _)| (crops[ci].a, crops[ci].b)).collect();
-        if rows.is_empty() {
-            return Ok(CropBatch {
-                ck,
-                spans,
-                combine,
-                dim,
-                t_max,
-                cache: None,
-            });
-        }
         let r = rows.len();
         let cd = cfg.cond_dim;
         let mut mask = vec![0.0f32; r * t_max];
@@ -338,88 +385,162 @@ impl<'a> CropBatch<'a> {
             Tensor::from_vec(cond, (r, t_max, cd), &dev)?
         };
         let keep = Tensor::from_vec(keep, r, &dev)?;
-        let cache = ck.model.prepare_tensor(&cond, &mask, &keep)?;
-        Ok(CropBatch {
-            ck,
+        let cond = match cached {
+            true => ChunkCond::Cached(ck.model.prepare_tensor(&cond, &mask, &keep)?),
+            false => ChunkCond::Inputs { cond, mask, keep },
+        };
+        Ok(Chunk {
+            first_crop,
             spans,
             combine,
-            dim,
-            t_max,
-            cache: Some(cache),
+            cond,
         })
     }
 
-    /// Rows of the forward pass (conditional and unconditional together).
+    /// Rows of the forward passes (conditional and unconditional together).
     #[cfg(test)]
     fn rows(&self) -> usize {
-        self.spans.len()
+        self.shape().rows
     }
 
-    /// Every row's x̂0 `(rows, t_max, dim)` at `timestep` from `x`, the whole noisy
-    /// sequence (`frames × dim`); `None` without crops.
-    fn forward(&self, x: &[f32], timestep: u32) -> Result<Option<Tensor>, MocoError> {
-        let Some(cache) = &self.cache else {
-            return Ok(None);
-        };
-        let (r, t_max, dim) = (self.spans.len(), self.t_max, self.dim);
+    /// Forward passes per step: one per chunk that has rows.
+    #[cfg(test)]
+    fn passes(&self) -> usize {
+        self.shape().passes
+    }
+
+    /// How the batch's crops go through its forward passes.
+    pub(super) fn shape(&self) -> BatchShape {
+        let with_rows = || self.chunks.iter().filter(|c| !c.spans.is_empty());
+        BatchShape {
+            rows: with_rows().map(|c| c.spans.len()).sum(),
+            passes: with_rows().count(),
+            max_crops_per_pass: with_rows().map(|c| c.combine.len()).max().unwrap_or(0),
+            max_rows_per_pass: with_rows().map(|c| c.spans.len()).max().unwrap_or(0),
+        }
+    }
+
+    /// Every row's x̂0 `(rows, t_max, dim)` of `chunk` at `timestep` from `x`, the whole
+    /// noisy sequence (`frames × dim`).
+    fn forward(&self, chunk: &Chunk, x: &[f32], timestep: u32) -> Result<Tensor, MocoError> {
+        let (r, t_max, dim) = (chunk.spans.len(), self.t_max, self.dim);
         let mut xs = vec![0.0f32; r * t_max * dim];
-        for (row, &(a, b)) in self.spans.iter().enumerate() {
+        for (row, &(a, b)) in chunk.spans.iter().enumerate() {
             xs[row * t_max * dim..row * t_max * dim + (b - a) * dim].copy_from_slice(&x[a * dim..b * dim]);
         }
         let xs = Tensor::from_vec(xs, (r, t_max, dim), &Device::Cpu)?;
         let ts = vec![timestep; r];
-        Ok(Some(self.ck.model.forward_prepared(&xs, &ts, cache, false)?))
+        let made;
+        let cache = match &chunk.cond {
+            ChunkCond::Cached(c) => c,
+            ChunkCond::Inputs { cond, mask, keep } => {
+                made = self.ck.model.prepare_tensor(cond, mask, keep)?;
+                &made
+            }
+        };
+        Ok(self.ck.model.forward_prepared(&xs, &ts, cache, false)?)
     }
 
-    /// x̂0 of every crop at `timestep`, in one batched forward pass over `x`, the whole
-    /// noisy sequence (`frames × dim`).
-    pub(super) fn predict(&self, x: &[f32], timestep: u32) -> Result<Vec<Vec<f32>>, MocoError> {
-        let Some(pred) = self.forward(x, timestep)? else {
-            return Ok(Vec::new());
-        };
-        let mut out = Vec::with_capacity(self.combine.len());
-        for &c in &self.combine {
-            let (p, row) = match c {
-                Combine::Row(row) => (pred.narrow(0, row, 1)?, row),
-                #[cfg(test)]
-                Combine::Paired(row) => (pred.narrow(0, row, 1)?, row),
-                Combine::Guided(row, w) => (guided(&pred.narrow(0, row, 2)?, w as f64)?, row),
-            };
-            let (a, b) = self.spans[row];
-            out.push(p.narrow(1, 0, b - a)?.flatten_all()?.to_vec1::<f32>()?);
+    /// x̂0 of every crop at `timestep` from `x`, the whole noisy sequence
+    /// (`frames × dim`), handed to `sink` with the crop's index in crop order, one
+    /// forward pass per chunk: only one chunk's predictions are held at a time.
+    pub(super) fn predict_each(
+        &self,
+        x: &[f32],
+        timestep: u32,
+        sink: &mut dyn FnMut(usize, Vec<f32>) -> Result<(), MocoError>,
+    ) -> Result<(), MocoError> {
+        for chunk in &self.chunks {
+            if chunk.spans.is_empty() {
+                continue;
+            }
+            let pred = self.forward(chunk, x, timestep)?;
+            for (k, &c) in chunk.combine.iter().enumerate() {
+                let (p, row) = match c {
+                    Combine::Row(row) => (pred.narrow(0, row, 1)?, row),
+                    #[cfg(test)]
+                    Combine::Paired(row) => (pred.narrow(0, row, 1)?, row),
+                    Combine::Guided(row, w) => (guided(&pred.narrow(0, row, 2)?, w as f64)?, row),
+                };
+                let (a, b) = chunk.spans[row];
+                sink(
+                    chunk.first_crop + k,
+                    p.narrow(1, 0, b - a)?.flatten_all()?.to_vec1::<f32>()?,
+                )?;
+            }
         }
+        Ok(())
+    }
+
+    /// x̂0 of every crop at `timestep`, collected ([`CropBatch::predict_each`]).
+    pub(super) fn predict(&self, x: &[f32], timestep: u32) -> Result<Vec<Vec<f32>>, MocoError> {
+        let mut out = Vec::new();
+        self.predict_each(x, timestep, &mut |_, p| {
+            out.push(p);
+            Ok(())
+        })?;
         Ok(out)
     }
 }
 
-/// Σ w·x̂ / Σ w per frame and part (parts' dims from `part_dims`).
-pub(super) fn assemble(
-    frames: usize,
+/// Σ w·x̂ / Σ w per frame and part, accumulated one crop's prediction at a time (so the
+/// predictions need not be held together).
+pub(super) struct Assembly<'p> {
     dim: usize,
-    crops: &[&Crop],
-    preds: &[&Vec<f32>],
-    part_dims: &[Vec<usize>],
-) -> Vec<f32> {
-    let mut num = vec![0.0f32; frames * dim];
-    let mut den = vec![0.0f32; frames * dim];
-    for (c, p) in crops.iter().zip(preds) {
+    part_dims: &'p [Vec<usize>],
+    num: Vec<f32>,
+    /// Σ w per frame and part (every dim of a part gets the same weights).
+    den: Vec<f32>,
+}
+
+impl<'p> Assembly<'p> {
+    /// An empty assembly of `frames × dim` values, parts' dims from `part_dims`.
+    pub(super) fn new(frames: usize, dim: usize, part_dims: &'p [Vec<usize>]) -> Assembly<'p> {
+        Assembly {
+            dim,
+            part_dims,
+            num: vec![0.0f32; frames * dim],
+            den: vec![0.0f32; frames * part_dims.len()],
+        }
+    }
+
+    /// Adds crop `c`'s prediction `p` (`(c.b − c.a) × dim`).
+    pub(super) fn add(&mut self, c: &Crop, p: &[f32]) {
+        let (dim, parts) = (self.dim, self.part_dims.len());
         for (k, f) in (c.a..c.b).enumerate() {
-            for (pi, dims) in part_dims.iter().enumerate() {
+            for (pi, dims) in self.part_dims.iter().enumerate() {
                 let w = c.weights[k][pi];
                 if w == 0.0 {
                     continue;
                 }
                 for &d in dims {
-                    num[f * dim + d] += w * p[k * dim + d];
-                    den[f * dim + d] += w;
+                    self.num[f * dim + d] += w * p[k * dim + d];
                 }
+                self.den[f * parts + pi] += w;
             }
         }
     }
-    num.iter()
-        .zip(&den)
-        .map(|(n, d)| if d.abs() > 1e-6 { n / d } else { 0.0 })
-        .collect()
+
+    /// The weighted mean per value (0 where no crop has weight).
+    pub(super) fn finish(self) -> Vec<f32> {
+        let (dim, parts) = (self.dim, self.part_dims.len());
+        // Which part each dim belongs to (parts are disjoint; none: no crop reaches it).
+        let mut part_of = vec![None; dim];
+        for (pi, dims) in self.part_dims.iter().enumerate() {
+            for &d in dims {
+                debug_assert!(part_of[d].is_none(), "dim {d} in two parts");
+                part_of[d] = Some(pi);
+            }
+        }
+        let mut out = self.num;
+        for (f, row) in out.chunks_exact_mut(dim).enumerate() {
+            for (d, x) in row.iter_mut().enumerate() {
+                let den = part_of[d].map_or(0.0, |pi| self.den[f * parts + pi]);
+                *x = if den.abs() > 1e-6 { *x / den } else { 0.0 };
+            }
+        }
+        out
+    }
 }
 
 #[cfg(test)]
@@ -498,7 +619,7 @@ mod tests {
                 .filter(|c| c.cfg == 1.0 && !matches!(c.cond, CropCond::None))
                 .count();
             let fast = CropBatch::new(ck, &crops, dim).unwrap();
-            let reference = CropBatch::with_unit_guidance_rows(ck, &crops, dim, true).unwrap();
+            let reference = CropBatch::with_options(ck, &crops, dim, true, MAX_CROPS_PER_FORWARD).unwrap();
             assert_eq!(fast.rows() + unit, reference.rows(), "{name}");
             skipped_rows += unit;
             let x = randn(frames * dim, 7);
@@ -511,8 +632,10 @@ mod tests {
                     assert!(same, "{name} crop {k} (cfg {}) at t={ts}: bits differ", crops[k].cfg);
                 }
                 // The old combine at weight 1, from the reference's two rows.
-                let rows = reference.forward(&x, ts).unwrap().unwrap();
-                for (k, c) in reference.combine.iter().enumerate() {
+                assert_eq!(reference.passes(), 1, "{name}");
+                let chunk = &reference.chunks[0];
+                let rows = reference.forward(chunk, &x, ts).unwrap();
+                for (k, c) in chunk.combine.iter().enumerate() {
                     let Combine::Paired(row) = *c else { continue };
                     let len = crops[k].b - crops[k].a;
                     let pair = rows.narrow(0, row, 2).unwrap().narrow(1, 0, len).unwrap();
@@ -534,6 +657,96 @@ mod tests {
             "old combine differs by {worst_old}"
         );
         eprintln!("rows skipped: {skipped_rows}; old combine u + (c − u) vs c: max |Δ| {worst_old:e}");
+    }
+
+    /// Crops split over several forward passes (as a long scene's are) get the bits they
+    /// get in one pass, for every denoiser of a scene with text, a path, speech and
+    /// guided and unguided crops; and the assembly, fed crop by crop, gives the old
+    /// all-at-once Σ w·x̂ / Σ w bit for bit.
+    #[test]
+    fn crops_split_over_forward_passes_keep_their_bits() {
+        let models = shipped_models();
+        let scene = three_tracks(CfgWeights::default(), None);
+        let frames = scene.frames();
+        let prep = prepare(&scene, &models, frames).unwrap();
+        let plan = plan(&scene, &models, &prep, frames).unwrap();
+        let t2m = models.t2m.get().unwrap();
+        let jobs = [
+            ("t2m", t2m, &plan.t2m_crops, crate::motion::features::BODY_DIM),
+            (
+                "s2g",
+                plan.s2g.unwrap(),
+                &plan.s2g_crops,
+                crate::motion::features::BODY_DIM,
+            ),
+            (
+                "s2d",
+                plan.s2d.unwrap(),
+                &plan.detail_crops,
+                crate::motion::features::DETAIL_DIM,
+            ),
+            ("t2v", plan.t2v.unwrap(), &plan.t2v_crops, 3),
+        ];
+        for (name, ck, crops, dim) in jobs {
+            let crops: Vec<&Crop> = crops.iter().collect();
+            let one = CropBatch::with_options(ck, &crops, dim, false, MAX_CROPS_PER_FORWARD).unwrap();
+            assert_eq!(one.passes(), 1, "{name}");
+            let x = randn(frames * dim, 3);
+            for per_pass in [1, 2] {
+                let split = CropBatch::with_options(ck, &crops, dim, false, per_pass).unwrap();
+                assert_eq!(split.passes(), crops.len().div_ceil(per_pass), "{name}");
+                assert_eq!(split.rows(), one.rows(), "{name}");
+                for ts in [90u32, 10] {
+                    let (a, b) = (one.predict(&x, ts).unwrap(), split.predict(&x, ts).unwrap());
+                    assert_eq!(a.len(), crops.len());
+                    assert_eq!(b.len(), crops.len());
+                    for (k, (pa, pb)) in a.iter().zip(&b).enumerate() {
+                        let same = pa.len() == pb.len() && pa.iter().zip(pb).all(|(u, v)| u.to_bits() == v.to_bits());
+                        assert!(same, "{name} crop {k}, {per_pass} per pass, t={ts}: bits differ");
+                    }
+                }
+            }
+        }
+        // The assembly against the old one (all predictions at once).
+        let crops: Vec<&Crop> = plan.t2m_crops.iter().chain(&plan.s2g_crops).collect();
+        let dim = crate::motion::features::BODY_DIM;
+        let part_dims: Vec<Vec<usize>> = super::super::timeline::BODY_PARTS
+            .iter()
+            .map(|&p| crate::motion::features::body_part_dims(p))
+            .collect();
+        let preds: Vec<Vec<f32>> = crops
+            .iter()
+            .enumerate()
+            .map(|(k, c)| randn((c.b - c.a) * dim, 100 + k as u64))
+            .collect();
+        let mut num = vec![0.0f32; frames * dim];
+        let mut den = vec![0.0f32; frames * dim];
+        for (c, p) in crops.iter().zip(&preds) {
+            for (k, f) in (c.a..c.b).enumerate() {
+                for (pi, dims) in part_dims.iter().enumerate() {
+                    let w = c.weights[k][pi];
+                    if w == 0.0 {
+                        continue;
+                    }
+                    for &d in dims {
+                        num[f * dim + d] += w * p[k * dim + d];
+                        den[f * dim + d] += w;
+                    }
+                }
+            }
+        }
+        let old: Vec<f32> = num
+            .iter()
+            .zip(&den)
+            .map(|(n, d)| if d.abs() > 1e-6 { n / d } else { 0.0 })
+            .collect();
+        let mut assembly = Assembly::new(frames, dim, &part_dims);
+        for (c, p) in crops.iter().zip(&preds) {
+            assembly.add(c, p);
+        }
+        let new = assembly.finish();
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&new), bits(&old));
     }
 
     /// A whole scene at guidance 1 everywhere gives the same bytes with and without the

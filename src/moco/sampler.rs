@@ -3,7 +3,8 @@
 //! part with the timeline's masks (cross-fades or DiffCollage at seams), trajectory
 //! crops replace the root velocity with T2V's L-BFGS-guided prediction, and the
 //! assembled x̂0 is stepped to t−1. All crops of one denoiser go through one batched
-//! forward pass, conditional and unconditional rows together (CFG).
+//! forward pass (chunks of at most [`super::crops::MAX_CROPS_PER_FORWARD`] crops in a
+//! long scene), conditional and unconditional rows together (CFG).
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -14,8 +15,8 @@ use rand_distr::{Distribution, StandardNormal};
 
 use super::baselines::combine_last;
 use super::control::Control;
-pub use super::crops::MAX_CROP_FRAMES;
-use super::crops::{assemble, Crop, CropBatch};
+use super::crops::{Assembly, Crop, CropBatch};
+pub use super::crops::{MAX_CROPS_PER_FORWARD, MAX_CROP_FRAMES};
 use super::library::{Drawn, MotionLibrary};
 pub use super::models::Models;
 use super::prepare::{plan, prepare, Plan, Prepared};
@@ -34,11 +35,13 @@ use crate::motion::Motion;
 
 /// The result of sampling.
 pub struct Generated {
-    /// Seconds spent in each denoiser's forward passes (`t2m`, `s2g`, `s2d`; `t2v` with
-    /// the root solve and world controls), then in the work around them: `prepare`
-    /// (conditions encoded, crops planned, each denoiser's condition projected once),
-    /// `between` (assembly, low-pass and solver steps) and `finish` (decode, planted
-    /// feet, keys and targets).
+    /// Seconds spent in each denoiser's forward passes (`t2m`, `s2g` and `s2d` with the
+    /// assembly of their crops; `t2v` with the trajectory crops' own), then in the work
+    /// around them: `root` (the whole take's root solve and world controls, every step),
+    /// `encode` (prompts embedded, speech features), `retrieval` (the library's
+    /// captures drawn), `prepare` (crops planned, each denoiser's condition projected
+    /// once), `between` (low-pass and solver steps), `cleanup` (planted feet, keys and
+    /// targets on the result) and `finish` (decoding and re-encoding the result).
     pub timings: Vec<(&'static str, f64)>,
     pub motion: Motion,
     pub assignment: Assignment,
@@ -228,7 +231,10 @@ const RETRIEVAL_RAMP_FRAMES: usize = 10;
 /// each value weighted by whether that condition owns its part at that frame.
 struct Pull {
     target: Vec<f32>,
+    /// Per frame and body part ([`BODY_PARTS`]): every dim of a part is pulled alike.
     weight: Vec<f32>,
+    /// The body part of each body dim (none: never pulled).
+    part_of: Vec<Option<usize>>,
     /// Which capture each text condition drew on, in condition order.
     drawn: Vec<Drawn>,
 }
@@ -247,7 +253,14 @@ impl Pull {
         let library = library.filter(|_| scene.retrieval > 0.0)?;
         let part_dims: Vec<Vec<usize>> = BODY_PARTS.iter().map(|&p| body_part_dims(p)).collect();
         let mut target = vec![0.0f32; frames * BODY_DIM];
-        let mut weight = vec![0.0f32; frames * BODY_DIM];
+        let parts = part_dims.len();
+        let mut weight = vec![0.0f32; frames * parts];
+        let mut part_of = vec![None; BODY_DIM];
+        for (p, dims) in part_dims.iter().enumerate() {
+            for &d in dims {
+                part_of[d] = Some(p);
+            }
+        }
         let mut drawn = Vec::new();
         for (i, c) in scene.conditions.iter().enumerate() {
             let (ConditionKind::Text { prompt }, Some(emb)) = (&c.kind, prep.retrieval.get(&i)) else {
@@ -282,12 +295,17 @@ impl Pull {
                     }
                     for &d in dims {
                         target[f * BODY_DIM + d] = src[d];
-                        weight[f * BODY_DIM + d] = w;
                     }
+                    weight[f * parts + p] = w;
                 }
             }
         }
-        (!drawn.is_empty()).then_some(Pull { target, weight, drawn })
+        (!drawn.is_empty()).then_some(Pull {
+            target,
+            weight,
+            part_of,
+            drawn,
+        })
     }
 
     /// x̂0 moved `lambda` of the way to the captures, where they apply.
@@ -295,8 +313,17 @@ impl Pull {
         if lambda <= 0.0 {
             return;
         }
-        for ((x, t), w) in b0.iter_mut().zip(&self.target).zip(&self.weight) {
-            *x += lambda * w * (t - *x);
+        let parts = BODY_PARTS.len();
+        for (f, (row, target)) in b0
+            .chunks_exact_mut(BODY_DIM)
+            .zip(self.target.chunks_exact(BODY_DIM))
+            .enumerate()
+        {
+            for ((x, t), part) in row.iter_mut().zip(target).zip(&self.part_of) {
+                // Unpulled dims too (weight 0), as every dim always was: the same bits.
+                let w = part.map_or(0.0, |p| self.weight[f * parts + p]);
+                *x += lambda * w * (t - *x);
+            }
         }
     }
 }
@@ -342,21 +369,17 @@ pub(crate) fn generate_known(
         }
         return combine_last(scene, models, observer, cancel);
     }
-    let s2g_parts = models
-        .s2g_for(scene.sampler, scene.steps)
-        .get()
-        .and_then(|c| c.meta.body_parts.clone());
-    let implied = super::control::with_implied_stance(&super::control::with_implied_walks(scene), s2g_parts.as_deref());
+    let implied = with_implied(scene, models);
     let scene = &implied;
     let frames = scene.frames();
-    let t2m = models.need(
-        models.t2m_for(scene.sampler, scene.steps),
-        "T2M",
-        "every scene (its unconditional branch fills gaps)",
-    )?;
+    let t2m = t2m_of(scene, models)?;
     let tick = std::time::Instant::now();
     let prep = prepare(scene, models, frames)?;
+    let encode_secs = tick.elapsed().as_secs_f64();
+    let tick = std::time::Instant::now();
     let plan = plan(scene, models, &prep, frames)?;
+    let plan_secs = tick.elapsed().as_secs_f64();
+    let tick = std::time::Instant::now();
     // In-painting (a regenerated region, a loop's bridge) keeps the take around it,
     // which already holds the capture: the region is the denoisers' own, joined to it.
     let pull = match known {
@@ -370,12 +393,83 @@ pub(crate) fn generate_known(
         ),
         Some(_) => None,
     };
-    let prepare_secs = tick.elapsed().as_secs_f64();
+    let retrieval_secs = tick.elapsed().as_secs_f64();
     let mut g = sample(scene, t2m, &plan, &prep, pull.as_ref(), known, observer, cancel)?;
-    if let Some(t) = g.timings.iter_mut().find(|(k, _)| *k == "prepare") {
-        t.1 += prepare_secs;
+    for (k, secs) in g.timings.iter_mut() {
+        match *k {
+            "encode" => *secs += encode_secs,
+            "retrieval" => *secs += retrieval_secs,
+            "prepare" => *secs += plan_secs,
+            _ => {}
+        }
     }
     Ok(g)
+}
+
+/// The scene as sampled: with the walks and stances its clips imply.
+fn with_implied(scene: &Scene, models: &Models) -> Scene {
+    let s2g_parts = models
+        .s2g_for(scene.sampler, scene.steps)
+        .get()
+        .and_then(|c| c.meta.body_parts.clone());
+    super::control::with_implied_stance(&super::control::with_implied_walks(scene), s2g_parts.as_deref())
+}
+
+/// The T2M the scene's sampler runs.
+fn t2m_of<'m>(scene: &Scene, models: &'m Models) -> Result<&'m Checkpoint, MocoError> {
+    models.need(
+        models.t2m_for(scene.sampler, scene.steps),
+        "T2M",
+        "every scene (its unconditional branch fills gaps)",
+    )
+}
+
+/// How one denoiser's crops go through its forward passes at every step.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ForwardPasses {
+    /// `t2m`, `s2g`, `s2d` or `t2v`.
+    pub denoiser: &'static str,
+    pub crops: usize,
+    /// Rows over all passes (a guided crop has two).
+    pub rows: usize,
+    /// Forward passes per step.
+    pub passes: usize,
+    /// Most crops and rows one pass runs: bounded whatever the scene's length.
+    pub max_crops_per_pass: usize,
+    pub max_rows_per_pass: usize,
+}
+
+/// The forward passes each denoiser of `scene` runs per denoising step, as
+/// [`generate`] plans them (conditions encoded, crops planned; nothing denoised).
+pub fn forward_passes(scene: &Scene, models: &Models) -> Result<Vec<ForwardPasses>, MocoError> {
+    scene.validate().map_err(MocoError::Scene)?;
+    let scene = &with_implied(scene, models);
+    let frames = scene.frames();
+    let t2m = t2m_of(scene, models)?;
+    let prep = prepare(scene, models, frames)?;
+    let plan = plan(scene, models, &prep, frames)?;
+    let jobs = [
+        ("t2m", Some(t2m), &plan.t2m_crops, BODY_DIM),
+        ("s2g", plan.s2g, &plan.s2g_crops, BODY_DIM),
+        ("s2d", plan.s2d, &plan.detail_crops, DETAIL_DIM),
+        ("t2v", plan.t2v, &plan.t2v_crops, 3),
+    ];
+    let mut out = Vec::new();
+    for (denoiser, ck, crops, dim) in jobs {
+        let Some(ck) = ck else { continue };
+        let crops: Vec<&Crop> = crops.iter().collect();
+        let batch = CropBatch::new(ck, &crops, dim)?;
+        let shape = batch.shape();
+        out.push(ForwardPasses {
+            denoiser,
+            crops: crops.len(),
+            rows: shape.rows,
+            passes: shape.passes,
+            max_crops_per_pass: shape.max_crops_per_pass,
+            max_rows_per_pass: shape.max_rows_per_pass,
+        });
+    }
+    Ok(out)
 }
 
 /// The step levels of the chosen sampler over the denoisers' training schedule.
@@ -430,11 +524,12 @@ fn sample(
     }
     let body_dims: Vec<Vec<usize>> = BODY_PARTS.iter().map(|&p| body_part_dims(p)).collect();
     let all_details: Vec<Vec<usize>> = vec![(0..DETAIL_DIM).collect()];
-    let mut clock = [0.0f64; 4];
+    let mut clock = [0.0f64; 5];
     let mut b0 = vec![0.0f32; frames * BODY_DIM];
     let mut d0 = vec![0.0f32; frames * DETAIL_DIM];
-    // The multistep solver's memory: the previous level's composed x̂0.
-    let mut prev: Option<(Vec<f32>, Vec<f32>)> = None;
+    // The multistep solver's memory: the previous level's composed x̂0 (none for what
+    // is stepped first-order).
+    let (mut prev_body, mut prev_details): (Option<Vec<f32>>, Option<Vec<f32>>) = (None, None);
     // A distilled student is trained for first-order steps: no multistep memory for
     // the features it predicts (the body's T2M and S2G, the details' S2D).
     let distilled = |c: Option<&Checkpoint>| c.is_some_and(|c| c.meta.distilled.is_some());
@@ -442,7 +537,6 @@ fn sample(
     let details_first_order = distilled(s2d);
     let t2m_crops: Vec<&Crop> = plan.t2m_crops.iter().collect();
     let s2g_crops: Vec<&Crop> = plan.s2g_crops.iter().collect();
-    let body_crops: Vec<&Crop> = t2m_crops.iter().chain(s2g_crops.iter()).copied().collect();
     let detail_crops: Vec<&Crop> = plan.detail_crops.iter().collect();
     // Each denoiser's rows, conditions and the condition's projections, once for every
     // step.
@@ -458,16 +552,23 @@ fn sample(
         }
         let ts = sched.model_timesteps[i];
         let tick = std::time::Instant::now();
-        let p_t2m = t2m_batch.predict(&b_t, ts)?;
+        // Each crop's prediction goes into the assembly as it comes (T2M's, then
+        // S2G's), so a long scene never holds them all.
+        let mut body = Assembly::new(frames, BODY_DIM, &body_dims);
+        t2m_batch.predict_each(&b_t, ts, &mut |k, p| {
+            body.add(t2m_crops[k], &p);
+            Ok(())
+        })?;
         clock[0] += tick.elapsed().as_secs_f64();
         let tick = std::time::Instant::now();
-        let p_s2g = match &s2g_batch {
-            Some(batch) => batch.predict(&b_t, ts)?,
-            None => Vec::new(),
-        };
+        if let Some(batch) = &s2g_batch {
+            batch.predict_each(&b_t, ts, &mut |k, p| {
+                body.add(s2g_crops[k], &p);
+                Ok(())
+            })?;
+        }
         clock[1] += tick.elapsed().as_secs_f64();
-        let preds: Vec<&Vec<f32>> = p_t2m.iter().chain(p_s2g.iter()).collect();
-        b0 = assemble(frames, BODY_DIM, &body_crops, &preds, &body_dims);
+        b0 = body.finish();
         if let Some(pull) = pull {
             pull.apply(&mut b0, retrieval_lambda(scene, ts, t2m.model.config.diffusion_steps));
         }
@@ -489,18 +590,23 @@ fn sample(
         );
         let tick = std::time::Instant::now();
         steer_root(scene, plan, t2v_batch.as_ref(), &b_t, &mut b0, ts, frames)?;
+        clock[2] += tick.elapsed().as_secs_f64();
+        let tick = std::time::Instant::now();
         // The whole take's root in the world (paths where drawn, waypoints, standing
         // still where nothing says move) and the pose keys, on this step's x̂0.
         control.apply_step(&mut b0, &t2m.stats, &skeleton);
         if let (Some(k), Some((kb, _))) = (known, &kept_norm) {
             k.impose_body(&mut b0, kb, &t2m.stats);
         }
-        clock[2] += tick.elapsed().as_secs_f64();
+        clock[4] += tick.elapsed().as_secs_f64();
         let tick = std::time::Instant::now();
         if let Some(batch) = &s2d_batch {
-            let p = batch.predict(&d_t, ts)?;
-            let prefs: Vec<&Vec<f32>> = p.iter().collect();
-            d0 = assemble(frames, DETAIL_DIM, &detail_crops, &prefs, &all_details);
+            let mut details = Assembly::new(frames, DETAIL_DIM, &all_details);
+            batch.predict_each(&d_t, ts, &mut |k, p| {
+                details.add(detail_crops[k], &p);
+                Ok(())
+            })?;
+            d0 = details.finish();
             if let (Some(k), Some((_, kd))) = (known, &kept_norm) {
                 for ((x, kv), w) in d0.iter_mut().zip(kd).zip(&k.details_weight) {
                     *x = w * *x + (1.0 - w) * kv;
@@ -525,16 +631,12 @@ fn sample(
             }
             // The last level's x̂0 is the result: the solver's final jump to σ = 0.
             Sampler::Dpmpp if i > 0 => {
-                let (pb, pd) = match &prev {
-                    Some((pb, pd)) => (
-                        (!body_first_order).then_some(pb.as_slice()),
-                        (!details_first_order).then_some(pd.as_slice()),
-                    ),
-                    None => (None, None),
-                };
-                b_t = sched.dpmpp_2m_step(&b_t, &b0, pb, i);
-                d_t = sched.dpmpp_2m_step(&d_t, &d0, pd, i);
-                prev = Some((b0.clone(), d0.clone()));
+                b_t = sched.dpmpp_2m_step(&b_t, &b0, prev_body.as_deref(), i);
+                d_t = sched.dpmpp_2m_step(&d_t, &d0, prev_details.as_deref(), i);
+                // Only what a second-order step will read (a long take's copies are
+                // large).
+                prev_body = (!body_first_order).then(|| b0.clone());
+                prev_details = (!details_first_order).then(|| d0.clone());
             }
             Sampler::Dpmpp => {}
         }
@@ -554,16 +656,27 @@ fn sample(
     }
     let finish_started = std::time::Instant::now();
     let loop_secs = (finish_started - started).as_secs_f64() - prepare_secs;
+    // The noisy take and the solver's memory are done with; an hour's are a few hundred
+    // MB, freed before the result is decoded and cleaned up.
+    drop((b_t, d_t, prev_body, prev_details, kept_norm));
     let mut g = finish(scene, t2m, s2d, b0, d0, &control, frames, plan.resolved.clone())?;
     g.references = pull.map(|p| p.drawn.clone()).unwrap_or_default();
+    let cleanup_secs = g.timings.iter().find(|(k, _)| *k == "cleanup").map_or(0.0, |t| t.1);
     g.timings = vec![
         ("t2m", clock[0]),
         ("s2g", clock[1]),
         ("t2v", clock[2]),
         ("s2d", clock[3]),
+        ("root", clock[4]),
+        ("encode", 0.0),
+        ("retrieval", 0.0),
         ("prepare", prepare_secs),
         ("between", (loop_secs - clock.iter().sum::<f64>()).max(0.0)),
-        ("finish", finish_started.elapsed().as_secs_f64()),
+        ("cleanup", cleanup_secs),
+        (
+            "finish",
+            (finish_started.elapsed().as_secs_f64() - cleanup_secs).max(0.0),
+        ),
     ];
     Ok(g)
 }
@@ -671,6 +784,7 @@ pub(super) fn finish(
     // Planted feet, keys and targets act on the skeleton's rotations; the features are
     // re-read from the result (with or without them) so metrics see what is exported.
     let skeleton = Skeleton::rest();
+    let cleanup_started = std::time::Instant::now();
     if control.edits_result() {
         let cleanup = control.finish(&mut motion, &skeleton, &|i| scene.conditions[i].label(i))?;
         if let Some(r) = cleanup {
@@ -681,6 +795,7 @@ pub(super) fn finish(
             );
         }
     }
+    let cleanup_secs = cleanup_started.elapsed().as_secs_f64();
     body = encode_body_on_ground(&motion, &skeleton, Some(0.0)).0;
     match s2d {
         Some(s2d) => {
@@ -691,7 +806,7 @@ pub(super) fn finish(
     }
     debug_assert_eq!(motion.frame_count(), frames);
     Ok(Generated {
-        timings: Vec::new(),
+        timings: vec![("cleanup", cleanup_secs)],
         motion,
         assignment,
         body,
