@@ -186,6 +186,14 @@ pub fn read_npz_from(
 
 /// An `.npy` blob (format 1.0) of raw little-endian `data` with dtype `descr`.
 pub fn write_npy(descr: &str, shape: &[usize], data: &[u8]) -> Vec<u8> {
+    let mut v = npy_header(descr, shape);
+    v.extend(data);
+    v
+}
+
+/// The header [`write_npy`] puts before the data (for writers that stream the data
+/// after it rather than copy it into one blob).
+pub fn npy_header(descr: &str, shape: &[usize]) -> Vec<u8> {
     let shape_text = match shape.len() {
         0 => "()".to_string(),
         1 => format!("({},)", shape[0]),
@@ -203,7 +211,6 @@ pub fn write_npy(descr: &str, shape: &[usize], data: &[u8]) -> Vec<u8> {
     let mut v = b"\x93NUMPY\x01\x00".to_vec();
     v.extend((h.len() as u16).to_le_bytes());
     v.extend(h.as_bytes());
-    v.extend(data);
     v
 }
 

@@ -14,7 +14,7 @@ use crate::body::face::FACE_SHAPE_NAMES;
 use crate::body::rotation::axis_angle_from_quat;
 use crate::body::JOINT_COUNT;
 use crate::encode::face::{FaceCurves, FACE_CURVE_COUNT};
-use crate::motion::npz::{write_npy as npy, z_up_from_y_up};
+use crate::motion::npz::{npy_header, z_up_from_y_up};
 use crate::motion::{Motion, EXPRESSION_COUNT};
 
 /// Characters of each name in `face_curve_names` (numpy `<U24`).
@@ -25,6 +25,17 @@ const NAME_CHARS: usize = 24;
 pub fn write_npz(motion: &Motion, face: Option<&FaceCurves>, looped: bool, path: &Path) -> Result<(), ExportError> {
     let n = motion.frame_count();
     let c = z_up_from_y_up().conjugate();
+    // Built in memory, then written by the one atomic writer; each entry's data is made
+    // and written into the archive one at a time, so an hour-long take holds one entry
+    // beside the archive rather than every entry twice.
+    let mut zip = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
+    let opts = zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Stored);
+    let mut put = |name: &str, descr: &str, shape: &[usize], data: &[u8]| -> Result<(), ExportError> {
+        zip.start_file(name, opts).map_err(|e| ExportError::write(path, e))?;
+        zip.write_all(&npy_header(descr, shape))
+            .map_err(|e| ExportError::write(path, e))?;
+        zip.write_all(data).map_err(|e| ExportError::write(path, e))
+    };
     let mut poses = Vec::with_capacity(n * JOINT_COUNT * 3 * 4);
     for q in &motion.local_rotations {
         let aa = axis_angle_from_quat(c * *q * c.conjugate());
@@ -32,34 +43,31 @@ pub fn write_npz(motion: &Motion, face: Option<&FaceCurves>, looped: bool, path:
             poses.extend(v.to_le_bytes());
         }
     }
+    put("poses.npy", "<f4", &[n, JOINT_COUNT * 3], &poses)?;
+    drop(poses);
     let trans: Vec<u8> = motion
         .root_translation
         .iter()
         .flat_map(|t| (c * *t).to_array())
         .flat_map(|v| (v as f64).to_le_bytes())
         .collect();
+    put("trans.npy", "<f8", &[n, 3], &trans)?;
     let expr: Vec<u8> = motion
         .expressions
         .iter()
         .flat_map(|v| (*v as f64).to_le_bytes())
         .collect();
+    put("expressions.npy", "<f8", &[n, EXPRESSION_COUNT], &expr)?;
+    drop(expr);
     let fps = (motion.fps.round() as i32).to_le_bytes();
-    // Built in memory, then written by the one atomic writer.
-    let mut zip = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
-    let opts = zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Stored);
-    let mut entries: Vec<(&str, Vec<u8>)> = vec![
-        ("poses.npy", npy("<f4", &[n, JOINT_COUNT * 3], &poses)),
-        ("trans.npy", npy("<f8", &[n, 3], &trans)),
-        ("expressions.npy", npy("<f8", &[n, EXPRESSION_COUNT], &expr)),
-        ("mocap_frame_rate.npy", npy("<i4", &[], &fps)),
-    ];
+    put("mocap_frame_rate.npy", "<i4", &[], &fps)?;
     if looped {
-        entries.push(("loop.npy", npy("<i4", &[], &1i32.to_le_bytes())));
+        put("loop.npy", "<i4", &[], &1i32.to_le_bytes())?;
     }
     if let Some(face) = face {
         let curves = face.resampled(motion.fps, n);
         let w: Vec<u8> = curves.weights.iter().flat_map(|v| v.to_le_bytes()).collect();
-        entries.push(("face_curves.npy", npy("<f4", &[n, FACE_CURVE_COUNT], &w)));
+        put("face_curves.npy", "<f4", &[n, FACE_CURVE_COUNT], &w)?;
         let names: Vec<u8> = FACE_SHAPE_NAMES
             .iter()
             .flat_map(|name| {
@@ -68,14 +76,12 @@ pub fn write_npz(motion: &Motion, face: Option<&FaceCurves>, looped: bool, path:
                 chars.into_iter().flat_map(u32::to_le_bytes)
             })
             .collect();
-        entries.push((
+        put(
             "face_curve_names.npy",
-            npy(&format!("<U{NAME_CHARS}"), &[FACE_CURVE_COUNT], &names),
-        ));
-    }
-    for (name, bytes) in entries {
-        zip.start_file(name, opts).map_err(|e| ExportError::write(path, e))?;
-        zip.write_all(&bytes).map_err(|e| ExportError::write(path, e))?;
+            &format!("<U{NAME_CHARS}"),
+            &[FACE_CURVE_COUNT],
+            &names,
+        )?;
     }
     let bytes = zip.finish().map_err(|e| ExportError::write(path, e))?.into_inner();
     super::gltf::write_file(path, &bytes)

@@ -6,7 +6,7 @@ use std::path::Path;
 use glam::Vec3;
 
 use super::{Motion, MotionError, EXPRESSION_COUNT};
-pub use crate::body::npy::{parse_npy, write_npy, z_up_from_y_up, NpyArray, NpyError};
+pub use crate::body::npy::{npy_header, parse_npy, write_npy, z_up_from_y_up, NpyArray, NpyError};
 use crate::body::rotation::quat_from_axis_angle;
 use crate::body::{Skeleton, JOINT_COUNT};
 
