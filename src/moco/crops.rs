@@ -659,12 +659,14 @@ mod tests {
         eprintln!("rows skipped: {skipped_rows}; old combine u + (c − u) vs c: max |Δ| {worst_old:e}");
     }
 
-    /// Crops split over several forward passes (as a long scene's are) get the bits they
-    /// get in one pass, for every denoiser of a scene with text, a path, speech and
-    /// guided and unguided crops; and the assembly, fed crop by crop, gives the old
-    /// all-at-once Σ w·x̂ / Σ w bit for bit.
+    /// Crops split over several forward passes (as a long scene's are) get what they get
+    /// in one pass up to the kernels' rounding (their reductions differ by batch size,
+    /// which is why a scene of up to `MAX_CROPS_PER_FORWARD` crops keeps its one pass),
+    /// and the same bits on every run, for every denoiser of a scene with text, a path,
+    /// speech and guided and unguided crops; and the assembly, fed crop by crop, gives
+    /// the old all-at-once Σ w·x̂ / Σ w bit for bit.
     #[test]
-    fn crops_split_over_forward_passes_keep_their_bits() {
+    fn crops_split_over_forward_passes_match_one_pass_and_repeat_their_bits() {
         let models = shipped_models();
         let scene = three_tracks(CfgWeights::default(), None);
         let frames = scene.frames();
@@ -687,6 +689,8 @@ mod tests {
             ),
             ("t2v", plan.t2v.unwrap(), &plan.t2v_crops, 3),
         ];
+        let bits = |v: &[Vec<f32>]| v.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let mut worst = 0f32;
         for (name, ck, crops, dim) in jobs {
             let crops: Vec<&Crop> = crops.iter().collect();
             let one = CropBatch::with_options(ck, &crops, dim, false, MAX_CROPS_PER_FORWARD).unwrap();
@@ -700,13 +704,21 @@ mod tests {
                     let (a, b) = (one.predict(&x, ts).unwrap(), split.predict(&x, ts).unwrap());
                     assert_eq!(a.len(), crops.len());
                     assert_eq!(b.len(), crops.len());
+                    assert_eq!(
+                        bits(&b),
+                        bits(&split.predict(&x, ts).unwrap()),
+                        "{name}: not repeatable"
+                    );
                     for (k, (pa, pb)) in a.iter().zip(&b).enumerate() {
-                        let same = pa.len() == pb.len() && pa.iter().zip(pb).all(|(u, v)| u.to_bits() == v.to_bits());
-                        assert!(same, "{name} crop {k}, {per_pass} per pass, t={ts}: bits differ");
+                        assert_eq!(pa.len(), pb.len(), "{name} crop {k}");
+                        let d = pa.iter().zip(pb).map(|(u, v)| (u - v).abs()).fold(0f32, f32::max);
+                        assert!(d < 1e-3, "{name} crop {k}, {per_pass} per pass, t={ts}: differs by {d}");
+                        worst = worst.max(d);
                     }
                 }
             }
         }
+        eprintln!("split passes vs one pass: max |Δ| {worst:e}");
         // The assembly against the old one (all predictions at once).
         let crops: Vec<&Crop> = plan.t2m_crops.iter().chain(&plan.s2g_crops).collect();
         let dim = crate::motion::features::BODY_DIM;
