@@ -65,7 +65,7 @@ impl Editor {
             return self.error(e.to_string());
         }
         match Scene::load_for_editor(path) {
-            Ok((scene, _missing)) => {
+            Ok((scene, _missing, left_out)) => {
                 let doc = Project::from_scene(&scene);
                 // The scene's own check leaves some settings open (cfg, seams, gains).
                 if let Err(e) = doc.validate() {
@@ -74,6 +74,9 @@ impl Editor {
                 self.replace_document(doc, None);
                 self.media_root = absolute(path).parent().map(Path::to_path_buf);
                 self.announce_offline();
+                for note in left_out {
+                    self.error(note);
+                }
             }
             Err(e) => self.error(e.to_string()),
         }

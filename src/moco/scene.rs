@@ -531,19 +531,29 @@ impl Scene {
     /// its audio files are there, so a scene moved away from its media still opens
     /// (those clips offline, to be relinked). Returns the audio files that cannot be
     /// read, in condition order. The CLI keeps [`Scene::load`], which refuses them.
-    pub fn load_for_editor(path: &Path) -> Result<(Scene, Vec<PathBuf>), MocoError> {
+    ///
+    /// A pose key whose BVH/npz `file` is missing has no pose to keep, so it is left out,
+    /// and the third value says which (the scene file itself is never written).
+    pub fn load_for_editor(path: &Path) -> Result<(Scene, Vec<PathBuf>, Vec<String>), MocoError> {
         let text = crate::fsio::read_text_limited(path, crate::limits::MAX_SCENE_BYTES)
             .map_err(|e| MocoError::Scene(e.to_string()))?;
-        Scene::parse_with(&text, path, MediaCheck::Offline)
+        let mut left_out = Vec::new();
+        let (scene, missing) = Scene::parse_with(&text, path, MediaCheck::Offline, &mut left_out)?;
+        Ok((scene, missing, left_out))
     }
 
     /// Parses and validates scene JSON as [`Scene::load`] does; `path` names it in
     /// errors and audio paths are taken relative to its folder.
     pub fn parse(text: &str, path: &Path) -> Result<Scene, MocoError> {
-        Scene::parse_with(text, path, MediaCheck::Refuse).map(|(scene, _)| scene)
+        Scene::parse_with(text, path, MediaCheck::Refuse, &mut Vec::new()).map(|(scene, _)| scene)
     }
 
-    fn parse_with(text: &str, path: &Path, media: MediaCheck) -> Result<(Scene, Vec<PathBuf>), MocoError> {
+    fn parse_with(
+        text: &str,
+        path: &Path,
+        media: MediaCheck,
+        left_out: &mut Vec<String>,
+    ) -> Result<(Scene, Vec<PathBuf>), MocoError> {
         let mut scene: Scene =
             serde_json::from_str(text).map_err(|e| MocoError::Scene(format!("{}: {e}", path.display())))?;
         scene.read_legacy_defaults(text);
@@ -575,6 +585,15 @@ impl Scene {
             } = &mut c.kind
             {
                 let Some(src) = file.take() else { continue };
+                if media == MediaCheck::Offline && std::fs::symlink_metadata(&src).is_err() {
+                    left_out.push(format!(
+                        "{}: {label}: its pose file {} is missing, so the key was left out (the scene file is untouched; put the file back and open the scene again to keep it)",
+                        path.display(),
+                        src.display()
+                    ));
+                    c.end_secs = f32::NAN;
+                    continue;
+                }
                 let (r, t, p) = super::keys::pose_from_file(&src, *frame_idx)
                     .map_err(|e| MocoError::Scene(format!("{}: {label}: {e}", path.display())))?;
                 if *pin != PosePin::Positions {
@@ -588,6 +607,8 @@ impl Scene {
                 }
             }
         }
+        // Keys left out above are marked with a NaN end.
+        scene.conditions.retain(|c| !c.end_secs.is_nan());
         let missing = scene
             .check(media)
             .map_err(|e| MocoError::Scene(format!("{}: {e}", path.display())))?;
@@ -994,8 +1015,9 @@ mod tests {
             e.contains("audio file not found") && e.contains("beat2_scott_0_2_2_10s.wav"),
             "{e}"
         );
-        let (scene, missing) = Scene::load_for_editor(&at).unwrap();
+        let (scene, missing, left_out) = Scene::load_for_editor(&at).unwrap();
         assert_eq!(missing, vec![wav.clone()]);
+        assert!(left_out.is_empty());
         assert_eq!((scene.conditions.len(), scene.seed, scene.duration_secs), (4, 7, 20.0));
         assert_eq!(scene.validate_except_media().unwrap(), vec![wav]);
         assert!(scene.validate().unwrap_err().contains("audio file not found"));
@@ -1003,6 +1025,33 @@ mod tests {
         let mut bad = scene.clone();
         bad.duration_secs = -1.0;
         assert!(bad.validate_except_media().unwrap_err().contains("duration_secs"));
+    }
+
+    #[test]
+    fn the_editor_leaves_out_a_pose_key_whose_file_is_missing_and_says_so() {
+        let dir = tempfile::tempdir().unwrap();
+        let at = dir.path().join("keyed.scene.json");
+        std::fs::write(
+            &at,
+            r#"{"version": 4, "duration_secs": 6, "seed": 3, "conditions": [
+                {"kind": "text", "prompt": "a person walks forward", "start_secs": 0, "end_secs": 6},
+                {"kind": "pose", "file": "keys/pose.bvh", "frame_idx": 0, "start_secs": 2, "end_secs": 2},
+                {"kind": "text", "prompt": "a person waves", "start_secs": 3, "end_secs": 6}
+            ]}"#,
+        )
+        .unwrap();
+        let e = Scene::load(&at).unwrap_err().to_string();
+        assert!(e.contains("pose.bvh"), "{e}");
+        let (scene, missing, left_out) = Scene::load_for_editor(&at).unwrap();
+        assert!(missing.is_empty());
+        assert_eq!((scene.conditions.len(), scene.seed), (2, 3), "both text clips kept");
+        assert_eq!(left_out.len(), 1);
+        assert!(
+            left_out[0].contains("keys/pose.bvh")
+                && left_out[0].contains("left out")
+                && left_out[0].contains("condition 1"),
+            "{left_out:?}"
+        );
     }
 
     #[test]

@@ -253,8 +253,8 @@ fn segments(flags: &[bool]) -> Vec<(usize, usize)> {
 
 /// Per frame, the offset that moves a joint onto its locked positions: the lock inside
 /// each contact (where the joint was on average), fading to zero
-/// over `blend` frames around it. Frames in `single` never start a new lock.
-fn lock_offsets(track: &[Vec3], flags: &[bool], single: &[bool], blend: usize) -> Vec<Vec3> {
+/// over `blend` frames around it.
+fn lock_offsets(track: &[Vec3], flags: &[bool], blend: usize) -> Vec<Vec3> {
     let n = track.len();
     let mut offset = vec![Vec3::ZERO; n];
     let mut weight = vec![0.0f32; n];
@@ -264,7 +264,7 @@ fn lock_offsets(track: &[Vec3], flags: &[bool], single: &[bool], blend: usize) -
     for (a, b) in segments(flags) {
         let mut start = a;
         for f in a..b {
-            if !single[f] && (track[f] - track[start]).truncate().length() > MAX_LOCK_SLIDE_M {
+            if (track[f] - track[start]).truncate().length() > MAX_LOCK_SLIDE_M {
                 locks.push((start, f));
                 start = f;
             }
@@ -292,81 +292,6 @@ fn lock_offsets(track: &[Vec3], flags: &[bool], single: &[bool], blend: usize) -
         }
     }
     offset
-}
-
-/// Frames on either side of the middle of a sliding plant over which the other foot is
-/// set down to carry the body while this one steps ([`split_sliding_plants`]).
-const SUPPORT_HALF_FRAMES: usize = 3;
-
-/// Splits plants over which the stance foot slid far into two with a step between,
-/// taken while the other foot carries the body. A generated stance foot often slides
-/// with the body (0.3–1.1 m per plant on drawn paths and fast walks): the cadence is
-/// slower than the speed asks. Locking such a plant in stretches and stepping over
-/// between them lifted the stance foot while the other one was in the air (both feet
-/// 4–7 cm up in a quarter of the frames, where a walk keeps one down). So: where the
-/// other foot is planted during the slide, this foot steps then; otherwise the other
-/// foot is set down for a moment at the slide's middle (an extra, shorter step, as a
-/// walker at that speed takes) and this one steps over it.
-///
-/// Returns, per foot, the frames where it was set down: a single lock each (the swing
-/// foot moves fast there, and its track is no guide to where it stands).
-fn split_sliding_plants(plants: &mut [Vec<bool>; 2], toes: &[Vec<Vec3>; 2], min_frames: usize) -> [Vec<bool>; 2] {
-    let mut support = [vec![false; toes[0].len()], vec![false; toes[1].len()]];
-    let margin = min_frames.max(1);
-    let slide = |side: usize, a: usize, f: usize| (toes[side][f] - toes[side][a]).truncate().length();
-    let before = plants.clone();
-    for side in 0..2 {
-        let other = &before[1 - side];
-        for (a, b) in segments(&before[side]) {
-            if slide(side, a, b - 1) <= MAX_LOCK_SLIDE_M {
-                continue;
-            }
-            for (c, d) in segments(other) {
-                // The other foot's plant, clipped to this one, leaving a plant's worth at
-                // this one's start (and at its end unless the other foot carries on).
-                let lo = c.max(a + margin);
-                let hi = if d >= b { b } else { d.min(b.saturating_sub(margin)) };
-                if hi >= lo + margin {
-                    plants[side][lo..hi].iter_mut().for_each(|p| *p = false);
-                }
-            }
-        }
-    }
-    // Slides left without the other foot down: set it down at the middle. A plant that
-    // slid over a metre is halved more than once.
-    let k = SUPPORT_HALF_FRAMES;
-    for _ in 0..3 {
-        let mut changed = false;
-        for side in 0..2 {
-            for (a, b) in segments(&plants[side]) {
-                // The farthest the foot got from where the plant began (it need not end there).
-                let total = (a..b).map(|f| slide(side, a, f)).fold(0.0, f32::max);
-                if total <= MAX_LOCK_SLIDE_M {
-                    continue;
-                }
-                let mid = (a..b)
-                    .find(|&f| slide(side, a, f) >= 0.5 * total)
-                    .unwrap_or((a + b) / 2);
-                // Two frames of plant on either side are enough here: the lock is what holds.
-                if b < a + 4 + 2 * k {
-                    continue;
-                }
-                let lo = mid.saturating_sub(k).clamp(a + 2, b - 2 - 2 * k);
-                let hi = lo + 2 * k;
-                if plants[1 - side][lo..hi].iter().any(|&p| p) {
-                    continue;
-                }
-                plants[1 - side][lo..hi].iter_mut().for_each(|p| *p = true);
-                support[1 - side][lo..hi].iter_mut().for_each(|p| *p = true);
-                plants[side][lo + 1..hi - 1].iter_mut().for_each(|p| *p = false);
-                changed = true;
-            }
-        }
-        if !changed {
-            break;
-        }
-    }
-    support
 }
 
 /// Lifts the foot between two plants so its toe clears `s.swing_clearance_m` above its
@@ -455,8 +380,7 @@ fn smooth_through_locks(
     let x = fit_axis(0, &xy_weight, &goal);
     let y = fit_axis(1, &xy_weight, &goal);
     // Planted frames hold their height (on the floor, or where they already stood above
-    // it): left free, the fit carried the neighbouring swings' clearance into the plants
-    // and a walk's stance foot hovered 3–8 cm up (grounded 0.76 on drawn paths).
+    // it): left free, the fit carried the neighbouring swings' clearance into the plants.
     let mut z_weight: Vec<f64> = pinned.iter().map(|&p| if p { PIN_WEIGHT } else { 1.0 }).collect();
     let mut z = fit_axis(2, &z_weight, &goal);
     // Planted feet the smoothing pulled back into the floor: pin them at the height
@@ -507,22 +431,17 @@ pub fn plant_feet(motion: &mut Motion, skeleton: &Skeleton, s: &ContactSettings)
     // Per foot and frame, how far the whole foot moves (it moves rigidly: the ankle is
     // placed by IK and keeps its world orientation, so the toe moves with it).
     let mut correction = [vec![Vec3::ZERO; n], vec![Vec3::ZERO; n]];
-    let toes: [Vec<Vec3>; 2] = TOES.map(|j| poses.iter().map(|p| p.positions[j]).collect());
-    let mut plants: [Vec<bool>; 2] = [0, 1].map(|side| {
-        (0..n)
-            .map(|f| contacts.heel[side][f] || contacts.toe[side][f])
-            .collect()
-    });
-    let support = split_sliding_plants(&mut plants, &toes, s.min_frames);
     for side in 0..2 {
-        let planted = &plants[side];
+        let planted: Vec<bool> = (0..n)
+            .map(|f| contacts.heel[side][f] || contacts.toe[side][f])
+            .collect();
         report.planted_frames[side] = planted.iter().filter(|&&p| p).count();
-        let toe = &toes[side];
+        let toe: Vec<Vec3> = poses.iter().map(|p| p.positions[TOES[side]]).collect();
         // One lock per plant, on the ball of the foot (the toe joint): it is what stays
         // put from heel strike to push-off, and switching between a heel and a toe lock
         // within one plant would jump. Vertically the foot is only kept out of the floor:
         // neither its toe nor its heel (the ankle) lower than when standing flat.
-        let toe_off = lock_offsets(toe, planted, &support[side], s.blend_frames);
+        let toe_off = lock_offsets(&toe, &planted, s.blend_frames);
         for f in 0..n {
             let heel = poses[f].positions[HEELS[side]].z;
             let lift = if planted[f] {
@@ -535,10 +454,10 @@ pub fn plant_feet(motion: &mut Motion, skeleton: &Skeleton, s: &ContactSettings)
         // Swing clearance: between two plants, lift the foot so its toe clears
         // `swing_clearance_m` through the swing (nothing where it does already).
         if s.swing_clearance_m > 0.0 {
-            add_swing_clearance(&mut correction[side], toe, planted, toe_h, s);
+            add_swing_clearance(&mut correction[side], &toe, &planted, toe_h, s);
         }
         if s.target_smoothing_hz > 0.0 {
-            smooth_through_locks(&mut correction[side], toe, planted, toe_h, s, motion.fps);
+            smooth_through_locks(&mut correction[side], &toe, &planted, toe_h, s, motion.fps);
         }
     }
     // Lower the pelvis where a leg cannot reach its target (at most `max_pelvis_drop_m`),
@@ -600,50 +519,10 @@ mod tests {
     }
 
     #[test]
-    fn a_sliding_plant_is_split_by_a_step_over_the_other_foot_set_down() {
-        // Left foot "planted" for 20 frames while it slides 0.6 m; the right one swings
-        // past it. A short plant that barely slides is left alone.
-        let n = 24;
-        let left: Vec<Vec3> = (0..n).map(|f| Vec3::new(0.03 * f as f32, 0.0, 0.0)).collect();
-        let right: Vec<Vec3> = (0..n).map(|f| Vec3::new(0.08 * f as f32 - 0.6, 0.2, 0.05)).collect();
-        let mut plants = [
-            (0..n).map(|f| (2..22).contains(&f)).collect::<Vec<bool>>(),
-            vec![false; n],
-        ];
-        let support = split_sliding_plants(&mut plants, &[left.clone(), right], 3);
-        let runs = |v: &[bool]| segments(v);
-        assert_eq!(
-            runs(&plants[0]).len(),
-            2,
-            "the slide becomes two plants: {:?}",
-            runs(&plants[0])
-        );
-        let set_down = runs(&plants[1]);
-        assert_eq!(set_down.len(), 1, "{set_down:?}");
-        let (c, d) = set_down[0];
-        assert_eq!(d - c, 2 * SUPPORT_HALF_FRAMES);
-        assert!(support[1][c..d].iter().all(|&s| s) && !support[0].iter().any(|&s| s));
-        // The left foot steps while the right one carries the body.
-        let swing: Vec<usize> = (2..22).filter(|&f| !plants[0][f]).collect();
-        assert!(swing.iter().all(|&f| plants[1][f]), "{swing:?} vs {set_down:?}");
-        // Each half slides less than one lock absorbs.
-        for (a, b) in runs(&plants[0]) {
-            assert!((left[b - 1] - left[a]).length() <= MAX_LOCK_SLIDE_M);
-        }
-        let mut still = [
-            (0..n).map(|f| (2..10).contains(&f)).collect::<Vec<bool>>(),
-            vec![false; n],
-        ];
-        let before = still.clone();
-        split_sliding_plants(&mut still, &[vec![Vec3::ZERO; n], vec![Vec3::X; n]], 3);
-        assert_eq!(still, before);
-    }
-
-    #[test]
     fn locks_fade_in_and_out() {
         let track: Vec<Vec3> = (0..12).map(|f| Vec3::new(0.01 * f as f32, 0.0, 0.0)).collect();
         let flags: Vec<bool> = (0..12).map(|f| (4..8).contains(&f)).collect();
-        let off = lock_offsets(&track, &flags, &[false; 12], 2);
+        let off = lock_offsets(&track, &flags, 2);
         // Inside the contact every frame lands on the mean (x = 0.055).
         for f in 4..8 {
             assert!((track[f].x + off[f].x - 0.055).abs() < 1e-6);

@@ -21,6 +21,8 @@ pub struct BoneMap {
     pub bones: BTreeMap<String, String>,
 }
 
+const TWICE: &str = "is mapped twice";
+
 /// A JSON object into a map, refusing a key given twice: serde's maps keep the last one,
 /// which would silently drop what the user wrote first. serde_json adds the line.
 fn unique_keys<'de, D: serde::Deserializer<'de>>(d: D) -> Result<BTreeMap<String, String>, D::Error> {
@@ -35,7 +37,7 @@ fn unique_keys<'de, D: serde::Deserializer<'de>>(d: D) -> Result<BTreeMap<String
             while let Some((joint, bone)) = access.next_entry::<String, String>()? {
                 if let Some(first) = out.get(&joint) {
                     return Err(serde::de::Error::custom(format!(
-                        "joint `{joint}` is mapped twice (to `{first}` and to `{bone}`); keep one"
+                        "joint `{joint}` {TWICE} (to `{first}` and to `{bone}`); keep one"
                     )));
                 }
                 out.insert(joint, bone);
@@ -178,9 +180,10 @@ impl BoneMap {
     /// Parses a bone map from JSON; `what` names the source in errors.
     pub fn from_json(text: &str, what: &str) -> Result<BoneMap, ExportError> {
         let map: BoneMap = serde_json::from_str(text).map_err(|e| match e.classify() {
-            // Well-formed JSON with a wrong entry (a key given twice, a number for a
-            // name): the message names it and its line.
-            serde_json::error::Category::Data => rig_err(what, format!("bone map: {e}")),
+            // A joint given twice is a bone map, with one wrong entry: say which, and its line.
+            serde_json::error::Category::Data if e.to_string().contains(TWICE) => {
+                rig_err(what, format!("bone map: {e}"))
+            }
             _ => rig_err(
                 what,
                 format!("not a bone map ({e}); expected {{\"version\": 1, \"bones\": {{\"pelvis\": \"Hips\", …}}}}"),
