@@ -556,6 +556,20 @@ mod tests {
     use super::super::scene::{CfgWeights, Scene};
     use super::*;
 
+    /// Every denoiser of a plan (the scene uses all four) with its crops and output width.
+    fn denoiser_jobs<'a>(
+        plan: &'a super::super::prepare::Plan<'a>,
+        models: &'a Models,
+    ) -> [(&'static str, &'a Checkpoint, &'a Vec<Crop>, usize); 4] {
+        use crate::motion::features::{BODY_DIM, DETAIL_DIM};
+        [
+            ("t2m", models.t2m.get().unwrap(), &plan.t2m_crops, BODY_DIM),
+            ("s2g", plan.s2g.unwrap(), &plan.s2g_crops, BODY_DIM),
+            ("s2d", plan.s2d.unwrap(), &plan.detail_crops, DETAIL_DIM),
+            ("t2v", plan.t2v.unwrap(), &plan.t2v_crops, 3),
+        ]
+    }
+
     fn shipped_models() -> Models {
         Models::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("models"))
     }
@@ -593,23 +607,7 @@ mod tests {
         let frames = scene.frames();
         let prep = prepare(&scene, &models, frames).unwrap();
         let plan = plan(&scene, &models, &prep, frames).unwrap();
-        let t2m = models.t2m.get().unwrap();
-        let jobs = [
-            ("t2m", t2m, &plan.t2m_crops, crate::motion::features::BODY_DIM),
-            (
-                "s2g",
-                plan.s2g.unwrap(),
-                &plan.s2g_crops,
-                crate::motion::features::BODY_DIM,
-            ),
-            (
-                "s2d",
-                plan.s2d.unwrap(),
-                &plan.detail_crops,
-                crate::motion::features::DETAIL_DIM,
-            ),
-            ("t2v", plan.t2v.unwrap(), &plan.t2v_crops, 3),
-        ];
+        let jobs = denoiser_jobs(&plan, &models);
         let mut skipped_rows = 0;
         let mut worst_old = 0f32;
         for (name, ck, crops, dim) in jobs {
@@ -672,23 +670,7 @@ mod tests {
         let frames = scene.frames();
         let prep = prepare(&scene, &models, frames).unwrap();
         let plan = plan(&scene, &models, &prep, frames).unwrap();
-        let t2m = models.t2m.get().unwrap();
-        let jobs = [
-            ("t2m", t2m, &plan.t2m_crops, crate::motion::features::BODY_DIM),
-            (
-                "s2g",
-                plan.s2g.unwrap(),
-                &plan.s2g_crops,
-                crate::motion::features::BODY_DIM,
-            ),
-            (
-                "s2d",
-                plan.s2d.unwrap(),
-                &plan.detail_crops,
-                crate::motion::features::DETAIL_DIM,
-            ),
-            ("t2v", plan.t2v.unwrap(), &plan.t2v_crops, 3),
-        ];
+        let jobs = denoiser_jobs(&plan, &models);
         let bits = |v: &[Vec<f32>]| v.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
         let mut worst = 0f32;
         for (name, ck, crops, dim) in jobs {
