@@ -145,6 +145,27 @@ fn read_component(bin: &[u8], at: usize, component: u64) -> Option<f64> {
 }
 
 /// Checks `span` bytes from `start` of view `v` lie inside it; the absolute offset.
+/// Every float component of `count` elements `stride` bytes apart from `base` is finite
+/// (a float accessor's dense data and its sparse values alike).
+fn finite_floats(
+    bin: &[u8],
+    base: usize,
+    count: usize,
+    stride: usize,
+    offsets: &[usize],
+    of: &str,
+) -> Result<(), String> {
+    for e in 0..count {
+        for (k, &o) in offsets.iter().enumerate() {
+            let x = read_component(bin, base + e * stride + o, 5126).unwrap_or(f64::NAN);
+            if !x.is_finite() {
+                return Err(format!("{of}: element {e}, component {k} is {x}, not a finite float"));
+            }
+        }
+    }
+    Ok(())
+}
+
 fn in_view(view: &View, start: u64, span: u64, of: &str, v: usize) -> Result<usize, String> {
     let end = start.checked_add(span);
     match end {
@@ -243,14 +264,7 @@ pub(crate) fn check_document(json: &Value, bin: &[u8]) -> Result<(), String> {
                 .unwrap_or(u64::MAX);
             let base = in_view(view, start, span, &of, v)?;
             if component == 5126 {
-                for e in 0..count as usize {
-                    for (k, &o) in offsets.iter().enumerate() {
-                        let x = read_component(bin, base + e * stride + o, component).unwrap_or(f64::NAN);
-                        if !x.is_finite() {
-                            return Err(format!("{of}: element {e}, component {k} is {x}, not a finite float"));
-                        }
-                    }
-                }
+                finite_floats(bin, base, count as usize, stride, &offsets, &of)?;
             }
         }
         if let Some(sparse) = a.get("sparse") {
@@ -292,14 +306,7 @@ pub(crate) fn check_document(json: &Value, bin: &[u8]) -> Result<(), String> {
                 v,
             )?;
             if component == 5126 {
-                for e in 0..n as usize {
-                    for (k, &o) in offsets.iter().enumerate() {
-                        let x = read_component(bin, base + e * elem + o, component).unwrap_or(f64::NAN);
-                        if !x.is_finite() {
-                            return Err(format!("{of_v}: element {e}, component {k} is {x}, not a finite float"));
-                        }
-                    }
-                }
+                finite_floats(bin, base, n as usize, elem, &offsets, &of_v)?;
             }
         }
         accessors.push(Accessor {
