@@ -24,7 +24,7 @@ use std::path::{Path, PathBuf};
 
 use glam::{Mat4, Quat, Vec2, Vec3};
 
-use super::face::{default_face_path, FaceLandmarks, FaceShapes};
+use super::face_shapes::{default_face_path, FaceShapes};
 use super::fk::Pose;
 use super::rotation::{rotation_between_frames, swing};
 use super::skeleton::{joint_index, Skeleton, JOINT_COUNT, JOINT_NAMES};
@@ -111,7 +111,7 @@ pub struct Character {
     pub submeshes: Vec<Submesh>,
     /// Face expression blend shapes (SMPL-X only).
     pub expressions: Option<BlendShapes>,
-    /// ARKit-named face shapes (the default human, [`super::face`]).
+    /// ARKit-named face shapes (the default human, [`super::face_shapes`]).
     pub face: Option<FaceShapes>,
     /// Why the default human has no face shapes (a missing or damaged face file).
     pub face_error: Option<String>,
@@ -196,11 +196,6 @@ impl Character {
         bounds(&self.positions)
     }
 
-    /// A user's SMPL-X model file (`SMPLX_NEUTRAL.npz` etc.), see [`super::smplx`].
-    pub fn from_smplx_npz(path: &Path) -> Result<Character, CharacterError> {
-        super::smplx::load_smplx_npz(path)
-    }
-
     /// The CC0 MakeHuman default human from `assets_dir/anny` (installed by scripts/setup),
     /// with its face shapes from `assets_dir/face` (without them, and saying why in
     /// `face_error`, when that file is missing or damaged).
@@ -214,17 +209,12 @@ impl Character {
         Ok(c)
     }
 
-    /// Generates the default human's face shapes from its mesh and the default rig's
-    /// face weights (what `moco assets face` writes), with what it found.
-    pub fn generate_default_face(assets_dir: &Path) -> Result<(FaceShapes, FaceLandmarks), CharacterError> {
-        let (c, src, jaw_weights) = Self::default_human_sources(assets_dir)?;
-        let path = assets_dir.join("anny/rigs/standard/weights.default.json");
-        super::face::generate(&c, &src, &jaw_weights, &path)
-    }
-
     /// The default human without face shapes, the OBJ vertex of each of its vertices
-    /// and the default rig's weights.
-    fn default_human_sources(assets_dir: &Path) -> Result<(Character, Vec<u32>, WeightsFile), CharacterError> {
+    /// and the default rig's weights. (`from_smplx_npz` and `generate_default_face` are
+    /// in smplx.rs and face.rs, which build on this file.)
+    pub(super) fn default_human_sources(
+        assets_dir: &Path,
+    ) -> Result<(Character, Vec<u32>, WeightsFile), CharacterError> {
         let anny = assets_dir.join("anny");
         let obj_path = anny.join("3dobjs/base.obj");
         let rig_path = anny.join("rigs/standard/rig.game_engine.json");

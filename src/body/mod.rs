@@ -1,7 +1,12 @@
 //! The SMPL-X body: the 55-joint tree, its rest skeleton, rotations and forward kinematics.
+//!
+//! The skinned character (`character.rs`) holds its face blend shapes (`face_shapes.rs`,
+//! the shapes and their file, below it); `face.rs` (making the default human's shapes
+//! from its mesh) and `smplx.rs` (a user's SMPL-X model) build on the character.
 
 pub mod character;
 pub mod face;
+pub mod face_shapes;
 pub mod fk;
 pub mod npy;
 mod rest_data;

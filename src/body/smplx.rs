@@ -21,6 +21,13 @@ use super::skeleton::{Skeleton, JOINT_COUNT, PARENTS};
 /// The expression coefficients S2D drives (FLAME/SMPL-X: 100, older files 10).
 const MAX_EXPRESSIONS: usize = 100;
 
+impl Character {
+    /// A user's SMPL-X model file (`SMPLX_NEUTRAL.npz` etc.), see [`load_smplx_npz`].
+    pub fn from_smplx_npz(path: &Path) -> Result<Character, CharacterError> {
+        load_smplx_npz(path)
+    }
+}
+
 /// Loads an SMPL-X `.npz` model as a character on its own rest skeleton.
 pub fn load_smplx_npz(path: &Path) -> Result<Character, CharacterError> {
     let bad = |m: String| CharacterError::invalid(path, m);
