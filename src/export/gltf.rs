@@ -848,7 +848,7 @@ fn build(
     );
     if let Some(node) = morph_node {
         let w = if face_morphs {
-            super::morph::face_weights(&take, options, morph_count)
+            super::morph::face_weights(&take, options.face_curves.as_ref(), options.fps, morph_count)
         } else {
             let mut w = Vec::with_capacity(frames * morph_count);
             for f in 0..frames {

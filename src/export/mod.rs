@@ -1,5 +1,7 @@
 //! Export of takes: glTF 2.0 (GLB / .gltf) with the skinned character, BVH on the
 //! project's skeleton, SMPL-X-style `.npz`, and retargeting onto a user's own rig.
+//! `gltf.rs` builds the document; `morph.rs` (the face shapes as morph targets, below
+//! it) is handed the options' fields it needs.
 
 pub mod bvh;
 pub mod glb_check;

@@ -6,9 +6,8 @@ use glam::{Quat, Vec3};
 use gltf_json as json;
 use json::Index;
 
-use super::gltf::GltfOptions;
 use crate::body::face::FaceShapes;
-use crate::encode::face::{face_curves, FACE_CURVE_COUNT};
+use crate::encode::face::{face_curves as face_curves_of, FaceCurves, FACE_CURVE_COUNT};
 use crate::motion::Motion;
 
 /// Morph targets of `face`, offsets turned into glTF axes by `c`; `floats` stores a
@@ -36,14 +35,15 @@ pub(crate) fn target_names_extras() -> json::extras::Extras {
     serde_json::value::to_raw_value(&names).ok()
 }
 
-/// Weights of `count` face targets for each frame of `take` (already at
-/// `options.fps`): the options' curves, or the take's own (jaw joint and blinks).
-pub(crate) fn face_weights(take: &Motion, options: &GltfOptions, count: usize) -> Vec<f32> {
+/// Weights of `count` face targets for each frame of `take` (already at `fps`):
+/// `face_curves` (the glTF options'), or the take's own (jaw joint and blinks). Takes
+/// the options' two fields, not the options, so this file stays below gltf.rs.
+pub(crate) fn face_weights(take: &Motion, face_curves: Option<&FaceCurves>, fps: f32, count: usize) -> Vec<f32> {
     let own;
-    let curves = match &options.face_curves {
+    let curves = match face_curves {
         Some(c) => c,
         None => {
-            own = face_curves(take, None, 0, options.fps);
+            own = face_curves_of(take, None, 0, fps);
             &own
         }
     };
