@@ -25,8 +25,12 @@ use std::sync::atomic::AtomicBool;
 
 use glam::{Quat, Vec2, Vec3};
 
-use super::sampler::{generate_known, Generated, Known, Models, Observer, Offset, ProgressOnly, MAX_CROP_FRAMES};
+use super::baselines::generate_known;
+use super::crops::MAX_CROP_FRAMES;
+use super::models::Models;
+pub use super::scene::MIN_LOOP_SECS;
 use super::scene::{ConditionKind, Scene, SceneCondition};
+use super::step_loop::{Generated, Known, Observer, Offset, ProgressOnly};
 use super::timeline::{frame_span, resolve, Modalities};
 use super::trajectory::resample_path;
 use super::MocoError;
@@ -57,8 +61,6 @@ pub const MIN_REGION_FRAMES: usize = 2;
 /// bridge: long enough that the bend adds no jerk of its own).
 const LOOP_JOIN_FRAMES: usize = 24;
 
-/// Shortest loop (seconds).
-pub const MIN_LOOP_SECS: f32 = 1.0;
 /// How much of the end of a loop is regenerated across the wrap (frames, 1.5 s).
 pub const LOOP_BRIDGE_FRAMES: usize = 30;
 

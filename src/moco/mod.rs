@@ -1,5 +1,13 @@
 //! MOCO: one coherent motion for a whole timeline of text, speech and trajectory
 //! conditions (paper §3.3–3.4, appendix B).
+//!
+//! The files, lowest first (each names only files above it in this list, #36):
+//! `scene` (the format and its checks; `pose_file` reads its keys' captures) →
+//! `timeline` (who owns each frame and part) → `keys`, `control` (keys, targets, feet)
+//! and `models` → `crops` → `prepare` (conditions encoded, crops planned: the `Plan`)
+//! → `step_loop` (one pass of the sampler, then `finish`) → `baselines` (the variant's
+//! passes, [`baselines::generate_known`]) → `inpaint` (regions and loops) → `sampler`
+//! (the entry points, [`sampler::generate`]).
 
 mod baselines;
 pub mod control;
@@ -9,10 +17,12 @@ pub mod inpaint;
 pub mod keys;
 pub mod library;
 pub mod models;
+mod pose_file;
 mod prepare;
 pub mod root_solve;
 pub mod sampler;
 pub mod scene;
+mod step_loop;
 pub mod timeline;
 pub mod trajectory;
 

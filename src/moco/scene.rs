@@ -20,6 +20,9 @@ const WAYPOINT_TOLERANCE_M: f32 = 0.05;
 const PATH_TOLERANCE_M: f32 = 0.25;
 /// Two pose keys on one frame that turn a shared joint further apart than this, degrees.
 const KEY_CONFLICT_DEG: f32 = 15.0;
+/// Shortest loop (seconds); here, where it is checked, so the scene needs nothing of
+/// in-painting (`inpaint.rs` names it too).
+pub const MIN_LOOP_SECS: f32 = 1.0;
 
 /// Where a waypoint condition `w` (at `position`) and a path condition (its `points`)
 /// both apply and the path is more than [`PATH_TOLERANCE_M`] away: the first such
@@ -594,7 +597,7 @@ impl Scene {
                     c.end_secs = f32::NAN;
                     continue;
                 }
-                let (r, t, p) = super::keys::pose_from_file(&src, *frame_idx)
+                let (r, t, p) = super::pose_file::pose_from_file(&src, *frame_idx)
                     .map_err(|e| MocoError::Scene(format!("{}: {label}: {e}", path.display())))?;
                 if *pin != PosePin::Positions {
                     *rotations = r;
@@ -676,11 +679,10 @@ impl Scene {
                 crate::motion::features::FEATURE_FPS
             ));
         }
-        if self.looped && self.duration_secs < super::inpaint::MIN_LOOP_SECS {
+        if self.looped && self.duration_secs < MIN_LOOP_SECS {
             return Err(format!(
                 "loop: the scene lasts {} s; a loop needs at least {} s (lengthen duration_secs or set loop to false)",
-                self.duration_secs,
-                super::inpaint::MIN_LOOP_SECS
+                self.duration_secs, MIN_LOOP_SECS
             ));
         }
         if self.looped && self.variant == Variant::CombineLast {
