@@ -1,7 +1,7 @@
 //! The layers of src/lib.rs run one way: every `crate::` path in a folder (or top-level
 //! file) of src/ names a layer at or below its own, and nothing below `app` knows egui.
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 /// Lowest first; modules of one layer may use each other.
@@ -119,4 +119,569 @@ fn the_scan_sees_groups_and_ignores_comments() {
         "use crate::{body::{joint, Skeleton}, motion::Motion};\n// crate::app\nlet x = crate::fsio::f();",
     );
     assert_eq!(m.into_iter().collect::<Vec<_>>(), ["body", "fsio", "motion"]);
+}
+
+// ---- No import cycles between the files of one folder (#36) ----
+
+/// Cycles not broken yet, each as the files (under src/) one cycle may hold: remaining,
+/// #36 (app/ and render/ are being reworked elsewhere). A cycle among fewer of them
+/// passes; any other cycle fails the test.
+const REMAINING_CYCLES: &[&[&str]] = &[
+    // remaining, #36: the panels take `&Editor`, which holds them.
+    &["app/editor.rs", "app/export_ui.rs", "app/preview.rs", "app/viewport.rs"],
+    // remaining, #36: the render scene's formats and errors, read by the files it builds on.
+    &[
+        "render/overlay.rs",
+        "render/pipelines.rs",
+        "render/scene.rs",
+        "render/targets.rs",
+    ],
+];
+
+/// A file's code with comments removed and string and char literals emptied; line
+/// breaks kept, so positions still give line numbers.
+fn strip_literals(text: &str) -> String {
+    let c: Vec<char> = text.chars().collect();
+    let ident_char = |k: usize| k < c.len() && (c[k].is_ascii_alphanumeric() || c[k] == '_');
+    let mut out = String::with_capacity(text.len());
+    let mut i = 0;
+    // Copies only the line breaks of c[from..to], so line numbers survive.
+    let breaks = |out: &mut String, from: usize, to: usize| {
+        for ch in &c[from..to.min(c.len())] {
+            if *ch == '\n' {
+                out.push('\n');
+            }
+        }
+    };
+    while i < c.len() {
+        let next = c.get(i + 1).copied();
+        if c[i] == '/' && next == Some('/') {
+            while i < c.len() && c[i] != '\n' {
+                i += 1;
+            }
+        } else if c[i] == '/' && next == Some('*') {
+            let (start, mut depth) = (i, 0);
+            while i < c.len() {
+                if c[i] == '/' && c.get(i + 1) == Some(&'*') {
+                    depth += 1;
+                    i += 2;
+                } else if c[i] == '*' && c.get(i + 1) == Some(&'/') {
+                    depth -= 1;
+                    i += 2;
+                    if depth == 0 {
+                        break;
+                    }
+                } else {
+                    i += 1;
+                }
+            }
+            breaks(&mut out, start, i);
+        } else if c[i] == 'r'
+            && (i == 0 || !ident_char(i - 1) || (c[i - 1] == 'b' && (i < 2 || !ident_char(i - 2))))
+            && matches!(next, Some('"') | Some('#'))
+        {
+            // A raw string r"…" or r#"…"#: no escapes, ends at a quote and as many #.
+            let mut k = i + 1;
+            let mut hashes = 0;
+            while k < c.len() && c[k] == '#' {
+                hashes += 1;
+                k += 1;
+            }
+            if k < c.len() && c[k] == '"' {
+                let start = k;
+                k += 1;
+                while k < c.len() && !(c[k] == '"' && (0..hashes).all(|h| c.get(k + 1 + h) == Some(&'#'))) {
+                    k += 1;
+                }
+                breaks(&mut out, start, k);
+                out.push_str("\"\"");
+                i = k + 1 + hashes;
+            } else {
+                out.push(c[i]);
+                i += 1;
+            }
+        } else if c[i] == '"' {
+            let start = i;
+            i += 1;
+            while i < c.len() && c[i] != '"' {
+                i += if c[i] == '\\' { 2 } else { 1 };
+            }
+            breaks(&mut out, start, i);
+            out.push_str("\"\"");
+            i += 1;
+        } else if c[i] == '\'' && next == Some('\\') {
+            i += 3;
+            while i < c.len() && c[i] != '\'' {
+                i += 1;
+            }
+            out.push_str("' '");
+            i += 1;
+        } else if c[i] == '\'' && c.get(i + 2) == Some(&'\'') {
+            out.push_str("' '");
+            i += 3;
+        } else {
+            // Anything else, a lifetime's quote included.
+            out.push(c[i]);
+            i += 1;
+        }
+    }
+    out
+}
+
+/// One path a file names: where it starts, whether it is a `pub use` (a re-export), and
+/// the paths it expands to (segments as written, with the alias of a `use … as`).
+struct Mention {
+    line: usize,
+    reexport: bool,
+    paths: Vec<(Vec<String>, Option<String>)>,
+    /// The module the mention is written in (the file's, or an inline `mod` inside it).
+    scope: Vec<String>,
+    /// Written from one of the file's own child modules (`loss::f` in train/mod.rs).
+    from_child: bool,
+}
+
+fn is_ident(c: char) -> bool {
+    c.is_ascii_alphanumeric() || c == '_'
+}
+
+fn read_ident(c: &[char], i: &mut usize) -> String {
+    let start = *i;
+    while *i < c.len() && is_ident(c[*i]) {
+        *i += 1;
+    }
+    c[start..*i].iter().collect()
+}
+
+fn skip_ws(c: &[char], i: &mut usize) {
+    while *i < c.len() && c[*i].is_whitespace() {
+        *i += 1;
+    }
+}
+
+/// The paths of a use tree after `prefix` (just read): `a::b`, `a::{b, c::{d, e}}`,
+/// `a::*`, `a::{self, b as c}`.
+fn path_tail(c: &[char], i: &mut usize, prefix: Vec<String>) -> Vec<(Vec<String>, Option<String>)> {
+    let mut path = prefix;
+    loop {
+        let mut k = *i;
+        skip_ws(c, &mut k);
+        if !(c.get(k) == Some(&':') && c.get(k + 1) == Some(&':')) {
+            break;
+        }
+        k += 2;
+        skip_ws(c, &mut k);
+        match c.get(k) {
+            Some('{') => {
+                k += 1;
+                let mut all = Vec::new();
+                loop {
+                    skip_ws(c, &mut k);
+                    match c.get(k) {
+                        None => break,
+                        Some('}') => {
+                            k += 1;
+                            break;
+                        }
+                        Some(',') => k += 1,
+                        Some('*') => {
+                            k += 1;
+                            all.push((path.clone(), None));
+                        }
+                        Some(ch) if is_ident(*ch) => {
+                            let word = read_ident(c, &mut k);
+                            let mut sub = path.clone();
+                            if word != "self" {
+                                sub.push(word);
+                            }
+                            all.extend(path_tail(c, &mut k, sub));
+                        }
+                        Some(_) => k += 1,
+                    }
+                }
+                *i = k;
+                return all;
+            }
+            Some('*') => {
+                *i = k + 1;
+                return vec![(path, None)];
+            }
+            Some(ch) if is_ident(*ch) => {
+                path.push(read_ident(c, &mut k));
+                *i = k;
+            }
+            _ => break,
+        }
+    }
+    // `… as name`
+    let mut k = *i;
+    skip_ws(c, &mut k);
+    if c[k.min(c.len())..].starts_with(&['a', 's']) && !c.get(k + 2).copied().is_some_and(is_ident) {
+        k += 2;
+        skip_ws(c, &mut k);
+        let alias = read_ident(c, &mut k);
+        *i = k;
+        return vec![(path, Some(alias))];
+    }
+    vec![(path, None)]
+}
+
+/// Every module path a file's code names: through `crate::`, `super::`, `self::` or one
+/// of its own child modules (`mod x;`, needed to follow a mod.rs's re-exports), in `use`
+/// trees and in code alike.
+fn mentions(text: &str, file_module: &[String]) -> (Vec<Mention>, Vec<String>) {
+    let code = strip_literals(text);
+    let c: Vec<char> = code.chars().collect();
+    // Child modules first: a path may name one before its `mod` line.
+    let mut children = Vec::new();
+    {
+        let mut i = 0;
+        let mut depth = 0;
+        while i < c.len() {
+            match c[i] {
+                '{' => depth += 1,
+                '}' => depth -= 1,
+                ch if is_ident(ch) && (i == 0 || !is_ident(c[i - 1])) => {
+                    let word = read_ident(&c, &mut i);
+                    if word == "mod" && depth == 0 {
+                        let mut k = i;
+                        skip_ws(&c, &mut k);
+                        let name = read_ident(&c, &mut k);
+                        skip_ws(&c, &mut k);
+                        if c.get(k) == Some(&';') {
+                            children.push(name);
+                        }
+                    }
+                    continue;
+                }
+                _ => {}
+            }
+            i += 1;
+        }
+    }
+    let mut found = Vec::new();
+    let mut inline: Vec<(String, i32)> = Vec::new();
+    let mut depth = 0;
+    let mut line = 1;
+    let mut i = 0;
+    while i < c.len() {
+        match c[i] {
+            '\n' => line += 1,
+            '{' => depth += 1,
+            '}' => {
+                depth -= 1;
+                if inline.last().is_some_and(|(_, d)| depth < *d) {
+                    inline.pop();
+                }
+            }
+            ch if is_ident(ch) && (i == 0 || !is_ident(c[i - 1])) => {
+                let after_colons = i >= 2 && c[i - 1] == ':' && c[i - 2] == ':';
+                let start = i;
+                let word = read_ident(&c, &mut i);
+                if word == "mod" {
+                    let mut k = i;
+                    skip_ws(&c, &mut k);
+                    let name = read_ident(&c, &mut k);
+                    skip_ws(&c, &mut k);
+                    if !name.is_empty() && c.get(k) == Some(&'{') {
+                        inline.push((name, depth + 1));
+                    }
+                    continue;
+                }
+                let own_child = inline.is_empty() && children.contains(&word);
+                let starts = matches!(word.as_str(), "crate" | "super" | "self") || own_child;
+                if after_colons || !starts || !(c.get(i) == Some(&':') && c.get(i + 1) == Some(&':')) {
+                    continue;
+                }
+                // The statement so far: a `pub … use` re-exports.
+                let stmt_start = c[..start]
+                    .iter()
+                    .rposition(|ch| matches!(ch, ';' | '{' | '}'))
+                    .map_or(0, |p| p + 1);
+                let stmt: String = c[stmt_start..start].iter().collect();
+                let words: Vec<&str> = stmt.split(|ch: char| !is_ident(ch)).filter(|w| !w.is_empty()).collect();
+                let reexport = words.last() == Some(&"use") && words.iter().any(|w| *w == "pub");
+                let mut scope = file_module.to_vec();
+                scope.extend(inline.iter().map(|(n, _)| n.clone()));
+                let paths = path_tail(&c, &mut i, vec![word]);
+                found.push(Mention {
+                    line,
+                    reexport,
+                    paths,
+                    scope,
+                    from_child: own_child,
+                });
+                // A use tree may span lines.
+                line += c[start..i].iter().filter(|ch| **ch == '\n').count();
+                continue;
+            }
+            _ => {}
+        }
+        i += 1;
+    }
+    (found, children)
+}
+
+/// The module a file under src/ is (`moco/sampler.rs` → moco::sampler, `model/train/mod.rs`
+/// → model::train).
+fn module_of(rel: &str) -> Vec<String> {
+    let mut parts: Vec<String> = rel.trim_end_matches(".rs").split('/').map(String::from).collect();
+    if parts.last().is_some_and(|p| p == "mod" || p == "lib") {
+        parts.pop();
+    }
+    parts
+}
+
+/// `super::`, `self::`, `crate::` and child paths made absolute from the module they are
+/// written in.
+fn absolute(scope: &[String], path: &[String]) -> Vec<String> {
+    let (mut at, rest) = match path.first().map(String::as_str) {
+        Some("crate") => (Vec::new(), &path[1..]),
+        _ => (scope.to_vec(), path),
+    };
+    for seg in rest {
+        match seg.as_str() {
+            "super" => {
+                at.pop();
+            }
+            "self" => {}
+            s => at.push(s.to_string()),
+        }
+    }
+    at
+}
+
+/// The file-level import graph of src/: which file's code names which other file, and on
+/// which lines. A name re-exported by a `pub use` leads to the file that defines it.
+struct ImportGraph {
+    files: Vec<String>,
+    /// (from, to) → the lines of `from` that make the edge.
+    edges: BTreeMap<(usize, usize), Vec<(usize, String)>>,
+}
+
+impl ImportGraph {
+    /// `files`: (path under src/, text).
+    fn build(files: &[(String, String)]) -> ImportGraph {
+        let modules: BTreeMap<Vec<String>, usize> = files
+            .iter()
+            .enumerate()
+            .map(|(k, (rel, _))| (module_of(rel), k))
+            .collect();
+        let scanned: Vec<Vec<Mention>> = files
+            .iter()
+            .map(|(rel, text)| mentions(text, &module_of(rel)).0)
+            .collect();
+        // Per file: the names its `pub use` lines re-export → the absolute path named.
+        let reexports: Vec<BTreeMap<String, Vec<String>>> = scanned
+            .iter()
+            .map(|ms| {
+                ms.iter()
+                    .filter(|m| m.reexport)
+                    .flat_map(|m| {
+                        m.paths.iter().filter_map(|(p, alias)| {
+                            let abs = absolute(&m.scope, p);
+                            let name = alias.clone().or_else(|| abs.last().cloned())?;
+                            Some((name, abs))
+                        })
+                    })
+                    .collect()
+            })
+            .collect();
+        let resolve = |path: Vec<String>| -> Option<usize> {
+            let mut path = path;
+            for _ in 0..8 {
+                let k = (0..=path.len()).rev().find(|k| modules.contains_key(&path[..*k]))?;
+                let file = modules[&path[..k]];
+                match path.get(k).and_then(|name| reexports[file].get(name)) {
+                    // A re-export of itself (`pub use x::y` naming the y it holds) ends here.
+                    Some(target) if target[..] != path[..=k] => {
+                        let mut next = target.clone();
+                        next.extend(path[k + 1..].iter().cloned());
+                        path = next;
+                    }
+                    _ => return Some(file),
+                }
+            }
+            None
+        };
+        let mut edges: BTreeMap<(usize, usize), Vec<(usize, String)>> = BTreeMap::new();
+        for (from, ms) in scanned.iter().enumerate() {
+            let is_mod = files[from].0.ends_with("mod.rs");
+            let lines: Vec<&str> = files[from].1.lines().collect();
+            for m in ms {
+                // A folder's mod.rs re-exporting its files is its face, not a use; and a
+                // parent naming its own child modules (`loss::f`) is the module tree, read
+                // downwards: what counts is `crate::`, `super::` and `self::` paths.
+                if (is_mod && m.reexport) || m.from_child {
+                    continue;
+                }
+                for (p, _) in &m.paths {
+                    if let Some(to) = resolve(absolute(&m.scope, p)) {
+                        if to != from {
+                            let text = lines.get(m.line - 1).map_or("", |l| l.trim()).to_string();
+                            let at = edges.entry((from, to)).or_default();
+                            if !at.iter().any(|(l, _)| *l == m.line) {
+                                at.push((m.line, text));
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        ImportGraph {
+            files: files.iter().map(|(rel, _)| rel.clone()).collect(),
+            edges,
+        }
+    }
+
+    /// The folder a file's cycles are counted in: its top-level folder under src/.
+    fn folder(&self, k: usize) -> Option<&str> {
+        self.files[k].split_once('/').map(|(f, _)| f)
+    }
+
+    /// Groups of two or more files of one folder that reach each other through their
+    /// imports (strongly connected components), each sorted.
+    fn cycles(&self) -> Vec<Vec<usize>> {
+        let n = self.files.len();
+        let mut next: Vec<Vec<usize>> = vec![Vec::new(); n];
+        for &(a, b) in self.edges.keys() {
+            if self.folder(a).is_some() && self.folder(a) == self.folder(b) {
+                next[a].push(b);
+            }
+        }
+        let reach = |start: usize| -> BTreeSet<usize> {
+            let mut seen = BTreeSet::from([start]);
+            let mut todo = vec![start];
+            while let Some(a) = todo.pop() {
+                for &b in &next[a] {
+                    if seen.insert(b) {
+                        todo.push(b);
+                    }
+                }
+            }
+            seen
+        };
+        let reaches: Vec<BTreeSet<usize>> = (0..n).map(reach).collect();
+        let mut done = vec![false; n];
+        let mut out = Vec::new();
+        for a in 0..n {
+            if done[a] {
+                continue;
+            }
+            let group: Vec<usize> = reaches[a]
+                .iter()
+                .copied()
+                .filter(|&b| reaches[b].contains(&a))
+                .collect();
+            for &b in &group {
+                done[b] = true;
+            }
+            if group.len() > 1 {
+                out.push(group);
+            }
+        }
+        out
+    }
+
+    /// A cycle as text: its files and the lines by which each reaches another of them.
+    fn describe(&self, group: &[usize]) -> String {
+        let mut s = format!(
+            "import cycle in src/{}/: {}",
+            self.folder(group[0]).unwrap_or(""),
+            group
+                .iter()
+                .map(|&k| self.files[k].as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+        for (&(a, b), lines) in &self.edges {
+            if group.contains(&a) && group.contains(&b) {
+                for (line, text) in lines {
+                    s += &format!("\n    src/{}:{line} → {}: {text}", self.files[a], self.files[b]);
+                }
+            }
+        }
+        s
+    }
+}
+
+fn src_files() -> Vec<(String, String)> {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut paths = Vec::new();
+    rust_files(&src, &mut paths);
+    paths.sort();
+    paths
+        .iter()
+        .map(|p| {
+            let rel = p.strip_prefix(&src).unwrap().to_str().unwrap().replace('\\', "/");
+            (rel, std::fs::read_to_string(p).unwrap())
+        })
+        // main.rs is the binary crate: its `crate::` is not the library's.
+        .filter(|(rel, _)| rel != "main.rs")
+        .collect()
+}
+
+#[test]
+fn no_import_cycle_between_the_files_of_a_folder() {
+    let graph = ImportGraph::build(&src_files());
+    assert!(
+        graph.edges.len() > 300,
+        "only {} file imports found: is the scan broken?",
+        graph.edges.len()
+    );
+    // Only the folders being reworked elsewhere may keep theirs.
+    assert!(
+        REMAINING_CYCLES
+            .iter()
+            .flat_map(|c| c.iter())
+            .all(|f| f.starts_with("app/") || f.starts_with("render/")),
+        "REMAINING_CYCLES lists a file outside app/ and render/"
+    );
+    let allowed = |group: &[usize]| {
+        REMAINING_CYCLES
+            .iter()
+            .any(|files| group.iter().all(|&k| files.contains(&graph.files[k].as_str())))
+    };
+    let new: Vec<String> = graph
+        .cycles()
+        .iter()
+        .filter(|g| !allowed(g))
+        .map(|g| graph.describe(g))
+        .collect();
+    assert!(new.is_empty(), "{}", new.join("\n"));
+}
+
+#[test]
+fn the_cycle_scan_follows_reexports_groups_and_test_modules() {
+    let files = |list: &[(&str, &str)]| -> Vec<(String, String)> {
+        list.iter().map(|(a, b)| (a.to_string(), b.to_string())).collect()
+    };
+    // a → b through mod.rs's re-export, b → a through a braced group across lines.
+    let graph = ImportGraph::build(&files(&[
+        ("m/mod.rs", "mod a;\nmod b;\npub use b::B;\n"),
+        ("m/a.rs", "use super::B;\n"),
+        (
+            "m/b.rs",
+            "use crate::m::{\n    a::A, c,\n};\nfn f() { let s = \"super::c::x\"; }\n",
+        ),
+        ("m/c.rs", "// use super::a;\nmod tests {\n    use super::*;\n}\n"),
+    ]));
+    let cycles: Vec<Vec<&str>> = graph
+        .cycles()
+        .iter()
+        .map(|g| g.iter().map(|&k| graph.files[k].as_str()).collect())
+        .collect();
+    assert_eq!(cycles, [["m/a.rs", "m/b.rs"]]);
+    assert!(graph
+        .describe(&[1, 2])
+        .contains("src/m/b.rs:1 → m/a.rs: use crate::m::{"));
+    // A fully qualified path in code counts; `super` in an inline module is the file.
+    let graph = ImportGraph::build(&files(&[
+        ("m/mod.rs", "mod a;\nmod b;\n"),
+        ("m/a.rs", "fn f() { crate::m::b::g() }\n"),
+        (
+            "m/b.rs",
+            "mod tests {\n    use super::super::a;\n}\nfn g() { let c = '{'; }\n",
+        ),
+    ]));
+    assert_eq!(graph.cycles().len(), 1);
 }
