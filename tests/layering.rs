@@ -399,7 +399,7 @@ fn mentions(text: &str, file_module: &[String]) -> (Vec<Mention>, Vec<String>) {
                     .map_or(0, |p| p + 1);
                 let stmt: String = c[stmt_start..start].iter().collect();
                 let words: Vec<&str> = stmt.split(|ch: char| !is_ident(ch)).filter(|w| !w.is_empty()).collect();
-                let reexport = words.last() == Some(&"use") && words.iter().any(|w| *w == "pub");
+                let reexport = words.last() == Some(&"use") && words.contains(&"pub");
                 let mut scope = file_module.to_vec();
                 scope.extend(inline.iter().map(|(n, _)| n.clone()));
                 let paths = path_tail(&c, &mut i, vec![word]);
