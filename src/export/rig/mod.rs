@@ -29,6 +29,7 @@ use glam::{Mat4, Quat, Vec3};
 use serde_json::Value;
 
 use super::ExportError;
+use validate::rig_err;
 
 /// One node of a rig, at rest.
 #[derive(Clone, Debug)]
@@ -214,12 +215,5 @@ impl Rig {
             };
         }
         w
-    }
-}
-
-fn rig_err(what: &str, message: impl Into<String>) -> ExportError {
-    ExportError::Rig {
-        path: what.to_string(),
-        message: message.into(),
     }
 }

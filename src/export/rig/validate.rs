@@ -4,8 +4,16 @@
 
 use glam::Mat4;
 
-use super::rig_err;
 use crate::export::ExportError;
+
+/// A rig's error, naming the file or take (`what`). Here, not in mod.rs, so the checks
+/// need nothing of the loader that calls them.
+pub(super) fn rig_err(what: &str, message: impl Into<String>) -> ExportError {
+    ExportError::Rig {
+        path: what.to_string(),
+        message: message.into(),
+    }
+}
 
 /// Largest translation a node may have, in the rig's units (100 km in metres, 1 km in
 /// centimetres: far beyond any character, far below where f32 products overflow).
