@@ -1,6 +1,6 @@
-//! What a training run is asked (`moco train`'s flags) and what it reports: below the
-//! denoiser loop (mod.rs) and the evaluator's own (`model/evaluator/train.rs`), which
-//! both read them.
+//! What a training run is asked (`moco train`'s flags, the default sources) and what it
+//! reports: below the denoiser loop (mod.rs), its losses and the evaluator's own loop
+//! (`model/evaluator/train.rs`), which all read them.
 
 use std::path::PathBuf;
 
@@ -136,4 +136,16 @@ impl TrainTarget {
             TrainTarget::Evaluator => None,
         }
     }
+}
+
+/// The shard sources a denoiser trains on by default.
+pub fn default_sources(kind: ModelKind) -> Vec<String> {
+    match kind {
+        ModelKind::T2m => vec!["bandai", "cmu"],
+        ModelKind::T2v => vec!["bandai", "cmu", "beat2"],
+        ModelKind::S2g | ModelKind::S2d => vec!["beat2"],
+    }
+    .into_iter()
+    .map(String::from)
+    .collect()
 }

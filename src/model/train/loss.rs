@@ -8,7 +8,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
-use super::default_sources;
+use super::args::default_sources;
 use super::set::{dims_of, Example, TrainSet};
 use crate::model::denoiser::{masked_mse, Denoiser};
 use crate::model::diffusion::Schedule;

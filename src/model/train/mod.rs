@@ -14,7 +14,7 @@ mod schedule;
 mod set;
 mod vars;
 
-pub use args::{TrainArgs, TrainReport, TrainTarget};
+pub use args::{default_sources, TrainArgs, TrainReport, TrainTarget};
 pub use loss::{validation_loss, TensorBatch};
 pub use set::{dims_of, TrainSet, STANDING_SPEED};
 pub(crate) use vars::{named_vars, set_vars};
@@ -41,18 +41,6 @@ use schedule::{ema_decay, learning_rate};
 use set::Example;
 
 use super::checkpoint::TRAJECTORY_SCALE;
-
-/// The shard sources a denoiser trains on by default.
-pub fn default_sources(kind: ModelKind) -> Vec<String> {
-    match kind {
-        ModelKind::T2m => vec!["bandai", "cmu"],
-        ModelKind::T2v => vec!["bandai", "cmu", "beat2"],
-        ModelKind::S2g | ModelKind::S2d => vec!["beat2"],
-    }
-    .into_iter()
-    .map(String::from)
-    .collect()
-}
 
 /// Keeps freed memory in the heap instead of returning it to the system: a training step
 /// allocates and frees hundreds of tensors of a few MB, and glibc's defaults map each
