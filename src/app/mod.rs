@@ -49,7 +49,26 @@ pub struct FrameBench {
     /// whole generation at the editor's own pace (no repaint forced).
     result: Option<serde_json::Value>,
     unforced: Option<(std::time::Instant, Option<f64>)>,
+    /// After the whole take: it plays, then its playhead is scrubbed, `frames` each.
+    motion: Option<MotionBench>,
     pub out: PathBuf,
+}
+
+/// The playing and scrubbing phases: the 3D view shows a new pose every frame.
+struct MotionBench {
+    playing: Vec<(f64, f64)>,
+    scrubbing: Vec<(f64, f64)>,
+    /// 3D renders and the process's CPU seconds when playing began, when it ended
+    /// (scrubbing began), and when scrubbing ended.
+    renders_at: [usize; 3],
+    cpu_secs_at: [Option<f64>; 3],
+}
+
+/// Where the scrubbed playhead is at scrubbing frame `k`: dragged back and forth over
+/// 10-30 s at 6 s a second of 30 fps frames, as a hand drags it (each frame a new pose).
+fn scrub_secs(k: usize) -> f32 {
+    let phase = (k as f32 * 0.2) % 40.0;
+    10.0 + if phase < 20.0 { phase } else { 40.0 - phase }
 }
 
 /// CPU seconds this process has used so far, all threads (Linux: /proc/self/stat).
@@ -80,6 +99,7 @@ impl FrameBench {
             cpu_secs_at: [None; 3],
             result: None,
             unforced: None,
+            motion: None,
             out,
         }
     }
@@ -263,25 +283,65 @@ impl EditorApp {
                     "clips": self.editor.doc.tracks.iter().map(|t| t.clips.len()).sum::<usize>(),
                 }));
                 self.editor.cancel_generation();
+            } else if let Some(m) = &mut b.motion {
+                if m.playing.len() < b.frames {
+                    m.playing.push(sample);
+                    if m.playing.len() == b.frames {
+                        self.editor.toggle_play();
+                        m.renders_at[1] = renders;
+                        m.cpu_secs_at[1] = process_cpu_secs();
+                        self.editor.seek(scrub_secs(0));
+                    }
+                } else if m.scrubbing.len() < b.frames {
+                    m.scrubbing.push(sample);
+                    self.editor.seek(scrub_secs(m.scrubbing.len()));
+                } else {
+                    m.renders_at[2] = renders;
+                    m.cpu_secs_at[2] = process_cpu_secs();
+                    let mut json = b.result.take().unwrap_or_default();
+                    for (name, samples, k) in [("playing", &m.playing, 0), ("scrubbing", &m.scrubbing, 1)] {
+                        let n = samples.len().max(1) as f64;
+                        let mut phase = stats(samples);
+                        phase["cpu_ms_per_frame"] = serde_json::json!(m.cpu_secs_at[k]
+                            .zip(m.cpu_secs_at[k + 1])
+                            .map(|(a, z)| (z - a) * 1e3 / n));
+                        phase["redraws_3d_per_frame"] =
+                            serde_json::json!((m.renders_at[k + 1] - m.renders_at[k]) as f64 / n);
+                        json[name] = phase;
+                    }
+                    let text = serde_json::to_string_pretty(&json).unwrap_or_default();
+                    if let Err(e) = crate::fsio::write_atomic(&b.out, text.as_bytes()) {
+                        eprintln!("{e}");
+                    }
+                    self.editor.quit_confirmed = true;
+                    ui.ctx().send_viewport_cmd(egui::ViewportCommand::Close);
+                    return;
+                }
             } else if let Some((started, cpu_at_start)) = b.unforced {
                 // The editor paints at its own pace now (it polls the worker).
                 if self.editor.worker.is_busy() {
                     return;
                 }
-                let mut json = b.result.take().unwrap_or_default();
+                let json = b.result.get_or_insert_with(Default::default);
                 json["generate_unforced"] = serde_json::json!({
                     "wall_secs": (now - started).as_secs_f64(),
                     "cpu_secs": cpu_at_start.zip(process_cpu_secs()).map(|(a, z)| z - a),
                     "takes": self.editor.doc.takes.len(),
                     "what": "the same scene generated whole with the editor open at its own repaint pace (no repaint forced): seconds from Generate to the frame that showed the take, and this process's CPU seconds over it",
                 });
-                let text = serde_json::to_string_pretty(&json).unwrap_or_default();
-                if let Err(e) = crate::fsio::write_atomic(&b.out, text.as_bytes()) {
-                    eprintln!("{e}");
+                b.unforced = None;
+                // The take plays from its start, a repaint forced every frame again; the
+                // first sample is timed from this frame.
+                self.editor.seek(0.0);
+                if !self.editor.playback.is_playing() {
+                    self.editor.toggle_play();
                 }
-                self.editor.quit_confirmed = true;
-                ui.ctx().send_viewport_cmd(egui::ViewportCommand::Close);
-                return;
+                b.motion = Some(MotionBench {
+                    playing: Vec::new(),
+                    scrubbing: Vec::new(),
+                    renders_at: [renders; 3],
+                    cpu_secs_at: [process_cpu_secs(), None, None],
+                });
             } else if !self.editor.worker.is_busy() {
                 // The timed job is cancelled: now a whole one, unforced.
                 self.editor.generate();

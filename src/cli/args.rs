@@ -413,12 +413,13 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 5)]
         repeats: usize,
     },
-    /// Editor frame time (p50/p95) on a 60 s, 12-clip scene, idle and while generating;
-    /// opens a window (run under `xvfb-run` on a headless machine).
+    /// Editor frame time (p50/p95) on a 60 s, 12-clip scene, idle, while generating, and
+    /// with the take playing and scrubbed; opens a window (run under `xvfb-run` on a
+    /// headless machine).
     Editor {
         #[arg(long, default_value = "../shared/data/beat2/2_scott_0_1_1.wav")]
         audio: PathBuf,
-        /// Frames measured idle, then while generating.
+        /// Frames measured in each phase: idle, generating, playing, scrubbing.
         #[arg(long, default_value_t = 300)]
         frames: usize,
     },
