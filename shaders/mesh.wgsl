@@ -1,4 +1,5 @@
-// Skinned character: linear-blend skinning on the GPU (4 joints per vertex), soft
+// Skinned character: linear-blend skinning on the GPU (4 joints per vertex) or
+// pre-skinned vertices (vs_preskinned), soft
 // lighting (sky/ground hemisphere, a wrapped key light, a camera fill and a rim).
 
 struct Pose {
@@ -34,6 +35,24 @@ fn vs_main(v: VertexIn) -> VertexOut {
     out.clip = globals.view_proj * world;
     out.world = world.xyz;
     out.normal = (m * vec4<f32>(v.normal, 0.0)).xyz;
+    out.color = vec4<f32>(v.color.rgb * pose.tint.rgb, pose.tint.a);
+    return out;
+}
+
+// The same vertex skinned on the CPU (software adapters, render/skinning.rs): a
+// rasteriser on the CPU runs the shader above per vertex far slower than plain Rust.
+struct SkinnedIn {
+    @location(0) position: vec3<f32>,
+    @location(1) normal: vec3<f32>,
+    @location(4) color: vec4<f32>,
+};
+
+@vertex
+fn vs_preskinned(v: SkinnedIn) -> VertexOut {
+    var out: VertexOut;
+    out.clip = globals.view_proj * vec4<f32>(v.position, 1.0);
+    out.world = v.position;
+    out.normal = v.normal;
     out.color = vec4<f32>(v.color.rgb * pose.tint.rgb, pose.tint.a);
     return out;
 }

@@ -159,6 +159,110 @@ fn default_human_at_rest_and_walking() {
     }
 }
 
+/// The CPU skinning of software adapters matches the character's own skinning
+/// (`Character::skin`, the reference the GPU shader is checked against) on a posed
+/// default human, normals turned with the body.
+#[test]
+fn cpu_skinning_matches_the_characters_skin() {
+    use moco::render::skinning::skin_into;
+    let c = Character::default_human(std::path::Path::new("assets")).unwrap();
+    let lift = Vec3::new(0.3, -0.2, c.skeleton.rest_pelvis_height());
+    let world: [Mat4; JOINT_COUNT] = std::array::from_fn(|j| {
+        let turn = glam::Quat::from_rotation_z(0.05 * j as f32) * glam::Quat::from_rotation_x(0.03 * j as f32);
+        Mat4::from_rotation_translation(turn, c.rest_joint_positions[j] + lift)
+    });
+    let reference = c.skin(&world);
+    let mut out = Vec::new();
+    skin_into(
+        &c.positions,
+        &c.normals,
+        &c.joints,
+        &c.weights,
+        &c.skinning_matrices(&world),
+        &mut out,
+    );
+    assert_eq!(out.len(), reference.len());
+    let worst = out
+        .iter()
+        .zip(&reference)
+        .map(|(v, r)| Vec3::from(v.position).distance(*r))
+        .fold(0.0f32, f32::max);
+    assert!(worst < 1e-4, "{worst} m from the reference");
+    // Normals turn with the body: a rest normal rotated by its vertex's main joint.
+    let v = (0..c.vertex_count())
+        .find(|&v| c.weights[v][0] > 0.999)
+        .expect("a vertex bound to one joint");
+    let j = usize::from(c.joints[v][0]);
+    let n = Vec3::from(out[v].normal).normalize();
+    let expected = world[j].transform_vector3(c.normals[v]).normalize();
+    assert!(n.distance(expected) < 1e-4, "{n} vs {expected}");
+    assert!(n.distance(c.normals[v]) > 1e-3, "the pose turned it");
+}
+
+/// Software adapters skin the character on the CPU (the editor's view on lavapipe): the
+/// walking body draws as the shader-skinned one, pixel for pixel up to rounding.
+#[test]
+fn the_cpu_skinned_character_draws_as_the_shader_skinned_one() {
+    let (device, queue, _) = headless_device().expect("a wgpu adapter (lavapipe)");
+    let c = Character::default_human(Path::new("assets")).unwrap();
+    let walk = load_bvh_motion(Path::new("tests/fixtures/bandai_walk_normal.bvh"), &c.skeleton).unwrap();
+    let pose = &walk.poses(&c.skeleton)[35];
+    let mut frame = SceneFrame::new(camera_at(pose.positions[0]));
+    frame.pose = Some(world_from_joint(pose));
+    let mut renderer = SceneRenderer::new(&device, &c, 1);
+    let shader = renderer.render_to_image(&device, &queue, &frame, SIZE).unwrap();
+    renderer.set_cpu_skinning(&device, true);
+    assert!(renderer.cpu_skinning());
+    let cpu = renderer.render_to_image(&device, &queue, &frame, SIZE).unwrap();
+    cpu.save(image_path("viewport_walk_cpu_skinned.png")).unwrap();
+    let mut floor_only = frame.clone();
+    floor_only.show_character = false;
+    let empty = renderer.render_to_image(&device, &queue, &floor_only, SIZE).unwrap();
+    let body = diff_mask(&shader, &empty).iter().filter(|m| **m).count();
+    let cpu_body = diff_mask(&cpu, &empty).iter().filter(|m| **m).count();
+    let differ = diff_mask(&shader, &cpu).iter().filter(|m| **m).count();
+    assert!(body > 10_000, "the body covers {body} pixels");
+    assert!(
+        cpu_body.abs_diff(body) * 100 < body,
+        "silhouettes {cpu_body} vs {body} pixels"
+    );
+    assert!(differ * 100 < body, "{differ} of {body} body pixels differ");
+}
+
+/// A moving picture on a software adapter draws a coarser mesh at half resolution: it
+/// has far fewer triangles, and at that resolution the body looks the same.
+#[test]
+fn the_moving_pictures_coarse_mesh_keeps_the_silhouette_at_half_resolution() {
+    let (device, queue, _) = headless_device().expect("a wgpu adapter (lavapipe)");
+    let c = Character::default_human(Path::new("assets")).unwrap();
+    let walk = load_bvh_motion(Path::new("tests/fixtures/bandai_walk_normal.bvh"), &c.skeleton).unwrap();
+    let pose = &walk.poses(&c.skeleton)[20];
+    let mut renderer = SceneRenderer::new(&device, &c, 1);
+    renderer.set_cpu_skinning(&device, true);
+    let [full, coarse] = renderer.triangle_counts();
+    assert!(coarse * 2 < full && coarse > 1_000, "{coarse} of {full} triangles");
+    let half = [SIZE[0] / 2, SIZE[1] / 2];
+    let mut frame = SceneFrame::new(camera_at(pose.positions[0]));
+    frame.pose = Some(world_from_joint(pose));
+    let sharp = renderer.render_to_image(&device, &queue, &frame, half).unwrap();
+    frame.coarse = true;
+    let moving = renderer.render_to_image(&device, &queue, &frame, half).unwrap();
+    moving.save(image_path("viewport_walk_moving_coarse.png")).unwrap();
+    frame.show_character = false;
+    let empty = renderer.render_to_image(&device, &queue, &frame, half).unwrap();
+    let mask = |a: &image::RgbaImage| -> Vec<bool> {
+        a.pixels()
+            .zip(empty.pixels())
+            .map(|(p, q)| (0..3).any(|k| p[k].abs_diff(q[k]) > 6))
+            .collect()
+    };
+    let (a, b) = (mask(&sharp), mask(&moving));
+    let body = a.iter().filter(|m| **m).count();
+    let moved = a.iter().zip(&b).filter(|(x, y)| x != y).count();
+    assert!(body > 2_000, "the body covers {body} pixels");
+    assert!(moved * 20 < body, "{moved} of {body} silhouette pixels changed");
+}
+
 #[test]
 fn ghosts_and_paths_are_drawn() {
     let (device, queue, _) = headless_device().expect("a wgpu adapter (lavapipe)");
@@ -446,8 +550,12 @@ mod panel {
         assert_ne!(centre, corner, "the 3D view looks empty");
         img.save(crate::image_path("viewport_panel.png")).unwrap();
 
-        // D (over the view) enters draw mode; a drag along the floor draws a path.
+        // F frames the whole walk (a new take is shown close, following the character,
+        // and the line below runs past it); D (over the view) enters draw mode; a drag
+        // along the floor draws a path.
         h.event(Event::PointerMoved(rect.center()));
+        h.key_press(egui::Key::F);
+        h.step();
         h.key_press(egui::Key::D);
         h.step();
         assert!(h.state().panel.drawing());

@@ -33,6 +33,11 @@ pub(super) struct GpuCharacter {
     /// need full detail, and software rasterisers pay per triangle.
     pub(super) ghost_indices: wgpu::Buffer,
     pub(super) ghost_index_count: u32,
+    /// A mesh between the two for a moving picture drawn at reduced resolution on a
+    /// software adapter: its cells are about a pixel there, and such a rasteriser pays
+    /// for every triangle's setup.
+    pub(super) moving_indices: wgpu::Buffer,
+    pub(super) moving_index_count: u32,
     /// Expression coefficients last uploaded into `positions`.
     pub(super) uploaded_expressions: Vec<f32>,
     /// Face weights last uploaded into `positions`.
@@ -86,7 +91,15 @@ pub(super) fn upload_character(device: &wgpu::Device, c: &Character) -> GpuChara
         contents: bytemuck::cast_slice(&coarse),
         usage: wgpu::BufferUsages::INDEX,
     });
+    let moving = clustered_indices(&c.positions, &c.indices, MOVING_CELL_M);
+    let moving_indices = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        label: Some("moco moving indices"),
+        contents: bytemuck::cast_slice(&moving),
+        usage: wgpu::BufferUsages::INDEX,
+    });
     GpuCharacter {
+        moving_indices,
+        moving_index_count: moving.len() as u32,
         positions,
         attributes,
         indices,
@@ -100,6 +113,9 @@ pub(super) fn upload_character(device: &wgpu::Device, c: &Character) -> GpuChara
 
 /// Cell size of the ghosts' vertex clustering.
 const GHOST_CELL_M: f32 = 0.03;
+/// Cell size of the moving picture's mesh: about a pixel of a character half the view's
+/// height at half resolution.
+const MOVING_CELL_M: f32 = 0.015;
 
 /// Vertex-clustering simplification: every vertex snaps to the first vertex of its grid
 /// cell, triangles that collapse are dropped. The result indexes the same vertices.

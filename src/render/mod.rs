@@ -9,6 +9,7 @@ pub mod morph;
 mod overlay;
 mod pipelines;
 pub mod scene;
+pub mod skinning;
 pub mod stick;
 pub mod stroke;
 mod targets;

@@ -7,6 +7,7 @@ use eframe::wgpu;
 use super::gpu_character::MeshAttributes;
 use super::overlay::OverlayVertex;
 use super::scene::{COLOR_FORMAT, DEPTH_FORMAT, POSE_BYTES, POSE_SLOTS};
+use super::skinning::SkinnedVertex;
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
@@ -110,6 +111,8 @@ impl Uniforms {
 /// The render pipelines.
 pub(super) struct Pipelines {
     pub(super) mesh: wgpu::RenderPipeline,
+    /// The character from vertices skinned on the CPU ([`super::skinning`]).
+    pub(super) mesh_preskinned: wgpu::RenderPipeline,
     pub(super) ghost: wgpu::RenderPipeline,
     pub(super) floor: wgpu::RenderPipeline,
     pub(super) overlay: wgpu::RenderPipeline,
@@ -157,6 +160,7 @@ impl Pipelines {
         let pipeline = |spec: PipelineSpec| build_pipeline(device, &spec, sample_count);
         let mesh_pipeline = pipeline(PipelineSpec {
             label: "moco mesh",
+            vs_entry: "vs_main",
             layout: &mesh_layout,
             shader: &mesh_shader,
             buffers: &mesh_buffers,
@@ -164,8 +168,34 @@ impl Pipelines {
             depth_stencil: depth_state(true, wgpu::CompareFunction::Less),
             blend: None,
         });
+        let skinned_layout = wgpu::VertexBufferLayout {
+            array_stride: std::mem::size_of::<SkinnedVertex>() as u64,
+            step_mode: wgpu::VertexStepMode::Vertex,
+            attributes: &wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3],
+        };
+        let color_only = [wgpu::VertexAttribute {
+            format: wgpu::VertexFormat::Unorm8x4,
+            offset: std::mem::offset_of!(MeshAttributes, color) as u64,
+            shader_location: 4,
+        }];
+        let color_layout = wgpu::VertexBufferLayout {
+            array_stride: std::mem::size_of::<MeshAttributes>() as u64,
+            step_mode: wgpu::VertexStepMode::Vertex,
+            attributes: &color_only,
+        };
+        let mesh_preskinned = pipeline(PipelineSpec {
+            label: "moco mesh preskinned",
+            vs_entry: "vs_preskinned",
+            layout: &mesh_layout,
+            shader: &mesh_shader,
+            buffers: &[Some(skinned_layout), Some(color_layout)],
+            primitive: mesh_primitive,
+            depth_stencil: depth_state(true, wgpu::CompareFunction::Less),
+            blend: None,
+        });
         let ghost_pipeline = pipeline(PipelineSpec {
             label: "moco ghost",
+            vs_entry: "vs_main",
             layout: &mesh_layout,
             shader: &mesh_shader,
             buffers: &mesh_buffers,
@@ -175,6 +205,7 @@ impl Pipelines {
         });
         let floor_pipeline = pipeline(PipelineSpec {
             label: "moco floor",
+            vs_entry: "vs_main",
             layout: &globals_only,
             shader: &floor_shader,
             buffers: &[],
@@ -184,6 +215,7 @@ impl Pipelines {
         });
         let overlay_pipeline = pipeline(PipelineSpec {
             label: "moco overlay",
+            vs_entry: "vs_main",
             layout: &globals_only,
             shader: &overlay_shader,
             buffers: &[Some(wgpu::VertexBufferLayout {
@@ -197,6 +229,7 @@ impl Pipelines {
         });
         Pipelines {
             mesh: mesh_pipeline,
+            mesh_preskinned,
             ghost: ghost_pipeline,
             floor: floor_pipeline,
             overlay: overlay_pipeline,
@@ -226,6 +259,7 @@ fn depth_state(write: bool, compare: wgpu::CompareFunction) -> wgpu::DepthStenci
 /// What differs between the pipelines.
 struct PipelineSpec<'a> {
     label: &'a str,
+    vs_entry: &'a str,
     layout: &'a wgpu::PipelineLayout,
     shader: &'a wgpu::ShaderModule,
     buffers: &'a [Option<wgpu::VertexBufferLayout<'a>>],
@@ -234,7 +268,7 @@ struct PipelineSpec<'a> {
     blend: Option<wgpu::BlendState>,
 }
 
-/// Every pipeline here: one shader module with `vs_main`/`fs_main`, one colour target,
+/// Every pipeline here: one shader module with its vertex entry and `fs_main`, one colour target,
 /// our depth state and `sample_count`-fold multisampling.
 fn build_pipeline(device: &wgpu::Device, spec: &PipelineSpec, sample_count: u32) -> wgpu::RenderPipeline {
     device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
@@ -242,7 +276,7 @@ fn build_pipeline(device: &wgpu::Device, spec: &PipelineSpec, sample_count: u32)
         layout: Some(spec.layout),
         vertex: wgpu::VertexState {
             module: spec.shader,
-            entry_point: Some("vs_main"),
+            entry_point: Some(spec.vs_entry),
             compilation_options: Default::default(),
             buffers: spec.buffers,
         },

@@ -17,6 +17,7 @@ pub use super::gpu_character::clustered_indices;
 use super::gpu_character::{upload_character, GpuCharacter};
 use super::overlay::{path_triangles, OverlayVertex};
 use super::pipelines::{Globals, Pipelines, Uniforms};
+use super::skinning::{skin_into, SkinnedVertex};
 pub use super::targets::headless_device;
 use super::targets::Targets;
 use crate::body::character::Character;
@@ -80,6 +81,9 @@ pub struct SceneFrame {
     pub paths: Vec<FloorPath>,
     /// Whether to draw the character (false: floor and paths only).
     pub show_character: bool,
+    /// Draw the character's coarser mesh (a moving picture at reduced resolution on a
+    /// software adapter).
+    pub coarse: bool,
 }
 
 impl SceneFrame {
@@ -93,6 +97,7 @@ impl SceneFrame {
             ghosts: Vec::new(),
             paths: Vec::new(),
             show_character: true,
+            coarse: false,
         }
     }
 }
@@ -122,6 +127,32 @@ pub struct SceneRenderer {
     character: GpuCharacter,
     character_cpu: Character,
     targets: Option<Targets>,
+    /// The character skinned on the CPU ([`Self::set_cpu_skinning`]).
+    cpu_skinning: Option<CpuSkinning>,
+    mesh_preskinned_pipeline: wgpu::RenderPipeline,
+}
+
+/// The CPU skinning path's state: the rest mesh as last morphed (the face), the
+/// skinned vertices and their GPU buffer.
+struct CpuSkinning {
+    rest: Vec<Vec3>,
+    skinned: Vec<SkinnedVertex>,
+    buffer: wgpu::Buffer,
+}
+
+impl CpuSkinning {
+    fn new(device: &wgpu::Device, c: &Character) -> CpuSkinning {
+        CpuSkinning {
+            rest: c.positions.clone(),
+            skinned: Vec::with_capacity(c.vertex_count()),
+            buffer: device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("moco skinned vertices"),
+                size: (c.vertex_count().max(1) * std::mem::size_of::<SkinnedVertex>()) as u64,
+                usage: wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            }),
+        }
+    }
 }
 
 impl SceneRenderer {
@@ -145,6 +176,7 @@ impl SceneRenderer {
             pose_bind: u.pose_bind,
             pose_stride: u.pose_stride,
             mesh_pipeline: p.mesh,
+            mesh_preskinned_pipeline: p.mesh_preskinned,
             ghost_pipeline: p.ghost,
             floor_pipeline: p.floor,
             overlay_pipeline: p.overlay,
@@ -153,7 +185,29 @@ impl SceneRenderer {
             character: upload_character(device, character),
             character_cpu: character.clone(),
             targets: None,
+            cpu_skinning: None,
         }
+    }
+
+    /// Skins the character on the CPU (on) or in the vertex shader (off, the default).
+    /// For software adapters, whose vertex shader runs on the CPU as well
+    /// ([`super::skinning::skin_into`]). Ghosts stay skinned in the shader (their coarser
+    /// mesh is a small part of the cost).
+    pub fn set_cpu_skinning(&mut self, device: &wgpu::Device, on: bool) {
+        self.cpu_skinning = on.then(|| CpuSkinning::new(device, &self.character_cpu));
+        // The face's morphs are blended again into the CPU's rest mesh on the next frame.
+        self.character.uploaded_expressions = vec![f32::NAN];
+    }
+
+    /// Triangles of the character's full mesh and of the coarser one a moving picture
+    /// may use ([`SceneFrame::coarse`]).
+    pub fn triangle_counts(&self) -> [u32; 2] {
+        [self.character.index_count / 3, self.character.moving_index_count / 3]
+    }
+
+    /// Whether the character is skinned on the CPU.
+    pub fn cpu_skinning(&self) -> bool {
+        self.cpu_skinning.is_some()
     }
 
     /// The character being drawn.
@@ -165,6 +219,9 @@ impl SceneRenderer {
     pub fn set_character(&mut self, device: &wgpu::Device, character: &Character) {
         self.character = upload_character(device, character);
         self.character_cpu = character.clone();
+        if self.cpu_skinning.is_some() {
+            self.cpu_skinning = Some(CpuSkinning::new(device, character));
+        }
     }
 
     /// MSAA samples per pixel.
@@ -269,8 +326,16 @@ impl SceneRenderer {
         if morphs_changed && (c.expressions.is_some() || c.face.is_some()) {
             let p = c.rest_positions_morphed(&frame.expressions, &frame.face_weights);
             queue.write_buffer(&self.character.positions, 0, bytemuck::cast_slice(&p));
+            if let Some(cpu) = &mut self.cpu_skinning {
+                cpu.rest = p;
+            }
             self.character.uploaded_expressions = frame.expressions.clone();
             self.character.uploaded_face = frame.face_weights.clone();
+        }
+        if let Some(cpu) = self.cpu_skinning.as_mut().filter(|_| frame.show_character) {
+            let skin = c.skinning_matrices(&world);
+            skin_into(&cpu.rest, &c.normals, &c.joints, &c.weights, &skin, &mut cpu.skinned);
+            queue.write_buffer(&cpu.buffer, 0, bytemuck::cast_slice(&cpu.skinned));
         }
 
         // Paths → floor triangles.
@@ -327,12 +392,25 @@ impl SceneRenderer {
         pass.set_bind_group(0, &self.globals_bind, &[]);
         let gc = &self.character;
         if frame.show_character {
-            pass.set_pipeline(&self.mesh_pipeline);
             pass.set_bind_group(1, &self.pose_bind, &[0]);
-            pass.set_vertex_buffer(0, gc.positions.slice(..));
+            match &self.cpu_skinning {
+                Some(cpu) => {
+                    pass.set_pipeline(&self.mesh_preskinned_pipeline);
+                    pass.set_vertex_buffer(0, cpu.buffer.slice(..));
+                }
+                None => {
+                    pass.set_pipeline(&self.mesh_pipeline);
+                    pass.set_vertex_buffer(0, gc.positions.slice(..));
+                }
+            }
             pass.set_vertex_buffer(1, gc.attributes.slice(..));
-            pass.set_index_buffer(gc.indices.slice(..), wgpu::IndexFormat::Uint32);
-            pass.draw_indexed(0..gc.index_count, 0, 0..1);
+            let (indices, count) = if frame.coarse {
+                (&gc.moving_indices, gc.moving_index_count)
+            } else {
+                (&gc.indices, gc.index_count)
+            };
+            pass.set_index_buffer(indices.slice(..), wgpu::IndexFormat::Uint32);
+            pass.draw_indexed(0..count, 0, 0..1);
         }
         // The floor after the opaque character: it is hidden where the body covers it.
         pass.set_pipeline(&self.floor_pipeline);
