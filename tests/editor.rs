@@ -1188,3 +1188,98 @@ fn a_scene_without_its_audio_opens_offline_and_relinks_with_undo() {
     );
     assert_eq!(file_of(h.state()), missing);
 }
+
+/// The joints of the take at `secs` on the view as drawn last frame: (their top-to-bottom
+/// extent over the view's height, whether all of them are inside the view).
+fn character_on_screen(h: &Harness<moco::app::EditorApp>, secs: f32) -> (f32, bool) {
+    let ed = &h.state().editor;
+    let take = &ed.doc.active_take().expect("a take").motion;
+    let pose = moco::app::preview::pose_at(take, &moco::body::Skeleton::rest(), secs);
+    let v = ed.viewport.as_ref().expect("the 3D view");
+    let rect = v.view_rect().expect("the view was drawn");
+    let size = glam::Vec2::new(rect.width(), rect.height());
+    let px: Vec<glam::Vec2> = pose
+        .positions
+        .iter()
+        .map(|p| v.camera().project(*p, size).expect("in front of the camera"))
+        .collect();
+    let (top, bottom) = px
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), p| (a.min(p.y), b.max(p.y)));
+    let inside = px
+        .iter()
+        .all(|p| (0.0..=size.x).contains(&p.x) && (0.0..=size.y).contains(&p.y));
+    ((bottom - top) / size.y, inside)
+}
+
+/// #35: after Generate on the demo scene (shipped models, a 20 s walk that turns), the 3D
+/// view shows the character large and follows it while the take plays, without the
+/// camera being touched; "Frame" (F) then shows the whole take's root path, and stops
+/// following so it stays framed.
+#[test]
+fn after_generate_the_view_follows_the_character_large_and_f_frames_the_whole_take() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut opts = options(dir.path());
+    opts.models_dir = root.join("models");
+    opts.open = Some(root.join("assets/demo.scene.json"));
+    let mut h = Harness::builder()
+        .with_size([1400.0, 900.0])
+        .with_step_dt(1.0 / 60.0)
+        .wgpu()
+        .build_eframe(|cc| {
+            let mut ed = Editor::new(opts, Playback::silent());
+            ed.attach_viewport(cc.wgpu_render_state.as_ref().expect("kittest's wgpu renderer"));
+            moco::app::EditorApp::new(ed, None)
+        });
+    h.run_steps(2);
+    assert!(h.state().editor.viewport.is_some(), "{:?}", h.state().editor.messages);
+    h.get_by_label("Generate").click();
+    h.step();
+    let start = Instant::now();
+    while h.state().editor.worker.is_busy() {
+        assert!(
+            start.elapsed() < Duration::from_secs(300),
+            "generating the demo took too long"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+        h.step();
+    }
+    h.run_steps(2);
+    let take = h.state().editor.doc.active_take().expect("a take").motion.clone();
+    let travel = take
+        .root_translation
+        .iter()
+        .map(|t| t.truncate().distance(take.root_translation[0].truncate()))
+        .fold(0.0f32, f32::max);
+    assert!(travel > 3.0, "the demo walks: {travel} m");
+    // Along the take, as it plays: large and whole in view.
+    for secs in [0.0, 4.0, 8.0, 12.0, 16.0, 19.5] {
+        h.state_mut().editor.seek(secs);
+        h.run_steps(2);
+        let (height, inside) = character_on_screen(&h, secs);
+        assert!(
+            height >= 0.25 && inside,
+            "at {secs} s: {height} of the view's height, inside {inside}"
+        );
+    }
+    // F over the view: every root position of the take in view, and it stays framed
+    // while the playhead moves.
+    let rect = h.state().editor.viewport.as_ref().unwrap().view_rect().unwrap();
+    h.event(Event::PointerMoved(rect.center()));
+    h.key_press(egui::Key::F);
+    h.step();
+    let framed = *h.state().editor.viewport.as_ref().unwrap().camera();
+    h.state_mut().editor.seek(2.0);
+    h.run_steps(2);
+    let v = h.state().editor.viewport.as_ref().unwrap();
+    assert_eq!(*v.camera(), framed, "F's frame is kept, not followed away");
+    let size = glam::Vec2::new(rect.width(), rect.height());
+    for t in &take.root_translation {
+        let p = v.camera().project(*t, size).expect("in front of the camera");
+        assert!(
+            (0.0..=size.x).contains(&p.x) && (0.0..=size.y).contains(&p.y),
+            "{t} at {p} is outside the {size} view"
+        );
+    }
+}

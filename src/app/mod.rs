@@ -279,6 +279,8 @@ impl EditorApp {
                     "steps_done_while_measured": progress.as_ref().map(|p| p.step),
                     "steps": progress.as_ref().map(|p| p.total),
                     "software_adapter_reduced_scale": viewport::SOFTWARE_MOVING_SCALE,
+                    "character_triangles_full_moving": self.editor.viewport.as_ref().map(|v| v.triangle_counts()),
+                    "cpu_skinning": self.editor.viewport.as_ref().map(|v| v.cpu_skinning()),
                     "scene_secs": self.editor.doc.settings.duration_secs,
                     "clips": self.editor.doc.tracks.iter().map(|t| t.clips.len()).sum::<usize>(),
                 }));

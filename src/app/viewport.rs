@@ -27,7 +27,8 @@
 //! # Controls
 //!
 //! Orbit: left-drag (right-drag in draw mode) · pan: middle-drag or shift+left-drag ·
-//! zoom: scroll · F: frame all · L: follow the character · D: draw mode. In draw mode a
+//! zoom: scroll · F: frame all (and stop following) · L: follow the character · D: draw
+//! mode. A new take (generated or loaded) is shown close and followed. In draw mode a
 //! left-drag on the floor draws a path (smoothed, resampled every 25 cm) that becomes a
 //! trajectory clip starting at the playhead and lasting its length at the chosen walk
 //! speed; path handles can be dragged to edit a path.
@@ -211,6 +212,17 @@ impl egui_wgpu::CallbackTrait for ViewportCallback {
 /// again once still.
 pub const SOFTWARE_MOVING_SCALE: f32 = 0.5;
 
+/// A new take's close frame: the camera this far from the character, aimed at this
+/// height (its chest, a little below the middle of a standing body, so feet and head
+/// both show), which makes a standing character about half the view's height.
+const CLOSE_DISTANCE_M: f32 = 4.5;
+const CLOSE_TARGET_HEIGHT_M: f32 = 0.9;
+/// Height of a standing character, for how large it shows.
+const CHARACTER_HEIGHT_M: f32 = 1.75;
+/// The close frame backs off to show drawn paths at most until the character is this
+/// fraction of the view's height.
+pub const CLOSE_MIN_HEIGHT_FRACTION: f32 = 0.3;
+
 /// Default walking speed that turns a drawn path's length into a clip duration.
 const DEFAULT_WALK_SPEED_MPS: f32 = 1.2;
 /// Pointer distance (points) within which a handle is grabbed.
@@ -240,8 +252,8 @@ pub struct ViewportPanel {
     framed_once: bool,
     /// Set by [`Self::close_up`]: the distance kept whenever a take is framed.
     close_up_m: Option<f32>,
-    /// The take the camera last framed (its address): a new take is framed once, so
-    /// a generated walk that leaves the view is seen without pressing F.
+    /// The take the camera last framed (its address): a new take is framed close once
+    /// and followed, so a generated walk is seen large without touching the camera.
     framed_take: Option<usize>,
     last_rect: Option<Rect>,
     /// Whether the face shapes play (off: the face muted, neutral).
@@ -269,7 +281,10 @@ impl ViewportPanel {
         // 4× MSAA on GPUs; software rasterisers (lavapipe, llvmpipe) would spend ~25 ms a
         // frame more at 1280×800 on it (`moco bench viewport`).
         let cpu = render_state.adapter.get_info().device_type == wgpu::DeviceType::Cpu;
-        let renderer = SceneRenderer::new(&render_state.device, &character, if cpu { 1 } else { 4 });
+        let mut renderer = SceneRenderer::new(&render_state.device, &character, if cpu { 1 } else { 4 });
+        // A software rasteriser runs the skinning shader on the CPU anyway, one vertex at
+        // a time through its vertex pipeline: skinning in Rust feeds it a plain transform.
+        renderer.set_cpu_skinning(&render_state.device, cpu);
         let mut egui_renderer = render_state.renderer.write();
         let options = *egui_renderer.options();
         let blit = ViewBlit::new(
@@ -364,6 +379,27 @@ impl ViewportPanel {
         self.software
     }
 
+    /// The character's triangles: its full mesh and the coarser one of a moving
+    /// picture at reduced resolution.
+    pub fn triangle_counts(&self) -> [u32; 2] {
+        self.render_state
+            .renderer
+            .read()
+            .callback_resources
+            .get::<ViewportResources>()
+            .map_or([0; 2], |r| r.renderer.triangle_counts())
+    }
+
+    /// Whether the character is skinned on the CPU (a software adapter).
+    pub fn cpu_skinning(&self) -> bool {
+        self.render_state
+            .renderer
+            .read()
+            .callback_resources
+            .get::<ViewportResources>()
+            .is_some_and(|r| r.renderer.cpu_skinning())
+    }
+
     /// How many frames the 3D view was rendered in (a frame showing the same as the last
     /// reuses its texture).
     pub fn renders(&self) -> usize {
@@ -446,8 +482,14 @@ impl ViewportPanel {
         let take_id = input.take.map(|m| m as *const Motion as usize);
         // A forming take is a new motion every step, and its early steps wander far: the
         // camera stays as it was until the take is done (F frames it by hand).
-        if !self.framed_once || (take_id.is_some() && take_id != self.framed_take && input.forming.is_none()) {
-            self.frame_all(input, view_size);
+        let new_take = take_id.is_some() && take_id != self.framed_take && input.forming.is_none();
+        if !self.framed_once || new_take {
+            match pelvis.filter(|_| new_take) {
+                // A whole take framed is a few dozen pixels of character on a long walk:
+                // a new take is shown close and followed, F still frames it all.
+                Some(p) => self.frame_close(input, p, view_size),
+                None => self.frame_all(input, view_size),
+            }
             self.framed_once = true;
             self.framed_take = take_id;
             if let Some(d) = self.close_up_m {
@@ -489,7 +531,7 @@ impl ViewportPanel {
                 )
             });
             if f {
-                self.frame_all(input, view_size);
+                self.frame_all_ui(input, view_size);
             }
             if l {
                 self.follow = !self.follow;
@@ -604,7 +646,10 @@ impl ViewportPanel {
             (rect.height() * ppp).round().max(1.0) as u32,
         ];
         self.ensure_texture(px);
-        let frame = self.scene_frame(input, world, pointer, view_size);
+        let mut frame = self.scene_frame(input, world, pointer, view_size);
+        // A picture drawn at reduced resolution takes the coarser mesh: its cells are
+        // about a pixel there, and a software rasteriser sets up a third of the triangles.
+        frame.coarse = self.reduced;
         let painter = ui.painter_at(rect);
         painter.add(egui_wgpu::Callback::new_paint_callback(
             rect,
@@ -643,7 +688,7 @@ impl ViewportPanel {
                 .clicked()
             {
                 let size = ui.available_size();
-                self.frame_all(input, Vec2::new(size.x.max(1.0), size.y.max(1.0)));
+                self.frame_all_ui(input, Vec2::new(size.x.max(1.0), size.y.max(1.0)));
             }
             ui.toggle_value(&mut self.show_root_path, "Root path");
             ui.toggle_value(&mut self.face_cam, "Face cam")
@@ -716,6 +761,33 @@ impl ViewportPanel {
 
     fn frame_index(motion: &Motion, secs: f32) -> usize {
         ((secs * motion.fps).round().max(0.0) as usize).min(motion.frame_count().saturating_sub(1))
+    }
+
+    /// The user's "Frame" (F): the whole take and paths, and no following, which would
+    /// pull the view back onto the character next frame.
+    fn frame_all_ui(&mut self, input: &ViewportInput, view_size: Vec2) {
+        self.follow = false;
+        self.frame_all(input, view_size);
+    }
+
+    /// A close frame of the character at `pelvis`, followed from now on: near enough
+    /// that it is about half the view's height, drawn paths around it in view as far as
+    /// the character stays at least [`CLOSE_MIN_HEIGHT_FRACTION`] of the view's height.
+    fn frame_close(&mut self, input: &ViewportInput, pelvis: Vec3, view_size: Vec2) {
+        let aspect = view_size.x / view_size.y.max(1.0);
+        let half_v = 0.5 * self.camera.fov_y_rad;
+        let half = half_v.min((half_v.tan() * aspect.max(1e-3)).atan());
+        let farthest = CHARACTER_HEIGHT_M / (2.0 * half_v.tan() * CLOSE_MIN_HEIGHT_FRACTION);
+        let path_reach = input
+            .paths
+            .iter()
+            .flat_map(|p| &p.points)
+            .map(|q| Vec2::from(*q).distance(pelvis.truncate()))
+            .fold(0.0f32, f32::max);
+        self.camera.target = Vec3::new(pelvis.x, pelvis.y, CLOSE_TARGET_HEIGHT_M);
+        self.camera.distance_m =
+            (path_reach / half.sin() * 1.05).clamp(CLOSE_DISTANCE_M, farthest.max(CLOSE_DISTANCE_M));
+        self.follow = true;
     }
 
     fn frame_all(&mut self, input: &ViewportInput, view_size: Vec2) {
