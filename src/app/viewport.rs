@@ -281,10 +281,11 @@ impl ViewportPanel {
         // 4× MSAA on GPUs; software rasterisers (lavapipe, llvmpipe) would spend ~25 ms a
         // frame more at 1280×800 on it (`moco bench viewport`).
         let cpu = render_state.adapter.get_info().device_type == wgpu::DeviceType::Cpu;
-        let mut renderer = SceneRenderer::new(&render_state.device, &character, if cpu { 1 } else { 4 });
-        // A software rasteriser runs the skinning shader on the CPU anyway, one vertex at
-        // a time through its vertex pipeline: skinning in Rust feeds it a plain transform.
-        renderer.set_cpu_skinning(&render_state.device, cpu);
+        // Skinning stays in the shader on software adapters too: the renderer's CPU path
+        // (`SceneRenderer::set_cpu_skinning`) measured no gain there (`moco bench editor`,
+        // playing: 30.2 ms CPU a frame in the shader vs 30.7 on the CPU, load 9-11); the
+        // coarse mesh of a moving picture is what cut the frame.
+        let renderer = SceneRenderer::new(&render_state.device, &character, if cpu { 1 } else { 4 });
         let mut egui_renderer = render_state.renderer.write();
         let options = *egui_renderer.options();
         let blit = ViewBlit::new(
@@ -390,7 +391,7 @@ impl ViewportPanel {
             .map_or([0; 2], |r| r.renderer.triangle_counts())
     }
 
-    /// Whether the character is skinned on the CPU (a software adapter).
+    /// Whether the character is skinned on the CPU.
     pub fn cpu_skinning(&self) -> bool {
         self.render_state
             .renderer
