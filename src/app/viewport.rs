@@ -283,8 +283,7 @@ impl ViewportPanel {
         let cpu = render_state.adapter.get_info().device_type == wgpu::DeviceType::Cpu;
         // Skinning stays in the shader on software adapters too: the renderer's CPU path
         // (`SceneRenderer::set_cpu_skinning`) measured no gain there (`moco bench editor`,
-        // playing: 30.2 ms CPU a frame in the shader vs 30.7 on the CPU, load 9-11); the
-        // coarse mesh of a moving picture is what cut the frame.
+        // playing: 30.2 ms CPU a frame in the shader vs 30.7 on the CPU, load 9-11).
         let renderer = SceneRenderer::new(&render_state.device, &character, if cpu { 1 } else { 4 });
         let mut egui_renderer = render_state.renderer.write();
         let options = *egui_renderer.options();
@@ -648,8 +647,9 @@ impl ViewportPanel {
         ];
         self.ensure_texture(px);
         let mut frame = self.scene_frame(input, world, pointer, view_size);
-        // A picture drawn at reduced resolution takes the coarser mesh: its cells are
-        // about a pixel there, and a software rasteriser sets up a third of the triangles.
+        // A picture drawn at reduced resolution takes the coarser mesh (its cells are about
+        // a pixel there): a third of the triangles to set up, though the bench shows no
+        // gain in frame time against egui's own pass (docs/benchmarks/editor.json).
         frame.coarse = self.reduced;
         let painter = ui.painter_at(rect);
         painter.add(egui_wgpu::Callback::new_paint_callback(
