@@ -219,3 +219,72 @@ fn a_damaged_library_is_named_and_generation_goes_on_without_it() {
     .unwrap();
     assert_eq!(parsed.retrieval, 1.0);
 }
+
+/// Consecutive seeds (the editor's variations) draw different captures among those the
+/// draw keeps, each once before any repeats.
+#[test]
+fn consecutive_seeds_draw_different_captures() {
+    let lib = shipped_library();
+    let text = TextEncoder::load_default().unwrap();
+    for p in ["doing jumping jacks", "sidesteps to the left", "a person kicks"] {
+        let e = query_embeddings(&text, p).unwrap();
+        let kept: Vec<_> = lib
+            .candidates(p, &e, 120)
+            .unwrap()
+            .into_iter()
+            .filter(|c| c.kept)
+            .map(|c| (lib.clips[c.clip].name.clone(), c.mirrored))
+            .collect();
+        assert!(kept.len() >= 2, "{p:?}: {} kept", kept.len());
+        let drawn: std::collections::BTreeSet<_> = (0..kept.len() as u64)
+            .map(|seed| {
+                let r = lib.draw(p, &e, seed, 11, 120).unwrap();
+                (r.clip, r.mirrored)
+            })
+            .collect();
+        assert_eq!(
+            drawn.len(),
+            kept.len(),
+            "{p:?}: seeds 0..{} repeat a capture",
+            kept.len()
+        );
+    }
+}
+
+/// What the drawn capture shows, the take keeps, on the shipped fast sampler: a
+/// sidestep shorter than its clip (held where it ended; the model's own motion after it
+/// used to walk it forward), balancing on one leg (its root the capture's: half the
+/// model's velocity walked it off its spot) and a fall shorter than its clip (held on
+/// the floor; the model's motion after it got up). Each capture's window passes the
+/// action's test by itself, and the take made from it passes too.
+#[test]
+fn the_take_keeps_the_action_its_capture_shows() {
+    let models = Models::load(&root().join("models"));
+    let lib = models.library.as_ref().expect("models/library");
+    let text = TextEncoder::load_default().unwrap();
+    let all = moco::eval::vocabulary::prompts();
+    for (p, clip) in [
+        ("sidesteps to the left", "83_19"),
+        ("balances on one leg", "49_20"),
+        ("trips and falls down", "90_16"),
+    ] {
+        let vp = all.iter().find(|v| v.prompt == p).unwrap();
+        let e = query_embeddings(&text, p).unwrap();
+        let salt = moco::fsio::content_hash(p.as_bytes());
+        let (seed, r) = (0..16)
+            .find_map(|seed| {
+                lib.draw(p, &e, seed, salt, 120)
+                    .filter(|r| r.clip == clip)
+                    .map(|r| (seed, r))
+            })
+            .unwrap_or_else(|| panic!("{p:?}: no seed of 16 draws {clip}"));
+        let shown = judge(vp.test, joints_of(&r.body));
+        assert!(shown.pass, "{p:?}: {clip}'s window itself fails: {}", shown.measured);
+        let mut s = Scene::new(6.0);
+        s.seed = seed;
+        s.conditions = vec![SceneCondition::text(p, 0.0, 6.0)];
+        let g = generate(&s, &models, &mut |_, _| {}, &AtomicBool::new(false)).unwrap();
+        let v = judge(vp.test, joints_of(&g.body));
+        assert!(v.pass, "{p:?} seed {seed} ({clip}): the take {}", v.measured);
+    }
+}

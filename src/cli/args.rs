@@ -298,6 +298,11 @@ pub enum EvalCommand {
         /// scene's, 1; 0: the model alone).
         #[arg(long)]
         retrieval: Option<f32>,
+        /// Instead: the motion library without the model: per prompt, the captures its
+        /// draw weighs, each judged by the prompt's test on the window drawn and on its
+        /// other windows (what the library can give, what the draw picks).
+        #[arg(long)]
+        library_only: bool,
         /// Only the prompts containing this text (or of this action).
         #[arg(long)]
         only: Option<String>,

@@ -504,6 +504,7 @@ pub fn run(cli: Cli) -> Result<()> {
                     seeds,
                     cfg_text,
                     retrieval,
+                    library_only,
                     only,
                     prompts,
                     check_real,
@@ -538,13 +539,22 @@ pub fn run(cli: Cli) -> Result<()> {
                             Some(path) => crate::eval::vocabulary::read_prompts(path)?,
                             None => crate::eval::vocabulary::prompts(),
                         };
-                        crate::eval::vocabulary::eval_vocabulary(
-                            &models_or_default(models),
-                            (sampler, steps, cfg_text, retrieval),
-                            seeds,
-                            &list,
-                            only.as_deref(),
-                        )?
+                        if library_only {
+                            crate::eval::vocabulary::eval_library_only(
+                                &models_or_default(models),
+                                seeds,
+                                &list,
+                                only.as_deref(),
+                            )?
+                        } else {
+                            crate::eval::vocabulary::eval_vocabulary(
+                                &models_or_default(models),
+                                (sampler, steps, cfg_text, retrieval),
+                                seeds,
+                                &list,
+                                only.as_deref(),
+                            )?
+                        }
                     }
                 }
                 EvalCommand::Voices {

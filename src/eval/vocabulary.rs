@@ -1056,6 +1056,86 @@ pub fn eval_vocabulary(
     }))
 }
 
+/// `moco eval vocabulary --library-only`: the motion library without the model. For
+/// every prompt, the captures its draw weighs ([`MotionLibrary::candidates`]), each
+/// judged by the prompt's test on the window the draw would hand the sampler and on the
+/// best 6 s-or-clip-long window of the excerpt; and the window each seed draws. It
+/// separates what the library cannot give (no capture passes anywhere) from what the
+/// draw picks wrongly (a capture passes elsewhere) and what the sampler loses (the drawn
+/// window passes, the take does not).
+pub fn eval_library_only(
+    models: &std::path::Path,
+    seeds: u64,
+    list: &[VocabularyPrompt],
+    filter: Option<&str>,
+) -> anyhow::Result<serde_json::Value> {
+    use crate::motion::features::{BODY_DIM, FEATURE_FPS};
+    let m = crate::moco::sampler::Models::load(models);
+    let text = m.text.as_ref().map_err(|e| anyhow::anyhow!("the text encoder: {e}"))?;
+    let lib = m
+        .library
+        .as_ref()
+        .ok_or_else(|| anyhow::anyhow!("{}: no motion library (library/)", models.display()))?;
+    let judge_body = |test: Test, body: &[f32]| judge(test, super::metrics::joints_of(body));
+    let (mut drawn_pass, mut kept_pass, mut any_pass, mut total) = (0usize, 0usize, 0usize, 0usize);
+    let mut rows = Vec::new();
+    for p in list {
+        if filter.is_some_and(|f| !p.prompt.contains(f) && p.action != f) {
+            continue;
+        }
+        total += 1;
+        let frames = (p.secs * FEATURE_FPS).round() as usize;
+        let queries = crate::moco::library::query_embeddings(text, &p.prompt)?;
+        let Some(cands) = lib.candidates(&p.prompt, &queries, frames) else {
+            rows.push(serde_json::json!({"prompt": p.prompt, "action": p.action, "candidates": []}));
+            continue;
+        };
+        let mut listed = Vec::new();
+        let (mut some_kept, mut some_any) = (false, false);
+        for c in &cands {
+            let here = judge_body(p.test, c.window(frames));
+            let have = c.body.len() / BODY_DIM;
+            let best = (0..have.saturating_sub(frames).max(1))
+                .step_by(10)
+                .find(|&s| judge_body(p.test, &c.body[s * BODY_DIM..(s + frames).min(have) * BODY_DIM]).pass);
+            some_kept |= c.kept && here.pass;
+            some_any |= best.is_some();
+            listed.push(serde_json::json!({
+                "clip": lib.clips[c.clip].name, "caption": lib.captions[c.caption], "mirrored": c.mirrored,
+                "similarity": c.similarity, "score": c.score, "fit": c.fit, "kept": c.kept,
+                "from_secs": c.start as f32 / FEATURE_FPS, "window_passes": here.pass, "window": here.measured,
+                "a_window_passing_from_secs": best.map(|s| s as f32 / FEATURE_FPS),
+            }));
+        }
+        let salt = crate::fsio::content_hash(p.prompt.as_bytes());
+        let drawn: Vec<serde_json::Value> = (0..seeds)
+            .map(|seed| match lib.draw(&p.prompt, &queries, seed, salt, frames) {
+                Some(r) => {
+                    let v = judge_body(p.test, &r.body);
+                    serde_json::json!({"clip": r.clip, "from_secs": r.from_secs, "pass": v.pass, "measured": v.measured})
+                }
+                None => serde_json::json!(null),
+            })
+            .collect();
+        let drew = drawn.iter().any(|d| d["pass"].as_bool() == Some(true));
+        drawn_pass += drew as usize;
+        kept_pass += some_kept as usize;
+        any_pass += some_any as usize;
+        rows.push(serde_json::json!({
+            "prompt": p.prompt, "action": p.action, "drawn_passes": drew, "a_kept_window_passes": some_kept,
+            "some_window_passes": some_any, "drawn": drawn, "candidates": listed,
+        }));
+    }
+    Ok(serde_json::json!({
+        "prompts": total, "seeds": seeds,
+        "drawn_window_passes": drawn_pass,
+        "a_kept_candidate_s_window_passes": kept_pass,
+        "some_window_of_a_candidate_passes": any_pass,
+        "library": format!("{} ({} captures)", lib.path.display(), lib.clips.len()),
+        "results": rows,
+    }))
+}
+
 /// Phrase keywords whose action a kinematic test can see, for checking caption
 /// alignment ([`eval_caption_alignment`]).
 fn test_of_phrase(phrase: &str) -> Option<Test> {

@@ -91,6 +91,38 @@ pub struct Reference {
     pub body: Vec<f32>,
 }
 
+/// A capture a prompt could draw on ([`MotionLibrary::candidates`]).
+#[derive(Clone, Debug)]
+pub struct Candidate {
+    /// Index into [`MotionLibrary::captions`] of its nearest caption.
+    pub caption: usize,
+    /// Index into [`MotionLibrary::clips`].
+    pub clip: usize,
+    pub mirrored: bool,
+    /// The caption's similarity to the prompt (sides penalised).
+    pub similarity: f32,
+    /// The similarity less the penalty of a segment of a multi-action label.
+    pub score: f32,
+    /// Start of the window drawn, frames at [`FEATURE_FPS`].
+    pub start: usize,
+    /// The aligner's cosine of that window and the prompt (`None`: no aligner).
+    pub fit: Option<f32>,
+    /// Whether the draw keeps it among those the seed picks from.
+    pub kept: bool,
+    /// The whole excerpt, raw body features at [`FEATURE_FPS`].
+    pub body: Vec<f32>,
+}
+
+impl Candidate {
+    /// The window drawn for a clip of `frames` frames (shorter where the excerpt is).
+    pub fn window(&self, frames: usize) -> &[f32] {
+        let have = self.body.len() / BODY_DIM;
+        let start = self.start.min(have);
+        let len = frames.max(1).min(have - start);
+        &self.body[start * BODY_DIM..(start + len) * BODY_DIM]
+    }
+}
+
 /// Which side of the body a text names.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Side {
@@ -366,6 +398,33 @@ impl MotionLibrary {
     /// near enough. `queries`: the unit embeddings of the prompt's [`query_variants`],
     /// the prompt's own first; a caption's similarity is its best over them.
     pub fn draw(&self, prompt: &str, queries: &[Vec<f32>], seed: u64, salt: u64, frames: usize) -> Option<Reference> {
+        let cands = self.candidates(prompt, queries, frames)?;
+        let kept: Vec<&Candidate> = cands.iter().filter(|c| c.kept).collect();
+        if kept.is_empty() {
+            return None;
+        }
+        // Seeds walk a shuffle of the kept captures (the salt's), so consecutive seeds
+        // (variations) draw different captures before any repeats.
+        let key = splitmix(salt.wrapping_add(0x5eed));
+        let mut order: Vec<usize> = (0..kept.len()).collect();
+        order.sort_by_key(|&i| splitmix(key ^ splitmix(i as u64)));
+        let c = kept[order[(seed % kept.len() as u64) as usize]];
+        Some(Reference {
+            caption: self.captions[c.caption].clone(),
+            clip: self.clips[c.clip].name.clone(),
+            mirrored: c.mirrored,
+            similarity: c.similarity,
+            from_secs: c.start as f32 / FEATURE_FPS,
+            body: c.window(frames).to_vec(),
+        })
+    }
+
+    /// Every capture a prompt could draw on for a clip of `frames` frames, best caption
+    /// first, with the window the aligner chose in each and whether the draw keeps it
+    /// (the seed picks among the kept); `None` when no caption is near enough or the
+    /// model's own captions are nearer. What [`MotionLibrary::draw`] decides, laid open
+    /// for `moco eval vocabulary --library-only`.
+    pub fn candidates(&self, prompt: &str, queries: &[Vec<f32>], frames: usize) -> Option<Vec<Candidate>> {
         let query = queries.first()?;
         let mut sims = self.similarities(queries);
         penalise_sides(prompt, &mut sims, &self.captions);
@@ -389,50 +448,52 @@ impl MotionLibrary {
             .iter()
             .map(|&(c, k, _)| score(c, k))
             .fold(f32::NEG_INFINITY, f32::max);
-        let mut cands: Vec<(f32, usize, usize, bool)> = self
+        let mut near: Vec<(f32, usize, usize, bool)> = self
             .entries
             .iter()
             .filter(|&&(c, k, _)| score(c, k) >= top - NEAR_MARGIN)
             .map(|&(c, k, m)| (score(c, k), c, k, m))
             .collect();
-        cands.sort_by(|a, b| b.0.total_cmp(&a.0).then((a.2, a.3, a.1).cmp(&(b.2, b.3, b.1))));
+        near.sort_by(|a, b| b.0.total_cmp(&a.0).then((a.2, a.3, a.1).cmp(&(b.2, b.3, b.1))));
         // One candidate per capture and orientation, its best caption.
         let mut seen = std::collections::HashSet::new();
-        cands.retain(|&(_, _, k, m)| seen.insert((k, m)));
-        cands.truncate(MAX_CANDIDATES);
+        near.retain(|&(_, _, k, m)| seen.insert((k, m)));
+        near.truncate(MAX_CANDIDATES);
         let frames = frames.max(1);
-        let bodies: Vec<Vec<f32>> = cands.iter().map(|&(_, _, k, m)| self.body_features(k, m)).collect();
-        // Without the aligner, each capture's middle; with it, its best window, and only
-        // the captures whose best window is near the best capture's.
-        let mut starts: Vec<usize> = bodies
+        let mut cands: Vec<Candidate> = near
             .iter()
-            .map(|b| (b.len() / BODY_DIM).saturating_sub(frames) / 2)
+            .map(|&(score, c, k, m)| {
+                let body = self.body_features(k, m);
+                Candidate {
+                    caption: c,
+                    clip: k,
+                    mirrored: m,
+                    similarity: sims[c],
+                    score,
+                    // Without the aligner, each capture's middle.
+                    start: (body.len() / BODY_DIM).saturating_sub(frames) / 2,
+                    fit: None,
+                    kept: true,
+                    body,
+                }
+            })
             .collect();
-        let mut kept: Vec<usize> = (0..cands.len()).collect();
+        // With the aligner, each capture's best window, and only the captures whose
+        // best window is near the best capture's.
+        let bodies: Vec<&[f32]> = cands.iter().map(|c| c.body.as_slice()).collect();
         if let Some(fit) = self
             .aligner
             .as_ref()
             .and_then(|a| self.align(a, query, &bodies, frames))
         {
             let best_fit = fit.iter().map(|f| f.1).fold(f32::NEG_INFINITY, f32::max);
-            starts = fit.iter().map(|f| f.0).collect();
-            kept.retain(|&i| fit[i].1 >= best_fit - ALIGN_MARGIN);
+            for (c, &(start, cos)) in cands.iter_mut().zip(&fit) {
+                c.start = start;
+                c.fit = Some(cos);
+                c.kept = cos >= best_fit - ALIGN_MARGIN;
+            }
         }
-        if kept.is_empty() {
-            return None;
-        }
-        let pick = kept[(splitmix(seed ^ splitmix(salt.wrapping_add(0x5eed))) % kept.len() as u64) as usize];
-        let (_, c, k, mirrored) = cands[pick];
-        let (start, body) = (starts[pick], &bodies[pick]);
-        let len = frames.min(body.len() / BODY_DIM);
-        Some(Reference {
-            caption: self.captions[c].clone(),
-            clip: self.clips[k].name.clone(),
-            mirrored,
-            similarity: sims[c],
-            from_secs: start as f32 / FEATURE_FPS,
-            body: body[start * BODY_DIM..(start + len) * BODY_DIM].to_vec(),
-        })
+        Some(cands)
     }
 
     /// Per candidate (its body features), the start of its window of `frames` that the
@@ -442,7 +503,7 @@ impl MotionLibrary {
         &self,
         aligner: &crate::model::evaluator::Evaluator,
         query: &[f32],
-        cands: &[Vec<f32>],
+        cands: &[&[f32]],
         frames: usize,
     ) -> Option<Vec<(usize, f32)>> {
         let text = match aligner.embed_texts(&[query.to_vec()]) {
@@ -461,7 +522,7 @@ impl MotionLibrary {
             if len < min {
                 // Too short to judge: its whole self, scored alike.
                 starts.push((i, 0));
-                crops.push(body);
+                crops.push(*body);
                 continue;
             }
             let last = have - len;

@@ -29,7 +29,8 @@ use crate::body::Skeleton;
 use crate::model::checkpoint::Checkpoint;
 use crate::model::diffusion::Schedule;
 use crate::motion::features::{
-    apply_details, body_part_dims, decode_body, detail_layout, encode_body_on_ground, BODY_DIM, DETAIL_DIM, FEATURE_FPS,
+    apply_details, body_layout, body_part_dims, decode_body, detail_layout, encode_body_on_ground, BODY_DIM,
+    DETAIL_DIM, FEATURE_FPS,
 };
 use crate::motion::filter::{lowpass_zero_lag, lowpass_zero_lag_ends, Ends};
 use crate::motion::Motion;
@@ -192,13 +193,24 @@ impl Known {
 /// excerpt fully (times the scene's `retrieval`); from there to the clean end the
 /// share falls linearly to [`RETRIEVAL_AT_END`]. High noise fixes the action's coarse
 /// shape (where the pelvis goes, when the feet leave the floor); the low-noise steps
-/// are half the model's: detail, style and the seams with what is around. Chosen with
-/// `moco eval vocabulary` on the fast sampler (46 prompts, 2 seeds; the pull ending at
-/// 0.4 passed 26, ending at 0.1 27, these 33, the capture alone 34): a few-step student
-/// that never saw an action pulls it back towards what it knows when let go early.
+/// are a quarter the model's: detail, style and the seams with what is around. Chosen
+/// with `moco eval vocabulary` on the fast sampler (46 prompts, 2 seeds; the pull ending
+/// at 0.4 passed 26, ending at 0.1 27, at 0.5 33, the capture alone 34; with short
+/// captures held and the root the capture's, 0.5 passed 36 and 0.75 37, other phrasings
+/// 29 both): a few-step student that never saw an action pulls it back towards what it
+/// knows when let go early (arms stretched over the head came down 6 cm).
 pub const RETRIEVAL_FULL_ABOVE: f32 = 0.3;
 /// See [`RETRIEVAL_FULL_ABOVE`].
-pub const RETRIEVAL_AT_END: f32 = 0.5;
+pub const RETRIEVAL_AT_END: f32 = 0.75;
+/// The share of the root's dims (height, ground velocity, turn rate) taken from the
+/// capture at the clean end: all of it. Where the body goes is the action's coarse
+/// shape; half the model's velocity walked sidesteps forward (+1 m in 6 s) and balancing
+/// off its spot (`moco eval vocabulary`: 36 → 37 of 46 prompts, other phrasings 27 → 28).
+pub const RETRIEVAL_ROOT_AT_END: f32 = 1.0;
+/// A capture shorter than its clip that ends slower than this (root and joints, m/s)
+/// is held on its last pose for the rest of the clip; one still moving (a run, a squat
+/// half done) leaves the rest to the model, which carries the motion on.
+pub const HOLD_BELOW_MPS: f32 = 0.5;
 /// Frames over which a capture's pull fades in and out at its clip's ends (where the
 /// neighbours' seams are).
 const RETRIEVAL_RAMP_FRAMES: usize = 10;
@@ -251,6 +263,7 @@ impl Pull {
             };
             drawn.push(r.drawn(i));
             let mut body = r.body.clone();
+            hold_to(&mut body, b - a);
             stats.normalize(&mut body);
             let strength = r.strength();
             // A capture longer than its clip gives its middle (as a caption describes
@@ -284,9 +297,10 @@ impl Pull {
         })
     }
 
-    /// x̂0 moved `lambda` of the way to the captures, where they apply.
-    fn apply(&self, b0: &mut [f32], lambda: f32) {
-        if lambda <= 0.0 {
+    /// x̂0 moved `lambda` of the way to the captures where they apply (`lambda_root` on
+    /// the root's dims).
+    fn apply(&self, b0: &mut [f32], lambda: f32, lambda_root: f32) {
+        if lambda <= 0.0 && lambda_root <= 0.0 {
             return;
         }
         let parts = BODY_PARTS.len();
@@ -295,22 +309,72 @@ impl Pull {
             .zip(self.target.chunks_exact(BODY_DIM))
             .enumerate()
         {
-            for ((x, t), part) in row.iter_mut().zip(target).zip(&self.part_of) {
+            for (d, ((x, t), part)) in row.iter_mut().zip(target).zip(&self.part_of).enumerate() {
                 // Unpulled dims too (weight 0), as every dim always was: the same bits.
                 let w = part.map_or(0.0, |p| self.weight[f * parts + p]);
-                *x += lambda * w * (t - *x);
+                let l = if d < body_layout::ROOT_MOTION.end {
+                    lambda_root
+                } else {
+                    lambda
+                };
+                *x += l * w * (t - *x);
             }
         }
     }
 }
 
-/// The share of x̂0 taken from the captures at model timestep `ts` of `t_max`.
-fn retrieval_lambda(scene: &Scene, ts: u32, t_max: usize) -> f32 {
+/// A capture shorter than its clip (raw body features), held on its last pose to
+/// `frames` when it ends at rest ([`HOLD_BELOW_MPS`]): standing where it ended, no root
+/// velocity, so what the prompt asked for ("sidesteps to the left", "falls down") stays
+/// done instead of the model's own motion filling the rest of the clip.
+fn hold_to(body: &mut Vec<f32>, frames: usize) {
+    let have = body.len() / BODY_DIM;
+    if have == 0 || have >= frames || end_speed_mps(body) >= HOLD_BELOW_MPS {
+        return;
+    }
+    let mut last = body[(have - 1) * BODY_DIM..have * BODY_DIM].to_vec();
+    last[body_layout::ROOT_MOTION].fill(0.0);
+    for _ in have..frames {
+        body.extend_from_slice(&last);
+    }
+}
+
+/// How fast raw body features move at their end: over the last quarter second, the
+/// root's ground speed and height change plus the mean speed of the joints about the
+/// pelvis (m/s).
+fn end_speed_mps(body: &[f32]) -> f32 {
+    let have = body.len() / BODY_DIM;
+    let n = 5.min(have.saturating_sub(1));
+    if n == 0 {
+        return 0.0;
+    }
+    let pos = body_layout::POSITIONS;
+    let joints = ((pos.end - pos.start) / 3) as f32;
+    let v = body_layout::ROOT_VELOCITY.start;
+    let mut sum = 0.0;
+    for f in have - n..have {
+        let (a, b) = (
+            &body[(f - 1) * BODY_DIM..f * BODY_DIM],
+            &body[f * BODY_DIM..(f + 1) * BODY_DIM],
+        );
+        let root = b[v].hypot(b[v + 1]) + (b[0] - a[0]).abs();
+        let local: f32 = (pos.start..pos.end)
+            .step_by(3)
+            .map(|k| (0..3).map(|c| (b[k + c] - a[k + c]).powi(2)).sum::<f32>().sqrt())
+            .sum();
+        sum += root + local / joints;
+    }
+    sum / n as f32 * FEATURE_FPS
+}
+
+/// The share of x̂0 taken from the captures at model timestep `ts` of `t_max`, ending at
+/// `at_end` at the clean end.
+fn retrieval_lambda(scene: &Scene, ts: u32, t_max: usize, at_end: f32) -> f32 {
     let tau = ts as f32 / t_max.max(1) as f32;
     let ramp = if tau >= RETRIEVAL_FULL_ABOVE {
         1.0
     } else {
-        RETRIEVAL_AT_END + (1.0 - RETRIEVAL_AT_END) * tau.max(0.0) / RETRIEVAL_FULL_ABOVE
+        at_end + (1.0 - at_end) * tau.max(0.0) / RETRIEVAL_FULL_ABOVE
     };
     scene.retrieval * ramp
 }
@@ -490,7 +554,12 @@ fn sample(
         clock[1] += tick.elapsed().as_secs_f64();
         b0 = body.finish();
         if let Some(pull) = pull {
-            pull.apply(&mut b0, retrieval_lambda(scene, ts, t2m.model.config.diffusion_steps));
+            let t_max = t2m.model.config.diffusion_steps;
+            pull.apply(
+                &mut b0,
+                retrieval_lambda(scene, ts, t_max, RETRIEVAL_AT_END),
+                retrieval_lambda(scene, ts, t_max, RETRIEVAL_ROOT_AT_END),
+            );
         }
         // x̂0 is an estimate of clean motion, so it has no business jerking from frame to
         // frame; taking that off at every step keeps the next steps from treating a
@@ -733,4 +802,48 @@ pub(super) fn finish(
         details,
         references: Vec::new(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cmu_cut(name: &str) -> Vec<f32> {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fixtures/cmu_vocab")
+            .join(name);
+        let m = crate::motion::retarget::load_bvh_motion(&path, &Skeleton::rest()).unwrap();
+        encode_body_on_ground(&m.resampled(FEATURE_FPS), &Skeleton::rest(), Some(0.0)).0
+    }
+
+    #[test]
+    fn a_capture_that_ends_at_rest_is_held_and_one_still_moving_is_not() {
+        // CMU 90_18 ends lying on the floor after a fall; 09_01 is a run throughout.
+        let fall = cmu_cut("90_18_0_0.bvh");
+        let run = cmu_cut("09_01_0_0.bvh");
+        assert!(
+            end_speed_mps(&fall) < HOLD_BELOW_MPS,
+            "fall ends at {} m/s",
+            end_speed_mps(&fall)
+        );
+        assert!(end_speed_mps(&run) > 2.0, "run ends at {} m/s", end_speed_mps(&run));
+        let have = fall.len() / BODY_DIM;
+        let mut held = fall.clone();
+        hold_to(&mut held, have + 40);
+        assert_eq!(held.len(), (have + 40) * BODY_DIM);
+        assert_eq!(&held[..fall.len()], &fall[..], "the capture itself changed");
+        let last = &fall[(have - 1) * BODY_DIM..];
+        for row in held[fall.len()..].chunks_exact(BODY_DIM) {
+            assert_eq!(&row[body_layout::ROOT_MOTION], &[0.0; 3], "held frames move the root");
+            assert_eq!(&row[body_layout::ROTATIONS], &last[body_layout::ROTATIONS]);
+            assert_eq!(row[0], last[0], "held frames change the pelvis height");
+        }
+        let mut moving = run.clone();
+        hold_to(&mut moving, run.len() / BODY_DIM + 40);
+        assert_eq!(moving, run, "a run was held on its last pose");
+        // Long enough already: untouched.
+        let mut long = fall.clone();
+        hold_to(&mut long, have / 2);
+        assert_eq!(long, fall);
+    }
 }
