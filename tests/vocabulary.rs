@@ -183,3 +183,33 @@ fn the_cmu_build_captions_each_segment_and_names_damaged_files() {
         "crawling segment {secs} s of the 8 s: {all:?}"
     );
 }
+
+/// `moco eval vocabulary --library-only` on the shipped library: the sidestep's draw
+/// weighs real sidestep captures, at least one of whose windows passes the test by
+/// itself, and each seed's drawn window is judged.
+#[test]
+fn the_library_alone_is_judged_capture_by_capture() {
+    let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+    let list: Vec<_> = prompts()
+        .into_iter()
+        .filter(|p| p.prompt == "sidesteps to the left")
+        .collect();
+    assert_eq!(list.len(), 1);
+    let report = moco::eval::vocabulary::eval_library_only(&models, 2, &list, None).unwrap();
+    assert_eq!(report["prompts"], 1);
+    let row = &report["results"][0];
+    let cands = row["candidates"].as_array().unwrap();
+    assert!(cands.len() >= 2, "{} candidates", cands.len());
+    assert!(
+        cands
+            .iter()
+            .all(|c| c["caption"].as_str().unwrap().to_lowercase().contains("step")),
+        "a candidate is not a step: {cands:#?}"
+    );
+    assert!(
+        cands.iter().any(|c| c["window_passes"] == true),
+        "no sidestep window passes"
+    );
+    assert_eq!(row["drawn"].as_array().unwrap().len(), 2);
+    assert!(row["some_window_passes"] == true);
+}
