@@ -208,8 +208,9 @@ pub const RETRIEVAL_AT_END: f32 = 0.75;
 /// off its spot (`moco eval vocabulary`: 36 → 37 of 46 prompts, other phrasings 27 → 28).
 pub const RETRIEVAL_ROOT_AT_END: f32 = 1.0;
 /// A capture shorter than its clip that ends slower than this (root and joints, m/s)
-/// is held on its last pose for the rest of the clip; one still moving (a run, a squat
-/// half done) leaves the rest to the model, which carries the motion on.
+/// and travels slower than this on average is held on its last pose for the rest of the
+/// clip; one still moving (a run, a squat half done) or one that walks and stops leaves
+/// the rest to the model, which carries the motion on.
 pub const HOLD_BELOW_MPS: f32 = 0.5;
 /// Frames over which a capture's pull fades in and out at its clip's ends (where the
 /// neighbours' seams are).
@@ -329,7 +330,10 @@ impl Pull {
 /// done instead of the model's own motion filling the rest of the clip.
 fn hold_to(body: &mut Vec<f32>, frames: usize) {
     let have = body.len() / BODY_DIM;
-    if have == 0 || have >= frames || end_speed_mps(body) >= HOLD_BELOW_MPS {
+    // A walk or run that stops at its end is still locomotion: the clip asks for it
+    // throughout, and the model carries it on.
+    if have == 0 || have >= frames || end_speed_mps(body) >= HOLD_BELOW_MPS || ground_speed_mps(body) >= HOLD_BELOW_MPS
+    {
         return;
     }
     let mut last = body[(have - 1) * BODY_DIM..have * BODY_DIM].to_vec();
@@ -337,6 +341,14 @@ fn hold_to(body: &mut Vec<f32>, frames: usize) {
     for _ in have..frames {
         body.extend_from_slice(&last);
     }
+}
+
+/// Mean ground speed of the root over raw body features (m/s).
+fn ground_speed_mps(body: &[f32]) -> f32 {
+    let v = body_layout::ROOT_VELOCITY.start;
+    let rows = body.chunks_exact(BODY_DIM);
+    let n = rows.len().max(1) as f32;
+    rows.map(|f| f[v].hypot(f[v + 1])).sum::<f32>() / n * FEATURE_FPS
 }
 
 /// How fast raw body features move at their end: over the last quarter second, the
@@ -838,6 +850,21 @@ mod tests {
             assert_eq!(&row[body_layout::ROTATIONS], &last[body_layout::ROTATIONS]);
             assert_eq!(row[0], last[0], "held frames change the pelvis height");
         }
+        // A walk that comes to a stop is still a walk: left to the model.
+        let walk = cmu_cut("07_01_0_0.bvh");
+        assert!(
+            ground_speed_mps(&walk) > HOLD_BELOW_MPS,
+            "walk at {} m/s",
+            ground_speed_mps(&walk)
+        );
+        let mut w = walk.clone();
+        hold_to(&mut w, walk.len() / BODY_DIM + 40);
+        assert_eq!(w, walk, "a walk was held on its last pose");
+        assert!(
+            ground_speed_mps(&fall) < HOLD_BELOW_MPS,
+            "fall travels {} m/s",
+            ground_speed_mps(&fall)
+        );
         let mut moving = run.clone();
         hold_to(&mut moving, run.len() / BODY_DIM + 40);
         assert_eq!(moving, run, "a run was held on its last pose");
