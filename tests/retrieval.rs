@@ -270,7 +270,7 @@ fn the_take_keeps_the_action_its_capture_shows() {
     ] {
         let vp = all.iter().find(|v| v.prompt == p).unwrap();
         let e = query_embeddings(&text, p).unwrap();
-        let salt = moco::fsio::content_hash(p.as_bytes());
+        let salt = moco::moco::library::draw_salt(p, 0);
         let (seed, r) = (0..16)
             .find_map(|seed| {
                 lib.draw(p, &e, seed, salt, 120)

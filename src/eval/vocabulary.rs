@@ -1107,7 +1107,8 @@ pub fn eval_library_only(
                 "a_window_passing_from_secs": best.map(|s| s as f32 / FEATURE_FPS),
             }));
         }
-        let salt = crate::fsio::content_hash(p.prompt.as_bytes());
+        // The clip starts at frame 0, as every take of the benchmark's does.
+        let salt = crate::moco::library::draw_salt(&p.prompt, 0);
         let drawn: Vec<serde_json::Value> = (0..seeds)
             .map(|seed| match lib.draw(&p.prompt, &queries, seed, salt, frames) {
                 Some(r) => {

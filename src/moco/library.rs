@@ -684,6 +684,12 @@ fn penalise_sides(prompt: &str, sims: &mut [f32], captions: &[String]) {
     }
 }
 
+/// The salt a text clip's draw is made with: its prompt and its first frame, not its
+/// index, so inserting a clip elsewhere leaves this one's capture as it was.
+pub fn draw_salt(prompt: &str, start_frame: usize) -> u64 {
+    crate::fsio::content_hash(prompt.as_bytes()) ^ start_frame as u64
+}
+
 /// A 64-bit mix (splitmix64's finaliser): a seed's pick that does not follow its bits.
 fn splitmix(mut z: u64) -> u64 {
     z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);

@@ -256,9 +256,7 @@ impl Pull {
                 continue;
             };
             let (a, b) = super::timeline::frame_span(c.start_secs, c.end_secs, frames);
-            // Salted by the prompt and its start, not its index: inserting a clip
-            // elsewhere leaves this one's capture as it was.
-            let salt = crate::fsio::content_hash(prompt.as_bytes()) ^ a as u64;
+            let salt = super::library::draw_salt(prompt, a);
             let Some(r) = library.draw(prompt, emb, scene.seed, salt, b - a) else {
                 continue;
             };
