@@ -248,6 +248,14 @@ fn consecutive_seeds_draw_different_captures() {
             "{p:?}: seeds 0..{} repeat a capture",
             kept.len()
         );
+        // A capture and its mirror are one action: the first seeds show every kept
+        // capture once before any mirror of one already shown.
+        let captures: std::collections::BTreeSet<_> = kept.iter().map(|k| k.0.clone()).collect();
+        let first: Vec<String> = (0..captures.len() as u64)
+            .map(|seed| lib.draw(p, &e, seed, 11, 120).unwrap().clip)
+            .collect();
+        let distinct: std::collections::BTreeSet<_> = first.iter().collect();
+        assert_eq!(distinct.len(), captures.len(), "{p:?}: seeds 0..{} drew {first:?}", captures.len());
     }
 }
 

@@ -1095,8 +1095,11 @@ pub fn eval_library_only(
         for c in &cands {
             let here = judge_body(p.test, c.window(frames));
             let have = c.body.len() / BODY_DIM;
-            let best = (0..have.saturating_sub(frames).max(1))
+            // Every 0.5 s, and the last start too (the aligner tries it).
+            let last = have.saturating_sub(frames);
+            let best = (0..=last)
                 .step_by(10)
+                .chain(std::iter::once(last))
                 .find(|&s| judge_body(p.test, &c.body[s * BODY_DIM..(s + frames).min(have) * BODY_DIM]).pass);
             some_kept |= c.kept && here.pass;
             some_any |= best.is_some();

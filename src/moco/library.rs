@@ -403,12 +403,7 @@ impl MotionLibrary {
         if kept.is_empty() {
             return None;
         }
-        // Seeds walk a shuffle of the kept captures (the salt's), so consecutive seeds
-        // (variations) draw different captures before any repeats.
-        let key = splitmix(salt.wrapping_add(0x5eed));
-        let mut order: Vec<usize> = (0..kept.len()).collect();
-        order.sort_by_key(|&i| splitmix(key ^ splitmix(i as u64)));
-        let c = kept[order[(seed % kept.len() as u64) as usize]];
+        let c = kept[draw_order(&kept, salt)[(seed % kept.len() as u64) as usize]];
         Some(Reference {
             caption: self.captions[c.caption].clone(),
             clip: self.clips[c.clip].name.clone(),
@@ -682,6 +677,23 @@ fn penalise_sides(prompt: &str, sims: &mut [f32], captions: &[String]) {
             }
         }
     }
+}
+
+/// The order in which seeds 0, 1, 2, … draw the kept candidates: a shuffle (the salt's)
+/// of the captures, each capture once, then their other orientations in the same
+/// order. Consecutive seeds (variations) thus show different captures before a mirror
+/// of one already shown: a capture and its mirror are one action, two captures are two
+/// chances that one shows it.
+fn draw_order(kept: &[&Candidate], salt: u64) -> Vec<usize> {
+    let key = splitmix(salt.wrapping_add(0x5eed));
+    let mut order: Vec<usize> = (0..kept.len()).collect();
+    order.sort_by_key(|&i| splitmix(key ^ splitmix(i as u64)));
+    // Stable: within each round the shuffle's order stays.
+    let mut seen = std::collections::HashSet::new();
+    let round: Vec<usize> = order.iter().map(|&i| usize::from(!seen.insert(kept[i].clip))).collect();
+    let mut ranked: Vec<(usize, usize)> = round.into_iter().zip(order).collect();
+    ranked.sort_by_key(|&(r, _)| r);
+    ranked.into_iter().map(|(_, i)| i).collect()
 }
 
 /// The salt a text clip's draw is made with: its prompt and its first frame, not its
