@@ -1283,3 +1283,150 @@ fn after_generate_the_view_follows_the_character_large_and_f_frames_the_whole_ta
         );
     }
 }
+
+/// Live editing (#35): a text clip dragged 1 s later regenerates only the span it left
+/// and the span it reached, with the take's own seed, into the same take; frames
+/// outside that span are identical; Ctrl+Z restores the clip and the take together and
+/// starts nothing; a newer edit cancels a live job still running; a whole-take change
+/// (the length) waits for Generate.
+#[test]
+fn a_dragged_clip_regenerates_its_span_live_and_undo_restores_clip_and_take() {
+    let dir = tempfile::tempdir().unwrap();
+    common::write_tiny_models(&dir.path().join("models"));
+    let mut ed = Editor::new(options(dir.path()), Playback::silent());
+    let text = ed.doc.tracks.iter().find(|t| t.kind == TrackKind::Text).unwrap().id;
+    ed.add_text_clip(text, 0.0, 6.0, "a person walks forward");
+    ed.add_text_clip(text, 8.0, 3.0, "a person waves the right hand");
+    let mut s = ed.doc.settings.clone();
+    s.duration_secs = 16.0;
+    s.steps = 3;
+    ed.apply(Command::SetSettings(s), None);
+    let mut h = harness(ed);
+    h.step();
+    assert!(h.state().live.enabled, "live editing is on by default");
+    h.get_by_label("Live");
+    h.get_by_label("Generate").click();
+    h.step();
+    wait_for_worker(&mut h, Duration::from_secs(120));
+    let first = h.state().doc.active_take().expect("a take").clone();
+    assert!(!h.state().worker.is_busy(), "a fresh take started a live job");
+
+    // Drag the wave 1 s later with the pointer.
+    let row = text_row(h.state());
+    let wave = |ed: &Editor| {
+        ed.doc.tracks[row]
+            .clips
+            .iter()
+            .find(|c| c.start_secs > 7.0)
+            .unwrap()
+            .clone()
+    };
+    let (from, to) = (at(&h, row, 9.5), at(&h, row, 10.5));
+    drag(&mut h, from, to);
+    let moved = wave(h.state());
+    assert!(
+        (moved.start_secs - 9.0).abs() < 0.06,
+        "the clip moved to {}",
+        moved.start_secs
+    );
+    assert!(h.state().worker.is_live(), "releasing the drag started a live job");
+    wait_for_worker(&mut h, Duration::from_secs(120));
+    let live = h.state().doc.active_take().unwrap().clone();
+    assert_eq!(live.id, first.id, "the live result is the same take, not a new one");
+    assert_eq!(h.state().doc.takes.len(), 1);
+    let (a, b) = (
+        (8.0 * 20.0) as usize,
+        ((moved.end_secs * 20.0).round() as usize).min(320),
+    );
+    let (m0, m1) = (&first.motion, &live.motion);
+    assert_eq!(m1.frame_count(), m0.frame_count());
+    for f in (0..a).chain(b..m0.frame_count()) {
+        assert_eq!(
+            m1.frame_rotations(f),
+            m0.frame_rotations(f),
+            "frame {f} outside {a}..{b} changed"
+        );
+        assert_eq!(m1.root_translation[f], m0.root_translation[f], "frame {f}");
+    }
+    assert!(
+        (a + 4..b - 4).any(|f| m1.frame_rotations(f) != m0.frame_rotations(f)),
+        "nothing was regenerated"
+    );
+    assert!(h.state().messages.iter().any(|m| m.text.starts_with("live:")));
+
+    // One undo step: the clip and the take come back together, and nothing restarts.
+    h.key_press_modifiers(Modifiers::COMMAND, egui::Key::Z);
+    h.step();
+    h.step();
+    assert!((wave(h.state()).start_secs - 8.0).abs() < 1e-4);
+    assert!(std::sync::Arc::ptr_eq(
+        &h.state().doc.active_take().unwrap().motion,
+        &first.motion
+    ));
+    assert!(
+        !h.state().worker.is_busy(),
+        "undo to the take's own scene started a job"
+    );
+    // Redo brings the live result back with its clip.
+    h.key_press_modifiers(Modifiers::COMMAND | Modifiers::SHIFT, egui::Key::Z);
+    h.step();
+    h.step();
+    assert!(std::sync::Arc::ptr_eq(
+        &h.state().doc.active_take().unwrap().motion,
+        &live.motion
+    ));
+    assert!(!h.state().worker.is_busy());
+
+    // Two edits in a row: the second cancels the first's job; one result, for both.
+    let id = wave(h.state()).id;
+    h.state_mut().apply(
+        Command::MoveClips {
+            ids: vec![id],
+            delta_secs: 1.0,
+        },
+        None,
+    );
+    h.step();
+    assert!(h.state().worker.is_live());
+    let mut c = wave(h.state());
+    c.content = ClipContent::Text {
+        prompt: "a person jumps".into(),
+    };
+    h.state_mut().apply(Command::SetClip(c), None);
+    h.step();
+    wait_for_worker(&mut h, Duration::from_secs(120));
+    let both = h.state().doc.active_take().unwrap().clone();
+    for f in (0..(9.0 * 20.0) as usize).chain((13.0 * 20.0) as usize..320) {
+        assert_eq!(
+            both.motion.frame_rotations(f),
+            live.motion.frame_rotations(f),
+            "frame {f}"
+        );
+    }
+    assert_ne!(both.motion, live.motion);
+    // Undone, the prompt is back; the take is as it was before that step (made for the
+    // clip at 9 s, the first move's job having been cancelled), so it is brought up to
+    // date live again.
+    h.key_press_modifiers(Modifiers::COMMAND, egui::Key::Z);
+    h.step();
+    assert!(matches!(&wave(h.state()).content, ClipContent::Text { prompt } if prompt.contains("waves")));
+    wait_for_worker(&mut h, Duration::from_secs(120));
+
+    // The length is the whole take's: the take waits for Generate, and says so.
+    let before = h.state().doc.active_take().unwrap().motion.clone();
+    let mut s = h.state().doc.settings.clone();
+    s.duration_secs = 18.0;
+    h.state_mut().apply(Command::SetSettings(s), None);
+    h.step();
+    h.step();
+    assert!(!h.state().worker.is_busy());
+    assert!(
+        h.state().live.waiting.as_deref().is_some_and(|w| w.contains("length")),
+        "{:?}",
+        h.state().live.waiting
+    );
+    assert!(std::sync::Arc::ptr_eq(
+        &h.state().doc.active_take().unwrap().motion,
+        &before
+    ));
+}

@@ -255,7 +255,12 @@ fn consecutive_seeds_draw_different_captures() {
             .map(|seed| lib.draw(p, &e, seed, 11, 120).unwrap().clip)
             .collect();
         let distinct: std::collections::BTreeSet<_> = first.iter().collect();
-        assert_eq!(distinct.len(), captures.len(), "{p:?}: seeds 0..{} drew {first:?}", captures.len());
+        assert_eq!(
+            distinct.len(),
+            captures.len(),
+            "{p:?}: seeds 0..{} drew {first:?}",
+            captures.len()
+        );
     }
 }
 

@@ -144,6 +144,8 @@ pub struct Editor {
     pub media_root: Option<PathBuf>,
     /// The document's offline media at a revision (see [`Editor::offline_media`]).
     pub(super) offline: Option<(u64, Vec<crate::project::media::OfflineMedia>)>,
+    /// Live editing: what an edit touched, regenerated at once.
+    pub live: super::live::LiveState,
 }
 
 /// Variations made at once unless changed.
@@ -184,6 +186,7 @@ impl Editor {
             generating_ids: Vec::new(),
             media_root: None,
             offline: None,
+            live: super::live::LiveState::new(),
             frame_secs: Vec::new(),
             bottom_tab: BottomTab::Timeline,
             inspector_merge: 0,

@@ -171,6 +171,9 @@ impl Editor {
                     .collect();
                 let id = TakeId(self.doc.fresh_id());
                 let n = self.doc.takes.len() + 1;
+                let motion = Arc::new(motion);
+                self.live
+                    .remember(motion.clone(), scene.clone(), self.generating_ids.clone());
                 let take = Take {
                     id,
                     name: format!("Take {n}"),
@@ -178,12 +181,18 @@ impl Editor {
                     steps: scene.steps,
                     variant: scene.variant,
                     kept: false,
-                    motion: Arc::new(motion),
+                    motion,
                 };
                 if self.apply(Command::AddTake(take), None) {
                     self.info(format!("Take {n} generated in {secs:.1} s (seed {})", scene.seed));
                 }
             }
+            Some(WorkerEvent::Regenerated {
+                takes,
+                region_secs,
+                live: true,
+                ..
+            }) => self.live_result(takes, region_secs),
             Some(WorkerEvent::Regenerated {
                 takes,
                 scene,
@@ -215,8 +224,20 @@ impl Editor {
                     "{count} take(s) of {a:.1}–{b:.1} s in {secs:.1} s; the rest of the take is unchanged"
                 ));
             }
-            Some(WorkerEvent::Failed(e)) => self.error(format!("generation failed: {e}")),
-            Some(WorkerEvent::Cancelled) => self.info("generation cancelled"),
+            Some(WorkerEvent::Failed(e)) => {
+                let what = if self.live.job.take().is_some() {
+                    "live edit"
+                } else {
+                    "generation"
+                };
+                self.error(format!("{what} failed: {e}"));
+            }
+            Some(WorkerEvent::Cancelled) => {
+                // A live job is cancelled by the edit after it: nothing to say.
+                if self.live.job.take().is_none() {
+                    self.info("generation cancelled");
+                }
+            }
             None => {}
         }
     }

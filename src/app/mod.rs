@@ -10,6 +10,7 @@ pub mod face;
 pub mod files;
 pub mod generation;
 pub mod inspector_ui;
+pub mod live;
 pub mod menu_ui;
 pub mod panels;
 pub mod playback;

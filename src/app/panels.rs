@@ -14,6 +14,8 @@ impl Editor {
     pub fn ui(&mut self, ui: &mut egui::Ui) {
         let started = Instant::now();
         self.poll_worker();
+        let pointer_down = ui.input(|i| i.pointer.any_down());
+        self.live_tick(pointer_down);
         self.update_playback();
         self.autosave(false);
         self.shortcuts_ui(ui);

@@ -53,6 +53,12 @@ impl Editor {
                 self.timeline.fit(w, self.doc.settings.duration_secs);
             }
             ui.separator();
+            ui.checkbox(&mut self.live.enabled, "Live").on_hover_text(
+                "Regenerate what an edit touches as soon as it is made (the rest of the take stays; Ctrl+Z undoes both)",
+            );
+            if let Some(why) = &self.live.waiting {
+                ui.weak("live paused").on_hover_text(why.as_str());
+            }
             if let Some(p) = self.worker.progress() {
                 let frac = if p.total > 0 {
                     p.step as f32 / p.total as f32

@@ -72,6 +72,8 @@ enum JobKind {
     Regenerate {
         inpaint: Box<Inpaint>,
         seeds: Vec<u64>,
+        /// A live edit's regeneration (its result amends the active take).
+        live: bool,
     },
 }
 
@@ -93,6 +95,8 @@ pub enum WorkerEvent {
         region_secs: (f32, f32),
         secs: f64,
         previews: usize,
+        /// Started by a live edit ([`Worker::start_live`]).
+        live: bool,
     },
     Failed(WorkerError),
     Cancelled,
@@ -253,8 +257,27 @@ impl Worker {
             JobKind::Regenerate {
                 inpaint: Box::new(inpaint),
                 seeds,
+                live: false,
             },
         );
+    }
+
+    /// Starts a live edit's regeneration of `inpaint`'s region under `scene` with the
+    /// take's own `seed` (a running job, live or not, is cancelled first).
+    pub fn start_live(&mut self, scene: Scene, inpaint: Inpaint, seed: u64) {
+        self.start_job(
+            scene,
+            JobKind::Regenerate {
+                inpaint: Box::new(inpaint),
+                seeds: vec![seed],
+                live: true,
+            },
+        );
+    }
+
+    /// Whether the running job is a live edit's.
+    pub fn is_live(&self) -> bool {
+        matches!(&self.job, Some(j) if matches!(j.kind, JobKind::Regenerate { live: true, .. }))
     }
 
     fn start_job(&mut self, scene: Scene, kind: JobKind) {
@@ -307,7 +330,7 @@ impl Worker {
                             vec![(job_scene.seed, g.motion)]
                         })
                     }
-                    JobKind::Regenerate { inpaint, seeds } => {
+                    JobKind::Regenerate { inpaint, seeds, .. } => {
                         let mut out = Vec::new();
                         let mut failed = None;
                         for (k, &seed) in seeds.iter().enumerate() {
@@ -403,7 +426,7 @@ impl Worker {
                             previews: job.previews,
                             drawn: job.drawn,
                         },
-                        (Ok(takes), JobKind::Regenerate { inpaint, .. }) => {
+                        (Ok(takes), JobKind::Regenerate { inpaint, live, .. }) => {
                             let (a, b) = inpaint.region_frames;
                             let fps = crate::motion::features::FEATURE_FPS;
                             WorkerEvent::Regenerated {
@@ -412,6 +435,7 @@ impl Worker {
                                 region_secs: (a as f32 / fps, b as f32 / fps),
                                 secs,
                                 previews: job.previews,
+                                live,
                             }
                         }
                         (Ok(_), JobKind::Generate) => WorkerEvent::Failed(WorkerError::NoTake),

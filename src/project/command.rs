@@ -53,6 +53,12 @@ pub enum Command {
     RemoveTake(TakeId),
     KeepTake(TakeId),
     SetActiveTake(Option<TakeId>),
+    /// Replaces a take's motion (a live edit's regenerated span): same length, the
+    /// take's name, seed and place kept.
+    SetTakeMotion {
+        id: TakeId,
+        motion: std::sync::Arc<crate::motion::Motion>,
+    },
     SetExport(ExportSettings),
     /// Points every reference to the offline file `from` (speech clips' audio, the
     /// speech model, the export rig) at `to`, which must be there: a relink.
@@ -72,6 +78,7 @@ impl Command {
                 | Command::RemoveTake(_)
                 | Command::KeepTake(_)
                 | Command::SetActiveTake(_)
+                | Command::SetTakeMotion { .. }
                 | Command::SetExport(_)
         )
     }
@@ -345,6 +352,22 @@ impl Project {
                     .ok_or_else(|| ProjectError::Edit(format!("take {} is not in the project", id.0)))?
                     .kept = true;
             }
+            Command::SetTakeMotion { id, motion } => {
+                let take = self
+                    .takes
+                    .iter_mut()
+                    .find(|t| t.id == *id)
+                    .ok_or_else(|| ProjectError::Edit(format!("take {} is not in the project", id.0)))?;
+                if motion.frame_count() != take.motion.frame_count() {
+                    return Err(ProjectError::Edit(format!(
+                        "{}: the new motion has {} frames, the take {}",
+                        take.name,
+                        motion.frame_count(),
+                        take.motion.frame_count()
+                    )));
+                }
+                take.motion = motion.clone();
+            }
             Command::SetActiveTake(id) => {
                 if let Some(id) = id {
                     self.take(*id)
@@ -458,6 +481,14 @@ impl History {
         }
         self.redo.clear();
         self.last_merge = merge;
+        self.revision += 1;
+        Ok(())
+    }
+
+    /// Applies `cmd` as part of the last undo step, not a step of its own: what an edit
+    /// caused (a live edit's motion) is undone with it. Redo steps are kept.
+    pub fn amend(&mut self, doc: &mut Project, cmd: &Command) -> Result<(), ProjectError> {
+        doc.apply(cmd)?;
         self.revision += 1;
         Ok(())
     }

@@ -5,6 +5,7 @@ pub mod command;
 pub mod document;
 pub mod export_settings;
 pub mod file;
+pub mod live;
 pub mod media;
 pub mod merge;
 
