@@ -52,6 +52,8 @@ pub struct FrameBench {
     unforced: Option<(std::time::Instant, Option<f64>)>,
     /// After the whole take: it plays, then its playhead is scrubbed, `frames` each.
     motion: Option<MotionBench>,
+    /// Last: live edits of different kinds on the default sampler's take.
+    live: Option<live::LiveBench>,
     pub out: PathBuf,
 }
 
@@ -101,6 +103,7 @@ impl FrameBench {
             result: None,
             unforced: None,
             motion: None,
+            live: None,
             out,
         }
     }
@@ -237,7 +240,19 @@ impl EditorApp {
         let now = std::time::Instant::now();
         let ui_secs = self.editor.frame_secs.last().copied().unwrap_or(0.0);
         let renders = self.editor.viewport.as_ref().map_or(0, |v| v.renders());
-        if let Some(last) = b.last {
+        if let Some(l) = &mut b.live {
+            if live::live_bench_frame(&mut self.editor, l, now) {
+                let mut json = b.result.take().unwrap_or_default();
+                json["live_edit"] = live::live_bench_json(l);
+                let text = serde_json::to_string_pretty(&json).unwrap_or_default();
+                if let Err(e) = crate::fsio::write_atomic(&b.out, text.as_bytes()) {
+                    eprintln!("{e}");
+                }
+                self.editor.quit_confirmed = true;
+                ui.ctx().send_viewport_cmd(egui::ViewportCommand::Close);
+                return;
+            }
+        } else if let Some(last) = b.last {
             let sample = ((now - last).as_secs_f64(), ui_secs);
             if b.idle.len() < b.frames {
                 if b.idle.is_empty() {
@@ -312,13 +327,11 @@ impl EditorApp {
                             serde_json::json!((m.renders_at[k + 1] - m.renders_at[k]) as f64 / n);
                         json[name] = phase;
                     }
-                    let text = serde_json::to_string_pretty(&json).unwrap_or_default();
-                    if let Err(e) = crate::fsio::write_atomic(&b.out, text.as_bytes()) {
-                        eprintln!("{e}");
+                    b.result = Some(json);
+                    if self.editor.playback.is_playing() {
+                        self.editor.toggle_play();
                     }
-                    self.editor.quit_confirmed = true;
-                    ui.ctx().send_viewport_cmd(egui::ViewportCommand::Close);
-                    return;
+                    b.live = Some(live::LiveBench::default());
                 }
             } else if let Some((started, cpu_at_start)) = b.unforced {
                 // The editor paints at its own pace now (it polls the worker).
