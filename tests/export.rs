@@ -463,10 +463,15 @@ mod rig_checks {
             }
         }
         eprintln!("worst limb direction errors (degrees): {worst:?}");
-        // The stance foot stands on the rig's floor as ours stands on ours (straight legs
-        // scale exactly; 1.5 cm of ours allows for the rig's other thigh/shin proportions).
+        // The stance ankle stands as high over its rest height as ours does over ours
+        // (straight legs scale exactly; 1.5 cm of ours allows for the rig's other
+        // thigh/shin proportions and its planted soles settled onto its floor).
+        let sk = Skeleton::rest();
+        let our_rest_ankle = sk.rest_positions()[7].z + sk.rest_pelvis_height();
+        let rig_rest_ankle = anim.measurements.sole_height[0].unwrap() / anim.scale;
+        let lowest = (lowest.0 - rig_rest_ankle, lowest.1 - our_rest_ankle);
         eprintln!(
-            "lowest ankle above the floor: rig {} m (in our metres), ours {} m",
+            "lowest ankle over its rest height: rig {} m (in our metres), ours {} m",
             lowest.0, lowest.1
         );
         assert!((lowest.0 - lowest.1).abs() < 0.015, "{lowest:?}");

@@ -9,17 +9,20 @@
 //! aimed along our bone; pelvis and chest also matched left–right), then takes our joint's
 //! world rotation relative to our rest pose (a T-pose with world-aligned frames). Bones
 //! left unmapped keep their rest rotation relative to their parent. The pelvis's travel is
-//! scaled by the ratio of leg lengths, over the rig's floor, and moves the lowest node
-//! above all mapped bones.
+//! scaled by the ratio of leg lengths, over the rig's floor (its lowest vertex under the
+//! feet at rest, [`RigMeasurements`]), and moves the lowest node above all mapped bones;
+//! on planted frames its height puts the planted soles on that floor.
 
 mod bone_map;
 mod glb_edit;
+mod measure;
 mod retarget;
 mod soles;
 mod validate;
 
 pub use bone_map::BoneMap;
 pub use glb_edit::{retargeted_glb_bytes, write_retargeted_glb};
+pub use measure::RigMeasurements;
 pub use retarget::{retarget, RigAnimation};
 
 use std::collections::BTreeMap;

@@ -8,6 +8,9 @@ use std::collections::BTreeMap;
 
 use glam::{Mat4, Quat, Vec3};
 
+use super::Rig;
+use crate::body::joint::{LEFT_ANKLE, RIGHT_ANKLE};
+
 /// At most this many points are kept per joint (an even subsample of its vertices).
 const MAX_POINTS_PER_JOINT: usize = 512;
 /// At most this many vertices are read per primitive (a larger one is skipped).
@@ -69,15 +72,29 @@ pub(super) fn vertex_points(
                     };
                     for ((p, j), w) in positions.iter().zip(js.into_u16()).zip(ws.into_f32()) {
                         let k = (0..4).fold(0, |best, k| if w[k] > w[best] { k } else { best });
-                        let slot = j[k] as usize;
-                        let (Some(&joint), Some(inv)) = (joints.get(slot), ibm.get(slot)) else {
+                        let Some(&joint) = joints.get(j[k] as usize) else {
                             continue;
                         };
                         if joint >= n {
                             continue;
                         }
-                        let bind = rest_world[joint] * *inv;
-                        out.entry(joint).or_default().push(bind.transform_point3(*p));
+                        // Where the rest pose puts the vertex, all its influences blended (as
+                        // an engine skins it; a rig whose nodes' rest is not its bind pose
+                        // moves it from where it was modelled).
+                        let mut skinned = Vec3::ZERO;
+                        let mut total = 0.0;
+                        for s in 0..4 {
+                            let slot = j[s] as usize;
+                            if let (Some(&jn), Some(inv)) = (joints.get(slot), ibm.get(slot)) {
+                                if jn < n && w[s] > 0.0 {
+                                    skinned += w[s] * (rest_world[jn] * *inv).transform_point3(*p);
+                                    total += w[s];
+                                }
+                            }
+                        }
+                        if total > 0.0 {
+                            out.entry(joint).or_default().push(skinned / total);
+                        }
                     }
                 }
                 None => {
@@ -92,11 +109,19 @@ pub(super) fn vertex_points(
         }
     }
     for points in out.values_mut() {
-        if points.len() > MAX_POINTS_PER_JOINT {
-            let step = points.len().div_ceil(MAX_POINTS_PER_JOINT);
-            *points = points.iter().step_by(step).copied().collect();
-        }
         points.retain(|p| p.is_finite());
+        if points.len() > MAX_POINTS_PER_JOINT {
+            // The extremes along each world axis survive the subsample: the lowest vertex
+            // under a foot is the rig's floor, whichever axis is up.
+            let mut extremes = Vec::with_capacity(6);
+            for axis in 0..3 {
+                let by = |a: &&Vec3, b: &&Vec3| a[axis].total_cmp(&b[axis]);
+                extremes.extend(points.iter().min_by(by).copied());
+                extremes.extend(points.iter().max_by(by).copied());
+            }
+            let step = points.len().div_ceil(MAX_POINTS_PER_JOINT);
+            *points = points.iter().step_by(step).copied().chain(extremes).collect();
+        }
     }
     out
 }
@@ -167,4 +192,55 @@ pub(super) fn pitch_out_of_floor(sole: &Sole, ankle: Vec3, rotation: Quat, up: V
         }
     }
     (best.1, best.0)
+}
+
+/// The soles of the rig's mapped feet (each foot's points and its toes', as offsets from
+/// the foot at rest) and the height of its floor along `up`: where its soles stand at
+/// rest (a rig is modelled standing on its floor).
+pub(super) fn rig_soles(
+    rig: &Rig,
+    bones: &BTreeMap<usize, usize>,
+    rest_world: &[Mat4],
+    lateral: Vec3,
+    up: Vec3,
+) -> (Vec<Sole>, f32) {
+    let mut soles = Vec::new();
+    let mut ground = f32::INFINITY;
+    for (side, ankle) in [LEFT_ANKLE, RIGHT_ANKLE].into_iter().enumerate() {
+        let Some(&n) = bones.get(&ankle) else {
+            continue;
+        };
+        let at = rest_world[n].w_axis.truncate();
+        let mut offsets: Vec<Vec3> = rig
+            .points
+            .iter()
+            .filter(|(&j, _)| j == n || rig.is_ancestor(n, j))
+            .flat_map(|(_, pts)| pts.iter().map(|p| *p - at))
+            .collect();
+        // What lies below the ankle is what can touch the floor.
+        if offsets.iter().any(|o| o.dot(up) <= 0.0) {
+            offsets.retain(|o| o.dot(up) <= 0.0);
+        }
+        if offsets.is_empty() {
+            continue;
+        }
+        // The lowest point is kept whatever the subsample keeps: it is the floor.
+        let lowest = offsets
+            .iter()
+            .copied()
+            .fold(offsets[0], |a, o| if o.dot(up) < a.dot(up) { o } else { a });
+        if offsets.len() > MAX_SOLE_POINTS {
+            let step = offsets.len().div_ceil(MAX_SOLE_POINTS);
+            offsets = offsets.into_iter().step_by(step).collect();
+            offsets.push(lowest);
+        }
+        ground = ground.min((at + lowest).dot(up));
+        soles.push(Sole {
+            node: n,
+            side,
+            offsets,
+            lateral_rest: lateral,
+        });
+    }
+    (soles, ground)
 }
