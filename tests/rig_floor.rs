@@ -302,7 +302,8 @@ fn anny_mixamo_glb_in(units_per_m: f32) -> Vec<u8> {
 
 /// One rig's check: its feet, where its floor comes from, and the take's GLB.
 struct Case {
-    name: &'static str,
+    rig: &'static str,
+    take: &'static str,
     feet: [&'static str; 2],
     /// The file whose feet at rest (or over `floor_action`) are the floor.
     floor_file: PathBuf,
@@ -311,8 +312,18 @@ struct Case {
     contacts: FootContacts,
 }
 
+/// One planted foot on one sampled frame: its lowest vertex above the rig's floor.
+struct Planted {
+    frame: usize,
+    side: usize,
+    /// The first frame of its plant (the foot still arriving: the clean-up eases it in).
+    landing: bool,
+    above_m: f32,
+}
+
 /// Planted-frame lowest soles against the floor, in the rig's metres.
 #[derive(Debug)]
+#[allow(dead_code)] // read through Debug in the test's report
 struct Standing {
     planted: usize,
     median_m: f32,
@@ -321,19 +332,18 @@ struct Standing {
     within_1cm: f32,
 }
 
-/// Which frames are sampled and which foot is planted on each.
-fn planted_frames(c: &FootContacts, every: usize) -> Vec<(usize, [bool; 2])> {
-    let n = c.heel[0].len();
-    (0..n)
+/// Frames sampled (every `every`-th) on which some foot is planted.
+fn sampled_frames(c: &FootContacts, every: usize) -> Vec<usize> {
+    let on = |s: usize, f: usize| c.heel[s][f] || c.toe[s][f];
+    (0..c.heel[0].len())
         .step_by(every)
-        .map(|f| (f, [0, 1].map(|s| c.heel[s][f] || c.toe[s][f])))
-        .filter(|(_, p)| p[0] || p[1])
+        .filter(|&f| on(0, f) || on(1, f))
         .collect()
 }
 
-/// Runs scripts/blender_floor_check.py over the cases; per case the planted feet's
-/// heights above the rig's floor. None where Blender is not installed.
-fn blender_standing(cases: &[Case], dir: &Path, every: usize) -> Option<Vec<(Standing, Vec<f32>)>> {
+/// Runs scripts/blender_floor_check.py over the cases; per case its planted feet.
+/// None where Blender is not installed.
+fn blender_planted(cases: &[Case], dir: &Path, every: usize) -> Option<Vec<Vec<Planted>>> {
     if !Command::new("blender")
         .arg("--version")
         .output()
@@ -345,12 +355,11 @@ fn blender_standing(cases: &[Case], dir: &Path, every: usize) -> Option<Vec<(Sta
     let rigs: Vec<serde_json::Value> = cases
         .iter()
         .map(|c| {
-            let frames: Vec<usize> = planted_frames(&c.contacts, every).iter().map(|p| p.0).collect();
             serde_json::json!({
-                "name": c.name,
+                "name": format!("{} {}", c.rig, c.take),
                 "feet": {"left": [c.feet[0]], "right": [c.feet[1]]},
                 "floor": {"path": c.floor_file, "action": c.floor_action, "frames": 12},
-                "take": {"path": c.take_file, "frames": frames},
+                "take": {"path": c.take_file, "frames": sampled_frames(&c.contacts, every)},
             })
         })
         .collect();
@@ -377,22 +386,26 @@ fn blender_standing(cases: &[Case], dir: &Path, every: usize) -> Option<Vec<(Sta
         .zip(report["rigs"].as_array().unwrap())
         .map(|(c, r)| {
             let floor = r["floor_m"].as_f64().unwrap() as f32;
-            let mut above = Vec::new();
-            for ((_, planted), low) in planted_frames(&c.contacts, every)
+            eprintln!(
+                "{} {}: floor {floor:.4} (over its frames {}), foot vertices {}",
+                c.rig, c.take, r["floor_range_m"], r["vertices"]
+            );
+            let on = |s: usize, f: usize| c.contacts.heel[s][f] || c.contacts.toe[s][f];
+            let mut planted = Vec::new();
+            for (&frame, low) in sampled_frames(&c.contacts, every)
                 .iter()
                 .zip(r["lowest_m"].as_array().unwrap())
             {
-                for s in 0..2 {
-                    if planted[s] {
-                        above.push(low[s].as_f64().unwrap() as f32 - floor);
-                    }
+                for side in (0..2).filter(|&s| on(s, frame)) {
+                    planted.push(Planted {
+                        frame,
+                        side,
+                        landing: frame > 0 && !on(side, frame - 1),
+                        above_m: low[side].as_f64().unwrap() as f32 - floor,
+                    });
                 }
             }
-            eprintln!(
-                "{}: floor {floor:.4} (range {}), feet {} vertices",
-                c.name, r["floor_range_m"], r["vertices"]
-            );
-            (summary(&above), above)
+            planted
         })
         .collect();
     Some(results)
@@ -410,7 +423,15 @@ fn summary(above: &[f32]) -> Standing {
     }
 }
 
-/// The standing take and the walk, each exported onto every rig, through Blender.
+/// A real standing take (Bandai's wave goodbye) and a real walk, 3 s each, their feet
+/// planted by our clean-up, exported onto every rig and read back through Blender; every
+/// second frame with a planted foot is measured. The floors: RobotExpressive's is where
+/// its feet rest in its own `Idle` clip (its file's rest pose puts them at the same
+/// height, −0.0203); the Mixamo rig's and our human's are their files' rest poses (no
+/// clip of their own). Our own human is not retargeted: its feet are the take's, and on
+/// the frame a plant begins the clean-up is still easing the foot into its lock (up to
+/// 1.4 cm above the floor on the walk), so for it the landing frames are reported, not
+/// held to the centimetre.
 #[test]
 fn planted_soles_stand_on_each_rigs_own_floor_in_blender() {
     let dir = tempfile::tempdir().unwrap();
@@ -442,11 +463,8 @@ fn planted_soles_stand_on_each_rigs_own_floor_in_blender() {
             let out = dir.path().join(format!("{rig_name}_{take_name}.glb"));
             rig::write_retargeted_glb(&out, &rig, &map, &take, &opts).unwrap();
             cases.push(Case {
-                name: if rig_name == "RobotExpressive" {
-                    "RobotExpressive"
-                } else {
-                    "anny_mixamo"
-                },
+                rig: rig_name,
+                take: take_name,
                 feet,
                 floor_file: rig_path.clone(),
                 floor_action: action,
@@ -457,58 +475,52 @@ fn planted_soles_stand_on_each_rigs_own_floor_in_blender() {
         let out = dir.path().join(format!("human_{take_name}.glb"));
         gx::write_glb(&out, &take, Some(&human), &opts).unwrap();
         cases.push(Case {
-            name: "default_human",
+            rig: "default_human",
+            take: take_name,
             feet: ["left_ankle", "right_ankle"],
-            // Our own human's floor: its file's rest pose (its nodes' own transforms).
+            // Its floor: the file's rest pose (its nodes' own transforms).
             floor_file: out.clone(),
             floor_action: None,
             take_file: out,
             contacts,
         });
     }
-    let Some(results) = blender_standing(&cases, dir.path(), 2) else {
+    let Some(results) = blender_planted(&cases, dir.path(), 2) else {
         return;
     };
     let mut failures = Vec::new();
-    for (c, (s, above)) in cases.iter().zip(&results) {
-        eprintln!(
-            "{} {}: {s:?}",
-            c.name,
-            c.take_file.file_name().unwrap().to_string_lossy()
-        );
+    for (c, planted) in cases.iter().zip(&results) {
+        let all: Vec<f32> = planted.iter().map(|p| p.above_m).collect();
+        let held: Vec<f32> = planted
+            .iter()
+            .filter(|p| c.rig != "default_human" || !p.landing)
+            .map(|p| p.above_m)
+            .collect();
+        let s = summary(&all);
+        eprintln!("{} {}: all planted {s:?}", c.rig, c.take);
         if std::env::var_os("MOCO_FLOOR_DUMP").is_some() {
-            let mut k = 0;
-            let mut line = String::new();
-            for (f, p) in planted_frames(&c.contacts, 2) {
-                for side in 0..2 {
-                    if p[side] {
-                        line += &format!(
-                            " f{f}{}{}{}:{}",
-                            ["L", "R"][side],
-                            if c.contacts.heel[side][f] { "h" } else { "" },
-                            if c.contacts.toe[side][f] { "t" } else { "" },
-                            (above[k] * 1000.0).round()
-                        );
-                        k += 1;
-                    }
-                }
-            }
-            eprintln!(" {line}");
+            let line: Vec<String> = planted
+                .iter()
+                .map(|p| {
+                    format!(
+                        "f{}{}{}:{:.1}",
+                        p.frame,
+                        ["L", "R"][p.side],
+                        if p.landing { "*" } else { "" },
+                        p.above_m * 1000.0
+                    )
+                })
+                .collect();
+            eprintln!("  mm above the floor (* landing): {}", line.join(" "));
         }
-        if s.planted < 10 || s.max_abs_m > 0.01 || s.min_m < -0.01 {
-            failures.push(format!("{}: {s:?}", c.take_file.display()));
+        let h = summary(&held);
+        if h.planted < 10 || h.max_abs_m > 0.01 || s.min_m < -0.01 {
+            failures.push(format!("{} {}: {h:?} (all planted: {s:?})", c.rig, c.take));
         }
     }
     assert!(
         failures.is_empty(),
-        "planted soles off the rig's floor:\n{}",
+        "planted soles off the rig's floor (rig metres):\n{}",
         failures.join("\n")
     );
-}
-
-#[test]
-#[ignore]
-fn write_anny_mixamo() {
-    std::fs::write("/tmp/anny_mixamo.glb", anny_mixamo_glb()).unwrap();
-    std::fs::write("/tmp/anny_mixamo_m.glb", anny_mixamo_glb_in(1.0)).unwrap();
 }

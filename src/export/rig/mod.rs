@@ -58,9 +58,9 @@ pub struct Rig {
     json: Value,
     /// The GLB's binary chunk.
     bin: Vec<u8>,
-    /// Rest-pose world positions of its vertices, by the joint that moves them
+    /// Its vertices at rest and how they are skinned, by the joint that moves them most
     /// (subsampled; for the soles of its feet).
-    points: BTreeMap<usize, Vec<glam::Vec3>>,
+    points: BTreeMap<usize, Vec<soles::SkinPoint>>,
 }
 
 impl Rig {

@@ -356,18 +356,33 @@ impl<'a> Fit<'a> {
         }
         let (up, ground) = (self.measurements.up, self.measurements.floor);
         let world = self.rig.world(locals, trans);
+        let mut pitched = false;
         for sole in &self.soles {
             let n = sole.node;
             let turn = (world_rot[n] * self.rest_rot[n].conjugate()).normalize();
             let ankle = world[n].w_axis.truncate();
-            let (pitch, low) = pitch_out_of_floor(sole, ankle, turn, up, ground);
-            lowest[sole.side] = Some(low - ground);
+            // The search moves the sole rigidly with the foot; its result is measured below
+            // as the mesh is skinned.
+            let (pitch, _) = pitch_out_of_floor(sole, ankle, turn, up, ground);
             if pitch != 0.0 {
+                pitched = true;
                 let lateral = (turn * sole.lateral_rest).normalize();
                 let w = (Quat::from_axis_angle(lateral, pitch) * world_rot[n]).normalize();
                 let parent_rot = self.rig.nodes[n].parent.map(|p| world_rot[p]).unwrap_or(Quat::IDENTITY);
                 locals.insert(n, (parent_rot.conjugate() * w).normalize());
             }
+        }
+        // Each foot's lowest vertex as an engine skins it (a vertex between foot and toes
+        // or shin moves with both: rigidly with the foot it reads a centimetre off at
+        // toe-off).
+        let world = if pitched { self.rig.world(locals, trans) } else { world };
+        for sole in &self.soles {
+            let low = sole
+                .points
+                .iter()
+                .map(|p| p.posed(&world).dot(up))
+                .fold(f32::INFINITY, f32::min);
+            lowest[sole.side] = low.is_finite().then_some(low - ground);
         }
         lowest
     }

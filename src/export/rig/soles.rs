@@ -16,6 +16,24 @@ const MAX_POINTS_PER_JOINT: usize = 512;
 /// At most this many vertices are read per primitive (a larger one is skipped).
 const MAX_VERTICES_PER_PRIMITIVE: usize = 4_000_000;
 
+/// A vertex of the rig: where it is at rest, and how it moves: (node, weight, the vertex
+/// in that node's frame) per influence, so that posed it is Σ weight · world(node) · point.
+#[derive(Clone, Debug)]
+pub(super) struct SkinPoint {
+    pub rest: Vec3,
+    pub bound: Vec<(usize, f32, Vec3)>,
+}
+
+impl SkinPoint {
+    /// Where the vertex is with the rig's nodes at `world`, skinned as an engine does.
+    pub fn posed(&self, world: &[Mat4]) -> Vec3 {
+        self.bound
+            .iter()
+            .map(|&(n, w, p)| w * world.get(n).map_or(p, |m| m.transform_point3(p)))
+            .sum()
+    }
+}
+
 /// Rest-pose world positions of the rig's vertices, by the joint node that moves each
 /// (the dominant skin joint, or the nearest joint above a rigidly parented mesh);
 /// `rest_world` is every node's world matrix at rest ([`super::Rig::world`]).
@@ -25,13 +43,13 @@ pub(super) fn vertex_points(
     rest_world: &[Mat4],
     parent: &[Option<usize>],
     is_joint: &[bool],
-) -> BTreeMap<usize, Vec<Vec3>> {
+) -> BTreeMap<usize, Vec<SkinPoint>> {
     let n = rest_world.len();
     let buffer = |b: gltf::Buffer| match b.source() {
         gltf::buffer::Source::Bin => Some(bin),
         gltf::buffer::Source::Uri(_) => None,
     };
-    let mut out: BTreeMap<usize, Vec<Vec3>> = BTreeMap::new();
+    let mut out: BTreeMap<usize, Vec<SkinPoint>> = BTreeMap::new();
     for node in doc.nodes() {
         let Some(mesh) = node.mesh() else {
             continue;
@@ -81,20 +99,22 @@ pub(super) fn vertex_points(
                         // Where the rest pose puts the vertex, all its influences blended (as
                         // an engine skins it; a rig whose nodes' rest is not its bind pose
                         // moves it from where it was modelled).
-                        let mut skinned = Vec3::ZERO;
-                        let mut total = 0.0;
+                        let mut bound = Vec::with_capacity(4);
+                        let total: f32 = (0..4).filter(|&s| w[s] > 0.0).map(|s| w[s]).sum();
                         for s in 0..4 {
                             let slot = j[s] as usize;
                             if let (Some(&jn), Some(inv)) = (joints.get(slot), ibm.get(slot)) {
                                 if jn < n && w[s] > 0.0 {
-                                    skinned += w[s] * (rest_world[jn] * *inv).transform_point3(*p);
-                                    total += w[s];
+                                    bound.push((jn, w[s] / total, inv.transform_point3(*p)));
                                 }
                             }
                         }
-                        if total > 0.0 {
-                            out.entry(joint).or_default().push(skinned / total);
-                        }
+                        let point = SkinPoint {
+                            rest: Vec3::ZERO,
+                            bound,
+                        };
+                        let rest = point.posed(rest_world);
+                        out.entry(joint).or_default().push(SkinPoint { rest, ..point });
                     }
                 }
                 None => {
@@ -103,24 +123,27 @@ pub(super) fn vertex_points(
                     };
                     out.entry(joint)
                         .or_default()
-                        .extend(positions.iter().map(|p| mesh_world.transform_point3(*p)));
+                        .extend(positions.iter().map(|p| SkinPoint {
+                            rest: mesh_world.transform_point3(*p),
+                            bound: vec![(node.index(), 1.0, *p)],
+                        }));
                 }
             }
         }
     }
     for points in out.values_mut() {
-        points.retain(|p| p.is_finite());
+        points.retain(|p| p.rest.is_finite() && p.bound.iter().all(|b| b.2.is_finite() && b.1.is_finite()));
         if points.len() > MAX_POINTS_PER_JOINT {
             // The extremes along each world axis survive the subsample: the lowest vertex
             // under a foot is the rig's floor, whichever axis is up.
             let mut extremes = Vec::with_capacity(6);
             for axis in 0..3 {
-                let by = |a: &&Vec3, b: &&Vec3| a[axis].total_cmp(&b[axis]);
-                extremes.extend(points.iter().min_by(by).copied());
-                extremes.extend(points.iter().max_by(by).copied());
+                let by = |a: &&SkinPoint, b: &&SkinPoint| a.rest[axis].total_cmp(&b.rest[axis]);
+                extremes.extend(points.iter().min_by(by).cloned());
+                extremes.extend(points.iter().max_by(by).cloned());
             }
             let step = points.len().div_ceil(MAX_POINTS_PER_JOINT);
-            *points = points.iter().step_by(step).copied().chain(extremes).collect();
+            *points = points.iter().step_by(step).cloned().chain(extremes).collect();
         }
     }
     out
@@ -133,6 +156,8 @@ pub(super) struct Sole {
     /// 0 left, 1 right.
     pub side: usize,
     pub offsets: Vec<Vec3>,
+    /// The same points skinned (`offsets[i]` is `points[i]` at rest, from the ankle).
+    pub points: Vec<SkinPoint>,
     /// The foot's left–right axis at rest, in the world (the pitch axis).
     pub lateral_rest: Vec3,
 }
@@ -143,7 +168,7 @@ const MAX_PITCH: f32 = 1.3;
 const PITCH_STEPS: usize = 75;
 const BISECTIONS: usize = 10;
 /// Points kept per sole (an even subsample of its lower half).
-pub(super) const MAX_SOLE_POINTS: usize = 128;
+pub(super) const MAX_SOLE_POINTS: usize = 256;
 
 /// The pitch (radians, about the foot's left–right axis) nearest 0 that keeps every
 /// point of the sole at or above `ground` along `up`, with the foot node at `ankle`
@@ -211,34 +236,35 @@ pub(super) fn rig_soles(
             continue;
         };
         let at = rest_world[n].w_axis.truncate();
-        let mut offsets: Vec<Vec3> = rig
+        let mut points: Vec<SkinPoint> = rig
             .points
             .iter()
             .filter(|(&j, _)| j == n || rig.is_ancestor(n, j))
-            .flat_map(|(_, pts)| pts.iter().map(|p| *p - at))
+            .flat_map(|(_, pts)| pts.iter().cloned())
             .collect();
         // What lies below the ankle is what can touch the floor.
-        if offsets.iter().any(|o| o.dot(up) <= 0.0) {
-            offsets.retain(|o| o.dot(up) <= 0.0);
+        if points.iter().any(|p| (p.rest - at).dot(up) <= 0.0) {
+            points.retain(|p| (p.rest - at).dot(up) <= 0.0);
         }
-        if offsets.is_empty() {
-            continue;
-        }
-        // The lowest point is kept whatever the subsample keeps: it is the floor.
-        let lowest = offsets
+        let Some(lowest) = points
             .iter()
-            .copied()
-            .fold(offsets[0], |a, o| if o.dot(up) < a.dot(up) { o } else { a });
-        if offsets.len() > MAX_SOLE_POINTS {
-            let step = offsets.len().div_ceil(MAX_SOLE_POINTS);
-            offsets = offsets.into_iter().step_by(step).collect();
-            offsets.push(lowest);
+            .min_by(|a, b| a.rest.dot(up).total_cmp(&b.rest.dot(up)))
+            .cloned()
+        else {
+            continue;
+        };
+        if points.len() > MAX_SOLE_POINTS {
+            // The lowest point is kept whatever the subsample keeps: it is the floor.
+            let step = points.len().div_ceil(MAX_SOLE_POINTS);
+            points = points.into_iter().step_by(step).collect();
+            points.push(lowest.clone());
         }
-        ground = ground.min((at + lowest).dot(up));
+        ground = ground.min(lowest.rest.dot(up));
         soles.push(Sole {
             node: n,
             side,
-            offsets,
+            offsets: points.iter().map(|p| p.rest - at).collect(),
+            points,
             lateral_rest: lateral,
         });
     }
