@@ -135,6 +135,35 @@ fn rig_point(point: &serde_json::Value, mesh: &ObjMesh) -> Vec3 {
     vertices.iter().map(|&v| mesh.all[v]).sum::<Vec3>() / vertices.len() as f32
 }
 
+/// Four joint influences per vertex of `mesh` (the largest of anny's weights, normalised),
+/// as glTF's JOINTS_0 and WEIGHTS_0.
+fn influences(weights: &serde_json::Value, names: &[&String], mesh: &ObjMesh) -> (Vec<u16>, Vec<f32>) {
+    let mut per_vertex: BTreeMap<usize, Vec<(usize, f32)>> = BTreeMap::new();
+    for (bone, list) in weights["weights"].as_object().unwrap() {
+        let Some(j) = names.iter().position(|m| *m == bone) else {
+            continue;
+        };
+        for vw in list.as_array().unwrap() {
+            let (v, w) = (vw[0].as_u64().unwrap() as usize, vw[1].as_f64().unwrap() as f32);
+            per_vertex.entry(v).or_default().push((j, w));
+        }
+    }
+    let mut joints = Vec::new();
+    let mut wts = Vec::new();
+    for &v in &mesh.source {
+        let mut inf = per_vertex.get(&v).cloned().unwrap_or_else(|| vec![(0, 1.0)]);
+        inf.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+        inf.truncate(4);
+        let total: f32 = inf.iter().map(|x| x.1).sum();
+        for k in 0..4 {
+            let (j, w) = inf.get(k).copied().unwrap_or((0, 0.0));
+            joints.push(j as u16);
+            wts.push(w / total);
+        }
+    }
+    (joints, wts)
+}
+
 /// Builds the Mixamo-named GLB from anny's rig; returns its bytes.
 fn anny_mixamo_glb() -> Vec<u8> {
     anny_mixamo_glb_in(100.0)
@@ -197,30 +226,7 @@ fn anny_mixamo_glb_in(units_per_m: f32) -> Vec<u8> {
         }
         nodes.push(node);
     }
-    // Influences: the four largest per vertex, normalised.
-    let mut per_vertex: BTreeMap<usize, Vec<(usize, f32)>> = BTreeMap::new();
-    for (bone, list) in weights["weights"].as_object().unwrap() {
-        let Some(j) = names.iter().position(|m| *m == bone) else {
-            continue;
-        };
-        for vw in list.as_array().unwrap() {
-            let (v, w) = (vw[0].as_u64().unwrap() as usize, vw[1].as_f64().unwrap() as f32);
-            per_vertex.entry(v).or_default().push((j, w));
-        }
-    }
-    let mut joints = Vec::new();
-    let mut wts = Vec::new();
-    for &v in &mesh.source {
-        let mut inf = per_vertex.get(&v).cloned().unwrap_or_else(|| vec![(0, 1.0)]);
-        inf.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
-        inf.truncate(4);
-        let total: f32 = inf.iter().map(|x| x.1).sum();
-        for k in 0..4 {
-            let (j, w) = inf.get(k).copied().unwrap_or((0, 0.0));
-            joints.push(j as u16);
-            wts.push(w / total);
-        }
-    }
+    let (joints, wts) = influences(&weights, &names, &mesh);
     // Buffer: positions, joints, weights, indices, inverse bind matrices.
     let mut bin: Vec<u8> = Vec::new();
     let mut views = Vec::new();

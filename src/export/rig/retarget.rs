@@ -92,7 +92,10 @@ pub fn retarget(rig: &Rig, map: &BoneMap, motion: &Motion, options: &GltfOptions
     let mut settle = vec![0.0f32; take.frame_count()];
     for _ in 0..PASSES {
         let (anim, lowest) = fit.transfer(&take, &settle, options);
-        let raise = settle_step(&lowest, &planted);
+        let mut raise = settle_step(&lowest, &planted);
+        if options.looped {
+            loop_closed(&mut raise);
+        }
         let moved = raise.iter().any(|r| r.abs() > SETTLE_TOLERANCE_M * anim.scale);
         for (s, r) in settle.iter_mut().zip(&raise) {
             *s += r;
@@ -148,6 +151,19 @@ fn settle_step(lowest: &[[Option<f32>; 2]], planted: &[[bool; 2]]) -> Vec<f32> {
         };
     }
     out
+}
+
+/// A loop's last key must be its first: the difference between the ends is spread
+/// evenly over the take (a few millimetres, where the two ends' plants settle apart).
+fn loop_closed(raise: &mut [f32]) {
+    let n = raise.len();
+    if n < 2 {
+        return;
+    }
+    let gap = raise[n - 1] - raise[0];
+    for (f, r) in raise.iter_mut().enumerate() {
+        *r -= gap * f as f32 / (n - 1) as f32;
+    }
 }
 
 /// Bends our leg by two-bone IK where the rig's foot would still be below its floor once
