@@ -530,3 +530,51 @@ fn planted_soles_stand_on_each_rigs_own_floor_in_blender() {
         failures.join("\n")
     );
 }
+
+/// What the retargeting measured of each rig, and the settle it gave a walk: the root's
+/// height moves with the plants (the rig's own feet and leg proportions), and for a loop
+/// its ends agree, so the loop's last key is still its first.
+#[test]
+fn rigs_are_measured_from_their_meshes_and_a_loops_settle_closes() {
+    let (take, _) = planted_take("bandai_walk_normal.bvh");
+    let dir = tempfile::tempdir().unwrap();
+    let mixamo_path = dir.path().join("anny_mixamo.glb");
+    std::fs::write(&mixamo_path, anny_mixamo_glb()).unwrap();
+    // RobotExpressive's planted block feet would sink (its ankle sits low in them): the
+    // pitch about the ankle holds them on the floor and the root is not moved. anny's
+    // Mixamo rig would float (its legs bend otherwise than ours): the root comes down, up
+    // to 3.6 cm on this walk.
+    for (path, armature_scale, settles) in [
+        (fixture("rigs/RobotExpressive.glb"), 100.0, false),
+        (mixamo_path, 0.01, true),
+    ] {
+        let rig = Rig::load(&path).unwrap();
+        let map = BoneMap::auto(&rig).unwrap();
+        for looped in [false, true] {
+            let opts = GltfOptions {
+                fps: FPS,
+                looped,
+                ..Default::default()
+            };
+            let anim = rig::retarget(&rig, &map, &take, &opts).unwrap();
+            let m = &anim.measurements;
+            let (lo, hi) = anim
+                .settle
+                .iter()
+                .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), s| (a.min(*s), b.max(*s)));
+            eprintln!(
+                "{}: looped {looped}, {m:?}; settle {lo:.4}..{hi:.4} rig units",
+                path.file_name().unwrap().to_string_lossy()
+            );
+            assert_eq!(m.up, Vec3::Y, "glTF's up");
+            assert!((m.armature_scale - armature_scale).abs() < 1e-3 * armature_scale);
+            let sole = m.sole_height[0].unwrap();
+            assert!(sole > 0.0 && sole < 0.2 * m.leg_length.unwrap(), "{sole}");
+            assert_eq!(hi - lo > 1e-4 * m.scale, settles, "the settle follows the plants");
+            let n = anim.settle.len();
+            if looped {
+                assert!((anim.settle[0] - anim.settle[n - 1]).abs() < 1e-6);
+            }
+        }
+    }
+}
