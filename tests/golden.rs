@@ -21,8 +21,8 @@ use std::sync::atomic::AtomicBool;
 
 use moco::body::BodyPart;
 use moco::moco::face::scene_face_curves;
-use moco::moco::inpaint::{generate_inpainted, Inpaint};
-use moco::moco::sampler::{generate, Generated, Models};
+use moco::moco::inpaint::Inpaint;
+use moco::moco::sampler::{generate, generate_inpainted, Generated, Models};
 use moco::moco::scene::{ConditionKind, Effector, PosePin, Sampler, Scene, SceneCondition, Variant};
 use serde_json::{json, Value};
 

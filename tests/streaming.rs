@@ -7,8 +7,8 @@ use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
 use moco::app::worker::{Worker, WorkerEvent};
-use moco::moco::inpaint::{generate_inpainted, Inpaint};
-use moco::moco::sampler::{generate, Models};
+use moco::moco::inpaint::Inpaint;
+use moco::moco::sampler::{generate, generate_inpainted, Models};
 use moco::moco::scene::{Scene, SceneCondition};
 use moco::motion::Motion;
 

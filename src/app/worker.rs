@@ -8,9 +8,9 @@ use std::sync::mpsc::{channel, Receiver, Sender, TryRecvError};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use crate::moco::inpaint::{generate_inpainted_observed, Inpaint};
+use crate::moco::inpaint::Inpaint;
 use crate::moco::library::Drawn;
-use crate::moco::sampler::{generate_observed, Models, Observer};
+use crate::moco::sampler::{generate_inpainted_observed, generate_observed, Models, Observer};
 use crate::moco::scene::Scene;
 use crate::moco::MocoError;
 use crate::motion::Motion;

@@ -376,7 +376,7 @@ pub fn run(cli: Cli) -> Result<()> {
             let mut g = match (from, region) {
                 (Some(take), Some(region)) => {
                     let inpaint = kept_take(&take, &region, parts, &sc)?;
-                    crate::moco::inpaint::generate_inpainted(&sc, &m, &inpaint, &mut progress, &cancel)?
+                    crate::moco::sampler::generate_inpainted(&sc, &m, &inpaint, &mut progress, &cancel)?
                 }
                 _ => crate::moco::sampler::generate(&sc, &m, &mut progress, &cancel)?,
             };

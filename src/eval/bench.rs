@@ -460,7 +460,8 @@ pub fn bench_generate(
 /// take, both at `steps` steps, on the same models (median of 3 runs each after one
 /// warm-up). In-painting denoises only the region and its context windows.
 pub fn bench_regenerate(models: &Path, steps: usize) -> Result<Value> {
-    use crate::moco::inpaint::{context_frames, generate_inpainted, Inpaint};
+    use crate::moco::inpaint::{context_frames, Inpaint};
+    use crate::moco::sampler::generate_inpainted;
     let scratch = tempfile_dir()?;
     let (m, notes) = bench_models(models, &scratch)?;
     let prompts = [

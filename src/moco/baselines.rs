@@ -1,68 +1,34 @@
 //! The baselines MOCO is compared with that are not one pass of the sampler (the
-//! weighted average is a crop weighting, in [`super::prepare`]): combine-last; and
-//! [`generate_known`], where a scene's variant picks its passes of the step loop.
-
-use std::sync::atomic::AtomicBool;
+//! weighted average is a crop weighting, in [`super::prepare`]): combine-last, as its
+//! two passes' scenes ([`combine_last_passes`]) and the post-stage that combines their
+//! takes ([`combine_last`]). The passes themselves are run by [`super::sampler`].
 
 use super::control::Control;
+use super::finish::{finish, Generated};
 use super::models::Models;
 use super::prepare::prepare;
 use super::scene::{ConditionKind, Scene, Variant};
-use super::step_loop::{finish, sample_scene, Generated, Known, Observer, Offset};
 use super::timeline::{resolve, Modalities, Owner, BODY_PARTS};
 use super::MocoError;
 use crate::motion::features::{body_part_dims, BODY_DIM};
 
-/// [`super::sampler::generate`] with part of the take known (in-painting), or nothing
-/// known: the scene checked, then one pass of the step loop, or combine-last's two.
-pub(super) fn generate_known(
-    scene: &Scene,
-    models: &Models,
-    known: Option<&Known>,
-    observer: &mut dyn Observer,
-    cancel: &AtomicBool,
-) -> Result<Generated, MocoError> {
-    scene.validate().map_err(MocoError::Scene)?;
-    models.check_speech_model(scene)?;
-    if scene.variant == Variant::CombineLast {
-        if known.is_some() {
-            return Err(MocoError::Scene(
-                "variant combine-last cannot regenerate a region: use moco (the default)".into(),
-            ));
-        }
-        return combine_last(scene, models, observer, cancel);
-    }
-    sample_scene(scene, models, known, observer, cancel)
+/// Combine-last's passes: the scene text-only, then audio-only.
+pub(super) fn combine_last_passes(scene: &Scene) -> [Scene; 2] {
+    let mut text = scene.clone();
+    text.variant = Variant::TextOnly;
+    let mut audio = scene.clone();
+    audio.variant = Variant::AudioOnly;
+    [text, audio]
 }
 
-/// The combine-only-at-the-last-step baseline: text-only and audio-only sampled apart,
-/// their final x̂0 combined per part by the MOCO masks.
-fn combine_last(
+/// The combine-only-at-the-last-step baseline: the text-only and audio-only takes'
+/// final x̂0 combined per part by the MOCO masks, then placed.
+pub(super) fn combine_last(
     scene: &Scene,
     models: &Models,
-    observer: &mut dyn Observer,
-    cancel: &AtomicBool,
+    text: &Generated,
+    audio: &Generated,
 ) -> Result<Generated, MocoError> {
-    let mut s = scene.clone();
-    let total = 2 * scene.steps;
-    s.variant = Variant::TextOnly;
-    let mut first = Offset {
-        inner: observer,
-        offset: 0,
-        total,
-        previews: true,
-    };
-    // `s` is not looped (a loop's passes come here unlooped): this is what
-    // `generate_observed` runs for it, without calling back up to it.
-    let text = generate_known(&s, models, None, &mut first, cancel)?;
-    s.variant = Variant::AudioOnly;
-    let mut second = Offset {
-        inner: observer,
-        offset: scene.steps,
-        total,
-        previews: true,
-    };
-    let audio = generate_known(&s, models, None, &mut second, cancel)?;
     let asg = resolve(scene, Modalities::All);
     let frames = scene.frames();
     let mut body = text.body.clone();

@@ -342,27 +342,40 @@ impl Control {
         }
     }
 
-    /// The finished motion: feet planted (when on), then keys and targets hit exactly.
-    /// `label(i)` names condition `i` in errors.
-    pub fn finish(
+    /// Feet planted on the finished motion (when the scene asks for it).
+    pub fn plant_feet(&self, motion: &mut Motion, skeleton: &Skeleton) -> Option<CleanupReport> {
+        self.foot_cleanup
+            .then(|| plant_feet(motion, skeleton, &ContactSettings::default()))
+    }
+
+    /// The pose keys hit exactly on the finished motion; `label(i)` names condition `i`
+    /// in errors.
+    pub fn hit_keys(
         &self,
         motion: &mut Motion,
         skeleton: &Skeleton,
         label: &dyn Fn(usize) -> String,
-    ) -> Result<Option<CleanupReport>, MocoError> {
-        let report = self
-            .foot_cleanup
-            .then(|| plant_feet(motion, skeleton, &ContactSettings::default()));
+    ) -> Result<(), MocoError> {
         for k in &self.keys {
             k.apply_exact(motion, skeleton, &label(k.condition))?;
         }
+        Ok(())
+    }
+
+    /// The effector targets hit exactly on the finished motion (after the keys).
+    pub fn hit_targets(
+        &self,
+        motion: &mut Motion,
+        skeleton: &Skeleton,
+        label: &dyn Fn(usize) -> String,
+    ) -> Result<(), MocoError> {
         for t in &self.targets {
             t.apply_exact(motion, skeleton, &label(t.condition))?;
         }
-        Ok(report)
+        Ok(())
     }
 
-    /// Whether [`Control::finish`] changes the motion.
+    /// Whether the finish stages (feet, keys, targets) change the motion.
     pub fn edits_result(&self) -> bool {
         self.foot_cleanup || !self.keys.is_empty() || !self.targets.is_empty()
     }

@@ -21,16 +21,13 @@
 //! Over 600 lines on purpose, one role: region and loop in-painting: the kept window, its
 //! conditions and the blend back into the take.
 
-use std::sync::atomic::AtomicBool;
-
 use glam::{Quat, Vec2, Vec3};
 
-use super::baselines::generate_known;
 use super::crops::MAX_CROP_FRAMES;
-use super::models::Models;
+use super::finish::Generated;
 pub use super::scene::MIN_LOOP_SECS;
 use super::scene::{ConditionKind, Scene, SceneCondition};
-use super::step_loop::{Generated, Known, Observer, Offset, ProgressOnly};
+use super::step_loop::{Known, Observer};
 use super::timeline::{frame_span, resolve, Modalities};
 use super::trajectory::resample_path;
 use super::MocoError;
@@ -138,7 +135,7 @@ pub fn check_take_length(kept: &Motion, scene: &Scene) -> Result<(), MocoError> 
 }
 
 /// Checks the kept take against the scene: rate, length, finiteness, region.
-fn check(scene: &Scene, inpaint: &Inpaint) -> Result<(), MocoError> {
+pub(super) fn check(scene: &Scene, inpaint: &Inpaint) -> Result<(), MocoError> {
     let kept = &inpaint.kept;
     kept.validate("the kept take")
         .map_err(|e| MocoError::Scene(e.to_string()))?;
@@ -165,117 +162,124 @@ fn check(scene: &Scene, inpaint: &Inpaint) -> Result<(), MocoError> {
     Ok(())
 }
 
-/// Regenerates `inpaint.region_frames` (and `parts`) of the kept take under `scene`.
-/// Frames outside the region are the kept take's, unchanged.
-pub fn generate_inpainted(
-    scene: &Scene,
-    models: &Models,
-    inpaint: &Inpaint,
-    progress: &mut dyn FnMut(usize, usize),
-    cancel: &AtomicBool,
-) -> Result<Generated, MocoError> {
-    generate_inpainted_observed(scene, models, inpaint, &mut ProgressOnly(progress), cancel)
+/// A region of a kept take planned for its pass of the step loop: the window's scene
+/// (the region and its context, the conditions cut to it), what is kept of it, and
+/// where its take goes back (the post-stage [`Region::onto_kept`]).
+pub(super) struct Region<'a> {
+    pub(super) scene: Scene,
+    pub(super) known: Known,
+    blend: Blend<'a>,
 }
 
-/// [`generate_inpainted`] with an [`Observer`]: its previews are the whole kept take
-/// with the window's x̂0 blended in; the result is the same bytes.
-pub fn generate_inpainted_observed(
-    scene: &Scene,
-    models: &Models,
-    inpaint: &Inpaint,
-    observer: &mut dyn Observer,
-    cancel: &AtomicBool,
-) -> Result<Generated, MocoError> {
-    scene.validate().map_err(MocoError::Scene)?;
-    check(scene, inpaint)?;
-    let skeleton = Skeleton::rest();
-    let frames = scene.frames();
-    let (ra, rb) = inpaint.region_frames;
-    let context = context_frames(rb - ra);
-    let (wa, wb) = (ra.saturating_sub(context), (rb + context).min(frames));
-    let sub = window_scene(scene, wa, wb);
-    let kept20 = at_feature_rate(&inpaint.kept, frames);
-    let kept_win = kept20.slice(wa..wb);
-    let (body, placement) = encode_body_on_ground(&kept_win, &skeleton, Some(0.0));
-    let details = encode_details(&kept_win);
-    let n = wb - wa;
-    let ramp = region_ramp(frames, ra, rb, inpaint.margin_frames);
-    let parts = &inpaint.parts;
-    let all = parts.is_empty();
-    let mut body_mask = [all; BODY_DIM];
-    for p in parts {
-        for d in body_part_dims(*p) {
-            body_mask[d] = true;
-        }
-    }
-    let mut detail_mask = [all; DETAIL_DIM];
-    if parts.contains(&BodyPart::Hands) {
-        detail_mask[detail_layout::FINGERS].fill(true);
-    }
-    if parts.contains(&BodyPart::Face) {
-        detail_mask[detail_layout::JAW].fill(true);
-        detail_mask[detail_layout::EXPRESSIONS].fill(true);
-    }
-    let mut body_weight = vec![0.0f32; n * BODY_DIM];
-    let mut details_weight = vec![0.0f32; n * DETAIL_DIM];
-    for k in 0..n {
-        let w = ramp[wa + k];
-        for d in 0..BODY_DIM {
-            if body_mask[d] {
-                body_weight[k * BODY_DIM + d] = w;
+impl<'a> Region<'a> {
+    /// The pass that regenerates `inpaint.region_frames` (and `parts`) of the kept take
+    /// under `scene`, checked against the take; frames outside the region stay the kept
+    /// take's.
+    pub(super) fn plan(scene: &Scene, inpaint: &'a Inpaint) -> Result<Region<'a>, MocoError> {
+        check(scene, inpaint)?;
+        let skeleton = Skeleton::rest();
+        let frames = scene.frames();
+        let (ra, rb) = inpaint.region_frames;
+        let context = context_frames(rb - ra);
+        let (wa, wb) = (ra.saturating_sub(context), (rb + context).min(frames));
+        let sub = window_scene(scene, wa, wb);
+        let kept20 = at_feature_rate(&inpaint.kept, frames);
+        let kept_win = kept20.slice(wa..wb);
+        let (body, placement) = encode_body_on_ground(&kept_win, &skeleton, Some(0.0));
+        let details = encode_details(&kept_win);
+        let n = wb - wa;
+        let ramp = region_ramp(frames, ra, rb, inpaint.margin_frames);
+        let parts = &inpaint.parts;
+        let all = parts.is_empty();
+        let mut body_mask = [all; BODY_DIM];
+        for p in parts {
+            for d in body_part_dims(*p) {
+                body_mask[d] = true;
             }
         }
-        for d in 0..DETAIL_DIM {
-            if detail_mask[d] {
-                details_weight[k * DETAIL_DIM + d] = w;
+        let mut detail_mask = [all; DETAIL_DIM];
+        if parts.contains(&BodyPart::Hands) {
+            detail_mask[detail_layout::FINGERS].fill(true);
+        }
+        if parts.contains(&BodyPart::Face) {
+            detail_mask[detail_layout::JAW].fill(true);
+            detail_mask[detail_layout::EXPRESSIONS].fill(true);
+        }
+        let mut body_weight = vec![0.0f32; n * BODY_DIM];
+        let mut details_weight = vec![0.0f32; n * DETAIL_DIM];
+        for k in 0..n {
+            let w = ramp[wa + k];
+            for d in 0..BODY_DIM {
+                if body_mask[d] {
+                    body_weight[k * BODY_DIM + d] = w;
+                }
+            }
+            for d in 0..DETAIL_DIM {
+                if detail_mask[d] {
+                    details_weight[k * DETAIL_DIM + d] = w;
+                }
             }
         }
-    }
-    // The root: pinned to the kept take on every kept frame when the legs (which own
-    // it) are regenerated.
-    let legs = body_mask[crate::motion::features::body_layout::ROOT_VELOCITY.start];
-    let headings = unwrapped_headings(&kept_win);
-    let root_pins = (0..n)
-        .map(|k| {
-            let kept_frame = !(ra..rb).contains(&(wa + k));
-            (legs && kept_frame).then(|| {
-                let p = kept_win.root_translation[k];
-                ([p.x as f64, p.y as f64], headings[k] as f64)
+        // The root: pinned to the kept take on every kept frame when the legs (which own
+        // it) are regenerated.
+        let legs = body_mask[crate::motion::features::body_layout::ROOT_VELOCITY.start];
+        let headings = unwrapped_headings(&kept_win);
+        let root_pins = (0..n)
+            .map(|k| {
+                let kept_frame = !(ra..rb).contains(&(wa + k));
+                (legs && kept_frame).then(|| {
+                    let p = kept_win.root_translation[k];
+                    ([p.x as f64, p.y as f64], headings[k] as f64)
+                })
             })
+            .collect();
+        let known = Known {
+            body,
+            details,
+            body_weight,
+            details_weight,
+            placement,
+            root_pins,
+        };
+        let blend = Blend {
+            kept: &inpaint.kept,
+            parts,
+            region: (ra, rb),
+            window: (wa, wb),
+            ramp,
+            legs,
+        };
+        Ok(Region {
+            scene: sub,
+            known,
+            blend,
         })
-        .collect();
-    let known = Known {
-        body,
-        details,
-        body_weight,
-        details_weight,
-        placement,
-        root_pins,
-    };
-    let blend = Blend {
-        kept: &inpaint.kept,
-        parts,
-        region: (ra, rb),
-        window: (wa, wb),
-        ramp: &ramp,
-        legs,
-    };
-    let mut spliced = Spliced {
-        inner: observer,
-        blend: &blend,
-    };
-    let g = generate_known(&sub, models, Some(&known), &mut spliced, cancel)?;
-    let out = blend.onto_kept(&g.motion, !g.details.is_empty());
-    let (body, _) = encode_body_on_ground(&out, &skeleton, Some(0.0));
-    let details = encode_details(&out);
-    Ok(Generated {
-        timings: g.timings,
-        assignment: resolve(scene, Modalities::All),
-        motion: out,
-        body,
-        details,
-        references: g.references,
-    })
+    }
+
+    /// `observer` shown the window's previews spliced into the whole kept take.
+    pub(super) fn spliced<'o>(&'o self, observer: &'o mut dyn Observer) -> Spliced<'o, 'a> {
+        Spliced {
+            inner: observer,
+            blend: &self.blend,
+        }
+    }
+
+    /// Post-stage: the window's take `g` blended back into the kept take, whose
+    /// features are re-read (`scene`: the whole take's).
+    pub(super) fn onto_kept(&self, scene: &Scene, g: Generated) -> Generated {
+        let skeleton = Skeleton::rest();
+        let out = self.blend.onto_kept(&g.motion, !g.details.is_empty());
+        let (body, _) = encode_body_on_ground(&out, &skeleton, Some(0.0));
+        let details = encode_details(&out);
+        Generated {
+            timings: g.timings,
+            assignment: resolve(scene, Modalities::All),
+            motion: out,
+            body,
+            details,
+            references: g.references,
+        }
+    }
 }
 
 /// Where a window's motion goes back into the kept take.
@@ -286,7 +290,7 @@ struct Blend<'a> {
     region: (usize, usize),
     window: (usize, usize),
     /// Weight of the new motion per feature frame of the scene.
-    ramp: &'a [f32],
+    ramp: Vec<f32>,
     /// Whether the legs (and so the root) are regenerated.
     legs: bool,
 }
@@ -297,7 +301,7 @@ impl Blend<'_> {
     /// the new motion (sampled at the frame's time) blends in. `regenerated_details`:
     /// the window has hands and face of its own.
     fn onto_kept(&self, gm: &Motion, regenerated_details: bool) -> Motion {
-        let (kept, parts, ramp, legs) = (self.kept, self.parts, self.ramp, self.legs);
+        let (kept, parts, ramp, legs) = (self.kept, self.parts, &self.ramp, self.legs);
         let ((ra, rb), (wa, wb)) = (self.region, self.window);
         let all = parts.is_empty();
         let hands = regenerated_details && (all || parts.contains(&BodyPart::Hands));
@@ -362,12 +366,12 @@ impl Blend<'_> {
 }
 
 /// Previews of the window, spliced into the whole kept take.
-struct Spliced<'a> {
-    inner: &'a mut dyn Observer,
-    blend: &'a Blend<'a>,
+pub(super) struct Spliced<'o, 'a> {
+    inner: &'o mut dyn Observer,
+    blend: &'o Blend<'a>,
 }
 
-impl Observer for Spliced<'_> {
+impl Observer for Spliced<'_, '_> {
     fn progress(&mut self, step: usize, total: usize) {
         self.inner.progress(step, total)
     }
@@ -561,105 +565,108 @@ impl FloorTransform {
 /// offset. The take gets one frame more than the scene, at exactly `duration_secs`: the
 /// first frame so moved (the same pose, the same keys), so the loop's period is the
 /// scene's duration and a cycle modifier repeats it without a doubled frame.
-pub fn generate_loop(
-    scene: &Scene,
-    models: &Models,
-    observer: &mut dyn Observer,
-    cancel: &AtomicBool,
-) -> Result<Generated, MocoError> {
-    scene.validate().map_err(MocoError::Scene)?;
+///
+/// The plan: a first pass over [`loop_base`], then [`LoopBridge::plan`] from its take,
+/// the bridge's region pass, and [`LoopBridge::join`].
+pub(super) fn loop_base(scene: &Scene) -> Scene {
     let mut base = scene.clone();
     base.looped = false;
     // A loop is the denoisers' own: a capture's excerpt is no cycle, and the bridge
     // that joins its end to its start then jerks (tests/inpaint.rs: wrap jitter 4×).
     base.retrieval = 0.0;
-    let total = 2 * scene.steps;
-    let mut first = Offset {
-        inner: observer,
-        offset: 0,
-        total,
-        previews: true,
-    };
-    let g = generate_known(&base, models, None, &mut first, cancel)?;
-    let n = g.motion.frame_count();
-    if n < 3 {
-        return Err(MocoError::Scene(format!(
-            "loop: {n} frames are too few to loop; a loop needs at least {MIN_LOOP_SECS} s"
-        )));
+    base
+}
+
+/// A loop's bridge: the region pass that regenerates the take's end across the wrap.
+pub(super) struct LoopBridge {
+    /// The take with its first frames moved on after its end, and its conditions.
+    pub(super) scene: Scene,
+    pub(super) region: Inpaint,
+    /// Frames of the first take, and of the bridge at its end.
+    n: usize,
+    bridge: usize,
+}
+
+impl LoopBridge {
+    /// The bridge of the first pass's take `g` (of `base`, [`loop_base`]).
+    pub(super) fn plan(base: &Scene, g: &Generated) -> Result<LoopBridge, MocoError> {
+        let n = g.motion.frame_count();
+        if n < 3 {
+            return Err(MocoError::Scene(format!(
+                "loop: {n} frames are too few to loop; a loop needs at least {MIN_LOOP_SECS} s"
+            )));
+        }
+        let bridge = LOOP_BRIDGE_FRAMES.min(n / 2);
+        let after = context_frames(bridge).min(n - bridge);
+        let headings = unwrapped_headings(&g.motion);
+        let root = &g.motion.root_translation;
+        // Where the take would stand one frame after its end.
+        let next_xy = (2.0 * root[n - 1] - root[n - 2]).truncate();
+        let next_yaw = 2.0 * headings[n - 1] - headings[n - 2];
+        let t = FloorTransform {
+            from: root[0].truncate(),
+            to: next_xy,
+            yaw: wrap_angle(next_yaw - headings[0]),
+        };
+        // The take, then its first frames moved to continue after it.
+        let head = t.motion(&g.motion.slice(0..after));
+        let mut ext = g.motion.clone();
+        ext.local_rotations.extend_from_slice(&head.local_rotations);
+        ext.root_translation.extend_from_slice(&head.root_translation);
+        ext.expressions.extend_from_slice(&head.expressions);
+        let shift = n as f32 / FEATURE_FPS;
+        let mut ext_scene = base.clone();
+        ext_scene.duration_secs = (n + after) as f32 / FEATURE_FPS;
+        for c in &base.conditions {
+            if let Some(mut w) = cut_condition(c, n, 0, after) {
+                t.condition(&mut w);
+                w.start_secs += shift;
+                w.end_secs += shift;
+                ext_scene.conditions.push(w);
+            }
+        }
+        let inpaint = Inpaint {
+            kept: ext,
+            region_frames: (n - bridge, n),
+            parts: Vec::new(),
+            // No blend margin: inside the bridge the kept take is the end as first
+            // generated, which does not lead into the moved start; the bridge is in-painted
+            // whole between the kept frames before it and the start after the wrap.
+            margin_frames: 0,
+        };
+        Ok(LoopBridge {
+            scene: ext_scene,
+            region: inpaint,
+            n,
+            bridge,
+        })
     }
-    let bridge = LOOP_BRIDGE_FRAMES.min(n / 2);
-    let after = context_frames(bridge).min(n - bridge);
-    let headings = unwrapped_headings(&g.motion);
-    let root = &g.motion.root_translation;
-    // Where the take would stand one frame after its end.
-    let next_xy = (2.0 * root[n - 1] - root[n - 2]).truncate();
-    let next_yaw = 2.0 * headings[n - 1] - headings[n - 2];
-    let t = FloorTransform {
-        from: root[0].truncate(),
-        to: next_xy,
-        yaw: wrap_angle(next_yaw - headings[0]),
-    };
-    // The take, then its first frames moved to continue after it.
-    let head = t.motion(&g.motion.slice(0..after));
-    let mut ext = g.motion.clone();
-    ext.local_rotations.extend_from_slice(&head.local_rotations);
-    ext.root_translation.extend_from_slice(&head.root_translation);
-    ext.expressions.extend_from_slice(&head.expressions);
-    let shift = n as f32 / FEATURE_FPS;
-    let mut ext_scene = base.clone();
-    ext_scene.duration_secs = (n + after) as f32 / FEATURE_FPS;
-    for c in &base.conditions {
-        if let Some(mut w) = cut_condition(c, n, 0, after) {
-            t.condition(&mut w);
-            w.start_secs += shift;
-            w.end_secs += shift;
-            ext_scene.conditions.push(w);
+
+    /// Post-stage: the bridged take `r` joined over the wrap and cut to one period
+    /// (and a frame); timings are both passes'.
+    pub(super) fn join(&self, g: Generated, r: Generated) -> Generated {
+        let n = self.n;
+        // In-painting leaves the bridge's last frames close to, but not exactly leading
+        // into, the moved start: bend them so pose and velocity carry over the wrap.
+        let mut joined = r.motion;
+        crate::motion::seam::join_c1(&mut joined, n, LOOP_JOIN_FRAMES.min(self.bridge));
+        let motion = joined.slice(0..n + 1);
+        let skeleton = Skeleton::rest();
+        let (body, _) = encode_body_on_ground(&motion, &skeleton, Some(0.0));
+        let details = encode_details(&motion);
+        let mut timings = g.timings;
+        for (t, (_, s)) in timings.iter_mut().zip(r.timings) {
+            t.1 += s;
+        }
+        Generated {
+            timings,
+            assignment: g.assignment,
+            motion,
+            body,
+            details,
+            references: g.references,
         }
     }
-    let inpaint = Inpaint {
-        kept: ext,
-        region_frames: (n - bridge, n),
-        parts: Vec::new(),
-        // No blend margin: inside the bridge the kept take is the end as first
-        // generated, which does not lead into the moved start; the bridge is in-painted
-        // whole between the kept frames before it and the start after the wrap.
-        margin_frames: 0,
-    };
-    let steps = scene.steps;
-    let r = generate_inpainted_observed(
-        &ext_scene,
-        models,
-        &inpaint,
-        // The bridge pass's frames run past the take's end: the first pass's last
-        // preview stays on show.
-        &mut Offset {
-            inner: observer,
-            offset: steps,
-            total,
-            previews: false,
-        },
-        cancel,
-    )?;
-    // In-painting leaves the bridge's last frames close to, but not exactly leading
-    // into, the moved start: bend them so pose and velocity carry over the wrap.
-    let mut joined = r.motion;
-    crate::motion::seam::join_c1(&mut joined, n, LOOP_JOIN_FRAMES.min(bridge));
-    let motion = joined.slice(0..n + 1);
-    let skeleton = Skeleton::rest();
-    let (body, _) = encode_body_on_ground(&motion, &skeleton, Some(0.0));
-    let details = encode_details(&motion);
-    let mut timings = g.timings;
-    for (t, (_, s)) in timings.iter_mut().zip(r.timings) {
-        t.1 += s;
-    }
-    Ok(Generated {
-        timings,
-        assignment: g.assignment,
-        motion,
-        body,
-        details,
-        references: g.references,
-    })
 }
 
 #[cfg(test)]

@@ -18,8 +18,8 @@ use crate::encode::AUDIO_FEATURE_DIM;
 use crate::model::checkpoint::{Checkpoint, TRAJECTORY_SCALE};
 use crate::motion::features::FEATURE_FPS;
 
-/// Per-condition inputs prepared once.
-pub(super) struct Prepared {
+/// Per-condition inputs, encoded once for the whole pass.
+pub(super) struct Conditions {
     pub(super) text: HashMap<usize, Vec<f32>>,
     /// Text conditions' prompts as the motion library matches them: the embeddings of
     /// their [`super::library::query_variants`] (only with a library and retrieval on).
@@ -30,8 +30,29 @@ pub(super) struct Prepared {
     pub(super) paths: Vec<(usize, usize, Vec<Vec2>)>,
 }
 
-pub(super) fn prepare(scene: &Scene, models: &Models, frames: usize) -> Result<Prepared, MocoError> {
-    let mut p = Prepared {
+/// The scene as sampled: with the walks and stances its clips imply.
+pub(super) fn as_sampled(scene: &Scene, models: &Models) -> Scene {
+    let s2g_parts = models
+        .s2g_for(scene.sampler, scene.steps)
+        .get()
+        .and_then(|c| c.meta.body_parts.clone());
+    super::control::with_implied_stance(&super::control::with_implied_walks(scene), s2g_parts.as_deref())
+}
+
+/// The T2M the scene's sampler runs.
+pub(super) fn t2m_of<'m>(scene: &Scene, models: &'m Models) -> Result<&'m Checkpoint, MocoError> {
+    models.need(
+        models.t2m_for(scene.sampler, scene.steps),
+        "T2M",
+        "every scene (its unconditional branch fills gaps)",
+    )
+}
+
+/// Conditions: each condition's inputs encoded (prompts embedded, speech analysed,
+/// paths resampled). The only stage before the step loop that runs models (the
+/// encoders, not the denoisers).
+pub(super) fn prepare(scene: &Scene, models: &Models, frames: usize) -> Result<Conditions, MocoError> {
+    let mut p = Conditions {
         text: HashMap::new(),
         retrieval: HashMap::new(),
         audio: HashMap::new(),
@@ -124,7 +145,7 @@ pub(super) struct Plan<'a> {
 pub(super) fn plan<'a>(
     scene: &Scene,
     models: &'a Models,
-    prep: &Prepared,
+    prep: &Conditions,
     frames: usize,
 ) -> Result<Plan<'a>, MocoError> {
     let has_audio = scene
@@ -182,7 +203,7 @@ pub(super) fn plan<'a>(
 }
 
 /// What the crop of owner `o` over `[a, b)` conditions on, and its guidance scale.
-fn crop_cond(scene: &Scene, prep: &Prepared, frames: usize, o: Owner, a: usize, b: usize) -> (CropCond, f32) {
+fn crop_cond(scene: &Scene, prep: &Conditions, frames: usize, o: Owner, a: usize, b: usize) -> (CropCond, f32) {
     match o {
         Owner::Unconditional => (CropCond::None, 1.0),
         Owner::Condition(i) => {
@@ -276,7 +297,7 @@ fn detail_crops(
 }
 
 /// Trajectory crops (T2V), one set of windows per path, and T2V's view of them.
-fn trajectory_crops(scene: &Scene, prep: &Prepared) -> (Vec<TrajCrop>, Vec<Crop>) {
+fn trajectory_crops(scene: &Scene, prep: &Conditions) -> (Vec<TrajCrop>, Vec<Crop>) {
     let mut traj_crops: Vec<TrajCrop> = Vec::new();
     for (pa, pb, path) in &prep.paths {
         let wins = windows(*pa, *pb);

@@ -654,7 +654,17 @@ impl Scene {
     }
 
     fn check(&self, media: MediaCheck) -> Result<Vec<PathBuf>, String> {
+        self.check_settings()?;
         let mut missing: Vec<PathBuf> = Vec::new();
+        for (i, c) in self.conditions.iter().enumerate() {
+            c.check(i, self.duration_secs, media, &mut missing)?;
+        }
+        self.check_conflicts()?;
+        Ok(missing)
+    }
+
+    /// The scene-wide settings: version, length, steps, smoothing, loop, weights.
+    fn check_settings(&self) -> Result<(), String> {
         if self.version > SCENE_VERSION {
             return Err(format!(
                 "scene version {} is newer than this build reads ({SCENE_VERSION}): update MOCO Studio",
@@ -688,7 +698,7 @@ impl Scene {
         if self.looped && self.variant == Variant::CombineLast {
             return Err("loop: variant combine-last cannot loop; use moco (the default)".into());
         }
-        use crate::limits::{check_range, MAX_CFG, MAX_DURATION_SECS, MAX_GAIN, MAX_TRANSITION_SECS};
+        use crate::limits::{check_range, MAX_CFG, MAX_TRANSITION_SECS};
         check_range("gamma", self.gamma, 0.0, 1.0, "")?;
         check_range("retrieval", self.retrieval, 0.0, 1.0, "")?;
         check_range("transition_secs", self.transition_secs, 0.0, MAX_TRANSITION_SECS, "s")?;
@@ -702,161 +712,7 @@ impl Scene {
         ] {
             check_range(&format!("cfg.{name}"), w, 0.0, MAX_CFG, "")?;
         }
-        for (i, c) in self.conditions.iter().enumerate() {
-            let label = c.label(i);
-            if !(c.start_secs.is_finite() && c.end_secs.is_finite()) {
-                return Err(format!("{label}: start/end must be numbers"));
-            }
-            let point = c.kind.is_constraint();
-            if c.end_secs < c.start_secs || (!point && c.end_secs == c.start_secs) {
-                return Err(format!(
-                    "{label}: ends at {} s, not after its start {} s",
-                    c.end_secs, c.start_secs
-                ));
-            }
-            if c.start_secs < 0.0 || c.end_secs > self.duration_secs + 1e-3 {
-                return Err(format!(
-                    "{label}: {}–{} s lies outside the scene's 0–{} s",
-                    c.start_secs, c.end_secs, self.duration_secs
-                ));
-            }
-            // With the editor's slack: a clip it shortened to one frame, 1.30–1.35 s, is
-            // 0.04999995 s in f32.
-            if !point && c.end_secs - c.start_secs < 0.05 - 1e-4 {
-                return Err(format!("{label}: shorter than one frame (50 ms)"));
-            }
-            if let Some(w) = c.cfg {
-                check_range("cfg", w, 0.0, MAX_CFG, "").map_err(|e| format!("{label}: {e}"))?;
-            }
-            match &c.kind {
-                ConditionKind::Text { prompt } if prompt.trim().is_empty() => {
-                    return Err(format!("{label}: empty prompt"))
-                }
-                ConditionKind::Audio {
-                    file,
-                    offset_secs,
-                    gain,
-                } => {
-                    if let Some(why) = audio_unreadable(file) {
-                        if media == MediaCheck::Refuse {
-                            return Err(format!("{label}: {why}"));
-                        }
-                        if !missing.contains(file) {
-                            missing.push(file.clone());
-                        }
-                    }
-                    check_range("offset_secs", *offset_secs, 0.0, MAX_DURATION_SECS, "s")
-                        .and_then(|()| check_range("gain", *gain, 0.0, MAX_GAIN, ""))
-                        .map_err(|e| format!("{label}: {e}"))?;
-                }
-                ConditionKind::Trajectory { points } => {
-                    if points.len() < 2 {
-                        return Err(format!("{label}: a path needs at least two points"));
-                    }
-                    if points.iter().any(|p| !(p[0].is_finite() && p[1].is_finite())) {
-                        return Err(format!("{label}: the path has a NaN or infinite point"));
-                    }
-                    if let Some(k) = points.iter().position(|p| !within_stage(p)) {
-                        return Err(format!(
-                            "{label}: point {k} {:?} is farther than {MAX_COORDINATE_M} m from the origin: draw the path on the stage",
-                            points[k]
-                        ));
-                    }
-                    if points.len() > 100_000 {
-                        return Err(format!("{label}: {} points; at most 100000", points.len()));
-                    }
-                    if !c.parts.is_empty() {
-                        return Err(format!("{label}: a trajectory drives the root; it takes no parts"));
-                    }
-                }
-                ConditionKind::Waypoint { position, heading_deg } => {
-                    if !(position[0].is_finite() && position[1].is_finite()) {
-                        return Err(format!("{label}: the position is NaN or infinite"));
-                    }
-                    if !within_stage(position) {
-                        return Err(format!(
-                            "{label}: {:?} is farther than {MAX_COORDINATE_M} m from the origin",
-                            position
-                        ));
-                    }
-                    if heading_deg.is_some_and(|h| !(h.is_finite() && h.abs() <= 3600.0)) {
-                        return Err(format!("{label}: heading_deg must be a number of degrees (|h| ≤ 3600)"));
-                    }
-                    if !c.parts.is_empty() {
-                        return Err(format!("{label}: a waypoint places the root; it takes no parts"));
-                    }
-                }
-                ConditionKind::Pose {
-                    rotations,
-                    root,
-                    positions,
-                    ..
-                } => {
-                    let n = crate::body::BODY_JOINT_COUNT;
-                    if rotations.is_empty() && positions.is_empty() {
-                        return Err(format!(
-                            "{label}: a pose key needs `rotations` or `positions` (one per body joint, {n}), or a `file` to read them from"
-                        ));
-                    }
-                    if !rotations.is_empty() && rotations.len() != n {
-                        return Err(format!(
-                            "{label}: {} rotations; a pose key has one per body joint ({n})",
-                            rotations.len()
-                        ));
-                    }
-                    if !positions.is_empty() && positions.len() != n {
-                        return Err(format!(
-                            "{label}: {} positions; a pose key has one per body joint ({n})",
-                            positions.len()
-                        ));
-                    }
-                    if let Some(j) = positions.iter().position(|p| {
-                        !(p.iter().all(|x| x.is_finite())
-                            && within_stage(&[p[0], p[1]])
-                            && (-10.0..=10.0).contains(&p[2]))
-                    }) {
-                        return Err(format!(
-                            "{label}: position {j} {:?} must be finite, within {MAX_COORDINATE_M} m of the origin and at most 10 m high",
-                            positions[j]
-                        ));
-                    }
-                    if let Some(j) = rotations.iter().position(|q| {
-                        let n2: f32 = q.iter().map(|x| x * x).sum();
-                        !(q.iter().all(|x| x.is_finite()) && (n2 - 1.0).abs() < 0.05)
-                    }) {
-                        return Err(format!("{label}: rotation {j} is not a unit quaternion (x, y, z, w)"));
-                    }
-                    if let Some(r) = root {
-                        if !(r.iter().all(|x| x.is_finite())
-                            && within_stage(&[r[0], r[1]])
-                            && (-10.0..=10.0).contains(&r[2]))
-                        {
-                            return Err(format!(
-                                "{label}: root {:?} must be finite, within {MAX_COORDINATE_M} m and at most 10 m high",
-                                r
-                            ));
-                        }
-                    }
-                }
-                ConditionKind::Effector { position, .. } => {
-                    if !(position.iter().all(|x| x.is_finite())
-                        && within_stage(&[position[0], position[1]])
-                        && (-10.0..=10.0).contains(&position[2]))
-                    {
-                        return Err(format!(
-                            "{label}: position {:?} must be finite, within {MAX_COORDINATE_M} m of the origin and at most 10 m high",
-                            position
-                        ));
-                    }
-                    if !c.parts.is_empty() {
-                        return Err(format!("{label}: an effector target takes no parts"));
-                    }
-                }
-                _ => {}
-            }
-        }
-        self.check_conflicts()?;
-        Ok(missing)
+        Ok(())
     }
 
     /// Conditions that cannot all hold at one instant, named together: two waypoints
@@ -941,6 +797,194 @@ impl Scene {
             .round()
             .max(1.0) as usize
     }
+}
+
+/// One validator per condition kind ([`Scene::validate`] runs them in condition order).
+impl SceneCondition {
+    /// Condition `i` of a scene of `duration_secs`: its span and guidance, then its
+    /// kind's own checks. Unreadable audio is refused or added to `missing` (`media`).
+    fn check(&self, i: usize, duration_secs: f32, media: MediaCheck, missing: &mut Vec<PathBuf>) -> Result<(), String> {
+        use crate::limits::{check_range, MAX_CFG};
+        let (c, label) = (self, self.label(i));
+        if !(c.start_secs.is_finite() && c.end_secs.is_finite()) {
+            return Err(format!("{label}: start/end must be numbers"));
+        }
+        let point = c.kind.is_constraint();
+        if c.end_secs < c.start_secs || (!point && c.end_secs == c.start_secs) {
+            return Err(format!(
+                "{label}: ends at {} s, not after its start {} s",
+                c.end_secs, c.start_secs
+            ));
+        }
+        if c.start_secs < 0.0 || c.end_secs > duration_secs + 1e-3 {
+            return Err(format!(
+                "{label}: {}–{} s lies outside the scene's 0–{} s",
+                c.start_secs, c.end_secs, duration_secs
+            ));
+        }
+        // With the editor's slack: a clip it shortened to one frame, 1.30–1.35 s, is
+        // 0.04999995 s in f32.
+        if !point && c.end_secs - c.start_secs < 0.05 - 1e-4 {
+            return Err(format!("{label}: shorter than one frame (50 ms)"));
+        }
+        if let Some(w) = c.cfg {
+            check_range("cfg", w, 0.0, MAX_CFG, "").map_err(|e| format!("{label}: {e}"))?;
+        }
+        match &c.kind {
+            ConditionKind::Text { prompt } if prompt.trim().is_empty() => Err(format!("{label}: empty prompt")),
+            ConditionKind::Text { .. } => Ok(()),
+            ConditionKind::Audio {
+                file,
+                offset_secs,
+                gain,
+            } => check_audio(&label, file, *offset_secs, *gain, media, missing),
+            ConditionKind::Trajectory { points } => check_path(&label, points, &c.parts),
+            ConditionKind::Waypoint { position, heading_deg } => {
+                check_waypoint(&label, position, *heading_deg, &c.parts)
+            }
+            ConditionKind::Pose {
+                rotations,
+                root,
+                positions,
+                ..
+            } => check_pose(&label, rotations, root.as_ref(), positions),
+            ConditionKind::Effector { position, .. } => check_effector(&label, position, &c.parts),
+        }
+    }
+}
+
+fn check_audio(
+    label: &str,
+    file: &Path,
+    offset_secs: f32,
+    gain: f32,
+    media: MediaCheck,
+    missing: &mut Vec<PathBuf>,
+) -> Result<(), String> {
+    use crate::limits::{check_range, MAX_DURATION_SECS, MAX_GAIN};
+    if let Some(why) = audio_unreadable(file) {
+        if media == MediaCheck::Refuse {
+            return Err(format!("{label}: {why}"));
+        }
+        if !missing.iter().any(|m| m == file) {
+            missing.push(file.to_path_buf());
+        }
+    }
+    check_range("offset_secs", offset_secs, 0.0, MAX_DURATION_SECS, "s")
+        .and_then(|()| check_range("gain", gain, 0.0, MAX_GAIN, ""))
+        .map_err(|e| format!("{label}: {e}"))?;
+    Ok(())
+}
+
+fn check_path(label: &str, points: &[[f32; 2]], parts: &[BodyPart]) -> Result<(), String> {
+    if points.len() < 2 {
+        return Err(format!("{label}: a path needs at least two points"));
+    }
+    if points.iter().any(|p| !(p[0].is_finite() && p[1].is_finite())) {
+        return Err(format!("{label}: the path has a NaN or infinite point"));
+    }
+    if let Some(k) = points.iter().position(|p| !within_stage(p)) {
+        return Err(format!(
+            "{label}: point {k} {:?} is farther than {MAX_COORDINATE_M} m from the origin: draw the path on the stage",
+            points[k]
+        ));
+    }
+    if points.len() > 100_000 {
+        return Err(format!("{label}: {} points; at most 100000", points.len()));
+    }
+    if !parts.is_empty() {
+        return Err(format!("{label}: a trajectory drives the root; it takes no parts"));
+    }
+    Ok(())
+}
+
+fn check_waypoint(
+    label: &str,
+    position: &[f32; 2],
+    heading_deg: Option<f32>,
+    parts: &[BodyPart],
+) -> Result<(), String> {
+    if !(position[0].is_finite() && position[1].is_finite()) {
+        return Err(format!("{label}: the position is NaN or infinite"));
+    }
+    if !within_stage(position) {
+        return Err(format!(
+            "{label}: {:?} is farther than {MAX_COORDINATE_M} m from the origin",
+            position
+        ));
+    }
+    if heading_deg.is_some_and(|h| !(h.is_finite() && h.abs() <= 3600.0)) {
+        return Err(format!("{label}: heading_deg must be a number of degrees (|h| ≤ 3600)"));
+    }
+    if !parts.is_empty() {
+        return Err(format!("{label}: a waypoint places the root; it takes no parts"));
+    }
+    Ok(())
+}
+
+fn check_pose(
+    label: &str,
+    rotations: &[[f32; 4]],
+    root: Option<&[f32; 3]>,
+    positions: &[[f32; 3]],
+) -> Result<(), String> {
+    let n = crate::body::BODY_JOINT_COUNT;
+    if rotations.is_empty() && positions.is_empty() {
+        return Err(format!(
+                "{label}: a pose key needs `rotations` or `positions` (one per body joint, {n}), or a `file` to read them from"
+            ));
+    }
+    if !rotations.is_empty() && rotations.len() != n {
+        return Err(format!(
+            "{label}: {} rotations; a pose key has one per body joint ({n})",
+            rotations.len()
+        ));
+    }
+    if !positions.is_empty() && positions.len() != n {
+        return Err(format!(
+            "{label}: {} positions; a pose key has one per body joint ({n})",
+            positions.len()
+        ));
+    }
+    if let Some(j) = positions.iter().position(|p| {
+        !(p.iter().all(|x| x.is_finite()) && within_stage(&[p[0], p[1]]) && (-10.0..=10.0).contains(&p[2]))
+    }) {
+        return Err(format!(
+                "{label}: position {j} {:?} must be finite, within {MAX_COORDINATE_M} m of the origin and at most 10 m high",
+                positions[j]
+            ));
+    }
+    if let Some(j) = rotations.iter().position(|q| {
+        let n2: f32 = q.iter().map(|x| x * x).sum();
+        !(q.iter().all(|x| x.is_finite()) && (n2 - 1.0).abs() < 0.05)
+    }) {
+        return Err(format!("{label}: rotation {j} is not a unit quaternion (x, y, z, w)"));
+    }
+    if let Some(r) = root {
+        if !(r.iter().all(|x| x.is_finite()) && within_stage(&[r[0], r[1]]) && (-10.0..=10.0).contains(&r[2])) {
+            return Err(format!(
+                "{label}: root {:?} must be finite, within {MAX_COORDINATE_M} m and at most 10 m high",
+                r
+            ));
+        }
+    }
+    Ok(())
+}
+
+fn check_effector(label: &str, position: &[f32; 3], parts: &[BodyPart]) -> Result<(), String> {
+    if !(position.iter().all(|x| x.is_finite())
+        && within_stage(&[position[0], position[1]])
+        && (-10.0..=10.0).contains(&position[2]))
+    {
+        return Err(format!(
+            "{label}: position {:?} must be finite, within {MAX_COORDINATE_M} m of the origin and at most 10 m high",
+            position
+        ));
+    }
+    if !parts.is_empty() {
+        return Err(format!("{label}: an effector target takes no parts"));
+    }
+    Ok(())
 }
 
 #[cfg(test)]
