@@ -153,6 +153,17 @@ pub(crate) struct Known {
 }
 
 impl Known {
+    /// The kept take's body and details normalised as the denoisers see them.
+    fn normalised(&self, t2m: &Checkpoint, s2d: Option<&Checkpoint>) -> (Vec<f32>, Vec<f32>) {
+        let mut b = self.body.clone();
+        t2m.stats.normalize(&mut b);
+        let mut d = self.details.clone();
+        if let Some(s2d) = s2d {
+            s2d.stats.normalize(&mut d);
+        }
+        (b, d)
+    }
+
     /// x̂0 (normalised) with the kept take blended in, and the regenerated root solved to
     /// leave and rejoin the kept root.
     fn impose_body(&self, b0: &mut [f32], kept_norm: &[f32], stats: &crate::motion::stats::FeatureStats) {
@@ -245,68 +256,25 @@ pub(super) fn sample(
     let mut d_t = randn(frames * DETAIL_DIM, &mut rng);
     // In-painting: the kept take, normalised as the denoisers see it, and its own noise.
     let mut known_rng = ChaCha8Rng::seed_from_u64(scene.seed ^ 0x1a9a_17ed);
-    let kept_norm = known.map(|k| {
-        let mut b = k.body.clone();
-        t2m.stats.normalize(&mut b);
-        let mut d = k.details.clone();
-        if let Some(s2d) = s2d {
-            s2d.stats.normalize(&mut d);
-        }
-        (b, d)
-    });
+    let kept_norm = known.map(|k| k.normalised(t2m, s2d));
     if let (Some(k), Some((kb, kd))) = (known, &kept_norm) {
         control.placement = k.placement;
         let ab = sched.alphas_cumprod[n_steps - 1];
         impose_noisy(&mut b_t, kb, &k.body_weight, ab, &mut known_rng);
         impose_noisy(&mut d_t, kd, &k.details_weight, ab, &mut known_rng);
     }
-    let body_dims: Vec<Vec<usize>> = BODY_PARTS.iter().map(|&p| body_part_dims(p)).collect();
-    let all_details: Vec<Vec<usize>> = vec![(0..DETAIL_DIM).collect()];
     let mut clock = [0.0f64; 5];
     let mut b0 = vec![0.0f32; frames * BODY_DIM];
     let mut d0 = vec![0.0f32; frames * DETAIL_DIM];
-    // The multistep solver's memory: the previous level's composed x̂0 (none for what
-    // is stepped first-order).
-    let (mut prev_body, mut prev_details): (Option<Vec<f32>>, Option<Vec<f32>>) = (None, None);
-    // A distilled student is trained for first-order steps: no multistep memory for
-    // the features it predicts (the body's T2M and S2G, the details' S2D).
-    let distilled = |c: Option<&Checkpoint>| c.is_some_and(|c| c.meta.distilled.is_some());
-    let body_first_order = distilled(Some(t2m)) || distilled(plan.s2g);
-    let details_first_order = distilled(s2d);
-    let t2m_crops: Vec<&Crop> = plan.t2m_crops.iter().collect();
-    let s2g_crops: Vec<&Crop> = plan.s2g_crops.iter().collect();
-    let detail_crops: Vec<&Crop> = plan.detail_crops.iter().collect();
-    // Each denoiser's rows, conditions and the condition's projections, once for every
-    // step.
-    let t2m_batch = CropBatch::new(t2m, &t2m_crops, BODY_DIM)?;
-    let s2g_batch = plan.s2g.map(|m| CropBatch::new(m, &s2g_crops, BODY_DIM)).transpose()?;
-    let s2d_batch = s2d.map(|m| CropBatch::new(m, &detail_crops, DETAIL_DIM)).transpose()?;
-    let t2v_crops: Vec<&Crop> = plan.t2v_crops.iter().collect();
-    let t2v_batch = plan.t2v.map(|m| CropBatch::new(m, &t2v_crops, 3)).transpose()?;
+    let mut solver = Solver::new(t2m, plan);
+    let denoisers = Denoisers::new(t2m, plan)?;
     let prepare_secs = started.elapsed().as_secs_f64();
     for i in (0..n_steps).rev() {
         if cancel.load(Ordering::Relaxed) {
             return Err(MocoError::Cancelled);
         }
         let ts = sched.model_timesteps[i];
-        let tick = std::time::Instant::now();
-        // Each crop's prediction goes into the assembly as it comes (T2M's, then
-        // S2G's), so a long scene never holds them all.
-        let mut body = Assembly::new(frames, BODY_DIM, &body_dims);
-        t2m_batch.predict_each(&b_t, ts, &mut |k, p| {
-            body.add(t2m_crops[k], &p);
-            Ok(())
-        })?;
-        clock[0] += tick.elapsed().as_secs_f64();
-        let tick = std::time::Instant::now();
-        if let Some(batch) = &s2g_batch {
-            batch.predict_each(&b_t, ts, &mut |k, p| {
-                body.add(s2g_crops[k], &p);
-                Ok(())
-            })?;
-        }
-        clock[1] += tick.elapsed().as_secs_f64();
-        b0 = body.finish();
+        b0 = denoisers.body_x0(&b_t, ts, frames, &mut clock)?;
         if let Some(pull) = pull {
             let t_max = t2m.model.config.diffusion_steps;
             pull.apply(
@@ -315,24 +283,9 @@ pub(super) fn sample(
                 retrieval_lambda(scene, ts, t_max, RETRIEVAL_ROOT_AT_END),
             );
         }
-        // x̂0 is an estimate of clean motion, so it has no business jerking from frame to
-        // frame; taking that off at every step keeps the next steps from treating a
-        // mid-noise estimate's wobble as signal and building on it. Per-dimension
-        // normalisation is affine, so filtering normalised features is the same. The
-        // path's root velocities are smoothed before L-BFGS, which must have the last word
-        // on them for the root to stay on the path.
-        // The ends are filtered too: the denoisers' first and last frames are their
-        // noisiest, and kept they pop (feet sliding 20 cm in the first frame).
-        lowpass_zero_lag_ends(
-            &mut b0,
-            BODY_DIM,
-            0..BODY_DIM,
-            scene.smoothing_hz(),
-            FEATURE_FPS,
-            Ends::Filtered,
-        );
+        smooth_body(scene, &mut b0);
         let tick = std::time::Instant::now();
-        steer_root(scene, plan, t2v_batch.as_ref(), &b_t, &mut b0, ts, frames)?;
+        steer_root(scene, plan, denoisers.t2v.as_ref(), &b_t, &mut b0, ts, frames)?;
         clock[2] += tick.elapsed().as_secs_f64();
         let tick = std::time::Instant::now();
         // The whole take's root in the world (paths where drawn, waypoints, standing
@@ -343,46 +296,19 @@ pub(super) fn sample(
         }
         clock[4] += tick.elapsed().as_secs_f64();
         let tick = std::time::Instant::now();
-        if let Some(batch) = &s2d_batch {
-            let mut details = Assembly::new(frames, DETAIL_DIM, &all_details);
-            batch.predict_each(&d_t, ts, &mut |k, p| {
-                details.add(detail_crops[k], &p);
-                Ok(())
-            })?;
-            d0 = details.finish();
+        if let Some(mut details) = denoisers.details_x0(&d_t, ts, frames)? {
             if let (Some(k), Some((_, kd))) = (known, &kept_norm) {
-                for ((x, kv), w) in d0.iter_mut().zip(kd).zip(&k.details_weight) {
+                for ((x, kv), w) in details.iter_mut().zip(kd).zip(&k.details_weight) {
                     *x = w * *x + (1.0 - w) * kv;
                 }
             }
+            d0 = details;
         }
         clock[3] += tick.elapsed().as_secs_f64();
         if s2d.is_some() {
-            lowpass_zero_lag_ends(
-                &mut d0,
-                DETAIL_DIM,
-                detail_layout::FINGERS,
-                scene.smoothing_hz(),
-                FEATURE_FPS,
-                Ends::Filtered,
-            );
+            smooth_fingers(scene, &mut d0);
         }
-        match scene.sampler {
-            Sampler::Full => {
-                b_t = ancestral_step(scene, &sched, &b0, &b_t, i, frames, BODY_DIM, &mut rng)?;
-                d_t = ancestral_step(scene, &sched, &d0, &d_t, i, frames, DETAIL_DIM, &mut rng)?;
-            }
-            // The last level's x̂0 is the result: the solver's final jump to σ = 0.
-            Sampler::Dpmpp if i > 0 => {
-                b_t = sched.dpmpp_2m_step(&b_t, &b0, prev_body.as_deref(), i);
-                d_t = sched.dpmpp_2m_step(&d_t, &d0, prev_details.as_deref(), i);
-                // Only what a second-order step will read (a long take's copies are
-                // large).
-                prev_body = (!body_first_order).then(|| b0.clone());
-                prev_details = (!details_first_order).then(|| d0.clone());
-            }
-            Sampler::Dpmpp => {}
-        }
+        solver.step(scene, &sched, i, (&b0, &d0), (&mut b_t, &mut d_t), &mut rng)?;
         if let (Some(k), Some((kb, kd)), true) = (known, &kept_norm, i > 0) {
             let ab = sched.alphas_cumprod[i - 1];
             impose_noisy(&mut b_t, kb, &k.body_weight, ab, &mut known_rng);
@@ -400,7 +326,7 @@ pub(super) fn sample(
     let loop_secs = started.elapsed().as_secs_f64() - prepare_secs;
     // The noisy take and the solver's memory are done with; an hour's are a few hundred
     // MB, freed before the result is decoded and cleaned up.
-    drop((b_t, d_t, prev_body, prev_details, kept_norm));
+    drop((b_t, d_t, solver, kept_norm));
     Ok(Estimate {
         body: b0,
         details: d0,
@@ -417,6 +343,164 @@ pub(super) fn sample(
             ("between", (loop_secs - clock.iter().sum::<f64>()).max(0.0)),
         ],
     })
+}
+
+/// Each denoiser's crops and batched rows for a pass (their conditions' projections
+/// made once for every step).
+struct Denoisers<'a> {
+    t2m_crops: Vec<&'a Crop>,
+    s2g_crops: Vec<&'a Crop>,
+    detail_crops: Vec<&'a Crop>,
+    t2m: CropBatch<'a>,
+    s2g: Option<CropBatch<'a>>,
+    s2d: Option<CropBatch<'a>>,
+    t2v: Option<CropBatch<'a>>,
+    body_dims: Vec<Vec<usize>>,
+    all_details: Vec<Vec<usize>>,
+}
+
+impl<'a> Denoisers<'a> {
+    fn new(t2m: &'a Checkpoint, plan: &'a Plan) -> Result<Denoisers<'a>, MocoError> {
+        let t2m_crops: Vec<&Crop> = plan.t2m_crops.iter().collect();
+        let s2g_crops: Vec<&Crop> = plan.s2g_crops.iter().collect();
+        let detail_crops: Vec<&Crop> = plan.detail_crops.iter().collect();
+        let t2v_crops: Vec<&Crop> = plan.t2v_crops.iter().collect();
+        Ok(Denoisers {
+            t2m: CropBatch::new(t2m, &t2m_crops, BODY_DIM)?,
+            s2g: plan.s2g.map(|m| CropBatch::new(m, &s2g_crops, BODY_DIM)).transpose()?,
+            s2d: plan
+                .s2d
+                .map(|m| CropBatch::new(m, &detail_crops, DETAIL_DIM))
+                .transpose()?,
+            t2v: plan.t2v.map(|m| CropBatch::new(m, &t2v_crops, 3)).transpose()?,
+            t2m_crops,
+            s2g_crops,
+            detail_crops,
+            body_dims: BODY_PARTS.iter().map(|&p| body_part_dims(p)).collect(),
+            all_details: vec![(0..DETAIL_DIM).collect()],
+        })
+    }
+
+    /// The body's x̂0 at model timestep `ts`: T2M's crops, then S2G's, assembled per
+    /// part (seconds into `clock[0]` and `clock[1]`).
+    fn body_x0(&self, b_t: &[f32], ts: u32, frames: usize, clock: &mut [f64; 5]) -> Result<Vec<f32>, MocoError> {
+        let tick = std::time::Instant::now();
+        // Each crop's prediction goes into the assembly as it comes (T2M's, then
+        // S2G's), so a long scene never holds them all.
+        let mut body = Assembly::new(frames, BODY_DIM, &self.body_dims);
+        self.t2m.predict_each(b_t, ts, &mut |k, p| {
+            body.add(self.t2m_crops[k], &p);
+            Ok(())
+        })?;
+        clock[0] += tick.elapsed().as_secs_f64();
+        let tick = std::time::Instant::now();
+        if let Some(batch) = &self.s2g {
+            batch.predict_each(b_t, ts, &mut |k, p| {
+                body.add(self.s2g_crops[k], &p);
+                Ok(())
+            })?;
+        }
+        clock[1] += tick.elapsed().as_secs_f64();
+        Ok(body.finish())
+    }
+
+    /// The details' x̂0 from S2D's crops (None without S2D).
+    fn details_x0(&self, d_t: &[f32], ts: u32, frames: usize) -> Result<Option<Vec<f32>>, MocoError> {
+        let Some(batch) = &self.s2d else {
+            return Ok(None);
+        };
+        let mut details = Assembly::new(frames, DETAIL_DIM, &self.all_details);
+        batch.predict_each(d_t, ts, &mut |k, p| {
+            details.add(self.detail_crops[k], &p);
+            Ok(())
+        })?;
+        Ok(Some(details.finish()))
+    }
+}
+
+/// The body's x̂0 low-passed.
+fn smooth_body(scene: &Scene, b0: &mut [f32]) {
+    // x̂0 is an estimate of clean motion, so it has no business jerking from frame to
+    // frame; taking that off at every step keeps the next steps from treating a
+    // mid-noise estimate's wobble as signal and building on it. Per-dimension
+    // normalisation is affine, so filtering normalised features is the same. The
+    // path's root velocities are smoothed before L-BFGS, which must have the last word
+    // on them for the root to stay on the path.
+    // The ends are filtered too: the denoisers' first and last frames are their
+    // noisiest, and kept they pop (feet sliding 20 cm in the first frame).
+    lowpass_zero_lag_ends(
+        b0,
+        BODY_DIM,
+        0..BODY_DIM,
+        scene.smoothing_hz(),
+        FEATURE_FPS,
+        Ends::Filtered,
+    );
+}
+
+/// The fingers' x̂0 low-passed (as the body's, [`smooth_body`]).
+fn smooth_fingers(scene: &Scene, d0: &mut [f32]) {
+    lowpass_zero_lag_ends(
+        d0,
+        DETAIL_DIM,
+        detail_layout::FINGERS,
+        scene.smoothing_hz(),
+        FEATURE_FPS,
+        Ends::Filtered,
+    );
+}
+
+/// The chosen sampler's step from one level to the next, with the multistep solver's
+/// memory: the previous level's composed x̂0 (none for what is stepped first-order).
+struct Solver {
+    prev_body: Option<Vec<f32>>,
+    prev_details: Option<Vec<f32>>,
+    body_first_order: bool,
+    details_first_order: bool,
+}
+
+impl Solver {
+    fn new(t2m: &Checkpoint, plan: &Plan) -> Solver {
+        // A distilled student is trained for first-order steps: no multistep memory for
+        // the features it predicts (the body's T2M and S2G, the details' S2D).
+        let distilled = |c: Option<&Checkpoint>| c.is_some_and(|c| c.meta.distilled.is_some());
+        Solver {
+            prev_body: None,
+            prev_details: None,
+            body_first_order: distilled(Some(t2m)) || distilled(plan.s2g),
+            details_first_order: distilled(plan.s2d),
+        }
+    }
+
+    /// x_t of body and details stepped from level `i` by x̂0 `(b0, d0)`.
+    fn step(
+        &mut self,
+        scene: &Scene,
+        sched: &Schedule,
+        i: usize,
+        (b0, d0): (&[f32], &[f32]),
+        (b_t, d_t): (&mut Vec<f32>, &mut Vec<f32>),
+        rng: &mut ChaCha8Rng,
+    ) -> Result<(), MocoError> {
+        let frames = b0.len() / BODY_DIM;
+        match scene.sampler {
+            Sampler::Full => {
+                *b_t = ancestral_step(scene, sched, b0, b_t, i, frames, BODY_DIM, rng)?;
+                *d_t = ancestral_step(scene, sched, d0, d_t, i, frames, DETAIL_DIM, rng)?;
+            }
+            // The last level's x̂0 is the result: the solver's final jump to σ = 0.
+            Sampler::Dpmpp if i > 0 => {
+                *b_t = sched.dpmpp_2m_step(b_t, b0, self.prev_body.as_deref(), i);
+                *d_t = sched.dpmpp_2m_step(d_t, d0, self.prev_details.as_deref(), i);
+                // Only what a second-order step will read (a long take's copies are
+                // large).
+                self.prev_body = (!self.body_first_order).then(|| b0.to_vec());
+                self.prev_details = (!self.details_first_order).then(|| d0.to_vec());
+            }
+            Sampler::Dpmpp => {}
+        }
+        Ok(())
+    }
 }
 
 /// Trajectory crops: T2V's velocities (L-BFGS-guided) replace the root velocity dims
