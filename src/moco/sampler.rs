@@ -4,12 +4,14 @@
 //! bottom, each stage a value the next one consumes:
 //!
 //! 1. **Scene**: the format checked ([`Scene::validate`]).
-//! 2. **Route**: the passes the scene needs, from the scene alone ([`Route`]): one pass,
+//! 2. **Route**: the passes the scene needs, from the scene alone (`Route`): one pass,
 //!    combine-last's two, a region's window, or a loop's take and then its bridge.
-//! 3. Per pass ([`pass`]): **Conditions** (each condition encoded, [`prepare`]) →
-//!    **Plan** (crops, constraints, schedule; pure data, [`plan`]) → the **step loop**
-//!    (x̂0 per step, [`super::step_loop::sample`]; in-painting is its `Known` option) →
-//!    **Finish** (decode, feet, keys, targets, features, details: [`finish`]).
+//! 3. Per pass (`pass`): **Conditions** (each condition encoded,
+//!    `prepare::prepare`) → **Plan** (part owners, crops, constraints, schedule; pure
+//!    data, `plan::plan`) → **Retrieval** (the captures text draws on,
+//!    `retrieval::Pull`) → the **step loop** (x̂0 per step, `step_loop::sample`;
+//!    in-painting is its `Known` option, a student checkpoint the plan's choice) →
+//!    **Finish** (decode, feet, keys, targets, features, details, `finish::finish`).
 //! 4. **Post-stages of the route**: combine-last's merge, a region blended back into
 //!    the kept take, a loop's bridge joined over the wrap.
 //!
@@ -19,20 +21,19 @@
 use std::sync::atomic::AtomicBool;
 
 use super::baselines::{combine_last, combine_last_passes};
-use super::control::Control;
 use super::crops::{Crop, CropBatch};
 pub use super::crops::{MAX_CROPS_PER_FORWARD, MAX_CROP_FRAMES};
 use super::finish::finish;
 pub use super::finish::Generated;
 use super::inpaint::{loop_base, Inpaint, LoopBridge, Region};
 pub use super::models::Models;
-use super::prepare::{as_sampled, plan, prepare, t2m_of};
+use super::plan::{as_sampled, plan};
+use super::prepare::prepare;
 use super::retrieval::Pull;
 pub use super::retrieval::{RETRIEVAL_AT_END, RETRIEVAL_FULL_ABOVE};
 use super::scene::{Scene, Variant};
 use super::step_loop::{sample, Known, Offset, ProgressOnly};
 pub use super::step_loop::{LastEstimate, Observer};
-use super::timeline::resolve;
 use super::trajectory::integrate;
 use super::MocoError;
 use crate::motion::features::{BODY_DIM, DETAIL_DIM};
@@ -188,12 +189,12 @@ fn pass(
     models.check_speech_model(scene)?;
     let scene = &as_sampled(scene, models);
     let frames = scene.frames();
-    let t2m = t2m_of(scene, models)?;
     let tick = std::time::Instant::now();
     let conditions = prepare(scene, models, frames)?;
     let encode_secs = tick.elapsed().as_secs_f64();
     let tick = std::time::Instant::now();
-    let plan = plan(scene, models, &conditions, frames)?;
+    let plan = plan(scene, models, &conditions, frames, known.map(|k| k.placement))?;
+    let t2m = plan.t2m;
     let plan_secs = tick.elapsed().as_secs_f64();
     let tick = std::time::Instant::now();
     // In-painting (a regenerated region, a loop's bridge) keeps the take around it,
@@ -210,8 +211,7 @@ fn pass(
         Some(_) => None,
     };
     let retrieval_secs = tick.elapsed().as_secs_f64();
-    let control = Control::new(scene, &conditions.paths, &resolve(scene, plan.modalities));
-    let x0 = sample(scene, t2m, &plan, control, pull.as_ref(), known, observer, cancel)?;
+    let x0 = sample(scene, &plan, pull.as_ref(), known, observer, cancel)?;
     let finish_started = std::time::Instant::now();
     let mut g = finish(
         scene,
@@ -219,7 +219,7 @@ fn pass(
         plan.s2d,
         x0.body,
         x0.details,
-        &x0.control,
+        &plan.control,
         frames,
         plan.resolved.clone(),
     )?;
@@ -264,9 +264,9 @@ pub fn forward_passes(scene: &Scene, models: &Models) -> Result<Vec<ForwardPasse
     scene.validate().map_err(MocoError::Scene)?;
     let scene = &as_sampled(scene, models);
     let frames = scene.frames();
-    let t2m = t2m_of(scene, models)?;
     let prep = prepare(scene, models, frames)?;
-    let plan = plan(scene, models, &prep, frames)?;
+    let plan = plan(scene, models, &prep, frames, None)?;
+    let t2m = plan.t2m;
     let jobs = [
         ("t2m", Some(t2m), &plan.t2m_crops, BODY_DIM),
         ("s2g", plan.s2g, &plan.s2g_crops, BODY_DIM),

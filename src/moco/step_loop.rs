@@ -5,10 +5,9 @@
 //! with T2V's L-BFGS-guided prediction, and the assembled x̂0 is stepped to t−1. All
 //! crops of one denoiser go through one batched forward pass (chunks of at most
 //! [`super::crops::MAX_CROPS_PER_FORWARD`] crops in a long scene), conditional and
-//! unconditional rows together (CFG). Then [`finish`] decodes the result.
-//!
-//! Below everything that runs a pass (the baselines, in-painting, [`super::sampler`]):
-//! it calls none of them.
+//! unconditional rows together (CFG). It takes a [`Plan`] (and, in-painting, the
+//! [`Known`] take) and hands the last x̂0 to Finish ([`super::finish`]) as an
+//! [`Estimate`]; it calls no other stage.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -17,9 +16,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
-use super::control::Control;
 use super::crops::{Assembly, Crop, CropBatch};
-use super::prepare::Plan;
+use super::plan::Plan;
 use super::retrieval::{retrieval_lambda, Pull, RETRIEVAL_AT_END, RETRIEVAL_ROOT_AT_END};
 use super::scene::{Sampler, Scene, StepRule};
 use super::timeline::BODY_PARTS;
@@ -34,13 +32,12 @@ use crate::motion::filter::{lowpass_zero_lag, lowpass_zero_lag_ends, Ends};
 use crate::motion::Motion;
 
 /// What the step loop hands to Finish: the last step's x̂0 (normalised as the
-/// denoisers see it), the constraints as placed, and the loop's seconds per part.
+/// denoisers see it) and the loop's seconds per part.
 pub(super) struct Estimate {
     /// x̂0 of the body, `frames × 205`.
     pub(super) body: Vec<f32>,
     /// x̂0 of the details, `frames × 286` (zeros without S2D).
     pub(super) details: Vec<f32>,
-    pub(super) control: Control,
     /// `t2m`, `s2g`, `t2v`, `s2d`, `root`, `encode`, `retrieval`, `prepare`, `between`
     /// (see [`super::finish::Generated::timings`]; encoding and retrieval are the
     /// pass's, outside the loop).
@@ -222,24 +219,13 @@ fn impose_noisy(x_t: &mut [f32], kept_norm: &[f32], weight: &[f32], alpha_bar: f
     }
 }
 
-/// The step levels of the chosen sampler over the denoisers' training schedule.
-fn schedule_of(scene: &Scene, training_steps: usize) -> Schedule {
-    let full = Schedule::cosine(training_steps);
-    match scene.sampler {
-        Sampler::Full => full.respaced(scene.steps),
-        Sampler::Dpmpp => full.respaced_for_solver(scene.steps),
-    }
-}
-
 /// The denoising loop: at every level each denoiser predicts x̂0 for its crops, the
 /// predictions are assembled per part, the trajectory and the world controls act on
 /// the assembled x̂0, and the chosen sampler steps to the next level.
 #[allow(clippy::too_many_arguments)]
 pub(super) fn sample(
     scene: &Scene,
-    t2m: &Checkpoint,
     plan: &Plan,
-    mut control: Control,
     pull: Option<&Pull>,
     known: Option<&Known>,
     observer: &mut dyn Observer,
@@ -247,10 +233,9 @@ pub(super) fn sample(
 ) -> Result<Estimate, MocoError> {
     let started = std::time::Instant::now();
     let frames = scene.frames();
-    let s2d = plan.s2d;
+    let (t2m, s2d, control, sched) = (plan.t2m, plan.s2d, &plan.control, &plan.schedule);
     let skeleton = Skeleton::rest();
     let mut rng = ChaCha8Rng::seed_from_u64(scene.seed);
-    let sched = schedule_of(scene, t2m.model.config.diffusion_steps);
     let n_steps = sched.len();
     let mut b_t = randn(frames * BODY_DIM, &mut rng);
     let mut d_t = randn(frames * DETAIL_DIM, &mut rng);
@@ -258,7 +243,6 @@ pub(super) fn sample(
     let mut known_rng = ChaCha8Rng::seed_from_u64(scene.seed ^ 0x1a9a_17ed);
     let kept_norm = known.map(|k| k.normalised(t2m, s2d));
     if let (Some(k), Some((kb, kd))) = (known, &kept_norm) {
-        control.placement = k.placement;
         let ab = sched.alphas_cumprod[n_steps - 1];
         impose_noisy(&mut b_t, kb, &k.body_weight, ab, &mut known_rng);
         impose_noisy(&mut d_t, kd, &k.details_weight, ab, &mut known_rng);
@@ -308,7 +292,7 @@ pub(super) fn sample(
         if s2d.is_some() {
             smooth_fingers(scene, &mut d0);
         }
-        solver.step(scene, &sched, i, (&b0, &d0), (&mut b_t, &mut d_t), &mut rng)?;
+        solver.step(scene, sched, i, (&b0, &d0), (&mut b_t, &mut d_t), &mut rng)?;
         if let (Some(k), Some((kb, kd)), true) = (known, &kept_norm, i > 0) {
             let ab = sched.alphas_cumprod[i - 1];
             impose_noisy(&mut b_t, kb, &k.body_weight, ab, &mut known_rng);
@@ -330,7 +314,6 @@ pub(super) fn sample(
     Ok(Estimate {
         body: b0,
         details: d0,
-        control,
         timings: vec![
             ("t2m", clock[0]),
             ("s2g", clock[1]),
