@@ -6,14 +6,15 @@ use std::sync::atomic::AtomicBool;
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 
-use super::super::prepare::{plan, prepare};
+use super::super::plan::plan;
+use super::super::prepare::prepare;
 use super::super::sampler::{generate, Models};
 use super::super::scene::{CfgWeights, Scene};
 use super::*;
 
 /// Every denoiser of a plan (the scene uses all four) with its crops and output width.
 fn denoiser_jobs<'a>(
-    plan: &'a super::super::prepare::Plan<'a>,
+    plan: &'a super::super::plan::Plan<'a>,
     models: &'a Models,
 ) -> [(&'static str, &'a Checkpoint, &'a Vec<Crop>, usize); 4] {
     use crate::motion::features::{BODY_DIM, DETAIL_DIM};
@@ -61,7 +62,7 @@ fn crops_of_guidance_one_skip_their_unconditional_row_and_keep_their_bits() {
     let scene = three_tracks(cfg, Some(1.0));
     let frames = scene.frames();
     let prep = prepare(&scene, &models, frames).unwrap();
-    let plan = plan(&scene, &models, &prep, frames).unwrap();
+    let plan = plan(&scene, &models, &prep, frames, None).unwrap();
     let jobs = denoiser_jobs(&plan, &models);
     let mut skipped_rows = 0;
     let mut worst_old = 0f32;
@@ -124,7 +125,7 @@ fn crops_split_over_forward_passes_match_one_pass_and_repeat_their_bits() {
     let scene = three_tracks(CfgWeights::default(), None);
     let frames = scene.frames();
     let prep = prepare(&scene, &models, frames).unwrap();
-    let plan = plan(&scene, &models, &prep, frames).unwrap();
+    let plan = plan(&scene, &models, &prep, frames, None).unwrap();
     let jobs = denoiser_jobs(&plan, &models);
     let bits = |v: &[Vec<f32>]| v.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
     let mut worst = 0f32;
