@@ -111,26 +111,17 @@ pub fn run(
         Route::OnePass => pass(scene, models, None, observer, cancel),
         Route::CombineLast => {
             let [text_scene, audio_scene] = combine_last_passes(scene);
-            let text = pass(
-                &text_scene,
-                models,
-                None,
-                &mut Offset::new(observer, 0, 2 * steps),
-                cancel,
-            )?;
-            let audio = pass(
-                &audio_scene,
-                models,
-                None,
-                &mut Offset::new(observer, steps, 2 * steps),
-                cancel,
-            )?;
+            let mut first = Offset::new(observer, 0, 2 * steps);
+            let text = pass(&text_scene, models, None, &mut first, cancel)?;
+            let mut second = Offset::new(observer, steps, 2 * steps);
+            let audio = pass(&audio_scene, models, None, &mut second, cancel)?;
             combine_last(scene, models, &text, &audio)
         }
         Route::Region(inpaint) => region_pass(scene, models, inpaint, observer, cancel),
         Route::Loop => {
             let base = loop_base(scene);
-            let take = pass(&base, models, None, &mut Offset::new(observer, 0, 2 * steps), cancel)?;
+            let mut first = Offset::new(observer, 0, 2 * steps);
+            let take = pass(&base, models, None, &mut first, cancel)?;
             let bridge = LoopBridge::plan(&base, &take)?;
             // The bridge pass's frames run past the take's end: the first pass's last
             // preview stays on show.
