@@ -290,3 +290,23 @@ pub fn root_path(body: &[f32]) -> Vec<[f64; 2]> {
         .collect();
     integrate(&v)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_route_is_decided_by_the_scene_and_the_region_alone() {
+        let mut s = Scene::new(4.0);
+        assert!(matches!(route(&s, None), Route::OnePass));
+        s.variant = Variant::CombineLast;
+        assert!(matches!(route(&s, None), Route::CombineLast));
+        s.variant = Variant::Moco;
+        s.looped = true;
+        assert!(matches!(route(&s, None), Route::Loop));
+        let kept = crate::motion::Motion::rest(20.0, 80, &crate::body::Skeleton::rest());
+        let inpaint = Inpaint::region_secs(kept, 1.0, 2.0, Vec::new()).unwrap();
+        // A region of a looped scene is refused later, by the region's checks.
+        assert!(matches!(route(&s, Some(&inpaint)), Route::Region(_)));
+    }
+}
