@@ -123,21 +123,6 @@ fn the_scan_sees_groups_and_ignores_comments() {
 
 // ---- No import cycles between the files of one folder (#36) ----
 
-/// Cycles not broken yet, each as the files (under src/) one cycle may hold: remaining,
-/// #36 (app/ and render/ are being reworked elsewhere). A cycle among fewer of them
-/// passes; any other cycle fails the test.
-const REMAINING_CYCLES: &[&[&str]] = &[
-    // remaining, #36: the panels take `&Editor`, which holds them.
-    &["app/editor.rs", "app/export_ui.rs", "app/preview.rs", "app/viewport.rs"],
-    // remaining, #36: the render scene's formats and errors, read by the files it builds on.
-    &[
-        "render/overlay.rs",
-        "render/pipelines.rs",
-        "render/scene.rs",
-        "render/targets.rs",
-    ],
-];
-
 /// A file's code with comments removed and string and char literals emptied; line
 /// breaks kept, so positions still give line numbers.
 fn strip_literals(text: &str) -> String {
@@ -236,8 +221,6 @@ struct Mention {
     paths: Vec<(Vec<String>, Option<String>)>,
     /// The module the mention is written in (the file's, or an inline `mod` inside it).
     scope: Vec<String>,
-    /// Written from one of the file's own child modules (`loss::f` in train/mod.rs).
-    from_child: bool,
 }
 
 fn is_ident(c: char) -> bool {
@@ -408,7 +391,6 @@ fn mentions(text: &str, file_module: &[String]) -> (Vec<Mention>, Vec<String>) {
                     reexport,
                     paths,
                     scope,
-                    from_child: own_child,
                 });
                 // A use tree may span lines.
                 line += c[start..i].iter().filter(|ch| **ch == '\n').count();
@@ -508,10 +490,10 @@ impl ImportGraph {
             let is_mod = files[from].0.ends_with("mod.rs");
             let lines: Vec<&str> = files[from].1.lines().collect();
             for m in ms {
-                // A folder's mod.rs re-exporting its files is its face, not a use; and a
-                // parent naming its own child modules (`loss::f`) is the module tree, read
-                // downwards: what counts is `crate::`, `super::` and `self::` paths.
-                if (is_mod && m.reexport) || m.from_child {
+                // A folder's mod.rs re-exporting its files is its face, not a use. A
+                // mod.rs calling into its own child modules (`loss::f`) is a use like any
+                // other: with the child's `super::` back to it, that is a cycle.
+                if is_mod && m.reexport {
                     continue;
                 }
                 for (p, _) in &m.paths {
@@ -628,26 +610,8 @@ fn no_import_cycle_between_the_files_of_a_folder() {
         "only {} file imports found: is the scan broken?",
         graph.edges.len()
     );
-    // Only the folders being reworked elsewhere may keep theirs.
-    assert!(
-        REMAINING_CYCLES
-            .iter()
-            .flat_map(|c| c.iter())
-            .all(|f| f.starts_with("app/") || f.starts_with("render/")),
-        "REMAINING_CYCLES lists a file outside app/ and render/"
-    );
-    let allowed = |group: &[usize]| {
-        REMAINING_CYCLES
-            .iter()
-            .any(|files| group.iter().all(|&k| files.contains(&graph.files[k].as_str())))
-    };
-    let new: Vec<String> = graph
-        .cycles()
-        .iter()
-        .filter(|g| !allowed(g))
-        .map(|g| graph.describe(g))
-        .collect();
-    assert!(new.is_empty(), "{}", new.join("\n"));
+    let cycles: Vec<String> = graph.cycles().iter().map(|g| graph.describe(g)).collect();
+    assert!(cycles.is_empty(), "{}", cycles.join("\n"));
 }
 
 #[test]
@@ -684,4 +648,22 @@ fn the_cycle_scan_follows_reexports_groups_and_test_modules() {
         ),
     ]));
     assert_eq!(graph.cycles().len(), 1);
+    // A mod.rs calling its child, which names the mod.rs's own type, is a cycle; a mod.rs
+    // that only re-exports its child is not.
+    let graph = ImportGraph::build(&files(&[
+        ("m/mod.rs", "mod a;\npub struct S;\nfn f() { a::g() }\n"),
+        ("m/a.rs", "use super::S;\npub fn g() {}\n"),
+    ]));
+    let cycles: Vec<Vec<&str>> = graph
+        .cycles()
+        .iter()
+        .map(|g| g.iter().map(|&k| graph.files[k].as_str()).collect())
+        .collect();
+    assert_eq!(cycles, [["m/mod.rs", "m/a.rs"]]);
+    let graph = ImportGraph::build(&files(&[
+        ("m/mod.rs", "mod a;\nmod b;\npub use a::g;\npub struct S;\n"),
+        ("m/a.rs", "use super::S;\npub fn g() {}\n"),
+        ("m/b.rs", "use super::g;\n"),
+    ]));
+    assert!(graph.cycles().is_empty());
 }

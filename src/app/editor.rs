@@ -119,7 +119,7 @@ pub struct Editor {
     /// Which view fills the bottom panel.
     pub bottom_tab: BottomTab,
     pub(crate) inspector_merge: u64,
-    pub export_window: super::export_ui::ExportWindow,
+    pub export_window: super::export_window::ExportWindow,
     /// The default human, loaded on first use.
     pub character: Option<Result<Arc<crate::body::character::Character>, String>>,
     /// The 3D viewport, when the window has a wgpu renderer (else the 2D preview shows).
@@ -432,7 +432,7 @@ impl Editor {
     /// Sets up the 3D viewport on the window's wgpu renderer with the default human; on
     /// failure the 2D preview stays and the user is told why.
     pub fn attach_viewport(&mut self, render_state: &eframe::egui_wgpu::RenderState) {
-        let character = match super::export_ui::default_character(&mut self.character) {
+        let character = match super::export_window::default_character(&mut self.character) {
             Ok(c) => c,
             Err(e) => return self.error(format!("3D view unavailable: {e}")),
         };

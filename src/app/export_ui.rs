@@ -1,34 +1,15 @@
 //! File → Export: the take as GLB / glTF (default human, skeleton only, or the user's
 //! own rig with an editable bone map), BVH or SMPL-X npz.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 
 use super::editor::Editor;
-use crate::body::character::Character;
+use super::export_window::default_character;
 use crate::body::JOINT_NAMES;
 use crate::export::rig::{BoneMap, Rig};
 use crate::export::take::{export_take, Loaded};
 use crate::project::{Command, ExportFormat, ExportSettings};
-
-/// The export window's own state (a loaded rig is not part of the document).
-#[derive(Default)]
-pub struct ExportWindow {
-    pub open: bool,
-    rig: Option<(PathBuf, Arc<Rig>)>,
-}
-
-/// The default human of the data root, loaded once.
-pub fn default_character(cache: &mut Option<Result<Arc<Character>, String>>) -> Result<Arc<Character>, String> {
-    cache
-        .get_or_insert_with(|| {
-            let assets = crate::resources::assets_dir();
-            Character::default_human(&assets)
-                .map(Arc::new)
-                .map_err(|e| e.to_string())
-        })
-        .clone()
-}
 
 impl Editor {
     pub fn export_window_ui(&mut self, ctx: &egui::Context) {

@@ -6,6 +6,7 @@ pub mod clip_edit;
 pub mod commands;
 pub mod editor;
 pub mod export_ui;
+pub mod export_window;
 pub mod face;
 pub mod files;
 pub mod generation;

@@ -116,7 +116,7 @@ impl Editor {
 
     fn central_ui(&mut self, ui: &mut egui::Ui) {
         let Some(mut viewport) = self.viewport.take() else {
-            return super::preview::preview_ui(ui, self);
+            return super::preview::preview_ui(ui, &self.doc, self.playhead_secs);
         };
         let paths: Vec<ViewportPath> = self
             .doc

@@ -5,11 +5,10 @@
 use egui::{Color32, Pos2, Sense, Stroke, Vec2};
 use glam::{Quat, Vec3};
 
-use super::editor::Editor;
 use crate::body::fk::fk_frame;
 use crate::body::{joint, Skeleton, JOINT_COUNT, PARENTS};
 use crate::motion::Motion;
-use crate::project::ClipContent;
+use crate::project::{ClipContent, Project};
 
 /// The pose at `secs`: local rotations slerped and the root lerped between frames.
 pub fn pose_at(motion: &Motion, skeleton: &Skeleton, secs: f32) -> crate::body::fk::Pose {
@@ -27,7 +26,8 @@ pub fn pose_at(motion: &Motion, skeleton: &Skeleton, secs: f32) -> crate::body::
     fk_frame(skeleton, &local, root)
 }
 
-pub fn preview_ui(ui: &mut egui::Ui, editor: &mut Editor) {
+/// Takes the document and the playhead, not the editor: the view only reads them.
+pub fn preview_ui(ui: &mut egui::Ui, doc: &Project, playhead_secs: f32) {
     let (rect, resp) = ui.allocate_exact_size(ui.available_size(), Sense::drag());
     let painter = ui.painter_at(rect);
     painter.rect_filled(rect, 0.0, Color32::from_rgb(38, 40, 46));
@@ -40,8 +40,8 @@ pub fn preview_ui(ui: &mut egui::Ui, editor: &mut Editor) {
     }
     let elevation: f32 = 0.35;
     let skeleton = Skeleton::rest();
-    let take = editor.doc.active_take().map(|t| t.motion.clone());
-    let pose = take.as_ref().map(|m| pose_at(m, &skeleton, editor.playhead_secs));
+    let take = doc.active_take().map(|t| t.motion.clone());
+    let pose = take.as_ref().map(|m| pose_at(m, &skeleton, playhead_secs));
     let centre = pose
         .as_ref()
         .map(|p| Vec3::new(p.positions[joint::PELVIS].x, p.positions[joint::PELVIS].y, 0.0))
@@ -79,7 +79,7 @@ pub fn preview_ui(ui: &mut egui::Ui, editor: &mut Editor) {
         );
     }
     // Path clips (where the trajectory condition wants the root), then the take's path.
-    for track in &editor.doc.tracks {
+    for track in &doc.tracks {
         for clip in &track.clips {
             if let ClipContent::Trajectory { points } = &clip.content {
                 let line: Vec<Pos2> = points.iter().map(|p| project(Vec3::new(p[0], p[1], 0.0))).collect();
@@ -137,8 +137,8 @@ pub fn preview_ui(ui: &mut egui::Ui, editor: &mut Editor) {
         egui::Align2::LEFT_TOP,
         format!(
             "{} · {:.2} s / {:.2} s · drag to orbit",
-            editor.doc.active_take().map(|t| t.name.as_str()).unwrap_or(""),
-            editor.playhead_secs,
+            doc.active_take().map(|t| t.name.as_str()).unwrap_or(""),
+            playhead_secs,
             motion.duration_secs()
         ),
         egui::FontId::proportional(13.0),

@@ -5,124 +5,30 @@
 //! speech clip is split by time into two non-overlapping segments. Above `encode/`, so the
 //! speech is read by the same audio reader as the editor's and the sampler's.
 
+mod args;
 pub mod clips;
 pub mod cmu;
 pub mod labels;
+mod shard;
 pub mod speech;
 
-use std::collections::{BTreeMap, HashMap};
-use std::path::{Path, PathBuf};
+use std::collections::BTreeMap;
+use std::path::Path;
 use std::time::Instant;
 
 use rayon::prelude::*;
-use safetensors::tensor::{Dtype, TensorView};
-use serde::{Deserialize, Serialize};
 
 use crate::body::Skeleton;
-use crate::motion::dataset::{
-    default_cache, peak_memory_mib, sorted_header, window_starts, AUDIO_RATE, SAMPLES_PER_FRAME,
-};
-use crate::motion::features::{BODY_DIM, DETAIL_DIM, FEATURE_FPS, FEATURE_LAYOUT_VERSION};
-use crate::motion::stats::{f32_bytes, FeatureStats, StatsAccumulator};
+use crate::motion::dataset::{default_cache, peak_memory_mib};
+use crate::motion::features::{BODY_DIM, DETAIL_DIM, FEATURE_FPS};
+use crate::motion::stats::{FeatureStats, StatsAccumulator};
 use crate::motion::MotionError;
 use clips::{collect_files, process, unpack_once, Processed, RawClip};
 use cmu::Split;
 use labels::{bandai_captions, bandai_labels, cmu_captions, is_val, read_cmu_descriptions};
+use shard::write_shard;
 
-#[derive(clap::Args, Debug, Clone)]
-pub struct BuildArgs {
-    /// The shared data folder (with bandai/, cmu/, beat2/).
-    #[arg(long, default_value = "../shared/data")]
-    pub data: PathBuf,
-    /// Where the archives are unpacked (default: ~/.cache/moco-studio).
-    #[arg(long)]
-    pub cache: Option<PathBuf>,
-    /// Output folder for the shards (default: CACHE/shards).
-    #[arg(long)]
-    pub out: Option<PathBuf>,
-    /// Longest training window, in frames at 20 fps.
-    #[arg(long, default_value_t = 120)]
-    pub window_frames: usize,
-    /// Step between windows of clips longer than a window.
-    #[arg(long, default_value_t = 40)]
-    pub stride_frames: usize,
-    /// Shortest clip kept, in frames.
-    #[arg(long, default_value_t = 20)]
-    pub min_frames: usize,
-    /// Share of clips held out for validation.
-    #[arg(long, default_value_t = 0.1)]
-    pub val_fraction: f32,
-    /// Do not add left/right mirrored copies.
-    #[arg(long)]
-    pub no_mirror: bool,
-    /// Use at most this many clips per source (quick runs).
-    #[arg(long)]
-    pub limit: Option<usize>,
-    /// Build speech shards (`speech-*.safetensors`) from this folder of paired captures
-    /// instead of the shared archives: each motion file (ZEGGS or BEAT v1 BVH, ZEGGS
-    /// 9-joint `.npy`, BEAT2 `.npz`) with a `.wav` of the same name. Train on them with
-    /// `moco train --model s2g --data OUT --sources speech`.
-    #[arg(long, value_name = "DIR")]
-    pub speech: Option<PathBuf>,
-    /// With --speech: a take (file stem) kept whole as the test split, never trained on.
-    #[arg(long, value_name = "STEM")]
-    pub hold_out: Vec<String>,
-}
-
-/// What `moco dataset build` did.
-#[derive(Clone, Debug, Serialize, Deserialize, Default)]
-pub struct BuildSummary {
-    pub clips_per_source: BTreeMap<String, usize>,
-    pub minutes_per_source: BTreeMap<String, f32>,
-    pub windows_per_label: BTreeMap<String, usize>,
-    pub train_windows: usize,
-    pub val_windows: usize,
-    /// Windows of the test split (CMU trials held out for `moco eval vocabulary`).
-    #[serde(default)]
-    pub test_windows: usize,
-    /// CMU trials by what captions them: `kitml`, `label`, `label_segmented`, `no_text`.
-    #[serde(default)]
-    pub cmu_trials_by_text: BTreeMap<String, usize>,
-    pub skipped: Vec<String>,
-    pub shards: Vec<String>,
-    pub wall_secs: f32,
-    pub peak_memory_mib: f32,
-}
-
-impl BuildSummary {
-    pub fn report(&self) -> String {
-        let mut s = String::from("dataset built\n");
-        for (src, n) in &self.clips_per_source {
-            s += &format!(
-                "  {src}: {n} clips, {:.1} min\n",
-                self.minutes_per_source.get(src).copied().unwrap_or(0.0)
-            );
-        }
-        s += &format!(
-            "  windows: {} train, {} validation, {} test\n",
-            self.train_windows, self.val_windows, self.test_windows
-        );
-        if !self.cmu_trials_by_text.is_empty() {
-            s += &format!("  CMU trials by text: {:?}\n", self.cmu_trials_by_text);
-        }
-        s += "  windows per label (mirrored included):\n";
-        for (l, n) in &self.windows_per_label {
-            s += &format!("    {l}: {n}\n");
-        }
-        if !self.skipped.is_empty() {
-            s += &format!("  skipped {} files:\n", self.skipped.len());
-            for k in &self.skipped {
-                s += &format!("    {k}\n");
-            }
-        }
-        s += &format!("  shards: {}\n", self.shards.join(", "));
-        s += &format!(
-            "  wall time {:.1} s, peak memory {:.0} MiB",
-            self.wall_secs, self.peak_memory_mib
-        );
-        s
-    }
-}
+pub use args::{BuildArgs, BuildSummary};
 
 /// Builds the dataset.
 pub fn build(args: &BuildArgs) -> Result<BuildSummary, MotionError> {
@@ -459,113 +365,4 @@ fn build_cmu(
         })
         .collect();
     Ok((out, kit))
-}
-
-/// Writes one shard; returns its window count and windows per label.
-pub(in crate::dataset) fn write_shard(
-    path: &Path,
-    clips: &[&Processed],
-    args: &BuildArgs,
-) -> Result<(usize, BTreeMap<String, usize>), MotionError> {
-    let file = path.display().to_string();
-    let mut body = Vec::new();
-    let mut details = Vec::new();
-    let mut traj = Vec::new();
-    let mut audio = Vec::new();
-    let has_details = clips.iter().all(|c| c.details.is_some());
-    let has_audio = clips.iter().all(|c| c.audio.is_some());
-    let mut windows: Vec<i32> = Vec::new();
-    let mut infos = Vec::new();
-    let mut per_label: BTreeMap<String, usize> = BTreeMap::new();
-    let mut offset = 0usize;
-    for (ci, c) in clips.iter().enumerate() {
-        let mut info = c.info.clone();
-        info.frame_offset = offset;
-        body.extend_from_slice(&c.body);
-        traj.extend_from_slice(&c.trajectory);
-        if has_details {
-            details.extend_from_slice(c.details.as_deref().unwrap_or(&[]));
-        }
-        if has_audio {
-            audio.extend_from_slice(c.audio.as_deref().unwrap_or(&[]));
-        }
-        for (s, len) in window_starts(info.frames, args.window_frames, args.stride_frames) {
-            windows.extend([(offset + s) as i32, len as i32, ci as i32]);
-            *per_label.entry(info.label.clone()).or_default() += 1;
-        }
-        offset += info.frames;
-        infos.push(info);
-    }
-    let n_windows = windows.len() / 3;
-    let windows_bytes: Vec<u8> = windows.iter().flat_map(|v| v.to_le_bytes()).collect();
-    let body_bytes = f32_bytes(&body);
-    let traj_bytes = f32_bytes(&traj);
-    let detail_bytes = f32_bytes(&details);
-    let audio_bytes = f32_bytes(&audio);
-    let bad = |e: safetensors::SafeTensorError| MotionError::invalid(&file, e.to_string());
-    let mut views: Vec<(String, TensorView)> = vec![
-        (
-            "body".into(),
-            TensorView::new(Dtype::F32, vec![offset, BODY_DIM], &body_bytes).map_err(bad)?,
-        ),
-        (
-            "trajectory".into(),
-            TensorView::new(Dtype::F32, vec![offset, 3], &traj_bytes).map_err(bad)?,
-        ),
-        (
-            "windows".into(),
-            TensorView::new(Dtype::I32, vec![n_windows, 3], &windows_bytes).map_err(bad)?,
-        ),
-    ];
-    if has_details {
-        views.push((
-            "details".into(),
-            TensorView::new(Dtype::F32, vec![offset, DETAIL_DIM], &detail_bytes).map_err(bad)?,
-        ));
-    }
-    if has_audio {
-        views.push((
-            "audio".into(),
-            TensorView::new(Dtype::F32, vec![offset * SAMPLES_PER_FRAME], &audio_bytes).map_err(bad)?,
-        ));
-    }
-    let mut meta = HashMap::new();
-    meta.insert("layout_version".to_string(), FEATURE_LAYOUT_VERSION.to_string());
-    meta.insert("fps".to_string(), FEATURE_FPS.to_string());
-    meta.insert("window_frames".to_string(), args.window_frames.to_string());
-    meta.insert("audio_rate".to_string(), AUDIO_RATE.to_string());
-    meta.insert(
-        "clips".to_string(),
-        serde_json::to_string(&infos).map_err(|e| MotionError::invalid(&file, e.to_string()))?,
-    );
-    let data = sorted_header(safetensors::serialize(views, Some(meta)).map_err(bad)?)
-        .ok_or_else(|| MotionError::invalid(&file, "safetensors wrote a header it cannot read back"))?;
-    crate::fsio::write_atomic(path, &data).map_err(|e| MotionError::invalid(&path.display().to_string(), e.message))?;
-    Ok((n_windows, per_label))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_shard_header_is_written_in_one_order_and_still_reads() {
-        let bytes: Vec<u8> = [1f32, 2.0, 3.0].iter().flat_map(|v| v.to_le_bytes()).collect();
-        let write = || {
-            let view = TensorView::new(Dtype::F32, vec![3], &bytes).unwrap();
-            let meta: HashMap<String, String> = (0..12).map(|i| (format!("key{i}"), format!("\"v{i}\" é"))).collect();
-            sorted_header(safetensors::serialize(vec![("x".to_string(), view)], Some(meta)).unwrap()).unwrap()
-        };
-        let first = write();
-        // HashMaps of one process draw one seed each: several tries see other orders.
-        for _ in 0..8 {
-            assert_eq!(write(), first);
-        }
-        let (_, meta) = safetensors::SafeTensors::read_metadata(&first).unwrap();
-        let m = meta.metadata().as_ref().unwrap();
-        assert_eq!(m.get("key3").map(String::as_str), Some("\"v3\" é"));
-        let st = safetensors::SafeTensors::deserialize(&first).unwrap();
-        assert_eq!(st.tensor("x").unwrap().data(), &bytes[..]);
-        assert!(sorted_header(vec![1, 2, 3]).is_none());
-    }
 }

@@ -249,7 +249,7 @@ pub fn build_speech(
             continue;
         }
         let name = format!("speech-{}.safetensors", split.name());
-        let (n, per_label) = super::write_shard(&out.join(&name), &group, args)?;
+        let (n, per_label) = super::shard::write_shard(&out.join(&name), &group, args)?;
         for (label, k) in per_label {
             *summary.windows_per_label.entry(label).or_default() += k;
         }

@@ -7,6 +7,7 @@ pub mod dataset;
 pub mod features;
 pub mod filter;
 pub mod ik;
+mod load;
 pub mod npz;
 pub mod path;
 pub mod reach;
@@ -16,6 +17,8 @@ pub mod stats;
 pub mod upper_npy;
 
 use glam::{Quat, Vec3};
+
+pub use load::load_motion_file;
 
 use crate::body::rotation::mirror_quat;
 use crate::body::skeleton::mirror_joint;
@@ -265,26 +268,6 @@ fn fit_line(points: &[(f32, f32)]) -> (f32, f32) {
     let cov = points.iter().map(|p| (p.0 - mean_t) * (p.1 - mean_z)).sum::<f32>();
     let slope = if var > 0.0 { cov / var } else { 0.0 };
     (mean_z - slope * mean_t, slope)
-}
-
-/// Loads a capture onto our skeleton by its extension: BVH (any skeleton with
-/// recognisable bone names), a BEAT2 / SMPL-X `.npz`, or a 9-joint upper-body `.npy`
-/// (ZEGGS's processed layout).
-pub fn load_motion_file(path: &std::path::Path, skeleton: &crate::body::Skeleton) -> Result<Motion, MotionError> {
-    let ext = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .unwrap_or("")
-        .to_ascii_lowercase();
-    match ext.as_str() {
-        "bvh" => retarget::load_bvh_motion(path, skeleton),
-        "npz" => npz::load_beat2(path, skeleton),
-        "npy" => upper_npy::load_upper_npy(path, skeleton),
-        _ => Err(MotionError::invalid(
-            &path.display().to_string(),
-            "unknown motion file type: expected .bvh, .npz (SMPL-X / BEAT2) or .npy (9-joint upper body)",
-        )),
-    }
 }
 
 #[cfg(test)]

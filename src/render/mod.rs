@@ -4,6 +4,7 @@
 pub mod bench;
 pub mod blit;
 pub mod camera;
+mod formats;
 mod gpu_character;
 pub mod morph;
 mod overlay;

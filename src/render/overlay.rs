@@ -3,7 +3,19 @@
 
 use glam::Vec2;
 
-use super::scene::FloorPath;
+/// A polyline on the floor.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FloorPath {
+    /// Points on the floor, metres.
+    pub points: Vec<Vec2>,
+    /// Linear RGBA.
+    pub color: [f32; 4],
+    pub width_m: f32,
+    /// Draw a handle disc on every point (editable paths).
+    pub handles: bool,
+    /// A handle drawn larger and brighter (hovered or dragged).
+    pub highlighted_handle: Option<usize>,
+}
 
 /// Paths float this high over the floor so they win the depth test.
 pub(super) const PATH_LIFT_M: f32 = 0.004;

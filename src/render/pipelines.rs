@@ -4,9 +4,9 @@
 
 use eframe::wgpu;
 
+use super::formats::{COLOR_FORMAT, DEPTH_FORMAT, POSE_BYTES, POSE_SLOTS};
 use super::gpu_character::MeshAttributes;
 use super::overlay::OverlayVertex;
-use super::scene::{COLOR_FORMAT, DEPTH_FORMAT, POSE_BYTES, POSE_SLOTS};
 use super::skinning::SkinnedVertex;
 
 #[repr(C)]

@@ -13,8 +13,11 @@ use eframe::wgpu;
 use glam::{Mat4, Vec2, Vec3};
 
 use super::camera::Camera;
+use super::formats::POSE_BYTES;
+pub use super::formats::{RenderError, COLOR_FORMAT, MAX_GHOSTS};
 pub use super::gpu_character::clustered_indices;
 use super::gpu_character::{upload_character, GpuCharacter};
+pub use super::overlay::FloorPath;
 use super::overlay::{path_triangles, OverlayVertex};
 use super::pipelines::{Globals, Pipelines, Uniforms};
 use super::skinning::{skin_into, SkinnedVertex};
@@ -24,40 +27,8 @@ use crate::body::character::Character;
 use crate::body::skeleton::joint_index;
 use crate::body::JOINT_COUNT;
 
-/// Format of the rendered image.
-pub const COLOR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
-pub(super) const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
-/// Ghost poses drawn at most per frame.
-pub const MAX_GHOSTS: usize = 48;
 /// Floor size (half-width, metres) around the camera; the grid fades out towards it.
 const FLOOR_HALF_WIDTH_M: f32 = 30.0;
-/// Errors of the renderer (no adapter, a failed readback).
-#[derive(Debug, thiserror::Error)]
-pub enum RenderError {
-    #[error("no GPU adapter (install mesa-vulkan-drivers for lavapipe; scripts/setup does): {0}")]
-    NoAdapter(String),
-    #[error("cannot create a GPU device: {0}")]
-    Device(String),
-    #[error("reading the rendered image back failed: {0}")]
-    Readback(String),
-    #[error("nothing rendered yet")]
-    NothingRendered,
-}
-
-/// A polyline on the floor.
-#[derive(Clone, Debug, PartialEq)]
-pub struct FloorPath {
-    /// Points on the floor, metres.
-    pub points: Vec<Vec2>,
-    /// Linear RGBA.
-    pub color: [f32; 4],
-    pub width_m: f32,
-    /// Draw a handle disc on every point (editable paths).
-    pub handles: bool,
-    /// A handle drawn larger and brighter (hovered or dragged).
-    pub highlighted_handle: Option<usize>,
-}
-
 /// A translucent extra pose (onion skin).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Ghost {
@@ -101,11 +72,6 @@ impl SceneFrame {
         }
     }
 }
-
-/// Bytes of one pose in the shader (55 matrices + a tint).
-pub(super) const POSE_BYTES: u64 = (JOINT_COUNT * 64 + 16) as u64;
-/// Slots: the character and its ghosts.
-pub(super) const POSE_SLOTS: u64 = 1 + MAX_GHOSTS as u64;
 
 /// Linear background colour (what the floor fades into).
 const BACKGROUND: [f64; 3] = [0.16, 0.17, 0.19];

@@ -3,7 +3,7 @@
 
 use eframe::wgpu;
 
-use super::scene::{RenderError, COLOR_FORMAT, DEPTH_FORMAT};
+use super::formats::{RenderError, COLOR_FORMAT, DEPTH_FORMAT};
 
 pub(super) struct Targets {
     pub(super) size: [u32; 2],
