@@ -537,7 +537,7 @@ pub fn bench_editor(audio: &std::path::Path, frames: usize) -> Result<serde_json
     let _ = std::fs::remove_dir_all(&dir);
     let mut json: serde_json::Value = serde_json::from_str(&text)?;
     json["demo_scene"] = serde_json::json!({
-        "scene": demo_path.display().to_string(),
+        "scene": crate::eval::record::recorded_path(&demo_path),
         "steps": demo.steps,
         "sampler": demo.sampler.name(),
         "first_preview_secs": cold,

@@ -77,7 +77,7 @@ pub fn bench_encode(audio: &Path) -> Result<Value> {
         "audio_minute_secs_with_silero": audio_secs,
         "audio_minute_secs_energy_vad": audio_energy_secs,
         "audio_frames": feats.frames,
-        "audio_source": audio.display().to_string(),
+        "audio_source": crate::eval::record::recorded_path(audio),
         "threads": candle_core::utils::get_num_threads(),
     }))
 }
@@ -265,7 +265,7 @@ fn torch_same_shape(models: &Path, frames: usize, ours: &[Value]) -> Value {
             }
         }
     }
-    t["python"] = json!(python);
+    t["python"] = json!(crate::eval::record::recorded_path(std::path::Path::new(&python)));
     t
 }
 
@@ -572,7 +572,7 @@ pub fn bench_load(models: &Path, repeats: usize) -> Result<Value> {
     parts.push(json!({"what": "evaluator", "loaded": ok, "first_secs": first, "median_secs": median}));
     Ok(json!({
         "benchmark": "load",
-        "models": models.display().to_string(),
+        "models": crate::eval::record::recorded_path(models),
         "repeats": repeats,
         "parts": parts,
         "peak_memory_mib": peak_memory_mib(),
@@ -748,7 +748,7 @@ pub fn bench_long(models: &Path, long: &LongScene, command: &str) -> Result<Valu
             "text_clips": long.clips,
             "prompts": LONG_PROMPTS.len(),
             "path_secs": long.path_secs,
-            "speech": long.speech.as_ref().map(|p| p.display().to_string()),
+            "speech": long.speech.as_deref().map(crate::eval::record::recorded_path),
             "speech_secs": long.speech.as_ref().map(|_| long.speech_secs),
             "sampler": scene.sampler.name(),
             "steps": scene.steps,

@@ -191,7 +191,7 @@ pub fn eval_compose(models: &Path, audio: &Path, secs: f32, steps: usize, seeds:
     let k = seeds.max(1) as f64;
     Ok(json!({
         "eval": "compose",
-        "scene": format!("{secs} s: text 'a person walks forward' + {} from its start, both over the whole span", audio.display()),
+        "scene": format!("{secs} s: text 'a person walks forward' + {} from its start, both over the whole span", crate::eval::record::recorded_path(audio)),
         "steps": steps,
         "mean": {
             "legs_l1_to_text_only": to_text / k,
@@ -242,7 +242,7 @@ pub fn eval_val_loss(models: &Path, data: Option<std::path::PathBuf>) -> Result<
     }
     Ok(json!({
         "eval": "val-loss",
-        "data": data.display().to_string(),
+        "data": crate::eval::record::recorded_path(&data),
         "note": "x0-prediction MSE on normalised features over up to 256 held-out windows (fixed noise levels and noise, seed 1234)",
         "rows": rows,
     }))

@@ -7,6 +7,7 @@ pub mod checks;
 pub mod control;
 pub mod gesture;
 pub mod metrics;
+pub mod record;
 pub mod speech_models;
 pub mod table;
 pub mod vocabulary;

@@ -184,8 +184,8 @@ pub fn eval_speech_models(run: &SpeechModelsRun) -> Result<Value> {
     Ok(json!({
         "eval": "speech-models",
         "what": "speech-only scenes of one recording with each speech model, a text-only scene (no speech) as the baseline, and the recording's own capture; every take scored against the recording's audio in windows",
-        "audio": run.audio.display().to_string(),
-        "motion": run.motion.map(|m| m.display().to_string()),
+        "audio": crate::eval::record::recorded_path(run.audio),
+        "motion": run.motion.map(crate::eval::record::recorded_path),
         "secs": secs,
         "window_secs": run.window_secs,
         "windows": windows,

@@ -1047,7 +1047,7 @@ pub fn eval_vocabulary(
         "sampler": sampler.name(), "steps": steps, "seeds": seeds,
         "cfg_text": cfg_text.unwrap_or(crate::moco::scene::CfgWeights::default().text),
         "retrieval": retrieval.unwrap_or(1.0),
-        "library": m.library.as_ref().map(|l| format!("{} ({} captures)", l.path.display(), l.clips.len())),
+        "library": m.library.as_ref().map(|l| format!("{} ({} captures)", crate::eval::record::recorded_path(&l.path), l.clips.len())),
         "passed": passed, "prompts": total,
         "pass_rate": if total > 0 { passed as f64 / total as f64 } else { 0.0 },
         "per_action": per_action.iter().map(|(a, (p, n))| (a.to_string(), serde_json::json!(format!("{p}/{n}")))).collect::<serde_json::Map<_, _>>(),
@@ -1132,7 +1132,7 @@ pub fn eval_library_only(
         "drawn_window_passes": drawn_pass,
         "a_kept_candidate_s_window_passes": kept_pass,
         "some_window_of_a_candidate_passes": any_pass,
-        "library": format!("{} ({} captures)", lib.path.display(), lib.clips.len()),
+        "library": format!("{} ({} captures)", crate::eval::record::recorded_path(&lib.path), lib.clips.len()),
         "results": rows,
     }))
 }

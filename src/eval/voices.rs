@@ -81,7 +81,7 @@ pub fn eval_voices(
             };
             let (a, b) = (take(1.0)?, take(0.0)?);
             runs.push(json!({
-                "audio": path.display().to_string(),
+                "audio": crate::eval::record::recorded_path(path),
                 "secs": secs,
                 "seed": seed,
                 "speech": {"arm_r": a.arm_r, "wrist_speed_mps": a.wrist_speed_mps, "root_travel_m": a.root_travel_m},

@@ -477,7 +477,7 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
         .sum();
     let mut meta = json!({
         "eval": "benchmark (paper Table 1)",
-        "benchmark": dir.display().to_string(),
+        "benchmark": crate::eval::record::recorded_path(dir),
         "items": items.len(),
         "seeds": args.seeds,
         "text_intervals": items.iter().map(|i| i.texts.len()).sum::<usize>(),
@@ -495,7 +495,7 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
         "vad": manifest.vad,
         "model_trained_steps": model_steps,
         "evaluator": {
-            "dir": ev_dir.display().to_string(),
+            "dir": crate::eval::record::recorded_path(&ev_dir),
             "trained_steps": eval.meta.trained_steps,
             "val_r1": eval.meta.val_r1,
             "val_r3": eval.meta.val_r3,
