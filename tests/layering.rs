@@ -667,3 +667,161 @@ fn the_cycle_scan_follows_reexports_groups_and_test_modules() {
     ]));
     assert!(graph.cycles().is_empty());
 }
+
+// ---- No function over 120 lines without a reason at its top (#36) ----
+
+/// Longest a function may be, in lines from its `fn` to its closing brace.
+const MAX_FN_LINES: usize = 120;
+
+/// Long functions not cut yet: (file under src/, function). Remaining, #36. A new long
+/// function fails the test, and so does an entry here that is gone or no longer long.
+const REMAINING_LONG: &[(&str, &str)] = &[
+    // src/moco/ and src/export/rig/: being cut elsewhere (#36).
+    ("moco/scene.rs", "check"),
+    ("moco/step_loop.rs", "sample"),
+    ("export/rig/retarget.rs", "retarget_take"),
+    ("export/rig/validate.rs", "check_rig"),
+    ("export/rig/bone_map.rs", "auto"),
+    // Not cut yet (#36).
+    ("eval/benchmark/run.rs", "run_benchmark"),
+    ("export/glb_check.rs", "check_document"),
+    ("export/gltf.rs", "build"),
+    ("model/train/mod.rs", "train"),
+    ("eval/benchmark/build.rs", "build_benchmark"),
+    ("body/face.rs", "generate"),
+    ("model/evaluator/train.rs", "train"),
+    ("app/inspector_ui.rs", "settings_ui"),
+    ("body/character.rs", "build_default_human"),
+    ("app/viewport.rs", "ui"),
+    ("render/scene.rs", "render"),
+    ("app/inspector_ui.rs", "inspector_ui"),
+    ("dataset/mod.rs", "build"),
+    ("body/smplx.rs", "load_smplx_npz"),
+    ("dataset/mod.rs", "build_cmu"),
+    ("project/file.rs", "parse"),
+    ("app/export_ui.rs", "export_window_ui"),
+    ("project/document.rs", "validate"),
+    ("model/fused_train.rs", "block_bwd"),
+];
+
+/// Every function of a file: (name, first line, line count).
+fn functions(text: &str) -> Vec<(String, usize, usize)> {
+    let code = strip_literals(text);
+    let c: Vec<char> = code.chars().collect();
+    let line_at = |k: usize| c[..k].iter().filter(|ch| **ch == '\n').count() + 1;
+    let mut out = Vec::new();
+    let mut i = 0;
+    while i < c.len() {
+        if !(is_ident(c[i]) && (i == 0 || !is_ident(c[i - 1]))) {
+            i += 1;
+            continue;
+        }
+        let start = i;
+        let word = read_ident(&c, &mut i);
+        if word != "fn" {
+            continue;
+        }
+        let mut k = i;
+        skip_ws(&c, &mut k);
+        let name = read_ident(&c, &mut k);
+        if name.is_empty() {
+            continue;
+        }
+        // The body: the first `{` outside the signature's brackets; a `;` first is a
+        // declaration without one.
+        let mut depth = 0i32;
+        while k < c.len() {
+            match c[k] {
+                '(' | '[' => depth += 1,
+                ')' | ']' => depth -= 1,
+                ';' if depth == 0 => break,
+                '{' if depth == 0 => break,
+                _ => {}
+            }
+            k += 1;
+        }
+        if k >= c.len() || c[k] == ';' {
+            continue;
+        }
+        let mut braces = 0i32;
+        let mut end = k;
+        while end < c.len() {
+            match c[end] {
+                '{' => braces += 1,
+                '}' => {
+                    braces -= 1;
+                    if braces == 0 {
+                        break;
+                    }
+                }
+                _ => {}
+            }
+            end += 1;
+        }
+        let first = line_at(start);
+        out.push((name, first, line_at(end.min(c.len() - 1)) - first + 1));
+    }
+    out
+}
+
+/// Whether a function says why it is one: a `// One function because …` (any case) in
+/// the first lines of its body.
+fn says_why(lines: &[&str], first: usize) -> bool {
+    let body = lines.iter().skip(first - 1).skip_while(|l| !code(l).contains('{'));
+    body.take(4)
+        .any(|l| l.to_lowercase().contains("// one function because"))
+}
+
+#[test]
+fn no_long_function_without_a_reason_at_its_top() {
+    let mut long = Vec::new();
+    // The longest function of each listed (file, name): a file may hold two of one name.
+    let mut listed_lines: BTreeMap<(&str, &str), usize> = BTreeMap::new();
+    let mut seen = 0;
+    for (rel, text) in &src_files() {
+        let lines: Vec<&str> = text.lines().collect();
+        for (name, first, n) in functions(text) {
+            seen += 1;
+            if let Some(&(f, g)) = REMAINING_LONG.iter().find(|(f, g)| *f == rel && *g == name) {
+                let at = listed_lines.entry((f, g)).or_default();
+                *at = (*at).max(n);
+            } else if n > MAX_FN_LINES && !says_why(&lines, first) {
+                long.push(format!("src/{rel}:{first} fn {name}: {n} lines"));
+            }
+        }
+    }
+    assert!(seen > 1000, "only {seen} functions found: is the scan broken?");
+    assert!(
+        long.is_empty(),
+        "functions over {MAX_FN_LINES} lines: cut them at their steps, or say at their top \
+         `// One function because …`:\n{}",
+        long.join("\n")
+    );
+    for (rel, name) in REMAINING_LONG {
+        assert!(
+            listed_lines.contains_key(&(*rel, *name)),
+            "REMAINING_LONG names src/{rel} fn {name}, which is gone: remove the entry"
+        );
+    }
+    let listed_and_short: Vec<String> = listed_lines
+        .iter()
+        .filter(|(_, n)| **n <= MAX_FN_LINES)
+        .map(|((f, g), n)| format!("src/{f} fn {g}: {n} lines"))
+        .collect();
+    assert!(
+        listed_and_short.is_empty(),
+        "REMAINING_LONG lists functions no longer long: remove them\n{}",
+        listed_and_short.join("\n")
+    );
+}
+
+#[test]
+fn the_function_scan_measures_bodies_not_declarations() {
+    let text = "trait T {\n    fn f(&self) -> u8;\n}\nfn g(a: [u8; 2]) -> u8 {\n    let s = \"{\";\n    a[0]\n}\n";
+    let fs = functions(text);
+    assert_eq!(fs, [("g".to_string(), 4, 4)]);
+    let lines: Vec<&str> = "fn h() {\n    // One function because it is one match.\n}\n"
+        .lines()
+        .collect();
+    assert!(says_why(&lines, 1));
+}

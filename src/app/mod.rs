@@ -302,16 +302,7 @@ impl EditorApp {
                     m.renders_at[2] = renders;
                     m.cpu_secs_at[2] = process_cpu_secs();
                     let mut json = b.result.take().unwrap_or_default();
-                    for (name, samples, k) in [("playing", &m.playing, 0), ("scrubbing", &m.scrubbing, 1)] {
-                        let n = samples.len().max(1) as f64;
-                        let mut phase = stats(samples);
-                        phase["cpu_ms_per_frame"] = serde_json::json!(m.cpu_secs_at[k]
-                            .zip(m.cpu_secs_at[k + 1])
-                            .map(|(a, z)| (z - a) * 1e3 / n));
-                        phase["redraws_3d_per_frame"] =
-                            serde_json::json!((m.renders_at[k + 1] - m.renders_at[k]) as f64 / n);
-                        json[name] = phase;
-                    }
+                    add_motion_phases(m, &mut json);
                     let text = serde_json::to_string_pretty(&json).unwrap_or_default();
                     if let Err(e) = crate::fsio::write_atomic(&b.out, text.as_bytes()) {
                         eprintln!("{e}");
@@ -354,6 +345,20 @@ impl EditorApp {
         }
         b.last = Some(now);
         ui.ctx().request_repaint();
+    }
+}
+
+/// The playing and scrubbing phases of `moco bench editor`, each with its CPU time and
+/// 3D redraws per frame.
+fn add_motion_phases(m: &MotionBench, json: &mut serde_json::Value) {
+    for (name, samples, k) in [("playing", &m.playing, 0), ("scrubbing", &m.scrubbing, 1)] {
+        let n = samples.len().max(1) as f64;
+        let mut phase = stats(samples);
+        phase["cpu_ms_per_frame"] = serde_json::json!(m.cpu_secs_at[k]
+            .zip(m.cpu_secs_at[k + 1])
+            .map(|(a, z)| (z - a) * 1e3 / n));
+        phase["redraws_3d_per_frame"] = serde_json::json!((m.renders_at[k + 1] - m.renders_at[k]) as f64 / n);
+        json[name] = phase;
     }
 }
 

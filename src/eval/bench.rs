@@ -641,21 +641,6 @@ impl LongScene {
     }
 }
 
-/// `YYYYmmdd-HHMMSS` as `YYYY-mm-dd HH:MM:SS UTC`.
-fn iso_utc(stamp: &str) -> String {
-    match (
-        stamp.get(0..4),
-        stamp.get(4..6),
-        stamp.get(6..8),
-        stamp.get(9..11),
-        stamp.get(11..13),
-        stamp.get(13..15),
-    ) {
-        (Some(y), Some(mo), Some(d), Some(h), Some(mi), Some(s)) => format!("{y}-{mo}-{d} {h}:{mi}:{s} UTC"),
-        _ => stamp.to_string(),
-    }
-}
-
 /// Resets the process's peak resident size (VmHWM) to its current size, so the next
 /// stage's peak is its own; false where the kernel does not allow it.
 fn reset_peak_memory() -> bool {
@@ -742,7 +727,7 @@ pub fn bench_long(models: &Path, long: &LongScene, command: &str) -> Result<Valu
     Ok(json!({
         "benchmark": "long",
         "command": command,
-        "date": iso_utc(&crate::project::file::utc_stamp(std::time::SystemTime::now())),
+        "date": super::record::iso_utc(&crate::project::file::utc_stamp(std::time::SystemTime::now())),
         "scene": {
             "duration_secs": long.duration_secs,
             "text_clips": long.clips,

@@ -8,7 +8,7 @@ use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
 use anyhow::{bail, Result};
-use glam::Vec2;
+use glam::{Vec2, Vec3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::{json, Value};
@@ -180,6 +180,244 @@ const PATH_KEYS: [&str; 11] = [
     "grounded",
 ];
 
+/// The `waypoints` suite: three random waypoints under "walk forward", the last with a heading.
+fn suite_waypoints(
+    m: &Models,
+    rng: &mut ChaCha8Rng,
+    sums: &mut Sums,
+    paths: usize,
+    steps: usize,
+    seed: u64,
+) -> Result<()> {
+    for i in 0..paths {
+        let mut s = Scene::with_sampler(10.0, Sampler::Full, steps);
+        s.seed = seed + i as u64;
+        s.conditions = vec![SceneCondition::text("a person walks forward", 0.0, 10.0)];
+        let mut wps = Vec::new();
+        for (k, t) in [3.0f32, 6.0, 9.0].into_iter().enumerate() {
+            let p = [rng.random_range(-4.0..4.0f32), rng.random_range(-4.0..4.0f32)];
+            let heading = (k == 2).then(|| rng.random_range(-180.0..180.0f32));
+            wps.push((t, p, heading));
+            s.conditions.push(SceneCondition {
+                kind: ConditionKind::Waypoint {
+                    position: p,
+                    heading_deg: heading,
+                },
+                start_secs: t,
+                end_secs: t,
+                parts: vec![],
+                cfg: None,
+            });
+        }
+        let (g, cleaned) = generate_both(&s, m)?;
+        let sk = Skeleton::rest();
+        let errs: Vec<f64> = wps
+            .iter()
+            .map(|(t, p, _)| {
+                let f = (t * FEATURE_FPS).round() as usize;
+                (cleaned.root_translation[f].truncate() - Vec2::from(*p)).length() as f64
+            })
+            .collect();
+        let (t, _, h) = wps[2];
+        let f = (t * FEATURE_FPS).round() as usize;
+        let yaw = crate::body::rotation::yaw_of(cleaned.local_rotations[f * crate::body::JOINT_COUNT]);
+        let (skate_raw, jitter_raw) = feet_and_jitter(&g.motion, &sk);
+        let (skate, jit) = feet_and_jitter(&cleaned, &sk);
+        sums.rows.push(json!({
+            "waypoint_error_m": mean(&errs),
+            "waypoint_max_error_m": errs.iter().copied().fold(0.0, f64::max),
+            "heading_error_rad": crate::body::rotation::wrap_angle(yaw - h.unwrap_or(0.0).to_radians()).abs(),
+            "foot_skating_raw": skate_raw, "foot_skating": skate, "jitter_raw": jitter_raw, "jitter": jit,
+        }));
+    }
+    Ok(())
+}
+
+/// A condition at frame `f` (a key, a waypoint, a target: one instant).
+fn condition_at(kind: ConditionKind, f: usize) -> SceneCondition {
+    SceneCondition {
+        kind,
+        start_secs: f as f32 / FEATURE_FPS,
+        end_secs: f as f32 / FEATURE_FPS,
+        parts: vec![],
+        cfg: None,
+    }
+}
+
+/// `plain` with `key` at frame `kf`, and at `tf` the donor's root as a waypoint and its
+/// right wrist as a target.
+fn keyed_scene(
+    plain: &Scene,
+    key: ConditionKind,
+    kf: usize,
+    tf: usize,
+    donor_root: Vec3,
+    donor_yaw: f32,
+    donor_wrist: Vec3,
+) -> Scene {
+    let at = condition_at;
+    let mut s = plain.clone();
+    s.conditions.push(at(key, kf));
+    s.conditions.push(at(
+        ConditionKind::Waypoint {
+            position: [donor_root.x, donor_root.y],
+            heading_deg: Some(donor_yaw.to_degrees()),
+        },
+        tf,
+    ));
+    s.conditions.push(at(
+        ConditionKind::Effector {
+            joint: Effector::RightWrist,
+            position: donor_wrist.to_array(),
+        },
+        tf,
+    ));
+    s
+}
+
+/// Jitter within ±0.5 s of frame `c`.
+fn jitter_near(mo: &Motion, sk: &Skeleton, c: usize) -> f64 {
+    let a = c.saturating_sub(10);
+    let b = (c + 11).min(mo.frame_count());
+    let body = encode_body_on_ground(&mo.slice(a..b), sk, Some(0.0)).0;
+    jitter(&joints_of(&body), FEATURE_FPS).unwrap_or(0.0)
+}
+
+/// The `keys` suite: a pose of one take pinned into another, by rotations and by world
+/// positions, and a wrist target.
+fn suite_keys(m: &Models, rng: &mut ChaCha8Rng, sums: &mut Sums, paths: usize, steps: usize, seed: u64) -> Result<()> {
+    // Pin a frame of one take (seed k + 1000) into the same scene with seed k,
+    // as "Pin pose at playhead" does, once by its rotations and once by its
+    // joints' world positions alone; a wrist target from that take too.
+    let sk = Skeleton::rest();
+    for i in 0..paths {
+        let mut base = Scene::with_sampler(8.0, Sampler::Full, steps);
+        base.seed = seed + 1000 + i as u64;
+        base.conditions = vec![SceneCondition::text("a person walks forward and waves", 0.0, 8.0)];
+        let cancel = AtomicBool::new(false);
+        let donor = generate(&base, m, &mut |_, _| {}, &cancel)?;
+        let key_secs = rng.random_range(2.0..6.0f32);
+        let kf = (key_secs * FEATURE_FPS).round() as usize;
+        let (rotations, root) = pose_of_frame(&donor.motion, kf);
+        let positions = positions_of_frame(&donor.motion, &sk, kf);
+        let donor_pose = frame_pose(&donor.motion, &sk, kf);
+        let mut plain = base.clone();
+        plain.seed = seed + i as u64;
+        let tf = (kf + 40).min(plain.frames() - 1);
+        let donor_wrist = frame_pose(&donor.motion, &sk, tf).positions[Effector::RightWrist.joint()];
+        // The body stands where the donor stood then, so the wrist can reach.
+        let donor_root = donor.motion.root_translation[tf];
+        let donor_yaw = crate::body::rotation::yaw_of(donor.motion.local_rotations[tf * crate::body::JOINT_COUNT]);
+        let keyed_with = |key: ConditionKind| keyed_scene(&plain, key, kf, tf, donor_root, donor_yaw, donor_wrist);
+        let by_rotations = keyed_with(ConditionKind::Pose {
+            rotations,
+            root: Some(root),
+            positions: vec![],
+            file: None,
+            frame_idx: 0,
+            pin: PosePin::Rotations,
+        });
+        let by_positions = keyed_with(ConditionKind::Pose {
+            rotations: vec![],
+            root: None,
+            positions,
+            file: None,
+            frame_idx: 0,
+            pin: PosePin::Positions,
+        });
+        let g_plain = generate(&plain, m, &mut |_, _| {}, &cancel)?;
+        // Jitter within ±0.5 s of the key (and of the target).
+        let window_at = |mo: &Motion, c: usize| jitter_near(mo, &sk, c);
+        let window = |mo: &Motion| window_at(mo, kf);
+        let jp = window(&g_plain.motion);
+        let jtp = window_at(&g_plain.motion, tf);
+        let wrist_of = |mo: &Motion| frame_pose(mo, &sk, tf).positions[Effector::RightWrist.joint()];
+        let mut row = serde_json::Map::new();
+        row.insert("jitter_near_key_without".into(), json!(jp));
+        row.insert(
+            "effector_distance_unguided_m".into(),
+            json!((wrist_of(&g_plain.motion) - donor_wrist).length() as f64),
+        );
+        let mut ik_only = by_positions.clone();
+        ik_only.reach_guidance = false;
+        for (name, scene) in [
+            ("rotations", &by_rotations),
+            ("positions", &by_positions),
+            ("positions_ik_only", &ik_only),
+        ] {
+            let mut last = LastEstimate::default();
+            let g = generate_observed(scene, m, &mut last, &cancel)?;
+            let pose = frame_pose(&g.motion, &sk, kf);
+            let joint_err: Vec<f64> = (0..crate::body::BODY_JOINT_COUNT)
+                .map(|j| (pose.positions[j] - donor_pose.positions[j]).length() as f64)
+                .collect();
+            let rot_err: Vec<f64> = (0..crate::body::BODY_JOINT_COUNT)
+                .map(|j| {
+                    let (a, b) = (
+                        g.motion.local_rotations[kf * crate::body::JOINT_COUNT + j],
+                        donor.motion.local_rotations[kf * crate::body::JOINT_COUNT + j],
+                    );
+                    a.angle_between(b).to_degrees() as f64
+                })
+                .collect();
+            // The sampled take before the final IK: what guidance brought it to.
+            let Some(sampled) = last.motion else {
+                bail!("keys: the sampler gave no estimate to measure");
+            };
+            let jk = window(&g.motion);
+            let mut put = |k: &str, v: f64| {
+                row.insert(format!("{name}_{k}"), json!(v));
+            };
+            put("key_joint_error_max_m", joint_err.iter().copied().fold(0.0, f64::max));
+            put("key_joint_error_mean_m", mean(&joint_err));
+            put(
+                "key_rotation_error_max_deg",
+                rot_err.iter().copied().fold(0.0, f64::max),
+            );
+            put("effector_error_m", (wrist_of(&g.motion) - donor_wrist).length() as f64);
+            put(
+                "effector_error_sampled_m",
+                (wrist_of(&sampled) - donor_wrist).length() as f64,
+            );
+            put(
+                "key_joint_error_sampled_max_m",
+                (0..crate::body::BODY_JOINT_COUNT)
+                    .map(|j| (frame_pose(&sampled, &sk, kf).positions[j] - donor_pose.positions[j]).length() as f64)
+                    .fold(0.0, f64::max),
+            );
+            put("jitter_near_key", jk);
+            put("jitter_ratio", jk / jp.max(1e-9));
+            put("jitter_ratio_near_target", window_at(&g.motion, tf) / jtp.max(1e-9));
+        }
+        sums.rows.push(Value::Object(row));
+    }
+    Ok(())
+}
+
+/// The `speech` suite: speech alone, how far the root travels and how the feet hold.
+fn suite_speech(m: &Models, audio: &Path, sums: &mut Sums, paths: usize, steps: usize, seed: u64) -> Result<()> {
+    for i in 0..paths.min(4) {
+        let mut s = Scene::with_sampler(12.0, Sampler::Full, steps);
+        s.seed = seed + i as u64;
+        s.conditions = vec![SceneCondition::speech(audio, 0.0, 0.0, 12.0)];
+        let (g, cleaned) = generate_both(&s, m)?;
+        let start = cleaned.root_translation[0].truncate();
+        let travel = cleaned
+            .root_translation
+            .iter()
+            .map(|p| (p.truncate() - start).length() as f64)
+            .fold(0.0, f64::max);
+        let sk = Skeleton::rest();
+        let (skate_raw, jitter_raw) = feet_and_jitter(&g.motion, &sk);
+        let (skate, jit) = feet_and_jitter(&cleaned, &sk);
+        sums.rows.push(json!({
+            "root_travel_m": travel,
+            "foot_skating_raw": skate_raw, "foot_skating": skate, "jitter_raw": jitter_raw, "jitter": jit,
+        }));
+    }
+    Ok(())
+}
+
 /// Runs the chosen suites; `paths` scenes per random suite.
 pub fn eval_control(
     models: &Path,
@@ -244,211 +482,9 @@ pub fn eval_control(
                     sums.rows.push(run_path_scene(&s, &m, 0, &pts, s.frames())?);
                 }
             }
-            "waypoints" => {
-                for i in 0..paths {
-                    let mut s = Scene::with_sampler(10.0, Sampler::Full, steps);
-                    s.seed = seed + i as u64;
-                    s.conditions = vec![SceneCondition::text("a person walks forward", 0.0, 10.0)];
-                    let mut wps = Vec::new();
-                    for (k, t) in [3.0f32, 6.0, 9.0].into_iter().enumerate() {
-                        let p = [rng.random_range(-4.0..4.0f32), rng.random_range(-4.0..4.0f32)];
-                        let heading = (k == 2).then(|| rng.random_range(-180.0..180.0f32));
-                        wps.push((t, p, heading));
-                        s.conditions.push(SceneCondition {
-                            kind: ConditionKind::Waypoint {
-                                position: p,
-                                heading_deg: heading,
-                            },
-                            start_secs: t,
-                            end_secs: t,
-                            parts: vec![],
-                            cfg: None,
-                        });
-                    }
-                    let (g, cleaned) = generate_both(&s, &m)?;
-                    let sk = Skeleton::rest();
-                    let errs: Vec<f64> = wps
-                        .iter()
-                        .map(|(t, p, _)| {
-                            let f = (t * FEATURE_FPS).round() as usize;
-                            (cleaned.root_translation[f].truncate() - Vec2::from(*p)).length() as f64
-                        })
-                        .collect();
-                    let (t, _, h) = wps[2];
-                    let f = (t * FEATURE_FPS).round() as usize;
-                    let yaw = crate::body::rotation::yaw_of(cleaned.local_rotations[f * crate::body::JOINT_COUNT]);
-                    let (skate_raw, jitter_raw) = feet_and_jitter(&g.motion, &sk);
-                    let (skate, jit) = feet_and_jitter(&cleaned, &sk);
-                    sums.rows.push(json!({
-                        "waypoint_error_m": mean(&errs),
-                        "waypoint_max_error_m": errs.iter().copied().fold(0.0, f64::max),
-                        "heading_error_rad": crate::body::rotation::wrap_angle(yaw - h.unwrap_or(0.0).to_radians()).abs(),
-                        "foot_skating_raw": skate_raw, "foot_skating": skate, "jitter_raw": jitter_raw, "jitter": jit,
-                    }));
-                }
-            }
-            "keys" => {
-                // Pin a frame of one take (seed k + 1000) into the same scene with seed k,
-                // as "Pin pose at playhead" does, once by its rotations and once by its
-                // joints' world positions alone; a wrist target from that take too.
-                let sk = Skeleton::rest();
-                for i in 0..paths {
-                    let mut base = Scene::with_sampler(8.0, Sampler::Full, steps);
-                    base.seed = seed + 1000 + i as u64;
-                    base.conditions = vec![SceneCondition::text("a person walks forward and waves", 0.0, 8.0)];
-                    let cancel = AtomicBool::new(false);
-                    let donor = generate(&base, &m, &mut |_, _| {}, &cancel)?;
-                    let key_secs = rng.random_range(2.0..6.0f32);
-                    let kf = (key_secs * FEATURE_FPS).round() as usize;
-                    let (rotations, root) = pose_of_frame(&donor.motion, kf);
-                    let positions = positions_of_frame(&donor.motion, &sk, kf);
-                    let donor_pose = frame_pose(&donor.motion, &sk, kf);
-                    let mut plain = base.clone();
-                    plain.seed = seed + i as u64;
-                    let tf = (kf + 40).min(plain.frames() - 1);
-                    let donor_wrist = frame_pose(&donor.motion, &sk, tf).positions[Effector::RightWrist.joint()];
-                    // The body stands where the donor stood then, so the wrist can reach.
-                    let donor_root = donor.motion.root_translation[tf];
-                    let donor_yaw =
-                        crate::body::rotation::yaw_of(donor.motion.local_rotations[tf * crate::body::JOINT_COUNT]);
-                    let at = |kind: ConditionKind, f: usize| SceneCondition {
-                        kind,
-                        start_secs: f as f32 / FEATURE_FPS,
-                        end_secs: f as f32 / FEATURE_FPS,
-                        parts: vec![],
-                        cfg: None,
-                    };
-                    let keyed_with = |key: ConditionKind| {
-                        let mut s = plain.clone();
-                        s.conditions.push(at(key, kf));
-                        s.conditions.push(at(
-                            ConditionKind::Waypoint {
-                                position: [donor_root.x, donor_root.y],
-                                heading_deg: Some(donor_yaw.to_degrees()),
-                            },
-                            tf,
-                        ));
-                        s.conditions.push(at(
-                            ConditionKind::Effector {
-                                joint: Effector::RightWrist,
-                                position: donor_wrist.to_array(),
-                            },
-                            tf,
-                        ));
-                        s
-                    };
-                    let by_rotations = keyed_with(ConditionKind::Pose {
-                        rotations,
-                        root: Some(root),
-                        positions: vec![],
-                        file: None,
-                        frame_idx: 0,
-                        pin: PosePin::Rotations,
-                    });
-                    let by_positions = keyed_with(ConditionKind::Pose {
-                        rotations: vec![],
-                        root: None,
-                        positions,
-                        file: None,
-                        frame_idx: 0,
-                        pin: PosePin::Positions,
-                    });
-                    let g_plain = generate(&plain, &m, &mut |_, _| {}, &cancel)?;
-                    // Jitter within ±0.5 s of the key (and of the target).
-                    let window_at = |mo: &Motion, c: usize| {
-                        let a = c.saturating_sub(10);
-                        let b = (c + 11).min(mo.frame_count());
-                        let body = encode_body_on_ground(&mo.slice(a..b), &sk, Some(0.0)).0;
-                        jitter(&joints_of(&body), FEATURE_FPS).unwrap_or(0.0)
-                    };
-                    let window = |mo: &Motion| window_at(mo, kf);
-                    let jp = window(&g_plain.motion);
-                    let jtp = window_at(&g_plain.motion, tf);
-                    let wrist_of = |mo: &Motion| frame_pose(mo, &sk, tf).positions[Effector::RightWrist.joint()];
-                    let mut row = serde_json::Map::new();
-                    row.insert("jitter_near_key_without".into(), json!(jp));
-                    row.insert(
-                        "effector_distance_unguided_m".into(),
-                        json!((wrist_of(&g_plain.motion) - donor_wrist).length() as f64),
-                    );
-                    let mut ik_only = by_positions.clone();
-                    ik_only.reach_guidance = false;
-                    for (name, scene) in [
-                        ("rotations", &by_rotations),
-                        ("positions", &by_positions),
-                        ("positions_ik_only", &ik_only),
-                    ] {
-                        let mut last = LastEstimate::default();
-                        let g = generate_observed(scene, &m, &mut last, &cancel)?;
-                        let pose = frame_pose(&g.motion, &sk, kf);
-                        let joint_err: Vec<f64> = (0..crate::body::BODY_JOINT_COUNT)
-                            .map(|j| (pose.positions[j] - donor_pose.positions[j]).length() as f64)
-                            .collect();
-                        let rot_err: Vec<f64> = (0..crate::body::BODY_JOINT_COUNT)
-                            .map(|j| {
-                                let (a, b) = (
-                                    g.motion.local_rotations[kf * crate::body::JOINT_COUNT + j],
-                                    donor.motion.local_rotations[kf * crate::body::JOINT_COUNT + j],
-                                );
-                                a.angle_between(b).to_degrees() as f64
-                            })
-                            .collect();
-                        // The sampled take before the final IK: what guidance brought it to.
-                        let Some(sampled) = last.motion else {
-                            bail!("keys: the sampler gave no estimate to measure");
-                        };
-                        let jk = window(&g.motion);
-                        let mut put = |k: &str, v: f64| {
-                            row.insert(format!("{name}_{k}"), json!(v));
-                        };
-                        put("key_joint_error_max_m", joint_err.iter().copied().fold(0.0, f64::max));
-                        put("key_joint_error_mean_m", mean(&joint_err));
-                        put(
-                            "key_rotation_error_max_deg",
-                            rot_err.iter().copied().fold(0.0, f64::max),
-                        );
-                        put("effector_error_m", (wrist_of(&g.motion) - donor_wrist).length() as f64);
-                        put(
-                            "effector_error_sampled_m",
-                            (wrist_of(&sampled) - donor_wrist).length() as f64,
-                        );
-                        put(
-                            "key_joint_error_sampled_max_m",
-                            (0..crate::body::BODY_JOINT_COUNT)
-                                .map(|j| {
-                                    (frame_pose(&sampled, &sk, kf).positions[j] - donor_pose.positions[j]).length()
-                                        as f64
-                                })
-                                .fold(0.0, f64::max),
-                        );
-                        put("jitter_near_key", jk);
-                        put("jitter_ratio", jk / jp.max(1e-9));
-                        put("jitter_ratio_near_target", window_at(&g.motion, tf) / jtp.max(1e-9));
-                    }
-                    sums.rows.push(Value::Object(row));
-                }
-            }
-            "speech" => {
-                for i in 0..paths.min(4) {
-                    let mut s = Scene::with_sampler(12.0, Sampler::Full, steps);
-                    s.seed = seed + i as u64;
-                    s.conditions = vec![SceneCondition::speech(audio, 0.0, 0.0, 12.0)];
-                    let (g, cleaned) = generate_both(&s, &m)?;
-                    let start = cleaned.root_translation[0].truncate();
-                    let travel = cleaned
-                        .root_translation
-                        .iter()
-                        .map(|p| (p.truncate() - start).length() as f64)
-                        .fold(0.0, f64::max);
-                    let sk = Skeleton::rest();
-                    let (skate_raw, jitter_raw) = feet_and_jitter(&g.motion, &sk);
-                    let (skate, jit) = feet_and_jitter(&cleaned, &sk);
-                    sums.rows.push(json!({
-                        "root_travel_m": travel,
-                        "foot_skating_raw": skate_raw, "foot_skating": skate, "jitter_raw": jitter_raw, "jitter": jit,
-                    }));
-                }
-            }
+            "waypoints" => suite_waypoints(&m, &mut rng, &mut sums, paths, steps, seed)?,
+            "keys" => suite_keys(&m, &mut rng, &mut sums, paths, steps, seed)?,
+            "speech" => suite_speech(&m, audio, &mut sums, paths, steps, seed)?,
             _ => {}
         }
         let keys: Vec<String> = sums

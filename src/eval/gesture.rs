@@ -139,6 +139,41 @@ struct WindowScores {
     other: [Option<f64>; 2],
 }
 
+/// The scores of a subset of the windows: own audio, shifted and another take's, with
+/// their intervals and paired differences.
+fn summarise_windows(windows: &[WindowScores], subset: &[usize], resamples: usize, seed: u64) -> Value {
+    let r = resample_indices(subset.len(), resamples, seed);
+    let mut out = serde_json::Map::new();
+    for (k, key) in ["bc", "arm_r"].iter().enumerate() {
+        let col = |f: fn(&WindowScores) -> [Option<f64>; 2]| -> Vec<Vec<f64>> {
+            subset
+                .iter()
+                .map(|&i| f(&windows[i])[k].into_iter().collect())
+                .collect()
+        };
+        let (own, shifted, other) = (col(|w| w.own), col(|w| w.shifted), col(|w| w.other));
+        let stat = |v: &Vec<Vec<f64>>| {
+            let all: Vec<usize> = (0..v.len()).collect();
+            let s = |u: &[usize]| pooled_mean(u, &|i| v[i].as_slice());
+            (s(&all), bootstrap::draws(&r, &s))
+        };
+        let (o, od) = stat(&own);
+        let (s, sd) = stat(&shifted);
+        let (x, xd) = stat(&other);
+        out.insert(
+            key.to_string(),
+            json!({
+                "own": percentile_interval(o, &od),
+                "shifted": percentile_interval(s, &sd),
+                "other_take": percentile_interval(x, &xd),
+                "own_minus_shifted": paired_difference(o, &od, s, &sd),
+                "own_minus_other_take": paired_difference(o, &od, x, &xd),
+            }),
+        );
+    }
+    json!({"windows": subset.len(), "scores": out})
+}
+
 /// `moco eval gesture-sync`: own vs shifted vs other-take audio on real takes.
 pub fn eval_gesture_sync(dirs: &[PathBuf], window_secs: f32, shifts: usize, resamples: usize) -> Result<Value> {
     let (takes, skipped) = load_takes(dirs)?;
@@ -213,38 +248,7 @@ pub fn eval_gesture_sync(dirs: &[PathBuf], window_secs: f32, shifts: usize, resa
             2.0 * MIN_SHIFT_SECS + window_secs
         );
     }
-    let summarise = |subset: &[usize], seed: u64| -> Value {
-        let r = resample_indices(subset.len(), resamples, seed);
-        let mut out = serde_json::Map::new();
-        for (k, key) in ["bc", "arm_r"].iter().enumerate() {
-            let col = |f: fn(&WindowScores) -> [Option<f64>; 2]| -> Vec<Vec<f64>> {
-                subset
-                    .iter()
-                    .map(|&i| f(&windows[i])[k].into_iter().collect())
-                    .collect()
-            };
-            let (own, shifted, other) = (col(|w| w.own), col(|w| w.shifted), col(|w| w.other));
-            let stat = |v: &Vec<Vec<f64>>| {
-                let all: Vec<usize> = (0..v.len()).collect();
-                let s = |u: &[usize]| pooled_mean(u, &|i| v[i].as_slice());
-                (s(&all), bootstrap::draws(&r, &s))
-            };
-            let (o, od) = stat(&own);
-            let (s, sd) = stat(&shifted);
-            let (x, xd) = stat(&other);
-            out.insert(
-                key.to_string(),
-                json!({
-                    "own": percentile_interval(o, &od),
-                    "shifted": percentile_interval(s, &sd),
-                    "other_take": percentile_interval(x, &xd),
-                    "own_minus_shifted": paired_difference(o, &od, s, &sd),
-                    "own_minus_other_take": paired_difference(o, &od, x, &xd),
-                }),
-            );
-        }
-        json!({"windows": subset.len(), "scores": out})
-    };
+    let summarise = |subset: &[usize], seed: u64| summarise_windows(&windows, subset, resamples, seed);
     let all: Vec<usize> = (0..windows.len()).collect();
     let per_take: Vec<Value> = takes
         .iter()

@@ -4,6 +4,8 @@
 
 use std::path::{Component, Path, PathBuf};
 
+use serde_json::Value;
+
 use crate::motion::dataset::default_cache;
 
 /// Where a recorded path may lie, most specific first.
@@ -64,5 +66,45 @@ pub fn recorded_path_in(path: &Path, places: &Places) -> String {
     match path.components().next_back() {
         Some(Component::Normal(name)) => format!("…/{}", name.to_string_lossy()),
         _ => "…".to_string(),
+    }
+}
+
+/// `YYYYmmdd-HHMMSS` as `YYYY-mm-dd HH:MM:SS UTC`.
+pub fn iso_utc(stamp: &str) -> String {
+    match (
+        stamp.get(0..4),
+        stamp.get(4..6),
+        stamp.get(6..8),
+        stamp.get(9..11),
+        stamp.get(11..13),
+        stamp.get(13..15),
+    ) {
+        (Some(y), Some(mo), Some(d), Some(h), Some(mi), Some(s)) => format!("{y}-{mo}-{d} {h}:{mi}:{s} UTC"),
+        _ => stamp.to_string(),
+    }
+}
+
+/// This process's command line as a record writes it: `moco` and its arguments, each
+/// absolute path among them written as [`recorded_path`] writes it.
+pub fn command_line() -> String {
+    let mut words = vec!["moco".to_string()];
+    words.extend(std::env::args_os().skip(1).map(|a| {
+        let p = Path::new(&a);
+        if p.is_absolute() {
+            recorded_path(p)
+        } else {
+            a.to_string_lossy().into_owned()
+        }
+    }));
+    words.join(" ")
+}
+
+/// Gives a record its `date` (UTC, now) and `command` (this process's), where it has
+/// none, so that every file it ends up in says when and how it was made.
+pub fn stamp(record: &mut Value) {
+    if let Value::Object(map) = record {
+        map.entry("date")
+            .or_insert_with(|| Value::from(iso_utc(&crate::project::file::utc_stamp(std::time::SystemTime::now()))));
+        map.entry("command").or_insert_with(|| Value::from(command_line()));
     }
 }

@@ -72,6 +72,38 @@ pub struct SpeechModelsRun<'a> {
     pub cfg_audio: Option<f32>,
 }
 
+/// Each score's value per method with its interval, and its difference from text-only
+/// (paired by window).
+fn score_table(methods: &[MethodScores], windows: usize, resamples: usize) -> Result<serde_json::Map<String, Value>> {
+    let r = resample_indices(windows, resamples, 43);
+    let all: Vec<usize> = (0..windows).collect();
+    let baseline = methods
+        .iter()
+        .position(|m| m.name == "text-only")
+        .context("no text-only row")?;
+    let mut table = serde_json::Map::new();
+    for (k, key) in ["bc", "arm_r", "l1div"].iter().enumerate() {
+        let stat_of = |m: &MethodScores| {
+            let s = |u: &[usize]| pooled_mean(u, &|i| m.per_window[i][k].as_slice());
+            (s(&all), bootstrap::draws(&r, &s))
+        };
+        let (bv, bd) = stat_of(&methods[baseline]);
+        let mut rows = serde_json::Map::new();
+        for m in methods {
+            let (v, d) = stat_of(m);
+            rows.insert(
+                m.name.clone(),
+                json!({
+                    "value": percentile_interval(v, &d),
+                    "minus_text_only": (m.name != "text-only").then(|| paired_difference(v, &d, bv, &bd)).flatten(),
+                }),
+            );
+        }
+        table.insert(key.to_string(), Value::Object(rows));
+    }
+    Ok(table)
+}
+
 pub fn eval_speech_models(run: &SpeechModelsRun) -> Result<Value> {
     let clip = load_audio(run.audio)?;
     let secs = (clip.duration_secs().min(run.secs) * FPS).floor() / FPS;
@@ -151,32 +183,7 @@ pub fn eval_speech_models(run: &SpeechModelsRun) -> Result<Value> {
             }
         }
     }
-    let r = resample_indices(windows, run.resamples, 43);
-    let all: Vec<usize> = (0..windows).collect();
-    let baseline = methods
-        .iter()
-        .position(|m| m.name == "text-only")
-        .context("no text-only row")?;
-    let mut table = serde_json::Map::new();
-    for (k, key) in ["bc", "arm_r", "l1div"].iter().enumerate() {
-        let stat_of = |m: &MethodScores| {
-            let s = |u: &[usize]| pooled_mean(u, &|i| m.per_window[i][k].as_slice());
-            (s(&all), bootstrap::draws(&r, &s))
-        };
-        let (bv, bd) = stat_of(&methods[baseline]);
-        let mut rows = serde_json::Map::new();
-        for m in &methods {
-            let (v, d) = stat_of(m);
-            rows.insert(
-                m.name.clone(),
-                json!({
-                    "value": percentile_interval(v, &d),
-                    "minus_text_only": (m.name != "text-only").then(|| paired_difference(v, &d, bv, &bd)).flatten(),
-                }),
-            );
-        }
-        table.insert(key.to_string(), Value::Object(rows));
-    }
+    let table = score_table(&methods, windows, run.resamples)?;
     let sway: serde_json::Map<String, Value> = methods
         .iter()
         .map(|m| (m.name.clone(), Value::Array(m.root.clone())))

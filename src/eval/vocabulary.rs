@@ -296,6 +296,7 @@ fn verdict(pass: bool, measured: String) -> Verdict {
 
 /// Runs `test` on a take's world joints (20 fps). Fewer than 10 frames fail.
 pub fn judge(test: Test, joints: Vec<Joints>) -> Verdict {
+    // One function because it is a flat match over the tests, one arm per test kind.
     if joints.len() < 10 || joints.iter().any(|j| j.iter().any(|v| !v.is_finite())) {
         return verdict(false, "fewer than 10 frames, or non-finite joints".into());
     }
@@ -674,6 +675,7 @@ pub fn read_prompts(path: &std::path::Path) -> anyhow::Result<Vec<VocabularyProm
 
 /// The prompts, as a new user writes them.
 pub fn prompts() -> Vec<VocabularyPrompt> {
+    // One function because it is the prompt table: one entry per prompt.
     use Direction as D;
     use Test as T;
     let p = |prompt: &'static str, action: &'static str, test: Test| VocabularyPrompt {

@@ -602,6 +602,76 @@ pub fn prepared_for(motion: &Motion, options: &GltfOptions, what: &str) -> Resul
     Ok(m)
 }
 
+/// The take's animation: every joint's rotation, the root's translation and, with a
+/// morphing mesh (`morph`: its node, its target count and whether they are face shapes),
+/// the morph weights.
+fn animation_of(
+    bb: &mut BufferBuilder,
+    take: &Motion,
+    options: &GltfOptions,
+    c: Quat,
+    morph: Option<(Index<json::Node>, usize, bool)>,
+) -> json::Animation {
+    let frames = take.frame_count();
+    let input = {
+        let times = key_times(frames, options.fps);
+        bb.floats(&times, 1, None, true)
+    };
+    let mut animation = json::Animation {
+        extensions: None,
+        extras: serde_json::value::to_raw_value(&options.clip_extras()).ok(),
+        channels: Vec::new(),
+        name: Some(options.clip_name()),
+        samplers: Vec::new(),
+    };
+    for j in 0..JOINT_COUNT {
+        let mut track: Vec<Quat> = (0..frames)
+            .map(|f| (c * take.frame_rotations(f)[j] * c.conjugate()).normalize())
+            .collect();
+        continuous(&mut track);
+        let values: Vec<f32> = track.iter().flat_map(|q| q.to_array()).collect();
+        let output = bb.floats(&values, 4, None, false);
+        push_channel(
+            &mut animation,
+            input,
+            output,
+            Index::new(j as u32),
+            json::animation::Property::Rotation,
+        );
+    }
+    let translation: Vec<f32> = take.root_translation.iter().flat_map(|t| (c * *t).to_array()).collect();
+    let output = bb.floats(&translation, 3, None, false);
+    push_channel(
+        &mut animation,
+        input,
+        output,
+        Index::new(0),
+        json::animation::Property::Translation,
+    );
+    if let Some((node, morph_count, face_morphs)) = morph {
+        let w = if face_morphs {
+            super::morph::face_weights(take, options.face_curves.as_ref(), options.fps, morph_count)
+        } else {
+            let mut w = Vec::with_capacity(frames * morph_count);
+            for f in 0..frames {
+                let e =
+                    &take.expressions[f * crate::motion::EXPRESSION_COUNT..(f + 1) * crate::motion::EXPRESSION_COUNT];
+                w.extend((0..morph_count).map(|k| e.get(k).copied().unwrap_or(0.0)));
+            }
+            w
+        };
+        let output = bb.floats(&w, 1, None, false);
+        push_channel(
+            &mut animation,
+            input,
+            output,
+            node,
+            json::animation::Property::MorphTargetWeights,
+        );
+    }
+    animation
+}
+
 /// The glTF document and its binary buffer.
 fn build(
     motion: &Motion,
@@ -809,64 +879,8 @@ fn build(
         }
     }
 
-    // The animation.
-    let frames = take.frame_count();
-    let input = {
-        let times = key_times(frames, options.fps);
-        bb.floats(&times, 1, None, true)
-    };
-    let mut animation = json::Animation {
-        extensions: None,
-        extras: serde_json::value::to_raw_value(&options.clip_extras()).ok(),
-        channels: Vec::new(),
-        name: Some(options.clip_name()),
-        samplers: Vec::new(),
-    };
-    for j in 0..JOINT_COUNT {
-        let mut track: Vec<Quat> = (0..frames)
-            .map(|f| (c * take.frame_rotations(f)[j] * c.conjugate()).normalize())
-            .collect();
-        continuous(&mut track);
-        let values: Vec<f32> = track.iter().flat_map(|q| q.to_array()).collect();
-        let output = bb.floats(&values, 4, None, false);
-        push_channel(
-            &mut animation,
-            input,
-            output,
-            Index::new(j as u32),
-            json::animation::Property::Rotation,
-        );
-    }
-    let translation: Vec<f32> = take.root_translation.iter().flat_map(|t| (c * *t).to_array()).collect();
-    let output = bb.floats(&translation, 3, None, false);
-    push_channel(
-        &mut animation,
-        input,
-        output,
-        Index::new(0),
-        json::animation::Property::Translation,
-    );
-    if let Some(node) = morph_node {
-        let w = if face_morphs {
-            super::morph::face_weights(&take, options.face_curves.as_ref(), options.fps, morph_count)
-        } else {
-            let mut w = Vec::with_capacity(frames * morph_count);
-            for f in 0..frames {
-                let e =
-                    &take.expressions[f * crate::motion::EXPRESSION_COUNT..(f + 1) * crate::motion::EXPRESSION_COUNT];
-                w.extend((0..morph_count).map(|k| e.get(k).copied().unwrap_or(0.0)));
-            }
-            w
-        };
-        let output = bb.floats(&w, 1, None, false);
-        push_channel(
-            &mut animation,
-            input,
-            output,
-            node,
-            json::animation::Property::MorphTargetWeights,
-        );
-    }
+    let morph = morph_node.map(|node| (node, morph_count, face_morphs));
+    let animation = animation_of(&mut bb, &take, options, c, morph);
     pad4(bb.bin);
     root.push(animation);
     root.buffers[0].byte_length = USize64::from(bin.len());

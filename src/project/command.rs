@@ -144,30 +144,7 @@ impl Project {
             Command::SetTrackMuted(id, muted) => {
                 self.track_mut(*id).ok_or_else(|| track_not_found(*id))?.muted = *muted;
             }
-            Command::AddClips(items) => {
-                for (tid, clip) in items {
-                    check_clip(clip)?;
-                    let track = self.track(*tid).ok_or_else(|| track_not_found(*tid))?;
-                    if track.kind != clip.content.track_kind() {
-                        return Err(ProjectError::Edit(format!(
-                            "a {} clip cannot go on the {} track \"{}\"",
-                            clip.content.track_kind().name(),
-                            track.kind.name(),
-                            track.name
-                        )));
-                    }
-                    if self.clip(clip.id).is_some() {
-                        return Err(ProjectError::Edit(format!("clip {} exists already", clip.id.0)));
-                    }
-                }
-                for (tid, clip) in items {
-                    self.next_id = self.next_id.max(clip.id.0 + 1);
-                    if let Some(t) = self.track_mut(*tid) {
-                        t.clips.push(clip.clone());
-                        t.clips.sort_by(|a, b| a.start_secs.total_cmp(&b.start_secs));
-                    }
-                }
-            }
+            Command::AddClips(items) => self.add_clips(items)?,
             Command::RemoveClips(ids) => {
                 for id in ids {
                     self.clip(*id).ok_or_else(|| clip_not_found(*id))?;
@@ -176,141 +153,12 @@ impl Project {
                     t.clips.retain(|c| !ids.contains(&c.id));
                 }
             }
-            Command::MoveClips { ids, delta_secs } => {
-                if !delta_secs.is_finite() {
-                    return Err(ProjectError::Edit("a move must be a number of seconds".into()));
-                }
-                let mut earliest = f32::INFINITY;
-                for id in ids {
-                    let (_, c) = self.clip(*id).ok_or_else(|| clip_not_found(*id))?;
-                    earliest = earliest.min(c.start_secs);
-                }
-                // Clamp the group so its earliest clip stops at 0 instead of refusing.
-                let delta = delta_secs.max(-earliest);
-                for id in ids {
-                    if let Some(c) = self.clip_mut(*id) {
-                        c.start_secs += delta;
-                        c.end_secs += delta;
-                    }
-                }
-                for t in &mut self.tracks {
-                    t.clips.sort_by(|a, b| a.start_secs.total_cmp(&b.start_secs));
-                }
-            }
-            Command::MoveClipToTrack(id, tid) => {
-                let (from, clip) = self.clip(*id).ok_or_else(|| clip_not_found(*id))?;
-                let (from, clip) = (from.id, clip.clone());
-                let to = self.track(*tid).ok_or_else(|| track_not_found(*tid))?;
-                if to.kind != clip.content.track_kind() {
-                    return Err(ProjectError::Edit(format!(
-                        "a {} clip cannot go on the {} track \"{}\"",
-                        clip.content.track_kind().name(),
-                        to.kind.name(),
-                        to.name
-                    )));
-                }
-                if from != *tid {
-                    if let Some(t) = self.track_mut(from) {
-                        t.clips.retain(|c| c.id != *id);
-                    }
-                    if let Some(t) = self.track_mut(*tid) {
-                        t.clips.push(clip);
-                        t.clips.sort_by(|a, b| a.start_secs.total_cmp(&b.start_secs));
-                    }
-                }
-            }
-            Command::TrimClip { id, edge, secs } => {
-                let (_, c) = self.clip(*id).ok_or_else(|| clip_not_found(*id))?;
-                let mut c = c.clone();
-                if !secs.is_finite() {
-                    return Err(ProjectError::Edit("a trim must be a number of seconds".into()));
-                }
-                match edge {
-                    Edge::Start => {
-                        let new_start = secs.clamp(0.0, c.end_secs - MIN_CLIP_SECS);
-                        if let ClipContent::Audio { in_secs, .. } = &mut c.content {
-                            // The sound stays where it is on the timeline.
-                            *in_secs = (*in_secs + new_start - c.start_secs).max(0.0);
-                        }
-                        c.start_secs = new_start;
-                    }
-                    Edge::End => c.end_secs = secs.max(c.start_secs + MIN_CLIP_SECS),
-                }
-                check_clip(&c)?;
-                if let Some(slot) = self.clip_mut(*id) {
-                    *slot = c;
-                }
-            }
-            Command::SplitClip { id, at_secs, new_id } => {
-                let (track, c) = self.clip(*id).ok_or_else(|| clip_not_found(*id))?;
-                let (tid, c) = (track.id, c.clone());
-                if !(*at_secs >= c.start_secs + MIN_CLIP_SECS && *at_secs <= c.end_secs - MIN_CLIP_SECS) {
-                    return Err(ProjectError::Edit(format!(
-                        "the playhead ({at_secs:.2} s) is not inside the clip ({:.2}–{:.2} s)",
-                        c.start_secs, c.end_secs
-                    )));
-                }
-                if self.clip(*new_id).is_some() {
-                    return Err(ProjectError::Edit(format!("clip {} exists already", new_id.0)));
-                }
-                let mut right = c.clone();
-                right.id = *new_id;
-                right.start_secs = *at_secs;
-                match &mut right.content {
-                    ClipContent::Audio { in_secs, .. } => *in_secs += at_secs - c.start_secs,
-                    ClipContent::Trajectory { points } => {
-                        // Split the path where the walk is at that moment (arc length
-                        // proportional to time), so each half keeps its own stretch.
-                        let f = (at_secs - c.start_secs) / c.duration_secs();
-                        let (left_pts, right_pts) = split_path(points, f);
-                        *points = right_pts;
-                        if let Some(ClipContent::Trajectory { points }) = self.clip_mut(*id).map(|l| &mut l.content) {
-                            *points = left_pts;
-                        }
-                    }
-                    ClipContent::Text { .. }
-                    | ClipContent::Waypoint { .. }
-                    | ClipContent::Pose { .. }
-                    | ClipContent::Effector { .. } => {}
-                }
-                self.next_id = self.next_id.max(new_id.0 + 1);
-                if let Some(left) = self.clip_mut(*id) {
-                    left.end_secs = *at_secs;
-                }
-                if let Some(t) = self.track_mut(tid) {
-                    t.clips.push(right);
-                    t.clips.sort_by(|a, b| a.start_secs.total_cmp(&b.start_secs));
-                }
-            }
-            Command::SetClip(clip) => {
-                check_clip(clip)?;
-                let (_, old) = self.clip(clip.id).ok_or_else(|| clip_not_found(clip.id))?;
-                if old.content.track_kind() != clip.content.track_kind() {
-                    return Err(ProjectError::Edit("a clip cannot change its kind".into()));
-                }
-                if let Some(slot) = self.clip_mut(clip.id) {
-                    *slot = clip.clone();
-                }
-                for t in &mut self.tracks {
-                    t.clips.sort_by(|a, b| a.start_secs.total_cmp(&b.start_secs));
-                }
-            }
-            Command::SetSettings(s) => {
-                if !(s.duration_secs.is_finite() && s.duration_secs >= 1.0 && s.duration_secs <= 3600.0) {
-                    return Err(ProjectError::Edit(format!(
-                        "the scene length {} s must be between 1 and 3600 s",
-                        s.duration_secs
-                    )));
-                }
-                if s.steps == 0 || s.steps > 1000 {
-                    return Err(ProjectError::Edit(format!(
-                        "steps {} must be between 1 and 1000",
-                        s.steps
-                    )));
-                }
-                s.validate().map_err(ProjectError::Edit)?;
-                self.settings = s.clone();
-            }
+            Command::MoveClips { ids, delta_secs } => self.move_clips(ids, delta_secs)?,
+            Command::MoveClipToTrack(id, tid) => self.move_clip_to_track(id, tid)?,
+            Command::TrimClip { id, edge, secs } => self.trim_clip(id, edge, secs)?,
+            Command::SplitClip { id, at_secs, new_id } => self.split_clip(id, at_secs, new_id)?,
+            Command::SetClip(clip) => self.set_clip(clip)?,
+            Command::SetSettings(s) => self.set_settings(s)?,
             Command::SetLoop(region) => {
                 if let Some((a, b)) = region {
                     if !(a.is_finite() && b.is_finite() && b > a) {
@@ -352,36 +200,7 @@ impl Project {
                 }
                 self.active_take = *id;
             }
-            Command::RelinkMedia { from, to } => {
-                if !super::media::is_present(to) {
-                    return Err(ProjectError::Edit(format!(
-                        "cannot relink {} to {}: that file is not there either; pick an existing file",
-                        from.display(),
-                        to.display()
-                    )));
-                }
-                let mut relinked = 0usize;
-                for c in self.tracks.iter_mut().flat_map(|t| t.clips.iter_mut()) {
-                    if let ClipContent::Audio { file, .. } = &mut c.content {
-                        if file == from {
-                            *file = to.clone();
-                            relinked += 1;
-                        }
-                    }
-                }
-                for slot in [&mut self.settings.speech_model, &mut self.export.rig] {
-                    if let Some(p) = slot.as_mut().filter(|p| p.as_path() == from.as_path()) {
-                        *p = to.clone();
-                        relinked += 1;
-                    }
-                }
-                if relinked == 0 {
-                    return Err(ProjectError::Edit(format!(
-                        "nothing in the project refers to {} (was the clip deleted?)",
-                        from.display()
-                    )));
-                }
-            }
+            Command::RelinkMedia { from, to } => self.relink_media(from, to)?,
             Command::SetExport(e) => {
                 if !(e.fps.is_finite() && (1.0..=240.0).contains(&e.fps)) {
                     return Err(ProjectError::Edit(format!(
@@ -391,6 +210,215 @@ impl Project {
                 }
                 self.export = e.clone();
             }
+        }
+        Ok(())
+    }
+}
+
+/// The longer edits of [`Project::apply`], one per command; each checks everything
+/// before it changes anything, as `apply` promises.
+impl Project {
+    fn set_clip(&mut self, clip: &Clip) -> Result<(), ProjectError> {
+        check_clip(clip)?;
+        let (_, old) = self.clip(clip.id).ok_or_else(|| clip_not_found(clip.id))?;
+        if old.content.track_kind() != clip.content.track_kind() {
+            return Err(ProjectError::Edit("a clip cannot change its kind".into()));
+        }
+        if let Some(slot) = self.clip_mut(clip.id) {
+            *slot = clip.clone();
+        }
+        for t in &mut self.tracks {
+            t.clips.sort_by(|a, b| a.start_secs.total_cmp(&b.start_secs));
+        }
+        Ok(())
+    }
+
+    fn set_settings(&mut self, s: &Settings) -> Result<(), ProjectError> {
+        if !(s.duration_secs.is_finite() && s.duration_secs >= 1.0 && s.duration_secs <= 3600.0) {
+            return Err(ProjectError::Edit(format!(
+                "the scene length {} s must be between 1 and 3600 s",
+                s.duration_secs
+            )));
+        }
+        if s.steps == 0 || s.steps > 1000 {
+            return Err(ProjectError::Edit(format!(
+                "steps {} must be between 1 and 1000",
+                s.steps
+            )));
+        }
+        s.validate().map_err(ProjectError::Edit)?;
+        self.settings = s.clone();
+        Ok(())
+    }
+
+    fn add_clips(&mut self, items: &[(TrackId, Clip)]) -> Result<(), ProjectError> {
+        for (tid, clip) in items {
+            check_clip(clip)?;
+            let track = self.track(*tid).ok_or_else(|| track_not_found(*tid))?;
+            if track.kind != clip.content.track_kind() {
+                return Err(ProjectError::Edit(format!(
+                    "a {} clip cannot go on the {} track \"{}\"",
+                    clip.content.track_kind().name(),
+                    track.kind.name(),
+                    track.name
+                )));
+            }
+            if self.clip(clip.id).is_some() {
+                return Err(ProjectError::Edit(format!("clip {} exists already", clip.id.0)));
+            }
+        }
+        for (tid, clip) in items {
+            self.next_id = self.next_id.max(clip.id.0 + 1);
+            if let Some(t) = self.track_mut(*tid) {
+                t.clips.push(clip.clone());
+                t.clips.sort_by(|a, b| a.start_secs.total_cmp(&b.start_secs));
+            }
+        }
+        Ok(())
+    }
+
+    fn move_clips(&mut self, ids: &[ClipId], delta_secs: &f32) -> Result<(), ProjectError> {
+        if !delta_secs.is_finite() {
+            return Err(ProjectError::Edit("a move must be a number of seconds".into()));
+        }
+        let mut earliest = f32::INFINITY;
+        for id in ids {
+            let (_, c) = self.clip(*id).ok_or_else(|| clip_not_found(*id))?;
+            earliest = earliest.min(c.start_secs);
+        }
+        // Clamp the group so its earliest clip stops at 0 instead of refusing.
+        let delta = delta_secs.max(-earliest);
+        for id in ids {
+            if let Some(c) = self.clip_mut(*id) {
+                c.start_secs += delta;
+                c.end_secs += delta;
+            }
+        }
+        for t in &mut self.tracks {
+            t.clips.sort_by(|a, b| a.start_secs.total_cmp(&b.start_secs));
+        }
+        Ok(())
+    }
+
+    fn move_clip_to_track(&mut self, id: &ClipId, tid: &TrackId) -> Result<(), ProjectError> {
+        let (from, clip) = self.clip(*id).ok_or_else(|| clip_not_found(*id))?;
+        let (from, clip) = (from.id, clip.clone());
+        let to = self.track(*tid).ok_or_else(|| track_not_found(*tid))?;
+        if to.kind != clip.content.track_kind() {
+            return Err(ProjectError::Edit(format!(
+                "a {} clip cannot go on the {} track \"{}\"",
+                clip.content.track_kind().name(),
+                to.kind.name(),
+                to.name
+            )));
+        }
+        if from != *tid {
+            if let Some(t) = self.track_mut(from) {
+                t.clips.retain(|c| c.id != *id);
+            }
+            if let Some(t) = self.track_mut(*tid) {
+                t.clips.push(clip);
+                t.clips.sort_by(|a, b| a.start_secs.total_cmp(&b.start_secs));
+            }
+        }
+        Ok(())
+    }
+
+    fn trim_clip(&mut self, id: &ClipId, edge: &Edge, secs: &f32) -> Result<(), ProjectError> {
+        let (_, c) = self.clip(*id).ok_or_else(|| clip_not_found(*id))?;
+        let mut c = c.clone();
+        if !secs.is_finite() {
+            return Err(ProjectError::Edit("a trim must be a number of seconds".into()));
+        }
+        match edge {
+            Edge::Start => {
+                let new_start = secs.clamp(0.0, c.end_secs - MIN_CLIP_SECS);
+                if let ClipContent::Audio { in_secs, .. } = &mut c.content {
+                    // The sound stays where it is on the timeline.
+                    *in_secs = (*in_secs + new_start - c.start_secs).max(0.0);
+                }
+                c.start_secs = new_start;
+            }
+            Edge::End => c.end_secs = secs.max(c.start_secs + MIN_CLIP_SECS),
+        }
+        check_clip(&c)?;
+        if let Some(slot) = self.clip_mut(*id) {
+            *slot = c;
+        }
+        Ok(())
+    }
+
+    fn split_clip(&mut self, id: &ClipId, at_secs: &f32, new_id: &ClipId) -> Result<(), ProjectError> {
+        let (track, c) = self.clip(*id).ok_or_else(|| clip_not_found(*id))?;
+        let (tid, c) = (track.id, c.clone());
+        if !(*at_secs >= c.start_secs + MIN_CLIP_SECS && *at_secs <= c.end_secs - MIN_CLIP_SECS) {
+            return Err(ProjectError::Edit(format!(
+                "the playhead ({at_secs:.2} s) is not inside the clip ({:.2}–{:.2} s)",
+                c.start_secs, c.end_secs
+            )));
+        }
+        if self.clip(*new_id).is_some() {
+            return Err(ProjectError::Edit(format!("clip {} exists already", new_id.0)));
+        }
+        let mut right = c.clone();
+        right.id = *new_id;
+        right.start_secs = *at_secs;
+        match &mut right.content {
+            ClipContent::Audio { in_secs, .. } => *in_secs += at_secs - c.start_secs,
+            ClipContent::Trajectory { points } => {
+                // Split the path where the walk is at that moment (arc length
+                // proportional to time), so each half keeps its own stretch.
+                let f = (at_secs - c.start_secs) / c.duration_secs();
+                let (left_pts, right_pts) = split_path(points, f);
+                *points = right_pts;
+                if let Some(ClipContent::Trajectory { points }) = self.clip_mut(*id).map(|l| &mut l.content) {
+                    *points = left_pts;
+                }
+            }
+            ClipContent::Text { .. }
+            | ClipContent::Waypoint { .. }
+            | ClipContent::Pose { .. }
+            | ClipContent::Effector { .. } => {}
+        }
+        self.next_id = self.next_id.max(new_id.0 + 1);
+        if let Some(left) = self.clip_mut(*id) {
+            left.end_secs = *at_secs;
+        }
+        if let Some(t) = self.track_mut(tid) {
+            t.clips.push(right);
+            t.clips.sort_by(|a, b| a.start_secs.total_cmp(&b.start_secs));
+        }
+        Ok(())
+    }
+
+    fn relink_media(&mut self, from: &std::path::Path, to: &std::path::Path) -> Result<(), ProjectError> {
+        if !super::media::is_present(to) {
+            return Err(ProjectError::Edit(format!(
+                "cannot relink {} to {}: that file is not there either; pick an existing file",
+                from.display(),
+                to.display()
+            )));
+        }
+        let mut relinked = 0usize;
+        for c in self.tracks.iter_mut().flat_map(|t| t.clips.iter_mut()) {
+            if let ClipContent::Audio { file, .. } = &mut c.content {
+                if file == from {
+                    *file = to.to_path_buf();
+                    relinked += 1;
+                }
+            }
+        }
+        for slot in [&mut self.settings.speech_model, &mut self.export.rig] {
+            if let Some(p) = slot.as_mut().filter(|p| p.as_path() == from) {
+                *p = to.to_path_buf();
+                relinked += 1;
+            }
+        }
+        if relinked == 0 {
+            return Err(ProjectError::Edit(format!(
+                "nothing in the project refers to {} (was the clip deleted?)",
+                from.display()
+            )));
         }
         Ok(())
     }

@@ -512,6 +512,7 @@ pub fn run_benchmark(args: &RunBenchmarkArgs, dir: &Path) -> Result<Value> {
         },
         "threads": candle_core::utils::get_num_threads(),
     });
+    crate::eval::record::stamp(&mut meta);
     let prefix = args.out.clone().unwrap_or_else(|| dir.join("table1"));
     for &variant in &args.variants {
         let mut units: Vec<Unit> = Vec::with_capacity(items.len());
