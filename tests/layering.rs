@@ -695,12 +695,6 @@ const REMAINING_LONG: &[(&str, &str)] = &[
     ("app/viewport.rs", "ui"),
     ("render/scene.rs", "render"),
     ("app/inspector_ui.rs", "inspector_ui"),
-    ("dataset/mod.rs", "build"),
-    ("body/smplx.rs", "load_smplx_npz"),
-    ("dataset/mod.rs", "build_cmu"),
-    ("project/file.rs", "parse"),
-    ("app/export_ui.rs", "export_window_ui"),
-    ("project/document.rs", "validate"),
     ("model/fused_train.rs", "block_bwd"),
 ];
 

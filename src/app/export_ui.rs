@@ -74,34 +74,7 @@ impl Editor {
                             auto_map = true;
                         }
                         let names = rig.bone_names();
-                        egui::ScrollArea::vertical().max_height(260.0).show(ui, |ui| {
-                            egui::Grid::new("bone_map").num_columns(2).striped(true).show(ui, |ui| {
-                                // Body and the first finger joints; the rest follow the same rule.
-                                for joint in JOINT_NAMES.iter().take(25) {
-                                    let l = ui.label(*joint);
-                                    let current = s.bone_map.get(*joint).cloned().unwrap_or_default();
-                                    let mut chosen = current.clone();
-                                    egui::ComboBox::from_id_salt(("bone", *joint))
-                                        .selected_text(if current.is_empty() { "(none)" } else { current.as_str() })
-                                        .show_ui(ui, |ui| {
-                                            ui.selectable_value(&mut chosen, String::new(), "(none)");
-                                            for n in &names {
-                                                ui.selectable_value(&mut chosen, n.to_string(), *n);
-                                            }
-                                        })
-                                        .response
-                                        .labelled_by(l.id);
-                                    if chosen != current {
-                                        if chosen.is_empty() {
-                                            s.bone_map.remove(*joint);
-                                        } else {
-                                            s.bone_map.insert(joint.to_string(), chosen);
-                                        }
-                                    }
-                                    ui.end_row();
-                                }
-                            });
-                        });
+                        bone_map_ui(ui, &mut s, &names);
                     }
                 }
                 ui.separator();
@@ -226,4 +199,36 @@ impl Editor {
             }
         }
     }
+}
+
+/// The bone map of an own rig: for each SMPL-X joint, the rig's bone it drives.
+fn bone_map_ui(ui: &mut egui::Ui, s: &mut ExportSettings, names: &[&str]) {
+    egui::ScrollArea::vertical().max_height(260.0).show(ui, |ui| {
+        egui::Grid::new("bone_map").num_columns(2).striped(true).show(ui, |ui| {
+            // Body and the first finger joints; the rest follow the same rule.
+            for joint in JOINT_NAMES.iter().take(25) {
+                let l = ui.label(*joint);
+                let current = s.bone_map.get(*joint).cloned().unwrap_or_default();
+                let mut chosen = current.clone();
+                egui::ComboBox::from_id_salt(("bone", *joint))
+                    .selected_text(if current.is_empty() { "(none)" } else { current.as_str() })
+                    .show_ui(ui, |ui| {
+                        ui.selectable_value(&mut chosen, String::new(), "(none)");
+                        for n in names {
+                            ui.selectable_value(&mut chosen, n.to_string(), *n);
+                        }
+                    })
+                    .response
+                    .labelled_by(l.id);
+                if chosen != current {
+                    if chosen.is_empty() {
+                        s.bone_map.remove(*joint);
+                    } else {
+                        s.bone_map.insert(joint.to_string(), chosen);
+                    }
+                }
+                ui.end_row();
+            }
+        });
+    });
 }

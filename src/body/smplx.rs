@@ -14,7 +14,9 @@ use std::path::Path;
 
 use glam::Vec3;
 
-use super::character::{top_influences, vertex_normals, BlendShapes, Character, CharacterError, Submesh, Surface};
+use super::character::{
+    top_influences, vertex_normals, BlendShapes, Character, CharacterError, Submesh, Surface, MAX_INFLUENCES,
+};
 use super::npy::{read_npz, z_up_from_y_up, NpyArray};
 use super::skeleton::{Skeleton, JOINT_COUNT, PARENTS};
 
@@ -92,15 +94,7 @@ pub fn load_smplx_npz(path: &Path) -> Result<Character, CharacterError> {
             kintree.shape
         )));
     }
-    for j in 1..JOINT_COUNT {
-        let parent = kintree.data[j];
-        if parent != PARENTS[j] as f64 || kintree.data[JOINT_COUNT + j] != j as f64 {
-            return Err(bad(format!(
-                "`kintree_table` gives joint {j} the parent {parent}, SMPL-X's tree has {} (not an SMPL-X model?)",
-                PARENTS[j]
-            )));
-        }
-    }
+    check_kintree(kintree, path)?;
     if let Some(i) = v_template.data.iter().position(|x| !x.is_finite()) {
         return Err(bad(format!("`v_template` vertex {} is not finite", i / 3)));
     }
@@ -111,26 +105,8 @@ pub fn load_smplx_npz(path: &Path) -> Result<Character, CharacterError> {
     let axes = z_up_from_y_up();
     let vec3 = |d: &[f64], i: usize| Vec3::new(d[3 * i] as f32, d[3 * i + 1] as f32, d[3 * i + 2] as f32);
     let template: Vec<Vec3> = (0..n).map(|v| axes * vec3(&v_template.data, v)).collect();
-    // Joints: J = J_regressor · template (in f64: rows hold thousands of small weights).
-    let mut joints = [Vec3::ZERO; JOINT_COUNT];
-    for (j, joint) in joints.iter_mut().enumerate() {
-        let row = &regressor.data[j * n..(j + 1) * n];
-        let mut acc = [0f64; 3];
-        let mut total = 0f64;
-        for (v, &w) in row.iter().enumerate() {
-            if w != 0.0 {
-                total += w;
-                let p = template[v];
-                acc[0] += w * p.x as f64;
-                acc[1] += w * p.y as f64;
-                acc[2] += w * p.z as f64;
-            }
-        }
-        if !(total.is_finite() && total.abs() > 1e-6) {
-            return Err(bad(format!("`J_regressor` row {j} has no weight (sum {total})")));
-        }
-        *joint = Vec3::new(acc[0] as f32, acc[1] as f32, acc[2] as f32);
-    }
+    // Joints: J = J_regressor · template.
+    let joints = regress_joints(regressor, &template, path)?;
     let origin = joints[0];
     let mut offsets = [Vec3::ZERO; JOINT_COUNT];
     for j in 1..JOINT_COUNT {
@@ -140,26 +116,8 @@ pub fn load_smplx_npz(path: &Path) -> Result<Character, CharacterError> {
     let rest_joint_positions = skeleton.rest_positions();
     let positions: Vec<Vec3> = template.iter().map(|p| *p - origin).collect();
 
-    let mut indices = Vec::with_capacity(faces.data.len());
-    for (i, &x) in faces.data.iter().enumerate() {
-        if !(x >= 0.0 && (x as usize) < n && x.fract() == 0.0) {
-            return Err(bad(format!(
-                "`f` triangle {}: vertex index {x} is not in 0..{n}",
-                i / 3
-            )));
-        }
-        indices.push(x as u32);
-    }
-    let mut skin_joints = Vec::with_capacity(n);
-    let mut skin_weights = Vec::with_capacity(n);
-    for v in 0..n {
-        let row: Vec<(usize, f32)> = (0..JOINT_COUNT)
-            .map(|j| (j, weights.data[v * JOINT_COUNT + j] as f32))
-            .collect();
-        let (js, ws) = top_influences(&row).ok_or_else(|| bad(format!("`weights`: vertex {v} has no weight")))?;
-        skin_joints.push(js);
-        skin_weights.push(ws);
-    }
+    let indices = triangle_indices(faces, n, path)?;
+    let (skin_joints, skin_weights) = skin_of(weights, n, path)?;
     let expressions = match arrays.iter().find(|(name, _)| name == "shapedirs") {
         None => None,
         Some((_, dirs)) => Some(expression_shapes(dirs, n, &axes).map_err(bad)?),
@@ -190,6 +148,84 @@ pub fn load_smplx_npz(path: &Path) -> Result<Character, CharacterError> {
         face: None,
         face_error: None,
     })
+}
+
+/// J = J_regressor · template (in f64: rows hold thousands of small weights).
+fn regress_joints(regressor: &NpyArray, template: &[Vec3], path: &Path) -> Result<[Vec3; JOINT_COUNT], CharacterError> {
+    let bad = |m: String| CharacterError::invalid(path, m);
+    let n = template.len();
+    let mut joints = [Vec3::ZERO; JOINT_COUNT];
+    for (j, joint) in joints.iter_mut().enumerate() {
+        let row = &regressor.data[j * n..(j + 1) * n];
+        let mut acc = [0f64; 3];
+        let mut total = 0f64;
+        for (v, &w) in row.iter().enumerate() {
+            if w != 0.0 {
+                total += w;
+                let p = template[v];
+                acc[0] += w * p.x as f64;
+                acc[1] += w * p.y as f64;
+                acc[2] += w * p.z as f64;
+            }
+        }
+        if !(total.is_finite() && total.abs() > 1e-6) {
+            return Err(bad(format!("`J_regressor` row {j} has no weight (sum {total})")));
+        }
+        *joint = Vec3::new(acc[0] as f32, acc[1] as f32, acc[2] as f32);
+    }
+    Ok(joints)
+}
+
+/// The model's joint tree is SMPL-X's: every joint's parent as in [`PARENTS`].
+fn check_kintree(kintree: &NpyArray, path: &Path) -> Result<(), CharacterError> {
+    let bad = |m: String| CharacterError::invalid(path, m);
+    for j in 1..JOINT_COUNT {
+        let parent = kintree.data[j];
+        if parent != PARENTS[j] as f64 || kintree.data[JOINT_COUNT + j] != j as f64 {
+            return Err(bad(format!(
+                "`kintree_table` gives joint {j} the parent {parent}, SMPL-X's tree has {} (not an SMPL-X model?)",
+                PARENTS[j]
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// The triangles' vertex indices, each a whole number in 0..n.
+fn triangle_indices(faces: &NpyArray, n: usize, path: &Path) -> Result<Vec<u32>, CharacterError> {
+    let bad = |m: String| CharacterError::invalid(path, m);
+    let mut indices = Vec::with_capacity(faces.data.len());
+    for (i, &x) in faces.data.iter().enumerate() {
+        if !(x >= 0.0 && (x as usize) < n && x.fract() == 0.0) {
+            return Err(bad(format!(
+                "`f` triangle {}: vertex index {x} is not in 0..{n}",
+                i / 3
+            )));
+        }
+        indices.push(x as u32);
+    }
+    Ok(indices)
+}
+
+/// Each vertex's strongest joint influences.
+#[allow(clippy::type_complexity)]
+fn skin_of(
+    weights: &NpyArray,
+    n: usize,
+    path: &Path,
+) -> Result<(Vec<[u16; MAX_INFLUENCES]>, Vec<[f32; MAX_INFLUENCES]>), CharacterError> {
+    let bad = |m: String| CharacterError::invalid(path, m);
+    let mut skin_joints = Vec::with_capacity(n);
+    let mut skin_weights = Vec::with_capacity(n);
+    for v in 0..n {
+        let row: Vec<(usize, f32)> = (0..JOINT_COUNT)
+            .map(|j| (j, weights.data[v * JOINT_COUNT + j] as f32))
+            .collect();
+        let (js, ws) = top_influences(&row).ok_or_else(|| bad(format!("`weights`: vertex {v} has no weight")))?;
+        skin_joints.push(js);
+        skin_weights.push(ws);
+    }
+    Ok((skin_joints, skin_weights))
 }
 
 /// The expression part of `shapedirs` (V × 3 × (betas + expressions)): SMPL-X 2020 files

@@ -95,12 +95,41 @@ pub fn build(args: &BuildArgs) -> Result<BuildSummary, MotionError> {
     let mut clips: Vec<Processed> = cmu_clips;
     keep_or_skip(results, &mut clips, &mut summary.skipped);
     // BEAT2: speech + motion pairs; split by time (last 15 % held out).
+    clips.extend(beat2_clips(args, &skeleton, mirror, &mut summary));
+
+    // Stats over the training frames; windows; shards.
+    // Body stats weigh each source equally: the speech clip moves joints (spine, hips)
+    // that the retargeted mocap barely does, and all body models share one normalisation.
+    write_stats(&clips, &out_dir)?;
+
+    for c in &clips {
+        if !c.info.mirrored {
+            *summary.clips_per_source.entry(c.info.source.clone()).or_default() += 1;
+            *summary.minutes_per_source.entry(c.info.source.clone()).or_default() +=
+                c.info.frames as f32 / FEATURE_FPS / 60.0;
+        }
+    }
+    write_shards(&clips, &out_dir, args, &mut summary)?;
+    write_phrases(&clips, &kit_sentences, &out_dir)?;
+    summary.wall_secs = started.elapsed().as_secs_f32();
+    summary.peak_memory_mib = peak_memory_mib();
+    let index = out_dir.join("index.json");
+    let json = serde_json::to_string_pretty(&summary)
+        .map_err(|e| MotionError::invalid(&index.display().to_string(), e.to_string()))?;
+    crate::fsio::write_atomic(&index, json.as_bytes())
+        .map_err(|e| MotionError::invalid(&index.display().to_string(), e.message))?;
+    Ok(summary)
+}
+
+/// BEAT2's speech + motion pairs, each split by time.
+fn beat2_clips(args: &BuildArgs, skeleton: &Skeleton, mirror: bool, summary: &mut BuildSummary) -> Vec<Processed> {
+    let mut clips = Vec::new();
     let mut npz = Vec::new();
     collect_files(&args.data.join("beat2"), "npz", &mut npz);
     for path in npz {
         let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("").to_string();
         let wav_path = path.with_extension("wav");
-        let motion = match crate::motion::npz::load_beat2(&path, &skeleton) {
+        let motion = match crate::motion::npz::load_beat2(&path, skeleton) {
             Ok(m) => m,
             Err(e) => {
                 summary.skipped.push(e.to_string());
@@ -119,12 +148,13 @@ pub fn build(args: &BuildArgs) -> Result<BuildSummary, MotionError> {
             audio,
             body_dims: None,
         };
-        clips.extend(speech::pair_clips(&stem, "beat2", loaded, false, mirror, &skeleton));
+        clips.extend(speech::pair_clips(&stem, "beat2", loaded, false, mirror, skeleton));
     }
+    clips
+}
 
-    // Stats over the training frames; windows; shards.
-    // Body stats weigh each source equally: the speech clip moves joints (spine, hips)
-    // that the retargeted mocap barely does, and all body models share one normalisation.
+/// The normalisation stats of the training frames, each body source weighed equally.
+fn write_stats(clips: &[Processed], out_dir: &Path) -> Result<(), MotionError> {
     let mut body_accs: BTreeMap<String, StatsAccumulator> = BTreeMap::new();
     let mut detail_acc = StatsAccumulator::new(DETAIL_DIM);
     for c in clips.iter().filter(|c| c.split == Split::Train) {
@@ -142,16 +172,18 @@ pub fn build(args: &BuildArgs) -> Result<BuildSummary, MotionError> {
         &[("body_", &body_stats), ("details_", &detail_stats)],
         &out_dir.join("stats.safetensors"),
     )?;
+    Ok(())
+}
 
-    for c in &clips {
-        if !c.info.mirrored {
-            *summary.clips_per_source.entry(c.info.source.clone()).or_default() += 1;
-            *summary.minutes_per_source.entry(c.info.source.clone()).or_default() +=
-                c.info.frames as f32 / FEATURE_FPS / 60.0;
-        }
-    }
+/// One shard per source and split, counted into the summary.
+fn write_shards(
+    clips: &[Processed],
+    out_dir: &Path,
+    args: &BuildArgs,
+    summary: &mut BuildSummary,
+) -> Result<(), MotionError> {
     let mut groups: BTreeMap<(String, &'static str), Vec<&Processed>> = BTreeMap::new();
-    for c in &clips {
+    for c in clips {
         groups
             .entry((c.info.source.clone(), c.split.name()))
             .or_default()
@@ -170,8 +202,16 @@ pub fn build(args: &BuildArgs) -> Result<BuildSummary, MotionError> {
         }
         summary.shards.push(name);
     }
-    // The phrases the text model will know, for the editor's suggestions: our own
-    // captions only (KIT-ML's sentences count towards the word counts, not shown).
+    Ok(())
+}
+
+/// The phrases the text model will know, for the editor's suggestions: our own
+/// captions only (KIT-ML's sentences count towards the word counts, not shown).
+fn write_phrases(
+    clips: &[Processed],
+    kit_sentences: &std::collections::HashSet<String>,
+    out_dir: &Path,
+) -> Result<(), MotionError> {
     let train_caps: Vec<&[String]> = clips
         .iter()
         .filter(|c| c.split == Split::Train && !c.info.mirrored && c.info.source != "beat2")
@@ -188,14 +228,7 @@ pub fn build(args: &BuildArgs) -> Result<BuildSummary, MotionError> {
         .map_err(|e| MotionError::invalid(&phrases_path.display().to_string(), e.to_string()))?;
     crate::fsio::write_atomic(&phrases_path, json.as_bytes())
         .map_err(|e| MotionError::invalid(&phrases_path.display().to_string(), e.message))?;
-    summary.wall_secs = started.elapsed().as_secs_f32();
-    summary.peak_memory_mib = peak_memory_mib();
-    let index = out_dir.join("index.json");
-    let json = serde_json::to_string_pretty(&summary)
-        .map_err(|e| MotionError::invalid(&index.display().to_string(), e.to_string()))?;
-    crate::fsio::write_atomic(&index, json.as_bytes())
-        .map_err(|e| MotionError::invalid(&index.display().to_string(), e.message))?;
-    Ok(summary)
+    Ok(())
 }
 
 /// The clips of every file that loaded, and the reason for each that did not.
@@ -218,6 +251,51 @@ fn load_long_enough(path: &Path, skeleton: &Skeleton, min_frames: usize) -> Resu
     Ok(motion)
 }
 
+/// The CMU sample archive, where the full one and its annotations are absent: one clip
+/// per file, captioned by the CMU description.
+fn build_cmu_sample(
+    args: &BuildArgs,
+    cache: &Path,
+    skeleton: &Skeleton,
+    mirror: bool,
+    summary: &mut BuildSummary,
+) -> Result<Vec<Processed>, MotionError> {
+    let mut out = Vec::new();
+    let cmu_archive = args.data.join("cmu/cmu-bvh-sample.tar.xz");
+    let mut files = Vec::new();
+    if cmu_archive.exists() {
+        unpack_once(&cmu_archive, &cache.join("cmu"))?;
+        collect_files(&cache.join("cmu"), "bvh", &mut files);
+    } else {
+        summary.skipped.push(format!("{}: not found", cmu_archive.display()));
+    }
+    if let Some(l) = args.limit {
+        files.truncate(l);
+    }
+    let desc = read_cmu_descriptions(&args.data.join("cmu/cmu_data.csv"));
+    let results: Vec<Result<Vec<Processed>, String>> = files
+        .par_iter()
+        .map(|path| {
+            let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("").to_string();
+            let motion = load_long_enough(path, skeleton, args.min_frames)?;
+            let d = desc.get(&stem).cloned().unwrap_or_else(|| "a motion".into());
+            let val = is_val(&stem, args.val_fraction);
+            let raw = RawClip {
+                name: stem,
+                source: "cmu",
+                label: d.to_lowercase(),
+                captions: cmu_captions(&d),
+                motion,
+                audio: None,
+                split: Split::train_or_val(val),
+            };
+            Ok(process(raw, mirror, skeleton))
+        })
+        .collect();
+    keep_or_skip(results, &mut out, &mut summary.skipped);
+    Ok(out)
+}
+
 /// The CMU clips: the whole database (`text_motion/cmu/`) with time-matched captions
 /// when it is there, else the 58-trial sample (`cmu/`) with CMU's labels.
 fn build_cmu(
@@ -231,39 +309,10 @@ fn build_cmu(
     let index_path = args.data.join("text_motion/cmu/cmu_text_annotations.json");
     let mut out = Vec::new();
     if !(full_archive.exists() && index_path.exists()) {
-        let cmu_archive = args.data.join("cmu/cmu-bvh-sample.tar.xz");
-        let mut files = Vec::new();
-        if cmu_archive.exists() {
-            unpack_once(&cmu_archive, &cache.join("cmu"))?;
-            collect_files(&cache.join("cmu"), "bvh", &mut files);
-        } else {
-            summary.skipped.push(format!("{}: not found", cmu_archive.display()));
-        }
-        if let Some(l) = args.limit {
-            files.truncate(l);
-        }
-        let desc = read_cmu_descriptions(&args.data.join("cmu/cmu_data.csv"));
-        let results: Vec<Result<Vec<Processed>, String>> = files
-            .par_iter()
-            .map(|path| {
-                let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("").to_string();
-                let motion = load_long_enough(path, skeleton, args.min_frames)?;
-                let d = desc.get(&stem).cloned().unwrap_or_else(|| "a motion".into());
-                let val = is_val(&stem, args.val_fraction);
-                let raw = RawClip {
-                    name: stem,
-                    source: "cmu",
-                    label: d.to_lowercase(),
-                    captions: cmu_captions(&d),
-                    motion,
-                    audio: None,
-                    split: Split::train_or_val(val),
-                };
-                Ok(process(raw, mirror, skeleton))
-            })
-            .collect();
-        keep_or_skip(results, &mut out, &mut summary.skipped);
-        return Ok((out, Default::default()));
+        return Ok((
+            build_cmu_sample(args, cache, skeleton, mirror, summary)?,
+            Default::default(),
+        ));
     }
     let root = cache.join("cmu_full");
     unpack_once(&full_archive, &root)?;

@@ -514,51 +514,7 @@ impl Project {
                         root,
                         positions,
                         pin,
-                    } => {
-                        let n = crate::body::BODY_JOINT_COUNT;
-                        if *pin != crate::moco::scene::PosePin::Rotations && positions.len() != n {
-                            return Err(format!(
-                                "{} has {} joints; pinning positions needs one per body joint ({n}): pin the pose at the playhead again",
-                                at("positions"),
-                                positions.len()
-                            ));
-                        }
-                        for (i, p) in positions.iter().enumerate() {
-                            check_range(&at(&format!("positions[{i}][0]")), p[0], -MAX_COORD_M, MAX_COORD_M, "m")?;
-                            check_range(&at(&format!("positions[{i}][1]")), p[1], -MAX_COORD_M, MAX_COORD_M, "m")?;
-                            check_range(&at(&format!("positions[{i}][2]")), p[2], -10.0, 10.0, "m")?;
-                        }
-                        // A key holds the body joints (the editor's keys and scenes' do).
-                        if *pin != crate::moco::scene::PosePin::Positions && rotations.len() != n {
-                            return Err(format!(
-                                "{} has {} joints; a pose key has one per body joint ({})",
-                                at("rotations"),
-                                rotations.len(),
-                                crate::body::BODY_JOINT_COUNT
-                            ));
-                        }
-                        for (i, q) in rotations.iter().enumerate() {
-                            for v in q {
-                                // Unit quaternions; a little slack for rounding in hand edits.
-                                check_range(&at(&format!("rotations[{i}]")), *v, -1.01, 1.01, "")?;
-                            }
-                            // The same slack as the scene check, which generating applies.
-                            let n2: f32 = q.iter().map(|x| x * x).sum();
-                            if (n2 - 1.0).abs() >= 0.05 {
-                                return Err(format!(
-                                    "{} is not a unit quaternion (x, y, z, w; its length is {:.3})",
-                                    at(&format!("rotations[{i}]")),
-                                    n2.sqrt()
-                                ));
-                            }
-                        }
-                        if let Some(r) = root {
-                            check_range(&at("root[0]"), r[0], -MAX_COORD_M, MAX_COORD_M, "m")?;
-                            check_range(&at("root[1]"), r[1], -MAX_COORD_M, MAX_COORD_M, "m")?;
-                            // Height, as the scene check: a pelvis at most 10 m up or down.
-                            check_range(&at("root[2]"), r[2], -10.0, 10.0, "m")?;
-                        }
-                    }
+                    } => check_pose_clip(&at, rotations, root, positions, pin)?,
                     ClipContent::Effector { position, .. } => {
                         check_range(&at("position[0]"), position[0], -MAX_COORD_M, MAX_COORD_M, "m")?;
                         check_range(&at("position[1]"), position[1], -MAX_COORD_M, MAX_COORD_M, "m")?;
@@ -772,6 +728,61 @@ pub fn relative_path(path: &Path, base: &Path) -> PathBuf {
         out.push(c.as_os_str());
     }
     out
+}
+
+/// A pose key's joints against [`crate::limits`] (`at` names a field of the clip).
+fn check_pose_clip(
+    at: &dyn Fn(&str) -> String,
+    rotations: &[[f32; 4]],
+    root: &Option<[f32; 3]>,
+    positions: &[[f32; 3]],
+    pin: &crate::moco::scene::PosePin,
+) -> Result<(), String> {
+    use crate::limits::*;
+    let n = crate::body::BODY_JOINT_COUNT;
+    if *pin != crate::moco::scene::PosePin::Rotations && positions.len() != n {
+        return Err(format!(
+            "{} has {} joints; pinning positions needs one per body joint ({n}): pin the pose at the playhead again",
+            at("positions"),
+            positions.len()
+        ));
+    }
+    for (i, p) in positions.iter().enumerate() {
+        check_range(&at(&format!("positions[{i}][0]")), p[0], -MAX_COORD_M, MAX_COORD_M, "m")?;
+        check_range(&at(&format!("positions[{i}][1]")), p[1], -MAX_COORD_M, MAX_COORD_M, "m")?;
+        check_range(&at(&format!("positions[{i}][2]")), p[2], -10.0, 10.0, "m")?;
+    }
+    // A key holds the body joints (the editor's keys and scenes' do).
+    if *pin != crate::moco::scene::PosePin::Positions && rotations.len() != n {
+        return Err(format!(
+            "{} has {} joints; a pose key has one per body joint ({})",
+            at("rotations"),
+            rotations.len(),
+            crate::body::BODY_JOINT_COUNT
+        ));
+    }
+    for (i, q) in rotations.iter().enumerate() {
+        for v in q {
+            // Unit quaternions; a little slack for rounding in hand edits.
+            check_range(&at(&format!("rotations[{i}]")), *v, -1.01, 1.01, "")?;
+        }
+        // The same slack as the scene check, which generating applies.
+        let n2: f32 = q.iter().map(|x| x * x).sum();
+        if (n2 - 1.0).abs() >= 0.05 {
+            return Err(format!(
+                "{} is not a unit quaternion (x, y, z, w; its length is {:.3})",
+                at(&format!("rotations[{i}]")),
+                n2.sqrt()
+            ));
+        }
+    }
+    if let Some(r) = root {
+        check_range(&at("root[0]"), r[0], -MAX_COORD_M, MAX_COORD_M, "m")?;
+        check_range(&at("root[1]"), r[1], -MAX_COORD_M, MAX_COORD_M, "m")?;
+        // Height, as the scene check: a pelvis at most 10 m up or down.
+        check_range(&at("root[2]"), r[2], -10.0, 10.0, "m")?;
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -210,64 +210,7 @@ pub fn parse(text: &str, path: &Path) -> Result<(Project, Option<PathBuf>), Proj
     }
     let mut takes = Vec::with_capacity(file.takes.len());
     for t in &file.takes {
-        let field = |name: &str, s: &str, want: usize| -> Result<Vec<f32>, ProjectError> {
-            let v = base64_decode(s)
-                .and_then(|b| bytes_f32(&b))
-                .ok_or_else(|| ProjectError::Format {
-                    path: p.clone(),
-                    message: format!("take \"{}\": field {name} is not base64 f32 data", t.name),
-                })?;
-            if v.len() != want {
-                return Err(ProjectError::Format {
-                    path: p.clone(),
-                    message: format!(
-                        "take \"{}\": field {name} holds {} numbers, {} frames need {want}",
-                        t.name,
-                        v.len(),
-                        t.frames
-                    ),
-                });
-            }
-            if v.iter().any(|x| !x.is_finite()) {
-                return Err(ProjectError::Format {
-                    path: p.clone(),
-                    message: format!("take \"{}\": field {name} holds NaN or infinite numbers", t.name),
-                });
-            }
-            Ok(v)
-        };
-        let rot = field("rotations", &t.rotations, t.frames * JOINT_COUNT * 4)?;
-        let root = field("root_translation", &t.root_translation, t.frames * 3)?;
-        let expressions = if t.has_details {
-            field("expressions", &t.expressions, t.frames * EXPRESSION_COUNT)?
-        } else {
-            vec![0.0; t.frames * EXPRESSION_COUNT]
-        };
-        if !(t.fps.is_finite() && t.fps > 0.0) {
-            return Err(ProjectError::Format {
-                path: p.clone(),
-                message: format!("take \"{}\": fps {} must be positive", t.name, t.fps),
-            });
-        }
-        let motion = Motion {
-            fps: t.fps,
-            local_rotations: rot
-                .chunks_exact(4)
-                .map(|q| Quat::from_xyzw(q[0], q[1], q[2], q[3]))
-                .collect(),
-            root_translation: root.chunks_exact(3).map(|v| Vec3::new(v[0], v[1], v[2])).collect(),
-            expressions,
-            has_details: t.has_details,
-        };
-        takes.push(Take {
-            id: t.id,
-            name: t.name.clone(),
-            seed: t.seed,
-            steps: t.steps,
-            variant: t.variant,
-            kept: t.kept,
-            motion: Arc::new(motion),
-        });
+        takes.push(decode_take(t, &p)?);
     }
     let mut project = Project {
         settings: file.settings,
@@ -295,6 +238,69 @@ pub fn parse(text: &str, path: &Path) -> Result<(Project, Option<PathBuf>), Proj
     let base = absolute(path).parent().map(Path::to_path_buf).unwrap_or_default();
     project.absolutize_paths(&base);
     Ok((project, file.recovery_of))
+}
+
+/// One take of a project file: its base64 fields decoded and checked against its frame
+/// count (`p`: the file, for the errors).
+fn decode_take(t: &FileTake, p: &str) -> Result<Take, ProjectError> {
+    let field = |name: &str, s: &str, want: usize| -> Result<Vec<f32>, ProjectError> {
+        let v = base64_decode(s)
+            .and_then(|b| bytes_f32(&b))
+            .ok_or_else(|| ProjectError::Format {
+                path: p.to_string(),
+                message: format!("take \"{}\": field {name} is not base64 f32 data", t.name),
+            })?;
+        if v.len() != want {
+            return Err(ProjectError::Format {
+                path: p.to_string(),
+                message: format!(
+                    "take \"{}\": field {name} holds {} numbers, {} frames need {want}",
+                    t.name,
+                    v.len(),
+                    t.frames
+                ),
+            });
+        }
+        if v.iter().any(|x| !x.is_finite()) {
+            return Err(ProjectError::Format {
+                path: p.to_string(),
+                message: format!("take \"{}\": field {name} holds NaN or infinite numbers", t.name),
+            });
+        }
+        Ok(v)
+    };
+    let rot = field("rotations", &t.rotations, t.frames * JOINT_COUNT * 4)?;
+    let root = field("root_translation", &t.root_translation, t.frames * 3)?;
+    let expressions = if t.has_details {
+        field("expressions", &t.expressions, t.frames * EXPRESSION_COUNT)?
+    } else {
+        vec![0.0; t.frames * EXPRESSION_COUNT]
+    };
+    if !(t.fps.is_finite() && t.fps > 0.0) {
+        return Err(ProjectError::Format {
+            path: p.to_string(),
+            message: format!("take \"{}\": fps {} must be positive", t.name, t.fps),
+        });
+    }
+    let motion = Motion {
+        fps: t.fps,
+        local_rotations: rot
+            .chunks_exact(4)
+            .map(|q| Quat::from_xyzw(q[0], q[1], q[2], q[3]))
+            .collect(),
+        root_translation: root.chunks_exact(3).map(|v| Vec3::new(v[0], v[1], v[2])).collect(),
+        expressions,
+        has_details: t.has_details,
+    };
+    Ok(Take {
+        id: t.id,
+        name: t.name.clone(),
+        seed: t.seed,
+        steps: t.steps,
+        variant: t.variant,
+        kept: t.kept,
+        motion: Arc::new(motion),
+    })
 }
 
 /// `path` made absolute against the current folder (not canonicalised: links stay).
