@@ -695,7 +695,6 @@ const REMAINING_LONG: &[(&str, &str)] = &[
     ("app/viewport.rs", "ui"),
     ("render/scene.rs", "render"),
     ("app/inspector_ui.rs", "inspector_ui"),
-    ("model/fused_train.rs", "block_bwd"),
 ];
 
 /// Every function of a file: (name, first line, line count).

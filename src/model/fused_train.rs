@@ -845,6 +845,41 @@ fn add_(x: &mut [f32], y: &[f32]) {
         .for_each(|(a, b)| a.iter_mut().zip(b).for_each(|(u, v)| *u += v));
 }
 
+/// The cross-attention branch of [`block_bwd`]: `dx` gains its input's gradient, `dctx`
+/// the context's (accumulated); `branch` is scratch of `dx`'s size.
+fn cross_attention_bwd(
+    dx: &mut [f32],
+    branch: &mut [f32],
+    (c, sv, g): (&CrossWeights, &CrossSaved, &mut CrossWeights),
+    (ctx, dctx): (Context, &mut [f32]),
+    s: Shape,
+    drop3: Dropout,
+) -> Result<()> {
+    branch.copy_from_slice(dx);
+    dropout_(branch, drop3);
+    let (r, d) = (s.rows(), s.latent);
+    let dims = (s.batch, d, s.heads);
+    let mut d_o = vec![0f32; r * d];
+    linear_bwd(branch, &sv.o, &c.o_w, Some(&mut d_o), &mut g.o_w, &mut g.o_b)?;
+    let mut dq = vec![0f32; r * d];
+    let mut dkv = vec![0f32; sv.kv.len()];
+    let x = cross_operands(&sv.q, &sv.kv, s, ctx.frames);
+    let out = GradOut {
+        q: (OutPtr(dq.as_mut_ptr()), d),
+        k: (OutPtr(dkv.as_mut_ptr()), 2 * d),
+        v: (OutPtr(dkv.as_mut_ptr().wrapping_add(d)), 2 * d),
+    };
+    // SAFETY: dq is R × d, and dkv B·T × 2d with dK in its first d columns and
+    // dV in the next d: the extents of `x`, written by nothing else meanwhile.
+    unsafe { attention_bwd(&d_o, x, &sv.p, dims, out)? };
+    let mut dctx_here = vec![0f32; dctx.len()];
+    linear_bwd(&dkv, ctx.rows, &c.kv_w, Some(&mut dctx_here), &mut g.kv_w, &mut g.kv_b)?;
+    add_(dctx, &dctx_here);
+    linear_bwd(&dq, &sv.h2, &c.q_w, Some(&mut *branch), &mut g.q_w, &mut g.q_b)?;
+    ln_bwd(branch, &sv.xhat2, &sv.rstd2, &c.ln2_w, dx, &mut g.ln2_w, &mut g.ln2_b);
+    Ok(())
+}
+
 /// One block's backward: `dx` holds the gradient of its output and becomes that of its
 /// input; the weights' gradients go into `grads` (accumulated), the modulation's into
 /// `dmods (B × 4d)`, the context's into `dctx (B·T × d)` (accumulated).
@@ -905,26 +940,7 @@ fn block_bwd(
     // Cross-attention branch.
     match (&w.cross, &saved.cross, grads.cross.as_mut(), ctx) {
         (Some(c), Some(sv), Some(g), Some((ctx, dctx))) => {
-            branch.copy_from_slice(dx);
-            dropout_(&mut branch, drop[3]);
-            let mut d_o = vec![0f32; r * d];
-            linear_bwd(&branch, &sv.o, &c.o_w, Some(&mut d_o), &mut g.o_w, &mut g.o_b)?;
-            let mut dq = vec![0f32; r * d];
-            let mut dkv = vec![0f32; sv.kv.len()];
-            let x = cross_operands(&sv.q, &sv.kv, s, ctx.frames);
-            let out = GradOut {
-                q: (OutPtr(dq.as_mut_ptr()), d),
-                k: (OutPtr(dkv.as_mut_ptr()), 2 * d),
-                v: (OutPtr(dkv.as_mut_ptr().wrapping_add(d)), 2 * d),
-            };
-            // SAFETY: dq is R × d, and dkv B·T × 2d with dK in its first d columns and
-            // dV in the next d: the extents of `x`, written by nothing else meanwhile.
-            unsafe { attention_bwd(&d_o, x, &sv.p, dims, out)? };
-            let mut dctx_here = vec![0f32; dctx.len()];
-            linear_bwd(&dkv, ctx.rows, &c.kv_w, Some(&mut dctx_here), &mut g.kv_w, &mut g.kv_b)?;
-            add_(dctx, &dctx_here);
-            linear_bwd(&dq, &sv.h2, &c.q_w, Some(&mut branch), &mut g.q_w, &mut g.q_b)?;
-            ln_bwd(&branch, &sv.xhat2, &sv.rstd2, &c.ln2_w, dx, &mut g.ln2_w, &mut g.ln2_b);
+            cross_attention_bwd(dx, &mut branch, (c, sv, g), (ctx, dctx), s, drop[3])?;
         }
         (None, None, None, None) => {}
         _ => bail!("fused training: a block's cross-attention, its tape and its context disagree"),
