@@ -1,34 +1,15 @@
 //! File → Export: the take as GLB / glTF (default human, skeleton only, or the user's
 //! own rig with an editable bone map), BVH or SMPL-X npz.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 
 use super::editor::Editor;
-use crate::body::character::Character;
+use super::export_window::default_character;
 use crate::body::JOINT_NAMES;
 use crate::export::rig::{BoneMap, Rig};
 use crate::export::take::{export_take, Loaded};
 use crate::project::{Command, ExportFormat, ExportSettings};
-
-/// The export window's own state (a loaded rig is not part of the document).
-#[derive(Default)]
-pub struct ExportWindow {
-    pub open: bool,
-    rig: Option<(PathBuf, Arc<Rig>)>,
-}
-
-/// The default human of the data root, loaded once.
-pub fn default_character(cache: &mut Option<Result<Arc<Character>, String>>) -> Result<Arc<Character>, String> {
-    cache
-        .get_or_insert_with(|| {
-            let assets = crate::resources::assets_dir();
-            Character::default_human(&assets)
-                .map(Arc::new)
-                .map_err(|e| e.to_string())
-        })
-        .clone()
-}
 
 impl Editor {
     pub fn export_window_ui(&mut self, ctx: &egui::Context) {
@@ -93,34 +74,7 @@ impl Editor {
                             auto_map = true;
                         }
                         let names = rig.bone_names();
-                        egui::ScrollArea::vertical().max_height(260.0).show(ui, |ui| {
-                            egui::Grid::new("bone_map").num_columns(2).striped(true).show(ui, |ui| {
-                                // Body and the first finger joints; the rest follow the same rule.
-                                for joint in JOINT_NAMES.iter().take(25) {
-                                    let l = ui.label(*joint);
-                                    let current = s.bone_map.get(*joint).cloned().unwrap_or_default();
-                                    let mut chosen = current.clone();
-                                    egui::ComboBox::from_id_salt(("bone", *joint))
-                                        .selected_text(if current.is_empty() { "(none)" } else { current.as_str() })
-                                        .show_ui(ui, |ui| {
-                                            ui.selectable_value(&mut chosen, String::new(), "(none)");
-                                            for n in &names {
-                                                ui.selectable_value(&mut chosen, n.to_string(), *n);
-                                            }
-                                        })
-                                        .response
-                                        .labelled_by(l.id);
-                                    if chosen != current {
-                                        if chosen.is_empty() {
-                                            s.bone_map.remove(*joint);
-                                        } else {
-                                            s.bone_map.insert(joint.to_string(), chosen);
-                                        }
-                                    }
-                                    ui.end_row();
-                                }
-                            });
-                        });
+                        bone_map_ui(ui, &mut s, &names);
                     }
                 }
                 ui.separator();
@@ -245,4 +199,36 @@ impl Editor {
             }
         }
     }
+}
+
+/// The bone map of an own rig: for each SMPL-X joint, the rig's bone it drives.
+fn bone_map_ui(ui: &mut egui::Ui, s: &mut ExportSettings, names: &[&str]) {
+    egui::ScrollArea::vertical().max_height(260.0).show(ui, |ui| {
+        egui::Grid::new("bone_map").num_columns(2).striped(true).show(ui, |ui| {
+            // Body and the first finger joints; the rest follow the same rule.
+            for joint in JOINT_NAMES.iter().take(25) {
+                let l = ui.label(*joint);
+                let current = s.bone_map.get(*joint).cloned().unwrap_or_default();
+                let mut chosen = current.clone();
+                egui::ComboBox::from_id_salt(("bone", *joint))
+                    .selected_text(if current.is_empty() { "(none)" } else { current.as_str() })
+                    .show_ui(ui, |ui| {
+                        ui.selectable_value(&mut chosen, String::new(), "(none)");
+                        for n in names {
+                            ui.selectable_value(&mut chosen, n.to_string(), *n);
+                        }
+                    })
+                    .response
+                    .labelled_by(l.id);
+                if chosen != current {
+                    if chosen.is_empty() {
+                        s.bone_map.remove(*joint);
+                    } else {
+                        s.bone_map.insert(joint.to_string(), chosen);
+                    }
+                }
+                ui.end_row();
+            }
+        });
+    });
 }

@@ -8,70 +8,11 @@
 use std::sync::Arc;
 
 use super::editor::Editor;
+use super::live_state::LiveJob;
 use crate::moco::inpaint::Inpaint;
-use crate::moco::scene::Scene;
 use crate::motion::Motion;
 use crate::project::live::{touched, Touched};
-use crate::project::{ClipId, Command, TakeId};
-
-/// Scenes remembered as the origin of takes' motions (undo brings back older ones).
-const MADE_FROM_KEPT: usize = 64;
-
-/// Where a take's motion came from: the scene it was generated under and the clip of
-/// each of its conditions.
-pub(super) struct MadeFrom {
-    motion: Arc<Motion>,
-    scene: Scene,
-    ids: Vec<ClipId>,
-}
-
-/// A live job in flight.
-pub(super) struct LiveJob {
-    take: TakeId,
-    /// The document revision it regenerates for: a result for an older one is dropped.
-    revision: u64,
-    scene: Scene,
-    ids: Vec<ClipId>,
-}
-
-/// The editor's live-editing state.
-#[derive(Default)]
-pub struct LiveState {
-    /// The toolbar's "Live" switch (on by default).
-    pub enabled: bool,
-    made_from: Vec<MadeFrom>,
-    pub(super) job: Option<LiveJob>,
-    /// The revision last looked at.
-    checked: Option<u64>,
-    /// Why the take is not being kept up to date (a whole-take change), for the toolbar.
-    pub waiting: Option<String>,
-    /// Seconds the live jobs took, from edit to result (for `moco bench editor`).
-    pub secs: Vec<f64>,
-    started: Option<std::time::Instant>,
-}
-
-impl LiveState {
-    pub fn new() -> LiveState {
-        LiveState {
-            enabled: true,
-            ..Default::default()
-        }
-    }
-
-    /// Remembers that `motion` was made from `scene` (conditions from `ids`).
-    pub(super) fn remember(&mut self, motion: Arc<Motion>, scene: Scene, ids: Vec<ClipId>) {
-        self.made_from.retain(|m| !Arc::ptr_eq(&m.motion, &motion));
-        self.made_from.push(MadeFrom { motion, scene, ids });
-        if self.made_from.len() > MADE_FROM_KEPT {
-            self.made_from.remove(0);
-        }
-    }
-
-    /// Whether a live job is in flight.
-    pub fn running(&self) -> bool {
-        self.job.is_some()
-    }
-}
+use crate::project::Command;
 
 impl Editor {
     /// Starts regenerating what the latest edits touched, when the switch is on, the

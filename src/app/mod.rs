@@ -6,11 +6,13 @@ pub mod clip_edit;
 pub mod commands;
 pub mod editor;
 pub mod export_ui;
+pub mod export_window;
 pub mod face;
 pub mod files;
 pub mod generation;
 pub mod inspector_ui;
 pub mod live;
+pub mod live_state;
 pub mod menu_ui;
 pub mod panels;
 pub mod playback;
@@ -232,6 +234,16 @@ impl EditorApp {
             });
     }
 
+    /// Writes the bench's figures and closes the window.
+    fn end_bench(&mut self, ui: &egui::Ui, out: &std::path::Path, json: &serde_json::Value) {
+        let text = serde_json::to_string_pretty(json).unwrap_or_default();
+        if let Err(e) = crate::fsio::write_atomic(out, text.as_bytes()) {
+            eprintln!("{e}");
+        }
+        self.editor.quit_confirmed = true;
+        ui.ctx().send_viewport_cmd(egui::ViewportCommand::Close);
+    }
+
     /// Every frame is forced (a repaint requested each frame) and timed from the last
     /// one: the UI, egui's tessellation, the window's paint and present. Idle frames
     /// reuse the 3D view's texture where nothing in it changed, as the editor does.
@@ -244,13 +256,8 @@ impl EditorApp {
             if live::live_bench_frame(&mut self.editor, l, now) {
                 let mut json = b.result.take().unwrap_or_default();
                 json["live_edit"] = live::live_bench_json(l);
-                let text = serde_json::to_string_pretty(&json).unwrap_or_default();
-                if let Err(e) = crate::fsio::write_atomic(&b.out, text.as_bytes()) {
-                    eprintln!("{e}");
-                }
-                self.editor.quit_confirmed = true;
-                ui.ctx().send_viewport_cmd(egui::ViewportCommand::Close);
-                return;
+                let out = b.out.clone();
+                return self.end_bench(ui, &out, &json);
             }
         } else if let Some(last) = b.last {
             let sample = ((now - last).as_secs_f64(), ui_secs);
@@ -317,16 +324,7 @@ impl EditorApp {
                     m.renders_at[2] = renders;
                     m.cpu_secs_at[2] = process_cpu_secs();
                     let mut json = b.result.take().unwrap_or_default();
-                    for (name, samples, k) in [("playing", &m.playing, 0), ("scrubbing", &m.scrubbing, 1)] {
-                        let n = samples.len().max(1) as f64;
-                        let mut phase = stats(samples);
-                        phase["cpu_ms_per_frame"] = serde_json::json!(m.cpu_secs_at[k]
-                            .zip(m.cpu_secs_at[k + 1])
-                            .map(|(a, z)| (z - a) * 1e3 / n));
-                        phase["redraws_3d_per_frame"] =
-                            serde_json::json!((m.renders_at[k + 1] - m.renders_at[k]) as f64 / n);
-                        json[name] = phase;
-                    }
+                    add_motion_phases(m, &mut json);
                     b.result = Some(json);
                     if self.editor.playback.is_playing() {
                         self.editor.toggle_play();
@@ -367,6 +365,20 @@ impl EditorApp {
         }
         b.last = Some(now);
         ui.ctx().request_repaint();
+    }
+}
+
+/// The playing and scrubbing phases of `moco bench editor`, each with its CPU time and
+/// 3D redraws per frame.
+fn add_motion_phases(m: &MotionBench, json: &mut serde_json::Value) {
+    for (name, samples, k) in [("playing", &m.playing, 0), ("scrubbing", &m.scrubbing, 1)] {
+        let n = samples.len().max(1) as f64;
+        let mut phase = stats(samples);
+        phase["cpu_ms_per_frame"] = serde_json::json!(m.cpu_secs_at[k]
+            .zip(m.cpu_secs_at[k + 1])
+            .map(|(a, z)| (z - a) * 1e3 / n));
+        phase["redraws_3d_per_frame"] = serde_json::json!((m.renders_at[k + 1] - m.renders_at[k]) as f64 / n);
+        json[name] = phase;
     }
 }
 
@@ -550,7 +562,7 @@ pub fn bench_editor(audio: &std::path::Path, frames: usize) -> Result<serde_json
     let _ = std::fs::remove_dir_all(&dir);
     let mut json: serde_json::Value = serde_json::from_str(&text)?;
     json["demo_scene"] = serde_json::json!({
-        "scene": demo_path.display().to_string(),
+        "scene": crate::eval::record::recorded_path(&demo_path),
         "steps": demo.steps,
         "sampler": demo.sampler.name(),
         "first_preview_secs": cold,

@@ -296,6 +296,7 @@ fn verdict(pass: bool, measured: String) -> Verdict {
 
 /// Runs `test` on a take's world joints (20 fps). Fewer than 10 frames fail.
 pub fn judge(test: Test, joints: Vec<Joints>) -> Verdict {
+    // One function because it is a flat match over the tests, one arm per test kind.
     if joints.len() < 10 || joints.iter().any(|j| j.iter().any(|v| !v.is_finite())) {
         return verdict(false, "fewer than 10 frames, or non-finite joints".into());
     }
@@ -674,6 +675,7 @@ pub fn read_prompts(path: &std::path::Path) -> anyhow::Result<Vec<VocabularyProm
 
 /// The prompts, as a new user writes them.
 pub fn prompts() -> Vec<VocabularyPrompt> {
+    // One function because it is the prompt table: one entry per prompt.
     use Direction as D;
     use Test as T;
     let p = |prompt: &'static str, action: &'static str, test: Test| VocabularyPrompt {
@@ -1047,7 +1049,7 @@ pub fn eval_vocabulary(
         "sampler": sampler.name(), "steps": steps, "seeds": seeds,
         "cfg_text": cfg_text.unwrap_or(crate::moco::scene::CfgWeights::default().text),
         "retrieval": retrieval.unwrap_or(1.0),
-        "library": m.library.as_ref().map(|l| format!("{} ({} captures)", l.path.display(), l.clips.len())),
+        "library": m.library.as_ref().map(|l| format!("{} ({} captures)", crate::eval::record::recorded_path(&l.path), l.clips.len())),
         "passed": passed, "prompts": total,
         "pass_rate": if total > 0 { passed as f64 / total as f64 } else { 0.0 },
         "per_action": per_action.iter().map(|(a, (p, n))| (a.to_string(), serde_json::json!(format!("{p}/{n}")))).collect::<serde_json::Map<_, _>>(),
@@ -1135,7 +1137,7 @@ pub fn eval_library_only(
         "drawn_window_passes": drawn_pass,
         "a_kept_candidate_s_window_passes": kept_pass,
         "some_window_of_a_candidate_passes": any_pass,
-        "library": format!("{} ({} captures)", lib.path.display(), lib.clips.len()),
+        "library": format!("{} ({} captures)", crate::eval::record::recorded_path(&lib.path), lib.clips.len()),
         "results": rows,
     }))
 }

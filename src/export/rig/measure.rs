@@ -61,7 +61,14 @@ impl RigMeasurements {
             (Some(l), Some(r)) => Some(0.5 * (l + r)),
             _ => None,
         };
-        let (soles, floor) = rig_soles(rig, bones, rest_world, rig_from_moco * Vec3::X, up);
+        let (soles, floor) = rig_soles(
+            &rig.points,
+            &|a, n| rig.is_ancestor(a, n),
+            bones,
+            rest_world,
+            rig_from_moco * Vec3::X,
+            up,
+        );
         // Without feet the floor is where the scaled pelvis says it is.
         let scale = match leg_length {
             Some(l) => l / skeleton.leg_length(),

@@ -8,7 +8,6 @@ use std::collections::BTreeMap;
 
 use glam::{Mat4, Quat, Vec3};
 
-use super::Rig;
 use crate::body::joint::{LEFT_ANKLE, RIGHT_ANKLE};
 
 /// At most this many points are kept per joint (an even subsample of its vertices).
@@ -36,7 +35,7 @@ impl SkinPoint {
 
 /// Rest-pose world positions of the rig's vertices, by the joint node that moves each
 /// (the dominant skin joint, or the nearest joint above a rigidly parented mesh);
-/// `rest_world` is every node's world matrix at rest ([`super::Rig::world`]).
+/// `rest_world` is every node's world matrix at rest (the rig's `world` at rest).
 pub(super) fn vertex_points(
     doc: &gltf::Gltf,
     bin: &[u8],
@@ -223,7 +222,8 @@ pub(super) fn pitch_out_of_floor(sole: &Sole, ankle: Vec3, rotation: Quat, up: V
 /// the foot at rest) and the height of its floor along `up`: where its soles stand at
 /// rest (a rig is modelled standing on its floor).
 pub(super) fn rig_soles(
-    rig: &Rig,
+    skin_points: &BTreeMap<usize, Vec<SkinPoint>>,
+    is_ancestor: &dyn Fn(usize, usize) -> bool,
     bones: &BTreeMap<usize, usize>,
     rest_world: &[Mat4],
     lateral: Vec3,
@@ -236,10 +236,9 @@ pub(super) fn rig_soles(
             continue;
         };
         let at = rest_world[n].w_axis.truncate();
-        let mut points: Vec<SkinPoint> = rig
-            .points
+        let mut points: Vec<SkinPoint> = skin_points
             .iter()
-            .filter(|(&j, _)| j == n || rig.is_ancestor(n, j))
+            .filter(|(&j, _)| j == n || is_ancestor(n, j))
             .flat_map(|(_, pts)| pts.iter().cloned())
             .collect();
         // What lies below the ankle is what can touch the floor.
