@@ -234,7 +234,8 @@ impl Editor {
             }
             Some(WorkerEvent::Cancelled) => {
                 // A live job is cancelled by the edit after it: nothing to say.
-                if self.live.job.take().is_none() {
+                let was_live = self.live.job.take().is_some();
+                if !was_live {
                     self.info("generation cancelled");
                 }
             }
