@@ -153,7 +153,7 @@ fn live_edit(doc: &crate::project::Project, k: usize) -> Option<(&'static str, C
             "move",
             Command::MoveClips {
                 ids: vec![clip.id],
-                delta_secs: -sign,
+                delta_secs: sign,
             },
         ),
         1 => (

@@ -242,6 +242,8 @@ impl EditorApp {
         }
         self.editor.quit_confirmed = true;
         ui.ctx().send_viewport_cmd(egui::ViewportCommand::Close);
+        // Frames still come until the window closes: they must not write again.
+        self.bench = None;
     }
 
     /// Every frame is forced (a repaint requested each frame) and timed from the last
