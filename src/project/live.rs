@@ -84,13 +84,20 @@ pub fn touched(before: &Scene, before_ids: &[ClipId], after: &Scene, after_ids: 
     }
     match span {
         None => Touched::Nothing,
-        Some((start_secs, end_secs)) => Touched::Span {
-            start_secs: start_secs.max(0.0),
-            end_secs: end_secs.min(after.duration_secs),
-            parts: parts.unwrap_or_default(),
-        },
+        Some((start_secs, end_secs)) => {
+            // A waypoint or key is an instant: the motion around it changes too.
+            let widen = ((MIN_SPAN_SECS - (end_secs - start_secs)) / 2.0).max(0.0);
+            Touched::Span {
+                start_secs: (start_secs - widen).max(0.0),
+                end_secs: (end_secs + widen).min(after.duration_secs),
+                parts: parts.unwrap_or_default(),
+            }
+        }
     }
 }
+
+/// The least span regenerated around an edit (seconds).
+const MIN_SPAN_SECS: f32 = 1.0;
 
 /// Which setting changed, for the user.
 fn settings_change(before: &Scene, after: &Scene) -> String {
@@ -161,6 +168,21 @@ mod tests {
         assert!(matches!(
             touched(&before, &ids, &added, &more),
             Touched::Span { start_secs, end_secs, .. } if start_secs == 16.0 && end_secs == 20.0
+        ));
+        // A moved key, an instant: a second around it.
+        let mut keyed = before.clone();
+        keyed.conditions[1] = SceneCondition::text("a person waves the right hand", 10.0, 10.0);
+        assert!(matches!(
+            touched(&before, &ids, &keyed, &ids),
+            Touched::Span { start_secs, end_secs, .. } if start_secs == 8.0 && end_secs == 14.0
+        ));
+        let mut b3 = before.clone();
+        b3.conditions[1] = SceneCondition::text("a", 10.0, 10.0);
+        let mut a3 = b3.clone();
+        a3.conditions[1] = SceneCondition::text("b", 10.0, 10.0);
+        assert!(matches!(
+            touched(&b3, &ids, &a3, &ids),
+            Touched::Span { start_secs, end_secs, .. } if start_secs == 9.5 && end_secs == 10.5
         ));
         let mut longer = before.clone();
         longer.duration_secs = 30.0;
