@@ -49,17 +49,11 @@ impl Editor {
         match change {
             Touched::Nothing => {
                 // Back where the take was made (an undo): an older live job is moot.
-                if self.worker.is_live() {
-                    self.worker.cancel();
-                }
-                self.live.job = None;
+                self.drop_live_job();
                 self.live.waiting = None;
             }
             Touched::WholeTake(why) => {
-                if self.worker.is_live() {
-                    self.worker.cancel();
-                }
-                self.live.job = None;
+                self.drop_live_job();
                 self.live.waiting = Some(format!("{why}: Generate to update the take"));
             }
             Touched::Span {
@@ -72,18 +66,26 @@ impl Editor {
                 match Inpaint::region_secs((*motion).clone(), start_secs, end_secs, parts) {
                     Ok(inpaint) => {
                         self.worker.start_live(scene.clone(), inpaint, seed);
-                        self.live.started = Some(std::time::Instant::now());
                         self.live.job = Some(LiveJob {
                             take: take_id,
                             revision: rev,
                             scene,
                             ids,
+                            started: std::time::Instant::now(),
                         });
                     }
                     Err(e) => self.live.waiting = Some(format!("live edit of {start_secs:.1}–{end_secs:.1} s: {e}")),
                 }
             }
         }
+    }
+
+    /// Cancels the live job in flight, if any (never a Generate the user asked for).
+    fn drop_live_job(&mut self) {
+        if self.worker.is_live() {
+            self.worker.cancel();
+        }
+        self.live.job = None;
     }
 
     /// A live job's result: the active take's motion replaced, within the edit's undo
@@ -102,17 +104,13 @@ impl Editor {
         };
         match self.history.amend(&mut self.doc, &cmd) {
             Ok(()) => {
+                let secs = job.started.elapsed().as_secs_f64();
                 self.live.remember(motion, job.scene, job.ids);
                 self.live.checked = Some(self.history.revision);
-                let secs = self.live.started.take().map(|t| t.elapsed().as_secs_f64());
-                if let Some(s) = secs {
-                    self.live.secs.push(s);
-                }
+                self.live.results += 1;
                 self.info(format!(
-                    "live: {:.1}–{:.1} s regenerated{}; the rest of the take is unchanged",
-                    region_secs.0,
-                    region_secs.1,
-                    secs.map(|s| format!(" in {s:.2} s")).unwrap_or_default()
+                    "live: {:.1}–{:.1} s regenerated in {secs:.2} s; the rest of the take is unchanged",
+                    region_secs.0, region_secs.1
                 ));
             }
             Err(e) => self.error(format!("live edit: {e}")),
@@ -202,7 +200,7 @@ pub fn live_bench_frame(editor: &mut Editor, l: &mut LiveBench, now: std::time::
         return false;
     }
     if let Some((kind, t0, results_before)) = l.pending {
-        if editor.live.secs.len() > results_before && !editor.worker.is_busy() {
+        if editor.live.results > results_before && !editor.worker.is_busy() {
             l.edits.push((kind, (now - t0).as_secs_f64()));
             l.pending = None;
         } else if (now - t0).as_secs_f64() > 120.0 {
@@ -221,7 +219,7 @@ pub fn live_bench_frame(editor: &mut Editor, l: &mut LiveBench, now: std::time::
     }
     match live_edit(&editor.doc, k) {
         Some((kind, cmd)) => {
-            let before = editor.live.secs.len();
+            let before = editor.live.results;
             if editor.apply(cmd, None) {
                 l.pending = Some((kind, now, before));
             } else {

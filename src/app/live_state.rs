@@ -25,6 +25,7 @@ pub(super) struct LiveJob {
     pub(super) revision: u64,
     pub(super) scene: Scene,
     pub(super) ids: Vec<ClipId>,
+    pub(super) started: std::time::Instant,
 }
 
 /// The editor's live-editing state.
@@ -38,9 +39,8 @@ pub struct LiveState {
     pub(super) checked: Option<u64>,
     /// Why the take is not being kept up to date (a whole-take change), for the toolbar.
     pub waiting: Option<String>,
-    /// Seconds the live jobs took, from edit to result (for `moco bench editor`).
-    pub secs: Vec<f64>,
-    pub(super) started: Option<std::time::Instant>,
+    /// Live results taken into takes so far (`moco bench editor` waits on it).
+    pub results: usize,
 }
 
 impl LiveState {
@@ -58,10 +58,5 @@ impl LiveState {
         if self.made_from.len() > MADE_FROM_KEPT {
             self.made_from.remove(0);
         }
-    }
-
-    /// Whether a live job is in flight.
-    pub fn running(&self) -> bool {
-        self.job.is_some()
     }
 }
