@@ -677,7 +677,6 @@ const MAX_FN_LINES: usize = 120;
 /// function fails the test, and so does an entry here that is gone or no longer long.
 const REMAINING_LONG: &[(&str, &str)] = &[
     // src/moco/ and src/export/rig/: being cut elsewhere (#36).
-    ("export/rig/validate.rs", "check_rig"),
     ("export/rig/bone_map.rs", "auto"),
     // Not cut yet (#36).
     ("eval/benchmark/run.rs", "run_benchmark"),

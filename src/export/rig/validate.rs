@@ -41,97 +41,122 @@ pub(super) fn check_rig(
     what: &str,
 ) -> Result<(Vec<Option<usize>>, Vec<String>), ExportError> {
     let mut warnings = Vec::new();
-    let n_nodes = doc.nodes().len();
-    let name = |i: usize| node_name(doc, i);
     for node in doc.nodes() {
-        let i = node.index();
-        match node.transform() {
-            gltf::scene::Transform::Matrix { matrix } => {
-                if matrix.iter().flatten().any(|v| !v.is_finite()) {
-                    return Err(rig_err(
-                        what,
-                        format!("{}: its `matrix` holds non-finite numbers", name(i)),
-                    ));
-                }
-                let m = Mat4::from_cols_array_2d(&matrix);
-                // Held to the limits of a TRS node (the export turns an animated bone's
-                // matrix into its TRS).
-                let (s, _, t) = m.to_scale_rotation_translation();
-                if !t.is_finite() || t.abs().max_element() > MAX_TRANSLATION {
-                    return Err(rig_err(
-                        what,
-                        format!(
-                            "{}: its `matrix` translates by {t:?}, not a finite number within ±{MAX_TRANSLATION}",
-                            name(i)
-                        ),
-                    ));
-                }
-                if !s.is_finite() || s.abs().max_element() > MAX_SCALE {
-                    return Err(rig_err(
-                        what,
-                        format!(
-                            "{}: its `matrix` scales by {s:?}, outside {MIN_SCALE}–{MAX_SCALE} per axis; apply the scale in your tool (Blender: Apply → Scale)",
-                            name(i)
-                        ),
-                    ));
-                }
-                if m.determinant().abs() < MIN_SCALE.powi(3) {
-                    return Err(rig_err(
-                        what,
-                        format!(
-                            "{}: its `matrix` is singular (a zero scale); fix the bone's scale in your tool",
-                            name(i)
-                        ),
-                    ));
-                }
+        warnings.extend(check_transform(doc, &node, what)?);
+    }
+    let parent = node_parents(doc, what)?;
+    check_buffers(doc, bin, what)?;
+    for skin in doc.skins() {
+        check_skin(doc, &skin, bin, what)?;
+    }
+    check_skinned_joints(doc, bin, what)?;
+    Ok((parent, warnings))
+}
+
+/// The binary chunk as a reader's buffer source (a rig's buffers are all in it: see
+/// [`check_buffers`]).
+fn chunk_of<'s>(bin: &'s [u8]) -> impl Clone + Fn(gltf::Buffer) -> Option<&'s [u8]> + 's {
+    move |b: gltf::Buffer| match b.source() {
+        gltf::buffer::Source::Bin => Some(bin),
+        gltf::buffer::Source::Uri(_) => None,
+    }
+}
+
+/// A node's transform within the limits; a warning when its rotation was not unit length.
+fn check_transform(doc: &gltf::Gltf, node: &gltf::Node, what: &str) -> Result<Option<String>, ExportError> {
+    let name = |i: usize| node_name(doc, i);
+    let i = node.index();
+    match node.transform() {
+        gltf::scene::Transform::Matrix { matrix } => {
+            if matrix.iter().flatten().any(|v| !v.is_finite()) {
+                return Err(rig_err(
+                    what,
+                    format!("{}: its `matrix` holds non-finite numbers", name(i)),
+                ));
             }
-            gltf::scene::Transform::Decomposed {
-                translation,
-                rotation,
-                scale,
-            } => {
-                if translation.iter().any(|v| !v.is_finite() || v.abs() > MAX_TRANSLATION) {
-                    return Err(rig_err(
-                        what,
-                        format!(
-                            "{}: `translation` {translation:?} is not a finite number within ±{MAX_TRANSLATION}",
-                            name(i)
-                        ),
-                    ));
-                }
-                if scale
-                    .iter()
-                    .any(|v| !v.is_finite() || v.abs() < MIN_SCALE || v.abs() > MAX_SCALE)
-                {
-                    return Err(rig_err(
-                        what,
-                        format!(
-                            "{}: `scale` {scale:?} is outside {MIN_SCALE}–{MAX_SCALE} per axis; apply the scale in your tool (Blender: Apply → Scale)",
-                            name(i)
-                        ),
-                    ));
-                }
-                let len = rotation.iter().map(|v| v * v).sum::<f32>().sqrt();
-                if !len.is_finite() || len < 1e-6 {
-                    return Err(rig_err(
-                        what,
-                        format!(
-                            "{}: `rotation` {rotation:?} is not a rotation (zero or non-finite quaternion)",
-                            name(i)
-                        ),
-                    ));
-                }
-                if (len - 1.0).abs() > ROTATION_TOLERANCE {
-                    warnings.push(format!(
-                        "{}: `rotation` has length {len:.4}, normalised to a unit quaternion",
+            let m = Mat4::from_cols_array_2d(&matrix);
+            // Held to the limits of a TRS node (the export turns an animated bone's
+            // matrix into its TRS).
+            let (s, _, t) = m.to_scale_rotation_translation();
+            if !t.is_finite() || t.abs().max_element() > MAX_TRANSLATION {
+                return Err(rig_err(
+                    what,
+                    format!(
+                        "{}: its `matrix` translates by {t:?}, not a finite number within ±{MAX_TRANSLATION}",
                         name(i)
-                    ));
-                }
+                    ),
+                ));
             }
+            if !s.is_finite() || s.abs().max_element() > MAX_SCALE {
+                return Err(rig_err(
+                    what,
+                    format!(
+                        "{}: its `matrix` scales by {s:?}, outside {MIN_SCALE}–{MAX_SCALE} per axis; apply the scale in your tool (Blender: Apply → Scale)",
+                        name(i)
+                    ),
+                ));
+            }
+            if m.determinant().abs() < MIN_SCALE.powi(3) {
+                return Err(rig_err(
+                    what,
+                    format!(
+                        "{}: its `matrix` is singular (a zero scale); fix the bone's scale in your tool",
+                        name(i)
+                    ),
+                ));
+            }
+            Ok(None)
+        }
+        gltf::scene::Transform::Decomposed {
+            translation,
+            rotation,
+            scale,
+        } => {
+            if translation.iter().any(|v| !v.is_finite() || v.abs() > MAX_TRANSLATION) {
+                return Err(rig_err(
+                    what,
+                    format!(
+                        "{}: `translation` {translation:?} is not a finite number within ±{MAX_TRANSLATION}",
+                        name(i)
+                    ),
+                ));
+            }
+            if scale
+                .iter()
+                .any(|v| !v.is_finite() || v.abs() < MIN_SCALE || v.abs() > MAX_SCALE)
+            {
+                return Err(rig_err(
+                    what,
+                    format!(
+                        "{}: `scale` {scale:?} is outside {MIN_SCALE}–{MAX_SCALE} per axis; apply the scale in your tool (Blender: Apply → Scale)",
+                        name(i)
+                    ),
+                ));
+            }
+            let len = rotation.iter().map(|v| v * v).sum::<f32>().sqrt();
+            if !len.is_finite() || len < 1e-6 {
+                return Err(rig_err(
+                    what,
+                    format!(
+                        "{}: `rotation` {rotation:?} is not a rotation (zero or non-finite quaternion)",
+                        name(i)
+                    ),
+                ));
+            }
+            Ok(((len - 1.0).abs() > ROTATION_TOLERANCE).then(|| {
+                format!(
+                    "{}: `rotation` has length {len:.4}, normalised to a unit quaternion",
+                    name(i)
+                )
+            }))
         }
     }
-    // One parent per node, and no node its own ancestor.
-    let mut parent: Vec<Option<usize>> = vec![None; n_nodes];
+}
+
+/// Each node's parent: one per node, and no node its own child.
+fn node_parents(doc: &gltf::Gltf, what: &str) -> Result<Vec<Option<usize>>, ExportError> {
+    let name = |i: usize| node_name(doc, i);
+    let mut parent: Vec<Option<usize>> = vec![None; doc.nodes().len()];
     for node in doc.nodes() {
         for c in node.children() {
             let (p, c) = (node.index(), c.index());
@@ -152,11 +177,11 @@ pub(super) fn check_rig(
             parent[c] = Some(p);
         }
     }
-    // Skins: joints that exist, once each; inverse binds that match and invert.
-    let buffer = |b: gltf::Buffer| match b.source() {
-        gltf::buffer::Source::Bin => Some(bin),
-        gltf::buffer::Source::Uri(_) => None,
-    };
+    Ok(parent)
+}
+
+/// Every buffer is the file's binary chunk, and no longer than it.
+fn check_buffers(doc: &gltf::Gltf, bin: &[u8], what: &str) -> Result<(), ExportError> {
     for buf in doc.buffers() {
         if let gltf::buffer::Source::Uri(uri) = buf.source() {
             return Err(rig_err(
@@ -179,69 +204,78 @@ pub(super) fn check_rig(
             ));
         }
     }
-    for skin in doc.skins() {
-        let s = skin.index();
-        let joints: Vec<usize> = skin.joints().map(|j| j.index()).collect();
-        if joints.is_empty() {
-            return Err(rig_err(what, format!("skin {s} has no joints")));
-        }
-        let mut seen = std::collections::HashSet::new();
-        for &j in &joints {
-            if !seen.insert(j) {
-                return Err(rig_err(
-                    what,
-                    format!("skin {s} lists {} twice among its joints", name(j)),
-                ));
-            }
-        }
-        if let Some(acc) = skin.inverse_bind_matrices() {
-            if acc.count() != joints.len() {
-                return Err(rig_err(
-                    what,
-                    format!(
-                        "skin {s}: its inverseBindMatrices (accessor {}) has {} matrices for {} joints",
-                        acc.index(),
-                        acc.count(),
-                        joints.len()
-                    ),
-                ));
-            }
-            let ibms: Vec<Mat4> = skin
-                .reader(buffer)
-                .read_inverse_bind_matrices()
-                .map(|it| it.map(|m| Mat4::from_cols_array_2d(&m)).collect())
-                .ok_or_else(|| {
-                    rig_err(
-                        what,
-                        format!(
-                            "skin {s}: its inverseBindMatrices (accessor {}) cannot be read",
-                            acc.index()
-                        ),
-                    )
-                })?;
-            for (k, m) in ibms.iter().enumerate() {
-                if !m.is_finite() || m.determinant().abs() < 1e-12 {
-                    return Err(rig_err(
-                        what,
-                        format!(
-                            "skin {s}: the inverse bind matrix of joint {k} ({}) is {} (accessor {})",
-                            name(joints[k]),
-                            if m.is_finite() { "singular" } else { "not finite" },
-                            acc.index()
-                        ),
-                    ));
-                }
-            }
+    Ok(())
+}
+
+/// A skin's joints exist, once each; its inverse binds match them and invert.
+fn check_skin(doc: &gltf::Gltf, skin: &gltf::Skin, bin: &[u8], what: &str) -> Result<(), ExportError> {
+    let name = |i: usize| node_name(doc, i);
+    let s = skin.index();
+    let joints: Vec<usize> = skin.joints().map(|j| j.index()).collect();
+    if joints.is_empty() {
+        return Err(rig_err(what, format!("skin {s} has no joints")));
+    }
+    let mut seen = std::collections::HashSet::new();
+    for &j in &joints {
+        if !seen.insert(j) {
+            return Err(rig_err(
+                what,
+                format!("skin {s} lists {} twice among its joints", name(j)),
+            ));
         }
     }
-    // Skinned meshes: every vertex's joint indices within its skin.
+    let Some(acc) = skin.inverse_bind_matrices() else {
+        return Ok(());
+    };
+    if acc.count() != joints.len() {
+        return Err(rig_err(
+            what,
+            format!(
+                "skin {s}: its inverseBindMatrices (accessor {}) has {} matrices for {} joints",
+                acc.index(),
+                acc.count(),
+                joints.len()
+            ),
+        ));
+    }
+    let ibms: Vec<Mat4> = skin
+        .reader(chunk_of(bin))
+        .read_inverse_bind_matrices()
+        .map(|it| it.map(|m| Mat4::from_cols_array_2d(&m)).collect())
+        .ok_or_else(|| {
+            rig_err(
+                what,
+                format!(
+                    "skin {s}: its inverseBindMatrices (accessor {}) cannot be read",
+                    acc.index()
+                ),
+            )
+        })?;
+    for (k, m) in ibms.iter().enumerate() {
+        if !m.is_finite() || m.determinant().abs() < 1e-12 {
+            return Err(rig_err(
+                what,
+                format!(
+                    "skin {s}: the inverse bind matrix of joint {k} ({}) is {} (accessor {})",
+                    name(joints[k]),
+                    if m.is_finite() { "singular" } else { "not finite" },
+                    acc.index()
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Skinned meshes: every vertex's joint indices within its skin.
+fn check_skinned_joints(doc: &gltf::Gltf, bin: &[u8], what: &str) -> Result<(), ExportError> {
     for node in doc.nodes() {
         let (Some(mesh), Some(skin)) = (node.mesh(), node.skin()) else {
             continue;
         };
         let count = skin.joints().len();
         for prim in mesh.primitives() {
-            let reader = prim.reader(buffer);
+            let reader = prim.reader(chunk_of(bin));
             let mut set = 0;
             while let Some(joints) = reader.read_joints(set) {
                 if let Some(bad) = joints.into_u16().flatten().find(|&j| j as usize >= count) {
@@ -260,7 +294,7 @@ pub(super) fn check_rig(
             }
         }
     }
-    Ok((parent, warnings))
+    Ok(())
 }
 
 /// Nodes parents-first (breadth first from the roots), in time linear in the nodes;
