@@ -676,8 +676,6 @@ const MAX_FN_LINES: usize = 120;
 /// Long functions not cut yet: (file under src/, function). Remaining, #36. A new long
 /// function fails the test, and so does an entry here that is gone or no longer long.
 const REMAINING_LONG: &[(&str, &str)] = &[
-    // src/moco/ and src/export/rig/: being cut elsewhere (#36).
-    ("export/rig/bone_map.rs", "auto"),
     // Not cut yet (#36).
     ("eval/benchmark/run.rs", "run_benchmark"),
     ("export/glb_check.rs", "check_document"),

@@ -51,39 +51,10 @@ fn unique_keys<'de, D: serde::Deserializer<'de>>(d: D) -> Result<BTreeMap<String
 impl BoneMap {
     /// Maps the rig's bones by name patterns. Fails only when no bone looks like the hips;
     /// joints with no matching bone stay unmapped (and their rig bones keep the rest pose).
+    /// Each step takes only bones the earlier ones left free, so the order is the priority.
     pub fn auto(rig: &Rig) -> Result<BoneMap, ExportError> {
-        let parsed: Vec<Option<(Side, String)>> = rig
-            .nodes
-            .iter()
-            .map(|n| n.is_joint.then(|| parse_bone_name(&n.name)))
-            .collect();
-        let mut taken = BTreeSet::new();
-        let mut map: BTreeMap<usize, usize> = BTreeMap::new();
-        // The shallowest free bone on `side` whose stem is one of `stems` (tried in order),
-        // a stem followed by digits counting too (`spine01`, `neck1`).
-        let find = |side: Side, stems: &[&str], taken: &BTreeSet<usize>| -> Option<usize> {
-            for stem in stems {
-                let best = (0..rig.nodes.len())
-                    .filter(|i| !taken.contains(i))
-                    .filter(|&i| match &parsed[i] {
-                        Some((s, st)) => *s == side && stem_matches(st, stem),
-                        None => false,
-                    })
-                    .min_by_key(|&i| (rig.depth(i), i));
-                if best.is_some() {
-                    return best;
-                }
-            }
-            None
-        };
-        let assign =
-            |joint: usize, bone: Option<usize>, map: &mut BTreeMap<usize, usize>, taken: &mut BTreeSet<usize>| {
-                if let Some(b) = bone {
-                    map.insert(joint, b);
-                    taken.insert(b);
-                }
-            };
-        let pelvis = find(Side::Center, &["hips", "hip", "pelvis"], &taken).ok_or_else(|| {
+        let mut m = AutoMap::new(rig);
+        let pelvis = m.find(Side::Center, &["hips", "hip", "pelvis"]).ok_or_else(|| {
             rig_err(
                 &rig.path,
                 format!(
@@ -93,88 +64,17 @@ impl BoneMap {
                 ),
             )
         })?;
-        assign(PELVIS, Some(pelvis), &mut map, &mut taken);
-        let neck = find(Side::Center, &["neck"], &taken);
-        assign(NECK, neck, &mut map, &mut taken);
-        let head = find(Side::Center, &["head"], &taken);
-        assign(HEAD, head, &mut map, &mut taken);
-        assign(JAW, find(Side::Center, &["jaw"], &taken), &mut map, &mut taken);
-        // Left joints; each right one is the next index.
-        #[rustfmt::skip]
-        let sided: [(usize, &[&str]); 9] = [
-            (LEFT_HIP, &["upleg", "upperleg", "thigh", "femur", "hip"]),
-            (LEFT_KNEE, &["leg", "lowerleg", "knee", "shin", "calf", "tibia"]),
-            (LEFT_ANKLE, &["foot", "ankle"]),
-            (LEFT_FOOT, &["toebase", "toe", "toes", "ball"]),
-            (LEFT_COLLAR, &["shoulder", "clavicle", "collar", "clav"]),
-            (LEFT_SHOULDER, &["arm", "upperarm", "uparm", "shldr", "humerus"]),
-            (LEFT_ELBOW, &["forearm", "lowerarm", "elbow", "radius"]),
-            (LEFT_WRIST, &["hand", "wrist"]),
-            (LEFT_EYE, &["eye"]),
-        ];
-        for (side, offset) in [(Side::Left, 0usize), (Side::Right, 1usize)] {
-            for (joint, stems) in sided.iter() {
-                let b = find(side, stems, &taken);
-                assign(joint + offset, b, &mut map, &mut taken);
-            }
-        }
-        // The spine: the bones between the hips and the neck (or the collar's parent).
-        let top = neck.or_else(|| map.get(&LEFT_COLLAR).and_then(|&c| rig.nodes[c].parent));
-        if let Some(top) = top {
-            let mut chain = Vec::new();
-            let mut n = rig.nodes[top].parent;
-            while let Some(b) = n {
-                if b == pelvis {
-                    break;
-                }
-                chain.push(b);
-                n = rig.nodes[b].parent;
-            }
-            if n == Some(pelvis) {
-                chain.reverse();
-                let chain: Vec<usize> = chain.into_iter().filter(|b| !taken.contains(b)).collect();
-                let k = chain.len();
-                let picks: Vec<(usize, usize)> = match k {
-                    0 => vec![],
-                    1 => vec![(SPINE3, chain[0])],
-                    2 => vec![(SPINE1, chain[0]), (SPINE3, chain[1])],
-                    _ => vec![(SPINE1, chain[0]), (SPINE2, chain[k / 2]), (SPINE3, chain[k - 1])],
-                };
-                for (j, b) in picks {
-                    assign(j, Some(b), &mut map, &mut taken);
-                }
-            }
-        }
-        // Fingers: on each side, each finger's bones ordered from the hand outwards.
-        // Index, middle, pinky, ring, thumb: the SMPL-X order from each hand's first finger joint.
-        for (side, base) in [(Side::Left, LEFT_INDEX1), (Side::Right, RIGHT_INDEX1)] {
-            for (f, names) in [
-                (0usize, &["index"][..]),
-                (1, &["middle"]),
-                (2, &["pinky", "little", "pinkie"]),
-                (3, &["ring"]),
-                (4, &["thumb"]),
-            ] {
-                let mut bones: Vec<usize> = (0..rig.nodes.len())
-                    .filter(|i| !taken.contains(i))
-                    .filter(|&i| match &parsed[i] {
-                        Some((s, st)) => *s == side && names.iter().any(|w| is_finger_stem(st, w)),
-                        None => false,
-                    })
-                    .collect();
-                bones.sort_by_key(|&i| (rig.depth(i), i));
-                for (k, &b) in bones.iter().take(3).enumerate() {
-                    assign(base + 3 * f + k, Some(b), &mut map, &mut taken);
-                }
-            }
-        }
-        Ok(BoneMap {
-            version: 1,
-            bones: map
-                .into_iter()
-                .map(|(j, b)| (JOINT_NAMES[j].to_string(), rig.nodes[b].name.clone()))
-                .collect(),
-        })
+        m.assign(PELVIS, Some(pelvis));
+        let neck = m.find(Side::Center, &["neck"]);
+        m.assign(NECK, neck);
+        let head = m.find(Side::Center, &["head"]);
+        m.assign(HEAD, head);
+        let jaw = m.find(Side::Center, &["jaw"]);
+        m.assign(JAW, jaw);
+        m.map_limbs();
+        m.map_spine(pelvis, neck);
+        m.map_fingers();
+        Ok(m.into_bone_map())
     }
 
     /// Parses a bone map from JSON; `what` names the source in errors.
@@ -264,6 +164,150 @@ impl BoneMap {
             ));
         }
         Ok(out)
+    }
+}
+
+/// [`BoneMap::auto`] under way: each joint mapped so far and the bones it took.
+struct AutoMap<'r> {
+    rig: &'r Rig,
+    /// Each node's side and stem; `None` for nodes that are not joints.
+    parsed: Vec<Option<(Side, String)>>,
+    taken: BTreeSet<usize>,
+    /// Our joint index → rig node.
+    map: BTreeMap<usize, usize>,
+}
+
+impl<'r> AutoMap<'r> {
+    fn new(rig: &'r Rig) -> Self {
+        let parsed = rig
+            .nodes
+            .iter()
+            .map(|n| n.is_joint.then(|| parse_bone_name(&n.name)))
+            .collect();
+        AutoMap {
+            rig,
+            parsed,
+            taken: BTreeSet::new(),
+            map: BTreeMap::new(),
+        }
+    }
+
+    /// The shallowest free bone on `side` whose stem is one of `stems` (tried in order),
+    /// a stem followed by digits counting too (`spine01`, `neck1`).
+    fn find(&self, side: Side, stems: &[&str]) -> Option<usize> {
+        for stem in stems {
+            let best = (0..self.rig.nodes.len())
+                .filter(|i| !self.taken.contains(i))
+                .filter(|&i| match &self.parsed[i] {
+                    Some((s, st)) => *s == side && stem_matches(st, stem),
+                    None => false,
+                })
+                .min_by_key(|&i| (self.rig.depth(i), i));
+            if best.is_some() {
+                return best;
+            }
+        }
+        None
+    }
+
+    fn assign(&mut self, joint: usize, bone: Option<usize>) {
+        if let Some(b) = bone {
+            self.map.insert(joint, b);
+            self.taken.insert(b);
+        }
+    }
+
+    /// Legs, arms and eyes: every left joint, then every right one.
+    fn map_limbs(&mut self) {
+        // Left joints; each right one is the next index.
+        #[rustfmt::skip]
+        let sided: [(usize, &[&str]); 9] = [
+            (LEFT_HIP, &["upleg", "upperleg", "thigh", "femur", "hip"]),
+            (LEFT_KNEE, &["leg", "lowerleg", "knee", "shin", "calf", "tibia"]),
+            (LEFT_ANKLE, &["foot", "ankle"]),
+            (LEFT_FOOT, &["toebase", "toe", "toes", "ball"]),
+            (LEFT_COLLAR, &["shoulder", "clavicle", "collar", "clav"]),
+            (LEFT_SHOULDER, &["arm", "upperarm", "uparm", "shldr", "humerus"]),
+            (LEFT_ELBOW, &["forearm", "lowerarm", "elbow", "radius"]),
+            (LEFT_WRIST, &["hand", "wrist"]),
+            (LEFT_EYE, &["eye"]),
+        ];
+        for (side, offset) in [(Side::Left, 0usize), (Side::Right, 1usize)] {
+            for (joint, stems) in sided.iter() {
+                let b = self.find(side, stems);
+                self.assign(joint + offset, b);
+            }
+        }
+    }
+
+    /// The spine: the bones between the hips and the neck (or the collar's parent).
+    fn map_spine(&mut self, pelvis: usize, neck: Option<usize>) {
+        let rig = self.rig;
+        let top = neck.or_else(|| self.map.get(&LEFT_COLLAR).and_then(|&c| rig.nodes[c].parent));
+        let Some(top) = top else {
+            return;
+        };
+        let mut chain = Vec::new();
+        let mut n = rig.nodes[top].parent;
+        while let Some(b) = n {
+            if b == pelvis {
+                break;
+            }
+            chain.push(b);
+            n = rig.nodes[b].parent;
+        }
+        if n != Some(pelvis) {
+            return;
+        }
+        chain.reverse();
+        let chain: Vec<usize> = chain.into_iter().filter(|b| !self.taken.contains(b)).collect();
+        let k = chain.len();
+        let picks: Vec<(usize, usize)> = match k {
+            0 => vec![],
+            1 => vec![(SPINE3, chain[0])],
+            2 => vec![(SPINE1, chain[0]), (SPINE3, chain[1])],
+            _ => vec![(SPINE1, chain[0]), (SPINE2, chain[k / 2]), (SPINE3, chain[k - 1])],
+        };
+        for (j, b) in picks {
+            self.assign(j, Some(b));
+        }
+    }
+
+    /// Fingers: on each side, each finger's bones ordered from the hand outwards.
+    fn map_fingers(&mut self) {
+        // Index, middle, pinky, ring, thumb: the SMPL-X order from each hand's first finger joint.
+        for (side, base) in [(Side::Left, LEFT_INDEX1), (Side::Right, RIGHT_INDEX1)] {
+            for (f, names) in [
+                (0usize, &["index"][..]),
+                (1, &["middle"]),
+                (2, &["pinky", "little", "pinkie"]),
+                (3, &["ring"]),
+                (4, &["thumb"]),
+            ] {
+                let mut bones: Vec<usize> = (0..self.rig.nodes.len())
+                    .filter(|i| !self.taken.contains(i))
+                    .filter(|&i| match &self.parsed[i] {
+                        Some((s, st)) => *s == side && names.iter().any(|w| is_finger_stem(st, w)),
+                        None => false,
+                    })
+                    .collect();
+                bones.sort_by_key(|&i| (self.rig.depth(i), i));
+                for (k, &b) in bones.iter().take(3).enumerate() {
+                    self.assign(base + 3 * f + k, Some(b));
+                }
+            }
+        }
+    }
+
+    fn into_bone_map(self) -> BoneMap {
+        BoneMap {
+            version: 1,
+            bones: self
+                .map
+                .into_iter()
+                .map(|(j, b)| (JOINT_NAMES[j].to_string(), self.rig.nodes[b].name.clone()))
+                .collect(),
+        }
     }
 }
 
