@@ -181,7 +181,41 @@ fn in_view(view: &View, start: u64, span: u64, of: &str, v: usize) -> Result<usi
 /// The checks of [`check_glb`] on a parsed document and its binary chunk; the rig loader
 /// runs them on a user's rig too, so what would export broken is refused on load.
 pub(crate) fn check_document(json: &Value, bin: &[u8]) -> Result<(), String> {
-    // Buffers: only buffer 0, the binary chunk, and no longer than it.
+    let buffer_len = check_buffers(json, bin)?;
+    let views = check_views(json, &buffer_len)?;
+    let raw_accessors = arr(json, "accessors", "the document")?;
+    let mut accessors = Vec::with_capacity(raw_accessors.len());
+    for (i, a) in raw_accessors.iter().enumerate() {
+        accessors.push(check_accessor(i, a, &views, bin)?);
+    }
+    let mut maxima = Maxima {
+        raw: raw_accessors,
+        accessors: &accessors,
+        views: &views,
+        bin,
+        memo: vec![None; accessors.len()],
+    };
+    let nodes = arr(json, "nodes", "the document")?;
+    let meshes = arr(json, "meshes", "the document")?;
+    let skins = arr(json, "skins", "the document")?;
+    let cameras = arr(json, "cameras", "the document")?;
+    let parts = Parts {
+        nodes,
+        meshes,
+        skins,
+        cameras,
+    };
+    check_hierarchy(&parts)?;
+    check_scenes(json, nodes.len())?;
+    let joint_counts = check_skins(&parts, &accessors)?;
+    check_meshes(meshes, &accessors, &mut maxima)?;
+    check_skinned_joints(&parts, &joint_counts, &accessors, &mut maxima)?;
+    check_animations(json, accessors.len(), nodes.len())?;
+    check_images_and_textures(json, views.len())
+}
+
+/// Buffers: only buffer 0, the binary chunk, and no longer than it. Each one's length.
+fn check_buffers(json: &Value, bin: &[u8]) -> Result<Vec<usize>, String> {
     let buffers = arr(json, "buffers", "the document")?;
     let mut buffer_len = Vec::with_capacity(buffers.len());
     for (i, b) in buffers.iter().enumerate() {
@@ -203,10 +237,15 @@ pub(crate) fn check_document(json: &Value, bin: &[u8]) -> Result<(), String> {
         }
         buffer_len.push(len as usize);
     }
+    Ok(buffer_len)
+}
+
+/// Buffer views inside their buffers, of a valid stride.
+fn check_views(json: &Value, buffer_len: &[usize]) -> Result<Vec<View>, String> {
     let mut views = Vec::new();
     for (i, v) in arr(json, "bufferViews", "the document")?.iter().enumerate() {
         let of = format!("bufferView {i}");
-        let Some(b) = index(v, "buffer", buffers.len(), "buffers", &of)? else {
+        let Some(b) = index(v, "buffer", buffer_len.len(), "buffers", &of)? else {
             return Err(format!("{of}: `buffer` is missing"));
         };
         let offset = uint(v, "byteOffset", &of)?.unwrap_or(0);
@@ -228,102 +267,137 @@ pub(crate) fn check_document(json: &Value, bin: &[u8]) -> Result<(), String> {
             stride,
         });
     }
-    // Accessors: in their views, floats finite.
-    let raw_accessors = arr(json, "accessors", "the document")?;
-    let mut accessors = Vec::with_capacity(raw_accessors.len());
-    for (i, a) in raw_accessors.iter().enumerate() {
-        let name = a.get("name").and_then(|n| n.as_str()).unwrap_or("");
-        let of = if name.is_empty() {
-            format!("accessor {i}")
-        } else {
-            format!("accessor {i} `{}`", name.chars().take(60).collect::<String>())
-        };
-        let component = required(a, "componentType", &of)?;
-        let size = component_size(component).ok_or_else(|| format!("{of}: `componentType` {component} is unknown"))?;
-        let type_ = a.get("type").and_then(|t| t.as_str()).unwrap_or("");
-        let (comps, cols) = type_shape(type_).ok_or_else(|| format!("{of}: `type` {:?} is unknown", a.get("type")))?;
-        let count = required(a, "count", &of)?;
-        if count == 0 {
-            return Err(format!("{of}: `count` is 0"));
-        }
-        f32_numbers(a, "min", &of)?;
-        f32_numbers(a, "max", &of)?;
-        let (offsets, elem) = component_offsets(comps, cols, size);
-        if let Some(v) = index(a, "bufferView", views.len(), "bufferViews", &of)? {
-            let view = &views[v];
-            let stride = view.stride.unwrap_or(elem);
-            if stride < elem {
-                return Err(format!(
-                    "{of}: elements of {elem} bytes in bufferView {v} of stride {stride}"
-                ));
-            }
-            let start = uint(a, "byteOffset", &of)?.unwrap_or(0);
-            let span = (count - 1)
-                .checked_mul(stride as u64)
-                .and_then(|s| s.checked_add(elem as u64))
-                .unwrap_or(u64::MAX);
-            let base = in_view(view, start, span, &of, v)?;
-            if component == 5126 {
-                finite_floats(bin, base, count as usize, stride, &offsets, &of)?;
-            }
-        }
-        if let Some(sparse) = a.get("sparse") {
-            let n = required(sparse, "count", &format!("{of} sparse"))?;
-            if n == 0 || n > count {
-                return Err(format!("{of}: sparse `count` {n} for {count} elements"));
-            }
-            let idx = sparse.get("indices").unwrap_or(&Value::Null);
-            let of_i = format!("{of} sparse indices");
-            let v = index(idx, "bufferView", views.len(), "bufferViews", &of_i)?
-                .ok_or_else(|| format!("{of_i}: `bufferView` is missing"))?;
-            let c = required(idx, "componentType", &of_i)?;
-            let isize_ = match c {
-                5121 | 5123 | 5125 => component_size(c).unwrap_or(4),
-                _ => return Err(format!("{of_i}: `componentType` {c} is not an unsigned integer type")),
-            };
-            let base = in_view(
-                &views[v],
-                uint(idx, "byteOffset", &of_i)?.unwrap_or(0),
-                n * isize_ as u64,
-                &of_i,
-                v,
-            )?;
-            for e in 0..n as usize {
-                let x = read_component(bin, base + e * isize_, c).unwrap_or(f64::INFINITY);
-                if x >= count as f64 {
-                    return Err(format!("{of_i}: index {x} is past the accessor's {count} elements"));
-                }
-            }
-            let val = sparse.get("values").unwrap_or(&Value::Null);
-            let of_v = format!("{of} sparse values");
-            let v = index(val, "bufferView", views.len(), "bufferViews", &of_v)?
-                .ok_or_else(|| format!("{of_v}: `bufferView` is missing"))?;
-            let base = in_view(
-                &views[v],
-                uint(val, "byteOffset", &of_v)?.unwrap_or(0),
-                n * elem as u64,
-                &of_v,
-                v,
-            )?;
-            if component == 5126 {
-                finite_floats(bin, base, n as usize, elem, &offsets, &of_v)?;
-            }
-        }
-        accessors.push(Accessor {
-            component,
-            comps,
-            count: count as usize,
-            type_: type_.to_string(),
-        });
+    Ok(views)
+}
+
+/// Accessor `i` (`a`) in its view, its floats finite, its sparse part too.
+fn check_accessor(i: usize, a: &Value, views: &[View], bin: &[u8]) -> Result<Accessor, String> {
+    let name = a.get("name").and_then(|n| n.as_str()).unwrap_or("");
+    let of = if name.is_empty() {
+        format!("accessor {i}")
+    } else {
+        format!("accessor {i} `{}`", name.chars().take(60).collect::<String>())
+    };
+    let component = required(a, "componentType", &of)?;
+    let size = component_size(component).ok_or_else(|| format!("{of}: `componentType` {component} is unknown"))?;
+    let type_ = a.get("type").and_then(|t| t.as_str()).unwrap_or("");
+    let (comps, cols) = type_shape(type_).ok_or_else(|| format!("{of}: `type` {:?} is unknown", a.get("type")))?;
+    let count = required(a, "count", &of)?;
+    if count == 0 {
+        return Err(format!("{of}: `count` is 0"));
     }
-    // The largest whole number an accessor holds (sparse values included), read once.
-    let mut max_memo: Vec<Option<f64>> = vec![None; accessors.len()];
-    let mut max_of = |i: usize| -> f64 {
-        if let Some(m) = max_memo[i] {
+    f32_numbers(a, "min", &of)?;
+    f32_numbers(a, "max", &of)?;
+    let (offsets, elem) = component_offsets(comps, cols, size);
+    if let Some(v) = index(a, "bufferView", views.len(), "bufferViews", &of)? {
+        let view = &views[v];
+        let stride = view.stride.unwrap_or(elem);
+        if stride < elem {
+            return Err(format!(
+                "{of}: elements of {elem} bytes in bufferView {v} of stride {stride}"
+            ));
+        }
+        let start = uint(a, "byteOffset", &of)?.unwrap_or(0);
+        let span = (count - 1)
+            .checked_mul(stride as u64)
+            .and_then(|s| s.checked_add(elem as u64))
+            .unwrap_or(u64::MAX);
+        let base = in_view(view, start, span, &of, v)?;
+        if component == 5126 {
+            finite_floats(bin, base, count as usize, stride, &offsets, &of)?;
+        }
+    }
+    if let Some(sparse) = a.get("sparse") {
+        let shape = ElementShape {
+            component,
+            count,
+            elem,
+            offsets: &offsets,
+        };
+        check_sparse(sparse, &shape, views, bin, &of)?;
+    }
+    Ok(Accessor {
+        component,
+        comps,
+        count: count as usize,
+        type_: type_.to_string(),
+    })
+}
+
+/// What a sparse part is checked against: its accessor's element layout and count.
+struct ElementShape<'a> {
+    component: u64,
+    count: u64,
+    /// Bytes per element.
+    elem: usize,
+    /// Byte offsets of the components within an element.
+    offsets: &'a [usize],
+}
+
+/// A sparse accessor's indices below its count, its values in their view and finite.
+fn check_sparse(sparse: &Value, shape: &ElementShape, views: &[View], bin: &[u8], of: &str) -> Result<(), String> {
+    let count = shape.count;
+    let n = required(sparse, "count", &format!("{of} sparse"))?;
+    if n == 0 || n > count {
+        return Err(format!("{of}: sparse `count` {n} for {count} elements"));
+    }
+    let idx = sparse.get("indices").unwrap_or(&Value::Null);
+    let of_i = format!("{of} sparse indices");
+    let v = index(idx, "bufferView", views.len(), "bufferViews", &of_i)?
+        .ok_or_else(|| format!("{of_i}: `bufferView` is missing"))?;
+    let c = required(idx, "componentType", &of_i)?;
+    let isize_ = match c {
+        5121 | 5123 | 5125 => component_size(c).unwrap_or(4),
+        _ => return Err(format!("{of_i}: `componentType` {c} is not an unsigned integer type")),
+    };
+    let base = in_view(
+        &views[v],
+        uint(idx, "byteOffset", &of_i)?.unwrap_or(0),
+        n * isize_ as u64,
+        &of_i,
+        v,
+    )?;
+    for e in 0..n as usize {
+        let x = read_component(bin, base + e * isize_, c).unwrap_or(f64::INFINITY);
+        if x >= count as f64 {
+            return Err(format!("{of_i}: index {x} is past the accessor's {count} elements"));
+        }
+    }
+    let val = sparse.get("values").unwrap_or(&Value::Null);
+    let of_v = format!("{of} sparse values");
+    let v = index(val, "bufferView", views.len(), "bufferViews", &of_v)?
+        .ok_or_else(|| format!("{of_v}: `bufferView` is missing"))?;
+    let base = in_view(
+        &views[v],
+        uint(val, "byteOffset", &of_v)?.unwrap_or(0),
+        n * shape.elem as u64,
+        &of_v,
+        v,
+    )?;
+    if shape.component == 5126 {
+        finite_floats(bin, base, n as usize, shape.elem, shape.offsets, &of_v)?;
+    }
+    Ok(())
+}
+
+/// The largest whole number each accessor holds (sparse values included), read once
+/// and only for the accessors asked about (indices and JOINTS), all checked in bounds.
+struct Maxima<'a> {
+    raw: &'a [Value],
+    accessors: &'a [Accessor],
+    views: &'a [View],
+    bin: &'a [u8],
+    memo: Vec<Option<f64>>,
+}
+
+impl Maxima<'_> {
+    fn of(&mut self, i: usize) -> f64 {
+        if let Some(m) = self.memo[i] {
             return m;
         }
-        let a = &raw_accessors[i];
-        let acc = &accessors[i];
+        let a = &self.raw[i];
+        let acc = &self.accessors[i];
+        let bin = self.bin;
         let size = component_size(acc.component).unwrap_or(4);
         let (offsets, elem) = component_offsets(acc.comps, type_shape(&acc.type_).map_or(1, |s| s.1), size);
         let mut m = 0.0f64;
@@ -338,7 +412,7 @@ pub(crate) fn check_document(json: &Value, bin: &[u8]) -> Result<(), String> {
             }
         };
         if let Some(v) = a.get("bufferView").and_then(|v| v.as_u64()) {
-            let view = &views[v as usize];
+            let view = &self.views[v as usize];
             let off = a.get("byteOffset").and_then(|o| o.as_u64()).unwrap_or(0) as usize;
             scan(view.offset + off, view.stride.unwrap_or(elem), acc.count);
         }
@@ -346,34 +420,46 @@ pub(crate) fn check_document(json: &Value, bin: &[u8]) -> Result<(), String> {
             if let Some(v) = val.get("bufferView").and_then(|v| v.as_u64()) {
                 let off = val.get("byteOffset").and_then(|o| o.as_u64()).unwrap_or(0) as usize;
                 let n = a["sparse"]["count"].as_u64().unwrap_or(0) as usize;
-                scan(views[v as usize].offset + off, elem, n);
+                scan(self.views[v as usize].offset + off, elem, n);
             }
         }
-        max_memo[i] = Some(m);
+        self.memo[i] = Some(m);
         m
-    };
-    // Nodes: references in range, one parent each, no cycle.
-    let nodes = arr(json, "nodes", "the document")?;
-    let meshes = arr(json, "meshes", "the document")?;
-    let skins = arr(json, "skins", "the document")?;
-    let cameras = arr(json, "cameras", "the document")?;
-    let n = nodes.len();
-    let node_of = |i: usize| -> String {
-        match nodes[i].get("name").and_then(|s| s.as_str()) {
+    }
+}
+
+/// The document's arrays that nodes point into.
+struct Parts<'a> {
+    nodes: &'a [Value],
+    meshes: &'a [Value],
+    skins: &'a [Value],
+    cameras: &'a [Value],
+}
+
+impl Parts<'_> {
+    /// A node as errors name it: its index and (up to 60 characters of) its name.
+    fn node_of(&self, i: usize) -> String {
+        match self.nodes[i].get("name").and_then(|s| s.as_str()) {
             Some(s) if !s.is_empty() => format!("node {i} `{}`", s.chars().take(60).collect::<String>()),
             _ => format!("node {i}"),
         }
-    };
+    }
+}
+
+/// Nodes: references in range, one parent each, no cycle.
+fn check_hierarchy(parts: &Parts) -> Result<(), String> {
+    let nodes = parts.nodes;
+    let n = nodes.len();
     let mut parent: Vec<Option<usize>> = vec![None; n];
     let mut children: Vec<Vec<usize>> = vec![Vec::new(); n];
     for (i, node) in nodes.iter().enumerate() {
-        let of = node_of(i);
+        let of = parts.node_of(i);
         for key in ["translation", "rotation", "scale", "matrix", "weights"] {
             f32_numbers(node, key, &of)?;
         }
-        index(node, "mesh", meshes.len(), "meshes", &of)?;
-        index(node, "skin", skins.len(), "skins", &of)?;
-        index(node, "camera", cameras.len(), "cameras", &of)?;
+        index(node, "mesh", parts.meshes.len(), "meshes", &of)?;
+        index(node, "skin", parts.skins.len(), "skins", &of)?;
+        index(node, "camera", parts.cameras.len(), "cameras", &of)?;
         for c in arr(node, "children", &of)? {
             let c = element_index(c, n, "nodes", &format!("{of}: child"))?;
             if c == i {
@@ -382,8 +468,8 @@ pub(crate) fn check_document(json: &Value, bin: &[u8]) -> Result<(), String> {
             if let Some(p) = parent[c] {
                 return Err(format!(
                     "{} is a child of both {} and {}; a node has one parent",
-                    node_of(c),
-                    node_of(p),
+                    parts.node_of(c),
+                    parts.node_of(p),
                     of
                 ));
             }
@@ -401,12 +487,20 @@ pub(crate) fn check_document(json: &Value, bin: &[u8]) -> Result<(), String> {
         let mut reached = vec![false; n];
         order.iter().for_each(|&i| reached[i] = true);
         let lost = reached.iter().position(|r| !r).unwrap_or(0);
-        return Err(format!("{} is its own ancestor (a cycle in `children`)", node_of(lost)));
+        return Err(format!(
+            "{} is its own ancestor (a cycle in `children`)",
+            parts.node_of(lost)
+        ));
     }
+    Ok(())
+}
+
+/// Scenes list existing nodes; the default scene exists.
+fn check_scenes(json: &Value, n_nodes: usize) -> Result<(), String> {
     for (s, scene) in arr(json, "scenes", "the document")?.iter().enumerate() {
         let of = format!("scene {s}");
         for x in arr(scene, "nodes", &of)? {
-            element_index(x, n, "nodes", &format!("{of}: node"))?;
+            element_index(x, n_nodes, "nodes", &format!("{of}: node"))?;
         }
     }
     index(
@@ -416,10 +510,16 @@ pub(crate) fn check_document(json: &Value, bin: &[u8]) -> Result<(), String> {
         "scenes",
         "the document",
     )?;
-    // Skins: joints in range and once each; inverse binds of MAT4 floats, one per joint.
-    let mut joint_counts = Vec::with_capacity(skins.len());
+    Ok(())
+}
+
+/// Skins: joints in range and once each; inverse binds of MAT4 floats, one per joint.
+/// Each skin's joint count.
+fn check_skins(parts: &Parts, accessors: &[Accessor]) -> Result<Vec<usize>, String> {
+    let n = parts.nodes.len();
+    let mut joint_counts = Vec::with_capacity(parts.skins.len());
     let mut stamp = vec![usize::MAX; n];
-    for (s, skin) in skins.iter().enumerate() {
+    for (s, skin) in parts.skins.iter().enumerate() {
         let of = format!("skin {s}");
         let joints = arr(skin, "joints", &of)?;
         if joints.is_empty() {
@@ -428,7 +528,7 @@ pub(crate) fn check_document(json: &Value, bin: &[u8]) -> Result<(), String> {
         for x in joints {
             let j = element_index(x, n, "nodes", &format!("{of}: joint"))?;
             if stamp[j] == s {
-                return Err(format!("{of} lists {} twice among its joints", node_of(j)));
+                return Err(format!("{of} lists {} twice among its joints", parts.node_of(j)));
             }
             stamp[j] = s;
         }
@@ -447,7 +547,11 @@ pub(crate) fn check_document(json: &Value, bin: &[u8]) -> Result<(), String> {
         }
         joint_counts.push(joints.len());
     }
-    // Meshes: accessors in range; triangle indices within the vertices.
+    Ok(joint_counts)
+}
+
+/// Meshes: accessors in range; triangle indices within the vertices.
+fn check_meshes(meshes: &[Value], accessors: &[Accessor], maxima: &mut Maxima) -> Result<(), String> {
     for (m, mesh) in meshes.iter().enumerate() {
         for (p, prim) in arr(mesh, "primitives", &format!("mesh {m}"))?.iter().enumerate() {
             let of = format!("mesh {m} primitive {p}");
@@ -473,7 +577,7 @@ pub(crate) fn check_document(json: &Value, bin: &[u8]) -> Result<(), String> {
                     ));
                 }
                 if let Some(v) = vertices {
-                    let top = max_of(a);
+                    let top = maxima.of(a);
                     if top >= v as f64 {
                         return Err(format!("{of}: its indices (accessor {a}) name vertex {top} of {v}"));
                     }
@@ -481,8 +585,17 @@ pub(crate) fn check_document(json: &Value, bin: &[u8]) -> Result<(), String> {
             }
         }
     }
-    // Skinned nodes: every JOINTS value within the node's skin.
-    for (i, node) in nodes.iter().enumerate() {
+    Ok(())
+}
+
+/// Skinned nodes: every JOINTS value within the node's skin.
+fn check_skinned_joints(
+    parts: &Parts,
+    joint_counts: &[usize],
+    accessors: &[Accessor],
+    maxima: &mut Maxima,
+) -> Result<(), String> {
+    for (i, node) in parts.nodes.iter().enumerate() {
         let (Some(m), Some(s)) = (
             node.get("mesh").and_then(|m| m.as_u64()),
             node.get("skin").and_then(|s| s.as_u64()),
@@ -490,7 +603,7 @@ pub(crate) fn check_document(json: &Value, bin: &[u8]) -> Result<(), String> {
             continue;
         };
         let count = joint_counts[s as usize];
-        for (p, prim) in arr(&meshes[m as usize], "primitives", "mesh")?.iter().enumerate() {
+        for (p, prim) in arr(&parts.meshes[m as usize], "primitives", "mesh")?.iter().enumerate() {
             for (name, x) in prim.get("attributes").and_then(|a| a.as_object()).into_iter().flatten() {
                 if !name.starts_with("JOINTS_") {
                     continue;
@@ -502,24 +615,28 @@ pub(crate) fn check_document(json: &Value, bin: &[u8]) -> Result<(), String> {
                         "mesh {m} primitive {p}: its {name}, accessor {a}, is not VEC4 of unsigned bytes or shorts"
                     ));
                 }
-                let top = max_of(a);
+                let top = maxima.of(a);
                 if top >= count as f64 {
                     return Err(format!(
                         "mesh {m} primitive {p}: its {name} (accessor {a}) names joint {top}, but {} uses skin {s} of {count} joints",
-                        node_of(i)
+                        parts.node_of(i)
                     ));
                 }
             }
         }
     }
-    // Animations: samplers and targets in range.
+    Ok(())
+}
+
+/// Animations: samplers and targets in range.
+fn check_animations(json: &Value, n_accessors: usize, n_nodes: usize) -> Result<(), String> {
     for (a, anim) in arr(json, "animations", "the document")?.iter().enumerate() {
         let of = format!("animation {a}");
         let samplers = arr(anim, "samplers", &of)?;
         for (k, s) in samplers.iter().enumerate() {
             let of = format!("{of} sampler {k}");
             for key in ["input", "output"] {
-                if index(s, key, accessors.len(), "accessors", &of)?.is_none() {
+                if index(s, key, n_accessors, "accessors", &of)?.is_none() {
                     return Err(format!("{of}: `{key}` is missing"));
                 }
             }
@@ -530,14 +647,18 @@ pub(crate) fn check_document(json: &Value, bin: &[u8]) -> Result<(), String> {
                 return Err(format!("{of}: `sampler` is missing"));
             }
             if let Some(t) = c.get("target") {
-                index(t, "node", n, "nodes", &of)?;
+                index(t, "node", n_nodes, "nodes", &of)?;
             }
         }
     }
-    // Images in their views, textures on their images.
+    Ok(())
+}
+
+/// Images in their views, textures on their images.
+fn check_images_and_textures(json: &Value, n_views: usize) -> Result<(), String> {
     let images = arr(json, "images", "the document")?;
     for (i, img) in images.iter().enumerate() {
-        index(img, "bufferView", views.len(), "bufferViews", &format!("image {i}"))?;
+        index(img, "bufferView", n_views, "bufferViews", &format!("image {i}"))?;
     }
     let samplers = arr(json, "samplers", "the document")?;
     for (t, tex) in arr(json, "textures", "the document")?.iter().enumerate() {
