@@ -678,7 +678,6 @@ const MAX_FN_LINES: usize = 120;
 const REMAINING_LONG: &[(&str, &str)] = &[
     // Not cut yet (#36).
     ("eval/benchmark/run.rs", "run_benchmark"),
-    ("export/gltf.rs", "build"),
     ("model/train/mod.rs", "train"),
     ("eval/benchmark/build.rs", "build_benchmark"),
     ("body/face.rs", "generate"),

@@ -689,7 +689,6 @@ fn build(
     // The bind pose is the rest skeleton standing on the floor (so is the mesh, shifted
     // up from the character's pelvis-at-origin rest), every joint frame world-aligned.
     let pelvis_bind = Vec3::new(0.0, 0.0, skeleton.rest_pelvis_height());
-    let rest = skeleton.rest_positions();
 
     let mut root = json::Root {
         asset: json::Asset {
@@ -706,8 +705,39 @@ fn build(
         extensions: None,
         extras: Default::default(),
     });
+    push_joint_nodes(&mut root, &skeleton, c, pelvis_bind);
+    let mut bb = BufferBuilder {
+        root: &mut root,
+        bin: &mut bin,
+        buffer,
+    };
+    let skin = push_skin(&mut bb, &skeleton, c, pelvis_bind);
+    let mut scene_nodes = vec![Index::new(0)];
+    let mut morph = None;
+    if let Some(m) = mesh {
+        let (node, morph_count, face_morphs) = push_mesh_node(&mut bb, m, skin, c, pelvis_bind);
+        scene_nodes.push(node);
+        if morph_count > 0 {
+            morph = Some((node, morph_count, face_morphs));
+        }
+    }
 
-    // Joints: node j is SMPL-X joint j.
+    let animation = animation_of(&mut bb, &take, options, c, morph);
+    pad4(bb.bin);
+    root.push(animation);
+    root.buffers[0].byte_length = USize64::from(bin.len());
+    let scene = root.push(json::Scene {
+        extensions: None,
+        extras: Default::default(),
+        name: Some("take".into()),
+        nodes: scene_nodes,
+    });
+    root.scene = Some(scene);
+    Ok((root, bin))
+}
+
+/// The joint nodes, first in the document: node j is SMPL-X joint j, at its bind offset.
+fn push_joint_nodes(root: &mut json::Root, skeleton: &Skeleton, c: Quat, pelvis_bind: Vec3) {
     for j in 0..JOINT_COUNT {
         let children: Vec<Index<json::Node>> = (0..JOINT_COUNT)
             .filter(|&k| PARENTS[k] == j as i32)
@@ -725,173 +755,187 @@ fn build(
             ..Default::default()
         });
     }
-    let mut bb = BufferBuilder {
-        root: &mut root,
-        bin: &mut bin,
-        buffer,
-    };
+}
 
+/// The skin over every joint, with the inverse binds of the floor-standing rest pose.
+fn push_skin(bb: &mut BufferBuilder, skeleton: &Skeleton, c: Quat, pelvis_bind: Vec3) -> Index<json::Skin> {
+    let rest = skeleton.rest_positions();
     let ibm: Vec<f32> = (0..JOINT_COUNT)
         .flat_map(|j| Mat4::from_translation(-(c * (rest[j] + pelvis_bind))).to_cols_array())
         .collect();
     let ibm = bb.floats(&ibm, 16, None, false);
-    let mut scene_nodes = vec![Index::new(0)];
-    let skin = bb.root.push(json::Skin {
+    bb.root.push(json::Skin {
         extensions: None,
         extras: Default::default(),
         inverse_bind_matrices: Some(ibm),
         joints: (0..JOINT_COUNT).map(|j| Index::new(j as u32)).collect(),
         name: Some("moco_skeleton".into()),
         skeleton: Some(Index::new(0)),
-    });
+    })
+}
 
-    let mut morph_node = None;
-    let mut morph_count = 0;
-    let mut face_morphs = false;
-    if let Some(m) = mesh {
-        let n = m.positions.len();
-        let positions: Vec<f32> = m
-            .positions
-            .iter()
-            .flat_map(|p| (c * (*p + pelvis_bind)).to_array())
-            .collect();
-        let normals: Vec<f32> = m
-            .normals
-            .iter()
-            .flat_map(|n| (c * n.normalize_or(Vec3::Z)).to_array())
-            .collect();
-        let weights: Vec<f32> = m
-            .weights
-            .iter()
-            .flat_map(|w| {
-                let s: f32 = w.iter().sum();
-                w.map(|x| x / s)
-            })
-            .collect();
-        let array = Some(json::buffer::Target::ArrayBuffer);
-        let mut attributes = std::collections::BTreeMap::new();
-        attributes.insert(
-            Valid(json::mesh::Semantic::Positions),
-            bb.floats(&positions, 3, array, true),
-        );
-        attributes.insert(
-            Valid(json::mesh::Semantic::Normals),
-            bb.floats(&normals, 3, array, false),
-        );
-        if let Some(uv) = &m.uvs {
-            // OBJ's v runs up, glTF's down.
-            let uv: Vec<f32> = uv.iter().flat_map(|t| [t.x, 1.0 - t.y]).collect();
-            attributes.insert(
-                Valid(json::mesh::Semantic::TexCoords(0)),
-                bb.floats(&uv, 2, array, false),
-            );
-        }
-        attributes.insert(Valid(json::mesh::Semantic::Joints(0)), bb.joint_sets(&m.joints));
-        attributes.insert(
-            Valid(json::mesh::Semantic::Weights(0)),
-            bb.floats(&weights, 4, array, false),
-        );
-        let targets: Vec<json::mesh::MorphTarget> = match &m.expressions {
-            Some(e) => (0..e.count)
-                .map(|k| {
-                    let d: Vec<f32> = e.offsets[k * n..(k + 1) * n]
-                        .iter()
-                        .flat_map(|d| (c * *d).to_array())
-                        .collect();
-                    json::mesh::MorphTarget {
-                        positions: Some(bb.floats(&d, 3, array, true)),
-                        normals: None,
-                        tangents: None,
-                    }
-                })
-                .collect(),
-            None => match &m.face {
-                Some(face) => super::morph::face_targets(face, c, &mut |d| bb.floats(d, 3, array, true)),
-                None => Vec::new(),
-            },
-        };
-        morph_count = targets.len();
-        face_morphs = m.expressions.is_none() && m.face.is_some();
-        // One primitive per surface run (skin, eyes), sharing the vertex attributes.
-        let whole = [crate::body::character::Submesh {
-            name: m.name.clone(),
-            surface: Surface::Skin,
-            first_index: 0,
-            index_count: m.indices.len() as u32,
-        }];
-        let runs = if m.submeshes.is_empty() {
-            &whole[..]
-        } else {
-            &m.submeshes[..]
-        };
-        let mut materials = std::collections::BTreeMap::new();
-        let mut primitives = Vec::new();
-        for run in runs {
-            let range = run.first_index as usize..(run.first_index + run.index_count) as usize;
-            let indices = bb.u32s(&m.indices[range], json::buffer::Target::ElementArrayBuffer);
-            let key = matches!(run.surface, Surface::Eye);
-            let material = *materials.entry(key).or_insert_with(|| {
-                let (name, color, roughness) = match run.surface {
-                    Surface::Skin => ("skin", [0.72, 0.53, 0.44, 1.0], 0.7),
-                    Surface::Eye => ("eye", [0.9, 0.9, 0.88, 1.0], 0.2),
-                };
-                bb.root.push(json::Material {
-                    name: Some(name.into()),
-                    pbr_metallic_roughness: json::material::PbrMetallicRoughness {
-                        base_color_factor: json::material::PbrBaseColorFactor(color),
-                        metallic_factor: json::material::StrengthFactor(0.0),
-                        roughness_factor: json::material::StrengthFactor(roughness),
-                        ..Default::default()
-                    },
-                    ..Default::default()
-                })
-            });
-            primitives.push(json::mesh::Primitive {
-                attributes: attributes.clone(),
-                extensions: None,
-                extras: Default::default(),
-                indices: Some(indices),
-                material: Some(material),
-                mode: Valid(json::mesh::Mode::Triangles),
-                targets: (!targets.is_empty()).then(|| targets.clone()),
-            });
-        }
-        let gl_mesh = bb.root.push(json::Mesh {
-            extensions: None,
-            extras: if face_morphs {
-                super::morph::target_names_extras()
-            } else {
-                Default::default()
-            },
-            name: Some(m.name.clone()),
-            primitives,
-            weights: (morph_count > 0).then(|| vec![0.0; morph_count]),
-        });
-        let node = bb.root.push(json::Node {
-            name: Some(m.name.clone()),
-            mesh: Some(gl_mesh),
-            skin: Some(skin),
-            ..Default::default()
-        });
-        scene_nodes.push(node);
-        if morph_count > 0 {
-            morph_node = Some(node);
-        }
-    }
+type Attributes = std::collections::BTreeMap<json::validation::Checked<json::mesh::Semantic>, Index<json::Accessor>>;
 
-    let morph = morph_node.map(|node| (node, morph_count, face_morphs));
-    let animation = animation_of(&mut bb, &take, options, c, morph);
-    pad4(bb.bin);
-    root.push(animation);
-    root.buffers[0].byte_length = USize64::from(bin.len());
-    let scene = root.push(json::Scene {
+/// The character's skinned mesh and its node: returns the node, its morph target count
+/// and whether the targets are face shapes.
+fn push_mesh_node(
+    bb: &mut BufferBuilder,
+    m: &Character,
+    skin: Index<json::Skin>,
+    c: Quat,
+    pelvis_bind: Vec3,
+) -> (Index<json::Node>, usize, bool) {
+    let attributes = vertex_attributes(bb, m, c, pelvis_bind);
+    let targets = morph_targets(bb, m, c);
+    let morph_count = targets.len();
+    let face_morphs = m.expressions.is_none() && m.face.is_some();
+    let primitives = surface_primitives(bb, m, &attributes, &targets);
+    let gl_mesh = bb.root.push(json::Mesh {
         extensions: None,
-        extras: Default::default(),
-        name: Some("take".into()),
-        nodes: scene_nodes,
+        extras: if face_morphs {
+            super::morph::target_names_extras()
+        } else {
+            Default::default()
+        },
+        name: Some(m.name.clone()),
+        primitives,
+        weights: (morph_count > 0).then(|| vec![0.0; morph_count]),
     });
-    root.scene = Some(scene);
-    Ok((root, bin))
+    let node = bb.root.push(json::Node {
+        name: Some(m.name.clone()),
+        mesh: Some(gl_mesh),
+        skin: Some(skin),
+        ..Default::default()
+    });
+    (node, morph_count, face_morphs)
+}
+
+/// Positions (standing on the floor), normals, UVs, joints and normalised weights, in
+/// glTF's axes; written in this order.
+fn vertex_attributes(bb: &mut BufferBuilder, m: &Character, c: Quat, pelvis_bind: Vec3) -> Attributes {
+    let positions: Vec<f32> = m
+        .positions
+        .iter()
+        .flat_map(|p| (c * (*p + pelvis_bind)).to_array())
+        .collect();
+    let normals: Vec<f32> = m
+        .normals
+        .iter()
+        .flat_map(|n| (c * n.normalize_or(Vec3::Z)).to_array())
+        .collect();
+    let weights: Vec<f32> = m
+        .weights
+        .iter()
+        .flat_map(|w| {
+            let s: f32 = w.iter().sum();
+            w.map(|x| x / s)
+        })
+        .collect();
+    let array = Some(json::buffer::Target::ArrayBuffer);
+    let mut attributes = std::collections::BTreeMap::new();
+    attributes.insert(
+        Valid(json::mesh::Semantic::Positions),
+        bb.floats(&positions, 3, array, true),
+    );
+    attributes.insert(
+        Valid(json::mesh::Semantic::Normals),
+        bb.floats(&normals, 3, array, false),
+    );
+    if let Some(uv) = &m.uvs {
+        // OBJ's v runs up, glTF's down.
+        let uv: Vec<f32> = uv.iter().flat_map(|t| [t.x, 1.0 - t.y]).collect();
+        attributes.insert(
+            Valid(json::mesh::Semantic::TexCoords(0)),
+            bb.floats(&uv, 2, array, false),
+        );
+    }
+    attributes.insert(Valid(json::mesh::Semantic::Joints(0)), bb.joint_sets(&m.joints));
+    attributes.insert(
+        Valid(json::mesh::Semantic::Weights(0)),
+        bb.floats(&weights, 4, array, false),
+    );
+    attributes
+}
+
+/// The mesh's morph targets: its expression offsets, else its face shapes, else none.
+fn morph_targets(bb: &mut BufferBuilder, m: &Character, c: Quat) -> Vec<json::mesh::MorphTarget> {
+    let array = Some(json::buffer::Target::ArrayBuffer);
+    let n = m.positions.len();
+    match &m.expressions {
+        Some(e) => (0..e.count)
+            .map(|k| {
+                let d: Vec<f32> = e.offsets[k * n..(k + 1) * n]
+                    .iter()
+                    .flat_map(|d| (c * *d).to_array())
+                    .collect();
+                json::mesh::MorphTarget {
+                    positions: Some(bb.floats(&d, 3, array, true)),
+                    normals: None,
+                    tangents: None,
+                }
+            })
+            .collect(),
+        None => match &m.face {
+            Some(face) => super::morph::face_targets(face, c, &mut |d| bb.floats(d, 3, array, true)),
+            None => Vec::new(),
+        },
+    }
+}
+
+/// One primitive per surface run (skin, eyes), sharing the vertex attributes; one
+/// material per surface, made when first used.
+fn surface_primitives(
+    bb: &mut BufferBuilder,
+    m: &Character,
+    attributes: &Attributes,
+    targets: &[json::mesh::MorphTarget],
+) -> Vec<json::mesh::Primitive> {
+    let whole = [crate::body::character::Submesh {
+        name: m.name.clone(),
+        surface: Surface::Skin,
+        first_index: 0,
+        index_count: m.indices.len() as u32,
+    }];
+    let runs = if m.submeshes.is_empty() {
+        &whole[..]
+    } else {
+        &m.submeshes[..]
+    };
+    let mut materials = std::collections::BTreeMap::new();
+    let mut primitives = Vec::new();
+    for run in runs {
+        let range = run.first_index as usize..(run.first_index + run.index_count) as usize;
+        let indices = bb.u32s(&m.indices[range], json::buffer::Target::ElementArrayBuffer);
+        let key = matches!(run.surface, Surface::Eye);
+        let material = *materials.entry(key).or_insert_with(|| push_material(bb, run.surface));
+        primitives.push(json::mesh::Primitive {
+            attributes: attributes.clone(),
+            extensions: None,
+            extras: Default::default(),
+            indices: Some(indices),
+            material: Some(material),
+            mode: Valid(json::mesh::Mode::Triangles),
+            targets: (!targets.is_empty()).then(|| targets.to_vec()),
+        });
+    }
+    primitives
+}
+
+fn push_material(bb: &mut BufferBuilder, surface: Surface) -> Index<json::Material> {
+    let (name, color, roughness) = match surface {
+        Surface::Skin => ("skin", [0.72, 0.53, 0.44, 1.0], 0.7),
+        Surface::Eye => ("eye", [0.9, 0.9, 0.88, 1.0], 0.2),
+    };
+    bb.root.push(json::Material {
+        name: Some(name.into()),
+        pbr_metallic_roughness: json::material::PbrMetallicRoughness {
+            base_color_factor: json::material::PbrBaseColorFactor(color),
+            metallic_factor: json::material::StrengthFactor(0.0),
+            roughness_factor: json::material::StrengthFactor(roughness),
+            ..Default::default()
+        },
+        ..Default::default()
+    })
 }
 
 #[cfg(test)]
