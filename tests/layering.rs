@@ -679,7 +679,6 @@ const REMAINING_LONG: &[(&str, &str)] = &[
     // Not cut yet (#36).
     ("eval/benchmark/run.rs", "run_benchmark"),
     ("model/train/mod.rs", "train"),
-    ("eval/benchmark/build.rs", "build_benchmark"),
     ("body/face.rs", "generate"),
     ("model/evaluator/train.rs", "train"),
     ("app/inspector_ui.rs", "settings_ui"),
