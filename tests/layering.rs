@@ -677,7 +677,6 @@ const MAX_FN_LINES: usize = 120;
 /// function fails the test, and so does an entry here that is gone or no longer long.
 const REMAINING_LONG: &[(&str, &str)] = &[
     // Not cut yet (#36).
-    ("model/train/mod.rs", "train"),
     ("body/face.rs", "generate"),
     ("model/evaluator/train.rs", "train"),
     ("app/inspector_ui.rs", "settings_ui"),

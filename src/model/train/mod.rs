@@ -67,45 +67,10 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
     let sources = args.sources.clone().unwrap_or_else(|| default_sources(model_kind));
     std::fs::create_dir_all(&args.out).map_err(|e| ModelError::file(&args.out, e.to_string()))?;
     let (input_dim, cond_dim) = dims_of(model_kind);
-    let mut distiller = match &args.distill {
-        Some(dir) => {
-            let w = args.distill_cfg.ok_or_else(|| {
-                ModelError::Invalid("--distill needs the guidance weight to fold in (--distill-cfg)".into())
-            })?;
-            let root_weight = args.distill_root_weight;
-            let body = matches!(model_kind, ModelKind::T2m | ModelKind::S2g);
-            if !(root_weight.is_finite() && (0.0..=1e3).contains(&root_weight)) || (root_weight > 0.0 && !body) {
-                return Err(ModelError::Invalid(format!(
-                    "--distill-root-weight {root_weight}: must be 0 to 1000, and above 0 only for a body model (t2m, s2g)"
-                )));
-            }
-            let mut d = distill::Distiller::load(dir, model_kind, args.distill_steps, args.distill_substeps, w)?;
-            d.root_weight = root_weight;
-            if root_weight > 0.0 {
-                d.card.method += &format!("; root-motion error weighted {root_weight} in training");
-            }
-            Some(d)
-        }
-        None => None,
-    };
-    // A student keeps its teacher's normalisation: the sampler composes them all.
-    let (stats, cond_stats) = match &distiller {
-        Some(d) => (d.teacher.stats.clone(), d.teacher.cond_stats.clone()),
-        None => (
-            resumed_stats(&args.out, input_dim)?.map_or_else(|| set::motion_stats(model_kind, &data), Ok)?,
-            FeatureStats {
-                mean: vec![0.0; cond_dim],
-                std: vec![1.0; cond_dim],
-            },
-        ),
-    };
-    // The phrases of the captions it learns from travel with a text model (the editor's
-    // suggestions; `moco pack` ships them).
-    let phrases = data.join("phrases.json");
-    if model_kind == ModelKind::T2m && distiller.is_none() && phrases.exists() {
-        let bytes = std::fs::read(&phrases).map_err(|e| ModelError::file(&phrases, e.to_string()))?;
-        let dst = args.out.join("phrases.json");
-        crate::fsio::write_atomic(&dst, &bytes).map_err(|e| ModelError::file(&dst, e.message))?;
+    let mut distiller = load_distiller(args, model_kind)?;
+    let (stats, cond_stats) = normalisation(distiller.as_ref(), args, model_kind, &data)?;
+    if model_kind == ModelKind::T2m && distiller.is_none() {
+        copy_phrases(&data, &args.out)?;
     }
     let (text, vad) = set::condition_encoders(model_kind)?;
     let train_set = TrainSet::load(
@@ -118,40 +83,10 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         vad.as_ref(),
     )?;
     let val_set = TrainSet::load(model_kind, &data, &sources, "val", &stats, text.as_ref(), vad.as_ref()).ok();
-    // A model that learned only some parts says which (an upper-body capture's).
-    let body_parts = train_set.body_parts();
-    if let Some(parts) = &body_parts {
-        let names: Vec<&str> = parts.iter().map(|p| p.name()).collect();
-        eprintln!(
-            "the training data drives only {}: the model card says so",
-            names.join(", ")
-        );
-    }
-    if train_set.silent_len() > 0 {
-        eprintln!(
-            "{} of {} training windows have no speech (standing, from {sources:?}): {:.0} % of each batch, null condition",
-            train_set.silent_len(),
-            train_set.len(),
-            100.0 * args.silent_share
-        );
-    }
+    let body_parts = report_training_data(&train_set, &sources, args.silent_share);
 
     // Model: resume the config of an existing run, else defaults with overrides.
-    let resumed: Option<CheckpointMeta> = std::fs::read_to_string(args.out.join("config.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok());
-    if let Some(meta) = &resumed {
-        if meta.distilled.is_some() != distiller.is_some() {
-            return Err(ModelError::file(
-                &args.out.join("config.json"),
-                if distiller.is_some() {
-                    "a normal training run: resume it without --distill, or distil into a new --out"
-                } else {
-                    "a distilled student: resume it with --distill and its teacher (model card `distilled.teacher`)"
-                },
-            ));
-        }
-    }
+    let resumed = resumed_meta(&args.out, distiller.is_some())?;
     let config = match (&distiller, &resumed) {
         (Some(d), None) => d.teacher.meta.model.clone(),
         _ => model_config(args, resumed.as_ref(), model_kind, input_dim, cond_dim),
@@ -170,53 +105,33 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         })
         .collect();
     let state_path = args.out.join("train_state.safetensors");
-    let mut state = vars::resume(args, resumed.as_ref(), &named, &mut ema, &mut opt, &state_path, &dev)?;
+    let state = vars::resume(args, resumed.as_ref(), &named, &mut ema, &mut opt, &state_path, &dev)?;
     if let (Some(d), None) = (&distiller, &resumed) {
-        // A new student starts as its teacher.
-        let path = d.teacher.dir.join("model.safetensors");
-        let t = candle_core::safetensors::load(&path, &dev).map_err(|e| ModelError::file(&path, e.to_string()))?;
-        set_vars(&named, &t, &path, "", &|_| false)?;
-        for (name, var) in &named {
-            ema.insert(name.clone(), var.as_tensor().copy()?);
-        }
+        start_as_teacher(d, &named, &mut ema, &dev)?;
     }
     let sched = match &distiller {
         Some(d) => d.student_grid().clone(),
         None => Schedule::cosine(config.diffusion_steps),
     };
-    let mut rng = ChaCha8Rng::seed_from_u64(args.seed.wrapping_add(state.step as u64 * 7919));
-    let val_every = args.val_every.unwrap_or((train_set.len() / args.batch).max(1));
     let csv_path = args.out.join("loss.csv");
-    let mut csv = log::open_csv(&csv_path, state.step)?;
+    let csv = log::open_csv(&csv_path, state.step)?;
     let bar = log::progress_bar(args, state.step);
-    let minutes_before = state.minutes;
-    let mut running = log::Running::default();
     FeatureStats::save_many(
         &[("", &stats), ("cond_", &cond_stats)],
         &args.out.join("stats.safetensors"),
     )?;
-    let card = distiller.as_ref().map(|d| d.card.clone());
-    let write_checkpoint = |state: &TrainState, opt: &AdamW, ema: &HashMap<String, Tensor>| -> Result<(), ModelError> {
-        let mut all: HashMap<String, Tensor> = HashMap::new();
-        for (name, var) in &named {
-            all.insert(format!("w.{name}"), var.as_tensor().clone());
-            if let Some(e) = ema.get(name) {
-                all.insert(format!("ema.{name}"), e.clone());
-            }
-        }
-        for (k, v) in opt.state() {
-            all.insert(k, v);
-        }
-        super::checkpoint::save_tensors(&all, &state_path)?;
-        let mut meta = checkpoint_meta(&config, model_kind, state, &sources);
-        meta.distilled = card.clone();
-        meta.body_parts = body_parts.clone();
-        super::checkpoint::save_checkpoint(&args.out, &meta, ema, &stats, &cond_stats)?;
-        let sj = serde_json::to_string(state).map_err(|e| ModelError::Invalid(e.to_string()))?;
-        let state_json = args.out.join("train_state.json");
-        crate::fsio::write_atomic(&state_json, sj.as_bytes()).map_err(|e| ModelError::file(&state_json, e.message))?;
-        write_plot(&csv_path, &args.out.join("loss.png"));
-        Ok(())
+    let checkpoint = Checkpoint {
+        out: &args.out,
+        state_path,
+        csv_path,
+        named: &named,
+        config: &config,
+        kind: model_kind,
+        sources: &sources,
+        card: distiller.as_ref().map(|d| d.card.clone()),
+        body_parts,
+        stats: &stats,
+        cond_stats: &cond_stats,
     };
     let shape = ValShape {
         batch: args.batch,
@@ -228,66 +143,20 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
     if let (Some(d), Some(v)) = (distiller.as_mut(), &val_set) {
         d.prepare_validation(v, &shape, &dev)?;
     }
-    let deadline = args.max_minutes.map(|m| m * 60.0);
-    while state.step < args.steps {
-        if deadline.is_some_and(|d| started.elapsed().as_secs_f64() > d) {
-            break;
-        }
-        let (batch, ts) = draw_batch(&train_set, args, &config, &shape, &sched, &mut rng, &dev)?;
-        let fused = match (&distiller, args.autograd) {
-            (_, true) => None,
-            (None, false) => fused_step::loss_and_grads(&model, &sched, &batch, &ts, &mut rng, args.velocity_loss)?,
-            (Some(d), false) => d.fused_loss(&model, &batch, &ts, &mut rng, args.velocity_loss)?,
-        };
-        let (plain, velocity, grads) = match fused {
-            Some(s) => (s.plain, s.velocity, s.grads),
-            None => {
-                let (plain, velocity) = match &distiller {
-                    Some(d) => d.loss(&model, &batch, &ts, &mut rng, args.velocity_loss)?,
-                    None => diffusion_loss(&model, &sched, &batch, &ts, &mut rng, true, args.velocity_loss)?,
-                };
-                let loss = match &velocity {
-                    Some(v) => (&plain + (v * args.velocity_loss)?)?,
-                    None => plain.clone(),
-                };
-                let grads = loss.backward()?;
-                (plain, velocity, grads)
-            }
-        };
-        let lr = learning_rate(args, state.step);
-        let grad_norm = opt.step(&grads, lr, 1.0)?;
-        update_ema(&named, &mut ema, ema_decay(args, state.step))?;
-        // The logged training loss stays the plain x̂0 loss, comparable across runs
-        // with and without the velocity term (which gets its own column).
-        running.add(
-            plain.to_scalar::<f32>()? as f64,
-            velocity.map(|v| v.to_scalar::<f32>()).transpose()?.unwrap_or(0.0) as f64,
-        );
-        state.step += 1;
-        state.minutes = minutes_before + started.elapsed().as_secs_f64() / 60.0;
-        bar.set_position(state.step as u64);
-        bar.set_message(format!("loss {:.4}", running.mean_loss()));
-        let val = match &val_set {
-            Some(v) if state.step % val_every == 0 => Some(match &distiller {
-                Some(d) => record_validation(d.validate(&model)?, &mut state),
-                None => validation_step(&model, &sched, v, &shape, &dev, &mut state)?,
-            }),
-            _ => None,
-        };
-        if state.step % 10 == 0 || val.is_some() {
-            let row = log::Row {
-                lr,
-                grad_norm,
-                val_loss: val.map(|v| v.0),
-                val_null: val.map(|v| v.1),
-            };
-            log::write_row(&mut csv, &csv_path, &mut state, &mut running, &row, args.quiet)?;
-        }
-        if state.step % args.checkpoint_every == 0 {
-            write_checkpoint(&state, &opt, &ema)?;
-        }
-    }
-    write_checkpoint(&state, &opt, &ema)?;
+    let run = Loop {
+        args,
+        started,
+        dev: &dev,
+        model: &model,
+        named: &named,
+        distiller: distiller.as_ref(),
+        sched: &sched,
+        shape: &shape,
+        train_set: &train_set,
+        val_set: val_set.as_ref(),
+        checkpoint: &checkpoint,
+    };
+    let state = run.run(state, &mut opt, &mut ema, csv, &bar)?;
     bar.finish();
     Ok(TrainReport {
         steps: state.step,
@@ -295,6 +164,285 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         val_loss: state.last_val,
         out: args.out.clone(),
     })
+}
+
+/// With `--distill TEACHER`, the distiller of its `--distill-cfg` guidance and
+/// root-motion weight; `None` without.
+fn load_distiller(args: &TrainArgs, model_kind: ModelKind) -> Result<Option<distill::Distiller>, ModelError> {
+    let Some(dir) = &args.distill else {
+        return Ok(None);
+    };
+    let w = args
+        .distill_cfg
+        .ok_or_else(|| ModelError::Invalid("--distill needs the guidance weight to fold in (--distill-cfg)".into()))?;
+    let root_weight = args.distill_root_weight;
+    let body = matches!(model_kind, ModelKind::T2m | ModelKind::S2g);
+    if !(root_weight.is_finite() && (0.0..=1e3).contains(&root_weight)) || (root_weight > 0.0 && !body) {
+        return Err(ModelError::Invalid(format!(
+            "--distill-root-weight {root_weight}: must be 0 to 1000, and above 0 only for a body model (t2m, s2g)"
+        )));
+    }
+    let mut d = distill::Distiller::load(dir, model_kind, args.distill_steps, args.distill_substeps, w)?;
+    d.root_weight = root_weight;
+    if root_weight > 0.0 {
+        d.card.method += &format!("; root-motion error weighted {root_weight} in training");
+    }
+    Ok(Some(d))
+}
+
+/// The motion and condition normalisation: a student keeps its teacher's (the sampler
+/// composes them all); a resumed run its own; a new one the data's, conditions as they are.
+fn normalisation(
+    distiller: Option<&distill::Distiller>,
+    args: &TrainArgs,
+    model_kind: ModelKind,
+    data: &std::path::Path,
+) -> Result<(FeatureStats, FeatureStats), ModelError> {
+    if let Some(d) = distiller {
+        return Ok((d.teacher.stats.clone(), d.teacher.cond_stats.clone()));
+    }
+    let (input_dim, cond_dim) = dims_of(model_kind);
+    Ok((
+        resumed_stats(&args.out, input_dim)?.map_or_else(|| set::motion_stats(model_kind, data), Ok)?,
+        FeatureStats {
+            mean: vec![0.0; cond_dim],
+            std: vec![1.0; cond_dim],
+        },
+    ))
+}
+
+/// The phrases of the captions a text model learns from travel with it (the editor's
+/// suggestions; `moco pack` ships them): `data`'s phrases.json copied into `out`.
+fn copy_phrases(data: &std::path::Path, out: &std::path::Path) -> Result<(), ModelError> {
+    let phrases = data.join("phrases.json");
+    if !phrases.exists() {
+        return Ok(());
+    }
+    let bytes = std::fs::read(&phrases).map_err(|e| ModelError::file(&phrases, e.to_string()))?;
+    let dst = out.join("phrases.json");
+    crate::fsio::write_atomic(&dst, &bytes).map_err(|e| ModelError::file(&dst, e.message))
+}
+
+/// Says what the training data hold; the body parts they drive, when only some.
+fn report_training_data(
+    train_set: &TrainSet,
+    sources: &[String],
+    silent_share: f64,
+) -> Option<Vec<crate::body::BodyPart>> {
+    // A model that learned only some parts says which (an upper-body capture's).
+    let body_parts = train_set.body_parts();
+    if let Some(parts) = &body_parts {
+        let names: Vec<&str> = parts.iter().map(|p| p.name()).collect();
+        eprintln!(
+            "the training data drives only {}: the model card says so",
+            names.join(", ")
+        );
+    }
+    if train_set.silent_len() > 0 {
+        eprintln!(
+            "{} of {} training windows have no speech (standing, from {sources:?}): {:.0} % of each batch, null condition",
+            train_set.silent_len(),
+            train_set.len(),
+            100.0 * silent_share
+        );
+    }
+    body_parts
+}
+
+/// The model card of a run already in `out`, if any; an error when it is a student
+/// and this is not a distillation, or the other way round.
+fn resumed_meta(out: &std::path::Path, distilling: bool) -> Result<Option<CheckpointMeta>, ModelError> {
+    let resumed: Option<CheckpointMeta> = std::fs::read_to_string(out.join("config.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok());
+    if let Some(meta) = &resumed {
+        if meta.distilled.is_some() != distilling {
+            return Err(ModelError::file(
+                &out.join("config.json"),
+                if distilling {
+                    "a normal training run: resume it without --distill, or distil into a new --out"
+                } else {
+                    "a distilled student: resume it with --distill and its teacher (model card `distilled.teacher`)"
+                },
+            ));
+        }
+    }
+    Ok(resumed)
+}
+
+/// A new student starts as its teacher: its weights and EMA.
+fn start_as_teacher(
+    d: &distill::Distiller,
+    named: &[(String, Var)],
+    ema: &mut HashMap<String, Tensor>,
+    dev: &Device,
+) -> Result<(), ModelError> {
+    let path = d.teacher.dir.join("model.safetensors");
+    let t = candle_core::safetensors::load(&path, dev).map_err(|e| ModelError::file(&path, e.to_string()))?;
+    set_vars(named, &t, &path, "", &|_| false)?;
+    for (name, var) in named {
+        ema.insert(name.clone(), var.as_tensor().copy()?);
+    }
+    Ok(())
+}
+
+/// Where and what a checkpoint writes: the weights, EMA and optimiser state, the model
+/// card, the run's state and its loss plot.
+struct Checkpoint<'a> {
+    out: &'a std::path::Path,
+    state_path: std::path::PathBuf,
+    csv_path: std::path::PathBuf,
+    named: &'a [(String, Var)],
+    config: &'a Config,
+    kind: ModelKind,
+    sources: &'a [String],
+    card: Option<super::checkpoint::DistillCard>,
+    body_parts: Option<Vec<crate::body::BodyPart>>,
+    stats: &'a FeatureStats,
+    cond_stats: &'a FeatureStats,
+}
+
+impl Checkpoint<'_> {
+    fn write(&self, state: &TrainState, opt: &AdamW, ema: &HashMap<String, Tensor>) -> Result<(), ModelError> {
+        let mut all: HashMap<String, Tensor> = HashMap::new();
+        for (name, var) in self.named {
+            all.insert(format!("w.{name}"), var.as_tensor().clone());
+            if let Some(e) = ema.get(name) {
+                all.insert(format!("ema.{name}"), e.clone());
+            }
+        }
+        for (k, v) in opt.state() {
+            all.insert(k, v);
+        }
+        super::checkpoint::save_tensors(&all, &self.state_path)?;
+        let mut meta = checkpoint_meta(self.config, self.kind, state, self.sources);
+        meta.distilled = self.card.clone();
+        meta.body_parts = self.body_parts.clone();
+        super::checkpoint::save_checkpoint(self.out, &meta, ema, self.stats, self.cond_stats)?;
+        let sj = serde_json::to_string(state).map_err(|e| ModelError::Invalid(e.to_string()))?;
+        let state_json = self.out.join("train_state.json");
+        crate::fsio::write_atomic(&state_json, sj.as_bytes()).map_err(|e| ModelError::file(&state_json, e.message))?;
+        write_plot(&self.csv_path, &self.out.join("loss.png"));
+        Ok(())
+    }
+}
+
+/// The training loop's fixed inputs: the model and its data, the schedule, and where
+/// checkpoints go.
+struct Loop<'a> {
+    args: &'a TrainArgs,
+    started: Instant,
+    dev: &'a Device,
+    model: &'a Denoiser,
+    named: &'a [(String, Var)],
+    distiller: Option<&'a distill::Distiller>,
+    sched: &'a Schedule,
+    shape: &'a ValShape,
+    train_set: &'a TrainSet,
+    val_set: Option<&'a TrainSet>,
+    checkpoint: &'a Checkpoint<'a>,
+}
+
+impl Loop<'_> {
+    /// Steps from `state` until `--steps` or `--max-minutes`, logging to `csv` and `bar`
+    /// and checkpointing as it goes and once at the end; the state it reached.
+    // `%` by the flags, not `is_multiple_of`: `--val-every 0` and `--checkpoint-every 0`
+    // still stop the run as they always did, instead of silently never validating.
+    #[allow(clippy::manual_is_multiple_of)]
+    fn run(
+        &self,
+        mut state: TrainState,
+        opt: &mut AdamW,
+        ema: &mut HashMap<String, Tensor>,
+        mut csv: crate::fsio::AppendLog,
+        bar: &indicatif::ProgressBar,
+    ) -> Result<TrainState, ModelError> {
+        let args = self.args;
+        let mut rng = ChaCha8Rng::seed_from_u64(args.seed.wrapping_add(state.step as u64 * 7919));
+        let val_every = args.val_every.unwrap_or((self.train_set.len() / args.batch).max(1));
+        let csv_path = &self.checkpoint.csv_path;
+        let minutes_before = state.minutes;
+        let mut running = log::Running::default();
+        let deadline = args.max_minutes.map(|m| m * 60.0);
+        while state.step < args.steps {
+            if deadline.is_some_and(|d| self.started.elapsed().as_secs_f64() > d) {
+                break;
+            }
+            let (batch, ts) = draw_batch(
+                self.train_set,
+                args,
+                self.checkpoint.config,
+                self.shape,
+                self.sched,
+                &mut rng,
+                self.dev,
+            )?;
+            let (plain, velocity, grads) = self.loss_and_grads(&batch, &ts, &mut rng)?;
+            let lr = learning_rate(args, state.step);
+            let grad_norm = opt.step(&grads, lr, 1.0)?;
+            update_ema(self.named, ema, ema_decay(args, state.step))?;
+            // The logged training loss stays the plain x̂0 loss, comparable across runs
+            // with and without the velocity term (which gets its own column).
+            running.add(
+                plain.to_scalar::<f32>()? as f64,
+                velocity.map(|v| v.to_scalar::<f32>()).transpose()?.unwrap_or(0.0) as f64,
+            );
+            state.step += 1;
+            state.minutes = minutes_before + self.started.elapsed().as_secs_f64() / 60.0;
+            bar.set_position(state.step as u64);
+            bar.set_message(format!("loss {:.4}", running.mean_loss()));
+            let val = match self.val_set {
+                Some(v) if state.step % val_every == 0 => Some(match self.distiller {
+                    Some(d) => record_validation(d.validate(self.model)?, &mut state),
+                    None => validation_step(self.model, self.sched, v, self.shape, self.dev, &mut state)?,
+                }),
+                _ => None,
+            };
+            if state.step.is_multiple_of(10) || val.is_some() {
+                let row = log::Row {
+                    lr,
+                    grad_norm,
+                    val_loss: val.map(|v| v.0),
+                    val_null: val.map(|v| v.1),
+                };
+                log::write_row(&mut csv, csv_path, &mut state, &mut running, &row, args.quiet)?;
+            }
+            if state.step % args.checkpoint_every == 0 {
+                self.checkpoint.write(&state, opt, ema)?;
+            }
+        }
+        self.checkpoint.write(&state, opt, ema)?;
+        Ok(state)
+    }
+
+    /// One batch's plain loss, velocity loss and gradients: by the fused step where the
+    /// model has one (and `--autograd` is off), else by candle's autograd.
+    fn loss_and_grads(
+        &self,
+        batch: &TensorBatch,
+        ts: &[usize],
+        rng: &mut ChaCha8Rng,
+    ) -> Result<(Tensor, Option<Tensor>, candle_core::backprop::GradStore), ModelError> {
+        let (model, velocity_loss) = (self.model, self.args.velocity_loss);
+        let fused = match (self.distiller, self.args.autograd) {
+            (_, true) => None,
+            (None, false) => fused_step::loss_and_grads(model, self.sched, batch, ts, rng, velocity_loss)?,
+            (Some(d), false) => d.fused_loss(model, batch, ts, rng, velocity_loss)?,
+        };
+        if let Some(s) = fused {
+            return Ok((s.plain, s.velocity, s.grads));
+        }
+        let (plain, velocity) = match self.distiller {
+            Some(d) => d.loss(model, batch, ts, rng, velocity_loss)?,
+            None => diffusion_loss(model, self.sched, batch, ts, rng, true, velocity_loss)?,
+        };
+        let loss = match &velocity {
+            Some(v) => (&plain + (v * velocity_loss)?)?,
+            None => plain.clone(),
+        };
+        let grads = loss.backward()?;
+        Ok((plain, velocity, grads))
+    }
 }
 
 /// The normalisation a resumed run was trained with (its `stats.safetensors`), kept so
