@@ -678,7 +678,6 @@ const MAX_FN_LINES: usize = 120;
 const REMAINING_LONG: &[(&str, &str)] = &[
     // Not cut yet (#36).
     ("body/face.rs", "generate"),
-    ("model/evaluator/train.rs", "train"),
     ("app/inspector_ui.rs", "settings_ui"),
     ("body/character.rs", "build_default_human"),
     ("app/viewport.rs", "ui"),

@@ -208,7 +208,69 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
     let resumed: Option<EvaluatorMeta> = std::fs::read_to_string(&cfg_path)
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok());
-    let config = match &resumed {
+    let config = evaluator_config(args, resumed.as_ref());
+    let all_clips: Vec<Vec<usize>> = train_set
+        .clip_captions
+        .iter()
+        .chain(val_set.iter().flat_map(|v| v.clip_captions.iter()))
+        .cloned()
+        .collect();
+    let caption_set = CaptionSet::new(captions.captions, caption_embs, &all_clips, config.duplicate_threshold);
+    let dups = Duplicates {
+        set: &caption_set,
+        cache: Default::default(),
+    };
+
+    let varmap = VarMap::new();
+    let net = EvaluatorNet::new(config.clone(), VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
+    let named = crate::model::train::named_vars(&varmap)?;
+    let mut opt = AdamW::new(named.clone(), 0.01)?;
+    let checkpoint = EvalCheckpoint {
+        out: &args.out,
+        cfg_path,
+        state_path: args.out.join("train_state.safetensors"),
+        weights_path: args.out.join("model.safetensors"),
+        named: &named,
+        config: &config,
+        data_note: format!(
+            "moco dataset build shards from {sources:?} (Bandai Namco CC BY-NC 4.0, CMU free): non-commercial"
+        ),
+    };
+    let state = checkpoint.resume(&mut opt, resumed.as_ref(), &dev)?;
+    let queries = val_set.as_ref().map(|v| val_queries(v, &config));
+    let csv_path = args.out.join("loss.csv");
+    // Rows past the checkpoint are logged again by this run; see `AppendLog`.
+    let resume_step = (state.step > 0).then_some(state.step as u64);
+    let csv = crate::fsio::AppendLog::open(
+        &csv_path,
+        "step,minutes,lr,train_loss,val_loss,val_r1,val_r3",
+        resume_step,
+    )
+    .map_err(|e| ModelError::file(&csv_path, e.message))?;
+    FeatureStats::save_many(&[("", &stats)], &args.out.join("stats.safetensors"))?;
+    let run = EvalLoop {
+        args,
+        started,
+        dev: &dev,
+        net: &net,
+        stats: &stats,
+        train_set: &train_set,
+        queries: queries.as_ref(),
+        dups: &dups,
+        checkpoint: &checkpoint,
+    };
+    let state = run.run(state, &mut opt, csv, &csv_path)?;
+    Ok(TrainReport {
+        steps: state.step,
+        train_loss: state.last_train.unwrap_or(f64::NAN),
+        val_loss: state.last_val,
+        out: args.out.clone(),
+    })
+}
+
+/// A resumed run's configuration, else the defaults with the size flags applied.
+fn evaluator_config(args: &TrainArgs, resumed: Option<&EvaluatorMeta>) -> EvaluatorConfig {
+    match resumed {
         Some(m) => m.config.clone(),
         None => {
             let mut c = EvaluatorConfig::default();
@@ -219,80 +281,88 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
             c.max_frames = args.max_frames.min(c.max_frames);
             c
         }
-    };
-    let all_clips: Vec<Vec<usize>> = train_set
-        .clip_captions
-        .iter()
-        .chain(val_set.iter().flat_map(|v| v.clip_captions.iter()))
-        .cloned()
-        .collect();
-    let caption_set = CaptionSet::new(captions.captions, caption_embs, &all_clips, config.duplicate_threshold);
-    let caption_embs = &caption_set.embeddings;
-    let dup_cache: std::cell::RefCell<HashMap<(usize, usize), bool>> = Default::default();
-    let dup = |a: usize, b: usize| -> bool {
+    }
+}
+
+/// Whether two captions are near duplicates, each pair worked out once.
+struct Duplicates<'a> {
+    set: &'a CaptionSet,
+    cache: std::cell::RefCell<HashMap<(usize, usize), bool>>,
+}
+
+impl Duplicates<'_> {
+    fn of(&self, a: usize, b: usize) -> bool {
         let key = (a.min(b), a.max(b));
-        if let Some(&v) = dup_cache.borrow().get(&key) {
+        if let Some(&v) = self.cache.borrow().get(&key) {
             return v;
         }
-        let v = caption_set.duplicate(a, b);
-        dup_cache.borrow_mut().insert(key, v);
+        let v = self.set.duplicate(a, b);
+        self.cache.borrow_mut().insert(key, v);
         v
-    };
-
-    let varmap = VarMap::new();
-    let net = EvaluatorNet::new(config.clone(), VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
-    let named = crate::model::train::named_vars(&varmap)?;
-    let mut opt = AdamW::new(named.clone(), 0.01)?;
-    let mut state = EvalTrainState::default();
-    let state_path = args.out.join("train_state.safetensors");
-    let weights_path = args.out.join("model.safetensors");
-    if state_path.exists() {
-        let t = candle_core::safetensors::load(&state_path, &dev)
-            .map_err(|e| ModelError::file(&state_path, e.to_string()))?;
-        state = serde_json::from_str(&std::fs::read_to_string(args.out.join("train_state.json")).unwrap_or_default())
-            .unwrap_or_default();
-        crate::model::train::set_vars(&named, &t, &state_path, "w.", &|_| false)?;
-        opt.load_state(&t, state.step, &|_| false)
-            .map_err(|e| ModelError::file(&state_path, e.to_string()))?;
-    } else if let (Some(meta), true) = (&resumed, weights_path.exists()) {
-        // Only the shipped weights (a clean clone): continue with a fresh optimiser.
-        let t = candle_core::safetensors::load(&weights_path, &dev)
-            .map_err(|e| ModelError::file(&weights_path, e.to_string()))?;
-        crate::model::train::set_vars(&named, &t, &weights_path, "", &|_| false)?;
-        state.step = meta.trained_steps;
-        state.minutes = meta.trained_minutes;
-        // Fresh moments need fresh bias correction: counting from the run's step would
-        // scale the first updates by up to 1/sqrt(1 - beta2) (about 3x).
-        opt.step = 0;
     }
-    let queries = val_set.as_ref().map(|v| val_queries(v, &config));
-    let csv_path = args.out.join("loss.csv");
-    // Rows past the checkpoint are logged again by this run; see `AppendLog`.
-    let resume_step = (state.step > 0).then_some(state.step as u64);
-    let mut csv = crate::fsio::AppendLog::open(
-        &csv_path,
-        "step,minutes,lr,train_loss,val_loss,val_r1,val_r3",
-        resume_step,
-    )
-    .map_err(|e| ModelError::file(&csv_path, e.message))?;
-    FeatureStats::save_many(&[("", &stats)], &args.out.join("stats.safetensors"))?;
-    let data_note =
-        format!("moco dataset build shards from {sources:?} (Bandai Namco CC BY-NC 4.0, CMU free): non-commercial");
-    let write_checkpoint = |state: &EvalTrainState, opt: &AdamW| -> Result<(), ModelError> {
+}
+
+/// Where the evaluator's checkpoints go, and what its model card says.
+struct EvalCheckpoint<'a> {
+    out: &'a Path,
+    cfg_path: std::path::PathBuf,
+    state_path: std::path::PathBuf,
+    weights_path: std::path::PathBuf,
+    named: &'a [(String, candle_core::Var)],
+    config: &'a EvaluatorConfig,
+    data_note: String,
+}
+
+impl EvalCheckpoint<'_> {
+    /// The run's state and weights: its last checkpoint's (with the optimiser's), else
+    /// a shipped model's (with a fresh optimiser), else a new run's.
+    fn resume(
+        &self,
+        opt: &mut AdamW,
+        resumed: Option<&EvaluatorMeta>,
+        dev: &Device,
+    ) -> Result<EvalTrainState, ModelError> {
+        let (state_path, weights_path) = (&self.state_path, &self.weights_path);
+        let mut state = EvalTrainState::default();
+        if state_path.exists() {
+            let t = candle_core::safetensors::load(state_path, dev)
+                .map_err(|e| ModelError::file(state_path, e.to_string()))?;
+            state =
+                serde_json::from_str(&std::fs::read_to_string(self.out.join("train_state.json")).unwrap_or_default())
+                    .unwrap_or_default();
+            crate::model::train::set_vars(self.named, &t, state_path, "w.", &|_| false)?;
+            opt.load_state(&t, state.step, &|_| false)
+                .map_err(|e| ModelError::file(state_path, e.to_string()))?;
+        } else if let (Some(meta), true) = (resumed, weights_path.exists()) {
+            // Only the shipped weights (a clean clone): continue with a fresh optimiser.
+            let t = candle_core::safetensors::load(weights_path, dev)
+                .map_err(|e| ModelError::file(weights_path, e.to_string()))?;
+            crate::model::train::set_vars(self.named, &t, weights_path, "", &|_| false)?;
+            state.step = meta.trained_steps;
+            state.minutes = meta.trained_minutes;
+            // Fresh moments need fresh bias correction: counting from the run's step would
+            // scale the first updates by up to 1/sqrt(1 - beta2) (about 3x).
+            opt.step = 0;
+        }
+        Ok(state)
+    }
+
+    fn write(&self, state: &EvalTrainState, opt: &AdamW) -> Result<(), ModelError> {
+        let cfg_path = &self.cfg_path;
         let mut weights: HashMap<String, Tensor> = HashMap::new();
         let mut all: HashMap<String, Tensor> = HashMap::new();
-        for (name, var) in &named {
+        for (name, var) in self.named {
             weights.insert(name.clone(), var.as_tensor().clone());
             all.insert(format!("w.{name}"), var.as_tensor().clone());
         }
         for (k, v) in opt.state() {
             all.insert(k, v);
         }
-        crate::model::checkpoint::save_tensors(&all, &state_path)?;
-        crate::model::checkpoint::save_tensors(&weights, &weights_path)?;
+        crate::model::checkpoint::save_tensors(&all, &self.state_path)?;
+        crate::model::checkpoint::save_tensors(&weights, &self.weights_path)?;
         let meta = EvaluatorMeta {
             kind: "evaluator".into(),
-            config: config.clone(),
+            config: self.config.clone(),
             feature_layout_version: FEATURE_LAYOUT_VERSION,
             stats: "stats.safetensors".into(),
             text_encoder: "all-MiniLM-L6-v2 sentence embedding (384), frozen".into(),
@@ -303,100 +373,147 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
             val_r1: state.val_r1,
             val_r3: state.val_r3,
             val_queries: state.val_queries,
-            data: data_note.clone(),
+            data: self.data_note.clone(),
         };
-        let json = serde_json::to_string_pretty(&meta).map_err(|e| ModelError::file(&cfg_path, e.to_string()))?;
-        crate::fsio::write_atomic(&cfg_path, json.as_bytes()).map_err(|e| ModelError::file(&cfg_path, e.message))?;
+        let json = serde_json::to_string_pretty(&meta).map_err(|e| ModelError::file(cfg_path, e.to_string()))?;
+        crate::fsio::write_atomic(cfg_path, json.as_bytes()).map_err(|e| ModelError::file(cfg_path, e.message))?;
         let sj = serde_json::to_string(state).map_err(|e| ModelError::Invalid(e.to_string()))?;
-        let state_json = args.out.join("train_state.json");
+        let state_json = self.out.join("train_state.json");
         crate::fsio::write_atomic(&state_json, sj.as_bytes()).map_err(|e| ModelError::file(&state_json, e.message))
-    };
-    let mut rng = ChaCha8Rng::seed_from_u64(args.seed.wrapping_add(state.step as u64 * 7919));
-    let val_every = args.val_every.unwrap_or(200).max(1);
-    let deadline = args.max_minutes.map(|m| m * 60.0);
-    let minutes_before = state.minutes;
-    let (mut running, mut running_n) = (0.0f64, 0usize);
-    while state.step < args.steps {
-        if deadline.is_some_and(|d| started.elapsed().as_secs_f64() > d) {
-            break;
+    }
+}
+
+/// The evaluator's training loop and what it reads.
+struct EvalLoop<'a> {
+    args: &'a TrainArgs,
+    started: Instant,
+    dev: &'a Device,
+    net: &'a EvaluatorNet,
+    stats: &'a FeatureStats,
+    train_set: &'a EvalSet,
+    queries: Option<&'a (Vec<Vec<f32>>, Vec<usize>)>,
+    dups: &'a Duplicates<'a>,
+    checkpoint: &'a EvalCheckpoint<'a>,
+}
+
+impl EvalLoop<'_> {
+    /// Steps from `state` until `--steps` or `--max-minutes`, validating, logging to
+    /// `csv` and checkpointing as it goes and once at the end; the state it reached.
+    fn run(
+        &self,
+        mut state: EvalTrainState,
+        opt: &mut AdamW,
+        mut csv: crate::fsio::AppendLog,
+        csv_path: &Path,
+    ) -> Result<EvalTrainState, ModelError> {
+        let args = self.args;
+        let caption_embs = &self.dups.set.embeddings;
+        let dup = |a: usize, b: usize| self.dups.of(a, b);
+        let mut rng = ChaCha8Rng::seed_from_u64(args.seed.wrapping_add(state.step as u64 * 7919));
+        let val_every = args.val_every.unwrap_or(200).max(1);
+        let deadline = args.max_minutes.map(|m| m * 60.0);
+        let minutes_before = state.minutes;
+        let (mut running, mut running_n) = (0.0f64, 0usize);
+        while state.step < args.steps {
+            if deadline.is_some_and(|d| self.started.elapsed().as_secs_f64() > d) {
+                break;
+            }
+            let loss = self.batch_loss(&mut rng)?;
+            let grads = loss.backward()?;
+            let lr = learning_rate(args, state.step);
+            opt.step(&grads, lr, 1.0)?;
+            running += loss.to_scalar::<f32>()? as f64;
+            running_n += 1;
+            state.step += 1;
+            state.minutes = minutes_before + self.started.elapsed().as_secs_f64() / 60.0;
+            let mut val = None;
+            if state.step.is_multiple_of(val_every) || state.step == args.steps {
+                if let Some(q) = self.queries {
+                    let v = validate(self.net, self.stats, q, caption_embs, &dup)?;
+                    state.last_val = Some(v.0);
+                    state.val_r1 = Some(v.1);
+                    state.val_r3 = Some(v.2);
+                    state.val_queries = v.3;
+                    val = Some(v);
+                }
+            }
+            if state.step.is_multiple_of(10) || val.is_some() {
+                let train_loss = running / running_n.max(1) as f64;
+                state.last_train = Some(train_loss);
+                log_row(&mut csv, csv_path, &state, lr, train_loss, val)?;
+                running = 0.0;
+                running_n = 0;
+            }
+            if state.step.is_multiple_of(args.checkpoint_every.max(1)) {
+                self.checkpoint.write(&state, opt)?;
+            }
         }
-        let mut crops = Vec::with_capacity(args.batch);
-        let mut caps = Vec::with_capacity(args.batch);
-        for _ in 0..args.batch {
-            let (s, len, clip) = train_set.windows[rng.random_range(0..train_set.windows.len())];
+        self.checkpoint.write(&state, opt)?;
+        Ok(state)
+    }
+
+    /// The InfoNCE loss of one batch: random crops of random training windows, each
+    /// with one of its clip's captions. The random draws come in this order, as runs
+    /// always drew them.
+    fn batch_loss(&self, rng: &mut ChaCha8Rng) -> Result<Tensor, ModelError> {
+        let (set, config) = (self.train_set, self.checkpoint.config);
+        let batch = self.args.batch;
+        let mut crops = Vec::with_capacity(batch);
+        let mut caps = Vec::with_capacity(batch);
+        for _ in 0..batch {
+            let (s, len, clip) = set.windows[rng.random_range(0..set.windows.len())];
             let hi = len.min(config.max_frames);
             let lo = config.min_frames.min(hi);
             let crop = rng.random_range(lo..=hi);
             let a = s + rng.random_range(0..=len - crop);
-            let mut c = train_set.body[a * BODY_DIM..(a + crop) * BODY_DIM].to_vec();
-            stats.normalize(&mut c);
+            let mut c = set.body[a * BODY_DIM..(a + crop) * BODY_DIM].to_vec();
+            self.stats.normalize(&mut c);
             crops.push(c);
-            let ids = &train_set.clip_captions[clip];
+            let ids = &set.clip_captions[clip];
             caps.push(ids[rng.random_range(0..ids.len())]);
         }
-        let (x, mask) = collate_motion(&crops, &config, &dev)?;
+        let (x, mask) = collate_motion(&crops, config, self.dev)?;
+        let caption_embs = &self.dups.set.embeddings;
         let flat: Vec<f32> = caps.iter().flat_map(|&c| caption_embs[c].clone()).collect();
-        let t = Tensor::from_vec(flat, (caps.len(), config.text_dim), &dev)?;
+        let t = Tensor::from_vec(flat, (caps.len(), config.text_dim), self.dev)?;
         let d: Vec<Vec<bool>> = caps
             .iter()
-            .map(|&i| caps.iter().map(|&j| dup(i, j)).collect())
+            .map(|&i| caps.iter().map(|&j| self.dups.of(i, j)).collect())
             .collect();
-        let m_emb = net.embed_motion(&x, &mask, true)?;
-        let t_emb = net.embed_text(&t, true)?;
-        let loss = info_nce(&m_emb, &t_emb, &d, config.temperature)?;
-        let grads = loss.backward()?;
-        let lr = learning_rate(args, state.step);
-        opt.step(&grads, lr, 1.0)?;
-        running += loss.to_scalar::<f32>()? as f64;
-        running_n += 1;
-        state.step += 1;
-        state.minutes = minutes_before + started.elapsed().as_secs_f64() / 60.0;
-        let mut val = None;
-        if state.step % val_every == 0 || state.step == args.steps {
-            if let Some(q) = &queries {
-                let v = validate(&net, &stats, q, caption_embs, &dup)?;
-                state.last_val = Some(v.0);
-                state.val_r1 = Some(v.1);
-                state.val_r3 = Some(v.2);
-                state.val_queries = v.3;
-                val = Some(v);
-            }
-        }
-        if state.step % 10 == 0 || val.is_some() {
-            let train_loss = running / running_n.max(1) as f64;
-            state.last_train = Some(train_loss);
-            let fmt = |x: Option<f64>| x.map(|v| format!("{v:.5}")).unwrap_or_default();
-            csv.line(&format!(
-                "{},{:.3},{:.6},{:.5},{},{},{}",
-                state.step,
-                state.minutes,
-                lr,
-                train_loss,
-                fmt(val.map(|v| v.0)),
-                fmt(val.map(|v| v.1)),
-                fmt(val.map(|v| v.2)),
-            ))
-            .map_err(|e| ModelError::file(&csv_path, e.message))?;
-            if let Some(v) = val {
-                eprintln!(
-                    "step {} train {:.4} val {:.4} R1 {:.3} R3 {:.3} ({} queries)",
-                    state.step, train_loss, v.0, v.1, v.2, v.3
-                );
-            }
-            running = 0.0;
-            running_n = 0;
-        }
-        if state.step % args.checkpoint_every.max(1) == 0 {
-            write_checkpoint(&state, &opt)?;
-        }
+        let m_emb = self.net.embed_motion(&x, &mask, true)?;
+        let t_emb = self.net.embed_text(&t, true)?;
+        Ok(info_nce(&m_emb, &t_emb, &d, config.temperature)?)
     }
-    write_checkpoint(&state, &opt)?;
-    Ok(TrainReport {
-        steps: state.step,
-        train_loss: state.last_train.unwrap_or(f64::NAN),
-        val_loss: state.last_val,
-        out: args.out.clone(),
-    })
+}
+
+/// One row of loss.csv, and a line on stderr when it carries a validation.
+fn log_row(
+    csv: &mut crate::fsio::AppendLog,
+    csv_path: &Path,
+    state: &EvalTrainState,
+    lr: f64,
+    train_loss: f64,
+    val: Option<(f64, f64, f64, usize)>,
+) -> Result<(), ModelError> {
+    let fmt = |x: Option<f64>| x.map(|v| format!("{v:.5}")).unwrap_or_default();
+    csv.line(&format!(
+        "{},{:.3},{:.6},{:.5},{},{},{}",
+        state.step,
+        state.minutes,
+        lr,
+        train_loss,
+        fmt(val.map(|v| v.0)),
+        fmt(val.map(|v| v.1)),
+        fmt(val.map(|v| v.2)),
+    ))
+    .map_err(|e| ModelError::file(csv_path, e.message))?;
+    if let Some(v) = val {
+        eprintln!(
+            "step {} train {:.4} val {:.4} R1 {:.3} R3 {:.3} ({} queries)",
+            state.step, train_loss, v.0, v.1, v.2, v.3
+        );
+    }
+    Ok(())
 }
 
 #[cfg(test)]
