@@ -71,6 +71,13 @@ pub struct TrainArgs {
     /// a briefly trained model jittery. 0 trains on the plain loss alone.
     #[arg(long, default_value_t = 1.0)]
     pub velocity_loss: f64,
+    /// Weight of a direction-free term for body models: the squared error of the
+    /// wrists' speed (m/s) in x̂0. A gesture's direction cannot be told from speech, so
+    /// pose errors alone make the still mean pose loss-optimal and speech models learn
+    /// to ignore the audio; how fast the hands move follows the voice's energy.
+    /// 0 (default): off.
+    #[arg(long, default_value_t = 0.0)]
+    pub wrist_speed_loss: f64,
     /// S2G only: share of each batch drawn from sources without speech (e.g.
     /// `--sources beat2,bandai`): their standing windows (mean root speed under 0.25 m/s,
     /// the upper-body actions) are trained with the null condition, widening the

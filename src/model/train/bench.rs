@@ -72,7 +72,7 @@ pub fn bench_train_step(
             *t = Instant::now();
         };
         let fused_grads = match fused {
-            true => super::fused_step::loss_and_grads(&model, &sched, &tb, &ts, &mut rng, 1.0)?,
+            true => super::fused_step::loss_and_grads(&model, &sched, &tb, &ts, &mut rng, 1.0, None)?,
             false => None,
         };
         let grads = match fused_grads {

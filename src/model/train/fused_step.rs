@@ -210,6 +210,7 @@ pub fn loss_and_grads(
     ts: &[usize],
     rng: &mut ChaCha8Rng,
     velocity_weight: f64,
+    wrist_speed: Option<&super::loss::WristSpeed>,
 ) -> candle_core::Result<Option<StepGrads>> {
     if model.block_parameters().is_none() {
         return Ok(None);
@@ -230,10 +231,13 @@ pub fn loss_and_grads(
             true => Some(batch_velocity_mse(pred, batch)?),
             false => None,
         };
-        let total = match &velocity {
+        let mut total = match &velocity {
             Some(v) => (&plain + (v * velocity_weight)?)?,
             None => plain.clone(),
         };
+        if let Some(w) = wrist_speed {
+            total = (total + w.loss(pred, batch)?.affine(w.weight, 0.0)?)?;
+        }
         Ok((total, (plain, velocity)))
     })?;
     Ok(out.map(|((plain, velocity), grads)| StepGrads { plain, velocity, grads }))
@@ -301,7 +305,7 @@ mod tests {
         let (plain, vel) = diffusion_loss(&m, &sched, &b, &ts, &mut ChaCha8Rng::seed_from_u64(9), true, 1.0).unwrap();
         let vel = vel.unwrap();
         let reference = (&plain + &vel).unwrap().backward().unwrap();
-        let fused = loss_and_grads(&m, &sched, &b, &ts, &mut ChaCha8Rng::seed_from_u64(9), 1.0)
+        let fused = loss_and_grads(&m, &sched, &b, &ts, &mut ChaCha8Rng::seed_from_u64(9), 1.0, None)
             .unwrap()
             .unwrap();
         let scalar = |t: &Tensor| t.to_scalar::<f32>().unwrap();

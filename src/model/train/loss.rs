@@ -113,6 +113,57 @@ pub(super) fn batch_velocity_mse(pred: &Tensor, batch: &TensorBatch) -> candle_c
     weighted_mse(&diff(pred)?, &diff(&batch.x0)?, &pair_mask, batch.dims.as_ref())
 }
 
+/// Body-feature dims of the left and right wrists' positions (SMPL joints 20 and 21,
+/// relative to the pelvis's floor point: see `motion::features`).
+const WRIST_DIMS: std::ops::Range<usize> = 193..199;
+
+/// The wrists' speed term of the loss (`TrainArgs::wrist_speed_loss`): per frame pair,
+/// the squared difference of x̂0's and the target's wrist speeds in m/s, over pairs of
+/// real frames.
+pub struct WristSpeed {
+    pub(super) weight: f64,
+    /// Per wrist dim, its normalisation's standard deviation times the frame rate: a
+    /// normalised frame difference times this is metres per second.
+    scale: Tensor,
+}
+
+impl WristSpeed {
+    /// `None` when off or for models whose features are not the body's.
+    pub(super) fn new(weight: f64, stats: &FeatureStats, dev: &Device) -> candle_core::Result<Option<WristSpeed>> {
+        if weight <= 0.0 || stats.std.len() != crate::motion::features::BODY_DIM {
+            return Ok(None);
+        }
+        let fps = crate::motion::features::FEATURE_FPS;
+        let scale: Vec<f32> = WRIST_DIMS.map(|d| stats.std[d] * fps).collect();
+        Ok(Some(WristSpeed {
+            weight,
+            scale: Tensor::from_vec(scale, (1, 1, WRIST_DIMS.len()), dev)?,
+        }))
+    }
+
+    /// The term's value (unweighted) for `pred` against the batch's targets.
+    pub(super) fn loss(&self, pred: &Tensor, batch: &TensorBatch) -> candle_core::Result<Tensor> {
+        let n = pred.dim(1)?;
+        if n < 2 {
+            return pred.zeros_like()?.sum_all();
+        }
+        let speeds = |x: &Tensor| -> candle_core::Result<Tensor> {
+            let w = x.narrow(2, WRIST_DIMS.start, WRIST_DIMS.len())?;
+            let d = (w.narrow(1, 1, n - 1)? - w.narrow(1, 0, n - 1)?)?.broadcast_mul(&self.scale)?;
+            let sq = d.sqr()?;
+            let left = sq.narrow(2, 0, 3)?.sum_keepdim(2)?;
+            let right = sq.narrow(2, 3, 3)?.sum_keepdim(2)?;
+            // The small floor keeps the root's gradient finite for a still wrist.
+            Tensor::cat(&[left, right], 2)?.affine(1.0, 1e-6)?.sqrt()
+        };
+        let err = (speeds(pred)? - speeds(&batch.x0)?)?.sqr()?.sum(candle_core::D::Minus1)?;
+        let m = batch.mask.to_dtype(candle_core::DType::F32)?;
+        let pair_mask = (m.narrow(1, 1, n - 1)? * m.narrow(1, 0, n - 1)?)?;
+        let count = pair_mask.sum_all()?.to_scalar::<f32>()? as f64 * 2.0;
+        (&err * &pair_mask)?.sum_all()? / count.max(1.0)
+    }
+}
+
 pub(super) fn randn(shape: &[usize], rng: &mut ChaCha8Rng, dev: &Device) -> candle_core::Result<Tensor> {
     let n: usize = shape.iter().product();
     let v: Vec<f32> = (0..n).map(|_| StandardNormal.sample(rng)).collect();
@@ -131,15 +182,32 @@ pub(super) fn diffusion_loss(
     train: bool,
     velocity_weight: f64,
 ) -> candle_core::Result<(Tensor, Option<Tensor>)> {
+    diffusion_loss_with(model, sched, batch, ts, rng, train, velocity_weight, None).map(|(p, v, _)| (p, v))
+}
+
+/// [`diffusion_loss`] with the wrists' speed term, when given: (plain, velocity, the
+/// speed term weighted).
+#[allow(clippy::too_many_arguments)]
+pub(super) fn diffusion_loss_with(
+    model: &Denoiser,
+    sched: &Schedule,
+    batch: &TensorBatch,
+    ts: &[usize],
+    rng: &mut ChaCha8Rng,
+    train: bool,
+    velocity_weight: f64,
+    wrist_speed: Option<&WristSpeed>,
+) -> candle_core::Result<(Tensor, Option<Tensor>, Option<Tensor>)> {
     let noise = randn(batch.x0.dims(), rng, batch.x0.device())?;
     let x_t = sched.q_sample(&batch.x0, ts, &noise)?;
     let timesteps: Vec<u32> = ts.iter().map(|&t| t as u32).collect();
     let pred = model.predict(&x_t, &timesteps, &batch.mask, &batch.cond, &batch.keep, train)?;
     let plain = batch_mse(&pred, batch)?;
+    let speed = wrist_speed.map(|w| w.loss(&pred, batch)?.affine(w.weight, 0.0)).transpose()?;
     if velocity_weight <= 0.0 {
-        return Ok((plain, None));
+        return Ok((plain, None, speed));
     }
-    Ok((plain, Some(batch_velocity_mse(&pred, batch)?)))
+    Ok((plain, Some(batch_velocity_mse(&pred, batch)?), speed))
 }
 
 /// Squared error of the frame-to-frame differences of `pred` and `target`
@@ -237,6 +305,46 @@ pub(super) fn validate(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The speed term ignores which way a wrist moves, sees how fast, and leaves the
+    /// padding frame out: a wrist moving 0.05 m a frame (1 m/s at 20 fps) predicted
+    /// moving as fast the other way costs nothing, predicted still costs 1 (m/s)².
+    #[test]
+    fn wrist_speed_sees_speed_not_direction() {
+        use crate::motion::features::BODY_DIM;
+        let dev = Device::Cpu;
+        let frames = 5;
+        let stats = FeatureStats {
+            mean: vec![0.0; BODY_DIM],
+            std: vec![1.0; BODY_DIM],
+        };
+        let term = WristSpeed::new(1.0, &stats, &dev).unwrap().unwrap();
+        let track = |step: f32, last_jump: f32| -> Tensor {
+            let mut x = vec![0.0f32; frames * BODY_DIM];
+            for f in 0..frames {
+                let at = if f == frames - 1 { last_jump } else { step * f as f32 };
+                x[f * BODY_DIM + WRIST_DIMS.start] = at;
+            }
+            Tensor::from_vec(x, (1, frames, BODY_DIM), &dev).unwrap()
+        };
+        let mut mask = vec![1.0f32; frames];
+        mask[frames - 1] = 0.0;
+        let batch = TensorBatch {
+            x0: track(0.05, 0.0),
+            cond: Tensor::zeros((1, 4), candle_core::DType::F32, &dev).unwrap(),
+            mask: Tensor::from_vec(mask, (1, frames), &dev).unwrap(),
+            keep: Tensor::ones(1, candle_core::DType::F32, &dev).unwrap(),
+            dims: None,
+        };
+        let loss = |p: &Tensor| term.loss(p, &batch).unwrap().to_scalar::<f32>().unwrap();
+        // Three real pairs moving, a padded last frame that jumps 5 m.
+        let reversed = loss(&track(-0.05, 5.0));
+        let still = loss(&track(0.0, 0.0));
+        assert!(reversed.abs() < 1e-4, "{reversed}");
+        // Left wrist 1 m/s short on every real pair, right wrist still in both: (1 + 0) / 2.
+        assert!((still - 0.5).abs() < 1e-3, "{still}");
+        assert!(WristSpeed::new(0.0, &stats, &dev).unwrap().is_none());
+    }
 
     /// A smooth target, and two predictions with the same plain error: an offset and
     /// alternating frame noise. Only the noise costs velocity loss, and the last

@@ -36,7 +36,7 @@ use crate::encode::AUDIO_FEATURE_DIM;
 use crate::motion::features::FEATURE_LAYOUT_VERSION;
 use crate::motion::stats::FeatureStats;
 use log::{write_plot, TrainState};
-use loss::{collate, diffusion_loss, validate, ValShape};
+use loss::{collate, diffusion_loss_with, validate, ValShape, WristSpeed};
 use schedule::{ema_decay, learning_rate};
 use set::Example;
 
@@ -155,6 +155,10 @@ pub fn train(args: &TrainArgs) -> Result<TrainReport, ModelError> {
         train_set: &train_set,
         val_set: val_set.as_ref(),
         checkpoint: &checkpoint,
+        wrist_speed: match distiller {
+            Some(_) => None,
+            None => WristSpeed::new(args.wrist_speed_loss, &stats, &dev)?,
+        },
     };
     let state = run.run(state, &mut opt, &mut ema, csv, &bar)?;
     bar.finish();
@@ -341,14 +345,14 @@ struct Loop<'a> {
     train_set: &'a TrainSet,
     val_set: Option<&'a TrainSet>,
     checkpoint: &'a Checkpoint<'a>,
+    /// The wrists' speed term (`--wrist-speed-loss`); never for students, which match
+    /// their teachers' outputs.
+    wrist_speed: Option<WristSpeed>,
 }
 
 impl Loop<'_> {
     /// Steps from `state` until `--steps` or `--max-minutes`, logging to `csv` and `bar`
     /// and checkpointing as it goes and once at the end; the state it reached.
-    // `%` by the flags, not `is_multiple_of`: `--val-every 0` and `--checkpoint-every 0`
-    // still stop the run as they always did, instead of silently never validating.
-    #[allow(clippy::manual_is_multiple_of)]
     fn run(
         &self,
         mut state: TrainState,
@@ -358,6 +362,11 @@ impl Loop<'_> {
         bar: &indicatif::ProgressBar,
     ) -> Result<TrainState, ModelError> {
         let args = self.args;
+        if args.val_every == Some(0) || args.checkpoint_every == 0 {
+            return Err(ModelError::Invalid(
+                "--val-every and --checkpoint-every count steps: give 1 or more".into(),
+            ));
+        }
         let mut rng = ChaCha8Rng::seed_from_u64(args.seed.wrapping_add(state.step as u64 * 7919));
         let val_every = args.val_every.unwrap_or((self.train_set.len() / args.batch).max(1));
         let csv_path = &self.checkpoint.csv_path;
@@ -392,7 +401,7 @@ impl Loop<'_> {
             bar.set_position(state.step as u64);
             bar.set_message(format!("loss {:.4}", running.mean_loss()));
             let val = match self.val_set {
-                Some(v) if state.step % val_every == 0 => Some(match self.distiller {
+                Some(v) if state.step.is_multiple_of(val_every) => Some(match self.distiller {
                     Some(d) => record_validation(d.validate(self.model)?, &mut state),
                     None => validation_step(self.model, self.sched, v, self.shape, self.dev, &mut state)?,
                 }),
@@ -407,7 +416,7 @@ impl Loop<'_> {
                 };
                 log::write_row(&mut csv, csv_path, &mut state, &mut running, &row, args.quiet)?;
             }
-            if state.step % args.checkpoint_every == 0 {
+            if state.step.is_multiple_of(args.checkpoint_every) {
                 self.checkpoint.write(&state, opt, ema)?;
             }
         }
@@ -424,22 +433,29 @@ impl Loop<'_> {
         rng: &mut ChaCha8Rng,
     ) -> Result<(Tensor, Option<Tensor>, candle_core::backprop::GradStore), ModelError> {
         let (model, velocity_loss) = (self.model, self.args.velocity_loss);
+        let speed = self.wrist_speed.as_ref();
         let fused = match (self.distiller, self.args.autograd) {
             (_, true) => None,
-            (None, false) => fused_step::loss_and_grads(model, self.sched, batch, ts, rng, velocity_loss)?,
+            (None, false) => fused_step::loss_and_grads(model, self.sched, batch, ts, rng, velocity_loss, speed)?,
             (Some(d), false) => d.fused_loss(model, batch, ts, rng, velocity_loss)?,
         };
         if let Some(s) = fused {
             return Ok((s.plain, s.velocity, s.grads));
         }
-        let (plain, velocity) = match self.distiller {
-            Some(d) => d.loss(model, batch, ts, rng, velocity_loss)?,
-            None => diffusion_loss(model, self.sched, batch, ts, rng, true, velocity_loss)?,
+        let (plain, velocity, speed) = match self.distiller {
+            Some(d) => {
+                let (p, v) = d.loss(model, batch, ts, rng, velocity_loss)?;
+                (p, v, None)
+            }
+            None => diffusion_loss_with(model, self.sched, batch, ts, rng, true, velocity_loss, speed)?,
         };
-        let loss = match &velocity {
+        let mut loss = match &velocity {
             Some(v) => (&plain + (v * velocity_loss)?)?,
             None => plain.clone(),
         };
+        if let Some(s) = speed {
+            loss = (loss + s)?;
+        }
         let grads = loss.backward()?;
         Ok((plain, velocity, grads))
     }
