@@ -687,11 +687,9 @@ const REMAINING_LONG: &[(&str, &str)] = &[
     ("eval/benchmark/build.rs", "build_benchmark"),
     ("body/face.rs", "generate"),
     ("model/evaluator/train.rs", "train"),
-    ("app/inspector_ui.rs", "settings_ui"),
     ("body/character.rs", "build_default_human"),
     ("app/viewport.rs", "ui"),
     ("render/scene.rs", "render"),
-    ("app/inspector_ui.rs", "inspector_ui"),
 ];
 
 /// Every function of a file: (name, first line, line count).
