@@ -688,7 +688,6 @@ const REMAINING_LONG: &[(&str, &str)] = &[
     ("body/face.rs", "generate"),
     ("model/evaluator/train.rs", "train"),
     ("body/character.rs", "build_default_human"),
-    ("app/viewport.rs", "ui"),
     ("render/scene.rs", "render"),
 ];
 

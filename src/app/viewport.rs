@@ -473,12 +473,40 @@ impl ViewportPanel {
         let view_size = Vec2::new(rect.width(), rect.height());
         let to_view = |p: egui::Pos2| Vec2::new(p.x - rect.min.x, p.y - rect.min.y);
 
-        // The pose at the playhead, and the pelvis the camera may follow.
+        // The pose at the playhead, which the camera may follow.
         let world = input
             .take
             .filter(|m| m.frame_count() > 0)
             .map(|m| self.world_at(m, input.time_secs));
-        let pelvis = world.as_ref().map(|w| w[0].w_axis.truncate());
+        self.aim_camera(input, world.as_ref(), view_size);
+        self.keys_ui(ui, &response, input, view_size);
+
+        // Pointer: handles first, then drawing, orbit and pan.
+        let shift = ui.input(|i| i.modifiers.shift);
+        let pointer = response.interact_pointer_pos().or(response.hover_pos()).map(to_view);
+        if response.drag_started_by(PointerButton::Primary) && !shift {
+            if let Some(at) = pointer {
+                self.grab(input, at, view_size);
+            }
+        }
+        if self.marker_drag.is_some() {
+            self.drag_marker(&response, pointer, view_size, &mut events);
+        } else if self.handle_drag.is_some() {
+            self.drag_handle(&response, pointer, view_size, &mut events);
+        } else if !self.stroke_px.is_empty() {
+            self.drag_stroke(&response, input, pointer, view_size, &mut events);
+        } else {
+            self.orbit_or_pan(&response, shift, view_size);
+        }
+
+        self.paint_view_ui(ui, rect, &response, input, world, pointer);
+        events
+    }
+
+    /// Where the camera looks this frame: a new take framed (close and followed), the
+    /// face camera on the head, or the followed pelvis.
+    fn aim_camera(&mut self, input: &ViewportInput, world: Option<&[Mat4; JOINT_COUNT]>, view_size: Vec2) {
+        let pelvis = world.map(|w| w[0].w_axis.truncate());
         let take_id = input.take.map(|m| m as *const Motion as usize);
         // A forming take is a new motion every step, and its early steps wander far: the
         // camera stays as it was until the take is done (F frames it by hand).
@@ -500,17 +528,7 @@ impl ViewportPanel {
             self.face_cam_was = false;
         }
         if self.face_cam {
-            let w = world.unwrap_or_else(|| crate::render::morph::rest_standing(&self.default_character).0);
-            let head = w[crate::body::skeleton::joint::HEAD];
-            let target = head.w_axis.truncate();
-            // In front of the face wherever the head turns (the head's −Y); zoom kept.
-            let f = head.transform_vector3(-Vec3::Y).normalize_or(-Vec3::Y);
-            let distance = self.camera.distance_m;
-            self.camera = Camera::face_close_up(target, f.x.atan2(-f.y));
-            self.camera.pitch_rad = f.z.clamp(-0.6, 0.6).asin() + 0.06;
-            if self.face_cam_was {
-                self.camera.distance_m = distance;
-            }
+            self.aim_face_cam(world);
         }
         self.face_cam_was = self.face_cam;
         if self.follow && !self.face_cam {
@@ -519,8 +537,29 @@ impl ViewportPanel {
                 self.camera.target.y = p.y;
             }
         }
+    }
 
-        // Keys, when the pointer is over the view and no text field has focus.
+    /// The face camera in front of the head of `world` (None: the rest pose), keeping
+    /// the user's zoom once it is on.
+    fn aim_face_cam(&mut self, world: Option<&[Mat4; JOINT_COUNT]>) {
+        let w = world
+            .copied()
+            .unwrap_or_else(|| crate::render::morph::rest_standing(&self.default_character).0);
+        let head = w[crate::body::skeleton::joint::HEAD];
+        let target = head.w_axis.truncate();
+        // In front of the face wherever the head turns (the head's −Y); zoom kept.
+        let f = head.transform_vector3(-Vec3::Y).normalize_or(-Vec3::Y);
+        let distance = self.camera.distance_m;
+        self.camera = Camera::face_close_up(target, f.x.atan2(-f.y));
+        self.camera.pitch_rad = f.z.clamp(-0.6, 0.6).asin() + 0.06;
+        if self.face_cam_was {
+            self.camera.distance_m = distance;
+        }
+    }
+
+    /// Keys (F, L, D), when the pointer is over the view and no text field has focus,
+    /// and the scroll wheel's zoom.
+    fn keys_ui(&mut self, ui: &egui::Ui, response: &egui::Response, input: &ViewportInput, view_size: Vec2) {
         let keys_free = response.hovered() && ui.ctx().memory(|m| m.focused().is_none());
         if keys_free {
             let (f, l, d) = ui.input(|i| {
@@ -550,80 +589,126 @@ impl ViewportPanel {
                 self.camera.zoom(scroll / 50.0);
             }
         }
+    }
 
-        // Pointer: handles first, then drawing, orbit and pan.
-        let shift = ui.input(|i| i.modifiers.shift);
-        let pointer = response.interact_pointer_pos().or(response.hover_pos()).map(to_view);
+    /// A left-drag starting at `at` grabs a marker, else a path handle, else (in draw
+    /// mode) starts a stroke.
+    fn grab(&mut self, input: &ViewportInput, at: Vec2, view_size: Vec2) {
         let handles_shown = |p: &ViewportPath| self.mode == Mode::Draw || p.selected;
-        if response.drag_started_by(PointerButton::Primary) && !shift {
-            if let Some(at) = pointer {
-                if let Some(m) = self.marker_under(input.markers, at, view_size) {
-                    self.marker_drag = Some((m.clip, Vec2::new(m.position[0], m.position[1])));
-                } else if let Some((clip, index, points)) =
-                    self.handle_under(input.paths, at, view_size, &handles_shown)
-                {
-                    self.handle_drag = Some(HandleDrag { clip, index, points });
-                } else if self.mode == Mode::Draw {
-                    self.stroke_px = vec![at];
-                }
-            }
+        if let Some(m) = self.marker_under(input.markers, at, view_size) {
+            self.marker_drag = Some((m.clip, Vec2::new(m.position[0], m.position[1])));
+        } else if let Some((clip, index, points)) = self.handle_under(input.paths, at, view_size, &handles_shown) {
+            self.handle_drag = Some(HandleDrag { clip, index, points });
+        } else if self.mode == Mode::Draw {
+            self.stroke_px = vec![at];
         }
-        if let Some((clip, xy)) = &mut self.marker_drag {
-            if let Some(q) = pointer.and_then(|p| self.camera.pick_floor(p, view_size)) {
-                *xy = q;
-            }
-            if response.drag_stopped() || !response.dragged() {
-                events.push(ViewportEvent::MarkerMoved {
-                    clip: *clip,
-                    xy: xy.to_array(),
-                });
-                self.marker_drag = None;
-            }
-        } else if let Some(drag) = &mut self.handle_drag {
-            if let Some(q) = pointer.and_then(|p| self.camera.pick_floor(p, view_size)) {
-                drag.points[drag.index] = q;
-            }
-            if response.drag_stopped() || !response.dragged() {
-                if let Some(d) = self.handle_drag.take() {
-                    events.push(ViewportEvent::PathEdited {
-                        clip: d.clip,
-                        points: d.points.iter().map(|p| p.to_array()).collect(),
-                    });
-                }
-            }
-        } else if !self.stroke_px.is_empty() {
-            if let Some(p) = pointer {
-                if self.stroke_px.last().is_none_or(|l| l.distance(p) >= 2.0) {
-                    self.stroke_px.push(p);
-                }
-            }
-            if response.drag_stopped() || !response.dragged() {
-                let path = floor_path_from_stroke(&self.camera, &self.stroke_px, view_size, PATH_SPACING_M);
-                self.stroke_px.clear();
-                if path.len() >= 2 {
-                    let start = input.time_secs.max(0.0);
-                    let secs = (path_length(&path) / self.walk_speed_mps.max(0.1)).max(0.5);
-                    events.push(ViewportEvent::PathDrawn {
-                        points: path.iter().map(|p| p.to_array()).collect(),
-                        start_secs: start,
-                        end_secs: start + secs,
-                    });
-                }
-            }
-        } else {
-            let delta = Vec2::new(response.drag_delta().x, response.drag_delta().y);
-            let orbit_button = if self.mode == Mode::Draw {
-                PointerButton::Secondary
-            } else {
-                PointerButton::Primary
-            };
-            if response.dragged_by(PointerButton::Middle) || (response.dragged_by(PointerButton::Primary) && shift) {
-                self.camera.pan(delta, view_size.y);
-            } else if response.dragged_by(orbit_button) || response.dragged_by(PointerButton::Secondary) {
-                self.camera.orbit(delta);
-            }
-        }
+    }
 
+    /// The dragged marker follows the pointer over the floor; sent when the drag ends.
+    fn drag_marker(
+        &mut self,
+        response: &egui::Response,
+        pointer: Option<Vec2>,
+        view_size: Vec2,
+        events: &mut Vec<ViewportEvent>,
+    ) {
+        let Some((clip, xy)) = &mut self.marker_drag else {
+            return;
+        };
+        if let Some(q) = pointer.and_then(|p| self.camera.pick_floor(p, view_size)) {
+            *xy = q;
+        }
+        if response.drag_stopped() || !response.dragged() {
+            events.push(ViewportEvent::MarkerMoved {
+                clip: *clip,
+                xy: xy.to_array(),
+            });
+            self.marker_drag = None;
+        }
+    }
+
+    /// The dragged path handle follows the pointer over the floor; the path is sent when
+    /// the drag ends.
+    fn drag_handle(
+        &mut self,
+        response: &egui::Response,
+        pointer: Option<Vec2>,
+        view_size: Vec2,
+        events: &mut Vec<ViewportEvent>,
+    ) {
+        let Some(drag) = &mut self.handle_drag else {
+            return;
+        };
+        if let Some(q) = pointer.and_then(|p| self.camera.pick_floor(p, view_size)) {
+            drag.points[drag.index] = q;
+        }
+        if response.drag_stopped() || !response.dragged() {
+            if let Some(d) = self.handle_drag.take() {
+                events.push(ViewportEvent::PathEdited {
+                    clip: d.clip,
+                    points: d.points.iter().map(|p| p.to_array()).collect(),
+                });
+            }
+        }
+    }
+
+    /// The stroke being drawn grows with the pointer; when the drag ends it becomes a
+    /// floor path lasting its length at the walk speed, from the playhead.
+    fn drag_stroke(
+        &mut self,
+        response: &egui::Response,
+        input: &ViewportInput,
+        pointer: Option<Vec2>,
+        view_size: Vec2,
+        events: &mut Vec<ViewportEvent>,
+    ) {
+        if let Some(p) = pointer {
+            if self.stroke_px.last().is_none_or(|l| l.distance(p) >= 2.0) {
+                self.stroke_px.push(p);
+            }
+        }
+        if response.drag_stopped() || !response.dragged() {
+            let path = floor_path_from_stroke(&self.camera, &self.stroke_px, view_size, PATH_SPACING_M);
+            self.stroke_px.clear();
+            if path.len() >= 2 {
+                let start = input.time_secs.max(0.0);
+                let secs = (path_length(&path) / self.walk_speed_mps.max(0.1)).max(0.5);
+                events.push(ViewportEvent::PathDrawn {
+                    points: path.iter().map(|p| p.to_array()).collect(),
+                    start_secs: start,
+                    end_secs: start + secs,
+                });
+            }
+        }
+    }
+
+    /// A drag that grabbed nothing: pan (middle, or shift+left) or orbit.
+    fn orbit_or_pan(&mut self, response: &egui::Response, shift: bool, view_size: Vec2) {
+        let delta = Vec2::new(response.drag_delta().x, response.drag_delta().y);
+        let orbit_button = if self.mode == Mode::Draw {
+            PointerButton::Secondary
+        } else {
+            PointerButton::Primary
+        };
+        if response.dragged_by(PointerButton::Middle) || (response.dragged_by(PointerButton::Primary) && shift) {
+            self.camera.pan(delta, view_size.y);
+        } else if response.dragged_by(orbit_button) || response.dragged_by(PointerButton::Secondary) {
+            self.camera.orbit(delta);
+        }
+    }
+
+    /// Hands the renderer this frame's picture (at reduced resolution while it moves on a
+    /// software adapter) and draws the text over it.
+    fn paint_view_ui(
+        &mut self,
+        ui: &egui::Ui,
+        rect: Rect,
+        response: &egui::Response,
+        input: &ViewportInput,
+        world: Option<[Mat4; JOINT_COUNT]>,
+        pointer: Option<Vec2>,
+    ) {
+        let view_size = Vec2::new(rect.width(), rect.height());
         // Size the offscreen target to the view in physical pixels, (re)register it. A
         // software rasteriser draws a moving picture at reduced resolution, a still
         // one sharp: the frame after the last moving one asks for a repaint to sharpen.
@@ -660,7 +745,6 @@ impl ViewportPanel {
             },
         ));
         self.overlay_ui(&painter, rect, input);
-        events
     }
 
     fn toolbar_ui(&mut self, ui: &mut egui::Ui, input: &ViewportInput, events: &mut Vec<ViewportEvent>) {
