@@ -688,7 +688,6 @@ const REMAINING_LONG: &[(&str, &str)] = &[
     ("body/face.rs", "generate"),
     ("model/evaluator/train.rs", "train"),
     ("body/character.rs", "build_default_human"),
-    ("render/scene.rs", "render"),
 ];
 
 /// Every function of a file: (name, first line, line count).

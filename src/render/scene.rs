@@ -226,32 +226,26 @@ impl SceneRenderer {
         }
         let Some(targets) = self.targets.as_ref() else { return };
         let size = Vec2::new(targets.size[0] as f32, targets.size[1] as f32);
-        let c = &self.character_cpu;
-
         // The character's pose (rest: standing on the floor).
-        let world = frame.pose.unwrap_or_else(|| {
-            let lift = Vec3::new(0.0, 0.0, c.skeleton.rest_pelvis_height());
-            std::array::from_fn(|j| Mat4::from_translation(c.rest_joint_positions[j] + lift))
-        });
-        let joint_pos = |m: &[Mat4; JOINT_COUNT], name: &str| m[joint_index(name).unwrap_or(0)].w_axis.truncate();
-        // Contact shadows: (x, y, strength, radius), darker and tighter near the floor.
-        let mut shadow = [[0.0f32; 4]; 4];
-        let blob = |p: Vec3, height: f32, radius: f32| {
-            let h = height.max(0.0);
-            let t = (h / 0.6).clamp(0.0, 1.0);
-            let strength = 0.45 * (1.0 - t * t * (3.0 - 2.0 * t)) + 0.15;
-            [p.x, p.y, strength, radius * (1.0 + 1.5 * h)]
-        };
+        let world = frame.pose.unwrap_or_else(|| standing_at_rest(&self.character_cpu));
+        self.write_globals(queue, frame, &world, size);
+        let ghosts = &frame.ghosts[..frame.ghosts.len().min(MAX_GHOSTS)];
+        self.write_poses(queue, &world, ghosts);
+        self.update_morphs(queue, frame);
         if frame.show_character {
-            let pelvis = joint_pos(&world, "pelvis");
-            shadow[0] = blob(pelvis, pelvis.z - 0.9, 0.32);
-            for (k, side) in ["left", "right"].iter().enumerate() {
-                let a = joint_pos(&world, &format!("{side}_ankle"));
-                let f = joint_pos(&world, &format!("{side}_foot"));
-                let m = 0.5 * (a + f);
-                shadow[1 + k] = blob(m, m.z - 0.05, 0.11);
-            }
+            self.skin_on_cpu(queue, &world);
         }
+        let overlay_vertices = self.upload_overlay(device, queue, &frame.paths);
+        self.record_pass(encoder, frame, overlay_vertices, ghosts.len());
+    }
+
+    /// The frame's camera, lights and contact shadows into the globals buffer.
+    fn write_globals(&self, queue: &wgpu::Queue, frame: &SceneFrame, world: &[Mat4; JOINT_COUNT], size: Vec2) {
+        let shadow = if frame.show_character {
+            contact_shadows(world)
+        } else {
+            [[0.0f32; 4]; 4]
+        };
         let light = Vec3::new(-0.45, -0.6, 0.75).normalize();
         let eye = frame.camera.eye();
         let globals = Globals {
@@ -265,8 +259,12 @@ impl SceneRenderer {
             floor: [FLOOR_HALF_WIDTH_M, 1.0, 0.0, 0.0],
         };
         queue.write_buffer(&self.globals, 0, bytemuck::bytes_of(&globals));
+    }
 
-        // Poses: slot 0 the character, then the ghosts.
+    /// Skinning matrices and tints into the pose buffer: slot 0 the character, then the
+    /// ghosts.
+    fn write_poses(&self, queue: &wgpu::Queue, world: &[Mat4; JOINT_COUNT], ghosts: &[Ghost]) {
+        let c = &self.character_cpu;
         let write_pose = |slot: usize, m: &[Mat4; JOINT_COUNT], tint: [f32; 4]| {
             let skin = c.skinning_matrices(m);
             let mut bytes: Vec<u8> = Vec::with_capacity(POSE_BYTES as usize);
@@ -276,8 +274,7 @@ impl SceneRenderer {
             bytes.extend_from_slice(bytemuck::cast_slice(&tint));
             queue.write_buffer(&self.poses, slot as u64 * self.pose_stride, &bytes);
         };
-        write_pose(0, &world, [1.0, 1.0, 1.0, 1.0]);
-        let ghosts = &frame.ghosts[..frame.ghosts.len().min(MAX_GHOSTS)];
+        write_pose(0, world, [1.0, 1.0, 1.0, 1.0]);
         for (k, g) in ghosts.iter().enumerate() {
             write_pose(
                 1 + k,
@@ -285,8 +282,11 @@ impl SceneRenderer {
                 [0.55, 0.75, 1.15, g.opacity.clamp(0.0, 1.0)],
             );
         }
+    }
 
-        // Expressions change the rest mesh: blend on the CPU, upload when they change.
+    /// Expressions change the rest mesh: blended on the CPU, uploaded when they change.
+    fn update_morphs(&mut self, queue: &wgpu::Queue, frame: &SceneFrame) {
+        let c = &self.character_cpu;
         let morphs_changed = frame.expressions != self.character.uploaded_expressions
             || frame.face_weights != self.character.uploaded_face;
         if morphs_changed && (c.expressions.is_some() || c.face.is_some()) {
@@ -298,15 +298,23 @@ impl SceneRenderer {
             self.character.uploaded_expressions = frame.expressions.clone();
             self.character.uploaded_face = frame.face_weights.clone();
         }
-        if let Some(cpu) = self.cpu_skinning.as_mut().filter(|_| frame.show_character) {
-            let skin = c.skinning_matrices(&world);
+    }
+
+    /// The character skinned at `world` on the CPU and uploaded, when it is skinned there.
+    fn skin_on_cpu(&mut self, queue: &wgpu::Queue, world: &[Mat4; JOINT_COUNT]) {
+        let c = &self.character_cpu;
+        if let Some(cpu) = self.cpu_skinning.as_mut() {
+            let skin = c.skinning_matrices(world);
             skin_into(&cpu.rest, &c.normals, &c.joints, &c.weights, &skin, &mut cpu.skinned);
             queue.write_buffer(&cpu.buffer, 0, bytemuck::cast_slice(&cpu.skinned));
         }
+    }
 
-        // Paths → floor triangles.
+    /// The paths' floor triangles into the overlay buffer (grown when too small); returns
+    /// how many vertices they are.
+    fn upload_overlay(&mut self, device: &wgpu::Device, queue: &wgpu::Queue, paths: &[FloorPath]) -> usize {
         let mut overlay: Vec<OverlayVertex> = Vec::new();
-        for path in &frame.paths {
+        for path in paths {
             path_triangles(path, &mut overlay);
         }
         let overlay_bytes = (overlay.len() * std::mem::size_of::<OverlayVertex>()) as u64;
@@ -322,7 +330,19 @@ impl SceneRenderer {
         if !overlay.is_empty() {
             queue.write_buffer(&self.overlay, 0, bytemuck::cast_slice(&overlay));
         }
+        overlay.len()
+    }
 
+    /// The render pass: the character, then the floor, the paths' `overlay_vertices` and
+    /// the first `ghost_count` ghosts, from the buffers written before.
+    fn record_pass(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        frame: &SceneFrame,
+        overlay_vertices: usize,
+        ghost_count: usize,
+    ) {
+        let Some(targets) = self.targets.as_ref() else { return };
         let (view, resolve) = match &targets.multisampled {
             Some(ms) => (ms, Some(&targets.output_view)),
             None => (&targets.output_view, None),
@@ -356,46 +376,59 @@ impl SceneRenderer {
             multiview_mask: None,
         });
         pass.set_bind_group(0, &self.globals_bind, &[]);
-        let gc = &self.character;
         if frame.show_character {
-            pass.set_bind_group(1, &self.pose_bind, &[0]);
-            match &self.cpu_skinning {
-                Some(cpu) => {
-                    pass.set_pipeline(&self.mesh_preskinned_pipeline);
-                    pass.set_vertex_buffer(0, cpu.buffer.slice(..));
-                }
-                None => {
-                    pass.set_pipeline(&self.mesh_pipeline);
-                    pass.set_vertex_buffer(0, gc.positions.slice(..));
-                }
-            }
-            pass.set_vertex_buffer(1, gc.attributes.slice(..));
-            let (indices, count) = if frame.coarse {
-                (&gc.moving_indices, gc.moving_index_count)
-            } else {
-                (&gc.indices, gc.index_count)
-            };
-            pass.set_index_buffer(indices.slice(..), wgpu::IndexFormat::Uint32);
-            pass.draw_indexed(0..count, 0, 0..1);
+            self.draw_character(&mut pass, frame.coarse);
         }
         // The floor after the opaque character: it is hidden where the body covers it.
         pass.set_pipeline(&self.floor_pipeline);
         pass.draw(0..6, 0..1);
-        if !overlay.is_empty() {
+        if overlay_vertices > 0 {
+            let overlay_bytes = (overlay_vertices * std::mem::size_of::<OverlayVertex>()) as u64;
             pass.set_pipeline(&self.overlay_pipeline);
             pass.set_vertex_buffer(0, self.overlay.slice(..overlay_bytes));
-            pass.draw(0..overlay.len() as u32, 0..1);
+            pass.draw(0..overlay_vertices as u32, 0..1);
         }
-        if !ghosts.is_empty() {
-            pass.set_pipeline(&self.ghost_pipeline);
-            pass.set_vertex_buffer(0, gc.positions.slice(..));
-            pass.set_vertex_buffer(1, gc.attributes.slice(..));
-            pass.set_index_buffer(gc.ghost_indices.slice(..), wgpu::IndexFormat::Uint32);
-            for k in 0..ghosts.len() {
-                let offset = ((1 + k) as u64 * self.pose_stride) as u32;
-                pass.set_bind_group(1, &self.pose_bind, &[offset]);
-                pass.draw_indexed(0..gc.ghost_index_count, 0, 0..1);
+        if ghost_count > 0 {
+            self.draw_ghosts(&mut pass, ghost_count);
+        }
+    }
+
+    /// The character in pose slot 0, skinned on the CPU or in the shader, its full or
+    /// `coarse` mesh.
+    fn draw_character(&self, pass: &mut wgpu::RenderPass<'_>, coarse: bool) {
+        let gc = &self.character;
+        pass.set_bind_group(1, &self.pose_bind, &[0]);
+        match &self.cpu_skinning {
+            Some(cpu) => {
+                pass.set_pipeline(&self.mesh_preskinned_pipeline);
+                pass.set_vertex_buffer(0, cpu.buffer.slice(..));
             }
+            None => {
+                pass.set_pipeline(&self.mesh_pipeline);
+                pass.set_vertex_buffer(0, gc.positions.slice(..));
+            }
+        }
+        pass.set_vertex_buffer(1, gc.attributes.slice(..));
+        let (indices, count) = if coarse {
+            (&gc.moving_indices, gc.moving_index_count)
+        } else {
+            (&gc.indices, gc.index_count)
+        };
+        pass.set_index_buffer(indices.slice(..), wgpu::IndexFormat::Uint32);
+        pass.draw_indexed(0..count, 0, 0..1);
+    }
+
+    /// The first `ghost_count` ghosts, pose slots 1.., with their coarser mesh.
+    fn draw_ghosts(&self, pass: &mut wgpu::RenderPass<'_>, ghost_count: usize) {
+        let gc = &self.character;
+        pass.set_pipeline(&self.ghost_pipeline);
+        pass.set_vertex_buffer(0, gc.positions.slice(..));
+        pass.set_vertex_buffer(1, gc.attributes.slice(..));
+        pass.set_index_buffer(gc.ghost_indices.slice(..), wgpu::IndexFormat::Uint32);
+        for k in 0..ghost_count {
+            let offset = ((1 + k) as u64 * self.pose_stride) as u32;
+            pass.set_bind_group(1, &self.pose_bind, &[offset]);
+            pass.draw_indexed(0..gc.ghost_index_count, 0, 0..1);
         }
     }
 
@@ -441,4 +474,32 @@ fn srgb_encode(linear: f64) -> f64 {
     } else {
         1.055 * linear.powf(1.0 / 2.4) - 0.055
     }
+}
+
+/// `world_from_joint` of `c` at rest, standing on the floor.
+fn standing_at_rest(c: &Character) -> [Mat4; JOINT_COUNT] {
+    let lift = Vec3::new(0.0, 0.0, c.skeleton.rest_pelvis_height());
+    std::array::from_fn(|j| Mat4::from_translation(c.rest_joint_positions[j] + lift))
+}
+
+/// Contact shadows of the character at `world`: (x, y, strength, radius) under the
+/// pelvis and each foot, darker and tighter near the floor; the fourth is unused.
+fn contact_shadows(world: &[Mat4; JOINT_COUNT]) -> [[f32; 4]; 4] {
+    let joint_pos = |m: &[Mat4; JOINT_COUNT], name: &str| m[joint_index(name).unwrap_or(0)].w_axis.truncate();
+    let mut shadow = [[0.0f32; 4]; 4];
+    let blob = |p: Vec3, height: f32, radius: f32| {
+        let h = height.max(0.0);
+        let t = (h / 0.6).clamp(0.0, 1.0);
+        let strength = 0.45 * (1.0 - t * t * (3.0 - 2.0 * t)) + 0.15;
+        [p.x, p.y, strength, radius * (1.0 + 1.5 * h)]
+    };
+    let pelvis = joint_pos(world, "pelvis");
+    shadow[0] = blob(pelvis, pelvis.z - 0.9, 0.32);
+    for (k, side) in ["left", "right"].iter().enumerate() {
+        let a = joint_pos(world, &format!("{side}_ankle"));
+        let f = joint_pos(world, &format!("{side}_foot"));
+        let m = 0.5 * (a + f);
+        shadow[1 + k] = blob(m, m.z - 0.05, 0.11);
+    }
+    shadow
 }
