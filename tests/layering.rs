@@ -685,7 +685,6 @@ const REMAINING_LONG: &[(&str, &str)] = &[
     ("export/gltf.rs", "build"),
     ("model/train/mod.rs", "train"),
     ("eval/benchmark/build.rs", "build_benchmark"),
-    ("body/face.rs", "generate"),
     ("model/evaluator/train.rs", "train"),
     ("body/character.rs", "build_default_human"),
 ];

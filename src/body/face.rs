@@ -43,6 +43,10 @@ impl Regions<'_> {
     fn sum(&self, bones: &[&str], k: usize) -> f32 {
         bones.iter().map(|b| self.w(b, k)).sum::<f32>().min(1.0)
     }
+    /// Weight on either lip.
+    fn lip(&self, k: usize) -> f32 {
+        (self.sum(&UPPER_LIP, k) + self.sum(&LOWER_LIP, k)).min(1.0)
+    }
 }
 
 const UPPER_LIP: [&str; 3] = ["oris05", "oris03.L", "oris03.R"];
@@ -77,6 +81,69 @@ pub(crate) fn generate(
 ) -> Result<(FaceShapes, FaceLandmarks), CharacterError> {
     let n = character.vertex_count();
     let p = &character.positions;
+    let r = face_regions(n, source_vertex, face_weights, weights_path)?;
+    let skin = skin_vertices(character);
+    let upper = centroid(&r, p, &UPPER_LIP, weights_path)?;
+    let lower = centroid(&r, p, &LOWER_LIP, weights_path)?;
+    let mouth = 0.5 * (upper + lower);
+    // Mouth corners: the widest lip vertices (weight > 0.3) on each side.
+    let half_width = (0..n)
+        .filter(|&k| skin[k] && r.lip(k) > 0.3)
+        .map(|k| (p[k].x - mouth.x).abs())
+        .fold(0.0f32, f32::max)
+        .max(0.015);
+
+    let mut shapes: Vec<Vec<Vec3>> = vec![vec![Vec3::ZERO; n]; FACE_SHAPE_NAMES.len()];
+    jaw_open_shape(character, &r, &skin, &mut shapes[shape::JAW_OPEN]);
+    lip_shapes(p, &r, &skin, mouth, half_width, &mut shapes);
+    smile_shapes(character, &skin, mouth, half_width, &mut shapes);
+    // Eyes: the eyeball spheres from the eye submeshes (left = +X).
+    let mut eyes = [(Vec3::ZERO, 0.0f32); 2];
+    let mut openings = [0.0f32; 2];
+    let eye_verts: Vec<usize> = (0..n).filter(|&k| !skin[k]).collect();
+    for (e, side) in [(0usize, 1.0f32), (1, -1.0)] {
+        let (c, radius) = eyeball(p, &eye_verts, side)
+            .ok_or_else(|| CharacterError::invalid(weights_path, "the mesh has no eyeballs"))?;
+        eyes[e] = (c, radius);
+        let (upper_bone, lower_bone, idx) = if e == 0 {
+            ("orbicularis03.L", "orbicularis04.L", shape::EYE_BLINK_LEFT)
+        } else {
+            ("orbicularis03.R", "orbicularis04.R", shape::EYE_BLINK_RIGHT)
+        };
+        let opening = lid_opening(p, &skin, c, radius);
+        openings[e] = opening;
+        blink_shape(
+            p,
+            &r,
+            &skin,
+            [upper_bone, lower_bone],
+            (c, radius),
+            opening,
+            &mut shapes[idx],
+        );
+    }
+    Ok((
+        FaceShapes {
+            vertex_count: n,
+            shapes: sparse_shapes(shapes),
+        },
+        FaceLandmarks {
+            mouth_centre: mouth,
+            mouth_half_width_m: half_width,
+            eyes,
+            eye_opening_m: openings,
+        },
+    ))
+}
+
+/// The face bones' weights of the default rig on the character's `n` vertices (an OBJ
+/// vertex's weight on every character vertex split from it).
+fn face_regions(
+    n: usize,
+    source_vertex: &[u32],
+    face_weights: &WeightsFile,
+    weights_path: &Path,
+) -> Result<Regions<'static>, CharacterError> {
     // OBJ vertex → character vertices.
     let mut of_source: HashMap<u32, Vec<usize>> = HashMap::new();
     for (k, &v) in source_vertex.iter().enumerate() {
@@ -110,52 +177,47 @@ pub(crate) fn generate(
         }
         bones.insert(b, w);
     }
-    let r = Regions { bones };
-    let skin: Vec<bool> = {
-        let mut s = vec![false; n];
-        for sm in &character.submeshes {
-            if sm.surface == Surface::Skin {
-                for &i in &character.indices[sm.first_index as usize..(sm.first_index + sm.index_count) as usize] {
-                    s[i as usize] = true;
-                }
+    Ok(Regions { bones })
+}
+
+/// Which vertices are skin (the rest are the eyes).
+fn skin_vertices(character: &Character) -> Vec<bool> {
+    let mut s = vec![false; character.vertex_count()];
+    for sm in &character.submeshes {
+        if sm.surface == Surface::Skin {
+            for &i in &character.indices[sm.first_index as usize..(sm.first_index + sm.index_count) as usize] {
+                s[i as usize] = true;
             }
         }
-        s
-    };
-    let centroid = |bs: &[&str]| -> Result<Vec3, CharacterError> {
-        let (mut acc, mut total) = (Vec3::ZERO, 0.0f32);
-        for k in 0..n {
-            let w = r.sum(bs, k);
-            acc += w * p[k];
-            total += w;
-        }
-        if total <= 0.0 {
-            return Err(CharacterError::invalid(
-                weights_path,
-                format!("bones {bs:?} weigh no vertex"),
-            ));
-        }
-        Ok(acc / total)
-    };
-    let upper = centroid(&UPPER_LIP)?;
-    let lower = centroid(&LOWER_LIP)?;
-    let mouth = 0.5 * (upper + lower);
-    let lip = |k: usize| (r.sum(&UPPER_LIP, k) + r.sum(&LOWER_LIP, k)).min(1.0);
-    // Mouth corners: the widest lip vertices (weight > 0.3) on each side.
-    let half_width = (0..n)
-        .filter(|&k| skin[k] && lip(k) > 0.3)
-        .map(|k| (p[k].x - mouth.x).abs())
-        .fold(0.0f32, f32::max)
-        .max(0.015);
-    let corner_height = mouth.z;
-    let corner = |side: f32| Vec3::new(mouth.x + side * half_width, mouth.y, corner_height);
+    }
+    s
+}
 
-    let mut shapes: Vec<Vec<Vec3>> = vec![vec![Vec3::ZERO; n]; FACE_SHAPE_NAMES.len()];
-    // jawOpen: the jaw-weighted skin turned 0.26 rad (15°) down about the jaw joint's X
-    // axis. In the default rig the lower lip's bones (oris01, oris07, via special04) are
-    // the jaw's children, so their weight moves with it.
+/// The weighted centre of the vertices of `bones`.
+fn centroid(r: &Regions, p: &[Vec3], bones: &[&str], weights_path: &Path) -> Result<Vec3, CharacterError> {
+    let (mut acc, mut total) = (Vec3::ZERO, 0.0f32);
+    for (k, &q) in p.iter().enumerate() {
+        let w = r.sum(bones, k);
+        acc += w * q;
+        total += w;
+    }
+    if total <= 0.0 {
+        return Err(CharacterError::invalid(
+            weights_path,
+            format!("bones {bones:?} weigh no vertex"),
+        ));
+    }
+    Ok(acc / total)
+}
+
+/// jawOpen: the jaw-weighted skin turned 0.26 rad (15°) down about the jaw joint's X
+/// axis. In the default rig the lower lip's bones (oris01, oris07, via special04) are
+/// the jaw's children, so their weight moves with it.
+fn jaw_open_shape(character: &Character, r: &Regions, skin: &[bool], out: &mut [Vec3]) {
+    let p = &character.positions;
     let pivot = character.rest_joint_positions[JAW];
     let jaw_turn = glam::Quat::from_rotation_x(0.26);
+    let n = p.len();
     for k in 0..n {
         if !skin[k] {
             continue;
@@ -167,14 +229,20 @@ pub(crate) fn generate(
             .sum();
         let wj = r.sum(&JAW_CHAIN, k).min(on_head) * smoothstep(0.05, 0.3, on_head);
         if wj > 0.0 {
-            shapes[shape::JAW_OPEN][k] = wj * (jaw_turn * (p[k] - pivot) + pivot - p[k]);
+            out[k] = wj * (jaw_turn * (p[k] - pivot) + pivot - p[k]);
         }
     }
+}
+
+/// The lips' shapes: mouthClose (after jawOpen, which it undoes), mouthFunnel,
+/// mouthPucker and mouthPress on each side.
+fn lip_shapes(p: &[Vec3], r: &Regions, skin: &[bool], mouth: Vec3, half_width: f32, shapes: &mut [Vec<Vec3>]) {
+    let n = p.len();
     for k in 0..n {
         if !skin[k] {
             continue;
         }
-        let (up, lo, l) = (r.sum(&UPPER_LIP, k), r.sum(&LOWER_LIP, k), lip(k));
+        let (up, lo, l) = (r.sum(&UPPER_LIP, k), r.sum(&LOWER_LIP, k), r.lip(k));
         if l <= 0.0 {
             continue;
         }
@@ -193,7 +261,13 @@ pub(crate) fn generate(
             shapes[idx][k] = s * Vec3::new(0.0, 0.0015 * l, -0.0015 * up + 0.0015 * lo);
         }
     }
-    // mouthSmile: skin around each corner pulled up, out and back, fading over ~2 cm.
+}
+
+/// mouthSmile: skin around each corner pulled up, out and back, fading over ~2 cm.
+fn smile_shapes(character: &Character, skin: &[bool], mouth: Vec3, half_width: f32, shapes: &mut [Vec<Vec3>]) {
+    let p = &character.positions;
+    let n = p.len();
+    let corner = |side: f32| Vec3::new(mouth.x + side * half_width, mouth.y, mouth.z);
     let head = character.rest_joint_positions[joint::HEAD];
     for (idx, side) in [(shape::MOUTH_SMILE_LEFT, 1.0f32), (shape::MOUTH_SMILE_RIGHT, -1.0)] {
         let c = corner(side);
@@ -210,65 +284,80 @@ pub(crate) fn generate(
             shapes[idx][k] = w * Vec3::new(side * 0.006, 0.003, 0.007);
         }
     }
-    // Eyes: the eyeball spheres from the eye submeshes (left = +X).
-    let mut eyes = [(Vec3::ZERO, 0.0f32); 2];
-    let mut openings = [0.0f32; 2];
-    let eye_verts: Vec<usize> = (0..n).filter(|&k| !skin[k]).collect();
-    for (e, side) in [(0usize, 1.0f32), (1, -1.0)] {
-        let vs: Vec<usize> = eye_verts.iter().copied().filter(|&k| side * p[k].x > 0.0).collect();
-        if vs.is_empty() {
-            return Err(CharacterError::invalid(weights_path, "the mesh has no eyeballs"));
-        }
-        let c = vs.iter().map(|&k| p[k]).sum::<Vec3>() / vs.len() as f32;
-        let radius = vs.iter().map(|&k| (p[k] - c).length()).sum::<f32>() / vs.len() as f32;
-        eyes[e] = (c, radius);
-        let (upper_bone, lower_bone, idx) = if e == 0 {
-            ("orbicularis03.L", "orbicularis04.L", shape::EYE_BLINK_LEFT)
-        } else {
-            ("orbicularis03.R", "orbicularis04.R", shape::EYE_BLINK_RIGHT)
-        };
-        // Lid margins: skin touching the eyeball in front, near the eye's middle column.
-        let ring: Vec<usize> = (0..n)
-            .filter(|&k| {
-                skin[k] && (p[k] - c).length() < radius + 0.003 && p[k].y < c.y && (p[k].x - c.x).abs() < 0.35 * radius
-            })
-            .collect();
-        let top = ring
-            .iter()
-            .map(|&k| p[k].z)
-            .filter(|&z| z > c.z)
-            .fold(f32::INFINITY, f32::min);
-        let bottom = ring
-            .iter()
-            .map(|&k| p[k].z)
-            .filter(|&z| z < c.z)
-            .fold(f32::NEG_INFINITY, f32::max);
-        let opening = if top.is_finite() && bottom.is_finite() {
-            top - bottom
-        } else {
-            0.6 * radius
-        };
-        openings[e] = opening;
-        for k in 0..n {
-            if !skin[k] {
-                continue;
-            }
-            let (wu, wl) = (r.w(upper_bone, k), r.w(lower_bone, k));
-            if wu <= 0.0 && wl <= 0.0 {
-                continue;
-            }
-            // 15 % past closed: the margins carry a little under full weight.
-            let dz = -wu * 0.8 * opening + wl * 0.35 * opening;
-            let mut q = p[k] + Vec3::new(0.0, 0.0, dz);
-            // Over the eyeball, not through it.
-            let rel = q - c;
-            if rel.length() < radius + 0.0008 && rel.y < 0.0 {
-                q = c + rel.normalize_or_zero() * (radius + 0.0008);
-            }
-            shapes[idx][k] = q - p[k];
-        }
+}
+
+/// The eyeball on `side` (+1 left = +X, −1 right) of the eye vertices: its centre and
+/// mean radius; None when that side has none.
+fn eyeball(p: &[Vec3], eye_verts: &[usize], side: f32) -> Option<(Vec3, f32)> {
+    let vs: Vec<usize> = eye_verts.iter().copied().filter(|&k| side * p[k].x > 0.0).collect();
+    if vs.is_empty() {
+        return None;
     }
-    let shapes = FACE_SHAPE_NAMES
+    let c = vs.iter().map(|&k| p[k]).sum::<Vec3>() / vs.len() as f32;
+    let radius = vs.iter().map(|&k| (p[k] - c).length()).sum::<f32>() / vs.len() as f32;
+    Some((c, radius))
+}
+
+/// The eyelids' opening (upper to lower margin) over the eyeball at `c`: the margins are
+/// the skin touching it in front, near its middle column.
+fn lid_opening(p: &[Vec3], skin: &[bool], c: Vec3, radius: f32) -> f32 {
+    let ring: Vec<usize> = (0..p.len())
+        .filter(|&k| {
+            skin[k] && (p[k] - c).length() < radius + 0.003 && p[k].y < c.y && (p[k].x - c.x).abs() < 0.35 * radius
+        })
+        .collect();
+    let top = ring
+        .iter()
+        .map(|&k| p[k].z)
+        .filter(|&z| z > c.z)
+        .fold(f32::INFINITY, f32::min);
+    let bottom = ring
+        .iter()
+        .map(|&k| p[k].z)
+        .filter(|&z| z < c.z)
+        .fold(f32::NEG_INFINITY, f32::max);
+    if top.is_finite() && bottom.is_finite() {
+        top - bottom
+    } else {
+        0.6 * radius
+    }
+}
+
+/// eyeBlink of one eye: the skin of its upper and lower lid bones (`lid_bones`) slid
+/// shut over the eyeball `(centre, radius)`.
+fn blink_shape(
+    p: &[Vec3],
+    r: &Regions,
+    skin: &[bool],
+    lid_bones: [&str; 2],
+    (c, radius): (Vec3, f32),
+    opening: f32,
+    out: &mut [Vec3],
+) {
+    let n = p.len();
+    for k in 0..n {
+        if !skin[k] {
+            continue;
+        }
+        let (wu, wl) = (r.w(lid_bones[0], k), r.w(lid_bones[1], k));
+        if wu <= 0.0 && wl <= 0.0 {
+            continue;
+        }
+        // 15 % past closed: the margins carry a little under full weight.
+        let dz = -wu * 0.8 * opening + wl * 0.35 * opening;
+        let mut q = p[k] + Vec3::new(0.0, 0.0, dz);
+        // Over the eyeball, not through it.
+        let rel = q - c;
+        if rel.length() < radius + 0.0008 && rel.y < 0.0 {
+            q = c + rel.normalize_or_zero() * (radius + 0.0008);
+        }
+        out[k] = q - p[k];
+    }
+}
+
+/// Each shape's non-zero deltas (over 0.01 mm), in shape-name order.
+fn sparse_shapes(shapes: Vec<Vec<Vec3>>) -> Vec<FaceShape> {
+    FACE_SHAPE_NAMES
         .iter()
         .zip(shapes)
         .map(|(name, dense)| FaceShape {
@@ -280,17 +369,5 @@ pub(crate) fn generate(
                 .map(|(k, d)| (k as u32, d))
                 .collect(),
         })
-        .collect();
-    Ok((
-        FaceShapes {
-            vertex_count: n,
-            shapes,
-        },
-        FaceLandmarks {
-            mouth_centre: mouth,
-            mouth_half_width_m: half_width,
-            eyes,
-            eye_opening_m: openings,
-        },
-    ))
+        .collect()
 }
