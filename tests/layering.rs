@@ -686,7 +686,6 @@ const REMAINING_LONG: &[(&str, &str)] = &[
     ("model/train/mod.rs", "train"),
     ("eval/benchmark/build.rs", "build_benchmark"),
     ("model/evaluator/train.rs", "train"),
-    ("body/character.rs", "build_default_human"),
 ];
 
 /// Every function of a file: (name, first line, line count).

@@ -591,6 +591,66 @@ fn build_default_human(
     jaw_weights: &WeightsFile,
 ) -> Result<(Character, Vec<u32>), CharacterError> {
     let skeleton = Skeleton::rest();
+    let head = joint_index("head").unwrap_or(15);
+    let jaw = joint_index("jaw").unwrap_or(22);
+    let (posing, mapped) = mesh_posing(obj, rig, rig_path, &skeleton, head)?;
+    let mut per_vertex = bone_weights_per_vertex(obj.positions.len(), rig, rig_path, &mapped, weights)?;
+    move_jaw_share(&mut per_vertex, jaw_weights, head, jaw);
+    let split = split_kept_groups(obj, obj_path)?;
+    let (positions, joints, ws) = bind_vertices(obj, rig_path, &split, &per_vertex, &posing, [head, jaw])?;
+    let n = split.src_vertex.len();
+    let weld: Vec<u32> = {
+        // The first split vertex of each OBJ position stands for all of them.
+        let mut first: HashMap<u32, u32> = HashMap::new();
+        (0..n)
+            .map(|k| *first.entry(split.src_vertex[k]).or_insert(k as u32))
+            .collect()
+    };
+    let normals = vertex_normals(&positions, &split.indices, &weld);
+    let uvs = if split.src_uv.iter().all(|&t| t != u32::MAX) {
+        Some(split.src_uv.iter().map(|&t| Vec2::from(obj.uvs[t as usize])).collect())
+    } else {
+        None
+    };
+    Ok((
+        Character {
+            name: "Default human".to_string(),
+            positions,
+            normals,
+            uvs,
+            indices: split.indices,
+            joints,
+            weights: ws,
+            rest_joint_positions: posing.rest,
+            skeleton,
+            submeshes: split.submeshes,
+            expressions: None,
+            face: None,
+            face_error: None,
+        },
+        split.src_vertex,
+    ))
+}
+
+/// How the A-posed mesh is posed onto our rest skeleton.
+struct Posing {
+    /// The mesh's own joints (A-pose), rig axes.
+    a_pose: [Vec3; JOINT_COUNT],
+    /// Our rest joints (pelvis at the origin).
+    rest: [Vec3; JOINT_COUNT],
+    /// World rotations taking the mesh's bones onto ours ([`posing_rotations`]).
+    rotations: [Quat; JOINT_COUNT],
+}
+
+/// The mesh's own joints (the rig's strategies applied to it) and their posing onto
+/// `skeleton`'s rest, with the joint each mapped rig bone carries.
+fn mesh_posing(
+    obj: &Obj,
+    rig: &HashMap<String, RigBone>,
+    rig_path: &Path,
+    skeleton: &Skeleton,
+    head: usize,
+) -> Result<(Posing, HashMap<String, usize>), CharacterError> {
     let rest = skeleton.rest_positions();
     // Vertices of each joint-marking cube group.
     let mut cubes: HashMap<&str, Vec<u32>> = HashMap::new();
@@ -618,16 +678,32 @@ fn build_default_human(
         .ok_or_else(|| CharacterError::invalid(rig_path, "no bone `head`"))?;
     let a_head_top = mesh_point(&head_bone.tail, obj, &cubes, rig_path, "head")?;
     // Joints the game_engine rig lacks (jaw, eyes) sit rigidly in the head.
-    let head = joint_index("head").unwrap_or(15);
     for name in ["jaw", "left_eye", "right_eye"] {
         let jj = joint_index(name).unwrap_or(head);
         a[jj] = a[head] + (rest[jj] - rest[head]);
     }
     let t_head_top = rest[head] + skeleton.head_top_offset();
-    let rot = posing_rotations(&a, &rest, a_head_top, t_head_top);
+    let rotations = posing_rotations(&a, &rest, a_head_top, t_head_top);
+    Ok((
+        Posing {
+            a_pose: a,
+            rest,
+            rotations,
+        },
+        mapped,
+    ))
+}
 
-    // Each bone's weight goes to its SMPL-X joint, or its nearest mapped ancestor's
-    // (Root, which has none, to the pelvis).
+/// The game_engine skin weights per OBJ vertex (of `n_obj`) on our joints: each bone's
+/// weight goes to its SMPL-X joint (`mapped`), or its nearest mapped ancestor's (Root,
+/// which has none, to the pelvis).
+fn bone_weights_per_vertex(
+    n_obj: usize,
+    rig: &HashMap<String, RigBone>,
+    rig_path: &Path,
+    mapped: &HashMap<String, usize>,
+    weights: &WeightsFile,
+) -> Result<Vec<Influences>, CharacterError> {
     let joint_of_bone = |bone: &str| -> usize {
         let mut b = bone;
         for _ in 0..rig.len() + 1 {
@@ -641,8 +717,7 @@ fn build_default_human(
         }
         0
     };
-    let n_obj = obj.positions.len();
-    let mut per_vertex: Vec<Vec<(usize, f32)>> = vec![Vec::new(); n_obj];
+    let mut per_vertex: Vec<Influences> = vec![Vec::new(); n_obj];
     let mut bone_names: Vec<&String> = weights.weights.keys().collect();
     bone_names.sort(); // deterministic accumulation order
     for name in bone_names {
@@ -664,9 +739,12 @@ fn build_default_human(
             }
         }
     }
-    // The game_engine rig has no jaw: the default rig's jaw weights move that share of
-    // each vertex's head weight onto our jaw joint, so S2D's jaw rotations open the mouth.
-    let jaw = joint_index("jaw").unwrap_or(22);
+    Ok(per_vertex)
+}
+
+/// The game_engine rig has no jaw: the default rig's jaw weights move that share of
+/// each vertex's head weight onto our jaw joint, so S2D's jaw rotations open the mouth.
+fn move_jaw_share(per_vertex: &mut [Influences], jaw_weights: &WeightsFile, head: usize, jaw: usize) {
     if let Some(list) = jaw_weights.weights.get("jaw") {
         for &(v, w) in list {
             let Some(vw) = per_vertex.get_mut(v as usize) else {
@@ -679,8 +757,22 @@ fn build_default_human(
             }
         }
     }
+}
 
-    // Kept groups → vertices split by (position, uv), triangles fanned from quads.
+/// The kept groups' triangles over vertices split by (OBJ position, uv).
+struct SplitMesh {
+    /// The OBJ position of each vertex.
+    src_vertex: Vec<u32>,
+    /// Its OBJ uv (u32::MAX: none).
+    src_uv: Vec<u32>,
+    indices: Vec<u32>,
+    submeshes: Vec<Submesh>,
+    /// Each vertex's group, an index into [`KEPT_GROUPS`].
+    surface_of_vertex: Vec<usize>,
+}
+
+/// Kept groups → vertices split by (position, uv), triangles fanned from quads.
+fn split_kept_groups(obj: &Obj, obj_path: &Path) -> Result<SplitMesh, CharacterError> {
     let mut index_of: HashMap<(u32, u32), u32> = HashMap::new();
     let mut src_vertex: Vec<u32> = Vec::new();
     let mut src_uv: Vec<u32> = Vec::new();
@@ -714,18 +806,40 @@ fn build_default_human(
             index_count: indices.len() as u32 - first,
         });
     }
+    Ok(SplitMesh {
+        src_vertex,
+        src_uv,
+        indices,
+        submeshes,
+        surface_of_vertex,
+    })
+}
 
-    let n = src_vertex.len();
+/// Rest positions, joint indices and weights of the bound vertices.
+type BoundVertices = (Vec<Vec3>, Vec<[u16; MAX_INFLUENCES]>, Vec<[f32; MAX_INFLUENCES]>);
+
+/// Each split vertex posed onto our rest skeleton (linear-blend skinning by `posing`)
+/// with its top skin influences; `[head, jaw]` are those joints' indices.
+fn bind_vertices(
+    obj: &Obj,
+    rig_path: &Path,
+    split: &SplitMesh,
+    per_vertex: &[Influences],
+    posing: &Posing,
+    [head, jaw]: [usize; 2],
+) -> Result<BoundVertices, CharacterError> {
+    let (a, rot, rest) = (&posing.a_pose, &posing.rotations, &posing.rest);
+    let n = split.src_vertex.len();
     let mut positions = Vec::with_capacity(n);
     let mut joints = Vec::with_capacity(n);
     let mut ws = Vec::with_capacity(n);
     for k in 0..n {
-        let v = src_vertex[k] as usize;
+        let v = split.src_vertex[k] as usize;
         let p = rig_from_obj(obj.positions[v]);
         // Eyeballs are rigid in the head: the skeleton's eye joints (from the rig's
         // default shape) sit ~3 cm behind this mesh's eyeball centres, so turning them
         // would swing the eyes out of their sockets.
-        let (skin_w, pose_w): (Influences, Influences) = match KEPT_GROUPS[surface_of_vertex[k]].1 {
+        let (skin_w, pose_w): (Influences, Influences) = match KEPT_GROUPS[split.surface_of_vertex[k]].1 {
             Surface::Eye => (vec![(head, 1.0)], vec![(head, 1.0)]),
             Surface::Skin => {
                 let sw = per_vertex[v].clone();
@@ -748,37 +862,7 @@ fn build_default_human(
         joints.push(js);
         ws.push(wv);
     }
-    let weld: Vec<u32> = {
-        // The first split vertex of each OBJ position stands for all of them.
-        let mut first: HashMap<u32, u32> = HashMap::new();
-        (0..n)
-            .map(|k| *first.entry(src_vertex[k]).or_insert(k as u32))
-            .collect()
-    };
-    let normals = vertex_normals(&positions, &indices, &weld);
-    let uvs = if src_uv.iter().all(|&t| t != u32::MAX) {
-        Some(src_uv.iter().map(|&t| Vec2::from(obj.uvs[t as usize])).collect())
-    } else {
-        None
-    };
-    Ok((
-        Character {
-            name: "Default human".to_string(),
-            positions,
-            normals,
-            uvs,
-            indices,
-            joints,
-            weights: ws,
-            rest_joint_positions: rest,
-            skeleton,
-            submeshes,
-            expressions: None,
-            face: None,
-            face_error: None,
-        },
-        src_vertex,
-    ))
+    Ok((positions, joints, ws))
 }
 
 /// The assets folder of the data root (see [`crate::resources`]).
