@@ -673,17 +673,10 @@ fn the_cycle_scan_follows_reexports_groups_and_test_modules() {
 /// Longest a function may be, in lines from its `fn` to its closing brace.
 const MAX_FN_LINES: usize = 120;
 
-/// Long functions not cut yet: (file under src/, function). Remaining, #36. A new long
-/// function fails the test, and so does an entry here that is gone or no longer long.
-const REMAINING_LONG: &[(&str, &str)] = &[
-    // Not cut yet (#36).
-    ("body/face.rs", "generate"),
-    ("app/inspector_ui.rs", "settings_ui"),
-    ("body/character.rs", "build_default_human"),
-    ("app/viewport.rs", "ui"),
-    ("render/scene.rs", "render"),
-    ("app/inspector_ui.rs", "inspector_ui"),
-];
+/// Long functions not cut yet: (file under src/, function). Empty since #36 cut the
+/// last of them; a new long function fails the test unless it says why at its top, and
+/// an entry here that is gone or no longer long fails it too.
+const REMAINING_LONG: &[(&str, &str)] = &[];
 
 /// Every function of a file: (name, first line, line count).
 fn functions(text: &str) -> Vec<(String, usize, usize)> {
