@@ -359,7 +359,7 @@ mod tests {
         let b = batch(CondKind::Token);
         let ts = [3usize, 50, 97];
         let run = |seed| {
-            let s = loss_and_grads(&m, &sched, &b, &ts, &mut ChaCha8Rng::seed_from_u64(seed), 0.0)
+            let s = loss_and_grads(&m, &sched, &b, &ts, &mut ChaCha8Rng::seed_from_u64(seed), 0.0, None)
                 .unwrap()
                 .unwrap();
             assert!(s.velocity.is_none());
