@@ -156,7 +156,9 @@ impl WristSpeed {
             // The small floor keeps the root's gradient finite for a still wrist.
             Tensor::cat(&[left, right], 2)?.affine(1.0, 1e-6)?.sqrt()
         };
-        let err = (speeds(pred)? - speeds(&batch.x0)?)?.sqr()?.sum(candle_core::D::Minus1)?;
+        let err = (speeds(pred)? - speeds(&batch.x0)?)?
+            .sqr()?
+            .sum(candle_core::D::Minus1)?;
         let m = batch.mask.to_dtype(candle_core::DType::F32)?;
         let pair_mask = (m.narrow(1, 1, n - 1)? * m.narrow(1, 0, n - 1)?)?;
         let count = pair_mask.sum_all()?.to_scalar::<f32>()? as f64 * 2.0;
@@ -203,7 +205,9 @@ pub(super) fn diffusion_loss_with(
     let timesteps: Vec<u32> = ts.iter().map(|&t| t as u32).collect();
     let pred = model.predict(&x_t, &timesteps, &batch.mask, &batch.cond, &batch.keep, train)?;
     let plain = batch_mse(&pred, batch)?;
-    let speed = wrist_speed.map(|w| w.loss(&pred, batch)?.affine(w.weight, 0.0)).transpose()?;
+    let speed = wrist_speed
+        .map(|w| w.loss(&pred, batch)?.affine(w.weight, 0.0))
+        .transpose()?;
     if velocity_weight <= 0.0 {
         return Ok((plain, None, speed));
     }
