@@ -191,8 +191,9 @@ impl Editor {
                 takes,
                 region_secs,
                 live: true,
+                times,
                 ..
-            }) => self.live_result(takes, region_secs),
+            }) => self.live_result(takes, region_secs, times),
             Some(WorkerEvent::Regenerated {
                 takes,
                 scene,

@@ -9,6 +9,7 @@ use std::sync::Arc;
 
 use super::editor::Editor;
 use super::live_state::LiveJob;
+use super::worker::JobTimes;
 use crate::moco::inpaint::Inpaint;
 use crate::motion::Motion;
 use crate::project::live::{touched, Touched};
@@ -90,7 +91,7 @@ impl Editor {
 
     /// A live job's result: the active take's motion replaced, within the edit's undo
     /// step; dropped when the document changed since the job started.
-    pub(super) fn live_result(&mut self, mut takes: Vec<(u64, Motion)>, region_secs: (f32, f32)) {
+    pub(super) fn live_result(&mut self, mut takes: Vec<(u64, Motion)>, region_secs: (f32, f32), times: JobTimes) {
         let Some(job) = self.live.job.take() else {
             return;
         };
@@ -108,6 +109,7 @@ impl Editor {
                 self.live.remember(motion, job.scene, job.ids);
                 self.live.checked = Some(self.history.revision);
                 self.live.results += 1;
+                self.live.last_times = Some(times);
                 self.info(format!(
                     "live: {:.1}–{:.1} s regenerated in {secs:.2} s; the rest of the take is unchanged",
                     region_secs.0, region_secs.1
@@ -126,10 +128,72 @@ const LIVE_EDITS: usize = 24;
 #[derive(Default)]
 pub struct LiveBench {
     started: bool,
+    /// A repaint forced every frame, as a pointer moving over the window brings one
+    /// (else the editor paints at its own pace: on events, its polls and its worker's
+    /// wake-up).
+    pub forced: bool,
+    /// The first edit's index in [`live_edit`]'s sequence.
+    first_edit: usize,
     edits: Vec<(&'static str, f64)>,
-    /// The edit in flight: its kind, when it was made, live results before it.
-    pending: Option<(&'static str, std::time::Instant, usize)>,
+    /// Each timed edit's seconds by stage ([`breakdown`]), and its frames painted, their
+    /// UI seconds and the process's CPU seconds.
+    breakdowns: Vec<Vec<(&'static str, f64)>>,
+    costs: Vec<Vec<(&'static str, f64)>>,
+    /// The edit in flight.
+    pending: Option<PendingEdit>,
     failed: Vec<String>,
+}
+
+/// An edit made and not yet shown: its kind, when it was made, live results before it,
+/// and the frames painted, their UI seconds and the process's CPU seconds since.
+struct PendingEdit {
+    kind: &'static str,
+    made: std::time::Instant,
+    results_before: usize,
+    frames: usize,
+    ui_secs: f64,
+    cpu_secs_at: Option<f64>,
+}
+
+/// Where an edit's seconds went, from the edit (`made`) to the frame that showed it
+/// (`now`): the wait for the live job to start, its thread to run and have the models,
+/// the generator's stages, the region's planning and blending (the rest of the job),
+/// the result waiting for the UI to poll, and the frame after. The parts add up to the
+/// whole.
+fn breakdown(made: std::time::Instant, now: std::time::Instant, t: &JobTimes) -> Vec<(&'static str, f64)> {
+    let secs = |a: std::time::Instant, b: std::time::Instant| b.saturating_duration_since(a).as_secs_f64();
+    let staged: f64 = t.stages.iter().map(|s| s.1).sum();
+    let mut out = vec![
+        ("edit_to_job_start", secs(made, t.asked)),
+        ("job_start_to_thread", secs(t.asked, t.thread_started)),
+        ("models", secs(t.thread_started, t.models_ready)),
+    ];
+    out.extend(t.stages.iter().copied());
+    out.push((
+        "region_plan_and_blend",
+        (secs(t.models_ready, t.sent) - staged).max(0.0),
+    ));
+    out.push(("result_to_poll", secs(t.sent, t.received)));
+    out.push(("poll_to_frame", secs(t.received, now)));
+    out
+}
+
+impl LiveBench {
+    /// Whether an edit waits for its result.
+    pub fn is_pending(&self) -> bool {
+        self.pending.is_some()
+    }
+
+    /// A second round after `before`, on its take, with a repaint forced every frame;
+    /// its edits go on from where `before`'s stopped.
+    pub fn forced_after(before: &LiveBench) -> LiveBench {
+        LiveBench {
+            started: true,
+            forced: true,
+            first_edit: before.first_edit + before.edits.len() + before.failed.len(),
+            ..Default::default()
+        }
+    }
 }
 
 /// The `k`-th edit of the live phase: a text clip moved by 1 s (there and back), its
@@ -199,12 +263,24 @@ pub fn live_bench_frame(editor: &mut Editor, l: &mut LiveBench, now: std::time::
         l.started = true;
         return false;
     }
-    if let Some((kind, t0, results_before)) = l.pending {
-        if editor.live.results > results_before && !editor.worker.is_busy() {
-            l.edits.push((kind, (now - t0).as_secs_f64()));
+    if let Some(p) = &mut l.pending {
+        p.frames += 1;
+        p.ui_secs += editor.frame_secs.last().copied().unwrap_or(0.0);
+        let elapsed_secs = (now - p.made).as_secs_f64();
+        if editor.live.results > p.results_before && !editor.worker.is_busy() {
+            l.edits.push((p.kind, elapsed_secs));
+            if let Some(t) = &editor.live.last_times {
+                l.breakdowns.push(breakdown(p.made, now, t));
+                let cpu = p.cpu_secs_at.zip(super::process_cpu_secs()).map(|(a, z)| z - a);
+                l.costs.push(vec![
+                    ("frames_painted", p.frames as f64),
+                    ("ui_secs", p.ui_secs),
+                    ("process_cpu_secs", cpu.unwrap_or(f64::NAN)),
+                ]);
+            }
             l.pending = None;
-        } else if (now - t0).as_secs_f64() > 120.0 {
-            l.failed.push(format!("{kind}: no result in 120 s"));
+        } else if elapsed_secs > 120.0 {
+            l.failed.push(format!("{}: no result in 120 s", p.kind));
             l.pending = None;
         } else {
             return false;
@@ -217,11 +293,19 @@ pub fn live_bench_frame(editor: &mut Editor, l: &mut LiveBench, now: std::time::
     if k >= LIVE_EDITS {
         return true;
     }
+    let k = l.first_edit + k;
     match live_edit(&editor.doc, k) {
         Some((kind, cmd)) => {
             let before = editor.live.results;
             if editor.apply(cmd, None) {
-                l.pending = Some((kind, now, before));
+                l.pending = Some(PendingEdit {
+                    kind,
+                    made: now,
+                    results_before: before,
+                    frames: 0,
+                    ui_secs: 0.0,
+                    cpu_secs_at: super::process_cpu_secs(),
+                });
             } else {
                 l.failed.push(format!("{kind}: the edit was refused"));
             }
@@ -229,6 +313,24 @@ pub fn live_bench_frame(editor: &mut Editor, l: &mut LiveBench, now: std::time::
         None => l.failed.push(format!("edit {k}: nothing to edit")),
     }
     false
+}
+
+/// p50 and p95 of each named figure over the edits, and (given the edits' total
+/// seconds) its share of them.
+fn summary(rows: &[Vec<(&'static str, f64)>], total_secs: Option<f64>) -> serde_json::Value {
+    let mut out = serde_json::Map::new();
+    for (name, _) in rows.first().map(Vec::as_slice).unwrap_or_default() {
+        let mut v: Vec<f64> = rows
+            .iter()
+            .filter_map(|r| r.iter().find(|s| s.0 == *name).map(|s| s.1))
+            .filter(|x| x.is_finite())
+            .collect();
+        v.sort_by(f64::total_cmp);
+        let at = |q: f64| v.get(((v.len().max(1) - 1) as f64 * q).round() as usize).copied();
+        let share = total_secs.filter(|t| *t > 0.0).map(|t| v.iter().sum::<f64>() / t);
+        out.insert((*name).into(), serde_json::json!({"p50": at(0.5), "p95": at(0.95), "share": share}));
+    }
+    out.into()
 }
 
 /// The live phase's figures: seconds from an edit to the frame showing its span.
@@ -246,7 +348,10 @@ pub fn live_bench_json(l: &LiveBench) -> serde_json::Value {
             serde_json::json!({"edits": v.len(), "p50": pct(v.clone(), 0.5), "max": pct(v, 1.0)}),
         );
     }
+    let total: f64 = all.iter().sum();
     serde_json::json!({
+        "live_breakdown_secs": summary(&l.breakdowns, Some(total)),
+        "live_costs_per_edit": summary(&l.costs, None),
         "live_edit_secs_p50": pct(all.clone(), 0.5),
         "live_edit_secs_p95": pct(all.clone(), 0.95),
         "live_edit_secs_max": pct(all, 1.0),

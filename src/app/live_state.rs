@@ -3,6 +3,7 @@
 
 use std::sync::Arc;
 
+use super::worker::JobTimes;
 use crate::moco::scene::Scene;
 use crate::motion::Motion;
 use crate::project::{ClipId, TakeId};
@@ -41,6 +42,9 @@ pub struct LiveState {
     pub waiting: Option<String>,
     /// Live results taken into takes so far (`moco bench editor` waits on it).
     pub results: usize,
+    /// Where the latest result's job spent its time (for
+    /// `moco bench editor`'s breakdown).
+    pub(super) last_times: Option<JobTimes>,
 }
 
 impl LiveState {

@@ -255,11 +255,23 @@ impl EditorApp {
         let ui_secs = self.editor.frame_secs.last().copied().unwrap_or(0.0);
         let renders = self.editor.viewport.as_ref().map_or(0, |v| v.renders());
         if let Some(l) = &mut b.live {
+            let pending = l.is_pending();
             if live::live_bench_frame(&mut self.editor, l, now) {
-                let mut json = b.result.take().unwrap_or_default();
-                json["live_edit"] = live::live_bench_json(l);
-                let out = b.out.clone();
-                return self.end_bench(ui, &out, &json);
+                let json = b.result.get_or_insert_with(Default::default);
+                if !l.forced {
+                    json["live_edit"] = live::live_bench_json(l);
+                    b.live = Some(live::LiveBench::forced_after(l));
+                } else {
+                    json["live_edit_pointer_moving"] = live::live_bench_json(l);
+                    let json = b.result.take().unwrap_or_default();
+                    let out = b.out.clone();
+                    return self.end_bench(ui, &out, &json);
+                }
+            } else if !l.forced && pending && l.is_pending() {
+                // The editor's own pace: a frame comes on an event (the edit is one,
+                // which is why the frame that made it asks for the next), its polls of
+                // the worker and the worker's wake-up.
+                return;
             }
         } else if let Some(last) = b.last {
             let sample = ((now - last).as_secs_f64(), ui_secs);

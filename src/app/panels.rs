@@ -13,6 +13,11 @@ impl Editor {
     /// One frame of the whole editor inside `ui` (the window's root).
     pub fn ui(&mut self, ui: &mut egui::Ui) {
         let started = Instant::now();
+        if !self.worker.has_waker() {
+            // A job's end paints a frame at once (a live edit's result waits for none).
+            let ctx = ui.ctx().clone();
+            self.worker.set_waker(std::sync::Arc::new(move || ctx.request_repaint()));
+        }
         self.poll_worker();
         let pointer_down = ui.input(|i| i.pointer.any_down());
         self.live_tick(pointer_down);
@@ -53,6 +58,9 @@ impl Editor {
         let ctx = ui.ctx().clone();
         self.export_window_ui(&ctx);
         self.modal_ui(ui);
+        // An edit made in this frame (a drag released) starts its live job now, not a
+        // frame later.
+        self.live_tick(pointer_down);
 
         ui.ctx().request_repaint_after(self.repaint_after());
         self.record_frame(started.elapsed().as_secs_f64());

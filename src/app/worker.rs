@@ -22,7 +22,30 @@ enum Msg {
     Preview(Motion),
     /// The captures the take's text clips drew on.
     Drawn(Vec<Drawn>),
-    Done(Result<Vec<(u64, Motion)>, WorkerError>),
+    Done(Result<Made, WorkerError>),
+}
+
+/// A job's takes, with when its thread had its parts done (for [`JobTimes`]).
+struct Made {
+    takes: Vec<(u64, Motion)>,
+    thread_started: Instant,
+    models_ready: Instant,
+    stages: Vec<(&'static str, f64)>,
+    sent: Instant,
+}
+
+/// Where a finished job's time went, for `moco bench editor`'s breakdown of a live
+/// edit: when its thread began, had the models, and sent its result, when
+/// [`Worker::poll`] took it in, and the generator's own stages (seconds, the last
+/// seed's [`crate::moco::sampler::Generated::timings`]).
+#[derive(Clone, Debug)]
+pub struct JobTimes {
+    pub asked: Instant,
+    pub thread_started: Instant,
+    pub models_ready: Instant,
+    pub sent: Instant,
+    pub received: Instant,
+    pub stages: Vec<(&'static str, f64)>,
 }
 
 /// The job's observer on the worker thread: progress over all seeds of the job, and
@@ -32,6 +55,10 @@ struct Stream<'a> {
     /// Which seed of how many this pass is.
     seed_index: usize,
     seed_count: usize,
+    /// Whether each step's take is decoded and sent (not for a live edit's job: it is
+    /// over in a few tenths of a second, and each preview is the whole take blended
+    /// and redrawn, time taken from the result the user waits for).
+    previews: bool,
 }
 
 impl Observer for Stream<'_> {
@@ -41,7 +68,7 @@ impl Observer for Stream<'_> {
             .send(Msg::Progress(self.seed_index * total + step, self.seed_count * total));
     }
     fn wants_preview(&self) -> bool {
-        true
+        self.previews
     }
     fn preview(&mut self, _step: usize, _total: usize, motion: Motion) {
         let _ = self.tx.send(Msg::Preview(motion));
@@ -97,6 +124,7 @@ pub enum WorkerEvent {
         previews: usize,
         /// Started by a live edit ([`Worker::start_live`]).
         live: bool,
+        times: JobTimes,
     },
     Failed(WorkerError),
     Cancelled,
@@ -133,7 +161,13 @@ pub struct Worker {
     job: Option<Job>,
     /// Generate below the window's priority ([`Worker::in_background`]).
     background: bool,
+    /// Called from the job's thread once its result is sent, so that the window
+    /// takes it in at once rather than at its next poll.
+    waker: Option<Waker>,
 }
+
+/// Wakes the job's owner (the editor: a repaint requested).
+pub type Waker = Arc<dyn Fn() + Send + Sync>;
 
 /// How many nice steps below the editor's window its generation threads run, so that on
 /// a few cores the UI and a software rasteriser's threads are served first when a frame
@@ -161,7 +195,21 @@ fn lower_own_priority() -> bool {
 /// computed, maybe not this one). Returns how many of its threads it lowered.
 #[cfg(target_os = "linux")]
 fn lower_candle_pool_priority() -> usize {
-    let target = background_nice();
+    set_candle_pool_nice(background_nice())
+}
+
+/// Brings candle's element-wise pool back to the process's own nice value, where the
+/// system lets it (raising priority needs CAP_SYS_NICE or RLIMIT_NICE; otherwise it
+/// stays lowered). Returns how many of its threads it set.
+#[cfg(target_os = "linux")]
+fn restore_candle_pool_priority() -> usize {
+    // SAFETY: getpid and getpriority read this process's own state.
+    let base = unsafe { libc::getpriority(libc::PRIO_PROCESS, libc::getpid() as libc::id_t) };
+    set_candle_pool_nice(base)
+}
+
+#[cfg(target_os = "linux")]
+fn set_candle_pool_nice(target: libc::c_int) -> usize {
     let Ok(dir) = std::fs::read_dir("/proc/self/task") else {
         return 0;
     };
@@ -183,6 +231,11 @@ fn lower_candle_pool_priority() -> usize {
     0
 }
 
+#[cfg(not(target_os = "linux"))]
+fn restore_candle_pool_priority() -> usize {
+    0
+}
+
 /// The background jobs' compute threads: a rayon pool as wide as candle's (so the work
 /// is split as it is elsewhere and the takes are the same), each thread lowered as it
 /// starts. Jobs run inside it, so the fused kernels' and candle's matrix products'
@@ -197,6 +250,21 @@ fn background_pool() -> Option<&'static rayon::ThreadPool> {
             .start_handler(|_| {
                 lower_own_priority();
             })
+            .build()
+            .ok()
+    })
+    .as_ref()
+}
+
+/// Live edits' compute threads: as wide as [`background_pool`] (the same split of the
+/// work, so the same takes), at the priority of the thread that first builds it (a
+/// live job's, the window's).
+fn live_pool() -> Option<&'static rayon::ThreadPool> {
+    static POOL: std::sync::OnceLock<Option<rayon::ThreadPool>> = std::sync::OnceLock::new();
+    POOL.get_or_init(|| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(candle_core::utils::get_num_threads())
+            .thread_name(|i| format!("moco-live-{i}"))
             .build()
             .ok()
     })
@@ -227,7 +295,17 @@ impl Worker {
             speech_models: Arc::new(Mutex::new(None)),
             job: None,
             background: false,
+            waker: None,
         }
+    }
+
+    /// Calls `wake` from the job's thread whenever a job ends.
+    pub fn set_waker(&mut self, wake: Waker) {
+        self.waker = Some(wake);
+    }
+
+    pub fn has_waker(&self) -> bool {
+        self.waker.is_some()
     }
 
     /// The editor's worker: its jobs run [`BACKGROUND_NICE_STEPS`] below the window.
@@ -291,13 +369,23 @@ impl Worker {
         let dir = self.models_dir.clone();
         let job_scene = scene.clone();
         let background = self.background;
+        let live = matches!(kind, JobKind::Regenerate { live: true, .. });
+        let waker = self.waker.clone();
         std::thread::spawn(move || {
-            let pool = if background {
-                lower_own_priority();
-                lower_candle_pool_priority();
-                background_pool()
-            } else {
-                None
+            let thread_started = Instant::now();
+            let pool = match (background, live) {
+                (true, false) => {
+                    lower_own_priority();
+                    lower_candle_pool_priority();
+                    background_pool()
+                }
+                // A live edit's job is short and waited for: at the window's priority,
+                // on threads of its own (the background pool's stay lowered).
+                (true, true) => {
+                    restore_candle_pool_priority();
+                    live_pool()
+                }
+                (false, _) => None,
             };
             let job = || {
                 let loaded = match &job_scene.speech_model {
@@ -318,19 +406,23 @@ impl Worker {
                     }
                 };
                 let _ = tx.send(Msg::Loaded);
+                let models_ready = Instant::now();
+                let mut stages = Vec::new();
                 let made = match &job_kind {
                     JobKind::Generate => {
                         let mut stream = Stream {
                             tx: &tx,
                             seed_index: 0,
                             seed_count: 1,
+                            previews: true,
                         };
                         generate_observed(&job_scene, &loaded, &mut stream, &flag).map(|g| {
                             let _ = tx.send(Msg::Drawn(g.references));
+                            stages = g.timings;
                             vec![(job_scene.seed, g.motion)]
                         })
                     }
-                    JobKind::Regenerate { inpaint, seeds, .. } => {
+                    JobKind::Regenerate { inpaint, seeds, live } => {
                         let mut out = Vec::new();
                         let mut failed = None;
                         for (k, &seed) in seeds.iter().enumerate() {
@@ -340,9 +432,13 @@ impl Worker {
                                 tx: &tx,
                                 seed_index: k,
                                 seed_count: seeds.len(),
+                                previews: !live,
                             };
                             match generate_inpainted_observed(&s, &loaded, inpaint, &mut stream, &flag) {
-                                Ok(g) => out.push((seed, g.motion)),
+                                Ok(g) => {
+                                    stages = g.timings;
+                                    out.push((seed, g.motion));
+                                }
                                 Err(e) => {
                                     failed = Some(e);
                                     break;
@@ -355,7 +451,13 @@ impl Worker {
                         }
                     }
                 };
-                made.map_err(WorkerError::from)
+                made.map_err(WorkerError::from).map(|takes| Made {
+                    takes,
+                    thread_started,
+                    models_ready,
+                    stages,
+                    sent: Instant::now(),
+                })
             };
             let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| match pool {
                 Some(p) => p.install(job),
@@ -373,6 +475,9 @@ impl Worker {
                 }
             };
             let _ = tx.send(Msg::Done(msg));
+            if let Some(wake) = waker {
+                wake();
+            }
         });
         self.job = Some(Job {
             rx,
@@ -419,18 +524,27 @@ impl Worker {
                     let job = self.job.take()?;
                     let secs = job.started.elapsed().as_secs_f64();
                     return Some(match (r, job.kind) {
-                        (Ok(mut takes), JobKind::Generate) if takes.len() == 1 => WorkerEvent::Finished {
-                            motion: takes.remove(0).1,
+                        (Ok(mut made), JobKind::Generate) if made.takes.len() == 1 => WorkerEvent::Finished {
+                            motion: made.takes.remove(0).1,
                             scene: job.scene,
                             secs,
                             previews: job.previews,
                             drawn: job.drawn,
                         },
-                        (Ok(takes), JobKind::Regenerate { inpaint, live, .. }) => {
+                        (Ok(made), JobKind::Regenerate { inpaint, live, .. }) => {
                             let (a, b) = inpaint.region_frames;
                             let fps = crate::motion::features::FEATURE_FPS;
+                            let times = JobTimes {
+                                asked: job.started,
+                                thread_started: made.thread_started,
+                                models_ready: made.models_ready,
+                                sent: made.sent,
+                                received: Instant::now(),
+                                stages: made.stages,
+                            };
                             WorkerEvent::Regenerated {
-                                takes,
+                                takes: made.takes,
+                                times,
                                 scene: job.scene,
                                 region_secs: (a as f32 / fps, b as f32 / fps),
                                 secs,
