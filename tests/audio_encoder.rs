@@ -240,3 +240,34 @@ fn bad_audio_gives_clear_errors() {
         );
     }
 }
+
+/// Speech files are decoded once while they stay as they are (#35: a live edit reads
+/// them at every edit), and again once the file changes.
+#[test]
+fn a_kept_audio_file_is_decoded_again_only_when_it_changes() {
+    use moco::encode::audio::load_audio_kept;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("speech.wav");
+    let write = |samples: usize, value: i16| {
+        let spec = hound::WavSpec {
+            channels: 1,
+            sample_rate: 16_000,
+            bits_per_sample: 16,
+            sample_format: hound::SampleFormat::Int,
+        };
+        let mut w = hound::WavWriter::create(&path, spec).unwrap();
+        for _ in 0..samples {
+            w.write_sample(value).unwrap();
+        }
+        w.finalize().unwrap();
+    };
+    write(16_000, 1000);
+    let a = load_audio_kept(&path).unwrap();
+    let b = load_audio_kept(&path).unwrap();
+    assert!(std::sync::Arc::ptr_eq(&a, &b), "the same file was decoded twice");
+    write(24_000, -1000);
+    let c = load_audio_kept(&path).unwrap();
+    assert_eq!(c.samples.len(), 24_000);
+    assert!(c.samples[100] < 0.0, "the changed file's old samples were kept");
+    assert!(load_audio_kept(&dir.path().join("missing.wav")).is_err());
+}

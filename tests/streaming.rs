@@ -108,3 +108,45 @@ fn the_worker_streams_every_step_and_the_take_is_the_unwatched_one() {
         "watching changed the regenerated take"
     );
 }
+
+/// A live edit's job (#35) on the editor's worker (in the background): it streams no
+/// previews, runs on threads of its own at the window's priority, wakes its owner when
+/// it ends, and gives the same bytes as the regeneration nobody watched.
+#[test]
+fn a_live_job_streams_nothing_wakes_its_owner_and_is_the_unwatched_take() {
+    let s = scene();
+    let models = Models::load(&shipped());
+    let cancel = AtomicBool::new(false);
+    let plain = generate(&s, &models, &mut |_, _| {}, &cancel).unwrap();
+    let inpaint = Inpaint::region_secs(plain.motion.clone(), 1.0, 2.5, Vec::new()).unwrap();
+    let mut w = Worker::new(shipped()).in_background();
+    let woken = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let count = woken.clone();
+    w.set_waker(std::sync::Arc::new(move || {
+        count.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+    }));
+    w.start_live(s.clone(), inpaint.clone(), s.seed);
+    assert!(w.is_live());
+    let (end, seen) = run(&mut w);
+    let WorkerEvent::Regenerated {
+        takes,
+        previews,
+        live,
+        times,
+        ..
+    } = end
+    else {
+        panic!("the live job did not finish");
+    };
+    assert!(live);
+    assert_eq!(previews, 0, "a live job streamed previews");
+    assert!(seen.is_empty());
+    assert_eq!(woken.load(std::sync::atomic::Ordering::SeqCst), 1);
+    assert!(times.asked <= times.thread_started && times.models_ready <= times.sent && times.sent <= times.received);
+    assert!(times.stages.iter().any(|(k, _)| *k == "t2m"));
+    let unwatched = generate_inpainted(&s, &models, &inpaint, &mut |_, _| {}, &cancel).unwrap();
+    assert!(
+        same_bits(&takes[0].1, &unwatched.motion),
+        "the live job's take is not the unwatched one"
+    );
+}

@@ -132,8 +132,8 @@ pub struct LiveBench {
     /// (else the editor paints at its own pace: on events, its polls and its worker's
     /// wake-up).
     pub forced: bool,
-    /// The first edit's index in [`live_edit`]'s sequence.
-    first_edit: usize,
+    /// Whether this round's edits undo the first round's (it goes back over them).
+    back: bool,
     edits: Vec<(&'static str, f64)>,
     /// Each timed edit's seconds by stage ([`breakdown`]), and its frames painted, their
     /// UI seconds and the process's CPU seconds.
@@ -179,27 +179,29 @@ fn breakdown(made: std::time::Instant, now: std::time::Instant, t: &JobTimes) ->
 }
 
 impl LiveBench {
-    /// Whether an edit waits for its result.
-    pub fn is_pending(&self) -> bool {
-        self.pending.is_some()
+    /// Whether an edit made before the frame at `now` waits for its result (the frame
+    /// that made an edit asks for the next, as the input event that made it would).
+    pub fn waits_since_before(&self, now: std::time::Instant) -> bool {
+        self.pending.as_ref().is_some_and(|p| p.made < now)
     }
 
-    /// A second round after `before`, on its take, with a repaint forced every frame;
-    /// its edits go on from where `before`'s stopped.
-    pub fn forced_after(before: &LiveBench) -> LiveBench {
+    /// A second round on the first's take, with a repaint forced every frame: the
+    /// first round's edits undone one by one (clips back where they were, so that none
+    /// is pushed past the scene's end).
+    pub fn forced_after() -> LiveBench {
         LiveBench {
             started: true,
             forced: true,
-            first_edit: before.first_edit + before.edits.len() + before.failed.len(),
+            back: true,
             ..Default::default()
         }
     }
 }
 
-/// The `k`-th edit of the live phase: a text clip moved by 1 s (there and back), its
-/// end trimmed by 0.5 s (and back), its prompt changed, the path's points shifted by
-/// 0.3 m (and back); clips taken in turn.
-fn live_edit(doc: &crate::project::Project, k: usize) -> Option<(&'static str, Command)> {
+/// The `k`-th edit of the live phase: a text clip moved by 1 s, its end trimmed by
+/// 0.5 s, its prompt changed, the path's points shifted by 0.3 m (`back`: the other
+/// way); clips taken in turn.
+fn live_edit(doc: &crate::project::Project, k: usize, back: bool) -> Option<(&'static str, Command)> {
     use crate::project::{ClipContent, Edge};
     let texts: Vec<&crate::project::Clip> = doc
         .tracks
@@ -208,7 +210,6 @@ fn live_edit(doc: &crate::project::Project, k: usize) -> Option<(&'static str, C
         .flat_map(|t| &t.clips)
         .collect();
     let clip = *texts.get((k / 4) % texts.len().max(1))?;
-    let back = (k / 4 / texts.len().max(1)) % 2 == 1;
     let sign = if back { -1.0 } else { 1.0 };
     Some(match k % 4 {
         0 => (
@@ -230,7 +231,8 @@ fn live_edit(doc: &crate::project::Project, k: usize) -> Option<(&'static str, C
             let prompts = ["a person jumps", "a person waves the right hand", "a person sits down"];
             let mut c = clip.clone();
             c.content = ClipContent::Text {
-                prompt: prompts[(k / 4) % prompts.len()].into(),
+                // Going back, another prompt than the first round's (a change again).
+                prompt: prompts[(k / 4 + usize::from(back)) % prompts.len()].into(),
             };
             ("prompt", Command::SetClip(c))
         }
@@ -251,8 +253,14 @@ fn live_edit(doc: &crate::project::Project, k: usize) -> Option<(&'static str, C
     })
 }
 
-/// One frame of the live phase; true once it is done.
-pub fn live_bench_frame(editor: &mut Editor, l: &mut LiveBench, now: std::time::Instant) -> bool {
+/// One frame of the live phase (`cpu_secs`: the process's CPU seconds now); true once
+/// it is done.
+pub fn live_bench_frame(
+    editor: &mut Editor,
+    l: &mut LiveBench,
+    now: std::time::Instant,
+    cpu_secs: Option<f64>,
+) -> bool {
     if !l.started {
         // The default sampler's take: the phase edits what a user gets by default.
         let mut s = editor.doc.settings.clone();
@@ -271,7 +279,7 @@ pub fn live_bench_frame(editor: &mut Editor, l: &mut LiveBench, now: std::time::
             l.edits.push((p.kind, elapsed_secs));
             if let Some(t) = &editor.live.last_times {
                 l.breakdowns.push(breakdown(p.made, now, t));
-                let cpu = p.cpu_secs_at.zip(super::process_cpu_secs()).map(|(a, z)| z - a);
+                let cpu = p.cpu_secs_at.zip(cpu_secs).map(|(a, z)| z - a);
                 l.costs.push(vec![
                     ("frames_painted", p.frames as f64),
                     ("ui_secs", p.ui_secs),
@@ -293,8 +301,7 @@ pub fn live_bench_frame(editor: &mut Editor, l: &mut LiveBench, now: std::time::
     if k >= LIVE_EDITS {
         return true;
     }
-    let k = l.first_edit + k;
-    match live_edit(&editor.doc, k) {
+    match live_edit(&editor.doc, k, l.back) {
         Some((kind, cmd)) => {
             let before = editor.live.results;
             if editor.apply(cmd, None) {
@@ -304,7 +311,7 @@ pub fn live_bench_frame(editor: &mut Editor, l: &mut LiveBench, now: std::time::
                     results_before: before,
                     frames: 0,
                     ui_secs: 0.0,
-                    cpu_secs_at: super::process_cpu_secs(),
+                    cpu_secs_at: cpu_secs,
                 });
             } else {
                 l.failed.push(format!("{kind}: the edit was refused"));
@@ -328,7 +335,10 @@ fn summary(rows: &[Vec<(&'static str, f64)>], total_secs: Option<f64>) -> serde_
         v.sort_by(f64::total_cmp);
         let at = |q: f64| v.get(((v.len().max(1) - 1) as f64 * q).round() as usize).copied();
         let share = total_secs.filter(|t| *t > 0.0).map(|t| v.iter().sum::<f64>() / t);
-        out.insert((*name).into(), serde_json::json!({"p50": at(0.5), "p95": at(0.95), "share": share}));
+        out.insert(
+            (*name).into(),
+            serde_json::json!({"p50": at(0.5), "p95": at(0.95), "share": share}),
+        );
     }
     out.into()
 }
@@ -359,6 +369,8 @@ pub fn live_bench_json(l: &LiveBench) -> serde_json::Value {
         "per_kind": per_kind,
         "failed": l.failed,
         "sampler": "dpmpp 5 (the default)",
+        "repaint": if l.forced { "forced every frame (as a pointer moving over the window)" } else { "the editor's own pace (on events, its polls, the worker's wake-up)" },
         "what": "seconds from an edit (a text clip moved 1 s, its end trimmed 0.5 s, its prompt changed, the path shifted 0.3 m; and back) to the frame that shows the take with its touched span regenerated (live editing on), on the bench's 60 s scene",
+        "what_breakdown": "live_breakdown_secs: each edit's seconds by stage, adding up to the edit's: edit_to_job_start (the edit to the live job's start), job_start_to_thread, models (the worker's models at hand), the generator's stages (Generated::timings: encode, prepare, retrieval, the denoisers t2m/s2g/t2v/s2d, root, between: the step loop's other work, cleanup, finish), region_plan_and_blend (the rest of the job: the region's window planned from the kept take and blended back into it), result_to_poll (the result waiting for the UI), poll_to_frame (taking it in and the rest of that frame); share: of all edits' seconds. live_costs_per_edit: frames painted, their UI seconds and the process's CPU seconds (all threads) per edit",
     })
 }

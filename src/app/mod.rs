@@ -128,6 +128,39 @@ pub struct Shots {
     in_flight: Option<std::sync::mpsc::Receiver<()>>,
 }
 
+/// What a frame of the live phase leaves to do.
+enum LiveStep {
+    /// A repaint forced for the next frame.
+    Repaint,
+    /// None forced: the editor's own pace.
+    Wait,
+    /// The bench's figures, to be written.
+    End(serde_json::Value),
+}
+
+impl FrameBench {
+    /// A frame of the live phase (None before it): a round at the editor's own pace,
+    /// then one with a repaint forced every frame.
+    fn live_frame(&mut self, editor: &mut Editor, now: std::time::Instant) -> Option<LiveStep> {
+        let l = self.live.as_mut()?;
+        if live::live_bench_frame(editor, l, now, process_cpu_secs()) {
+            let json = self.result.get_or_insert_with(Default::default);
+            if l.forced {
+                json["live_edit_pointer_moving"] = live::live_bench_json(l);
+                return Some(LiveStep::End(self.result.take().unwrap_or_default()));
+            }
+            json["live_edit"] = live::live_bench_json(l);
+            self.live = Some(live::LiveBench::forced_after());
+        } else if !l.forced && (l.waits_since_before(now) || editor.worker.is_busy()) {
+            // The editor's own pace: a frame comes on an event (the edit is one, which
+            // is why the frame that made it asks for the next), its polls of the
+            // worker and the worker's wake-up.
+            return Some(LiveStep::Wait);
+        }
+        Some(LiveStep::Repaint)
+    }
+}
+
 /// The eframe application around [`Editor`].
 pub struct EditorApp {
     pub editor: Editor,
@@ -254,24 +287,12 @@ impl EditorApp {
         let now = std::time::Instant::now();
         let ui_secs = self.editor.frame_secs.last().copied().unwrap_or(0.0);
         let renders = self.editor.viewport.as_ref().map_or(0, |v| v.renders());
-        if let Some(l) = &mut b.live {
-            let pending = l.is_pending();
-            if live::live_bench_frame(&mut self.editor, l, now) {
-                let json = b.result.get_or_insert_with(Default::default);
-                if !l.forced {
-                    json["live_edit"] = live::live_bench_json(l);
-                    b.live = Some(live::LiveBench::forced_after(l));
-                } else {
-                    json["live_edit_pointer_moving"] = live::live_bench_json(l);
-                    let json = b.result.take().unwrap_or_default();
-                    let out = b.out.clone();
-                    return self.end_bench(ui, &out, &json);
-                }
-            } else if !l.forced && pending && l.is_pending() {
-                // The editor's own pace: a frame comes on an event (the edit is one,
-                // which is why the frame that made it asks for the next), its polls of
-                // the worker and the worker's wake-up.
-                return;
+        if let Some(step) = b.live_frame(&mut self.editor, now) {
+            let out = b.out.clone();
+            match step {
+                LiveStep::End(json) => return self.end_bench(ui, &out, &json),
+                LiveStep::Wait => return,
+                LiveStep::Repaint => {}
             }
         } else if let Some(last) = b.last {
             let sample = ((now - last).as_secs_f64(), ui_secs);

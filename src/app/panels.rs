@@ -16,7 +16,8 @@ impl Editor {
         if !self.worker.has_waker() {
             // A job's end paints a frame at once (a live edit's result waits for none).
             let ctx = ui.ctx().clone();
-            self.worker.set_waker(std::sync::Arc::new(move || ctx.request_repaint()));
+            self.worker
+                .set_waker(std::sync::Arc::new(move || ctx.request_repaint()));
         }
         self.poll_worker();
         let pointer_down = ui.input(|i| i.pointer.any_down());

@@ -271,6 +271,52 @@ fn live_pool() -> Option<&'static rayon::ThreadPool> {
     .as_ref()
 }
 
+/// The pool a job's thread runs it in, its priority set: a Generate (or regeneration
+/// asked for) of the editor's worker below the window; a live edit's, short and waited
+/// for, at the window's priority on threads of its own (the background pool's stay
+/// lowered); a worker not in the background, the global pool.
+fn job_pool(background: bool, live: bool) -> Option<&'static rayon::ThreadPool> {
+    match (background, live) {
+        (true, false) => {
+            lower_own_priority();
+            lower_candle_pool_priority();
+            background_pool()
+        }
+        (true, true) => {
+            restore_candle_pool_priority();
+            live_pool()
+        }
+        (false, _) => None,
+    }
+}
+
+/// The models a job of `scene` runs on: loaded on the first job and kept; those with a
+/// scene's own speech model kept for the last folder asked for.
+fn models_for(
+    scene: &Scene,
+    dir: &std::path::Path,
+    models: &Mutex<Option<Arc<Models>>>,
+    speech_models: &SpeechModels,
+) -> Result<Arc<Models>, WorkerError> {
+    Ok(match &scene.speech_model {
+        None => {
+            let mut slot = models.lock().map_err(|_| WorkerError::Poisoned)?;
+            slot.get_or_insert_with(|| Arc::new(Models::load(dir))).clone()
+        }
+        Some(want) => {
+            let mut slot = speech_models.lock().map_err(|_| WorkerError::Poisoned)?;
+            match slot.as_ref() {
+                Some((p, m)) if p == want => m.clone(),
+                _ => {
+                    let m = Arc::new(Models::for_scene(dir, scene)?);
+                    *slot = Some((want.clone(), m.clone()));
+                    m
+                }
+            }
+        }
+    })
+}
+
 /// Where a running job is.
 pub struct JobProgress {
     pub step: usize,
@@ -373,38 +419,9 @@ impl Worker {
         let waker = self.waker.clone();
         std::thread::spawn(move || {
             let thread_started = Instant::now();
-            let pool = match (background, live) {
-                (true, false) => {
-                    lower_own_priority();
-                    lower_candle_pool_priority();
-                    background_pool()
-                }
-                // A live edit's job is short and waited for: at the window's priority,
-                // on threads of its own (the background pool's stay lowered).
-                (true, true) => {
-                    restore_candle_pool_priority();
-                    live_pool()
-                }
-                (false, _) => None,
-            };
+            let pool = job_pool(background, live);
             let job = || {
-                let loaded = match &job_scene.speech_model {
-                    None => {
-                        let mut slot = models.lock().map_err(|_| WorkerError::Poisoned)?;
-                        slot.get_or_insert_with(|| Arc::new(Models::load(&dir))).clone()
-                    }
-                    Some(want) => {
-                        let mut slot = speech_models.lock().map_err(|_| WorkerError::Poisoned)?;
-                        match slot.as_ref() {
-                            Some((p, m)) if p == want => m.clone(),
-                            _ => {
-                                let m = Arc::new(Models::for_scene(&dir, &job_scene)?);
-                                *slot = Some((want.clone(), m.clone()));
-                                m
-                            }
-                        }
-                    }
-                };
+                let loaded = models_for(&job_scene, &dir, &models, &speech_models)?;
                 let _ = tx.send(Msg::Loaded);
                 let models_ready = Instant::now();
                 let mut stages = Vec::new();

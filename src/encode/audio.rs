@@ -46,6 +46,40 @@ impl AudioClip {
     }
 }
 
+/// Files [`load_audio_kept`] keeps decoded (a scene rarely has more speech files).
+const KEPT_AUDIO_FILES: usize = 4;
+
+/// A decoded file and what it was decoded from (size, modification time).
+type KeptAudio = (PathBuf, u64, Option<std::time::SystemTime>, std::sync::Arc<AudioClip>);
+
+/// [`load_audio`], keeping the last few files decoded: a live edit's pass and the
+/// editor's face curves read the same speech files at every edit, and decoding a
+/// minute of audio costs more than the rest of preparing them. A file whose size or
+/// modification time changed is decoded again.
+pub fn load_audio_kept(path: &Path) -> Result<std::sync::Arc<AudioClip>, EncodeError> {
+    static KEPT: std::sync::Mutex<Vec<KeptAudio>> = std::sync::Mutex::new(Vec::new());
+    let Ok(meta) = std::fs::metadata(path) else {
+        // load_audio says why the file cannot be read.
+        return load_audio(path).map(std::sync::Arc::new);
+    };
+    let (len, modified) = (meta.len(), meta.modified().ok());
+    let hit = |k: &KeptAudio| k.0 == path && k.1 == len && k.2 == modified && modified.is_some();
+    if let Ok(kept) = KEPT.lock() {
+        if let Some(k) = kept.iter().find(|k| hit(k)) {
+            return Ok(k.3.clone());
+        }
+    }
+    let clip = std::sync::Arc::new(load_audio(path)?);
+    if let Ok(mut kept) = KEPT.lock() {
+        kept.retain(|k| k.0 != path);
+        kept.push((path.to_path_buf(), len, modified, clip.clone()));
+        if kept.len() > KEPT_AUDIO_FILES {
+            kept.remove(0);
+        }
+    }
+    Ok(clip)
+}
+
 fn err(path: &Path, message: impl Into<String>) -> EncodeError {
     EncodeError::Model {
         path: path.display().to_string(),

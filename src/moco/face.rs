@@ -9,7 +9,7 @@ use super::prepare::condition_segment;
 use super::scene::{ConditionKind, Scene};
 use super::timeline::frame_span;
 use super::MocoError;
-use crate::encode::audio::{analyze, load_audio, AudioClip};
+use crate::encode::audio::{analyze, load_audio_kept, AudioClip};
 use crate::encode::face::{face_curves, FaceAudio, FaceCurves};
 use crate::encode::vad::SileroVad;
 use crate::motion::Motion;
@@ -17,7 +17,7 @@ use crate::motion::Motion;
 /// The audio of `scene` over `frames` 20 fps frames (None: the scene has no speech).
 pub fn scene_face_audio(scene: &Scene, frames: usize, vad: Option<&SileroVad>) -> Result<Option<FaceAudio>, MocoError> {
     let mut out: Option<FaceAudio> = None;
-    let mut clips: HashMap<PathBuf, AudioClip> = HashMap::new();
+    let mut clips: HashMap<PathBuf, std::sync::Arc<AudioClip>> = HashMap::new();
     for (i, c) in scene.conditions.iter().enumerate() {
         let ConditionKind::Audio {
             file,
@@ -32,7 +32,7 @@ pub fn scene_face_audio(scene: &Scene, frames: usize, vad: Option<&SileroVad>) -
             continue;
         }
         if !clips.contains_key(file) {
-            let clip = load_audio(file).map_err(|e| MocoError::Scene(format!("{}: {e}", c.label(i))))?;
+            let clip = load_audio_kept(file).map_err(|e| MocoError::Scene(format!("{}: {e}", c.label(i))))?;
             clips.insert(file.clone(), clip);
         }
         let seg = condition_segment(&clips[file], *offset_secs, *gain, b - a);

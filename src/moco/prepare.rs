@@ -12,7 +12,7 @@ use super::scene::{ConditionKind, Scene};
 use super::timeline::frame_span;
 use super::trajectory::resample_path;
 use super::MocoError;
-use crate::encode::audio::{analyze, load_audio, AudioClip};
+use crate::encode::audio::{analyze, load_audio_kept, AudioClip};
 use crate::encode::AUDIO_FEATURE_DIM;
 use crate::motion::features::FEATURE_FPS;
 
@@ -38,7 +38,7 @@ pub(super) fn prepare(scene: &Scene, models: &Models, frames: usize) -> Result<C
         audio: HashMap::new(),
         paths: Vec::new(),
     };
-    let mut clips: HashMap<PathBuf, AudioClip> = HashMap::new();
+    let mut clips: HashMap<PathBuf, std::sync::Arc<AudioClip>> = HashMap::new();
     for (i, c) in scene.conditions.iter().enumerate() {
         let (a, b) = frame_span(c.start_secs, c.end_secs, frames);
         match &c.kind {
@@ -58,7 +58,7 @@ pub(super) fn prepare(scene: &Scene, models: &Models, frames: usize) -> Result<C
                 gain,
             } => {
                 if !clips.contains_key(file) {
-                    let clip = load_audio(file).map_err(|e| MocoError::Scene(format!("{}: {e}", c.label(i))))?;
+                    let clip = load_audio_kept(file).map_err(|e| MocoError::Scene(format!("{}: {e}", c.label(i))))?;
                     clips.insert(file.clone(), clip);
                 }
                 let seg = condition_segment(&clips[file], *offset_secs, *gain, b - a);
