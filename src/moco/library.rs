@@ -800,12 +800,14 @@ pub fn build_library(args: &LibraryArgs, text: &TextEncoder) -> Result<LibrarySu
         .filter(|(_, c)| c.mirrored)
         .map(|(i, c)| (c.name.trim_end_matches("#mirror"), i))
         .collect();
-    // Two-person captures are left out: alone, half an interaction (a hand on a
-    // partner's shoulder) is not the action its caption names.
+    // Two-person captures are kept with the clauses of their own subject (the dataset's
+    // `own_clauses`: "B kneels, comforts A" is subject B's "kneels"): the only kneels
+    // in CMU are there. Left out, `moco eval vocabulary` passed 37 of 46 prompts and 30
+    // of 39 other phrasings; kept, 38 and 32.
     let items: Vec<LibraryItem> = shard
         .clips
         .iter()
-        .filter(|c| !c.mirrored && !c.captions.is_empty() && !c.label.contains("subjects"))
+        .filter(|c| !c.mirrored && !c.captions.is_empty())
         .map(|c| {
             // The middle of a long capture: its first seconds are mostly the actor
             // standing ready, and a caption describes what happens in between.
