@@ -23,8 +23,7 @@ impl FaceCache {
     /// the generator's problem, e.g. an unreadable audio file, already shown elsewhere).
     pub fn get(&mut self, doc: &Project, take: &Motion) -> Option<&FaceCurves> {
         let (scene, _) = doc.to_scene();
-        // The frames `scene_face_curves` analyses the speech over.
-        let frames = (take.duration_secs() * 20.0).round() as usize;
+        let frames = crate::moco::face::face_audio_frames(take);
         let speech: Vec<_> = scene
             .conditions
             .iter()

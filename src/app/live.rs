@@ -322,6 +322,13 @@ pub fn live_bench_frame(
     false
 }
 
+/// The `q` quantile of sorted values, the nearest rank's (None when empty).
+fn nearest_rank(sorted: &[f64], q: f64) -> Option<f64> {
+    sorted
+        .get(((sorted.len().max(1) - 1) as f64 * q).round() as usize)
+        .copied()
+}
+
 /// p50 and p95 of each named figure over the edits, and (given the edits' total
 /// seconds) its share of them.
 fn summary(rows: &[Vec<(&'static str, f64)>], total_secs: Option<f64>) -> serde_json::Value {
@@ -333,7 +340,7 @@ fn summary(rows: &[Vec<(&'static str, f64)>], total_secs: Option<f64>) -> serde_
             .filter(|x| x.is_finite())
             .collect();
         v.sort_by(f64::total_cmp);
-        let at = |q: f64| v.get(((v.len().max(1) - 1) as f64 * q).round() as usize).copied();
+        let at = |q: f64| nearest_rank(&v, q);
         let share = total_secs.filter(|t| *t > 0.0).map(|t| v.iter().sum::<f64>() / t);
         out.insert(
             (*name).into(),
@@ -347,7 +354,7 @@ fn summary(rows: &[Vec<(&'static str, f64)>], total_secs: Option<f64>) -> serde_
 pub fn live_bench_json(l: &LiveBench) -> serde_json::Value {
     let pct = |mut v: Vec<f64>, q: f64| {
         v.sort_by(f64::total_cmp);
-        v.get(((v.len().max(1) - 1) as f64 * q).round() as usize).copied()
+        nearest_rank(&v, q)
     };
     let all: Vec<f64> = l.edits.iter().map(|e| e.1).collect();
     let mut per_kind = serde_json::Map::new();

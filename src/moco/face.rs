@@ -54,6 +54,11 @@ pub fn scene_face_audio(scene: &Scene, frames: usize, vad: Option<&SileroVad>) -
     Ok(out)
 }
 
+/// The 20 fps frames a take's speech is analysed over for its face curves.
+pub fn face_audio_frames(motion: &Motion) -> usize {
+    (motion.duration_secs() * 20.0).round() as usize
+}
+
 /// Face curves of a take of `scene` at `out_fps` (blinks from the scene's seed).
 pub fn scene_face_curves(
     scene: &Scene,
@@ -61,7 +66,6 @@ pub fn scene_face_curves(
     vad: Option<&SileroVad>,
     out_fps: f32,
 ) -> Result<FaceCurves, MocoError> {
-    let frames = (motion.duration_secs() * 20.0).round() as usize;
-    let audio = scene_face_audio(scene, frames, vad)?;
+    let audio = scene_face_audio(scene, face_audio_frames(motion), vad)?;
     Ok(face_curves(motion, audio.as_ref(), scene.seed, out_fps))
 }

@@ -101,16 +101,32 @@ pub(super) fn batch_mse(pred: &Tensor, batch: &TensorBatch) -> candle_core::Resu
     weighted_mse(pred, &batch.x0, &batch.mask, batch.dims.as_ref())
 }
 
+/// Frame-to-frame differences along time (`batch × frames × …` → one frame fewer).
+fn frame_diff(x: &Tensor) -> candle_core::Result<Tensor> {
+    let n = x.dim(1)?;
+    x.narrow(1, 1, n - 1)? - x.narrow(1, 0, n - 1)?
+}
+
+/// Per pair of neighbouring frames, 1 where both are real (`batch × frames` mask →
+/// one frame fewer).
+fn pair_mask(frame_mask: &Tensor) -> candle_core::Result<Tensor> {
+    let m = frame_mask.to_dtype(candle_core::DType::F32)?;
+    let n = m.dim(1)?;
+    m.narrow(1, 1, n - 1)? * m.narrow(1, 0, n - 1)?
+}
+
 /// The velocity loss of a batch (its frame mask and dim weights).
 pub(super) fn batch_velocity_mse(pred: &Tensor, batch: &TensorBatch) -> candle_core::Result<Tensor> {
     let n = pred.dim(1)?;
     if n < 2 {
         return pred.zeros_like()?.sum_all();
     }
-    let diff = |x: &Tensor| -> candle_core::Result<Tensor> { x.narrow(1, 1, n - 1)? - x.narrow(1, 0, n - 1)? };
-    let m = batch.mask.to_dtype(candle_core::DType::F32)?;
-    let pair_mask = (m.narrow(1, 1, n - 1)? * m.narrow(1, 0, n - 1)?)?;
-    weighted_mse(&diff(pred)?, &diff(&batch.x0)?, &pair_mask, batch.dims.as_ref())
+    weighted_mse(
+        &frame_diff(pred)?,
+        &frame_diff(&batch.x0)?,
+        &pair_mask(&batch.mask)?,
+        batch.dims.as_ref(),
+    )
 }
 
 /// Body-feature dims of the left and right wrists' positions (SMPL joints 20 and 21,
@@ -149,7 +165,7 @@ impl WristSpeed {
         }
         let speeds = |x: &Tensor| -> candle_core::Result<Tensor> {
             let w = x.narrow(2, WRIST_DIMS.start, WRIST_DIMS.len())?;
-            let d = (w.narrow(1, 1, n - 1)? - w.narrow(1, 0, n - 1)?)?.broadcast_mul(&self.scale)?;
+            let d = frame_diff(&w)?.broadcast_mul(&self.scale)?;
             let sq = d.sqr()?;
             let left = sq.narrow(2, 0, 3)?.sum_keepdim(2)?;
             let right = sq.narrow(2, 3, 3)?.sum_keepdim(2)?;
@@ -159,10 +175,9 @@ impl WristSpeed {
         let err = (speeds(pred)? - speeds(&batch.x0)?)?
             .sqr()?
             .sum(candle_core::D::Minus1)?;
-        let m = batch.mask.to_dtype(candle_core::DType::F32)?;
-        let pair_mask = (m.narrow(1, 1, n - 1)? * m.narrow(1, 0, n - 1)?)?;
-        let count = pair_mask.sum_all()?.to_scalar::<f32>()? as f64 * 2.0;
-        (&err * &pair_mask)?.sum_all()? / count.max(1.0)
+        let pairs = pair_mask(&batch.mask)?;
+        let count = pairs.sum_all()?.to_scalar::<f32>()? as f64 * 2.0;
+        (&err * &pairs)?.sum_all()? / count.max(1.0)
     }
 }
 
@@ -221,10 +236,7 @@ pub(super) fn velocity_mse(pred: &Tensor, target: &Tensor, frame_mask: &Tensor) 
     if n < 2 {
         return pred.zeros_like()?.sum_all();
     }
-    let diff = |x: &Tensor| -> candle_core::Result<Tensor> { x.narrow(1, 1, n - 1)? - x.narrow(1, 0, n - 1)? };
-    let m = frame_mask.to_dtype(candle_core::DType::F32)?;
-    let pair_mask = (m.narrow(1, 1, n - 1)? * m.narrow(1, 0, n - 1)?)?;
-    masked_mse(&diff(pred)?, &diff(target)?, &pair_mask)
+    masked_mse(&frame_diff(pred)?, &frame_diff(target)?, &pair_mask(frame_mask)?)
 }
 
 /// The validation loss a training run reports (up to 256 held-out windows of the
